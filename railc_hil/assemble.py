@@ -1,0 +1,101 @@
+"""Turn a validated config into the loop's parts (reference, law, limits) and the plant's
+(arm, friction, disturbance), so every consumer builds them the same way."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from railc_hil import trajectory
+from railc_hil.config import N_AXES, Config, CsvReference, SinusoidReference, StepReference
+from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LearningLaw, Railc
+from railc_hil.control.schedule import GainSchedule
+from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
+from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.safety import ActuatorLimits
+
+LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd")
+
+
+def make_reference(config: Config) -> trajectory.Reference:
+    ref, ts, tf = config.reference, config.timing.sample_time, config.timing.duration
+    if isinstance(ref, SinusoidReference):
+        return trajectory.sinusoid(ts, tf, ref.amplitude, ref.omega, ref.phase, ref.offset)
+    if isinstance(ref, StepReference):
+        return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
+    assert isinstance(ref, CsvReference)
+    return trajectory.from_csv(ref.path, ts, N_AXES)
+
+
+def make_schedule(config: Config) -> GainSchedule:
+    s = config.schedule
+    return GainSchedule(s.kind, s.beta, s.slope, s.ratio, _tuple_or_none(s.kp_max), _tuple_or_none(s.kd_max))
+
+
+def _tuple_or_none(values: list[float] | None) -> tuple[float, ...] | None:
+    return None if values is None else tuple(values)
+
+
+def make_law(config: Config, n_samples: int) -> LearningLaw:
+    kp, kd = tuple(config.gains.kp), tuple(config.gains.kd)
+    lc = config.learning
+    if lc.law == "pd":
+        return FixedPd(n_samples, kp, kd)
+    if lc.law == "asl-pd":
+        return AslPd(n_samples, kp, kd, make_schedule(config))
+    if lc.law == "railc":
+        return Railc(n_samples, kp, kd, make_schedule(config), lc.alpha)
+    gamma_d = tuple(lc.gamma_d) if lc.law == "arimoto-pd" else (0.0,) * N_AXES
+    return ArimotoIlc(n_samples, kp, kd, tuple(lc.gamma_p), gamma_d)
+
+
+def make_limits(config: Config) -> ActuatorLimits:
+    return ActuatorLimits(tuple(config.limits.command))
+
+
+def with_overrides(config: Config, iterations: int | None = None, law: str | None = None) -> Config:
+    """The config with command-line overrides applied (validated like the file)."""
+    update = config.model_dump()
+    if iterations is not None:
+        update["run"]["iterations"] = iterations
+    if law is not None:
+        update["learning"]["law"] = law
+    return Config.model_validate(update)
+
+
+def make_arm(config: Config) -> DeicingArm:
+    return DeicingArm(ArmParameters(**config.plant.arm.model_dump()))
+
+
+def make_friction(config: Config) -> ViscousCoulombFriction | None:
+    f = config.plant.friction
+    return ViscousCoulombFriction(tuple(f.viscous), tuple(f.coulomb)) if f.enabled else None
+
+
+def make_disturbance(config: Config) -> SinusoidalDisturbance | None:
+    d = config.plant.disturbance
+    return SinusoidalDisturbance(tuple(d.amplitude), d.omega, d.start_iteration) if d.enabled else None
+
+
+def linearised_loop(config: Config, reference: trajectory.Reference) -> dict:
+    """Arguments of railc_hil.control.stability for this config: the arm at configurations of
+    the reference every 50 ms, the plant's viscous friction, the configured gains and Ts."""
+    step = max(1, int(round(0.05 / reference.sample_time)))
+    friction = config.plant.friction
+    return {
+        "model": make_arm(config),
+        "configurations": reference.q[::step],
+        "viscous": np.asarray(friction.viscous if friction.enabled else [0.0] * N_AXES, float),
+        "kp": np.asarray(config.gains.kp, float),
+        "kd": np.asarray(config.gains.kd, float),
+        "sample_time": reference.sample_time,
+    }
+
+
+def spectral_radius(config: Config, reference: trajectory.Reference) -> float:
+    """Worst spectral radius of the sampled loop at the configured gains (>= 1: diverges)."""
+    return worst_spectral_radius(**linearised_loop(config, reference))
+
+
+def stable_gain_scale(config: Config, reference: trajectory.Reference) -> float:
+    """The largest factor on the configured gains that keeps the sampled loop stable."""
+    return gain_scale_bound(**linearised_loop(config, reference))

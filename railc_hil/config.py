@@ -1,0 +1,221 @@
+"""The TOML configuration as pydantic models: the one place that validates everything.
+
+Unknown keys are errors; every per-axis list must have one value per axis. ``load_config``
+turns every problem into a line ``<file>: <toml.path>: <message>`` so an engineer sees all of
+them at once, and the CLI exits with status 2.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PositiveFloat,
+    PositiveInt,
+    ValidationError,
+    model_validator,
+)
+
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+N_AXES = 3  # the de-icing arm; the only plant the built-in emulator models
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RunSection(Strict):
+    iterations: PositiveInt = 16
+
+
+class TimingSection(Strict):
+    sample_time: PositiveFloat = 0.001  # s, the loop period Ts
+    duration: PositiveFloat = 2 * math.pi  # s, t_f of one pass
+
+
+class ArmSection(Strict):
+    m1: Positive = 3.0
+    m2: Positive = 2.0
+    m3: Positive = 2.5
+    l1: Positive = 0.14
+    l2: Positive = 0.32
+    g: NonNegative = 9.8
+
+
+class FrictionSection(Strict):
+    enabled: bool = True
+    viscous: list[NonNegative] = [20.0, 4.0, 4.0]
+    coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
+
+
+class DisturbanceSection(Strict):
+    enabled: bool = True
+    amplitude: list[Finite] = [5.0, 5.0, 5.0]
+    omega: Finite = 5.0
+    start_iteration: Annotated[int, Field(ge=0)] = 5
+
+
+class PlantSection(Strict):
+    """The plant the emulator simulates (and the model the gain-bound analysis uses)."""
+
+    arm: ArmSection = ArmSection()
+    friction: FrictionSection = FrictionSection()
+    disturbance: DisturbanceSection = DisturbanceSection()
+    substeps: PositiveInt = 1  # RK4 steps per sample
+
+
+class SinusoidReference(Strict):
+    kind: Literal["sinusoid"] = "sinusoid"
+    amplitude: list[Finite] = [1.0, 1.0, 1.0]
+    omega: list[Finite] = [2.0, 2.0, 2.0]
+    phase: list[Finite] = [0.0, math.pi / 2, 0.0]
+    offset: list[Finite] = [0.0, 0.0, 0.0]
+
+
+class StepReference(Strict):
+    kind: Literal["step"]
+    amplitude: list[Finite]
+    period: Positive
+    rise_time: Positive
+
+
+class CsvReference(Strict):
+    kind: Literal["csv"]
+    path: Path  # relative paths are taken from the config file's folder
+
+
+Reference = Annotated[SinusoidReference | StepReference | CsvReference, Field(discriminator="kind")]
+
+
+class GainsSection(Strict):
+    kp: list[NonNegative] = [30.0, 30.0, 30.0]
+    kd: list[NonNegative] = [30.0, 30.0, 30.0]
+
+
+class ScheduleSection(Strict):
+    kind: Literal["constant", "affine", "geometric"] = "constant"
+    beta: Positive = 1.0
+    slope: Finite = 0.0
+    ratio: Positive = 1.0
+    kp_max: list[Positive] | None = None
+    kd_max: list[Positive] | None = None
+
+
+class LearningSection(Strict):
+    law: Literal["pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd"] = "railc"
+    alpha: Positive = 0.8
+    gamma_p: list[NonNegative] = [0.0, 0.0, 0.0]  # Arimoto learning gains
+    gamma_d: list[NonNegative] = [0.0, 0.0, 0.0]
+
+
+class LimitsSection(Strict):
+    command: list[Positive] = [100.0, 100.0, 100.0]  # |u_j| max, N·m / N (or rad/s, m/s)
+
+
+class BackendSection(Strict):
+    name: str = "sim"
+    options: dict[str, Any] = {}  # validated by the backend itself
+
+
+class StoreSection(Strict):
+    path: Path = Path("var/railc-hil.sqlite")
+
+
+class OutputSection(Strict):
+    plots_dir: Path = Path("var/plots")
+
+
+PER_AXIS = {
+    ("plant", "friction", "viscous"),
+    ("plant", "friction", "coulomb"),
+    ("plant", "disturbance", "amplitude"),
+    ("reference", "amplitude"),
+    ("reference", "omega"),
+    ("reference", "phase"),
+    ("reference", "offset"),
+    ("gains", "kp"),
+    ("gains", "kd"),
+    ("schedule", "kp_max"),
+    ("schedule", "kd_max"),
+    ("learning", "gamma_p"),
+    ("learning", "gamma_d"),
+    ("limits", "command"),
+}
+
+
+class Config(Strict):
+    run: RunSection = RunSection()
+    timing: TimingSection = TimingSection()
+    plant: PlantSection = PlantSection()
+    reference: Reference = SinusoidReference()
+    gains: GainsSection = GainsSection()
+    schedule: ScheduleSection = ScheduleSection()
+    learning: LearningSection = LearningSection()
+    limits: LimitsSection = LimitsSection()
+    backend: BackendSection = BackendSection()
+    store: StoreSection = StoreSection()
+    output: OutputSection = OutputSection()
+
+    @model_validator(mode="after")
+    def _one_value_per_axis(self) -> Config:
+        wrong = []
+        for path in sorted(PER_AXIS):
+            value: Any = self
+            for part in path:
+                value = getattr(value, part, None)
+            if value is not None and len(value) != N_AXES:
+                wrong.append(f"{'.'.join(path)}: expected {N_AXES} values (one per axis), got {len(value)}")
+        if self.timing.sample_time >= self.timing.duration:
+            wrong.append("timing.sample_time: must be smaller than timing.duration")
+        if wrong:
+            raise ValueError("; ".join(wrong))
+        return self
+
+
+class ConfigError(Exception):
+    """Raised with one line per problem; ``lines`` keeps them apart for the CLI."""
+
+    def __init__(self, lines: list[str]) -> None:
+        super().__init__("\n".join(lines))
+        self.lines = lines
+
+
+def parse_config(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([f"{source}: not valid TOML: {exc}"]) from exc
+    try:
+        config = Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError([line for err in exc.errors() for line in _describe(source, err)]) from exc
+    ref = config.reference
+    if isinstance(ref, CsvReference) and not ref.path.is_absolute() and base_dir is not None:
+        config = config.model_copy(update={"reference": ref.model_copy(update={"path": base_dir / ref.path})})
+    return config
+
+
+def load_config(path: Path) -> Config:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError([f"{path}: cannot read config: {exc.strerror}"]) from exc
+    return parse_config(text, str(path), path.parent)
+
+
+def _describe(source: str, err: Any) -> list[str]:
+    loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
+    msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    if not loc:  # a model-level check names its own paths, several per message
+        return [f"{source}: {part}" for part in msg.split("; ")]
+    return [f"{source}: {loc}: {msg}"]

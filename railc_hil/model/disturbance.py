@@ -1,0 +1,33 @@
+"""The external disturbance f1 of eq. (28), switched on from a given iteration."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from railc_hil.model.manipulator import Vector
+
+
+@dataclass(frozen=True)
+class SinusoidalDisturbance:
+    """f1(t) = A_j sin(omega t) on every joint from ``start_iteration`` on (the paper: the fifth).
+
+    t is the time within the pass, which restarts at zero each pass (Assumption 2), so the
+    disturbance repeats from pass to pass and learning can cancel it.
+    """
+
+    amplitude: Vector = (5.0, 5.0, 5.0)
+    omega: float = 5.0
+    start_iteration: int = 5
+
+    def active(self, iteration: int) -> bool:
+        return iteration >= self.start_iteration
+
+    def force(self, t: float) -> Vector:
+        s = math.sin(self.omega * t)
+        return tuple(a * s for a in self.amplitude)
+
+    def subtract(self, u: Vector, t: float) -> list[float]:
+        """u - f1(t): what the actuator input leaves after the disturbance acts against it."""
+        s = math.sin(self.omega * t)
+        return [x - a * s for x, a in zip(u, self.amplitude)]

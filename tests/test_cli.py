@@ -1,0 +1,79 @@
+"""The `railc-hil` command end to end, in a subprocess, on a shortened experiment."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from railc_hil.store import Store
+
+
+def railc(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "railc_hil.cli", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_run_json_store_and_plots(tmp_path, short_config_text) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text)
+    done = railc("run", "--config", str(cfg), "--iterations", "3", "--json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    rows = [json.loads(line) for line in done.stdout.splitlines()]
+    assert [r["iteration"] for r in rows] == [0, 1, 2]
+    for r in rows:
+        assert r["law"] == "railc" and r["status"] == "completed"
+        assert len(r["max_abs_error"]) == len(r["rms_error"]) == len(r["peak_torque"]) == 3
+        assert all(isinstance(x, int) for x in r["saturated_samples"])
+    assert rows[2]["max_abs_error"][0] < rows[0]["max_abs_error"][0]  # it learns
+    assert "max|e1|" in done.stderr  # the human table went to stderr
+    with Store(tmp_path / "var/railc-hil.sqlite") as store:
+        (run,) = store.runs()
+        assert run.iterations == 3 and run.law == "railc"
+        assert [s.max_abs_error for s in store.summaries(run.id)] == [r["max_abs_error"] for r in rows]
+        assert store.profile(run.id).feedforward.shape == (500, 3)
+    for name in ("max-error.png", "tracking.png"):
+        png = tmp_path / f"var/plots/run-{run.id}/{name}"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_law_override(tmp_path, short_config_text) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text)
+    done = railc("run", "--config", str(cfg), "--iterations", "2", "--law", "pd", "--json", cwd=tmp_path)
+    rows = [json.loads(line) for line in done.stdout.splitlines()]
+    assert [r["law"] for r in rows] == ["pd", "pd"]
+    assert rows[0]["max_abs_error"] == rows[1]["max_abs_error"]  # PD does not learn
+
+
+def test_compare_prints_table_one(tmp_path, short_config_text) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text)
+    done = railc("compare", "--config", str(cfg), "--iterations", "6", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "Table I" in done.stdout
+    rows = [line.split() for line in done.stdout.splitlines()]
+    for law in ("asl-pd", "railc"):
+        for source in ("paper", "ours"):
+            (cells,) = [r[4:] for r in rows if r[:4] == [law, "joint", "3", source]]
+            assert len(cells) == 2  # iterations 0 and 5 of the six run
+
+
+def test_config_errors_exit_2_with_one_line_each(tmp_path) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[gains]\nkp = [1.0]\nbogus = 1\n[timing]\nsample_time = 0\n")
+    done = railc("run", "--config", str(cfg), cwd=tmp_path)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert f"config error: {cfg}: gains.bogus: unknown key" in lines
+    assert any(line.startswith(f"config error: {cfg}: timing.sample_time:") for line in lines)
+    assert not (tmp_path / "var").exists()  # nothing ran, nothing stored
+
+
+def test_unknown_backend_exits_2(tmp_path, short_config_text) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text.replace('name = "sim"', 'name = "warp-drive"'))
+    done = railc("run", "--config", str(cfg), cwd=tmp_path)
+    assert done.returncode == 2
+    assert "no backend 'warp-drive'" in done.stderr and "sim" in done.stderr
