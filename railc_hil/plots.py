@@ -9,8 +9,8 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only; the daemon and CI have no display
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from railc_hil.metrics import IterationSummary  # noqa: E402
 from railc_hil.trajectory import Reference  # noqa: E402
