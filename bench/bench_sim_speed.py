@@ -14,11 +14,8 @@ import statistics
 import time
 from pathlib import Path
 
-from railc_hil.assemble import make_law, make_limits, make_reference
-from railc_hil.backends import create_backend
+from railc_hil.assemble import make_law, make_reference, make_session
 from railc_hil.config import load_config
-from railc_hil.loop import SteppedClock
-from railc_hil.session import Session
 
 
 def main() -> None:
@@ -31,10 +28,7 @@ def main() -> None:
     robot_time = config.run.iterations * reference.n_samples * reference.sample_time
     ratios = []
     for _ in range(args.repeat):
-        law = make_law(config, reference.n_samples)
-        session = Session(
-            create_backend(config), law, reference, make_limits(config), SteppedClock(reference.sample_time)
-        )
+        session = make_session(config, reference, make_law(config, reference.n_samples))
         t0 = time.perf_counter()
         session.run(config.run.iterations)
         wall = time.perf_counter() - t0

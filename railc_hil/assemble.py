@@ -3,15 +3,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from railc_hil import trajectory
+from railc_hil.backends import create_backend
 from railc_hil.config import N_AXES, Config, CsvReference, SinusoidReference, StepReference
 from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LearningLaw, Railc
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
+from railc_hil.loop import Clock, RealTimeClock, SteppedClock
 from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
-from railc_hil.safety import ActuatorLimits
+from railc_hil.realtime import prepare_process
+from railc_hil.safety import ActuatorLimits, SafetyLimits, Supervisor
+from railc_hil.session import OnPass, Session
+from railc_hil.store import Store
 
 LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd")
 
@@ -50,6 +57,26 @@ def make_law(config: Config, n_samples: int) -> LearningLaw:
 
 def make_limits(config: Config) -> ActuatorLimits:
     return ActuatorLimits(tuple(config.limits.command))
+
+
+def make_supervisor(config: Config, limits: ActuatorLimits) -> Supervisor:
+    s = config.safety
+    return Supervisor(
+        SafetyLimits(
+            tuple(s.position_min), tuple(s.position_max), tuple(s.velocity_max), tuple(s.following_error_max),
+            s.stale_cycles,
+        ),
+        limits,
+    )
+
+
+def make_clock(config: Config) -> Clock:
+    """The configured clock; a real-time one also asks the OS for what the config wants."""
+    c, ts = config.clock, config.timing.sample_time
+    if c.kind == "stepped":
+        return SteppedClock(ts)
+    prepare_process(c.priority, c.cpu, c.lock_memory)
+    return RealTimeClock(ts, c.spin, c.max_consecutive_overruns)
 
 
 def with_overrides(config: Config, iterations: int | None = None, law: str | None = None) -> Config:
@@ -99,3 +126,21 @@ def spectral_radius(config: Config, reference: trajectory.Reference) -> float:
 def stable_gain_scale(config: Config, reference: trajectory.Reference) -> float:
     """The largest factor on the configured gains that keeps the sampled loop stable."""
     return gain_scale_bound(**linearised_loop(config, reference))
+
+
+def make_session(
+    config: Config,
+    reference: trajectory.Reference,
+    law: LearningLaw,
+    store: Store | None = None,
+    run_id: int | None = None,
+    on_pass: OnPass | None = None,
+    keepalive: Callable[[], None] | None = None,
+) -> Session:
+    """Backend, limits, supervisor and clock from the config around a law and a reference."""
+    limits = make_limits(config)
+    return Session(
+        create_backend(config), law, reference, limits, make_supervisor(config, limits), make_clock(config),
+        config.reset, store, run_id, on_pass, keepalive, config.store.signal_retention,
+        reset_gravity=make_arm(config).gravity,
+    )

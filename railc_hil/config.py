@@ -120,6 +120,52 @@ class LimitsSection(Strict):
     command: list[Positive] = [100.0, 100.0, 100.0]  # |u_j| max, N·m / N (or rad/s, m/s)
 
 
+class ClockSection(Strict):
+    """``stepped``: simulated time, no waiting (offline, lockstep HIL). ``realtime``: absolute
+    deadlines on the monotonic clock (the daemon, free-running HIL)."""
+
+    kind: Literal["stepped", "realtime"] = "stepped"
+    spin: NonNegative = 200e-6  # s before each deadline spent busy-waiting instead of sleeping
+    max_consecutive_overruns: PositiveInt = 10
+    priority: Annotated[int, Field(ge=0, le=99)] = 0  # SCHED_FIFO priority; 0 leaves the scheduler alone
+    cpu: Annotated[int, Field(ge=-1)] = -1  # pin the loop to this CPU; -1 does not pin
+    lock_memory: bool = False  # mlockall
+
+
+class SafetySection(Strict):
+    position_min: list[Finite] = [-3.5, -3.5, -2.0]  # rad, rad, m
+    position_max: list[Finite] = [3.5, 3.5, 2.0]
+    velocity_max: list[Positive] = [20.0, 20.0, 20.0]  # rad/s, rad/s, m/s
+    following_error_max: list[Positive] = [2.0, 2.0, 2.0]  # |q_d - q|; iteration 0 reaches 0.98 on d3
+    stale_cycles: Annotated[int, Field(ge=0)] = 3
+
+
+class ResetSection(Strict):
+    """How each pass gets to q_d(0): ``ideal`` (emulators only: placed exactly at
+    (q_d(0), qdot_d(0))), ``move`` (a smooth move to q_d(0) at rest, then settle), or ``auto``
+    (ideal where the backend offers it, else move)."""
+
+    mode: Literal["auto", "ideal", "move"] = "auto"
+    # PID of the move (torque mode) or PI (velocity mode); stiff on position because Coulomb
+    # friction (2 N·m on q2) leaves a dead band of friction / kp around the target
+    kp: list[NonNegative] = [200.0, 200.0, 200.0]
+    kd: list[NonNegative] = [20.0, 10.0, 20.0]
+    ki: list[NonNegative] = [400.0, 400.0, 400.0]
+    max_velocity: list[Positive] = [0.5, 0.5, 0.5]  # peak speed of the move, rad/s, rad/s, m/s
+    settle_position: Positive = 2e-3  # |q - q_d(0)| per axis to count as settled
+    settle_velocity: Positive = 2e-2
+    settle_time: NonNegative = 0.1  # s the axes must stay settled
+    timeout: Positive = 10.0  # s after the move before the reset is declared failed
+
+
+class ServiceSection(Strict):
+    """The daemon's schedule: ``passes`` (0 = until stopped), each started ``period`` s after
+    the previous one (0 = back to back)."""
+
+    passes: Annotated[int, Field(ge=0)] = 16
+    period: NonNegative = 0.0
+
+
 class BackendSection(Strict):
     name: str = "sim"
     options: dict[str, Any] = {}  # validated by the backend itself
@@ -127,6 +173,7 @@ class BackendSection(Strict):
 
 class StoreSection(Strict):
     path: Path = Path("var/railc-hil.sqlite")
+    signal_retention: Annotated[int, Field(ge=0)] | None = None  # full-rate signals of the newest N passes; None: all
 
 
 class OutputSection(Strict):
@@ -148,6 +195,14 @@ PER_AXIS = {
     ("learning", "gamma_p"),
     ("learning", "gamma_d"),
     ("limits", "command"),
+    ("safety", "position_min"),
+    ("safety", "position_max"),
+    ("safety", "velocity_max"),
+    ("safety", "following_error_max"),
+    ("reset", "kp"),
+    ("reset", "kd"),
+    ("reset", "ki"),
+    ("reset", "max_velocity"),
 }
 
 
@@ -160,6 +215,10 @@ class Config(Strict):
     schedule: ScheduleSection = ScheduleSection()
     learning: LearningSection = LearningSection()
     limits: LimitsSection = LimitsSection()
+    clock: ClockSection = ClockSection()
+    safety: SafetySection = SafetySection()
+    reset: ResetSection = ResetSection()
+    service: ServiceSection = ServiceSection()
     backend: BackendSection = BackendSection()
     store: StoreSection = StoreSection()
     output: OutputSection = OutputSection()
@@ -175,6 +234,11 @@ class Config(Strict):
                 wrong.append(f"{'.'.join(path)}: expected {N_AXES} values (one per axis), got {len(value)}")
         if self.timing.sample_time >= self.timing.duration:
             wrong.append("timing.sample_time: must be smaller than timing.duration")
+        s = self.safety
+        if len(s.position_min) == len(s.position_max) and any(
+            lo >= hi for lo, hi in zip(s.position_min, s.position_max)
+        ):
+            wrong.append("safety.position_min: must be below safety.position_max on every axis")
         if wrong:
             raise ValueError("; ".join(wrong))
         return self

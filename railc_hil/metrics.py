@@ -20,6 +20,9 @@ class IterationSummary:
     saturated_samples: list[int]
     kp: list[float]  # gains the pass ran with
     kd: list[float]
+    reason: str | None = None  # why an aborted pass was aborted
+    timing: dict | None = None  # loop timing statistics of the pass (railc_hil.loop.TimingStats)
+    reset_error: list[float] | None = None  # |q - q_d(0)| per axis when the pass started
 
     def to_json(self) -> dict:
         return asdict(self)

@@ -1,25 +1,51 @@
-"""The iteration lifecycle: prepare, reset, run one pass, learn, persist, report.
+"""The iteration lifecycle: reset, run one pass, learn, persist, report; and the abort path.
 
 Learning happens only from a completed pass, and the summary of pass i together with the
-profile and gains learned from it is committed in one transaction before pass i+1 starts, so
-a crash never leaves a profile without the pass that made it.
+profile and gains learned from it (and its full-rate signals) is committed in one transaction
+before pass i+1 starts, so a crash never leaves a profile without the pass that made it.
+
+Abort (a safety trip, lost feedback, a signal, a failed reset): zero command and disable
+first, then store the pass as aborted with its reason and what it recorded; nothing is
+learned from it, and earlier passes are untouched. The run then ends.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import gc
+import logging
+import signal
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, replace
 
-from railc_hil.axes import AxisGroup
+from railc_hil.axes import AxisGroup, CommandMode
+from railc_hil.config import ResetSection
 from railc_hil.control.laws import LearningLaw
-from railc_hil.loop import Clock, PassSignals, run_pass
+from railc_hil.loop import Clock, PassInterrupted, PassSignals, run_pass
 from railc_hil.metrics import IterationSummary, summarize
-from railc_hil.safety import ActuatorLimits
+from railc_hil.reset import Gravity, move_to_start
+from railc_hil.safety import ActuatorLimits, PassAborted, Supervisor
 from railc_hil.store import Store, StoredProfile
 from railc_hil.trajectory import Reference
 
+log = logging.getLogger(__name__)
 
-class ResetError(RuntimeError):
-    pass
+EXIT_ABORTED = 3  # process status after a fault-aborted pass; the unit file has RestartPreventExitStatus=3
+OnPass = Callable[[IterationSummary, PassSignals | None], None]
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """No collector pauses inside a pass: collect before, freeze what survives, disable."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
 
 
 class Session:
@@ -29,46 +55,131 @@ class Session:
         law: LearningLaw,
         reference: Reference,
         limits: ActuatorLimits,
+        supervisor: Supervisor,
         clock: Clock,
+        reset: ResetSection,
         store: Store | None = None,
         run_id: int | None = None,
-        on_pass: Callable[[IterationSummary, PassSignals], None] | None = None,
+        on_pass: OnPass | None = None,
+        keepalive: Callable[[], None] | None = None,
+        signal_retention: int | None = None,
+        reset_gravity: Gravity | None = None,
     ) -> None:
         if axes.n_axes != reference.n_axes:
             raise ValueError(f"backend has {axes.n_axes} axes, the reference {reference.n_axes}")
-        self.axes, self.law, self.reference, self.limits, self.clock = axes, law, reference, limits, clock
+        self.axes, self.law, self.reference, self.limits = axes, law, reference, limits
+        self.supervisor, self.clock, self.reset_cfg = supervisor, clock, reset
         self.store, self.run_id = store, run_id
         self.on_pass = on_pass or (lambda summary, signals: None)
+        self.keepalive = keepalive
+        self.signal_retention = signal_retention
+        self.reset_gravity = reset_gravity if axes.command_mode is CommandMode.TORQUE else None
+        self.aborted: IterationSummary | None = None
 
-    def run(self, iterations: int) -> list[IterationSummary]:
-        """Run passes until the law has done ``iterations`` of them (a resumed law counts its
-        earlier ones), with the axes enabled only while passes run."""
-        summaries = []
+    def run(self, iterations: int | None, period: float = 0.0) -> list[IterationSummary]:
+        """Passes until the law has done ``iterations`` (None: until stopped; a resumed law counts
+        its earlier ones), each starting ``period`` s after the previous one, or until a pass
+        aborts. The axes are enabled only while this runs."""
+        summaries: list[IterationSummary] = []
         self.axes.open()
         try:
             self.axes.enable()
-            while self.law.iteration < iterations:
-                summaries.append(self.run_one())
+            started = time.monotonic()
+            while (iterations is None or self.law.iteration < iterations) and self.supervisor.stop_reason is None:
+                summary = self.run_one()
+                summaries.append(summary)
+                if summary.status != "completed":
+                    break
+                started = self._wait_for_next(started, period)
         finally:
             self.axes.close()
+            log.info("axes disabled and closed")
         return summaries
 
-    def _reset(self) -> None:
-        """Assumption 2: every pass starts at (q_d(0), qdot_d(0))."""
-        q0, v0 = self.reference.q_rows[0], self.reference.qdot_rows[0]
-        if not self.axes.ideal_reset(tuple(q0), tuple(v0)):
-            raise ResetError("this backend offers no ideal reset and reset moves are not configured")
+    def stop_on_signals(self) -> None:
+        """SIGTERM / SIGINT end the pass in flight through the abort path, at the next tick."""
+
+        def handler(signum: int, frame: object) -> None:
+            self.supervisor.request_stop(f"stopped by {signal.Signals(signum).name}")
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def outcome(self) -> tuple[str, str | None]:
+        """(status, reason) of the run: completed, interrupted (a stop request) or aborted."""
+        if self.aborted is None:
+            return "completed", None
+        kind = "interrupted" if self.supervisor.stop_reason is not None else "aborted"
+        return kind, self.aborted.reason
+
+    def _wait_for_next(self, started: float, period: float) -> float:
+        """Sleep until the next scheduled start, waking for stop requests and keep-alives."""
+        due = started + period
+        while (left := due - time.monotonic()) > 0 and self.supervisor.stop_reason is None:
+            if self.keepalive is not None:
+                self.keepalive()
+            time.sleep(min(left, 0.1))
+        return max(due, time.monotonic()) if period > 0 else time.monotonic()
 
     def run_one(self) -> IterationSummary:
         law = self.law
         i, kp, kd = law.iteration, law.kp, law.kd
-        self.axes.prepare_pass(i)
-        self._reset()
-        signals = run_pass(self.axes, law, self.reference, self.limits, self.clock)
-        summary = summarize(signals, i, law.name, kp, kd)
+        reset_error = None
+        try:
+            reset_error = self._reset()
+            self.axes.prepare_pass(i)
+            with gc_paused():
+                signals = run_pass(
+                    self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive
+                )
+        except PassInterrupted as exc:
+            return self._abort(i, kp, kd, exc.reason, exc.signals if reset_error is not None else None,
+                               reset_error)
+        except PassAborted as exc:
+            return self._abort(i, kp, kd, str(exc), None, reset_error)
+        summary = self._summary(signals, i, kp, kd, reset_error)
         law.end_pass(signals.record())
         if self.store is not None and self.run_id is not None:
             learned = StoredProfile(self.run_id, i, law.kp, law.kd, self.reference.sample_time, law.feedforward)
-            self.store.commit_iteration(self.run_id, summary, learned)
+            self.store.commit_iteration(self.run_id, summary, learned, signals.stored(), self.signal_retention)
+        log.info("pass %d %s: max|e| %s", i, summary.status, " ".join(f"{x:.3g}" for x in summary.max_abs_error))
+        self.on_pass(summary, signals)
+        return summary
+
+    def _reset(self) -> list[float]:
+        """Assumption 2 where the backend can honour it (ideal), else a move to q_d(0) at rest."""
+        q0, v0 = self.reference.q_rows[0], self.reference.qdot_rows[0]
+        mode = self.reset_cfg.mode
+        if mode in ("auto", "ideal") and self.axes.ideal_reset(tuple(q0), tuple(v0)):
+            return [0.0] * len(q0)
+        if mode == "ideal":
+            raise PassAborted("reset.mode = 'ideal' but this backend offers no ideal reset")
+        try:
+            with gc_paused():
+                return move_to_start(self.axes, list(q0), self.reset_cfg, self.limits, self.supervisor,
+                                     self.clock, self.reference.sample_time, self.reset_gravity)
+        except PassInterrupted as exc:
+            raise PassAborted(f"during reset: {exc.reason}") from exc
+
+    def _summary(self, signals: PassSignals, i: int, kp, kd, reset_error) -> IterationSummary:
+        return replace(summarize(signals, i, self.law.name, kp, kd),
+                       timing=asdict(self.clock.stats()), reset_error=reset_error)
+
+    def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error) -> IterationSummary:
+        self.axes.disable()  # zero command, power off: before anything that could fail or block
+        level = logging.WARNING if self.supervisor.stop_reason is not None else logging.ERROR
+        log.log(level, "pass %d aborted: %s", i, reason)
+        if signals is not None and signals.e.shape[0] > 0:
+            summary = self._summary(signals, i, kp, kd, reset_error)
+        else:
+            n = self.reference.n_axes
+            summary = IterationSummary(i, self.law.name, "aborted", [None] * n, [None] * n, [None] * n,
+                                       [0] * n, list(kp), list(kd), timing=asdict(self.clock.stats()),
+                                       reset_error=reset_error)
+        summary = replace(summary, status="aborted", reason=reason)
+        if self.store is not None and self.run_id is not None:
+            stored = signals.stored() if signals is not None else None
+            self.store.commit_iteration(self.run_id, summary, None, stored, self.signal_retention)
+        self.aborted = summary
         self.on_pass(summary, signals)
         return summary

@@ -132,12 +132,16 @@ def from_csv(path: Path, sample_time: float, n_axes: int) -> Reference:
     missing = [c for c in needed if c not in header]
     if missing:
         raise ReferenceError(f"{where}: missing columns {', '.join(missing)} (header: {', '.join(header)})")
+    body = [(i + 2, r) for i, r in enumerate(rows[1:]) if r]
+    for line, r in body:
+        if len(r) != len(header):
+            raise ReferenceError(f"{where}: row {line} has {len(r)} values, the header {len(header)}")
     try:
-        data = np.array([[float(x) for x in r] for r in rows[1:] if r], dtype=float)
+        data = np.array([[float(x) for x in r] for _, r in body], dtype=float)
     except ValueError as exc:
         raise ReferenceError(f"{where}: non-numeric value ({exc})") from exc
-    if data.ndim != 2 or data.shape[0] < 2 or data.shape[1] != len(header):
-        raise ReferenceError(f"{where}: needs at least two data rows, each with {len(header)} values")
+    if data.shape[0] < 2:
+        raise ReferenceError(f"{where}: needs at least two data rows")
     bad = np.argwhere(~np.isfinite(data))
     if bad.size:
         r, c = bad[0]
@@ -161,3 +165,18 @@ def from_csv(path: Path, sample_time: float, n_axes: int) -> Reference:
 
     qdot = derivative("qdot", q)
     return Reference(sample_time, q, qdot, derivative("qddot", qdot))
+
+
+def move(start: list[float], end: list[float], sample_time: float, duration: float, hold: float) -> Reference:
+    """A rest-to-rest quintic move from ``start`` to ``end`` in ``duration``, then ``hold`` s at
+    ``end``: the reset move between passes (peak speed 15/8 |end - start| / duration)."""
+    n_move = max(1, int(math.ceil(duration / sample_time)))
+    n_hold = max(1, int(math.ceil(hold / sample_time)))
+    s = np.minimum(np.arange(n_move + n_hold) / n_move, 1.0)
+    p, dp, ddp = _smoothstep(s)
+    a, b = np.asarray(start, float)[None, :], np.asarray(end, float)[None, :]
+    span = b - a
+    t_move = n_move * sample_time
+    return Reference(
+        sample_time, a + p[:, None] * span, dp[:, None] * span / t_move, ddp[:, None] * span / t_move**2
+    )

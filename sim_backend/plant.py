@@ -7,8 +7,13 @@ Friction and the external disturbance act inside the integration, as physical fo
 
 from __future__ import annotations
 
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
 from railc_hil.assemble import make_arm, make_disturbance, make_friction
 from railc_hil.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
+from railc_hil.backends import BackendError
 from railc_hil.config import Config
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
@@ -75,34 +80,66 @@ def _no_friction(u: Vector, qdot: Vector) -> Vector:
     return u
 
 
+class Fault(BaseModel):
+    """A fault the emulator injects from sample ``sample`` of pass ``iteration`` on.
+
+    nan-feedback: axis reads NaN; stale-feedback: samples are marked not fresh; drive-fault:
+    the axis reports a drive fault; push: an external force ``value`` (N·m / N) acts on the axis.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["nan-feedback", "stale-feedback", "drive-fault", "push"]
+    iteration: int = Field(ge=0)
+    sample: int = Field(ge=0)
+    axis: int = Field(ge=0, default=0)
+    value: float = 0.0
+
+
+class SimOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    faults: list[Fault] = []
+
+
 class PlantEmulator(AxisGroup):
     """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``."""
 
     command_mode = CommandMode.TORQUE
 
-    def __init__(self, plant: Plant, sample_time: float, substeps: int = 1) -> None:
+    def __init__(self, plant: Plant, sample_time: float, substeps: int = 1, faults: list[Fault] | None = None) -> None:
         super().__init__()
         if substeps < 1:
             raise ValueError(f"sim backend: substeps must be >= 1, got {substeps}")
+        for f in faults or []:
+            if f.axis >= plant.model.n:
+                raise ValueError(f"backend.options.faults: axis {f.axis} does not exist ({plant.model.n} axes)")
         self.plant = plant
         self.n_axes = plant.model.n
         self.sample_time = sample_time
         self.substeps = substeps
+        self.faults = list(faults or [])
+        self._pending: list[Fault] = []
+        self._active: list[Fault] = []
+        self._samples = 0
         self._tau: Vector = (0.0,) * self.n_axes
         self._ok = (AxisFault.NONE,) * self.n_axes
         self._set_enabled(False)
 
     def prepare_pass(self, iteration: int) -> None:
+        """The pass starts now: pass time restarts at zero (the disturbance repeats per pass)."""
         d = self.plant.disturbance
         self.plant.disturbance_on = d is not None and d.active(iteration)
+        self.plant.t = 0.0
+        self._samples = 0
+        self._pending = [f for f in self.faults if f.iteration == iteration]
+        self._active = []
 
     def ideal_reset(self, q: Vector, qdot: Vector) -> bool:
         self.plant.set_state(q, qdot, 0.0)
-        self._ok = (AxisFault.NONE,) * self.n_axes
         return True
 
     def _open(self) -> None:
         self._tau = (0.0,) * self.n_axes
+        self._ok = (AxisFault.NONE,) * self.n_axes
 
     def _enable(self) -> None:
         self._set_enabled(True)
@@ -119,15 +156,44 @@ class PlantEmulator(AxisGroup):
         flags = AxisStatus.READY | (AxisStatus.ENABLED if on else AxisStatus.NONE)
         self._status = (flags,) * self.n_axes
 
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    @property
+    def torque(self) -> Vector:
+        """The torque the plant is receiving now (zero unless enabled)."""
+        return self._tau if self._enabled else (0.0,) * self.n_axes
+
     def _read(self) -> AxisState:
         p = self.plant
-        return AxisState(p.t, p.q, p.qdot, self._ok, self._status)
+        if not self._active:
+            return AxisState(p.t, p.q, p.qdot, self._ok, self._status)
+        q, faults, fresh = list(p.q), list(self._ok), True
+        for f in self._active:
+            if f.kind == "nan-feedback":
+                q[f.axis] = float("nan")
+            elif f.kind == "stale-feedback":
+                fresh = False
+            elif f.kind == "drive-fault":
+                faults[f.axis] |= AxisFault.DRIVE
+        return AxisState(p.t, tuple(q), p.qdot, tuple(faults), self._status, fresh)
 
     def _write(self, command: Vector) -> None:
         self._tau = command
 
     def _cycle(self) -> None:
-        tau = self._tau if self._enabled else (0.0,) * self.n_axes
+        tau = self.torque
+        if self._pending:
+            due = [f for f in self._pending if f.sample <= self._samples]
+            self._active += due
+            self._pending = [f for f in self._pending if f not in due]
+        if self._active:
+            tau = list(tau)
+            for f in self._active:
+                if f.kind == "push":
+                    tau[f.axis] += f.value
+        self._samples += 1
         try:
             self.plant.step(tau, self.sample_time, self.substeps)
         except (ValueError, OverflowError, ZeroDivisionError):
@@ -140,7 +206,9 @@ class PlantEmulator(AxisGroup):
 
 def create(config: Config) -> PlantEmulator:
     """Entry point ``sim``: the emulated de-icing arm described by the config's [plant]."""
-    if config.backend.options:
-        raise ValueError(f"backend.options: the sim backend takes none, got {sorted(config.backend.options)}")
+    try:
+        options = SimOptions.model_validate(config.backend.options)
+    except ValidationError as exc:
+        raise BackendError(f"backend.options: {exc}") from exc
     plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
-    return PlantEmulator(plant, config.timing.sample_time, config.plant.substeps)
+    return PlantEmulator(plant, config.timing.sample_time, config.plant.substeps, options.faults)

@@ -5,21 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from railc_hil.assemble import make_law, make_limits, make_reference, with_overrides
-from railc_hil.backends import create_backend
+from railc_hil.assemble import make_law, make_reference, make_session, with_overrides
 from railc_hil.config import Config, load_config
-from railc_hil.loop import SteppedClock
 from railc_hil.metrics import IterationSummary
-from railc_hil.session import Session
 from tests.conftest import CONFIGS
 
 
 def run(config: Config) -> list[IterationSummary]:
     reference = make_reference(config)
-    law = make_law(config, reference.n_samples)
-    session = Session(create_backend(config), law, reference, make_limits(config),
-                      SteppedClock(reference.sample_time))
-    return session.run(config.run.iterations)
+    return make_session(config, reference, make_law(config, reference.n_samples)).run(config.run.iterations)
 
 
 @pytest.fixture(scope="module")

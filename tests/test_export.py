@@ -1,0 +1,177 @@
+"""Exporting a stored run: CSV folder and NPZ file, checked value by value against the store."""
+
+from __future__ import annotations
+
+import csv
+import sqlite3
+
+import numpy as np
+import pytest
+
+from railc_hil.export import ExportError, export_run
+from railc_hil.metrics import IterationSummary
+from railc_hil.store import SIGNAL_NAMES, Store, StoredProfile, StoreError
+
+N, NAX, TS = 30, 3, 0.001
+
+
+def summary(i: int, status: str = "completed", reason: str | None = None) -> IterationSummary:
+    rng = np.random.default_rng(100 + i)
+    return IterationSummary(
+        i, "railc", status, rng.random(3).tolist(), rng.random(3).tolist(), (rng.random(3) * 50).tolist(),
+        [i, 0, 2 * i], [30.0 + i, 30.0, 29.5], [1.0, 2.0, 3.0], reason=reason,
+        timing={"ticks": N, "lateness_max": 1e-5 * (i + 1), "overruns": i},
+        reset_error=None if i == 0 else [1e-7 * i, 0.0, 3e-7],
+    )
+
+
+@pytest.fixture
+def stored(tmp_path):
+    """Run 1: passes 0 and 2 completed, pass 1 aborted after 12 samples, pass 3 completed with its
+    signals pruned away by retention; plus an empty run 2."""
+    rng = np.random.default_rng(30)
+    store = Store(tmp_path / "s.sqlite")
+    run = store.create_run("railc", "sim", NAX, TS, N, "[run]\n")
+    plan = [(0, "completed", N), (1, "aborted", 12), (2, "completed", N), (3, "completed", N)]
+    for i, status, rows in plan:
+        sig = {name: rng.normal(size=(rows, NAX)) for name in SIGNAL_NAMES}
+        prof = None
+        if status == "completed":
+            prof = StoredProfile(run, i, (31.0 + i, 30.0, 29.5), (1.0, 2.0, 3.0), TS, rng.normal(size=(N, NAX)))
+        store.commit_iteration(run, summary(i, status, "overrun" if status == "aborted" else None), prof, sig,
+                               signal_retention=None if i < 3 else 3)
+    store.create_run("pd", "sim", NAX, TS, N, "")
+    yield store, run
+    store.close()
+
+
+def dump(store: Store) -> list[str]:
+    raw = sqlite3.connect(store.path)
+    try:
+        return list(raw.iterdump())
+    finally:
+        raw.close()
+
+
+def test_csv_matches_the_store(stored, tmp_path) -> None:
+    store, run = stored
+    before, changes = dump(store), store.db.total_changes
+    out = tmp_path / "export"
+    written = export_run(store, run, "csv", out)
+    assert store.db.total_changes == changes and dump(store) == before  # read only
+    assert store.signal_iterations(run) == [1, 2, 3]  # retention 3 dropped pass 0's signals
+    expected_files = {"iterations.csv", "profile_0.csv", "profile_2.csv", "profile_3.csv",
+                      "it1_signals.csv", "it2_signals.csv", "it3_signals.csv"}
+    assert {p.name for p in written} == expected_files == {p.name for p in out.iterdir()}
+
+    with open(out / "iterations.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    summaries = store.summaries(run)
+    assert len(rows) == len(summaries) == 4
+    for row, s in zip(rows, summaries):
+        assert int(row["iteration"]) == s.iteration and row["status"] == s.status
+        assert row["reason"] == (s.reason or "")
+        for name in ("max_abs_error", "rms_error", "peak_torque", "kp", "kd"):
+            assert [float(row[f"{name}_{j}"]) for j in (1, 2, 3)] == getattr(s, name)  # bit-exact
+        assert [int(row[f"saturated_samples_{j}"]) for j in (1, 2, 3)] == s.saturated_samples
+        assert float(row["timing_lateness_max"]) == s.timing["lateness_max"]
+        if s.reset_error is None:
+            assert row["reset_error_1"] == ""
+        else:
+            assert [float(row[f"reset_error_{j}"]) for j in (1, 2, 3)] == s.reset_error
+        if s.status == "completed":
+            assert [float(row[f"next_kp_{j}"]) for j in (1, 2, 3)] == list(store.profile(run, s.iteration).kp)
+        else:
+            assert row["next_kp_1"] == "" and row["reason"] == "overrun"
+
+    for i in (1, 2, 3):
+        with open(out / f"it{i}_signals.csv", newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader)
+            table = np.array([[float(x) for x in r] for r in reader])
+        assert header == ["t"] + [f"{name}{j}" for name in SIGNAL_NAMES for j in (1, 2, 3)]
+        sig = store.signals(run, i)
+        assert table.shape == (12 if i == 1 else N, 1 + 3 * len(SIGNAL_NAMES))
+        assert np.array_equal(table[:, 0], np.arange(table.shape[0]) * TS)
+        for k, name in enumerate(SIGNAL_NAMES):
+            assert np.array_equal(table[:, 1 + 3 * k: 4 + 3 * k], sig[name])
+
+    for i in (0, 2, 3):
+        with open(out / f"profile_{i}.csv", newline="") as f:
+            reader = csv.reader(f)
+            assert next(reader) == ["t", "H1", "H2", "H3"]
+            table = np.array([[float(x) for x in r] for r in reader])
+        assert np.array_equal(table[:, 1:], store.profile(run, i).feedforward)
+
+
+def test_npz_matches_the_store(stored, tmp_path) -> None:
+    store, run = stored
+    before = dump(store)
+    (path,) = export_run(store, run, "npz", tmp_path / "run.npz")
+    assert dump(store) == before
+    with np.load(path, allow_pickle=False) as npz:
+        data = {k: npz[k] for k in npz.files}
+    summaries = store.summaries(run)
+    assert data["iteration"].tolist() == [0, 1, 2, 3]
+    assert data["status"].tolist() == ["completed", "aborted", "completed", "completed"]
+    assert data["reason"].tolist() == ["", "overrun", "", ""]
+    for name in ("max_abs_error", "rms_error", "peak_torque", "saturated_samples", "kp", "kd"):
+        assert data[name].shape == (4, NAX)
+        assert data[name].tolist() == [getattr(s, name) for s in summaries]
+    assert np.isnan(data["reset_error"][0]).all() and data["reset_error"][2].tolist() == summaries[2].reset_error
+    assert data["timing_overruns"].tolist() == [0, 1, 2, 3]
+    assert float(data["sample_time"]) == TS and int(data["run_id"]) == run
+    signal_keys = sorted(k for k in data if k.startswith("it") and k[2].isdigit())
+    assert signal_keys == sorted(f"it{i}_{n}" for i in (1, 2, 3) for n in SIGNAL_NAMES)
+    for i in (1, 2, 3):
+        for name, array in store.signals(run, i).items():
+            assert data[f"it{i}_{name}"].dtype == array.dtype and np.array_equal(data[f"it{i}_{name}"], array)
+    assert data["it1_q"].shape == (12, NAX)
+    assert sorted(k for k in data if k.startswith("profile_") and k.count("_") == 1) == [
+        "profile_0", "profile_2", "profile_3"]
+    for i in (0, 2, 3):
+        p = store.profile(run, i)
+        assert np.array_equal(data[f"profile_{i}"], p.feedforward)
+        assert tuple(data[f"profile_{i}_kp"].tolist()) == p.kp
+
+
+def test_npz_into_a_folder_and_empty_run(stored, tmp_path) -> None:
+    store, _ = stored
+    (path,) = export_run(store, 2, "npz", tmp_path)
+    assert path == tmp_path / "run-2.npz"
+    with np.load(path, allow_pickle=False) as npz:
+        assert npz["iteration"].shape == (0,) and npz["max_abs_error"].shape == (0, NAX)
+    written = export_run(store, 2, "csv", tmp_path / "empty")
+    assert [p.name for p in written] == ["iterations.csv"]
+    assert (tmp_path / "empty" / "iterations.csv").read_text().count("\n") == 1  # header only
+
+
+def test_export_errors(stored, tmp_path) -> None:
+    store, run = stored
+    with pytest.raises(StoreError, match="no run 9"):
+        export_run(store, 9, "csv", tmp_path / "x")
+    with pytest.raises(ExportError, match="csv, npz"):
+        export_run(store, run, "xlsx", tmp_path / "x")  # type: ignore[arg-type]
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ExportError, match="needs a folder"):
+        export_run(store, run, "csv", tmp_path / "file")
+    assert not (tmp_path / "x").exists()
+
+
+def test_pass_aborted_before_its_first_sample(tmp_path) -> None:
+    """What the session stores when a pass aborts at once: metrics None, signals with 0 rows."""
+    with Store(tmp_path / "s.sqlite") as store:
+        run = store.create_run("railc", "sim", NAX, TS, N, "")
+        dead = IterationSummary(0, "railc", "aborted", [None] * 3, [None] * 3, [None] * 3, [0] * 3,
+                                [30.0] * 3, [1.0] * 3, reason="reset failed")
+        store.commit_iteration(run, dead, None, {name: np.zeros((0, NAX)) for name in SIGNAL_NAMES})
+        assert store.signals(run, 0)["q"].shape == (0, NAX)
+        (path,) = export_run(store, run, "npz", tmp_path / "r.npz")
+        with np.load(path, allow_pickle=False) as npz:
+            assert np.isnan(npz["max_abs_error"]).all() and npz["saturated_samples"].tolist() == [[0, 0, 0]]
+            assert npz["it0_tau"].shape == (0, NAX)
+        export_run(store, run, "csv", tmp_path / "c")
+        with open(tmp_path / "c" / "iterations.csv", newline="") as f:
+            (row,) = csv.DictReader(f)
+        assert row["max_abs_error_1"] == "" and row["reason"] == "reset failed" and row["saturated_samples_3"] == "0"
+        assert (tmp_path / "c" / "it0_signals.csv").read_text().splitlines()[0].startswith("t,q1,q2,q3,qdot1")
