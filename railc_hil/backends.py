@@ -5,21 +5,23 @@ adds one by installing a package."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 
 from railc_hil.axes import AxisGroup
 from railc_hil.config import Config
 
 GROUP = "railc_hil.backends"
+EMULATORS = "railc_hil.emulators"
 BackendFactory = Callable[[Config], AxisGroup]
+EmulatorServer = Callable[[Config, str], int]  # (config, endpoint) -> exit status; runs until stopped
 
 
 class BackendError(RuntimeError):
     pass
 
 
-def available() -> list[str]:
-    return sorted(ep.name for ep in entry_points(group=GROUP))
+def available(group: str = GROUP) -> list[str]:
+    return sorted(ep.name for ep in entry_points(group=group))
 
 
 def create_backend(config: Config) -> AxisGroup:
@@ -27,5 +29,20 @@ def create_backend(config: Config) -> AxisGroup:
     found = [ep for ep in entry_points(group=GROUP) if ep.name == name]
     if not found:
         raise BackendError(f"backend.name: no backend {name!r}; installed: {', '.join(available()) or 'none'}")
-    factory: BackendFactory = found[0].load()
+    factory: BackendFactory = _load(found[0])
     return factory(config)
+
+
+def emulator_server(kind: str) -> EmulatorServer:
+    """The plant emulator that serves a wire protocol (``can``, ``serial``) as its own process."""
+    found = [ep for ep in entry_points(group=EMULATORS) if ep.name == kind]
+    if not found:
+        raise BackendError(f"no plant emulator for {kind!r}; installed: {', '.join(available(EMULATORS)) or 'none'}")
+    return _load(found[0])
+
+
+def _load(entry: EntryPoint) -> Callable:
+    try:
+        return entry.load()
+    except ImportError as exc:
+        raise BackendError(f"{entry.group} {entry.name!r} is registered but cannot be loaded: {exc}") from exc

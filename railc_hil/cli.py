@@ -23,7 +23,7 @@ from railc_hil.assemble import (
     stable_gain_scale,
     with_overrides,
 )
-from railc_hil.backends import BackendError
+from railc_hil.backends import BackendError, emulator_server
 from railc_hil.config import Config, ConfigError, load_config
 from railc_hil.control.laws import LawState, LearningLaw
 from railc_hil.export import export_run
@@ -234,6 +234,13 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     return run_daemon(config, args.config.read_text())
 
 
+def cmd_sim_plant(args: argparse.Namespace) -> int:
+    """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
+    config = load_config(args.config)
+    kind, endpoint = ("can", args.can) if args.can is not None else ("serial", args.serial or "")
+    return emulator_server(kind)(config, endpoint)
+
+
 def warn_if_unstable(config: Config, reference: Reference) -> None:
     radius = spectral_radius(config, reference)
     if radius >= 1:
@@ -288,6 +295,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     daemon = with_config(sub.add_parser("daemon", help="the long-running service (systemd Type=notify)"))
     daemon.set_defaults(func=cmd_daemon)
+
+    plant = with_config(sub.add_parser("sim-plant", help="serve the emulated plant over CAN or serial"))
+    wire = plant.add_mutually_exclusive_group(required=True)
+    wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
+    wire.add_argument("--serial", nargs="?", const="", metavar="TTY",
+                      help="a Modbus RTU slave on a new pseudo-terminal (or on TTY); prints the tty path")
+    plant.set_defaults(func=cmd_sim_plant)
     return parser
 
 
