@@ -8,7 +8,7 @@ waiting) or ``RealTimeClock`` (absolute deadlines on CLOCK_MONOTONIC).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -43,6 +43,16 @@ class TimingStats:
         return TimingStats(
             int(lateness.size), float(med), float(p99), float(p999), float(lateness.max()), overruns
         )
+
+
+class SampleHook(Protocol):
+    """Receives decimated live samples (tick, t, q, qdot, e, command) from inside the loop."""
+
+    every: int  # ticks between samples
+
+    def __call__(
+        self, k: int, t: float, q: Sequence[float], qdot: Sequence[float], e: Sequence[float], u: Sequence[float]
+    ) -> None: ...
 
 
 class Clock(Protocol):
@@ -170,6 +180,7 @@ def run_pass(
     supervisor: Supervisor,
     clock: Clock,
     keepalive: Callable[[], None] | None = None,
+    on_sample: SampleHook | None = None,
 ) -> PassSignals:
     """One pass over the reference, axes already enabled and at q_d(0).
 
@@ -179,7 +190,8 @@ def run_pass(
 
     A safety trip raises PassInterrupted with what was recorded; the caller (the session) owns
     the abort path. ``keepalive`` (the systemd watchdog) is called every quarter second of loop
-    time, so a hung loop stops kicking it.
+    time, so a hung loop stops kicking it. ``on_sample`` (live telemetry) sees every
+    ``on_sample.every``-th tick and must return at once (it only enqueues).
     """
     n_samples = reference.n_samples
     q_d, qdot_d = reference.q_rows, reference.qdot_rows
@@ -193,6 +205,7 @@ def run_pass(
     check_feedback = supervisor.check_feedback
     kick = max(1, int(0.25 / reference.sample_time)) if keepalive is not None else 0
     velocity_mode = axes.command_mode is CommandMode.VELOCITY
+    sample_every = on_sample.every if on_sample is not None else 0
     k = 0
     clock.start()
     try:
@@ -212,6 +225,8 @@ def run_pass(
             q_log[k], v_log[k], u_log[k], a_log[k] = q, v, u, applied
             if kick and k % kick == 0:
                 keepalive()
+            if sample_every and k % sample_every == 0:
+                on_sample(k, state.t, q, v, e, applied)
     except PassAborted as exc:
         signals = _signals(reference, law, limits, q_log, v_log, u_log, a_log, k, velocity_mode)  # 0..k-1 done
         raise PassInterrupted(str(exc), signals) from exc

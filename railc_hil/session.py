@@ -22,7 +22,7 @@ from dataclasses import asdict, replace
 from railc_hil.axes import AxisGroup, CommandMode
 from railc_hil.config import ResetSection
 from railc_hil.control.laws import LearningLaw
-from railc_hil.loop import Clock, PassInterrupted, PassSignals, run_pass
+from railc_hil.loop import Clock, PassInterrupted, PassSignals, SampleHook, run_pass
 from railc_hil.metrics import IterationSummary, summarize
 from railc_hil.reset import Gravity, move_to_start
 from railc_hil.safety import ActuatorLimits, PassAborted, Supervisor
@@ -64,6 +64,7 @@ class Session:
         keepalive: Callable[[], None] | None = None,
         signal_retention: int | None = None,
         reset_gravity: Gravity | None = None,
+        on_sample: SampleHook | None = None,
     ) -> None:
         if axes.n_axes != reference.n_axes:
             raise ValueError(f"backend has {axes.n_axes} axes, the reference {reference.n_axes}")
@@ -74,6 +75,7 @@ class Session:
         self.keepalive = keepalive
         self.signal_retention = signal_retention
         self.reset_gravity = reset_gravity if axes.command_mode is CommandMode.TORQUE else None
+        self.on_sample = on_sample
         self.aborted: IterationSummary | None = None
 
     def run(self, iterations: int | None, period: float = 0.0) -> list[IterationSummary]:
@@ -130,7 +132,8 @@ class Session:
             self.axes.prepare_pass(i)
             with gc_paused():
                 signals = run_pass(
-                    self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive
+                    self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
+                    self.on_sample,
                 )
         except PassInterrupted as exc:
             return self._abort(i, kp, kd, exc.reason, exc.signals if reset_error is not None else None,
