@@ -9,18 +9,20 @@ import numpy as np
 
 from railc_hil import trajectory
 from railc_hil.backends import create_backend
-from railc_hil.config import N_AXES, Config, CsvReference, SinusoidReference, StepReference
+from railc_hil.config import N_AXES, Config, ConfigError, CsvReference, SinusoidReference, StepReference
+from railc_hil.control.enhanced import EnhancedRailc
+from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LearningLaw, Railc
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
-from railc_hil.loop import Clock, RealTimeClock, SteppedClock
+from railc_hil.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
 from railc_hil.realtime import prepare_process
 from railc_hil.safety import ActuatorLimits, SafetyLimits, Supervisor
-from railc_hil.session import OnPass, Session
+from railc_hil.session import OnPass, OnStatus, Session
 from railc_hil.store import Store
 
-LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd")
+LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive")
 
 
 def make_reference(config: Config) -> trajectory.Reference:
@@ -51,8 +53,21 @@ def make_law(config: Config, n_samples: int) -> LearningLaw:
         return AslPd(n_samples, kp, kd, make_schedule(config))
     if lc.law == "railc":
         return Railc(n_samples, kp, kd, make_schedule(config), lc.alpha)
-    gamma_d = tuple(lc.gamma_d) if lc.law == "arimoto-pd" else (0.0,) * N_AXES
-    return ArimotoIlc(n_samples, kp, kd, tuple(lc.gamma_p), gamma_d)
+    if lc.law.startswith("arimoto"):
+        gamma_d = tuple(lc.gamma_d) if lc.law == "arimoto-pd" else (0.0,) * N_AXES
+        return ArimotoIlc(n_samples, kp, kd, tuple(lc.gamma_p), gamma_d)
+    q_cutoff = lc.q_cutoff if lc.law in ("railc-q", "railc-adaptive") else 0.0
+    adaptive = (lc.alpha_min, lc.alpha_max, lc.alpha_grow, lc.alpha_shrink) if lc.law == "railc-adaptive" else None
+    try:
+        return EnhancedRailc(lc.law, n_samples, kp, kd, make_schedule(config), lc.alpha, config.timing.sample_time,
+                             lc.lead, q_cutoff, adaptive)
+    except ValueError as exc:
+        raise ConfigError([f"learning: {exc}"]) from exc
+
+
+def make_guard(config: Config) -> DivergenceGuard | None:
+    g = config.learning.guard
+    return DivergenceGuard(g.grow_passes, g.shrink, g.recover_aborts) if g.enabled else None
 
 
 def make_limits(config: Config) -> ActuatorLimits:
@@ -136,11 +151,14 @@ def make_session(
     run_id: int | None = None,
     on_pass: OnPass | None = None,
     keepalive: Callable[[], None] | None = None,
+    on_sample: SampleHook | None = None,
+    on_status: OnStatus | None = None,
 ) -> Session:
-    """Backend, limits, supervisor and clock from the config around a law and a reference."""
+    """Backend, limits, supervisor and clock from the config around a law and a reference;
+    ``on_sample`` and ``on_status`` are telemetry's hooks (railc_hil.telemetry.SessionHooks)."""
     limits = make_limits(config)
     return Session(
         create_backend(config), law, reference, limits, make_supervisor(config, limits), make_clock(config),
         config.reset, store, run_id, on_pass, keepalive, config.store.signal_retention,
-        reset_gravity=make_arm(config).gravity,
+        reset_gravity=make_arm(config).gravity, on_sample=on_sample, guard=make_guard(config), on_status=on_status,
     )

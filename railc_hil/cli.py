@@ -13,7 +13,7 @@ from typing import TextIO
 
 import numpy as np
 
-from railc_hil import plots, table1
+from railc_hil import monitor, plots, table1
 from railc_hil.assemble import (
     LAWS,
     make_law,
@@ -32,6 +32,7 @@ from railc_hil.metrics import IterationSummary
 from railc_hil.profile_file import ProfileError, check_profile_fits, read_profile
 from railc_hil.session import EXIT_ABORTED
 from railc_hil.store import Store, StoredProfile, StoreError
+from railc_hil.telemetry import TelemetryError, start_telemetry
 from railc_hil.trajectory import Reference, ReferenceError
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
@@ -69,7 +70,9 @@ def row(summary: IterationSummary) -> str:
     tau = _cells(summary.peak_torque, "6.1f", 6)
     sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
     line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
-    return line if summary.status == "completed" else f"{line}   ABORTED: {summary.reason}"
+    if summary.status != "completed":
+        line += f"   ABORTED: {summary.reason}"
+    return line + (f"\n     {summary.guard}" if summary.guard else "")
 
 
 HEADER = (
@@ -110,7 +113,7 @@ def execute(
     reference = make_reference(config)
     warn_if_unstable(config, reference)
     law: LearningLaw = make_law(config, reference.n_samples)
-    with Store(config.store.path) as store:
+    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
         state = starting_state(store, reference, resume, profile)
         if state is not None:
             law.load_state(state)
@@ -119,6 +122,7 @@ def execute(
             config_text, resumed_from=resume,
         )
         outcome = RunOutcome(run_id)
+        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
         progress = Progress(config.run.iterations - law.iteration, sys.stderr)
         start = f", continuing at iteration {law.iteration}" if state is not None else ""
         print(f"run {run_id}: law {config.learning.law}, backend {config.backend.name}, "
@@ -137,8 +141,10 @@ def execute(
             if progress.live:
                 human.write("\r\033[K")
             print(row(summary), file=human, flush=True)
+            hooks.on_pass(summary, signals)
 
-        session = make_session(config, reference, law, store, run_id, on_pass)
+        session = make_session(config, reference, law, store, run_id, on_pass, on_sample=hooks.on_sample,
+                               on_status=hooks.on_status)
         session.stop_on_signals()
         session.run(config.run.iterations)
         progress.finish()
@@ -147,7 +153,7 @@ def execute(
         if reason:
             print(f"run {run_id} {outcome.status}: {reason}; completed passes are stored, "
                   f"`railc-hil run --resume {run_id}` continues", file=human)
-    if config.output.plots_dir and outcome.last_q is not None:
+    if config.output.plots and outcome.last_q is not None:
         write_plots(config, reference, outcome, human)
     return outcome
 
@@ -302,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     wire.add_argument("--serial", nargs="?", const="", metavar="TTY",
                       help="a Modbus RTU slave on a new pseudo-terminal (or on TTY); prints the tty path")
     plant.set_defaults(func=cmd_sim_plant)
+    monitor.add_commands(sub)
     return parser
 
 
@@ -314,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
         for line in exc.lines:
             print(f"config error: {line}", file=sys.stderr)
         return EXIT_USAGE
-    except (ReferenceError, BackendError, StoreError, ProfileError) as exc:
+    except (ReferenceError, BackendError, StoreError, ProfileError, TelemetryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 

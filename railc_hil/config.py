@@ -25,6 +25,7 @@ from pydantic import (
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+KeyChunk = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]  # one Zenoh key chunk, no wildcards
 N_AXES = 3  # the de-icing arm; the only plant the built-in emulator models
 
 
@@ -63,12 +64,25 @@ class DisturbanceSection(Strict):
     start_iteration: Annotated[int, Field(ge=0)] = 5
 
 
+class ScenarioSection(Strict):
+    """What makes the emulated plant less ideal than the paper's (docs/learning.md)."""
+
+    seed: int = 0
+    position_noise: NonNegative = 0.0  # std of white noise on measured q (rad / m); qdot is then
+    velocity_from_position: bool = False  # ... measured as the difference of noisy q over Ts
+    random_disturbance_phase: bool = False  # f1 = A sin(omega t + phi), phi new each pass
+    reset_error: list[NonNegative] = [0.0, 0.0, 0.0]  # ideal reset lands uniformly within +- this
+    mass_scale: list[Positive] = [1.0, 1.0, 1.0]  # plant masses m1..m3 = scale * nominal ([plant.arm])
+
+
 class PlantSection(Strict):
-    """The plant the emulator simulates (and the model the gain-bound analysis uses)."""
+    """The plant the emulator simulates (and the nominal model the gain-bound analysis and the
+    reset's gravity compensation use)."""
 
     arm: ArmSection = ArmSection()
     friction: FrictionSection = FrictionSection()
     disturbance: DisturbanceSection = DisturbanceSection()
+    scenario: ScenarioSection = ScenarioSection()
     substeps: PositiveInt = 1  # RK4 steps per sample
 
 
@@ -109,11 +123,30 @@ class ScheduleSection(Strict):
     kd_max: list[Positive] | None = None
 
 
+class GuardSection(Strict):
+    """The divergence guard (railc_hil/control/guard.py)."""
+
+    enabled: bool = False
+    grow_passes: PositiveInt = 2  # passes of growing error before rolling back
+    shrink: Annotated[float, Field(gt=0, lt=1)] = 0.5  # alpha factor at each roll-back
+    recover_aborts: bool = True  # a following-error / limit / non-finite trip rolls back and goes on
+
+
 class LearningSection(Strict):
-    law: Literal["pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd"] = "railc"
+    law: Literal[
+        "pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive"
+    ] = "railc"
     alpha: Positive = 0.8
     gamma_p: list[NonNegative] = [0.0, 0.0, 0.0]  # Arimoto learning gains
     gamma_d: list[NonNegative] = [0.0, 0.0, 0.0]
+    # railc-lead / railc-q / railc-adaptive (railc_hil/control/enhanced.py, docs/learning.md)
+    lead: Annotated[int, Field(ge=0)] = 5  # samples the update is advanced by
+    q_cutoff: NonNegative = 60.0  # Hz, -3 dB of the zero-phase Q-filter (railc-q, railc-adaptive)
+    alpha_min: Positive = 0.2
+    alpha_max: Positive = 1.5
+    alpha_grow: Annotated[float, Field(ge=1)] = 1.1
+    alpha_shrink: Annotated[float, Field(gt=0, le=1)] = 0.5
+    guard: GuardSection = GuardSection()
 
 
 class LimitsSection(Strict):
@@ -176,7 +209,23 @@ class StoreSection(Strict):
     signal_retention: Annotated[int, Field(ge=0)] | None = None  # full-rate signals of the newest N passes; None: all
 
 
+class TelemetrySection(Strict):
+    """Zenoh telemetry (railc_hil/telemetry.py, docs/telemetry.md), publish-only. ``zenoh_config``
+    (relative to this file's folder) goes to zenoh.Config.from_file as it is: TLS, user/password
+    and access control are Zenoh's own. Unset: peer mode, no multicast scouting, listening on
+    tcp/127.0.0.1:7447 only. A failure to start is a warning unless ``required``."""
+
+    enabled: bool = False
+    robot: KeyChunk = "deicer"  # key space railc/@v1/<robot>/<arm>/...
+    arm: KeyChunk = "arm"
+    zenoh_config: Path | None = None
+    sample_rate: NonNegative = 50.0  # Hz of live samples; 0: none
+    queue_size: PositiveInt = 4096  # per queue (events, samples); full: the oldest is dropped and counted
+    required: bool = False
+
+
 class OutputSection(Strict):
+    plots: bool = True  # PNG plots of each run under plots_dir/run-N/
     plots_dir: Path = Path("var/plots")
 
 
@@ -184,6 +233,8 @@ PER_AXIS = {
     ("plant", "friction", "viscous"),
     ("plant", "friction", "coulomb"),
     ("plant", "disturbance", "amplitude"),
+    ("plant", "scenario", "reset_error"),
+    ("plant", "scenario", "mass_scale"),
     ("reference", "amplitude"),
     ("reference", "omega"),
     ("reference", "phase"),
@@ -222,6 +273,7 @@ class Config(Strict):
     backend: BackendSection = BackendSection()
     store: StoreSection = StoreSection()
     output: OutputSection = OutputSection()
+    telemetry: TelemetrySection = TelemetrySection()
 
     @model_validator(mode="after")
     def _one_value_per_axis(self) -> Config:
@@ -239,6 +291,9 @@ class Config(Strict):
             lo >= hi for lo, hi in zip(s.position_min, s.position_max)
         ):
             wrong.append("safety.position_min: must be below safety.position_max on every axis")
+        if self.telemetry.enabled and self.telemetry.sample_rate * self.timing.sample_time > 1:
+            wrong.append(f"telemetry.sample_rate: {self.telemetry.sample_rate:g} Hz is above the loop rate "
+                         f"{1 / self.timing.sample_time:g} Hz")
         if wrong:
             raise ValueError("; ".join(wrong))
         return self
@@ -264,6 +319,10 @@ def parse_config(text: str, source: str = "<config>", base_dir: Path | None = No
     ref = config.reference
     if isinstance(ref, CsvReference) and not ref.path.is_absolute() and base_dir is not None:
         config = config.model_copy(update={"reference": ref.model_copy(update={"path": base_dir / ref.path})})
+    tel = config.telemetry
+    if tel.zenoh_config is not None and not tel.zenoh_config.is_absolute() and base_dir is not None:
+        moved = tel.model_copy(update={"zenoh_config": base_dir / tel.zenoh_config})
+        config = config.model_copy(update={"telemetry": moved})
     return config
 
 

@@ -23,6 +23,7 @@ class IterationSummary:
     reason: str | None = None  # why an aborted pass was aborted
     timing: dict | None = None  # loop timing statistics of the pass (railc_hil.loop.TimingStats)
     reset_error: list[float] | None = None  # |q - q_d(0)| per axis when the pass started
+    guard: str | None = None  # what the divergence guard did after this pass, if anything
 
     def to_json(self) -> dict:
         return asdict(self)

@@ -21,6 +21,7 @@ from dataclasses import asdict, replace
 
 from railc_hil.axes import AxisGroup, CommandMode
 from railc_hil.config import ResetSection
+from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LearningLaw
 from railc_hil.loop import Clock, PassInterrupted, PassSignals, SampleHook, run_pass
 from railc_hil.metrics import IterationSummary, summarize
@@ -33,6 +34,8 @@ log = logging.getLogger(__name__)
 
 EXIT_ABORTED = 3  # process status after a fault-aborted pass; the unit file has RestartPreventExitStatus=3
 OnPass = Callable[[IterationSummary, PassSignals | None], None]
+# (state, iteration, reason) on each change: idle, resetting, running, aborted, stopped (telemetry)
+OnStatus = Callable[[str, int, str | None], None]
 
 
 @contextmanager
@@ -65,6 +68,8 @@ class Session:
         signal_retention: int | None = None,
         reset_gravity: Gravity | None = None,
         on_sample: SampleHook | None = None,
+        guard: DivergenceGuard | None = None,
+        on_status: OnStatus | None = None,
     ) -> None:
         if axes.n_axes != reference.n_axes:
             raise ValueError(f"backend has {axes.n_axes} axes, the reference {reference.n_axes}")
@@ -76,6 +81,8 @@ class Session:
         self.signal_retention = signal_retention
         self.reset_gravity = reset_gravity if axes.command_mode is CommandMode.TORQUE else None
         self.on_sample = on_sample
+        self.guard = guard
+        self.on_status = on_status or (lambda state, iteration, reason: None)
         self.aborted: IterationSummary | None = None
 
     def run(self, iterations: int | None, period: float = 0.0) -> list[IterationSummary]:
@@ -91,11 +98,17 @@ class Session:
                 summary = self.run_one()
                 summaries.append(summary)
                 if summary.status != "completed":
-                    break
+                    if summary.guard is None:
+                        break
+                    self.aborted = None  # the guard rolled back: power up again and go on
+                    self.axes.enable()
+                self.on_status("idle", self.law.iteration, None)
                 started = self._wait_for_next(started, period)
         finally:
             self.axes.close()
             log.info("axes disabled and closed")
+            state, reason = self.outcome()
+            self.on_status("aborted" if state == "aborted" else "stopped", self.law.iteration, reason)
         return summaries
 
     def stop_on_signals(self) -> None:
@@ -126,10 +139,15 @@ class Session:
     def run_one(self) -> IterationSummary:
         law = self.law
         i, kp, kd = law.iteration, law.kp, law.kd
+        started = law.state  # end_pass installs new arrays, so this stays as it is
+        if self.guard is not None:
+            self.guard.remember_start(law)
         reset_error = None
         try:
+            self.on_status("resetting", i, None)
             reset_error = self._reset()
             self.axes.prepare_pass(i)
+            self.on_status("running", i, None)
             with gc_paused():
                 signals = run_pass(
                     self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
@@ -142,6 +160,11 @@ class Session:
             return self._abort(i, kp, kd, str(exc), None, reset_error)
         summary = self._summary(signals, i, kp, kd, reset_error)
         law.end_pass(signals.record())
+        if self.guard is not None:
+            note = self.guard.after_pass(summary, law, started)
+            if note is not None:
+                log.warning("pass %d: %s", i, note)
+                summary = replace(summary, guard=note)
         if self.store is not None and self.run_id is not None:
             learned = StoredProfile(self.run_id, i, law.kp, law.kd, self.reference.sample_time, law.feedforward)
             self.store.commit_iteration(self.run_id, summary, learned, signals.stored(), self.signal_retention)
@@ -170,6 +193,7 @@ class Session:
 
     def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error) -> IterationSummary:
         self.axes.disable()  # zero command, power off: before anything that could fail or block
+        self.on_status("stopped" if self.supervisor.stop_reason is not None else "aborted", i, reason)
         level = logging.WARNING if self.supervisor.stop_reason is not None else logging.ERROR
         log.log(level, "pass %d aborted: %s", i, reason)
         if signals is not None and signals.e.shape[0] > 0:
@@ -180,6 +204,11 @@ class Session:
                                        [0] * n, list(kp), list(kd), timing=asdict(self.clock.stats()),
                                        reset_error=reset_error)
         summary = replace(summary, status="aborted", reason=reason)
+        if self.guard is not None and self.supervisor.stop_reason is None:
+            note = self.guard.after_abort(summary, self.law)
+            if note is not None:
+                log.warning("pass %d: %s", i, note)
+                summary = replace(summary, guard=note)
         if self.store is not None and self.run_id is not None:
             stored = signals.stored() if signals is not None else None
             self.store.commit_iteration(self.run_id, summary, None, stored, self.signal_retention)

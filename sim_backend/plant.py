@@ -7,6 +7,9 @@ Friction and the external disturbance act inside the integration, as physical fo
 
 from __future__ import annotations
 
+import math
+import random
+from dataclasses import replace
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -14,7 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from railc_hil.assemble import make_arm, make_disturbance, make_friction
 from railc_hil.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
 from railc_hil.backends import BackendError
-from railc_hil.config import Config
+from railc_hil.config import Config, ScenarioSection
+from railc_hil.model.deicing_arm import DeicingArm
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator, Vector
@@ -100,12 +104,55 @@ class SimOptions(BaseModel):
     faults: list[Fault] = []
 
 
+class Scenario:
+    """Imperfections of the emulated measurement and reset ([plant.scenario]), seeded so a run
+    is repeatable."""
+
+    def __init__(self, cfg: ScenarioSection, sample_time: float) -> None:
+        self.cfg = cfg
+        self.rng = random.Random(cfg.seed)
+        self.sample_time = sample_time
+        self._last_q: list[float] | None = None
+
+    @property
+    def measures_noise(self) -> bool:
+        return self.cfg.position_noise > 0
+
+    def start_pass(self) -> None:
+        self._last_q = None
+
+    def reset_offset(self, q: Vector) -> tuple[float, ...]:
+        return tuple(x + self.rng.uniform(-b, b) for x, b in zip(q, self.cfg.reset_error))
+
+    def disturbance_phase(self) -> float:
+        return self.rng.uniform(0.0, 2 * math.pi) if self.cfg.random_disturbance_phase else 0.0
+
+    def measure(self, q: Vector, qdot: Vector) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Noisy q; qdot as the backward difference of noisy q when so configured (the first
+        sample of a pass has no predecessor and reports the true qdot)."""
+        sigma = self.cfg.position_noise
+        noisy = [x + self.rng.gauss(0.0, sigma) for x in q]
+        if self.cfg.velocity_from_position and self._last_q is not None:
+            measured_v = tuple((a - b) / self.sample_time for a, b in zip(noisy, self._last_q))
+        else:
+            measured_v = tuple(qdot)
+        self._last_q = noisy
+        return tuple(noisy), measured_v
+
+
 class PlantEmulator(AxisGroup):
     """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``."""
 
     command_mode = CommandMode.TORQUE
 
-    def __init__(self, plant: Plant, sample_time: float, substeps: int = 1, faults: list[Fault] | None = None) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        sample_time: float,
+        substeps: int = 1,
+        faults: list[Fault] | None = None,
+        scenario: Scenario | None = None,
+    ) -> None:
         super().__init__()
         if substeps < 1:
             raise ValueError(f"sim backend: substeps must be >= 1, got {substeps}")
@@ -117,6 +164,8 @@ class PlantEmulator(AxisGroup):
         self.sample_time = sample_time
         self.substeps = substeps
         self.faults = list(faults or [])
+        self.scenario = scenario
+        self._base_disturbance = plant.disturbance
         self._pending: list[Fault] = []
         self._active: list[Fault] = []
         self._samples = 0
@@ -126,15 +175,19 @@ class PlantEmulator(AxisGroup):
 
     def prepare_pass(self, iteration: int) -> None:
         """The pass starts now: pass time restarts at zero (the disturbance repeats per pass)."""
-        d = self.plant.disturbance
+        d = self._base_disturbance
         self.plant.disturbance_on = d is not None and d.active(iteration)
+        if self.scenario is not None:
+            self.scenario.start_pass()
+            if d is not None:
+                self.plant.disturbance = replace(d, phase=self.scenario.disturbance_phase())
         self.plant.t = 0.0
         self._samples = 0
         self._pending = [f for f in self.faults if f.iteration == iteration]
         self._active = []
 
     def ideal_reset(self, q: Vector, qdot: Vector) -> bool:
-        self.plant.set_state(q, qdot, 0.0)
+        self.plant.set_state(q if self.scenario is None else self.scenario.reset_offset(q), qdot, 0.0)
         return True
 
     def _open(self) -> None:
@@ -167,9 +220,12 @@ class PlantEmulator(AxisGroup):
 
     def _read(self) -> AxisState:
         p = self.plant
+        q_meas, qdot_meas = p.q, p.qdot
+        if self.scenario is not None and self.scenario.measures_noise:
+            q_meas, qdot_meas = self.scenario.measure(p.q, p.qdot)
         if not self._active:
-            return AxisState(p.t, p.q, p.qdot, self._ok, self._status)
-        q, faults, fresh = list(p.q), list(self._ok), True
+            return AxisState(p.t, q_meas, qdot_meas, self._ok, self._status)
+        q, faults, fresh = list(q_meas), list(self._ok), True
         for f in self._active:
             if f.kind == "nan-feedback":
                 q[f.axis] = float("nan")
@@ -177,7 +233,7 @@ class PlantEmulator(AxisGroup):
                 fresh = False
             elif f.kind == "drive-fault":
                 faults[f.axis] |= AxisFault.DRIVE
-        return AxisState(p.t, tuple(q), p.qdot, tuple(faults), self._status, fresh)
+        return AxisState(p.t, tuple(q), qdot_meas, tuple(faults), self._status, fresh)
 
     def _write(self, command: Vector) -> None:
         self._tau = command
@@ -210,5 +266,11 @@ def create(config: Config) -> PlantEmulator:
         options = SimOptions.model_validate(config.backend.options)
     except ValidationError as exc:
         raise BackendError(f"backend.options: {exc}") from exc
-    plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
-    return PlantEmulator(plant, config.timing.sample_time, config.plant.substeps, options.faults)
+    sc = config.plant.scenario
+    arm = make_arm(config)
+    if sc.mass_scale != [1.0, 1.0, 1.0]:  # model mismatch: the plant differs from the nominal [plant.arm]
+        p = arm.params
+        arm = DeicingArm(replace(p, m1=p.m1 * sc.mass_scale[0], m2=p.m2 * sc.mass_scale[1], m3=p.m3 * sc.mass_scale[2]))
+    plant = Plant(arm, make_friction(config), make_disturbance(config))
+    scenario = Scenario(sc, config.timing.sample_time) if sc != ScenarioSection() else None
+    return PlantEmulator(plant, config.timing.sample_time, config.plant.substeps, options.faults, scenario)

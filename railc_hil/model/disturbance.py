@@ -19,15 +19,16 @@ class SinusoidalDisturbance:
     amplitude: Vector = (5.0, 5.0, 5.0)
     omega: float = 5.0
     start_iteration: int = 5
+    phase: float = 0.0  # rad; a scenario draws a new one per pass to make f1 non-repeating
 
     def active(self, iteration: int) -> bool:
         return iteration >= self.start_iteration
 
     def force(self, t: float) -> Vector:
-        s = math.sin(self.omega * t)
+        s = math.sin(self.omega * t + self.phase)
         return tuple(a * s for a in self.amplitude)
 
     def subtract(self, u: Vector, t: float) -> list[float]:
         """u - f1(t): what the actuator input leaves after the disturbance acts against it."""
-        s = math.sin(self.omega * t)
+        s = math.sin(self.omega * t + self.phase)
         return [x - a * s for x, a in zip(u, self.amplitude)]
