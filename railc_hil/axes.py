@@ -111,12 +111,19 @@ class AxisGroup(ABC):
 
     def cycle(self) -> None:
         """The synchronisation point: SYNC on CAN, one plant step in lockstep emulation."""
+        if self.phase is Phase.CLOSED:
+            raise LifecycleError("cycle() before open()")
         self._cycle()
 
     # -- hooks for emulators ----------------------------------------------------------------
     def prepare_pass(self, iteration: int) -> None:
-        """Told before each pass; emulators switch disturbances on by pass index. Real
-        hardware ignores it."""
+        """Told after the reset, just before tick 0 of pass ``iteration``: emulators restart their
+        pass clock and switch disturbances and injected faults on by pass index. Real hardware
+        ignores it."""
+
+    def end_pass(self) -> None:
+        """Told when a pass ends, completed or not: emulators end that pass's injected faults, so
+        they do not act during the next reset. Real hardware ignores it."""
 
     def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
         """Put the axes exactly at (q, qdot) if the backend can (an emulator); False if not,

@@ -100,7 +100,8 @@ class RealTimeClock:
         self.start()
 
     def start(self) -> None:
-        self._next = time.monotonic()
+        """The first tick is due one period from now: tick 0 has no earlier work to overrun."""
+        self._next = time.monotonic() + self.sample_time
         self._lateness: list[float] = []
         self.overruns = 0
         self._consecutive = 0
@@ -189,9 +190,9 @@ def run_pass(
     (reference adjustment: the law learns a velocity correction, in rad/s and m/s).
 
     A safety trip raises PassInterrupted with what was recorded; the caller (the session) owns
-    the abort path. ``keepalive`` (the systemd watchdog) is called every quarter second of loop
-    time, so a hung loop stops kicking it. ``on_sample`` (live telemetry) sees every
-    ``on_sample.every``-th tick and must return at once (it only enqueues).
+    the abort path. ``keepalive`` (the systemd watchdog) is called every 50 ms of loop time (it
+    rate-limits itself), so a hung loop stops kicking it. ``on_sample`` (live telemetry) sees
+    every ``on_sample.every``-th tick and must return at once (it only enqueues).
     """
     n_samples = reference.n_samples
     q_d, qdot_d = reference.q_rows, reference.qdot_rows
@@ -203,7 +204,7 @@ def run_pass(
     supervisor.start_pass()
     tick, clamp, read, write, cycle, wait = law.tick, limits.clamp, axes.read, axes.write, axes.cycle, clock.wait
     check_feedback = supervisor.check_feedback
-    kick = max(1, int(0.25 / reference.sample_time)) if keepalive is not None else 0
+    kick = max(1, int(0.05 / reference.sample_time)) if keepalive is not None else 0
     velocity_mode = axes.command_mode is CommandMode.VELOCITY
     sample_every = on_sample.every if on_sample is not None else 0
     k = 0

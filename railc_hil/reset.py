@@ -80,6 +80,7 @@ def move_to_start(
     clock: Clock,
     sample_time: float,
     gravity: Gravity | None = None,
+    keepalive: Callable[[], None] | None = None,
 ) -> list[float]:
     """Move to ``target`` at rest and settle; returns the residual q - target per axis."""
     start = list(axes.read().q)
@@ -87,7 +88,7 @@ def move_to_start(
     duration = max(0.05, float(np.max(15 / 8 * span / np.asarray(cfg.max_velocity))))
     reference = move(start, target, sample_time, duration, hold=max(cfg.settle_time, sample_time))
     controller = ResetController(reference, cfg, limits.maximum, gravity)
-    signals = run_pass(axes, controller, reference, limits, supervisor, clock)
+    signals = run_pass(axes, controller, reference, limits, supervisor, clock, keepalive)
     hold = move(target, target, sample_time, sample_time, hold=max(cfg.settle_time, sample_time))
     window = max(1, int(round(cfg.settle_time / sample_time)))
     waited = 0.0
@@ -100,7 +101,7 @@ def move_to_start(
                 + f" (tolerance {cfg.settle_position:g})"
             )
         controller = controller.continued(hold)
-        signals = run_pass(axes, controller, hold, limits, supervisor, clock)
+        signals = run_pass(axes, controller, hold, limits, supervisor, clock, keepalive)
         waited += hold.n_samples * sample_time
     return (np.asarray(axes.read().q) - np.asarray(target)).tolist()
 

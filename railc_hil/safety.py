@@ -36,14 +36,14 @@ class ActuatorLimits:
             return u  # the common case: nothing to clamp, nothing to copy
         out = list(u)
         for j, (x, m) in enumerate(zip(u, self.maximum)):
+            if not math.isfinite(x):  # before the range tests: inf must trip, not saturate
+                raise PassAborted(f"non-finite command on {_axis(j)}: {x}")
             if x > m:
                 out[j] = m
                 self.saturated[j] += 1
             elif x < -m:
                 out[j] = -m
                 self.saturated[j] += 1
-            elif not math.isfinite(x):
-                raise PassAborted(f"non-finite command on {_axis(j)}: {x}")
         return out
 
 

@@ -122,10 +122,10 @@ class Session:
 
     def outcome(self) -> tuple[str, str | None]:
         """(status, reason) of the run: completed, interrupted (a stop request) or aborted."""
+        stop = self.supervisor.stop_reason
         if self.aborted is None:
-            return "completed", None
-        kind = "interrupted" if self.supervisor.stop_reason is not None else "aborted"
-        return kind, self.aborted.reason
+            return ("completed", None) if stop is None else ("interrupted", stop)  # a stop between passes
+        return ("interrupted" if stop is not None else "aborted"), self.aborted.reason
 
     def _wait_for_next(self, started: float, period: float) -> float:
         """Sleep until the next scheduled start, waking for stop requests and keep-alives."""
@@ -149,15 +149,21 @@ class Session:
             self.axes.prepare_pass(i)
             self.on_status("running", i, None)
             with gc_paused():
-                signals = run_pass(
-                    self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
-                    self.on_sample,
-                )
+                try:
+                    signals = run_pass(
+                        self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
+                        self.on_sample,
+                    )
+                finally:
+                    self.axes.end_pass()
         except PassInterrupted as exc:
             return self._abort(i, kp, kd, exc.reason, exc.signals if reset_error is not None else None,
                                reset_error)
         except PassAborted as exc:
             return self._abort(i, kp, kd, str(exc), None, reset_error)
+        except Exception as exc:  # a backend that failed (port gone, driver error): lost feedback
+            log.exception("pass %d: backend error", i)
+            return self._abort(i, kp, kd, f"backend error: {type(exc).__name__}: {exc}", None, reset_error)
         summary = self._summary(signals, i, kp, kd, reset_error)
         law.end_pass(signals.record())
         if self.guard is not None:
@@ -183,7 +189,7 @@ class Session:
         try:
             with gc_paused():
                 return move_to_start(self.axes, list(q0), self.reset_cfg, self.limits, self.supervisor,
-                                     self.clock, self.reference.sample_time, self.reset_gravity)
+                                     self.clock, self.reference.sample_time, self.reset_gravity, self.keepalive)
         except PassInterrupted as exc:
             raise PassAborted(f"during reset: {exc.reason}") from exc
 
@@ -200,9 +206,10 @@ class Session:
             summary = self._summary(signals, i, kp, kd, reset_error)
         else:
             n = self.reference.n_axes
+            # no pass samples; the clock's statistics are the reset move's if the reset failed
+            timing = asdict(self.clock.stats()) if reset_error is not None else None
             summary = IterationSummary(i, self.law.name, "aborted", [None] * n, [None] * n, [None] * n,
-                                       [0] * n, list(kp), list(kd), timing=asdict(self.clock.stats()),
-                                       reset_error=reset_error)
+                                       [0] * n, list(kp), list(kd), timing=timing, reset_error=reset_error)
         summary = replace(summary, status="aborted", reason=reason)
         if self.guard is not None and self.supervisor.stop_reason is None:
             note = self.guard.after_abort(summary, self.law)

@@ -158,7 +158,7 @@ class PlantEmulator(AxisGroup):
             raise ValueError(f"sim backend: substeps must be >= 1, got {substeps}")
         for f in faults or []:
             if f.axis >= plant.model.n:
-                raise ValueError(f"backend.options.faults: axis {f.axis} does not exist ({plant.model.n} axes)")
+                raise BackendError(f"backend.options.faults: axis {f.axis} does not exist ({plant.model.n} axes)")
         self.plant = plant
         self.n_axes = plant.model.n
         self.sample_time = sample_time
@@ -174,7 +174,8 @@ class PlantEmulator(AxisGroup):
         self._set_enabled(False)
 
     def prepare_pass(self, iteration: int) -> None:
-        """The pass starts now: pass time restarts at zero (the disturbance repeats per pass)."""
+        """Tick 0 of pass ``iteration``: pass time restarts at zero (the disturbance repeats per
+        pass), faults of this pass count samples from here."""
         d = self._base_disturbance
         self.plant.disturbance_on = d is not None and d.active(iteration)
         if self.scenario is not None:
@@ -184,6 +185,11 @@ class PlantEmulator(AxisGroup):
         self.plant.t = 0.0
         self._samples = 0
         self._pending = [f for f in self.faults if f.iteration == iteration]
+        self._active = []
+
+    def end_pass(self) -> None:
+        """The pass's injected faults end with it (the next reset must not feel them)."""
+        self._pending = []
         self._active = []
 
     def ideal_reset(self, q: Vector, qdot: Vector) -> bool:
@@ -220,6 +226,10 @@ class PlantEmulator(AxisGroup):
 
     def _read(self) -> AxisState:
         p = self.plant
+        if self._pending:  # a fault is active from the read of its sample on
+            due = [f for f in self._pending if f.sample <= self._samples]
+            self._active += due
+            self._pending = [f for f in self._pending if f not in due]
         q_meas, qdot_meas = p.q, p.qdot
         if self.scenario is not None and self.scenario.measures_noise:
             q_meas, qdot_meas = self.scenario.measure(p.q, p.qdot)
@@ -240,10 +250,6 @@ class PlantEmulator(AxisGroup):
 
     def _cycle(self) -> None:
         tau = self.torque
-        if self._pending:
-            due = [f for f in self._pending if f.sample <= self._samples]
-            self._active += due
-            self._pending = [f for f in self._pending if f not in due]
         if self._active:
             tau = list(tau)
             for f in self._active:
