@@ -7,6 +7,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from importlib.metadata import EntryPoint, entry_points
 
+from pydantic import ValidationError
+
 from railc_hil.axes import AxisGroup
 from railc_hil.config import Config
 
@@ -18,6 +20,16 @@ EmulatorServer = Callable[[Config, str], int]  # (config, endpoint) -> exit stat
 
 class BackendError(RuntimeError):
     pass
+
+
+def options_error(exc: ValidationError, prefix: str = "backend.options") -> BackendError:
+    """A backend's pydantic error as one BackendError, each problem with its TOML path."""
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
+        lines.append(f"{prefix}{'.' + loc if loc else ''}: {msg}")
+    return BackendError("; ".join(lines))
 
 
 def available(group: str = GROUP) -> list[str]:

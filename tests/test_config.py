@@ -18,10 +18,10 @@ def problems(text: str) -> list[str]:
 
 def test_shipped_configs_load() -> None:
     for path in CONFIGS.glob("*.toml"):
-        if path.name.startswith("railc-hil"):
+        if path.name.startswith("railc-hil") or path.name.endswith("-modbus.toml"):  # register maps are data
             continue
         config = load_config(path)
-        assert config.timing.sample_time in (0.001, 0.01), path
+        assert config.timing.sample_time in (0.001, 0.01, 0.0111), path  # serial.toml: its lines' limit
 
 
 def test_defaults_are_the_papers_experiment() -> None:

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from railc_hil.control import GainSchedule
-from railc_hil.safety import ActuatorLimits
+from railc_hil.safety import ActuatorLimits, PassAborted
 
 
 # ------------------------------------------------------------------------------ factors
@@ -73,8 +73,10 @@ def test_clamp_hand_values_and_counts() -> None:
     assert lim.saturated == [1, 1, 1]
     assert tuple(lim.clamp([-10.0, 5.0, -1.0])) == (-10.0, 5.0, -1.0)
     assert lim.saturated == [1, 1, 1]
-    assert tuple(lim.clamp([-1e9, 1e9, math.inf])) == (-10.0, 5.0, 1.0)
-    assert lim.saturated == [2, 2, 2]
+    assert tuple(lim.clamp([-1e9, 1e9, 0.0])) == (-10.0, 5.0, 0.0)
+    assert lim.saturated == [2, 2, 1]
+    with pytest.raises(PassAborted, match="non-finite command on d3: inf"):  # a trip, never a clamp
+        lim.clamp([0.0, 0.0, math.inf])
 
 
 def test_clamp_leaves_input_alone() -> None:
