@@ -122,8 +122,10 @@ class AxisGroup(ABC):
         ignores it."""
 
     def end_pass(self) -> None:
-        """Told when a pass ends, completed or not: emulators end that pass's injected faults, so
-        they do not act during the next reset. Real hardware ignores it."""
+        """Told when a pass has ended (after the abort path's disable if it was aborted):
+        emulators end that pass's injected faults, so they do not act during the next reset; a
+        pulse-train card that would keep running at the last rate while the session learns
+        brings its axes to rest. Torque drives ignore it (they hold the last torque)."""
 
     def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
         """Put the axes exactly at (q, qdot) if the backend can (an emulator); False if not,

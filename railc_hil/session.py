@@ -149,13 +149,11 @@ class Session:
             self.axes.prepare_pass(i)
             self.on_status("running", i, None)
             with gc_paused():
-                try:
-                    signals = run_pass(
-                        self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
-                        self.on_sample,
-                    )
-                finally:
-                    self.axes.end_pass()
+                signals = run_pass(
+                    self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
+                    self.on_sample,
+                )
+            self.axes.end_pass()
         except PassInterrupted as exc:
             return self._abort(i, kp, kd, exc.reason, exc.signals if reset_error is not None else None,
                                reset_error)
@@ -199,6 +197,7 @@ class Session:
 
     def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error) -> IterationSummary:
         self.axes.disable()  # zero command, power off: before anything that could fail or block
+        self.axes.end_pass()
         self.on_status("stopped" if self.supervisor.stop_reason is not None else "aborted", i, reason)
         level = logging.WARNING if self.supervisor.stop_reason is not None else logging.ERROR
         log.log(level, "pass %d aborted: %s", i, reason)

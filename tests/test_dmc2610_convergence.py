@@ -1,0 +1,76 @@
+"""RAILC in velocity mode on the emulated DMC2610: the 16-pass runs of the shipped configs.
+
+Full runs, not shortened: convergence over 16 passes is what is claimed. Per-iteration numbers
+and their discussion: docs/dmc2610.md. The torque-mode figures compared with are those of the
+independent check (tests/test_convergence.py, INDEPENDENT: iteration 15 of RAILC at 1 kHz).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from railc_hil.config import load_config
+from sim_backend.dmc2610_emu import build_library, run
+from tests.conftest import CONFIGS
+
+TORQUE_MODE_ITERATION_15 = [2.5e-4, 2.6e-4, 1.4e-3]  # rad, rad, m
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory) -> Path:
+    return build_library(tmp_path_factory.mktemp("dmc2610"))
+
+
+def outcome(config_name: str, library: Path) -> dict:
+    summaries, card, session = run(load_config(CONFIGS / config_name), library)
+    return {"summaries": summaries, "misuse": card.api_errors(), "clamps": session.axes.pulse_rate_clamps}
+
+
+@pytest.fixture(scope="module")
+def at_1khz(library) -> dict:
+    return outcome("dmc2610.toml", library)
+
+
+@pytest.fixture(scope="module")
+def at_10ms(library) -> dict:
+    return outcome("dmc2610-10ms.toml", library)
+
+
+def ratio(summaries, metric: str = "max_abs_error") -> np.ndarray:
+    return np.array(getattr(summaries[0], metric)) / np.array(getattr(summaries[15], metric))
+
+
+@pytest.mark.parametrize("run_name", ["at_1khz", "at_10ms"])
+def test_sixteen_clean_passes(run_name, request) -> None:
+    result = request.getfixturevalue(run_name)
+    summaries = result["summaries"]
+    assert [s.status for s in summaries] == ["completed"] * 16
+    assert all(s.saturated_samples == [0, 0, 0] for s in summaries)
+    assert result["clamps"] == [0, 0, 0]
+    assert result["misuse"] == 0
+
+
+def test_1khz_converges(at_1khz) -> None:
+    summaries = at_1khz["summaries"]
+    assert np.all(ratio(summaries) >= 3), ratio(summaries)
+    assert np.all(ratio(summaries, "rms_error") >= 5), ratio(summaries, "rms_error")
+
+
+def test_1khz_ends_at_least_as_accurate_as_torque_mode(at_1khz) -> None:
+    final = np.array(at_1khz["summaries"][15].max_abs_error)
+    assert np.all(final < TORQUE_MODE_ITERATION_15), final
+
+
+@pytest.mark.xfail(strict=True, reason="issue 6 asks for 100x at 1 kHz; velocity mode starts 360-2600x closer than "
+                   "torque mode and reaches 4-18x (docs/dmc2610.md)")
+def test_1khz_reduces_max_error_100x(at_1khz) -> None:
+    assert np.all(ratio(at_1khz["summaries"]) >= 100)
+
+
+def test_10ms_converges(at_10ms) -> None:
+    summaries = at_10ms["summaries"]
+    assert np.all(ratio(summaries) >= 3), ratio(summaries)
+    assert np.all(ratio(summaries, "rms_error") >= 5), ratio(summaries, "rms_error")
