@@ -1,0 +1,165 @@
+"""The design card's HIL test: the daemon's code path (`railc-hil run`) and the plant emulator
+(`railc-hil sim-plant --can`) as two processes that share nothing but the CAN wire.
+
+Over SocketCAN vcan0 where there is one (the industrial PC, docs/can.md) or where the test, as
+root with iproute2, can create one inside a network namespace of its own; skipped with the
+reason where neither works (this machine's kernel has no vcan module). Where vcan is missing
+but the test runs as root with iproute2, the same two processes talk over python-can's
+udp_multicast interface inside a network namespace that the test creates and deletes itself
+(loopback up, 224.0.0.0/4 routed to lo), so no datagram leaves the namespace.
+
+Lockstep is deterministic whatever the bus, so the two processes must reproduce the in-process
+run over the virtual bus exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import shutil
+import signal
+import subprocess
+import sys
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT
+from tests.test_can_lockstep import wire_tolerance
+from tests.test_can_support import CAN_TOML, can_config, emulated_drives, in_process, run
+
+GROUP = "239.74.163.2"  # python-can's IPv4 default group; only ever joined inside the test's namespace
+DURATION, PASSES = 0.5, 3
+IS_ROOT_WITH_IP = os.geteuid() == 0 and shutil.which("ip") is not None
+
+
+def ip(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10)
+
+
+@contextmanager
+def namespace() -> Iterator[str]:
+    name = f"railc-can-{uuid.uuid4().hex[:8]}"
+    made = ip("netns", "add", name)
+    if made.returncode != 0:
+        pytest.skip(f"cannot create a network namespace: {made.stderr.strip()}")
+    try:
+        ip("-n", name, "link", "set", "lo", "up")
+        yield name
+    finally:
+        ip("netns", "delete", name)
+
+
+def add_vcan(ns: str) -> str | None:
+    """vcan0 inside ``ns``; None (and the kernel's answer) when vcan is not available."""
+    made = ip("-n", ns, "link", "add", "dev", "vcan0", "type", "vcan")
+    if made.returncode != 0:
+        return made.stderr.strip() or "ip link add ... type vcan failed"
+    ip("-n", ns, "link", "set", "vcan0", "txqueuelen", "1000", "up")
+    return None
+
+
+def vcan_missing_reason() -> str | None:
+    """None when vcan works here; else why not."""
+    if Path("/sys/class/net/vcan0").exists():
+        return None
+    if not IS_ROOT_WITH_IP:
+        return "no vcan0 interface, and creating one needs root and iproute2"
+    with namespace() as ns:
+        why = add_vcan(ns)
+    return None if why is None else f"SocketCAN vcan is unavailable (the kernel has no vcan module: {why})"
+
+
+def config_file(tmp_path: Path, interface: str, channel: str) -> Path:
+    text = CAN_TOML.read_text()
+    replacements = [
+        ('interface = "virtual"', f'interface = "{interface}"'),
+        ('channel = "railc-hil"', f'channel = "{channel}"'),
+        ("duration = 6.283185307179586", f"duration = {DURATION}"),
+        ("iterations = 16", f"iterations = {PASSES}"),
+        ('path = "var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"'),
+        ('plots_dir = "var/plots"', f'plots_dir = "{tmp_path / "plots"}"'),
+        # lockstep: the deadline only proves liveness (a busy machine must not make a sample stale)
+        ("emulator_hooks = true", "emulator_hooks = true\nfeedback_deadline = 1.0"),
+    ]
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "can.toml"
+    path.write_text(text)
+    return path
+
+
+def wait_for_line(proc: subprocess.Popen, timeout: float) -> str:
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        if not sel.select(timeout):
+            return ""
+        return proc.stdout.readline()
+
+
+def two_processes(tmp_path: Path, interface: str, channel: str, prefix: list[str]) -> list[dict]:
+    """sim-plant in one process, `run --json` in another; the emulator is stopped by SIGTERM."""
+    cfg = str(config_file(tmp_path, interface, channel))
+    cli = [sys.executable, "-m", "railc_hil.cli"]
+    emulator = subprocess.Popen([*prefix, *cli, "sim-plant", "--can", f"{interface}:{channel}", "--config", cfg],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ready = wait_for_line(emulator, 30)
+        assert ready.startswith("sim-plant: CiA 402 drives"), (ready, emulator.poll())
+        driver = subprocess.run([*prefix, *cli, "run", "--config", cfg, "--json"], cwd=ROOT, capture_output=True,
+                                text=True, timeout=120)
+        assert driver.returncode == 0, driver.stderr
+    finally:
+        emulator.send_signal(signal.SIGTERM)
+        try:
+            emulator.wait(15)
+        except subprocess.TimeoutExpired:
+            emulator.kill()
+            emulator.wait(5)
+        emulator.stdout.close()
+        emulator.stderr.close()
+    assert emulator.returncode == 0
+    return [json.loads(line) for line in driver.stdout.splitlines() if line.startswith("{")]
+
+
+def check_against_one_process(summaries: list[dict]) -> None:
+    config = can_config(duration=DURATION, iterations=PASSES, feedback_deadline=1.0)
+    with emulated_drives(config):
+        one_process = [s.max_abs_error for s in run(config)[0]]
+    assert [s["status"] for s in summaries] == ["completed"] * PASSES
+    assert [s["max_abs_error"] for s in summaries] == one_process
+    reference = np.array([s.max_abs_error for s in in_process(config)])
+    assert np.all(np.abs(np.array(one_process) - reference) <= wire_tolerance(config))
+
+
+def test_two_processes_over_vcan(tmp_path) -> None:
+    if Path("/sys/class/net/vcan0").exists():  # set up as in docs/can.md
+        check_against_one_process(two_processes(tmp_path, "socketcan", "vcan0", []))
+        return
+    if not IS_ROOT_WITH_IP:
+        pytest.skip("no vcan0 interface, and creating one needs root and iproute2")
+    with namespace() as ns:
+        why = add_vcan(ns)
+        if why is not None:
+            pytest.skip(f"SocketCAN vcan is unavailable (the kernel has no vcan module: {why})")
+        summaries = two_processes(tmp_path, "socketcan", "vcan0", ["ip", "netns", "exec", ns])
+    check_against_one_process(summaries)
+
+
+def test_two_processes_over_udp_multicast_in_a_namespace(tmp_path) -> None:
+    if not IS_ROOT_WITH_IP:
+        pytest.skip("the udp_multicast stand-in for vcan needs root and iproute2 for its network namespace")
+    pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack (python-can[multicast])")
+    if vcan_missing_reason() is None:
+        pytest.skip("vcan is available here: test_two_processes_over_vcan covers the two processes")
+    with namespace() as ns:
+        route = ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", "lo")
+        assert route.returncode == 0, route.stderr
+        summaries = two_processes(tmp_path, "udp_multicast", GROUP, ["ip", "netns", "exec", ns])
+    check_against_one_process(summaries)
