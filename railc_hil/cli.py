@@ -305,8 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     plant = with_config(sub.add_parser("sim-plant", help="serve the emulated plant over CAN or serial"))
     wire = plant.add_mutually_exclusive_group(required=True)
     wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
-    wire.add_argument("--serial", nargs="?", const="", metavar="TTY",
-                      help="a Modbus RTU slave on a new pseudo-terminal (or on TTY); prints the tty path")
+    wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
+                      help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
+                           "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
     plant.set_defaults(func=cmd_sim_plant)
     monitor.add_commands(sub)
     return parser

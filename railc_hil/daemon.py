@@ -19,6 +19,7 @@ from railc_hil.metrics import IterationSummary
 from railc_hil.sd_notify import Notifier
 from railc_hil.session import EXIT_ABORTED
 from railc_hil.store import Store
+from railc_hil.telemetry import start_telemetry
 
 log = logging.getLogger("railc_hil.daemon")
 
@@ -29,15 +30,18 @@ def run_daemon(config: Config, config_text: str) -> int:
     notifier = Notifier.from_env()
     reference = make_reference(config)
     law = make_law(config, reference.n_samples)
-    with Store(config.store.path) as store:
+    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text)
+        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
 
         def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
             notifier.status(f"run {run_id}: pass {summary.iteration} {summary.status}")
             notifier.keepalive()
+            hooks.on_pass(summary, signals)
 
-        session = make_session(config, reference, law, store, run_id, on_pass, notifier.keepalive)
+        session = make_session(config, reference, law, store, run_id, on_pass, notifier.keepalive, hooks.on_sample,
+                               hooks.on_status)
         session.stop_on_signals()
         log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, config.backend.name,
                  reference.sample_time, config.service.passes or "unlimited")
