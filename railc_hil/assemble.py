@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 from railc_hil import trajectory
+from railc_hil.axes import AxisGroup
 from railc_hil.backends import create_backend
 from railc_hil.config import N_AXES, Config, ConfigError, CsvReference, SinusoidReference, StepReference
 from railc_hil.control.enhanced import EnhancedRailc
@@ -153,12 +154,15 @@ def make_session(
     keepalive: Callable[[], None] | None = None,
     on_sample: SampleHook | None = None,
     on_status: OnStatus | None = None,
+    axes: AxisGroup | None = None,
 ) -> Session:
-    """Backend, limits, supervisor and clock from the config around a law and a reference;
+    """Backend (unless given: callers create it first so a bad backend fails before a run is
+    recorded), limits, supervisor and clock from the config around a law and a reference;
     ``on_sample`` and ``on_status`` are telemetry's hooks (railc_hil.telemetry.SessionHooks)."""
     limits = make_limits(config)
     return Session(
-        create_backend(config), law, reference, limits, make_supervisor(config, limits), make_clock(config),
+        axes if axes is not None else create_backend(config), law, reference, limits,
+        make_supervisor(config, limits), make_clock(config),
         config.reset, store, run_id, on_pass, keepalive, config.store.signal_retention,
         reset_gravity=make_arm(config).gravity, on_sample=on_sample, guard=make_guard(config), on_status=on_status,
     )

@@ -23,7 +23,7 @@ from railc_hil.assemble import (
     stable_gain_scale,
     with_overrides,
 )
-from railc_hil.backends import BackendError, emulator_server
+from railc_hil.backends import BackendError, create_backend, emulator_server
 from railc_hil.config import Config, ConfigError, load_config
 from railc_hil.control.laws import LawState, LearningLaw
 from railc_hil.export import export_run
@@ -117,6 +117,7 @@ def execute(
         state = starting_state(store, reference, resume, profile)
         if state is not None:
             law.load_state(state)
+        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
         run_id = store.create_run(
             law.name, config.backend.name, reference.n_axes, reference.sample_time, reference.n_samples,
             config_text, resumed_from=resume,
@@ -144,9 +145,10 @@ def execute(
             hooks.on_pass(summary, signals)
 
         session = make_session(config, reference, law, store, run_id, on_pass, on_sample=hooks.on_sample,
-                               on_status=hooks.on_status)
+                               on_status=hooks.on_status, axes=axes)
         session.stop_on_signals()
-        session.run(config.run.iterations)
+        with store.recording_failure(run_id):
+            session.run(config.run.iterations)
         progress.finish()
         outcome.status, reason = session.outcome()
         store.set_run_status(run_id, outcome.status, reason)

@@ -13,6 +13,7 @@ import logging
 import sys
 
 from railc_hil.assemble import make_law, make_reference, make_session
+from railc_hil.backends import create_backend
 from railc_hil.config import Config
 from railc_hil.loop import PassSignals
 from railc_hil.metrics import IterationSummary
@@ -31,6 +32,7 @@ def run_daemon(config: Config, config_text: str) -> int:
     reference = make_reference(config)
     law = make_law(config, reference.n_samples)
     with start_telemetry(config) as telemetry, Store(config.store.path) as store:
+        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text)
         hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
@@ -41,13 +43,14 @@ def run_daemon(config: Config, config_text: str) -> int:
             hooks.on_pass(summary, signals)
 
         session = make_session(config, reference, law, store, run_id, on_pass, notifier.keepalive, hooks.on_sample,
-                               hooks.on_status)
+                               hooks.on_status, axes=axes)
         session.stop_on_signals()
         log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, config.backend.name,
                  reference.sample_time, config.service.passes or "unlimited")
         notifier.ready(f"run {run_id} started")
         try:
-            session.run(config.service.passes or None, config.service.period)
+            with store.recording_failure(run_id):
+                session.run(config.service.passes or None, config.service.period)
         finally:
             notifier.stopping()
         status, reason = session.outcome()

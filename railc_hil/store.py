@@ -255,6 +255,16 @@ class Store:
             )
             return int(cur.lastrowid)
 
+    @contextmanager
+    def recording_failure(self, run_id: int) -> Iterator[None]:
+        """A run that fails outside any pass (a drive that will not open or enable) is marked
+        aborted with the error as its reason, instead of staying 'running' forever."""
+        try:
+            yield
+        except Exception as exc:
+            self.set_run_status(run_id, "aborted", f"{type(exc).__name__}: {exc}")
+            raise
+
     def set_run_status(self, run_id: int, status: str, reason: str | None = None) -> None:
         if status not in RUN_STATUSES:
             raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")

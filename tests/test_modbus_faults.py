@@ -12,6 +12,7 @@ import sys
 import pytest
 
 from railc_hil.backends import BackendError
+from railc_hil.store import Store
 from sim_backend.modbus_process import SerialPlantProcess
 from tests.modbus_hil import SHORT, experiment, run, with_ports
 
@@ -140,3 +141,7 @@ def test_the_cli_reports_a_wrong_port_and_exits_2(tmp_path) -> None:
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert f"error: backend.options.ports[0]: cannot open serial port '{tmp_path}/nope'" in done.stderr
+    with Store(tmp_path / "var/railc-hil.sqlite") as store:  # no run is left 'running' by a failed open
+        runs = store.runs()
+    assert [r.status for r in runs] == ["aborted"]
+    assert "cannot open serial port" in runs[0].reason
