@@ -60,17 +60,26 @@ class Plant:
         x = [*self.q, *self.qdot]
         accel = self.model.acceleration
         dist = self.disturbance if self.disturbance_on else None
-        net = self.friction.subtract if self.friction is not None else _no_friction
+        friction = self.friction
 
-        def rate(x: list[float], u: Vector) -> list[float]:
-            v = x[n:]
-            return v + accel(x[:n], v, net(u, v))
+        if friction is None:
+
+            def rate(x: list[float], u: Vector) -> list[float]:
+                v = x[n:]
+                return v + accel(x[:n], v, u)
+
+        else:
+            net = friction.subtract
+
+            def rate(x: list[float], u: Vector) -> list[float]:
+                v = x[n:]
+                return v + accel(x[:n], v, net(u, v))
 
         for _ in range(substeps):
             if dist is None:
                 u0 = um = u1 = tau
             else:
-                u0, um, u1 = dist.subtract(tau, t), dist.subtract(tau, t + half), dist.subtract(tau, t + h)
+                u0, um, u1 = dist.subtract(tau, (t, t + half, t + h))
             d1 = rate(x, u0)
             d2 = rate([a + half * b for a, b in zip(x, d1)], um)
             d3 = rate([a + half * b for a, b in zip(x, d2)], um)
@@ -78,10 +87,6 @@ class Plant:
             x = [a + k6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, d1, d2, d3, d4)]
             t += h
         self.q, self.qdot, self.t = tuple(x[:n]), tuple(x[n:]), t
-
-
-def _no_friction(u: Vector, qdot: Vector) -> Vector:
-    return u
 
 
 class Fault(BaseModel):
@@ -170,6 +175,7 @@ class PlantEmulator(AxisGroup):
         self._active: list[Fault] = []
         self._samples = 0
         self._tau: Vector = (0.0,) * self.n_axes
+        self._zero: Vector = (0.0,) * self.n_axes
         self._ok = (AxisFault.NONE,) * self.n_axes
         self._set_enabled(False)
 
@@ -249,7 +255,7 @@ class PlantEmulator(AxisGroup):
         self._tau = command
 
     def _cycle(self) -> None:
-        tau = self.torque
+        tau = self._tau if self._enabled else self._zero
         if self._active:
             tau = list(tau)
             for f in self._active:

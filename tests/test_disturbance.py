@@ -87,8 +87,9 @@ def test_disturbance_force_hand_values() -> None:
 
 def test_disturbance_subtract_hand_values() -> None:
     d = SinusoidalDisturbance(amplitude=(5.0, -2.0, 1.0), omega=5.0)
-    assert d.subtract([1.0, 1.0, 1.0], math.pi / 10) == pytest.approx([-4.0, 3.0, 0.0])
-    assert d.subtract([1.0, 1.0, 1.0], 0.0) == pytest.approx([1.0, 1.0, 1.0])
+    late, start = d.subtract([1.0, 1.0, 1.0], (math.pi / 10, 0.0))
+    assert late == pytest.approx([-4.0, 3.0, 0.0])
+    assert start == pytest.approx([1.0, 1.0, 1.0])
 
 
 def test_emulator_switches_disturbance_by_pass_index() -> None:

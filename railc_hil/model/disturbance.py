@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from railc_hil.model.manipulator import Vector
@@ -28,7 +29,12 @@ class SinusoidalDisturbance:
         s = math.sin(self.omega * t + self.phase)
         return tuple(a * s for a in self.amplitude)
 
-    def subtract(self, u: Vector, t: float) -> list[float]:
-        """u - f1(t): what the actuator input leaves after the disturbance acts against it."""
-        s = math.sin(self.omega * t + self.phase)
-        return [x - a * s for x, a in zip(u, self.amplitude)]
+    def subtract(self, u: Vector, times: Sequence[float]) -> list[list[float]]:
+        """u - f1(t) for each t in ``times``: what the actuator input leaves after the disturbance
+        acts against it (the integrator asks for its three stage times in one call)."""
+        w, phase, amplitude = self.omega, self.phase, self.amplitude
+        out = []
+        for t in times:
+            s = math.sin(w * t + phase)
+            out.append([x - a * s for x, a in zip(u, amplitude)])
+        return out
