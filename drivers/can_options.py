@@ -6,9 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from railc_hil.backends import BackendError, options_error
+from railc_hil.backends import BackendError, validated_options
 from railc_hil.config import N_AXES, Config
 
 EDS = Path(__file__).resolve().parents[1] / "configs" / "dcs303.eds"
@@ -64,10 +64,7 @@ class CanOptions(BaseModel):
 
 
 def parse_options(config: Config) -> CanOptions:
-    try:
-        options = CanOptions.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise options_error(exc) from exc
+    options = validated_options(CanOptions, config)
     if not options.eds.is_file():
         raise BackendError(f"backend.options.eds: no object dictionary at {options.eds}")
     return options

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat
 
 from drivers.modbus_frames import (
     READ_HOLDING,
@@ -49,7 +49,7 @@ from drivers.modbus_link import Link, LinkError, LinkStats
 from drivers.modbus_map import Axis, MapError, Register, RegisterMap, load_register_map
 from drivers.modbus_timing import cycle_budget, line_timing
 from railc_hil.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
-from railc_hil.backends import BackendError, options_error
+from railc_hil.backends import BackendError, validated_options
 from railc_hil.config import N_AXES, Config
 from railc_hil.safety import PassAborted
 
@@ -315,10 +315,7 @@ def _check_command_range(config: Config, regmap: RegisterMap) -> None:
 def create(config: Config) -> ModbusAxes:
     """Entry point ``modbus``: the axes of the register map ``backend.options.map`` on the
     serial ports ``backend.options.ports`` (one per line); nothing is opened until open()."""
-    try:
-        options = ModbusOptions.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise options_error(exc) from exc
+    options = validated_options(ModbusOptions, config)
     try:
         regmap = load_register_map(options.map)
     except MapError as exc:

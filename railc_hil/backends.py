@@ -6,12 +6,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from importlib.metadata import EntryPoint, entry_points
+from typing import TypeVar
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from railc_hil.axes import AxisGroup
 from railc_hil.config import Config
 
+Options = TypeVar("Options", bound=BaseModel)
 GROUP = "railc_hil.backends"
 EMULATORS = "railc_hil.emulators"
 BackendFactory = Callable[[Config], AxisGroup]
@@ -30,6 +32,15 @@ def options_error(exc: ValidationError, prefix: str = "backend.options") -> Back
         msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
         lines.append(f"{prefix}{'.' + loc if loc else ''}: {msg}")
     return BackendError("; ".join(lines))
+
+
+def validated_options(model: type[Options], config: Config) -> Options:
+    """``config.backend.options`` checked against a backend's own pydantic model: every side of
+    a wire protocol (driver and emulator) validates its options the same way."""
+    try:
+        return model.model_validate(config.backend.options)
+    except ValidationError as exc:
+        raise options_error(exc) from exc
 
 
 def available(group: str = GROUP) -> list[str]:

@@ -10,9 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from railc_hil.backends import BackendError, options_error
+from railc_hil.backends import BackendError, validated_options
 from railc_hil.config import N_AXES, Config
 
 EDS = Path(__file__).resolve().parents[1] / "configs" / "dcs303.eds"
@@ -100,10 +100,7 @@ class BusView(BaseModel):
 
 
 def parse_bus_view(config: Config) -> BusView:
-    try:
-        view = BusView.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise options_error(exc) from exc
+    view = validated_options(BusView, config)
     if not view.eds.is_file():
         raise BackendError(f"backend.options.eds: no object dictionary at {view.eds}")
     return view

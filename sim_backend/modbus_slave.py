@@ -31,11 +31,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import serial
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict
 from pymodbus.framer.rtu import FramerRTU
 
 from railc_hil.assemble import make_arm, make_disturbance, make_friction
-from railc_hil.backends import BackendError, options_error
+from railc_hil.backends import BackendError, validated_options
 from railc_hil.config import Config
 from sim_backend.modbus_drives import DriveBank, IllegalAddress, Layout, load_layout
 from sim_backend.modbus_faults import Fault, FaultPlan
@@ -256,10 +256,7 @@ class SerialPlant:
 
 
 def _options(config: Config, n_axes: int) -> SlaveOptions:
-    try:
-        options = SlaveOptions.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise options_error(exc) from exc
+    options = validated_options(SlaveOptions, config)
     for f in options.emulator.faults:
         if f.axis >= n_axes:
             raise BackendError(f"backend.options.emulator.faults: axis {f.axis} does not exist ({n_axes} axes)")
