@@ -202,10 +202,12 @@ class Drive:
                 self._go("QUICK STOP ACTIVE")
             self._go("SWITCH ON DISABLED")
             return True
-        except BackendError as exc:
+        except Exception as exc:  # BackendError, and can.CanError from a bus that refuses to send
             log.error("disable: %s; sending disable voltage unconfirmed", exc)
-            # expedited SDO download of 2 bytes: 0x6040.0 = 0x0000
-            self.node.network.send_message(0x600 + self.node_id, bytes([0x2B, 0x40, 0x60, 0x00, 0, 0, 0, 0]))
+            try:  # expedited SDO download of 2 bytes: 0x6040.0 = 0x0000
+                self.node.network.send_message(0x600 + self.node_id, bytes([0x2B, 0x40, 0x60, 0x00, 0, 0, 0, 0]))
+            except Exception as send_exc:
+                log.error("disable: unconfirmed disable voltage not sent either: %s", send_exc)
             return False
 
     # -- the plant emulator's objects (emulator_hooks) -------------------------------------------

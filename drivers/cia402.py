@@ -215,15 +215,15 @@ class Cia402Axes(AxisGroup):
         return self.feedback.wait_until(self._sync_time + max(self.deadline, FIRST_FEEDBACK_TIMEOUT))
 
     def _enable(self) -> None:
-        done: list[Drive] = []
         try:
             self._reset_faults()
             for axis, d in enumerate(self.drives):
                 d.enable()
-                done.append(d)
                 self._on_statusword(axis, d.node.tpdo_values[0x6041])
         except BaseException:
-            for d in done:
+            # every drive, not only those that got there: the one that timed out may have
+            # reached SWITCHED ON or OPERATION ENABLED just after its deadline
+            for d in self.drives:
                 d.quick_stop_and_disable()
             raise
         self._enabled = True

@@ -216,9 +216,9 @@ class Dmc2610Axes(AxisGroup):
             moving = [a for a in moving if lib.d2610_check_done(a) == MOVING]
         if moving:
             log.warning("dmc2610: card axes %s still moving %.2g s after decel_stop; emergency stop", moving, stop)
-        else:
-            for p in self.pulses:
-                p.stopped()
+            lib.d2610_emg_stop()
+        for p in self.pulses:
+            p.stopped()
 
     def _disable(self) -> None:
         self._servo_off()

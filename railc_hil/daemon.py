@@ -42,12 +42,19 @@ def run_daemon(config: Config, config_text: str) -> int:
             notifier.keepalive()
             hooks.on_pass(summary, signals)
 
+        def on_status(state: str, iteration: int, reason: str | None) -> None:
+            # READY only once the drives are open and enabled (the first status comes after
+            # enable): the watchdog starts with READY, and opening CAN drives can take seconds
+            if not notifier.is_ready:
+                notifier.ready(f"run {run_id} started")
+            if hooks.on_status is not None:
+                hooks.on_status(state, iteration, reason)
+
         session = make_session(config, reference, law, store, run_id, on_pass, notifier.keepalive, hooks.on_sample,
-                               hooks.on_status, axes=axes)
+                               on_status, axes=axes)
         session.stop_on_signals()
         log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, config.backend.name,
                  reference.sample_time, config.service.passes or "unlimited")
-        notifier.ready(f"run {run_id} started")
         try:
             with store.recording_failure(run_id):
                 session.run(config.service.passes or None, config.service.period)

@@ -16,6 +16,7 @@ class Notifier:
         self.path = path
         self.watchdog_interval = watchdog_usec / 1e6 / 2 if watchdog_usec else None  # kick at half
         self._last_kick = 0.0
+        self.is_ready = False
 
     @classmethod
     def from_env(cls) -> Notifier:
@@ -37,6 +38,7 @@ class Notifier:
         return True
 
     def ready(self, status: str = "") -> None:
+        self.is_ready = True
         self.send("READY=1\n" + (f"STATUS={status}\n" if status else ""))
 
     def status(self, status: str) -> None:

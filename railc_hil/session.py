@@ -104,8 +104,7 @@ class Session:
                 if summary.status != "completed":
                     if summary.guard is None:
                         break
-                    self.aborted = None  # the guard rolled back: power up again and go on
-                    self.axes.enable()
+                    self.axes.enable()  # the guard rolled back: power up again and go on
                 self.on_status("idle", self.law.iteration, None)
                 started = self._wait_for_next(started, period)
         finally:
@@ -177,6 +176,7 @@ class Session:
         if self.store is not None and self.run_id is not None:
             learned = StoredProfile(self.run_id, i, law.kp, law.kd, self.reference.sample_time, law.feedforward)
             self.store.commit_iteration(self.run_id, summary, learned, signals.stored(), self.signal_retention)
+        self.aborted = None  # the run's outcome is its last pass's
         log.info("pass %d %s: max|e| %s", i, summary.status, " ".join(f"{x:.3g}" for x in summary.max_abs_error))
         self.on_pass(summary, signals)
         return summary
@@ -215,7 +215,8 @@ class Session:
             summary = IterationSummary(i, self.law.name, "aborted", [None] * n, [None] * n, [None] * n,
                                        [0] * n, list(kp), list(kd), timing=timing, reset_error=reset_error)
         summary = replace(summary, status="aborted", reason=reason)
-        if self.guard is not None and self.supervisor.stop_reason is None:
+        # the guard only answers for passes that ran: a reset that trips is not the profile's doing
+        if self.guard is not None and self.supervisor.stop_reason is None and reset_error is not None:
             note = self.guard.after_abort(summary, self.law)
             if note is not None:
                 log.warning("pass %d: %s", i, note)

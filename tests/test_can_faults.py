@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import re
 
+import can
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from drivers.can_options import parse_options
 from drivers.cia402 import Cia402Axes
+from railc_hil.assemble import make_law, make_reference, make_session
 from railc_hil.axes import Phase
 from railc_hil.backends import BackendError
 from sim_backend.can_state402 import State
@@ -80,3 +83,32 @@ def test_emcy_error_reset_is_not_a_fault() -> None:
             assert state.fresh and state.faults[0] == 0 and state.faults[1] != 0
         finally:
             axes.close()
+
+
+def test_a_bus_that_refuses_one_drives_sdo_does_not_keep_the_others_enabled(monkeypatch) -> None:
+    """The abort path talks to each drive in turn; a CanError (ENOBUFS) on drive 1's SDO
+    requests must not stop drives 2 and 3 from getting quick stop and disable voltage."""
+    scheduled = {"kind": "drive-fault", "axis": 0, "iteration": 1, "sample": FAULT_SAMPLE}
+    config = can_config(duration=0.3, iterations=3, emulator={"faults": [scheduled]})
+    refusing = {"on": False}
+    send = VirtualBus.send
+
+    def send_or_refuse(bus, msg, timeout=None):
+        if refusing["on"] and msg.arbitration_id == 0x601:  # SDO requests to node 1
+            raise can.CanOperationError("Failed to transmit: [Errno 105] No buffer space available")
+        return send(bus, msg, timeout)
+
+    monkeypatch.setattr(VirtualBus, "send", send_or_refuse)
+    with emulated_drives(config) as emulator:
+        reference = make_reference(config)
+
+        def on_status(state: str, iteration: int, reason: str | None) -> None:
+            refusing["on"] = refusing["on"] or state == "running"  # after open and enable
+
+        session = make_session(config, reference, make_law(config, reference.n_samples), on_status=on_status)
+        summaries = session.run(config.run.iterations)
+        assert [s.status for s in summaries] == ["completed", "aborted"]
+        for d in emulator.drives[1:]:
+            assert d.machine.state is not State.OPERATION_ENABLED, (d.node.id, d.machine.state)
+            assert d.torque == 0.0
+        assert session.axes.phase is Phase.CLOSED

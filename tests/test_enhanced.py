@@ -229,3 +229,27 @@ def test_mass_scale_changes_the_plant_only(tmp_path) -> None:
     nominal = first_samples(scenario_config(tmp_path), 1)[0]
     heavier = first_samples(scenario_config(tmp_path, mass_scale=[1.2, 0.8, 1.2]), 1)[0]
     assert np.max(np.abs(heavier - nominal)) > 1e-3
+
+
+def test_guard_gives_up_after_max_recoveries_in_a_row() -> None:
+    law = Railc(5, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 1.0)
+    guard = DivergenceGuard(2, 0.5, recover_aborts=True)
+    guard.remember_start(law)
+    trip = "following error limit on q2: 2.1 outside +-2"
+    tries = range(DivergenceGuard.MAX_RECOVERIES + 1)
+    notes = [guard.after_abort(summary(i, [1.0] * 3, "aborted", trip), law) for i in tries]
+    assert all(notes[:-1]) and notes[-1] is None
+
+
+def test_guard_does_not_recover_a_trip_during_the_reset(tmp_path) -> None:
+    """Rolling back the profile cannot help a reset move that trips (a jammed axis): the run
+    must end aborted after the first such pass instead of re-enabling the drives again and again."""
+    text = short((CONFIGS / "guard-demo.toml").read_text(), 6).replace("var/", f"{tmp_path}/")
+    text += "\n[reset]\nmode = 'move'\n\n[safety]\nfollowing_error_max = [1e-4, 1e-4, 1e-4]\n"
+    config = parse_config(text)
+    ref = make_reference(config)
+    session = make_session(config, ref, make_law(config, ref.n_samples))
+    summaries = session.run(config.run.iterations)
+    assert [s.status for s in summaries] == ["aborted"]
+    assert summaries[0].reason.startswith("during reset") and summaries[0].guard is None
+    assert session.outcome()[0] == "aborted"

@@ -5,7 +5,9 @@ from pass to pass; on a robot that ends at a following-error trip or worse. The 
 law state that gave the best pass so far (it equals the profile stored for that pass); when the
 error has grown for ``grow_passes`` passes in a row, or a pass was aborted by a learning-caused
 trip, it reinstalls that state and multiplies the learning gain by ``shrink``. What it did is
-returned as a sentence that goes into the pass's summary (store, table, telemetry).
+returned as a sentence that goes into the pass's summary (store, table, telemetry). It
+recovers at most MAX_RECOVERIES aborted passes in a row, and never one that tripped during its
+reset (that is not the profile's doing).
 """
 
 from __future__ import annotations
@@ -30,10 +32,13 @@ class _Best:
 
 
 class DivergenceGuard:
+    MAX_RECOVERIES = 3  # aborted passes in a row the guard recovers from; then the abort stands
+
     def __init__(self, grow_passes: int, shrink: float, recover_aborts: bool) -> None:
         if grow_passes < 1 or not 0 < shrink < 1:
             raise ValueError("guard: grow_passes must be >= 1 and 0 < shrink < 1")
         self.grow_passes, self.shrink, self.recover_aborts = grow_passes, shrink, recover_aborts
+        self._recoveries = 0
         self._best: _Best | None = None
         self._last: np.ndarray | None = None
         self._scale: np.ndarray | None = None
@@ -54,6 +59,7 @@ class DivergenceGuard:
         """Review a completed pass after the law learned from it; maybe roll back. Growth is
         counted when any axis's RMS error grew, so one axis diverging cannot hide behind others
         converging."""
+        self._recoveries = 0
         rms = np.asarray(summary.rms_error, dtype=float)
         score = self._score(rms)
         assert self._best is not None
@@ -70,6 +76,9 @@ class DivergenceGuard:
         """An aborted pass: roll back if the trip is one learning can cause and recovery is on."""
         if not self.recover_aborts or not any(t in (summary.reason or "") for t in LEARNING_TRIPS):
             return None
+        if self._recoveries >= self.MAX_RECOVERIES:  # rolling back has not helped: a person must look
+            return None
+        self._recoveries += 1
         # the aborted pass used up its iteration index: the next pass is the one after it
         return self._roll_back(law, f"pass aborted ({summary.reason})", next_iteration=law.iteration + 1)
 
