@@ -160,6 +160,21 @@ class Drive:
     def set_heartbeat(self, period: float) -> None:
         self.write(0x1017, None, int(round(period * 1000)))
 
+    def set_master_monitoring(self, consumer: int, abort_option: int) -> None:
+        """Loss of master: 0x6007 abort connection option code first (the reaction is in place
+        before monitoring starts), then 0x1016.1 consumer heartbeat time; each read back."""
+        for index, sub, value, what in ((0x6007, None, abort_option, "abort connection option code"),
+                                        (0x1016, 1, consumer, "consumer heartbeat time")):
+            where = f"0x{index:04X}" + ("" if sub is None else f".{sub}")
+            try:
+                self.write(index, sub, value)
+                back = self.read(index, sub)
+            except BackendError as exc:
+                raise BackendError(f"{exc} (loss-of-master reaction: {what} {where})") from exc
+            if back != value:
+                raise BackendError(f"{self.label}: {what} {where} reads 0x{back:X}, wrote 0x{value:X} "
+                                   "(loss-of-master reaction)")
+
     def scale(self) -> AxisScale:
         try:
             return AxisScale.from_objects(

@@ -4,7 +4,7 @@ error reported with its TOML path (``backend.options.<key>: ...``)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -30,6 +30,16 @@ class CanOptions(BaseModel):
     node_ids: list[NodeId] = [1, 2, 3]  # q1, q2, d3
     heartbeat_period: Seconds = 0.1  # producer time written to each drive's 0x1017
     heartbeat_timeout: Seconds = 0.3  # no heartbeat for this long: a communication fault
+    # loss of master (docs/can.md): our own heartbeat, COB-ID 0x700 + master_node_id, sent every
+    # master_heartbeat_period by python-can's periodic send of this process; each drive's 0x1016
+    # consumer times out after master_heartbeat_timeout without it and reacts by 0x6007
+    master_node_id: NodeId = 0x7F
+    master_heartbeat_period: Seconds = 0.02
+    # 0.5 s: on SocketCAN the kernel's broadcast manager sends the heartbeat on time, but on the
+    # virtual and udp interfaces it is a Python thread that a loaded 2-core host stalls for
+    # 100 ms and more, which tripped healthy runs at 0.1 s
+    master_heartbeat_timeout: Seconds = 0.5
+    abort_connection_option: Literal[1, 2, 3] = 2  # 0x6007: 1 fault, 2 disable voltage, 3 quick stop
     # all SYNC TPDOs must be in this long after the SYNC; unset: 0.8 of the sample time with a
     # real-time clock (SYNC leaves at the end of a tick, the TPDOs are needed at the start of the
     # next one, and 7 frames of a 1 kHz cycle alone take up to 0.75 ms of a 1 Mbit/s bus), 0.1 s
@@ -55,7 +65,21 @@ class CanOptions(BaseModel):
                              f"{self.heartbeat_period:g} s")
         if round(self.heartbeat_period * 1000) < 1 or self.heartbeat_period > 65.535:
             raise ValueError(f"heartbeat_period: {self.heartbeat_period:g} s does not fit 0x1017 (1..65535 ms)")
+        if self.master_node_id in self.node_ids:
+            raise ValueError(f"master_node_id: {self.master_node_id} is also a drive's node id {self.node_ids}")
+        if self.master_heartbeat_timeout <= self.master_heartbeat_period:
+            raise ValueError(f"master_heartbeat_timeout: {self.master_heartbeat_timeout:g} s must exceed "
+                             f"master_heartbeat_period {self.master_heartbeat_period:g} s")
+        if round(self.master_heartbeat_period * 1000) < 1:
+            raise ValueError(f"master_heartbeat_period: {self.master_heartbeat_period:g} s is below 1 ms")
+        if not 1 <= round(self.master_heartbeat_timeout * 1000) <= 0xFFFF:
+            raise ValueError(f"master_heartbeat_timeout: {self.master_heartbeat_timeout:g} s does not fit 0x1016 "
+                             "(1..65535 ms)")
         return self
+
+    def consumer_heartbeat(self) -> int:
+        """0x1016.1 for the drives: the master's node id in bits 16-23, the timeout in ms below."""
+        return self.master_node_id << 16 | round(self.master_heartbeat_timeout * 1000)
 
     def deadline(self, config: Config) -> float:
         if self.feedback_deadline is not None:

@@ -2,8 +2,10 @@
 
 Open: NMT reset communication and boot-up of every node, SDO checks and settings (device type,
 0x6502 includes CST, 0x60C2 = the loop period, 0x6060 = 10 confirmed by 0x6061, the EDS's PDO
-mapping, heartbeat producer time), the conversion factors read from each drive, the bus load of
-the cycle logged, NMT start, and a first SYNC that must bring every TPDO back. Enable: the 402
+mapping, heartbeat producer time, and the loss-of-master reaction: 0x6007 abort connection option
+and 0x1016 consumer heartbeat time, read back), the conversion factors read from each drive, the
+bus load of the cycle logged, our own heartbeat started (python-can's periodic send, so it dies
+with this process or its bus), NMT start, and a first SYNC that must bring every TPDO back. Enable: the 402
 state machine to Operation enabled. Per cycle: ``cycle`` sends SYNC; ``read`` waits for the SYNC
 TPDOs of all axes up to a deadline (else the sample is not fresh, which the supervisor turns
 into a stale-feedback abort); ``write`` sends one RPDO per axis. EMCY, a lost heartbeat and the
@@ -35,6 +37,7 @@ log = logging.getLogger(__name__)
 SYNC_ID, NMT_ID = 0x080, 0x000
 CW_ENABLE_OPERATION, CW_QUICK_STOP = 0x0F, 0x02
 NMT_START, NMT_PRE_OPERATIONAL, NMT_RESET_COMMUNICATION = 0x01, 0x80, 0x82
+MASTER_OPERATIONAL = 0x05  # the NMT state our heartbeat reports
 OPERATION_ENABLED = (0x6F, 0x27)  # statusword mask, value
 FAULT_BIT = 0x08
 READY, ENABLED = AxisStatus.READY, AxisStatus.READY | AxisStatus.ENABLED
@@ -80,6 +83,7 @@ class Cia402Axes(AxisGroup):
         self.counters = Counters()  # over the group's life, across re-opens
         self.feedback = CyclicFeedback(self.n_axes, self.counters, self._on_statusword)
         self.network: canopen.Network | None = None
+        self._heartbeat: can.broadcastmanager.CyclicSendTaskABC | None = None
         self.drives: list[Drive] = []
         self.scales: list[AxisScale] = []
         self._faults_lock = threading.Lock()
@@ -143,6 +147,7 @@ class Cia402Axes(AxisGroup):
         """The COB-IDs of this network, including our own (udp_multicast echoes them back)."""
         for cid in (NMT_ID, SYNC_ID, 0x7E4, 0x7E5):  # NMT, SYNC, LSS
             account.expect(cid, None)
+        account.expect(0x700 + self.options.master_node_id, 1)  # our heartbeat
         for d in self.drives:
             nid = d.node_id
             account.expect(0x080 + nid, 8)  # EMCY
@@ -172,6 +177,7 @@ class Cia402Axes(AxisGroup):
             d.set_torque_mode()
             d.write_mapping()
             d.set_heartbeat(self.options.heartbeat_period)
+            d.set_master_monitoring(self.options.consumer_heartbeat(), self.options.abort_connection_option)
         self.scales = [d.scale() for d in self.drives]
         for d, scale, limit in zip(self.drives, self.scales, self.command_limits):
             try:
@@ -198,6 +204,7 @@ class Cia402Axes(AxisGroup):
         self._sync = can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False)
         self._bus_send = network.bus.send
         self._send_lock = network.send_lock
+        self._start_heartbeat(network.bus)
         self.feedback.armed = True
         network.send_message(NMT_ID, bytes([NMT_START, 0]))
         now = time.monotonic()
@@ -207,6 +214,27 @@ class Cia402Axes(AxisGroup):
         if not self._sync_and_wait():
             raise BackendError("no TPDOs after the first SYNC following NMT start (check node ids, the PDO "
                                f"mapping and the bus): {self.counters.summary()}")
+
+    def _start_heartbeat(self, bus: can.BusABC) -> None:
+        """Our heartbeat, which the drives' 0x1016 consumers watch: a periodic task of python-can
+        (SocketCAN: the kernel's broadcast manager, bound to our socket; else a thread of this
+        process), so it stops when this process dies or the bus is shut down, and every drive
+        then takes its 0x6007 reaction within master_heartbeat_timeout."""
+        beat = can.Message(arbitration_id=0x700 + self.options.master_node_id, data=bytes([MASTER_OPERATIONAL]),
+                           is_extended_id=False)
+        try:
+            self._heartbeat = bus.send_periodic(beat, self.options.master_heartbeat_period)
+        except can.CanError as exc:
+            raise BackendError(f"cannot start the master heartbeat (COB-ID 0x{beat.arbitration_id:03X}): "
+                               f"{exc}") from exc
+
+    def _stop_heartbeat(self) -> None:
+        task, self._heartbeat = self._heartbeat, None
+        if task is not None:
+            try:
+                task.stop()
+            except can.CanError as exc:
+                log.error("close: master heartbeat not stopped cleanly: %s", exc)
 
     def _sync_and_wait(self) -> bool:
         """A SYNC outside the loop (at open, after an ideal reset), with time to answer."""
@@ -251,6 +279,7 @@ class Cia402Axes(AxisGroup):
 
     def _shutdown_network(self) -> None:
         self.feedback.armed = False
+        self._stop_heartbeat()
         if self.network is not None:
             network, self.network = self.network, None
             network.disconnect()

@@ -67,9 +67,9 @@ def _numeric(name: str, reg: Register) -> None:
         raise ValueError(f"{name}.type: a signed value needs type int16 or int32, not uint16")
 
 
-def _word(name: str, reg: Register) -> None:
+def _word(name: str, reg: Register, what: str = "a bit field or code") -> None:
     if reg.type != "uint16":
-        raise ValueError(f"{name}.type: a bit field or code is one uint16 register, not {reg.type}")
+        raise ValueError(f"{name}.type: {what} is one uint16 register, not {reg.type}")
 
 
 def _block(names: list[str], regs: list[Register], what: str, limit: int) -> tuple[int, int]:
@@ -93,6 +93,7 @@ class Registers(Strict):
     fault_code: Register
     command: Register
     control: Register
+    command_timeout: Register  # ms, 0 = off: the drive's communication watchdog, written at open
 
     @model_validator(mode="after")
     def _layout(self) -> Registers:
@@ -100,6 +101,7 @@ class Registers(Strict):
             _numeric(name, getattr(self, name))
         for name in ("status", "fault_code", "control"):
             _word(name, getattr(self, name))
+        _word("command_timeout", self.command_timeout, "a timeout in ms")
         _block(["command", "control"], [self.command, self.control], "command and control", MAX_WRITE)
         return self
 
@@ -130,6 +132,10 @@ class ControlBits(Strict):
     toggle: Bit
 
 
+class Watchdog(Strict):
+    fault_code: Annotated[int, Field(ge=1, le=0xFFFF)]  # latched when the command timeout expires
+
+
 class EmulatorRegisters(Strict):
     pass_index: Register
     preset_position: Register
@@ -155,6 +161,7 @@ class RegisterMap(Strict):
     status_bits: StatusBits
     control_bits: ControlBits
     fault_codes: dict[Annotated[int, Field(ge=1, le=0xFFFF)], str] = {}
+    watchdog: Watchdog
     emulator: EmulatorRegisters | None = None
 
     @model_validator(mode="after")
@@ -178,6 +185,9 @@ class RegisterMap(Strict):
             problems.append(f"registers: the per-cycle FC03 reads {start}..{start + count - 1}, but {holes} are not "
                             "in the map (a drive may refuse them): put status, position and velocity together")
         problems += _overlaps(regs)
+        if self.watchdog.fault_code not in self.fault_codes:
+            problems.append(f"watchdog.fault_code: {self.watchdog.fault_code} is not one of fault_codes "
+                            f"{sorted(self.fault_codes)}")
         for bits, name in ((self.status_bits, "status_bits"), (self.control_bits, "control_bits")):
             values = list(bits.model_dump().values())
             if len(set(values)) != len(values):

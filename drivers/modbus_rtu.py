@@ -15,19 +15,28 @@ against the emulator) wall time is not loop time, and only the count bounds the 
 Each new command flips the control word's toggle bit: a repeated write (a retry after a lost
 reply) carries the same toggle, so a drive, and the lockstep emulator, can tell it from the next
 cycle's command.
+
+The drives' command timeout (their communication watchdog, docs/serial.md) is written at open and
+read back. Inside a pass the cyclic FC16 is what keeps it from expiring; between passes (learning,
+the store's commit, a daemon's wait, the collection before a pass) nothing cyclic runs, so a
+keeper thread repeats the last command write (same toggle: not a new cycle) every quarter of the
+timeout, from the end of enable(), end_pass(), prepare_pass() and ideal_reset() until the next
+transaction of the session's own thread, which stops it first. A killed process takes the keeper
+with it, and the drives power off within the timeout.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat
+from pydantic import BaseModel, ConfigDict, Field, NonNegativeFloat, PositiveFloat
 
 from drivers.modbus_frames import (
     READ_HOLDING,
@@ -63,7 +72,26 @@ class ModbusOptions(BaseModel):
     reply_timeout: PositiveFloat = 0.02  # s from sending a request to its complete reply
     retries: int = Field(2, ge=0)  # further attempts after a failed one, within the cycle budget
     enforce_gaps: bool = True  # keep the 3.5-character silence before each request (off: pty lockstep)
+    # s the drives wait for a command write before they power off by themselves (0: off; None:
+    # default_command_timeout(), a few sample times)
+    command_timeout: NonNegativeFloat | None = None
     emulator: dict[str, Any] = {}  # settings of the plant emulator (sim_backend/modbus_slave.py checks them)
+
+
+MAX_COMMAND_TIMEOUT = 0xFFFF / 1000  # s: the register holds ms in 16 bits
+
+
+def default_command_timeout(options: ModbusOptions, sample_time: float, realtime: bool) -> float:
+    """max(250 ms, 10 Ts): ten lost cycles in a row are not a healthy line, and a Python controller
+    on a loaded host (and its keeper thread, which waits for the GIL) misses 50 ms now and then,
+    which would power the arm off in a healthy run. With a stepped clock a
+    cycle's wall time is not bounded by Ts: a read retried ``retries`` times and a write retried
+    as often can each wait ``reply_timeout`` per attempt before the next command write arrives,
+    so that much more (with a real-time clock the retries must fit in the cycle, and do)."""
+    timeout = max(0.25, 10 * sample_time)
+    if not realtime:
+        timeout += (2 * options.retries + 1) * options.reply_timeout
+    return timeout
 
 
 class ModbusFault(PassAborted):
@@ -104,6 +132,13 @@ class ModbusAxes(AxisGroup):
         self._budget_end = math.inf
         self._write_failure: ModbusFault | None = None
         self._faulted = [False] * self.n_axes
+        timeout = options.command_timeout
+        if timeout is None:
+            timeout = default_command_timeout(options, sample_time, realtime)
+        self.command_timeout_ms = min(0xFFFF, math.ceil(round(timeout * 1e3, 6)))
+        self._last_command: list[Job] = []  # the last command write, which the keeper repeats
+        self._keeper: threading.Thread | None = None
+        self._keeper_stop = threading.Event()
 
     # -- lifecycle -----------------------------------------------------------------------
     def _open(self) -> None:
@@ -121,6 +156,23 @@ class ModbusAxes(AxisGroup):
         if missing := [ax.name for ax, w in zip(self.axes, status) if not w & self._ready]:
             self._close()
             raise BackendError(f"backend: drives not ready: {', '.join(missing)}")
+        self._set_command_timeout()
+
+    def _set_command_timeout(self) -> None:
+        """Write the command timeout to every drive and read it back: a drive that clips it to
+        its range, or ignores it, would otherwise keep a watchdog the run does not expect."""
+        reg, ms = self.map.registers.command_timeout, self.command_timeout_ms
+        try:
+            self._exchange([self._write_job(j, "writing the command timeout", reg.address, [ms])
+                            for j in range(self.n_axes)])
+            back = [w[0] for w in self._exchange([self._read_job(j, reg.address, 1) for j in range(self.n_axes)])]
+        except ModbusFault as exc:
+            self._close()
+            raise BackendError(f"backend: setting the drives' command timeout failed: {exc}") from exc
+        if wrong := [f"{ax.name} reads back {w} ms" for ax, w in zip(self.axes, back) if w != ms]:
+            self._close()
+            raise BackendError(f"backend: the command timeout (register {reg.address}) was written as {ms} ms, but "
+                               f"{', '.join(wrong)}")
 
     def _enable(self) -> None:
         """Enable every drive or none: on failure the ones that did enable are disabled again,
@@ -139,6 +191,8 @@ class ModbusAxes(AxisGroup):
             raise BackendError(f"backend: drives did not enable: {'; '.join(refused)}")
         self._write_failure = None
         self._faulted = [False] * self.n_axes
+        self._last_command = [self._command_job(j, 0, self._enable_bit) for j in range(self.n_axes)]
+        self._start_keeper()
 
     def _disable(self) -> None:
         """Zero command and power off on every drive it can reach, one drive at a time so that a
@@ -155,12 +209,15 @@ class ModbusAxes(AxisGroup):
                 log.error("modbus: could not disable %s: %s", ax.name, exc)
 
     def _close(self) -> None:
+        self._stop_keeper()
         for link in self.links:
             link.close()
         self.links = []
 
     # -- cyclic --------------------------------------------------------------------------
     def _read(self) -> AxisState:
+        if self._keeper is not None:  # the first read of a pass: stopped before its budget starts
+            self._stop_keeper()
         now = time.monotonic()
         self._budget_end = now + self.sample_time if self.realtime else math.inf
         words = self._exchange([self._read_job(j) for j in range(self.n_axes)])
@@ -185,6 +242,7 @@ class ModbusAxes(AxisGroup):
         self._toggle ^= 1
         jobs = [self._command_job(j, round(u / ax.command_scale), self._enable_bit)
                 for j, (ax, u) in enumerate(zip(self.axes, command))]
+        self._last_command = jobs
         try:
             self._exchange(jobs)
         except ModbusFault as exc:
@@ -204,6 +262,12 @@ class ModbusAxes(AxisGroup):
             self._budget_end = math.inf
             words = encode(min(iteration, 0xFFFF), emu.pass_index, self._high_first)
             self._exchange([self._write_job(0, "writing the pass index", emu.pass_index.address, words)])
+        self._keep_between_passes()
+
+    def end_pass(self) -> None:
+        """The pass is over; until the next pass's commands the keeper holds the drives' command
+        timeout off (the session's thread is learning and storing now, not writing)."""
+        self._keep_between_passes()
 
     def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
         emu = self.map.emulator
@@ -217,7 +281,37 @@ class ModbusAxes(AxisGroup):
                             + encode(round(xd / ax.velocity_scale), emu.preset_velocity, hf))
             for j, (ax, x, xd) in enumerate(zip(self.axes, q, qdot))
         ])
+        self._keep_between_passes()
         return True
+
+    # -- the keeper between passes -------------------------------------------------------
+    def _keep_between_passes(self) -> None:
+        if self.phase is Phase.ENABLED:
+            self._start_keeper()
+
+    def _start_keeper(self) -> None:
+        if self.command_timeout_ms == 0 or self._keeper is not None or not self._last_command:
+            return
+        self._budget_end = math.inf
+        self._keeper_stop.clear()
+        self._keeper = threading.Thread(target=self._keep, args=(list(self._last_command),), daemon=True,
+                                        name="modbus-keeper")
+        self._keeper.start()
+
+    def _stop_keeper(self) -> None:
+        if self._keeper is not None:
+            self._keeper_stop.set()
+            self._keeper.join()
+            self._keeper = None
+
+    def _keep(self, jobs: list[Job]) -> None:
+        period = self.command_timeout_ms / 4e3
+        while not self._keeper_stop.wait(period):
+            try:
+                self._transact(jobs)
+            except ModbusFault as exc:  # the drives will time out; the next read reports their fault
+                log.error("modbus: repeating the command between passes failed: %s", exc)
+                return
 
     # -- transactions --------------------------------------------------------------------
     def _read_job(self, j: int, start: int | None = None, count: int | None = None) -> Job:
@@ -254,6 +348,12 @@ class ModbusAxes(AxisGroup):
         return text
 
     def _exchange(self, jobs: list[Job]) -> list[Any]:
+        """Run the jobs on the session's thread: the keeper, if running, stops first."""
+        if self._keeper is not None:
+            self._stop_keeper()
+        return self._transact(jobs)
+
+    def _transact(self, jobs: list[Job]) -> list[Any]:
         """Run the jobs, one per line per round (lines in parallel), retrying failures."""
         results: list[Any] = [None] * len(jobs)
         errors: list[list[str]] = [[] for _ in jobs]
@@ -329,4 +429,11 @@ def create(config: Config) -> ModbusAxes:
     if refusal := cycle_budget(regmap).refusal(config.timing.sample_time):
         raise BackendError(refusal)
     _check_command_range(config, regmap)
+    timeout, ts = options.command_timeout, config.timing.sample_time
+    if timeout is not None and timeout > MAX_COMMAND_TIMEOUT:
+        raise BackendError(f"backend.options.command_timeout: {timeout:g} s is more than the 16-bit ms register "
+                           f"holds ({MAX_COMMAND_TIMEOUT:g} s)")
+    if timeout is not None and 0 < timeout < 2 * ts:
+        raise BackendError(f"backend.options.command_timeout: {timeout * 1e3:g} ms is shorter than two cycles "
+                           f"({2 * ts * 1e3:g} ms): the drives would power off in a healthy run (0 turns it off)")
     return ModbusAxes(regmap, options, config.timing.sample_time, config.clock.kind == "realtime")

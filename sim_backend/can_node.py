@@ -1,6 +1,7 @@
 """One emulated DCS303 on CAN: canopen's LocalNode (SDO server, NMT, heartbeat, EMCY) wearing
 the EDS, plus what LocalNode lacks: the CiA 402 state machine, TPDOs on SYNC and on change,
-RPDO reception, and its sensors and power stage in the drive's own units.
+RPDO reception, the loss-of-master reaction (0x1016 consumer heartbeat, 0x6007 abort connection
+option code), and its sensors and power stage in the drive's own units.
 
 The drive converts with the factor objects of its own object dictionary (commissioned at boot,
 read-only on CAN), never with the driver's numbers: both sides convert independently.
@@ -12,6 +13,7 @@ import logging
 import math
 import struct
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +33,9 @@ NMT_RESET_NODE, NMT_RESET_COMMUNICATION, NMT_ENTER_PRE_OPERATIONAL = 0x81, 0x82,
 PASS_OBJECT, STATE_OBJECT = 0x5000, 0x5001  # emulator-only: pass index; ideal reset (SI, REAL64)
 CST = 10
 ABORT_RANGE, ABORT_NOT_MAPPABLE, ABORT_PDO_TOO_LONG = 0x06090030, 0x06040041, 0x06040042
+ABORT_NO_OBJECT = 0x06020000
+CONSUMER_HEARTBEAT, ABORT_CONNECTION = 0x1016, 0x6007
+HEARTBEAT_ERROR, COMMUNICATION_ERROR = 0x8130, 0x10  # EMCY code (life guard / heartbeat), error register bit 4
 INT32 = (-(2**31), 2**31 - 1)
 POSITION_VELOCITY = [0x6064, 0x606C]
 
@@ -42,6 +47,7 @@ class EmulatorCounters:
     wrong_dlc: int = 0
     pdo_before_operational: int = 0  # RPDOs received outside NMT Operational (ignored)
     dropped_catch_up: int = 0  # free running: samples not integrated after a long silence
+    master_heartbeat_lost: int = 0  # 0x1016 consumer timeouts (one per drive and loss)
 
 
 @dataclass
@@ -95,6 +101,7 @@ class Plant402Hooks(Protocol):
     prepare_pass: Callable[[int], None]
     set_axis_state: Callable[[int, int, float], None]  # axis, sub (1: q, 2: qdot), value
     period_changed: Callable[[], None]  # 0x60C2 written
+    heartbeat_consumed: Callable[[int], None]  # 0x1016 names a producer: its COB-ID is known traffic
     lock: threading.RLock
 
 
@@ -121,6 +128,10 @@ class EmulatedDrive:
         self.drop_tpdo = False
         self.delay_tpdo = 0.0
         self.early_pdo = False
+        self.no_master_monitoring = False  # fault injection: firmware without 0x1016 / 0x6007
+        self.consumer: tuple[int, float] | None = None  # 0x1016.1: producer node id, timeout (s)
+        self.master_seen: float | None = None  # time.monotonic() of its last heartbeat; None: not armed
+        self._master_handler: tuple[int, Callable] | None = None
         self.tpdos: list[PdoLayout] = []
         self.rpdos: list[PdoLayout] = []
         self._last_event: dict[int, bytes] = {}
@@ -188,6 +199,12 @@ class EmulatedDrive:
                 self.hooks.set_axis_state(self.axis, subindex, od.decode_raw(data))
             elif index == 0x60C2:
                 self.hooks.period_changed()
+            elif index in (CONSUMER_HEARTBEAT, ABORT_CONNECTION) and self.no_master_monitoring:
+                raise SdoAbortedError(ABORT_NO_OBJECT)
+            elif index == CONSUMER_HEARTBEAT and subindex == 1:
+                self._consume(od.decode_raw(data))
+            elif index == ABORT_CONNECTION and not 0 <= od.decode_raw(data) <= 3:
+                raise SdoAbortedError(ABORT_RANGE)
             elif 0x1600 <= index <= 0x17FF or 0x1A00 <= index <= 0x1BFF:
                 self._check_mapping(index, subindex, od.decode_raw(data))
 
@@ -211,6 +228,56 @@ class EmulatedDrive:
         if not var.pdo_mappable or len(var) != bits:
             raise SdoAbortedError(ABORT_NOT_MAPPABLE)
 
+    # -- loss of master (CiA 301 heartbeat consumer, CiA 402 0x6007) --------------------------------
+    def _consume(self, entry: int) -> None:
+        """0x1016.1 written: monitor node (entry >> 16) & 0xFF with a timeout of entry & 0xFFFF ms
+        (either 0: not monitored). Monitoring starts with the first heartbeat received after."""
+        if self._master_handler is not None:
+            self.network.unsubscribe(*self._master_handler)
+            self._master_handler = None
+        producer, timeout_ms = (entry >> 16) & 0xFF, entry & 0xFFFF
+        self.master_seen = None
+        self.consumer = (producer, timeout_ms / 1000.0) if producer and timeout_ms else None
+        if self.consumer is not None:
+            self._master_handler = (0x700 + producer, self._on_master_heartbeat)
+            self.hooks.heartbeat_consumed(0x700 + producer)
+            self.network.subscribe(*self._master_handler)
+
+    def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) == 1 and self.consumer is not None:
+            self.master_seen = time.monotonic()
+
+    def check_master(self, now: float) -> bool:
+        """The consumer's timeout (called by the bus's monitor thread): True when it expired now."""
+        seen, consumer = self.master_seen, self.consumer
+        if seen is None or consumer is None or now - seen <= consumer[1]:
+            return False
+        with self.hooks.lock:
+            if self.master_seen is None:  # reconfigured meanwhile
+                return False
+            self.master_seen = None  # one heartbeat event per loss; the next heartbeat re-arms
+            self.master_lost()
+        return True
+
+    def master_lost(self) -> None:
+        """Heartbeat event: EMCY 0x8130, and from Operation enabled the reaction of 0x6007
+        (0 none, 1 fault, 2 disable voltage, 3 quick stop), torque zero, the latched RPDO dropped."""
+        log.error("node %d: master heartbeat lost (0x1016: node %d, %g s)", self.node.id, *self.consumer or (0, 0))
+        self.error_code = HEARTBEAT_ERROR
+        self.node.emcy.send(HEARTBEAT_ERROR, COMMUNICATION_ERROR)
+        if self.machine.state is not State.OPERATION_ENABLED:
+            return
+        option = self.value(ABORT_CONNECTION)
+        if option == 1:
+            self.machine.fault()
+        elif option == 2:
+            self.machine.state = State.SWITCH_ON_DISABLED
+        elif option == 3:
+            self.machine.state = State.QUICK_STOP_ACTIVE
+        if self.machine.state is not State.OPERATION_ENABLED:
+            self.target, self.pending = 0, None
+            self.send_event_tpdos()
+
     # -- NMT -------------------------------------------------------------------------------------
     def boot(self) -> None:
         """Boot-up message, then pre-operational with the heartbeat of 0x1017 (CiA 301)."""
@@ -225,6 +292,7 @@ class EmulatedDrive:
             if data[0] in (NMT_RESET_NODE, NMT_RESET_COMMUNICATION):
                 for index in [i for i in self.node.data_store if 0x1000 <= i <= 0x1FFF]:
                     del self.node.data_store[index]  # communication parameters back to the EDS
+                self._consume(0)  # 0x1016 among them: no master monitored
                 if data[0] == NMT_RESET_NODE:
                     refusing, self.machine = self.machine.refuse_enable, StateMachine402()
                     self.machine.refuse_enable = refusing

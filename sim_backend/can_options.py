@@ -18,25 +18,26 @@ from railc_hil.config import N_AXES, Config
 EDS = Path(__file__).resolve().parents[1] / "configs" / "dcs303.eds"
 Pair = tuple[Annotated[int, Field(gt=0)], Annotated[int, Field(gt=0)]]
 
-FROM_BOOT = ("refuse-enable", "early-pdo")
+FROM_BOOT = ("refuse-enable", "early-pdo", "no-master-monitoring")
 
 
 class CanFault(BaseModel):
     """A fault of one drive (``axis`` 0..2). Scheduled kinds start at the SYNC that ends sample
-    ``sample`` of pass ``iteration`` and last to the end of the run; ``refuse-enable`` and
-    ``early-pdo`` hold from boot.
+    ``sample`` of pass ``iteration`` and last to the end of the run; ``refuse-enable``,
+    ``early-pdo`` and ``no-master-monitoring`` hold from boot.
 
     drop-tpdo: its SYNC TPDOs are not sent; delay-tpdo: sent ``delay`` s late; emcy: one EMCY
     with error ``code``; drive-fault: the 402 state machine goes to Fault (statusword bit 3, no
     EMCY); silent: the node transmits nothing more (reception still works, like a dead
     transmitter); no-heartbeat: only the heartbeat stops; refuse-enable: Switch on disabled
     ignores every command; early-pdo: the node answers each SDO request in pre-operational with
-    a stray TPDO as well (PDOs before configuration).
+    a stray TPDO as well (PDOs before configuration); no-master-monitoring: firmware without
+    0x1016 / 0x6007, whose writes are aborted with "object does not exist".
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     kind: Literal["drop-tpdo", "delay-tpdo", "emcy", "drive-fault", "silent", "no-heartbeat", "refuse-enable",
-                  "early-pdo"]
+                  "early-pdo", "no-master-monitoring"]
     axis: Annotated[int, Field(ge=0, lt=N_AXES)] = 0
     iteration: Annotated[int, Field(ge=0)] = 0
     sample: Annotated[int, Field(ge=0)] = 0

@@ -8,6 +8,8 @@ plant follows the wall clock; at each SYNC it is integrated over the time since 
 one with the torque latched then, and the RPDO received in between is latched now (CiA 301
 synchronous RPDO semantics, one cycle of actuation delay as on real drives). The first SYNC
 after the emulator's ideal reset (object 0x5001) reports the reset state without stepping.
+A monitor thread checks each drive's 0x1016 consumer heartbeat (loss of master): not the SYNC,
+which stops with the master.
 
 It imports nothing from drivers/: the two sides share the EDS and the wire.
 """
@@ -35,6 +37,7 @@ log = logging.getLogger(__name__)
 SYNC_ID = 0x080
 MAX_CATCH_UP = 1.0  # s of plant time integrated at most in one SYNC (free running)
 NOTIFIER_CYCLE = 0.1  # s the receive thread blocks at most, hence the longest wait for it at stop
+MONITOR_CYCLE = 0.005  # s between two checks of the consumer heartbeats
 
 
 class TrafficAccount(can.Listener):
@@ -68,11 +71,15 @@ class DriveBus:
         self._carry = 0.0
         self._base_disturbance = plant.disturbance
         parameters = {d.node_id: d.objects() for d in view.emulator.drives}
+        self._known: set[int] = set()
+        self._monitor: threading.Thread | None = None
+        self._monitor_stop = threading.Event()
         self.network = canopen.Network(bus)
         self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE
         self.drives = [EmulatedDrive(axis, nid, view.eds, self.network, self, self.counters, parameters.get(nid, {}))
                        for axis, nid in enumerate(view.node_ids)]
-        self.network.listeners.append(TrafficAccount(self._known_ids(), self.counters))
+        self._known |= self._known_ids()
+        self.network.listeners.append(TrafficAccount(self._known, self.counters))
         for fault in self.faults:
             if fault.kind in FROM_BOOT:
                 self.inject(fault)
@@ -92,9 +99,23 @@ class DriveBus:
         self.network.subscribe(SYNC_ID, self._on_sync)
         for d in self.drives:
             d.boot()
+        self._monitor_stop.clear()
+        self._monitor = threading.Thread(target=self._watch_masters, name="can-heartbeat-consumer", daemon=True)
+        self._monitor.start()
         return self
 
+    def _watch_masters(self) -> None:
+        while not self._monitor_stop.wait(MONITOR_CYCLE):
+            now = time.monotonic()
+            for d in self.drives:
+                if d.check_master(now):
+                    self.counters.master_heartbeat_lost += 1
+
     def stop(self) -> None:
+        if self._monitor is not None:
+            self._monitor_stop.set()
+            self._monitor.join()
+            self._monitor = None
         for d in self.drives:
             d.node.nmt.stop_heartbeat()
             d.cancel_delayed()
@@ -131,6 +152,9 @@ class DriveBus:
     def period_changed(self) -> None:
         self._dt = None
 
+    def heartbeat_consumed(self, cob_id: int) -> None:
+        self._known.add(cob_id)  # the master's heartbeat is traffic of this network
+
     def inject(self, fault: CanFault) -> None:
         """Activate a fault now (the control API; scheduled faults from the config come here too)."""
         with self.lock:
@@ -151,6 +175,8 @@ class DriveBus:
                 d.machine.refuse_enable = True
             elif fault.kind == "early-pdo":
                 d.early_pdo = True
+            elif fault.kind == "no-master-monitoring":
+                d.no_master_monitoring = True
             log.info("fault injected on node %d: %s", d.node.id, fault.kind)
 
     # -- SYNC ------------------------------------------------------------------------------------
@@ -252,5 +278,6 @@ def serve(config: Config, endpoint: str) -> int:
               flush=True)
         while not stop.wait(0.5):
             pass
-    log.warning("sim-plant stopped: %s", emulator.counters)
+    states = ", ".join(f"node {d.node.id} {d.machine.state.name}" for d in emulator.drives)
+    log.warning("sim-plant stopped: %s; drives: %s", emulator.counters, states)
     return 0

@@ -6,12 +6,18 @@ Lockstep: the plant advances one sample when every drive has received a new comm
 drive recognises by the control word's toggle bit changing (a retried write repeats the toggle
 and does not count twice). Free running by wall clock is not offered: a lockstep run is
 deterministic and compares sample for sample with the in-process emulator (docs/serial.md).
+
+The command timeout (the drives' communication watchdog) is the one thing measured on the wall
+clock (monotonic), whatever the lockstep: an enabled drive given a non-zero timeout that receives
+no command write (a write of the command or control register) for that long zeroes its command,
+powers off and latches the map's watchdog fault code (DriveBank.expire, called by the serve loop).
 """
 
 from __future__ import annotations
 
 import math
 import struct
+import time
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -22,6 +28,7 @@ from railc_hil.backends import BackendError
 from sim_backend.plant import Plant
 
 DIVERGED_CODE = 1  # the fault code an exploding integration reports (over-current, the first trip)
+MAX_TIMEOUT_MS = 60_000  # the emulated firmware's range for the command timeout: larger values clip
 
 
 class _Model(BaseModel):
@@ -60,6 +67,11 @@ class DriveRegisters(_Model):
     fault_code: Reg
     command: Reg
     control: Reg
+    command_timeout: Reg | None = None  # ms, 0 = off; a map without it: drives without a watchdog
+
+
+class WatchdogEntry(_Model):
+    fault_code: int
 
 
 class EmulatorRegisters(_Model):
@@ -87,6 +99,7 @@ class Layout(_Model):
     registers: DriveRegisters
     status_bits: StatusBits
     control_bits: ControlBits
+    watchdog: WatchdogEntry | None = None
     emulator: EmulatorRegisters | None = None
 
     @property
@@ -136,6 +149,9 @@ class Drive:
         self.control = 0
         self.enabled = False
         self.fault_code = 0
+        self.timeout_ms = 0  # command timeout; 0 = off
+        self.last_command = time.monotonic()  # wall time of the last command write
+        self.tripped_after: float | None = None  # s of silence when the watchdog tripped
 
     def trip(self, code: int) -> None:
         self.fault_code, self.enabled = code, False
@@ -161,6 +177,10 @@ class DriveBank:
         self._measured = {"status": r.status, "position": r.position, "velocity": r.velocity,
                           "fault_code": r.fault_code}
         self._writable = {"command": r.command, "control": r.control}
+        if r.command_timeout is not None:
+            self._writable["command_timeout"] = r.command_timeout
+        self.timeout_code = layout.watchdog.fault_code if layout.watchdog is not None else 0
+        self.timeouts = 0  # watchdog trips
         if e is not None:
             self._writable |= {"pass_index": e.pass_index, "preset_position": e.preset_position,
                                "preset_velocity": e.preset_velocity}
@@ -201,8 +221,14 @@ class DriveBank:
         if bad := [a for a in addresses if a not in self._write_at]:
             raise IllegalAddress(f"register {bad[0]} is not writable")
         d = self.drives[j]
+        if "command_timeout" in (names := {self._write_at[a] for a in addresses}):
+            reg = self._writable["command_timeout"]
+            words = [min(w, MAX_TIMEOUT_MS) if self._write_at[a] == "command_timeout" else w
+                     for a, w in zip(addresses, words)]  # a uint16 register (the map checks): clip it
+            d.timeout_ms = min(_from_words([words[reg.address - start]], reg, self.high_first), MAX_TIMEOUT_MS)
         d.held.update(zip(addresses, words))
-        names = {self._write_at[a] for a in addresses}
+        if names & {"command", "control", "command_timeout"}:
+            d.last_command = time.monotonic()
         if "command" in names:
             d.command = self._held(d, "command")
         if "control" in names:
@@ -213,6 +239,23 @@ class DriveBank:
             self._start_pass(self._held(d, "pass_index"))
         if all(self._new):
             self._step()
+
+    # -- the watchdog --------------------------------------------------------------------
+    def deadline(self) -> float | None:
+        """The monotonic time the first armed watchdog expires (None: none armed)."""
+        armed = [d.last_command + d.timeout_ms / 1e3 for d in self.drives if d.enabled and d.timeout_ms]
+        return min(armed) if armed else None
+
+    def expire(self, now: float) -> None:
+        """Trip every enabled drive whose command timeout has passed without a command write."""
+        for d in self.drives:
+            if d.enabled and d.timeout_ms and now - d.last_command >= d.timeout_ms / 1e3:
+                d.trip(self.timeout_code)
+                d.command = 0
+                reg = self._writable["command"]
+                d.held.update({reg.address + k: 0 for k in range(reg.words)})
+                d.tripped_after = now - d.last_command
+                self.timeouts += 1
 
     def _held(self, d: Drive, name: str) -> int:
         reg = self._writable[name]
@@ -257,4 +300,5 @@ class DriveBank:
 
     def report(self) -> list[dict]:
         return [{"axis": d.entry.name, "enabled": d.enabled, "command": d.command, "torque": d.torque,
-                 "fault_code": d.fault_code} for d in self.drives]
+                 "fault_code": d.fault_code, "command_timeout_ms": d.timeout_ms, "tripped_after": d.tripped_after}
+                for d in self.drives]

@@ -176,8 +176,10 @@ class SerialPlant:
     def run(self, wake: int) -> None:
         while True:
             live = [p for p in self.ports if p.fd >= 0]
-            dues = [due for p in live for due, _ in p.outbox]
-            timeout = max(0.0, min(dues) - time.monotonic() - SPIN) if dues else None
+            dues = [due - SPIN for p in live for due, _ in p.outbox]
+            if (deadline := self.bank.deadline()) is not None:  # the drives' command timeout
+                dues.append(deadline)
+            timeout = max(0.0, min(dues) - time.monotonic()) if dues else None
             ready, _, _ = select.select([wake] + [p.fd for p in live], [], [], timeout)
             if wake in ready:
                 return
@@ -185,6 +187,7 @@ class SerialPlant:
                 if p.fd in ready:
                     self._receive(p)
             self._flush(live)
+            self.bank.expire(time.monotonic())
 
     def _receive(self, p: Port) -> None:
         data = os.read(p.fd, 4096)
@@ -251,7 +254,8 @@ class SerialPlant:
             port.close()
 
     def report(self) -> dict:
-        return {"drives": self.bank.report(), "steps": self.bank.steps, "requests": self.requests,
+        return {"drives": self.bank.report(), "steps": self.bank.steps, "timeouts": self.bank.timeouts,
+                "requests": self.requests,
                 "bad_requests": self.bad_requests, "injected": dict(self.plan.injected)}
 
 

@@ -17,11 +17,13 @@ SHORT = {"duration": 0.5}  # 45 samples at 11.1 ms: enough to inject a fault mid
 
 
 def experiment(tmp_path: Path, emulator: dict | None = None, retries: int = 2, reply_timeout: float = 0.5,
-               **timing: float) -> Path:
+               command_timeout: float | None = None, **timing: float) -> Path:
     """configs/serial.toml with the default map, no gap keeping (a pty), and emulator settings.
     The ports are placeholders: the emulator prints the real ones, ``with_ports`` puts them in."""
     options = {"ports": ["unset"] * 3, "map": str(MAP), "enforce_gaps": False, "reply_timeout": reply_timeout,
                "retries": retries, "emulator": emulator or {}}
+    if command_timeout is not None:
+        options["command_timeout"] = command_timeout
     path = tmp_path / "serial.toml"
     path.write_text(config_variant(SERIAL.read_text(), options, **timing))
     return path

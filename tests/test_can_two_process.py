@@ -21,6 +21,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -163,3 +164,59 @@ def test_two_processes_over_udp_multicast_in_a_namespace(tmp_path) -> None:
         assert route.returncode == 0, route.stderr
         summaries = two_processes(tmp_path, "udp_multicast", GROUP, ["ip", "netns", "exec", ns])
     check_against_one_process(summaries)
+
+
+def test_sigkill_of_the_controller_disables_the_drives_of_the_emulator_process(tmp_path) -> None:
+    """The loss-of-master reaction across processes: `railc-hil run` is SIGKILLed mid-pass (no
+    disable, nothing more on the wire); the sim-plant process's drives must leave Operation
+    enabled on their own (0x1016 timeout, 0x6007) and say so when it stops."""
+    if not IS_ROOT_WITH_IP:
+        pytest.skip("two processes on one bus need vcan0, or root and iproute2 for a namespace")
+    if Path("/sys/class/net/vcan0").exists():
+        lost = sigkill_mid_pass(tmp_path, "socketcan", "vcan0", [])
+    else:
+        pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
+        with namespace() as ns:
+            route = ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", "lo")
+            assert route.returncode == 0, route.stderr
+            lost = sigkill_mid_pass(tmp_path, "udp_multicast", GROUP, ["ip", "netns", "exec", ns])
+    for node in (1, 2, 3):
+        assert f"node {node}: master heartbeat lost" in lost, lost
+    final = [line for line in lost.splitlines() if "sim-plant stopped" in line]
+    assert final and "master_heartbeat_lost=3" in final[0], lost
+    assert "OPERATION_ENABLED" not in final[0] and final[0].count("SWITCH_ON_DISABLED") == 3, final[0]
+
+
+def sigkill_mid_pass(tmp_path: Path, interface: str, channel: str, prefix: list[str]) -> str:
+    """The emulator's stderr after the controller was killed during its second pass."""
+    path = config_file(tmp_path, interface, channel)
+    path.write_text(path.read_text().replace(f"duration = {DURATION}", "duration = 3.0")
+                    .replace(f"iterations = {PASSES}", "iterations = 8"))
+    cli = [sys.executable, "-m", "railc_hil.cli"]
+    emulator = subprocess.Popen([*prefix, *cli, "sim-plant", "--can", f"{interface}:{channel}", "--config", str(path)],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    driver = None
+    try:
+        ready = wait_for_line(emulator, 30)
+        assert ready.startswith("sim-plant: CiA 402 drives"), (ready, emulator.poll())
+        driver = subprocess.Popen([*prefix, *cli, "run", "--config", str(path), "--json"], cwd=ROOT,
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        first = wait_for_line(driver, 60)  # pass 0 done: pass 1 is running, drives enabled
+        assert first.startswith("{") and json.loads(first)["status"] == "completed", (first, driver.poll())
+        driver.send_signal(signal.SIGKILL)
+        driver.wait(10)
+        time.sleep(0.5)  # several consumer timeouts
+    finally:
+        if driver is not None and driver.poll() is None:
+            driver.kill()
+            driver.wait(5)
+        if driver is not None:
+            driver.stdout.close()
+        emulator.send_signal(signal.SIGTERM)
+        try:
+            _, err = emulator.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            emulator.kill()
+            _, err = emulator.communicate(timeout=5)
+    assert emulator.returncode == 0, err
+    return err

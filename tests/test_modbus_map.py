@@ -45,6 +45,7 @@ def test_default_map_is_what_the_file_says() -> None:
     assert m.registers.read_block == (0, 4)  # status, position (2), velocity: one FC03
     assert m.registers.write_block == (16, 2)  # command, control: one FC16
     assert m.line.bits_per_char == 11 and m.emulator is not None
+    assert m.registers.command_timeout.address == 20 and m.fault_codes[m.watchdog.fault_code] == "communication timeout"
 
 
 def per_axis_seconds(baud: int, gap: float) -> float:
@@ -91,6 +92,12 @@ def test_too_fast_a_rate_is_refused_with_the_arithmetic(tmp_path) -> None:
     ((("toggle = 8", "toggle = 7"),), "control_bits: two flags share a bit"),
     ((("\nvelocity = { address = 3,", "\nvelocity = { address = 6,"),),
      "registers: the per-cycle FC03 reads 0..6, but [3, 5] are not in the map"),
+    ((("command_timeout = { address = 20 }", 'command_timeout = { address = 20, type = "int32" }'),),
+     "command_timeout.type: a timeout in ms is one uint16 register, not int32"),
+    ((("command_timeout = { address = 20 }", "command_timeout = { address = 17 }"),),
+     "registers.command_timeout: overlaps registers.control"),
+    ((("fault_code = 5  #", "fault_code = 6  #"),), "watchdog.fault_code: 6 is not one of fault_codes [1, 2, 3, 4, 5]"),
+    ((("[watchdog]\nfault_code = 5", ""),), "watchdog: Field required"),
 ])
 def test_map_errors_name_the_file_and_key(tmp_path, replacements, message) -> None:
     path = variant_map(tmp_path, *replacements)
