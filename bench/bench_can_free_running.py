@@ -15,18 +15,15 @@ loop's read waits for the TPDOs, stale cycles (samples whose TPDOs were late) an
 from __future__ import annotations
 
 import argparse
-import logging
 import math
 import time
 from pathlib import Path
 
-import can
 import numpy as np
+from can_rig import emulated_session
 
-from railc_hil.assemble import make_law, make_reference, make_session
 from railc_hil.config import Config, load_config
 from railc_hil.realtime import set_fifo_priority
-from sim_backend.canopen_drives import create_emulator
 
 
 def free_running(path: Path, rate: float, seconds: float, pass_length: float, priority: int) -> Config:
@@ -45,14 +42,11 @@ def main() -> None:
     parser.add_argument("--pass-length", type=float, default=6.0)
     parser.add_argument("--priority", type=int, default=0)
     args = parser.parse_args()
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     config = free_running(args.config, args.rate, args.seconds, args.pass_length, args.priority)
     if args.priority > 0:  # before any thread exists, so that all of them inherit it
         set_fifo_priority(args.priority)
-    reference = make_reference(config)
-    bus = can.Bus(interface="virtual", channel=config.backend.options["channel"])
-    emulator = create_emulator(config, bus).start()
-    session = make_session(config, reference, make_law(config, reference.n_samples))
+    emulator, session = emulated_session(config)
+    reference = session.reference
     axes = session.axes
     waits: list[float] = []
     lateness: list[float] = []

@@ -13,16 +13,14 @@ distribution, the whole tick's and the run's wall time are printed, all from thi
 from __future__ import annotations
 
 import argparse
-import logging
 import time
 from pathlib import Path
 
-import can
 import numpy as np
+from can_rig import emulated_session
 
-from railc_hil.assemble import make_law, make_reference, make_session, with_overrides
+from railc_hil.assemble import with_overrides
 from railc_hil.config import load_config
-from sim_backend.canopen_drives import create_emulator
 
 
 def percentiles(label: str, seconds: list[float]) -> str:
@@ -37,12 +35,9 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=Path("configs/can.toml"))
     parser.add_argument("--iterations", type=int, default=None)
     args = parser.parse_args()
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     config = with_overrides(load_config(args.config), iterations=args.iterations)
-    reference = make_reference(config)
-    bus = can.Bus(interface="virtual", channel=config.backend.options["channel"])
-    emulator = create_emulator(config, bus).start()
-    session = make_session(config, reference, make_law(config, reference.n_samples))
+    emulator, session = emulated_session(config)
+    reference = session.reference
     axes = session.axes
     sync_at: list[float] = []
     cycles: list[float] = []
