@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from can_rig import emulated_session
 
-from railc_hil.config import Config, load_config
-from railc_hil.realtime import set_fifo_priority
+from railc_hil.app.config import Config, load_config
+from railc_hil.runtime.realtime import set_fifo_priority
 
 
 def free_running(path: Path, rate: float, seconds: float, pass_length: float, priority: int) -> Config:

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 from can_rig import emulated_session
 
-from railc_hil.assemble import with_overrides
-from railc_hil.config import load_config
+from railc_hil.app.assemble import with_overrides
+from railc_hil.app.config import load_config
 
 
 def percentiles(label: str, seconds: list[float]) -> str:

@@ -20,10 +20,10 @@ from pathlib import Path
 import can
 import numpy as np
 
-from drivers.can_options import parse_options
-from drivers.cia402 import Cia402Axes
-from railc_hil.config import load_config
-from sim_backend.canopen_drives import create_emulator
+from drivers.canopen.cia402 import Cia402Axes
+from drivers.canopen.options import parse_options
+from railc_hil.app.config import load_config
+from sim_backend.canopen.drives import create_emulator
 
 COMMAND = (1.0, -2.0, 25.0)
 

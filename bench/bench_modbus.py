@@ -27,12 +27,12 @@ from pymodbus.client import ModbusSerialClient
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drivers.modbus_map import load_register_map  # noqa: E402
-from drivers.modbus_rtu import ModbusAxes, create  # noqa: E402
-from drivers.modbus_timing import cycle_budget  # noqa: E402
-from railc_hil.config import Config, parse_config  # noqa: E402
-from railc_hil.loop import RealTimeClock  # noqa: E402
-from sim_backend.modbus_process import SerialPlantProcess, config_variant  # noqa: E402
+from drivers.modbus.map import load_register_map  # noqa: E402
+from drivers.modbus.rtu import ModbusAxes, create  # noqa: E402
+from drivers.modbus.timing import cycle_budget  # noqa: E402
+from railc_hil.app.config import Config, parse_config  # noqa: E402
+from railc_hil.runtime.loop import RealTimeClock  # noqa: E402
+from sim_backend.modbus.process import SerialPlantProcess, config_variant  # noqa: E402
 
 SERIAL = ROOT / "configs" / "serial.toml"
 DEFAULT_MAP = ROOT / "configs" / "dcs303-modbus.toml"

@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from railc_hil.assemble import make_arm, make_disturbance, make_friction, make_law, make_reference, make_session
-from railc_hil.config import Config, load_config
-from railc_hil.loop import SteppedClock, run_pass
-from railc_hil.safety import ActuatorLimits, SafetyLimits, Supervisor
-from railc_hil.session import gc_paused
+from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_law, make_reference, make_session
+from railc_hil.app.config import Config, load_config
+from railc_hil.runtime.loop import SteppedClock, run_pass
+from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
+from railc_hil.runtime.session import gc_paused
 from sim_backend.plant import Plant, PlantEmulator
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,8 +15,8 @@ import statistics
 import time
 from pathlib import Path
 
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.config import load_config
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import load_config
 
 
 def reference_loop_seconds() -> float:

@@ -31,10 +31,10 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from railc_hil import telemetry as tm
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.config import Config, parse_config
-from railc_hil.metrics import IterationSummary
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import Config, parse_config
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.telemetry import publisher as tm
 
 ROOT = Path(__file__).resolve().parents[1]
 PREFIX = "railc/@v1/deicer/arm"

@@ -7,10 +7,10 @@ import logging
 
 import can
 
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.config import Config
-from railc_hil.session import Session
-from sim_backend.canopen_drives import DriveBus, create_emulator
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import Config
+from railc_hil.runtime.session import Session
+from sim_backend.canopen.drives import DriveBus, create_emulator
 
 
 def emulated_session(config: Config) -> tuple[DriveBus, Session]:

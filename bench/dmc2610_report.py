@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from railc_hil.assemble import make_law, make_reference, make_session, with_overrides
-from railc_hil.config import load_config
-from railc_hil.metrics import IterationSummary
-from sim_backend.dmc2610_emu import build_library, run
+from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
+from railc_hil.app.config import load_config
+from railc_hil.data.metrics import IterationSummary
+from sim_backend.dmc2610.emu import build_library, run
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

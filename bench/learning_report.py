@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from railc_hil.assemble import make_law, make_reference, make_session, with_overrides
-from railc_hil.config import Config, load_config
-from railc_hil.metrics import IterationSummary
-from railc_hil.table1 import PAPER
+from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
+from railc_hil.app.config import Config, load_config
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.report.table1 import PAPER
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TARGET = PAPER["railc"][15]

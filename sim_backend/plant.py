@@ -14,10 +14,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from railc_hil.assemble import make_arm, make_disturbance, make_friction
-from railc_hil.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
-from railc_hil.backends import BackendError
-from railc_hil.config import Config, ScenarioSection
+from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
+from railc_hil.app.config import Config, ScenarioSection
+from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
+from railc_hil.hal.registry import BackendError
 from railc_hil.model.deicing_arm import DeicingArm
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.config import Config, load_config
-from railc_hil.metrics import IterationSummary
-from railc_hil.session import Session
-from sim_backend.modbus_process import config_variant
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import Config, load_config
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.runtime.session import Session
+from sim_backend.modbus.process import config_variant
 from tests.conftest import CONFIGS
 
 SERIAL = CONFIGS / "serial.toml"

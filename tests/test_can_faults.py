@@ -10,12 +10,12 @@ import can
 import pytest
 from can.interfaces.virtual import VirtualBus
 
-from drivers.can_options import parse_options
-from drivers.cia402 import Cia402Axes
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.axes import Phase
-from railc_hil.backends import BackendError
-from sim_backend.can_state402 import State
+from drivers.canopen.cia402 import Cia402Axes
+from drivers.canopen.options import parse_options
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.hal.axes import Phase
+from railc_hil.hal.registry import BackendError
+from sim_backend.canopen.state402 import State
 from tests.test_can_support import can_config, emulated_drives, run
 
 FAULT_PASS, FAULT_SAMPLE = 1, 40

@@ -11,13 +11,13 @@ import time
 import can
 import pytest
 
-from drivers.can_options import parse_options
-from drivers.cia402 import Cia402Axes
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.backends import BackendError
-from railc_hil.config import Config
-from sim_backend.can_node import HEARTBEAT_ERROR
-from sim_backend.can_state402 import State
+from drivers.canopen.cia402 import Cia402Axes
+from drivers.canopen.options import parse_options
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import Config
+from railc_hil.hal.registry import BackendError
+from sim_backend.canopen.node import HEARTBEAT_ERROR
+from sim_backend.canopen.state402 import State
 from tests.test_can_support import can_config, emulated_drives
 
 MASTER = 0x7F

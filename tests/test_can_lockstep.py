@@ -77,7 +77,7 @@ def test_one_plant_step_per_sync_and_no_stale_feedback(runs) -> None:
 
 def test_bus_load_of_the_cycle_is_logged_with_a_warning_above_70_percent(caplog) -> None:
     config = can_config(duration=0.05, iterations=1)
-    with caplog.at_level(logging.INFO, logger="drivers.can_bus"), emulated_drives(config):
+    with caplog.at_level(logging.INFO, logger="drivers.canopen.bus"), emulated_drives(config):
         summaries, axes = run(config)
     assert summaries[0].status == "completed"
     # SYNC + 3 RPDO of 4 bytes + 3 TPDO of 8 bytes at 1 kHz on 1 Mbit/s: 617-745 bits per ms

@@ -12,15 +12,15 @@ from typing import Any
 import can
 import pytest
 
-from drivers.can_bus import resolve_channel
-from drivers.can_options import parse_options
-from drivers.cia402 import Cia402Axes
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.backends import BackendError
-from railc_hil.cli import main
-from railc_hil.config import BackendSection, Config, parse_config
-from railc_hil.metrics import IterationSummary
-from sim_backend.canopen_drives import DriveBus, create_emulator
+from drivers.canopen.bus import resolve_channel
+from drivers.canopen.cia402 import Cia402Axes
+from drivers.canopen.options import parse_options
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.cli import main
+from railc_hil.app.config import BackendSection, Config, parse_config
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.hal.registry import BackendError
+from sim_backend.canopen.drives import DriveBus, create_emulator
 from tests.conftest import CONFIGS
 
 CAN_TOML = CONFIGS / "can.toml"

@@ -9,8 +9,8 @@ import time
 import can
 import pytest
 
-from drivers.can_options import parse_options
-from drivers.cia402 import Cia402Axes
+from drivers.canopen.cia402 import Cia402Axes
+from drivers.canopen.options import parse_options
 from tests.test_can_support import can_config, emulated_drives, run
 
 BABBLE = 2000

@@ -107,7 +107,7 @@ def wait_for_line(proc: subprocess.Popen, timeout: float) -> str:
 def two_processes(tmp_path: Path, interface: str, channel: str, prefix: list[str]) -> list[dict]:
     """sim-plant in one process, `run --json` in another; the emulator is stopped by SIGTERM."""
     cfg = str(config_file(tmp_path, interface, channel))
-    cli = [sys.executable, "-m", "railc_hil.cli"]
+    cli = [sys.executable, "-m", "railc_hil.app.cli"]
     emulator = subprocess.Popen([*prefix, *cli, "sim-plant", "--can", f"{interface}:{channel}", "--config", cfg],
                                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -192,7 +192,7 @@ def sigkill_mid_pass(tmp_path: Path, interface: str, channel: str, prefix: list[
     path = config_file(tmp_path, interface, channel)
     path.write_text(path.read_text().replace(f"duration = {DURATION}", "duration = 3.0")
                     .replace(f"iterations = {PASSES}", "iterations = 8"))
-    cli = [sys.executable, "-m", "railc_hil.cli"]
+    cli = [sys.executable, "-m", "railc_hil.app.cli"]
     emulator = subprocess.Popen([*prefix, *cli, "sim-plant", "--can", f"{interface}:{channel}", "--config", str(path)],
                                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     driver = None

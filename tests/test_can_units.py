@@ -12,14 +12,14 @@ import canopen
 import pytest
 from canopen.sdo import SdoAbortedError
 
-from drivers.can_bus import bus_load, frame_bits
-from drivers.can_drive import encode_period
-from drivers.can_options import EDS, parse_options
-from drivers.can_scale import AxisScale
-from drivers.cia402 import Cia402Axes
-from sim_backend.can_options import CanFault
-from sim_backend.can_state402 import State, StateMachine402
-from sim_backend.canopen_drives import create_emulator
+from drivers.canopen.bus import bus_load, frame_bits
+from drivers.canopen.cia402 import Cia402Axes
+from drivers.canopen.drive import encode_period
+from drivers.canopen.options import EDS, parse_options
+from drivers.canopen.scale import AxisScale
+from sim_backend.canopen.drives import create_emulator
+from sim_backend.canopen.options import CanFault
+from sim_backend.canopen.state402 import State, StateMachine402
 from tests.test_can_support import can_config, emulated_drives
 
 ROTARY = AxisScale.from_objects("q1 (node 1)", (4000, 1), (100, 1), (6283185, 1), 300, 5000)

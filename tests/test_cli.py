@@ -7,11 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from railc_hil.store import Store
+from railc_hil.data.store import Store
 
 
 def railc(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "railc_hil.cli", *args], cwd=cwd, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "railc_hil.app.cli", *args], cwd=cwd, capture_output=True,
                           text=True, timeout=120)
 
 

@@ -1,4 +1,4 @@
-"""Clocks (railc_hil/loop.py) and the real-time process set-up (railc_hil/realtime.py).
+"""Clocks (railc_hil/runtime/loop.py) and the real-time process set-up (railc_hil/runtime/realtime.py).
 
 The machine is shared and noisy: assertions are about structure (counts, keys, ordering, never
 early) and gross bounds (tens of milliseconds), never about microseconds.
@@ -15,11 +15,11 @@ import time
 import numpy as np
 import pytest
 
-from railc_hil import realtime
-from railc_hil.assemble import make_arm, make_clock, make_disturbance, make_friction, make_reference
-from railc_hil.config import parse_config
-from railc_hil.loop import OverrunAbort, RealTimeClock, SteppedClock
-from railc_hil.safety import PassAborted
+from railc_hil.app.assemble import make_arm, make_clock, make_disturbance, make_friction, make_reference
+from railc_hil.app.config import parse_config
+from railc_hil.runtime import realtime
+from railc_hil.runtime.loop import OverrunAbort, RealTimeClock, SteppedClock
+from railc_hil.runtime.safety import PassAborted
 from sim_backend.plant import Plant, PlantEmulator
 from tests.test_session import experiment, experiment_text, make_rig
 
@@ -155,7 +155,7 @@ def test_overruns_abort_the_pass_and_timing_is_stored(tmp_path) -> None:
 
 def test_failed_real_time_requests_are_warnings(caplog) -> None:
     """Each request that cannot be granted is a logged warning and a False, never an error."""
-    with caplog.at_level(logging.WARNING, logger="railc_hil.realtime"):
+    with caplog.at_level(logging.WARNING, logger="railc_hil.runtime.realtime"):
         assert realtime.set_fifo_priority(100) is False  # above SCHED_FIFO's maximum of 99
         assert realtime.pin_to_cpu(4096) is False
         clock = make_clock(experiment(0.3, '[clock]\nkind = "realtime"\ncpu = 4095\n'))
@@ -169,7 +169,7 @@ def test_failed_real_time_requests_are_warnings(caplog) -> None:
 def test_prepare_process_lowers_the_timer_slack() -> None:
     """In a child process, so the test process keeps its scheduling."""
     code = (
-        "import ctypes, json; from railc_hil.realtime import prepare_process\n"
+        "import ctypes, json; from railc_hil.runtime.realtime import prepare_process\n"
         "got = prepare_process(priority=0, cpu=0, lock=False)\n"
         "slack = ctypes.CDLL(None).prctl(30, 0, 0, 0, 0)\n"  # PR_GET_TIMERSLACK
         "import os; print(json.dumps({'got': got, 'slack': slack, 'cpus': sorted(os.sched_getaffinity(0))}))\n"

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from railc_hil.config import ConfigError, CsvReference, load_config, parse_config
+from railc_hil.app.config import ConfigError, CsvReference, load_config, parse_config
 from tests.conftest import CONFIGS
 
 

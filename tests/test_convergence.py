@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from railc_hil.assemble import make_law, make_reference, make_session, with_overrides
-from railc_hil.config import Config, load_config
-from railc_hil.metrics import IterationSummary
+from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
+from railc_hil.app.config import Config, load_config
+from railc_hil.data.metrics import IterationSummary
 from tests.conftest import CONFIGS
 
 

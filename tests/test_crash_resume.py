@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.cli import main
-from railc_hil.config import parse_config
-from railc_hil.profile_file import FORMAT, write_profile
-from railc_hil.store import Store, StoredProfile, array_checksum
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.cli import main
+from railc_hil.app.config import parse_config
+from railc_hil.data.profile_file import FORMAT, write_profile
+from railc_hil.data.store import Store, StoredProfile, array_checksum
 from tests.test_cli import railc
 from tests.test_session import experiment_text, fault
 
@@ -60,7 +60,7 @@ def test_sigkill_mid_pass_then_resume_continues_bit_exact(tmp_path) -> None:
     cfg.write_text(text)
     db = tmp_path / STORE
     with open(tmp_path / "killed.log", "w") as err:
-        proc = subprocess.Popen([sys.executable, "-m", "railc_hil.cli", "run", "--config", str(cfg),
+        proc = subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", "run", "--config", str(cfg),
                                  "--iterations", str(passes)], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=err)
     try:
         deadline = time.monotonic() + 60

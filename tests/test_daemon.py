@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from railc_hil.session import EXIT_ABORTED
-from railc_hil.store import Store
+from railc_hil.data.store import Store
+from railc_hil.runtime.session import EXIT_ABORTED
 from tests.test_session import experiment_text, fault
 
 STARTUP = 30.0  # s allowed for the interpreter, numpy and the first pass on a loaded machine
@@ -93,7 +93,7 @@ def start_daemon(tmp_path) -> Iterator:
         env.update(NOTIFY_SOCKET=address, WATCHDOG_USEC="200000")
         log = tmp_path / "daemon.log"
         with open(log, "w") as err:
-            proc = subprocess.Popen([sys.executable, "-m", "railc_hil.cli", "daemon", "--config", str(cfg)],
+            proc = subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", "daemon", "--config", str(cfg)],
                                     cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=err)
         daemon = Daemon(proc, sock, log, tmp_path / "var/railc-hil.sqlite")
         started.append(daemon)
@@ -138,7 +138,7 @@ def test_signal_mid_pass_ends_safely_with_status_0(start_daemon, sig) -> None:
         assert [p.iteration for p in store.profiles(run.id)] == done
     log = daemon.log.read_text()
     assert "axes disabled and closed" in log
-    assert len(re.findall(r"^INFO railc_hil.session: pass \d+ completed: max\|e\| ", log, re.M)) == len(done)
+    assert len(re.findall(r"^INFO railc_hil.runtime.session: pass \d+ completed: max\|e\| ", log, re.M)) == len(done)
     assert f"pass {len(done)} aborted: {reason}" in log
     assert f"STATUS=run 1: pass {len(done)} aborted\n" in messages
 
@@ -152,7 +152,7 @@ def test_fault_ends_the_daemon_with_status_3(start_daemon) -> None:
         assert (run.status, run.reason) == ("aborted", "drive fault (q2: DRIVE)")
         assert [s.status for s in store.summaries(run.id)] == ["completed", "aborted"]
     log = daemon.log.read_text()
-    assert "ERROR railc_hil.session: pass 1 aborted: drive fault (q2: DRIVE)" in log
+    assert "ERROR railc_hil.runtime.session: pass 1 aborted: drive fault (q2: DRIVE)" in log
     assert "axes disabled and closed" in log
 
 
@@ -167,7 +167,7 @@ def test_counted_passes_on_a_period_then_exit_0(start_daemon) -> None:
         (run,) = store.runs()
         assert run.status == "completed" and run.reason is None
         assert [s.status for s in store.summaries(run.id)] == ["completed", "completed"]
-    assert "INFO railc_hil.daemon: run 1 completed" in daemon.log.read_text()
+    assert "INFO railc_hil.app.daemon: run 1 completed" in daemon.log.read_text()
 
 
 def test_sigterm_while_waiting_for_the_next_pass(start_daemon) -> None:

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import pytest
 
-from drivers.dmc2610 import create
-from drivers.dmc2610_api import SIGNATURES
-from railc_hil.axes import AxisFault, LifecycleError
-from railc_hil.backends import BackendError
-from railc_hil.config import Config, load_config
-from sim_backend.dmc2610_emu import SOURCE_DIR, CardTime, EmulatedCard, build_library, with_library
+from drivers.dmc2610.api import SIGNATURES
+from drivers.dmc2610.driver import create
+from railc_hil.app.config import Config, load_config
+from railc_hil.hal.axes import AxisFault, LifecycleError
+from railc_hil.hal.registry import BackendError
+from sim_backend.dmc2610.emu import SOURCE_DIR, CardTime, EmulatedCard, build_library, with_library
 from tests.conftest import CONFIGS
 
 # From the vendor's DMC2610.h (the functions the driver or these tests use), exactly as declared
@@ -104,7 +104,7 @@ def test_driver_declares_the_vendor_signatures() -> None:
 
 
 def test_emulator_exports_the_vendor_signatures() -> None:
-    emulated = prototypes((SOURCE_DIR / "dmc2610_emu.c").read_text())
+    emulated = prototypes((SOURCE_DIR / "emu.c").read_text())
     assert prototypes(VENDOR_HEADER) == {name: emulated[name] for name in prototypes(VENDOR_HEADER)}
 
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from railc_hil.config import load_config
-from sim_backend.dmc2610_emu import build_library, run
+from railc_hil.app.config import load_config
+from sim_backend.dmc2610.emu import build_library, run
 from tests.conftest import CONFIGS
 
 TORQUE_MODE_ITERATION_15 = [2.5e-4, 2.6e-4, 1.4e-3]  # rad, rad, m

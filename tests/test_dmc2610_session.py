@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.config import Config, load_config
-from sim_backend.dmc2610_emu import CardFault, DriveModel, EmulatorError, build_library, run, with_library
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import Config, load_config
+from sim_backend.dmc2610.emu import CardFault, DriveModel, EmulatorError, build_library, run, with_library
 from tests.conftest import CONFIGS
 
 PASS = 0.4  # s

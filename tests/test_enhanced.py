@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from railc_hil.assemble import make_law, make_reference, make_session, with_overrides
-from railc_hil.config import ConfigError, parse_config
+from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
+from railc_hil.app.config import ConfigError, parse_config
 from railc_hil.control.enhanced import EnhancedRailc, advanced, gaussian_kernel, zero_phase
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LawState, PassRecord, Railc
 from railc_hil.control.schedule import GainSchedule
-from railc_hil.metrics import IterationSummary
+from railc_hil.data.metrics import IterationSummary
 from tests.conftest import CONFIGS
 
 TS = 1e-3

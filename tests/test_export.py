@@ -8,9 +8,9 @@ import sqlite3
 import numpy as np
 import pytest
 
-from railc_hil.export import ExportError, export_run
-from railc_hil.metrics import IterationSummary
-from railc_hil.store import SIGNAL_NAMES, Store, StoredProfile, StoreError
+from railc_hil.data.export import ExportError, export_run
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.store import SIGNAL_NAMES, Store, StoredProfile, StoreError
 
 N, NAX, TS = 30, 3, 0.001
 

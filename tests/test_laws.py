@@ -26,10 +26,10 @@ from railc_hil.control import (
     PassRecord,
     Railc,
 )
-from railc_hil.loop import PassSignals, SteppedClock, run_pass
+from railc_hil.control.trajectory import Reference, sinusoid
 from railc_hil.model import DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
-from railc_hil.safety import ActuatorLimits, SafetyLimits, Supervisor
-from railc_hil.trajectory import Reference, sinusoid
+from railc_hil.runtime.loop import PassSignals, SteppedClock, run_pass
+from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
 from sim_backend.plant import Plant, PlantEmulator
 
 TS = 1e-3

@@ -1,14 +1,14 @@
-"""The axis lifecycle (railc_hil/axes.py) on the built-in emulator, found through the
-`railc_hil.backends` entry point: open -> enable -> read / write / cycle -> disable -> close,
+"""The axis lifecycle (railc_hil/hal/axes.py) on the built-in emulator, found through the
+`railc_hil.hal.registry` entry point: open -> enable -> read / write / cycle -> disable -> close,
 enforced by the base class for every backend."""
 
 from __future__ import annotations
 
 import pytest
 
-from railc_hil.axes import AxisFault, AxisGroup, AxisStatus, CommandMode, LifecycleError, Phase
-from railc_hil.backends import BackendError, available, create_backend
-from railc_hil.config import Config
+from railc_hil.app.config import Config
+from railc_hil.hal.axes import AxisFault, AxisGroup, AxisStatus, CommandMode, LifecycleError, Phase
+from railc_hil.hal.registry import BackendError, available, create_backend
 from sim_backend.plant import Plant, PlantEmulator
 from tests.test_cli import railc
 from tests.test_session import experiment, experiment_text, fault

@@ -11,7 +11,7 @@ import os
 import numpy as np
 import pytest
 
-from sim_backend.modbus_process import SerialPlantProcess
+from sim_backend.modbus.process import SerialPlantProcess
 from tests.modbus_hil import experiment, run, with_ports
 
 

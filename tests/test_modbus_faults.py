@@ -11,9 +11,9 @@ import sys
 
 import pytest
 
-from railc_hil.backends import BackendError
-from railc_hil.store import Store
-from sim_backend.modbus_process import SerialPlantProcess
+from railc_hil.data.store import Store
+from railc_hil.hal.registry import BackendError
+from sim_backend.modbus.process import SerialPlantProcess
 from tests.modbus_hil import SHORT, experiment, run, with_ports
 
 AT = {"iteration": 1, "sample": 10}  # pass 0 completes, pass 1 meets the fault
@@ -137,7 +137,7 @@ def test_a_wrong_port_path_is_a_clear_error(tmp_path) -> None:
 def test_the_cli_reports_a_wrong_port_and_exits_2(tmp_path) -> None:
     path = experiment(tmp_path, **SHORT)
     path.write_text(path.read_text().replace('"unset"', f'"{tmp_path}/nope"'))
-    done = subprocess.run([sys.executable, "-m", "railc_hil.cli", "run", "--config", str(path)], cwd=tmp_path,
+    done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "run", "--config", str(path)], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert f"error: backend.options.ports[0]: cannot open serial port '{tmp_path}/nope'" in done.stderr

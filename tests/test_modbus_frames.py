@@ -9,7 +9,7 @@ import struct
 import pytest
 from pymodbus.framer.rtu import FramerRTU
 
-from drivers.modbus_frames import (
+from drivers.modbus.frames import (
     BadReply,
     ExceptionReply,
     check_write_echo,
@@ -21,7 +21,7 @@ from drivers.modbus_frames import (
     read_words,
     write_request,
 )
-from drivers.modbus_map import Register
+from drivers.modbus.map import Register
 
 
 def pymodbus_frame(body: bytes) -> bytes:

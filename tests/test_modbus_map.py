@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from drivers.modbus_map import MapError, load_register_map
-from drivers.modbus_timing import cycle_budget
-from railc_hil.backends import BackendError, create_backend
-from railc_hil.config import Config, load_config
-from sim_backend.modbus_process import config_variant
+from drivers.modbus.map import MapError, load_register_map
+from drivers.modbus.timing import cycle_budget
+from railc_hil.app.config import Config, load_config
+from railc_hil.hal.registry import BackendError, create_backend
+from sim_backend.modbus.process import config_variant
 from tests.conftest import CONFIGS
 
 MAP = CONFIGS / "dcs303-modbus.toml"

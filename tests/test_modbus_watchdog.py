@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from drivers.modbus_rtu import ModbusAxes
-from railc_hil.axes import AxisStatus
-from railc_hil.backends import BackendError, create_backend
-from sim_backend.modbus_process import SerialPlantProcess
+from drivers.modbus.rtu import ModbusAxes
+from railc_hil.hal.axes import AxisStatus
+from railc_hil.hal.registry import BackendError, create_backend
+from sim_backend.modbus.process import SerialPlantProcess
 from tests.modbus_hil import MAP, SHORT, experiment, session, with_ports
 
 TIMEOUT_CODE = 5  # configs/dcs303-modbus.toml: [watchdog] fault_code, "communication timeout"
@@ -98,7 +98,7 @@ def test_a_controller_that_dies_mid_pass_leaves_every_drive_off(tmp_path) -> Non
 CONTROLLER = """
 import sys
 from pathlib import Path
-from railc_hil.config import load_config
+from railc_hil.app.config import load_config
 from tests.modbus_hil import session
 s = session(load_config(Path(sys.argv[1])))
 s.on_pass = lambda summary, signals: print(summary.status, flush=True)

@@ -7,8 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from railc_hil.profile_file import FORMAT, ProfileError, check_profile_fits, read_profile, write_profile
-from railc_hil.store import StoredProfile, array_checksum
+from railc_hil.data.profile_file import FORMAT, ProfileError, check_profile_fits, read_profile, write_profile
+from railc_hil.data.store import StoredProfile, array_checksum
 
 N, NAX, TS = 40, 3, 0.002
 

@@ -1,4 +1,4 @@
-"""The reset between passes (railc_hil/reset.py, Session._reset): a smooth move to q_d(0) that
+"""The reset between passes (railc_hil/runtime/reset.py, Session._reset): a smooth move to q_d(0) that
 settles within tolerance and stores its residual, the emulator's ideal reset, and the abort
 when a reset trips or cannot settle."""
 
@@ -9,9 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from railc_hil.assemble import make_arm, make_disturbance, make_friction, make_reference
-from railc_hil.axes import AxisGroup, Phase
-from railc_hil.config import Config
+from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_reference
+from railc_hil.app.config import Config
+from railc_hil.hal.axes import AxisGroup, Phase
 from sim_backend.plant import Plant, PlantEmulator
 from tests.test_session import Rig, experiment, fault, make_rig
 

@@ -1,4 +1,4 @@
-"""Safety (railc_hil/safety.py): every trip, injected through the emulator's fault options or
+"""Safety (railc_hil/runtime/safety.py): every trip, injected through the emulator's fault options or
 caused by a tight limit, ends with zero command and disabled axes, the pass stored as aborted
 with a reason that names the check and the axis, nothing learned from it, and every earlier
 pass untouched; `railc-hil run` then exits 3."""
@@ -11,12 +11,12 @@ import re
 import numpy as np
 import pytest
 
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.axes import AxisFault, AxisState, AxisStatus, Phase
+from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.control.laws import LawState
-from railc_hil.safety import ActuatorLimits, PassAborted, SafetyLimits, Supervisor
-from railc_hil.session import EXIT_ABORTED
-from railc_hil.store import Store
+from railc_hil.data.store import Store
+from railc_hil.hal.axes import AxisFault, AxisState, AxisStatus, Phase
+from railc_hil.runtime.safety import ActuatorLimits, PassAborted, SafetyLimits, Supervisor
+from railc_hil.runtime.session import EXIT_ABORTED
 from tests.test_cli import railc
 from tests.test_session import Rig, experiment, experiment_text, fault, make_rig
 

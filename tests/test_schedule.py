@@ -8,7 +8,7 @@ import math
 import pytest
 
 from railc_hil.control import GainSchedule
-from railc_hil.safety import ActuatorLimits, PassAborted
+from railc_hil.runtime.safety import ActuatorLimits, PassAborted
 
 
 # ------------------------------------------------------------------------------ factors

@@ -1,4 +1,4 @@
-"""systemd notifications (railc_hil/sd_notify.py) to real AF_UNIX datagram sockets: a path in a
+"""systemd notifications (railc_hil/app/sd_notify.py) to real AF_UNIX datagram sockets: a path in a
 temporary folder and one in Linux's abstract namespace ('@')."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from railc_hil.sd_notify import Notifier
+from railc_hil.app.sd_notify import Notifier
 
 
 def bound(address: str) -> socket.socket:

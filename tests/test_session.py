@@ -1,4 +1,4 @@
-"""The iteration lifecycle (railc_hil/session.py): learn only from completed passes, commit each
+"""The iteration lifecycle (railc_hil/runtime/session.py): learn only from completed passes, commit each
 pass before the next starts, stop requests through the abort path, and one code path for the
 CLI and in-process runs.
 
@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from railc_hil.assemble import make_law, make_reference, make_session, with_overrides
-from railc_hil.axes import Phase
-from railc_hil.config import Config, parse_config
+from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
+from railc_hil.app.config import Config, parse_config
 from railc_hil.control.laws import LawState
-from railc_hil.loop import PassSignals
-from railc_hil.metrics import IterationSummary
-from railc_hil.session import Session
-from railc_hil.store import SIGNAL_NAMES, Store
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.store import SIGNAL_NAMES, Store
+from railc_hil.hal.axes import Phase
+from railc_hil.runtime.loop import PassSignals
+from railc_hil.runtime.session import Session
 from tests.conftest import CONFIGS
 from tests.test_cli import railc
 

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius, zoh_spectral_radius
+from railc_hil.control.trajectory import sinusoid
 from railc_hil.model import DeicingArm
 from railc_hil.model.manipulator import Manipulator, Vector
-from railc_hil.trajectory import sinusoid
 
 
 class PointMass:

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from railc_hil import store as store_module
-from railc_hil.metrics import IterationSummary
-from railc_hil.store import SCHEMA, SCHEMA_VERSION, SIGNAL_NAMES, Store, StoredProfile, StoreError
+from railc_hil.data import store as store_module
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.store import SCHEMA, SCHEMA_VERSION, SIGNAL_NAMES, Store, StoredProfile, StoreError
 
 N, NAX = 50, 3
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from railc_hil import telemetry as tm
-from railc_hil.config import ConfigError, parse_config
-from railc_hil.metrics import IterationSummary
-from railc_hil.monitor import MonitorState, render, sparkline, split_key
-from railc_hil.store import StoredProfile
+from railc_hil.app.config import ConfigError, parse_config
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.store import StoredProfile
+from railc_hil.telemetry import publisher as tm
+from railc_hil.telemetry.monitor import MonitorState, render, sparkline, split_key
 from tests.conftest import CONFIGS
 
 
@@ -168,7 +168,7 @@ def test_a_bad_zenoh_file_is_a_warning_unless_telemetry_is_required(tmp_path, ca
     bad.write_text("{mode: 'peer', bogus: 1}")
     text = (CONFIGS / "sim.toml").read_text() + f'\n[telemetry]\nenabled = true\nzenoh_config = "{bad}"\n'
     problem = r"telemetry.zenoh_config: .*z.json5: .*unknown field `bogus`"
-    with caplog.at_level(logging.WARNING, logger="railc_hil.telemetry"):
+    with caplog.at_level(logging.WARNING, logger="railc_hil.telemetry.publisher"):
         assert isinstance(tm.start_telemetry(parse_config(text)), tm.TelemetryOff)
     (warning,) = caplog.messages
     assert re.search(problem, warning) and warning.endswith("the run goes on without telemetry")

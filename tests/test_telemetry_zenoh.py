@@ -21,13 +21,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from railc_hil import cli
-from railc_hil import telemetry as tm
-from railc_hil.assemble import make_law, make_reference, make_session
-from railc_hil.config import Config, parse_config
-from railc_hil.metrics import IterationSummary
-from railc_hil.profile_file import read_profile
-from railc_hil.store import Store, StoredProfile
+from railc_hil.app import cli
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import Config, parse_config
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.profile_file import read_profile
+from railc_hil.data.store import Store, StoredProfile
+from railc_hil.telemetry import publisher as tm
 from tests.conftest import CONFIGS
 
 PREFIX = "railc/@v1/deicer/arm"
@@ -259,7 +259,7 @@ def test_a_query_for_too_many_profiles_is_refused_with_a_hint(watched, monkeypat
 def test_the_monitor_shows_history_first_then_nothing_twice(watched) -> None:
     from io import StringIO
 
-    from railc_hil.monitor import monitor
+    from railc_hil.telemetry.monitor import monitor
 
     session = tm.open_subscriber(watched.endpoint, None)
     out = StringIO()
@@ -276,7 +276,7 @@ def test_the_monitor_shows_history_first_then_nothing_twice(watched) -> None:
 
 
 def test_fetch_profile_gets_a_verified_profile_or_says_why_not(watched) -> None:
-    from railc_hil.monitor import fetch_profile
+    from railc_hil.telemetry.monitor import fetch_profile
 
     session = tm.open_subscriber(watched.endpoint, None)
     try:
@@ -296,7 +296,7 @@ def test_fetch_profile_gets_a_verified_profile_or_says_why_not(watched) -> None:
 
 
 def test_the_monitor_waits_for_an_unreachable_robot_but_not_for_a_bad_file(tmp_path) -> None:
-    from railc_hil.monitor import open_waiting
+    from railc_hil.telemetry.monitor import open_waiting
 
     nobody = f"tcp/127.0.0.1:{free_port()}"
     assert open_waiting(nobody, None, time.monotonic() + 0.3) is None
@@ -529,9 +529,9 @@ def taken_port():
 
 def test_a_taken_port_is_a_warning_and_the_run_goes_on(tmp_path, monkeypatch, taken_port, caplog) -> None:
     monkeypatch.chdir(tmp_path)
-    with caplog.at_level(logging.WARNING, logger="railc_hil.telemetry"):
+    with caplog.at_level(logging.WARNING, logger="railc_hil.telemetry.publisher"):
         assert cli.main(["run", "--config", str(cli_config(tmp_path, taken_port, False)), "--iterations", "2"]) == 0
-    (warning,) = [r.getMessage() for r in caplog.records if r.name == "railc_hil.telemetry"]
+    (warning,) = [r.getMessage() for r in caplog.records if r.name == "railc_hil.telemetry.publisher"]
     assert f"127.0.0.1:{taken_port}: Address already in use" in warning and "goes on without telemetry" in warning
     with Store(tmp_path / "var/railc-hil.sqlite") as store:
         assert [r.status for r in store.runs()] == ["completed"]
@@ -557,7 +557,7 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
     config.write_text(config.read_text() + "[service]\npasses = 3\nperiod = 0.8\n")
 
     def railc(*args: str) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-m", "railc_hil.cli", *args], cwd=tmp_path, text=True,
+        return subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", *args], cwd=tmp_path, text=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
     mon = railc("monitor", "--connect", endpoint, "--robot", "deicer")
@@ -580,7 +580,7 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
         first = Received()
         watcher[0].declare_subscriber(f"{PREFIX}/iteration", first)
         assert wait_for(lambda: len(first.messages) >= 1, 20)
-        fetched = subprocess.run([sys.executable, "-m", "railc_hil.cli", "fetch-profile", "--connect", endpoint,
+        fetched = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "fetch-profile", "--connect", endpoint,
                                   "-o", "learned.npz"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert fetched.returncode == 0, fetched.stderr
         assert "learned.npz: profile of run 1 iteration" in fetched.stdout
@@ -610,7 +610,7 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
     with Store(tmp_path / "var/railc-hil.sqlite") as store:
         stored: StoredProfile = store.profile(1, profile.iteration)
     assert profile.feedforward.tobytes() == stored.feedforward.tobytes() and profile.run_id == 1
-    resumed = subprocess.run([sys.executable, "-m", "railc_hil.cli", "run", "--config", str(config), "--profile",
+    resumed = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "run", "--config", str(config), "--profile",
                               "learned.npz", "--iterations", str(profile.iteration + 2)],
                              cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert resumed.returncode == 0, resumed.stderr

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from railc_hil.trajectory import Reference, ReferenceError, from_csv, periodic_step, sinusoid
+from railc_hil.control.trajectory import Reference, ReferenceError, from_csv, periodic_step, sinusoid
 
 
 def central_diff(x: np.ndarray, ts: float) -> np.ndarray:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from railc_hil.control.laws import LawState, LearningLaw
-from railc_hil.metrics import IterationSummary
+from railc_hil.data.metrics import IterationSummary
 
 # Trips a bad profile can cause; drive faults, lost feedback and stop requests are not the
 # law's doing and end the run as before.

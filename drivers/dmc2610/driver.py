@@ -1,0 +1,311 @@
+"""Leadshine DMC2610 motion card as an axis group in velocity mode (entry point ``dmc2610``).
+
+The card outputs step/direction pulse trains to position-mode drives (DCS303) and counts the
+motor encoders; it has no analog output. So the group takes velocities (rad/s, m/s), sends them
+as pulse rates, and reads positions from the encoder registers; velocities are filtered encoder
+differences (drivers/dmc2610/feedback.py). Only the vendor API is used (drivers/dmc2610/api.py).
+
+Units at the edge, per axis (docs/dmc2610.md):
+
+    counts per joint unit = counts_per_rev * quadrature * gear_ratio / travel_per_rev
+    pulses per joint unit = pulses_per_rev * gear_ratio / travel_per_rev
+
+with travel_per_rev = 2 pi for a revolute joint (rad per output revolution) and the lead
+(m per output revolution) for a linear one.
+
+Stops: ``disable()`` is the abort path's last word (axes.py), so it stops every pulse output at
+once with ``d2610_emg_stop`` before the servos go off; ``close()`` after a normal run first
+brings the moving axes down with ``d2610_decel_stop`` over ``stop_time`` and waits for the
+card to report them done. Faults: the ALM input (bit 11 of ``d2610_axis_io_status``) is
+AxisFault.ALARM while asserted; an encoder glitch is AxisFault.COMMUNICATION, latched.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Annotated, Literal, Protocol
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from drivers.dmc2610.api import ALM_BIT, AXES_PER_CARD, MOVING, CallingConvention, Dmc2610Library
+from drivers.dmc2610.feedback import EncoderFeedback
+from drivers.dmc2610.motion import PulseAxis
+from railc_hil.app.config import N_AXES, Config
+from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
+from railc_hil.hal.registry import BackendError
+
+log = logging.getLogger(__name__)
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+PER_AXIS = ("counts_per_rev", "quadrature", "gear_ratio", "travel_per_rev", "pulses_per_rev", "max_pulse_rate",
+            "min_pulse_rate")
+
+
+class Dmc2610Options(BaseModel):
+    """``[backend.options]`` of the dmc2610 backend; lists have one value per axis (q1, q2, d3)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    library: str  # DMC2610.dll on Windows; the emulator's .so elsewhere
+    calling_convention: CallingConvention = "cdecl"  # "stdcall" for the vendor's DLL
+    axes: list[Annotated[int, Field(ge=0, le=65535)]] = [0, 1, 2]  # card axis of q1, q2, d3
+    counts_per_rev: list[Annotated[int, Field(gt=0)]]  # encoder lines per motor revolution
+    quadrature: list[Literal[1, 2, 4]] = [4, 4, 4]  # counts per line
+    gear_ratio: list[Positive]  # motor revolutions per output revolution
+    travel_per_rev: list[Positive]  # joint travel per output revolution: 2 pi rad, or the lead in m
+    pulses_per_rev: list[Positive]  # step pulses per motor revolution (the drive's electronic gear)
+    max_pulse_rate: list[Positive]  # pulses/s; faster commands are clamped and counted
+    min_pulse_rate: list[NonNegative] = [1.0, 1.0, 1.0]  # pulses/s; slower commands stop the axis
+    stop_time: Positive = 0.1  # s, deceleration of a normal stop (and Tacc/Tdec of the profiles)
+    velocity_cutoff_hz: Positive = 100.0  # first-order filter on the encoder velocity
+    glitch_margin: Annotated[float, Field(gt=1, allow_inf_nan=False)] = 2.0  # x max_pulse_rate, in counts
+    servo_on_level: Literal[0, 1] = 0  # SEVON output level that enables the drive
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Dmc2610Options:
+        wrong = []
+        for name in PER_AXIS:
+            value = getattr(self, name)
+            if len(value) != N_AXES:
+                wrong.append(f"{name}: expected {N_AXES} values (one per axis), got {len(value)}")
+        if len(self.axes) != N_AXES:
+            wrong.append(f"axes: expected {N_AXES} card axes (q1, q2, d3), got {len(self.axes)}")
+        elif len(set(self.axes)) != len(self.axes):
+            wrong.append(f"axes: each joint needs its own card axis, got {self.axes}")
+        if not wrong:
+            for j, (lo, hi) in enumerate(zip(self.min_pulse_rate, self.max_pulse_rate)):
+                if lo >= hi:
+                    wrong.append(f"min_pulse_rate: {lo:g} on axis {j + 1} is not below max_pulse_rate {hi:g}")
+        if wrong:
+            raise ValueError("; ".join(wrong))
+        return self
+
+    def counts_per_unit(self) -> list[float]:
+        return [c * m * g / t for c, m, g, t in
+                zip(self.counts_per_rev, self.quadrature, self.gear_ratio, self.travel_per_rev)]
+
+    def pulses_per_unit(self) -> list[float]:
+        return [p * g / t for p, g, t in zip(self.pulses_per_rev, self.gear_ratio, self.travel_per_rev)]
+
+
+class Timebase(Protocol):
+    """Where the driver's time stamps and waits come from."""
+
+    def now(self) -> float: ...
+
+    def sleep(self, seconds: float) -> None: ...
+
+
+class WallTime:
+    """The card runs in real time: the monotonic clock and a real sleep."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+
+class Dmc2610Axes(AxisGroup):
+    """The joints on card axes, in velocity mode.
+
+    ``timebase`` stamps the encoder reads (the velocity's dt) and paces the wait of a normal
+    stop. It is the wall clock for hardware; a lockstep emulator sets its own, because an
+    emulated card's time is the emulator's, not the wall's.
+    """
+
+    command_mode = CommandMode.VELOCITY
+
+    def __init__(self, lib: Dmc2610Library, options: Dmc2610Options, sample_time: float) -> None:
+        super().__init__()
+        self.lib, self.options, self.sample_time = lib, options, sample_time
+        self.n_axes = len(options.axes)
+        self.timebase: Timebase = WallTime()
+        self._pulses_per_unit = options.pulses_per_unit()
+        counts_per_unit = options.counts_per_unit()
+        max_count_rate = [options.glitch_margin * r * c / p
+                          for r, c, p in zip(options.max_pulse_rate, counts_per_unit, self._pulses_per_unit)]
+        self.feedback = EncoderFeedback(counts_per_unit, options.velocity_cutoff_hz, sample_time / 2, max_count_rate)
+        self.pulses = [PulseAxis(lib, a, hi, lo, options.stop_time)
+                       for a, hi, lo in zip(options.axes, options.max_pulse_rate, options.min_pulse_rate)]
+        self._t0 = 0.0
+        self._reported_glitch = [False] * self.n_axes
+        self._clamped_reported = [0] * self.n_axes
+        self._healthy = (AxisFault.NONE,) * self.n_axes
+        self._set_status(AxisStatus.READY)
+
+    @property
+    def pulse_rate_clamps(self) -> list[int]:
+        """Velocity commands clamped to max_pulse_rate since open(), per axis."""
+        return [p.clamped for p in self.pulses]
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def _open(self) -> None:
+        lib, axes = self.lib, self.options.axes
+        cards = lib.d2610_board_init()
+        if cards == 0:
+            raise BackendError(
+                f"dmc2610: d2610_board_init found no card ({self.lib.path}): is the DMC2610 seated and its "
+                "driver installed (or, emulated, the plant attached)?"
+            )
+        present = AXES_PER_CARD * cards
+        missing = [a for a in axes if a >= present]
+        if missing:
+            lib.d2610_board_close()
+            raise BackendError(f"backend.options.axes: card axes {missing} do not exist; {cards} card(s) have "
+                               f"axes 0..{present - 1}")
+        off = 1 - self.options.servo_on_level
+        for a in axes:
+            lib.d2610_write_SEVON_PIN(a, off)
+        for p in self.pulses:
+            p.clamped = 0
+            p.stopped()
+        self._clamped_reported = [0] * self.n_axes
+        self._reported_glitch = [False] * self.n_axes
+        now = self.timebase.now()
+        self._t0 = now
+        self.feedback.start([lib.d2610_get_encoder(a) for a in axes], now)
+
+    def _enable(self) -> None:
+        lib, on = self.lib, self.options.servo_on_level
+        for p in self.pulses:
+            p.enable()
+            lib.d2610_write_SEVON_PIN(p.axis, on)
+        wrong = [a for a in self.options.axes if lib.d2610_read_SEVON_PIN(a) != on]
+        if wrong:
+            self._servo_off()
+            raise BackendError(f"dmc2610: SEVON of card axes {wrong} does not read back level {on} after writing it")
+        self._set_status(AxisStatus.READY | AxisStatus.ENABLED)
+
+    def disable(self) -> None:
+        """The abort path: every pulse output off at once (d2610_emg_stop), then the base class
+        zeroes the command and ``_disable`` switches the servos off. Nothing is emergency-stopped
+        when nothing moves (after the controlled stop of ``close``)."""
+        if self.phase is Phase.ENABLED and any(self.lib.d2610_check_done(a) == MOVING for a in self.options.axes):
+            self.lib.d2610_emg_stop()
+            for p in self.pulses:
+                p.stopped()
+        super().disable()
+
+    def close(self) -> None:
+        """The normal end: decelerate the moving axes over stop_time and wait until the card
+        reports them done (at most twice stop_time plus 0.1 s), then disable and close."""
+        try:
+            if self.phase is Phase.ENABLED:
+                self._decelerate()
+        finally:
+            super().close()
+
+    def end_pass(self) -> None:
+        """The card would keep pulsing at the pass's last rate (qdot_d(t_f), 2 rad/s in the
+        paper's reference) while the session learns and commits: decelerate to rest, and the
+        position-mode servos hold there until the reset move commands again."""
+        if self.phase is Phase.ENABLED:
+            self._decelerate()
+
+    def _decelerate(self) -> None:
+        lib, tb, stop = self.lib, self.timebase, self.options.stop_time
+        moving = [a for a in self.options.axes if lib.d2610_check_done(a) == MOVING]
+        for a in moving:
+            lib.d2610_decel_stop(a, stop)
+        deadline = tb.now() + 2 * stop + 0.1
+        while moving and tb.now() < deadline:
+            tb.sleep(min(self.sample_time, 0.01))
+            moving = [a for a in moving if lib.d2610_check_done(a) == MOVING]
+        if moving:
+            log.warning("dmc2610: card axes %s still moving %.2g s after decel_stop; emergency stop", moving, stop)
+            lib.d2610_emg_stop()
+        for p in self.pulses:
+            p.stopped()
+
+    def _disable(self) -> None:
+        self._servo_off()
+        self._set_status(AxisStatus.READY)
+        self._report_clamps()
+
+    def _servo_off(self) -> None:
+        lib, off = self.lib, 1 - self.options.servo_on_level
+        for a in self.options.axes:
+            lib.d2610_write_SEVON_PIN(a, off)
+        still_on = [a for a in self.options.axes if lib.d2610_read_SEVON_PIN(a) != off]
+        if still_on:
+            log.error("dmc2610: SEVON of card axes %s does not read back 'off' (level %d)", still_on, off)
+
+    def _close(self) -> None:
+        self.lib.d2610_board_close()
+
+    # -- cyclic ----------------------------------------------------------------------------
+    def _read(self) -> AxisState:
+        lib, axes = self.lib, self.options.axes
+        raw = [lib.d2610_get_encoder(a) for a in axes]
+        alarms = [lib.d2610_axis_io_status(a) & ALM_BIT for a in axes]
+        now = self.timebase.now()
+        q, qdot = self.feedback.update(raw, now)
+        glitched = self.feedback.glitched
+        if any(alarms) or any(glitched):
+            faults = tuple(
+                (AxisFault.ALARM if alarm else AxisFault.NONE) | (AxisFault.COMMUNICATION if g else AxisFault.NONE)
+                for alarm, g in zip(alarms, glitched)
+            )
+            self._report_glitches()
+        else:
+            faults = self._healthy
+        return AxisState(now - self._t0, q, qdot, faults, self._status)
+
+    def _write(self, command: tuple[float, ...]) -> None:
+        for p, u, k in zip(self.pulses, command, self._pulses_per_unit):
+            p.command(u * k)
+
+    def _cycle(self) -> None:
+        """Nothing to synchronise: the card generates the pulse trains on its own clock."""
+
+    def prepare_pass(self, iteration: int) -> None:
+        self._report_clamps()
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _set_status(self, flags: AxisStatus) -> None:
+        self._status = (flags,) * self.n_axes
+
+    def _report_glitches(self) -> None:
+        for j, (g, done) in enumerate(zip(self.feedback.glitched, self._reported_glitch)):
+            if g and not done:
+                self._reported_glitch[j] = True
+                log.error("dmc2610: encoder of card axis %d jumped %d counts in one sample, faster than the axis "
+                          "can move: noise on the encoder lines; its position is not trusted until reopened",
+                          self.options.axes[j], self.feedback.last_jump[j])
+
+    def _report_clamps(self) -> None:
+        new = [c - r for c, r in zip(self.pulse_rate_clamps, self._clamped_reported)]
+        if any(new):
+            log.warning("dmc2610: velocity commands clamped to max_pulse_rate since the last report, per axis: %s", new)
+            self._clamped_reported = self.pulse_rate_clamps
+
+
+def create(config: Config) -> Dmc2610Axes:
+    """Entry point ``dmc2610``: the card described by ``[backend.options]``."""
+    try:
+        options = Dmc2610Options.model_validate(config.backend.options)
+    except ValidationError as exc:
+        raise BackendError("; ".join(_describe(err) for err in exc.errors())) from exc
+    _warn_if_limits_exceed_pulse_rate(config, options)
+    return Dmc2610Axes(Dmc2610Library(options.library, options.calling_convention), options,
+                       config.timing.sample_time)
+
+
+def _describe(err: dict) -> str:
+    loc = ".".join(str(p) for p in err["loc"])
+    msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
+    if loc:
+        return f"backend.options.{loc}: {msg}"
+    return "; ".join(f"backend.options.{part}" for part in msg.split("; "))  # the model check names its fields
+
+
+def _warn_if_limits_exceed_pulse_rate(config: Config, options: Dmc2610Options) -> None:
+    """limits.command should bind before the pulse-rate clamp, so saturation is counted by the loop."""
+    for j, (u, k, r) in enumerate(zip(config.limits.command, options.pulses_per_unit(), options.max_pulse_rate)):
+        if u * k > r * (1 + 1e-9):
+            log.warning("limits.command[%d] = %g is %.3g pulses/s, above max_pulse_rate %g: the driver clamps first",
+                        j, u, u * k, r)
+

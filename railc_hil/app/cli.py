@@ -1,0 +1,334 @@
+"""The ``railc-hil`` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from railc_hil.app.assemble import (
+    LAWS,
+    make_law,
+    make_reference,
+    make_session,
+    spectral_radius,
+    stable_gain_scale,
+    with_overrides,
+)
+from railc_hil.app.config import Config, ConfigError, load_config
+from railc_hil.control.laws import LawState, LearningLaw
+from railc_hil.control.trajectory import Reference, ReferenceError
+from railc_hil.data.export import export_run
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.profile_file import ProfileError, check_profile_fits, read_profile
+from railc_hil.data.store import Store, StoredProfile, StoreError
+from railc_hil.hal.registry import BackendError, create_backend, emulator_server
+from railc_hil.report import plots, table1
+from railc_hil.runtime.loop import PassSignals
+from railc_hil.runtime.session import EXIT_ABORTED
+from railc_hil.telemetry import monitor
+from railc_hil.telemetry.publisher import TelemetryError, start_telemetry
+
+DEFAULT_CONFIG = Path("configs/sim.toml")
+EXIT_USAGE = 2
+
+
+class Progress:
+    """A one-line bar on a terminal; silent when stderr is a file (the daemon's journal)."""
+
+    def __init__(self, total: int, out: TextIO) -> None:
+        self.total, self.out, self.t0 = total, out, time.perf_counter()
+        self.live = out.isatty()
+
+    def update(self, done: int) -> None:
+        if self.live:
+            width = 30
+            filled = int(width * done / max(self.total, 1))
+            elapsed = time.perf_counter() - self.t0
+            bar = "#" * filled + "." * (width - filled)
+            self.out.write(f"\r[{bar}] {done}/{self.total} passes {elapsed:5.1f} s")
+            self.out.flush()
+
+    def finish(self) -> None:
+        if self.live:
+            self.out.write("\n")
+
+
+def _cells(values: list, fmt: str, width: int) -> str:
+    return " ".join(f"{x:{fmt}}" if x is not None else f"{'-':>{width}}" for x in values)
+
+
+def row(summary: IterationSummary) -> str:
+    e = _cells(summary.max_abs_error, "9.2e", 9)
+    r = _cells(summary.rms_error, "9.2e", 9)
+    tau = _cells(summary.peak_torque, "6.1f", 6)
+    sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
+    line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
+    if summary.status != "completed":
+        line += f"   ABORTED: {summary.reason}"
+    return line + (f"\n     {summary.guard}" if summary.guard else "")
+
+
+HEADER = (
+    f"{'it':>3}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'rms e1':>9} {'rms e2':>9} {'rms e3':>9}"
+    f"   {'|tau1|':>6} {'|tau2|':>6} {'|tau3|':>6}   {'sat':>4} {'':>4} {'':>4}"
+)
+
+
+@dataclass
+class RunOutcome:
+    run_id: int
+    summaries: list[IterationSummary] = field(default_factory=list)
+    first_q: np.ndarray | None = None
+    last_q: np.ndarray | None = None
+    status: str = "completed"
+
+
+def starting_state(store: Store, reference: Reference, resume: int | None, profile: Path | None) -> LawState | None:
+    """The law state to continue from: a stored run's last completed pass, or a profile file;
+    refused (ProfileError) when its shape, axis count or sample time does not fit."""
+    if resume is None and profile is None:
+        return None
+    stored: StoredProfile = store.last_completed(resume) if resume is not None else read_profile(profile)
+    source = f"run {resume}" if resume is not None else str(profile)
+    check_profile_fits(stored, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
+    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward)
+
+
+def execute(
+    config: Config,
+    config_text: str,
+    as_json: bool,
+    human: TextIO,
+    resume: int | None = None,
+    profile: Path | None = None,
+) -> RunOutcome:
+    """One run of passes up to ``config.run.iterations``, stored, printed as it goes."""
+    reference = make_reference(config)
+    warn_if_unstable(config, reference)
+    law: LearningLaw = make_law(config, reference.n_samples)
+    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
+        state = starting_state(store, reference, resume, profile)
+        if state is not None:
+            law.load_state(state)
+        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
+        run_id = store.create_run(
+            law.name, config.backend.name, reference.n_axes, reference.sample_time, reference.n_samples,
+            config_text, resumed_from=resume,
+        )
+        outcome = RunOutcome(run_id)
+        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
+        progress = Progress(config.run.iterations - law.iteration, sys.stderr)
+        start = f", continuing at iteration {law.iteration}" if state is not None else ""
+        print(f"run {run_id}: law {config.learning.law}, backend {config.backend.name}, "
+              f"Ts {reference.sample_time * 1e3:g} ms, {reference.n_samples} samples/pass{start}", file=human)
+        print(HEADER, file=human)
+
+        def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
+            outcome.summaries.append(summary)
+            if signals is not None and summary.status == "completed":
+                if outcome.first_q is None:
+                    outcome.first_q = signals.q
+                outcome.last_q = signals.q
+            if as_json:
+                print(json.dumps(summary.to_json()), flush=True)
+            progress.update(len(outcome.summaries))
+            if progress.live:
+                human.write("\r\033[K")
+            print(row(summary), file=human, flush=True)
+            hooks.on_pass(summary, signals)
+
+        session = make_session(config, reference, law, store, run_id, on_pass, on_sample=hooks.on_sample,
+                               on_status=hooks.on_status, axes=axes)
+        session.stop_on_signals()
+        with store.recording_failure(run_id):
+            session.run(config.run.iterations)
+        progress.finish()
+        outcome.status, reason = session.outcome()
+        store.set_run_status(run_id, outcome.status, reason)
+        if reason:
+            print(f"run {run_id} {outcome.status}: {reason}; completed passes are stored, "
+                  f"`railc-hil run --resume {run_id}` continues", file=human)
+    if config.output.plots and outcome.last_q is not None:
+        write_plots(config, reference, outcome, human)
+    return outcome
+
+
+def write_plots(config: Config, reference: Reference, outcome: RunOutcome, human: TextIO) -> None:
+    folder = config.output.plots_dir / f"run-{outcome.run_id}"
+    folder.mkdir(parents=True, exist_ok=True)
+    law = config.learning.law
+    done = [s for s in outcome.summaries if s.status == "completed"]
+    made = [
+        plots.error_trend(done, folder / "max-error.png", f"{law}: max |e_j| per iteration"),
+        plots.tracking(
+            reference,
+            {f"iteration {done[0].iteration}": outcome.first_q, f"iteration {done[-1].iteration}": outcome.last_q},
+            folder / "tracking.png",
+            f"{law}: q vs q_d, first and last pass",
+        ),
+    ]
+    print("plots: " + ", ".join(str(p) for p in made), file=human)
+
+
+def exit_code(outcome: RunOutcome) -> int:
+    return EXIT_ABORTED if outcome.status == "aborted" else 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    config, text = _load(args)
+    human = sys.stderr if args.json else sys.stdout
+    return exit_code(execute(config, text, args.json, human, args.resume, args.profile))
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    config, text = _load(args)
+    human = sys.stderr if args.json else sys.stdout
+    results = {}
+    for law in ("asl-pd", "railc"):
+        outcome = execute(with_overrides(config, law=law), text, args.json, human)
+        if outcome.status != "completed":
+            return exit_code(outcome)
+        results[law] = outcome.summaries
+    print("\nTable I, max |e_j| (paper vs ours; see docs/table1.md for why they differ)", file=human)
+    print(table1.format_table(results), file=human)
+    return 0
+
+
+def cmd_gain_bound(args: argparse.Namespace) -> int:
+    config, _ = _load(args)
+    reference = make_reference(config)
+    radius, scale = spectral_radius(config, reference), stable_gain_scale(config, reference)
+    kp, kd = config.gains.kp, config.gains.kd
+    verdict = "stable" if radius < 1 else "UNSTABLE"
+    print(f"Ts = {reference.sample_time * 1e3:g} ms, Kp = {kp}, Kd = {kd}")
+    print(f"worst spectral radius along the reference: {radius:.4f} ({verdict})")
+    print(f"largest stable scale of these gains: {scale:.3f}x, i.e. Kp < {[round(k * scale, 2) for k in kp]},"
+          f" Kd < {[round(k * scale, 2) for k in kd]}")
+    return 0
+
+
+def cmd_runs(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    with Store(config.store.path) as store:
+        print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
+              f"{'status':<11} {'from':>4}  reason")
+        for r in store.runs():
+            print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<10} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
+                  f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  {r.reason or ''}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    out = args.output or Path(f"var/export/run-{args.run}" + (".npz" if args.format == "npz" else ""))
+    with Store(config.store.path) as store:
+        written = export_run(store, args.run, args.format, out)
+    for path in written:
+        print(path)
+    return 0
+
+
+def cmd_daemon(args: argparse.Namespace) -> int:
+    from railc_hil.app.daemon import run_daemon
+
+    config = load_config(args.config)
+    return run_daemon(config, args.config.read_text())
+
+
+def cmd_sim_plant(args: argparse.Namespace) -> int:
+    """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
+    config = load_config(args.config)
+    kind, endpoint = ("can", args.can) if args.can is not None else ("serial", args.serial or "")
+    return emulator_server(kind)(config, endpoint)
+
+
+def warn_if_unstable(config: Config, reference: Reference) -> None:
+    radius = spectral_radius(config, reference)
+    if radius >= 1:
+        scale = stable_gain_scale(config, reference)
+        print(f"warning: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled loop unstable "
+              f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; stable below {scale:.2f}x "
+              "these gains, docs/gain-bound.md)", file=sys.stderr)
+
+
+def _load(args: argparse.Namespace) -> tuple[Config, str]:
+    config = load_config(args.config)
+    config = with_overrides(config, iterations=args.iterations, law=getattr(args, "law", None))
+    return config, args.config.read_text()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="railc-hil", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def with_config(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="TOML config (default: %(default)s)")
+        return p
+
+    def common(p: argparse.ArgumentParser) -> None:
+        with_config(p)
+        p.add_argument("--iterations", type=int, help="passes to run (overrides run.iterations)")
+        p.add_argument("--json", action="store_true", help="one JSON object per iteration on stdout")
+
+    run = sub.add_parser("run", help="run the learning loop on the configured backend")
+    common(run)
+    run.add_argument("--law", choices=LAWS, help="learning law (overrides learning.law)")
+    start = run.add_mutually_exclusive_group()
+    start.add_argument("--resume", type=int, metavar="RUN", help="continue from RUN's last completed pass")
+    start.add_argument("--profile", type=Path, metavar="FILE", help="start from a profile file (.npz)")
+    run.set_defaults(func=cmd_run)
+
+    compare = sub.add_parser("compare", help="run ASL-PD and RAILC and print Table I beside the paper's")
+    common(compare)
+    compare.set_defaults(func=cmd_compare)
+
+    bound = with_config(sub.add_parser("gain-bound", help="the sampled-data stability bound of the gains"))
+    bound.set_defaults(func=cmd_gain_bound, iterations=None)
+
+    runs = with_config(sub.add_parser("runs", help="list the stored runs"))
+    runs.set_defaults(func=cmd_runs)
+
+    export = with_config(sub.add_parser("export", help="export a stored run to CSV files or one NPZ"))
+    export.add_argument("run", type=int, metavar="RUN")
+    export.add_argument("--format", choices=("csv", "npz"), default="npz")
+    export.add_argument("-o", "--output", type=Path, help="file (npz) or folder (csv)")
+    export.set_defaults(func=cmd_export)
+
+    daemon = with_config(sub.add_parser("daemon", help="the long-running service (systemd Type=notify)"))
+    daemon.set_defaults(func=cmd_daemon)
+
+    plant = with_config(sub.add_parser("sim-plant", help="serve the emulated plant over CAN or serial"))
+    wire = plant.add_mutually_exclusive_group(required=True)
+    wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
+    wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
+                      help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
+                           "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
+    plant.set_defaults(func=cmd_sim_plant)
+    monitor.add_commands(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        for line in exc.lines:
+            print(f"config error: {line}", file=sys.stderr)
+        return EXIT_USAGE
+    except (ReferenceError, BackendError, StoreError, ProfileError, TelemetryError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,506 @@
+"""SQLite store of runs, iterations, learned profiles and full-rate signals (stdlib sqlite3, WAL).
+
+WAL plus one transaction per iteration makes each commit crash-safe: a killed process loses
+at most the pass in flight. Arrays are stored as raw bytes with dtype and shape beside them
+and a SHA-256 over (dtype, shape, bytes), so an array that comes back is the one that went in.
+
+The schema is versioned. A new database is created with the version-1 DDL and then taken
+through the same migrations an old database gets, so a fresh file and a migrated one can never
+differ. Migrations run inside one ``BEGIN IMMEDIATE`` transaction with one ``execute`` per
+statement (``executescript`` would commit half-way), so a crash mid-migration leaves the
+previous version intact.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import sqlite3
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from railc_hil.data.metrics import IterationSummary
+
+SCHEMA_VERSION = 2
+
+# Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
+SCHEMA_V1: tuple[str, ...] = (
+    "CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL)",
+    """CREATE TABLE IF NOT EXISTS runs (
+    id INTEGER PRIMARY KEY,
+    created_at TEXT NOT NULL,
+    law TEXT NOT NULL,
+    backend TEXT NOT NULL,
+    n_axes INTEGER NOT NULL,
+    sample_time REAL NOT NULL,
+    n_samples INTEGER NOT NULL,
+    config_toml TEXT NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS iterations (
+    run_id INTEGER NOT NULL REFERENCES runs(id),
+    iteration INTEGER NOT NULL,
+    law TEXT NOT NULL,
+    status TEXT NOT NULL,
+    summary_json TEXT NOT NULL,
+    PRIMARY KEY (run_id, iteration)
+)""",
+    """CREATE TABLE IF NOT EXISTS profiles (
+    run_id INTEGER NOT NULL REFERENCES runs(id),
+    iteration INTEGER NOT NULL,  -- learned from this pass, used by the next
+    kp_json TEXT NOT NULL,
+    kd_json TEXT NOT NULL,
+    dtype TEXT NOT NULL,
+    shape_json TEXT NOT NULL,
+    sample_time REAL NOT NULL,
+    data BLOB NOT NULL,
+    sha256 TEXT NOT NULL,
+    PRIMARY KEY (run_id, iteration)
+)""",
+)
+SCHEMA = ";\n".join(SCHEMA_V1) + ";\n"  # the v1 DDL as one script (for tests that build v1 files)
+
+RUN_STATUSES = ("running", "completed", "aborted", "interrupted")
+ITERATION_STATUSES = ("completed", "aborted")
+SIGNAL_NAMES = ("q", "qdot", "q_d", "e", "tau", "H")  # the per-pass signals the session stores
+
+# MIGRATIONS[v]: the statements that take a version v-1 database to version v.
+MIGRATIONS: dict[int, tuple[str, ...]] = {
+    2: (
+        "ALTER TABLE runs ADD COLUMN resumed_from INTEGER REFERENCES runs(id)",
+        "ALTER TABLE runs ADD COLUMN status TEXT NOT NULL DEFAULT 'running'"
+        " CHECK (status IN ('running', 'completed', 'aborted', 'interrupted'))",
+        "ALTER TABLE runs ADD COLUMN reason TEXT",
+        # Version 1 recorded no run status; 'running' would be a lie for a file that is being
+        # migrated, and whether the run finished is unknown, so old runs become 'interrupted'.
+        "UPDATE runs SET status = 'interrupted',"
+        " reason = 'recorded before schema version 2, final status unknown'",
+        "ALTER TABLE iterations ADD COLUMN reason TEXT",
+        "ALTER TABLE iterations ADD COLUMN timing_json TEXT",
+        "ALTER TABLE iterations ADD COLUMN reset_error_json TEXT",
+        """CREATE TABLE signals (
+    run_id INTEGER NOT NULL,
+    iteration INTEGER NOT NULL,
+    name TEXT NOT NULL,
+    dtype TEXT NOT NULL,
+    shape_json TEXT NOT NULL,
+    data BLOB NOT NULL,
+    sha256 TEXT NOT NULL,
+    PRIMARY KEY (run_id, iteration, name),
+    FOREIGN KEY (run_id, iteration) REFERENCES iterations(run_id, iteration)
+)""",
+    ),
+}
+
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")  # signal names become npz keys and CSV columns
+
+
+class StoreError(RuntimeError):
+    """A store that cannot be used as asked; the message names the problem."""
+
+
+def array_checksum(array: np.ndarray) -> str:
+    h = hashlib.sha256()
+    h.update(array.dtype.str.encode())
+    h.update(json.dumps(list(array.shape)).encode())
+    h.update(np.ascontiguousarray(array).tobytes())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class StoredProfile:
+    """The profile learned from pass ``iteration`` together with the gains of the next pass.
+
+    ``run_id`` is 0 for a profile that did not come from a store (a profile file without one).
+    """
+
+    run_id: int
+    iteration: int
+    kp: tuple[float, ...]
+    kd: tuple[float, ...]
+    sample_time: float
+    feedforward: np.ndarray
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    id: int
+    created_at: str
+    law: str
+    backend: str
+    n_axes: int
+    sample_time: float
+    n_samples: int
+    iterations: int
+    status: str = "running"
+    reason: str | None = None
+    resumed_from: int | None = None
+
+
+_RUN_COLUMNS = (
+    "r.id, r.created_at, r.law, r.backend, r.n_axes, r.sample_time, r.n_samples,"
+    " (SELECT COUNT(*) FROM iterations i WHERE i.run_id = r.id), r.status, r.reason, r.resumed_from"
+)
+
+
+class Store:
+    def __init__(self, path: Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
+        try:
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA foreign_keys=ON")
+            self._ensure_schema()
+        except BaseException:
+            self.db.close()
+            raise
+
+    def close(self) -> None:
+        self.db.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            yield self.db
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        self.db.execute("COMMIT")
+
+    @contextmanager
+    def snapshot(self) -> Iterator[sqlite3.Connection]:
+        """A read transaction: every query inside sees the same committed state, even while a
+        session commits (and prunes signals) in another process. Writes nothing."""
+        self.db.execute("BEGIN DEFERRED")
+        try:
+            yield self.db
+        finally:
+            self.db.execute("ROLLBACK")
+
+    # -- schema ------------------------------------------------------------------------------
+
+    def _ensure_schema(self) -> None:
+        """Create (as v1) or migrate to SCHEMA_VERSION, all in one transaction."""
+        with self.transaction() as db:
+            exists = db.execute(
+                "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
+            ).fetchone()
+            if not exists:
+                for statement in SCHEMA_V1:
+                    db.execute(statement)
+                db.execute("INSERT INTO schema_version VALUES (1)")
+            rows = db.execute("SELECT version FROM schema_version").fetchall()
+            if len(rows) != 1:
+                raise StoreError(f"{self.path}: schema_version holds {len(rows)} rows, expected 1")
+            version = rows[0][0]
+            if version > SCHEMA_VERSION:
+                raise StoreError(
+                    f"{self.path}: schema version {version} is newer than this railc-hil ({SCHEMA_VERSION})"
+                )
+            for target in range(version + 1, SCHEMA_VERSION + 1):
+                for statement in MIGRATIONS[target]:
+                    db.execute(statement)
+                db.execute("UPDATE schema_version SET version = ?", (target,))
+
+    def schema_version(self) -> int:
+        return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])
+
+    def integrity_check(self) -> str:
+        """``PRAGMA integrity_check``: "ok", or SQLite's list of problems one per line."""
+        return "\n".join(str(r[0]) for r in self.db.execute("PRAGMA integrity_check").fetchall())
+
+    # -- runs --------------------------------------------------------------------------------
+
+    def create_run(
+        self,
+        law: str,
+        backend: str,
+        n_axes: int,
+        sample_time: float,
+        n_samples: int,
+        config_toml: str,
+        resumed_from: int | None = None,
+    ) -> int:
+        """A new run, status 'running'; ``resumed_from`` is the run whose profile it continues."""
+        with self.transaction() as db:
+            if resumed_from is not None:
+                self._require_run(resumed_from)
+            cur = db.execute(
+                "INSERT INTO runs (created_at, law, backend, n_axes, sample_time, n_samples, config_toml,"
+                " resumed_from) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    datetime.now(UTC).isoformat(),
+                    law,
+                    backend,
+                    n_axes,
+                    sample_time,
+                    n_samples,
+                    config_toml,
+                    resumed_from,
+                ),
+            )
+            return int(cur.lastrowid)
+
+    @contextmanager
+    def recording_failure(self, run_id: int) -> Iterator[None]:
+        """A run that fails outside any pass (a drive that will not open or enable) is marked
+        aborted with the error as its reason, instead of staying 'running' forever."""
+        try:
+            yield
+        except Exception as exc:
+            self.set_run_status(run_id, "aborted", f"{type(exc).__name__}: {exc}")
+            raise
+
+    def set_run_status(self, run_id: int, status: str, reason: str | None = None) -> None:
+        if status not in RUN_STATUSES:
+            raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")
+        with self.transaction() as db:
+            self._require_run(run_id)
+            db.execute("UPDATE runs SET status = ?, reason = ? WHERE id = ?", (status, reason, run_id))
+
+    def runs(self) -> list[RunInfo]:
+        rows = self.db.execute(f"SELECT {_RUN_COLUMNS} FROM runs r ORDER BY r.id").fetchall()
+        return [RunInfo(*row) for row in rows]
+
+    def run_info(self, run_id: int) -> RunInfo:
+        row = self.db.execute(f"SELECT {_RUN_COLUMNS} FROM runs r WHERE r.id = ?", (run_id,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no run {run_id}")
+        return RunInfo(*row)
+
+    def config_toml(self, run_id: int) -> str:
+        """The configuration text the run was started with."""
+        row = self.db.execute("SELECT config_toml FROM runs WHERE id = ?", (run_id,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no run {run_id}")
+        return str(row[0])
+
+    def _require_run(self, run_id: int) -> tuple[int, int]:
+        """(n_axes, n_samples) of the run, or StoreError if there is no such run."""
+        row = self.db.execute("SELECT n_axes, n_samples FROM runs WHERE id = ?", (run_id,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no run {run_id}")
+        return int(row[0]), int(row[1])
+
+    # -- iterations --------------------------------------------------------------------------
+
+    def commit_iteration(
+        self,
+        run_id: int,
+        summary: IterationSummary,
+        profile: StoredProfile | None,
+        signals: Mapping[str, np.ndarray] | None = None,
+        signal_retention: int | None = None,
+    ) -> None:
+        """Summary of pass i, the profile learned from it and its signals, atomically.
+
+        A completed pass must come with its profile and an aborted one without (nothing is
+        learned from an aborted pass), so ``last_completed`` always finds a profile.
+        ``signal_retention`` keeps full-rate signals of only the newest N iterations of the run
+        (None: all, 0: none); the pruning happens in the same transaction, and touches nothing
+        but signals, so no summary or profile is ever lost to it.
+        """
+        if summary.status not in ITERATION_STATUSES:
+            raise StoreError(f"iteration status must be completed or aborted, got {summary.status!r}")
+        if signal_retention is not None and signal_retention < 0:
+            raise StoreError(f"signal_retention must be >= 0 or None, got {signal_retention}")
+        where = f"run {run_id} iteration {summary.iteration}"
+        if summary.status == "completed" and profile is None:
+            raise StoreError(f"{where}: a completed pass needs the profile learned from it")
+        if summary.status == "aborted" and profile is not None:
+            raise StoreError(f"{where}: an aborted pass teaches nothing, its profile must be None")
+        ff = None
+        if profile is not None:
+            ff = np.ascontiguousarray(profile.feedforward, dtype=np.float64)
+            if profile.iteration != summary.iteration:
+                raise StoreError(f"{where}: profile is labelled iteration {profile.iteration}")
+            if ff.ndim != 2 or not (ff.shape[1] == len(profile.kp) == len(profile.kd)):
+                raise StoreError(
+                    f"{where}: profile {ff.shape} with {len(profile.kp)} kp and {len(profile.kd)} kd"
+                    " is not (samples, axes)"
+                )
+            if not (np.isfinite(ff).all() and np.isfinite(profile.kp).all() and np.isfinite(profile.kd).all()):
+                raise StoreError(f"{where}: profile or gains are not finite; refusing to store them")
+        keep = signal_retention is None or signal_retention > 0
+        blobs = self._signal_blobs(where, signals) if (signals and keep) else []
+
+        with self.transaction() as db:
+            n_axes, _ = self._require_run(run_id)
+            if ff is not None and ff.shape[1] != n_axes:
+                raise StoreError(f"{where}: profile has {ff.shape[1]} axes, the run {n_axes}")
+            for name, array, *_ in blobs:
+                if array.shape[1] != n_axes:
+                    raise StoreError(f"{where}: signal {name} has {array.shape[1]} axes, the run {n_axes}")
+            db.execute(
+                "INSERT INTO iterations (run_id, iteration, law, status, summary_json, reason, timing_json,"
+                " reset_error_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    run_id,
+                    summary.iteration,
+                    summary.law,
+                    summary.status,
+                    json.dumps(summary.to_json()),
+                    summary.reason,
+                    None if summary.timing is None else json.dumps(summary.timing),
+                    None if summary.reset_error is None else json.dumps(summary.reset_error),
+                ),
+            )
+            if profile is not None and ff is not None:
+                db.execute(
+                    "INSERT INTO profiles (run_id, iteration, kp_json, kd_json, dtype, shape_json, sample_time,"
+                    " data, sha256) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (
+                        run_id,
+                        profile.iteration,
+                        json.dumps([float(x) for x in profile.kp]),
+                        json.dumps([float(x) for x in profile.kd]),
+                        ff.dtype.str,
+                        json.dumps(list(ff.shape)),
+                        profile.sample_time,
+                        ff.tobytes(),
+                        array_checksum(ff),
+                    ),
+                )
+            for name, _array, dtype, shape, data, digest in blobs:
+                db.execute(
+                    "INSERT INTO signals (run_id, iteration, name, dtype, shape_json, data, sha256)"
+                    " VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    (run_id, summary.iteration, name, dtype, shape, data, digest),
+                )
+            if signal_retention is not None:
+                db.execute(
+                    "DELETE FROM signals WHERE run_id = ? AND iteration NOT IN"
+                    " (SELECT iteration FROM iterations WHERE run_id = ? ORDER BY iteration DESC LIMIT ?)",
+                    (run_id, run_id, signal_retention),
+                )
+
+    @staticmethod
+    def _signal_blobs(
+        where: str, signals: Mapping[str, np.ndarray]
+    ) -> list[tuple[str, np.ndarray, str, str, bytes, str]]:
+        """Validate and serialise the signals before the transaction opens (no lock held)."""
+        out = []
+        rows = None
+        for name, value in signals.items():
+            if not isinstance(name, str) or not _NAME.match(name):
+                raise StoreError(f"{where}: signal name {name!r} is not an identifier")
+            array = np.ascontiguousarray(value)
+            if array.dtype.kind not in "biuf":
+                raise StoreError(f"{where}: signal {name} has non-numeric dtype {array.dtype}")
+            if array.ndim != 2:
+                raise StoreError(f"{where}: signal {name} has shape {array.shape}, expected (samples, axes)")
+            if rows is None:
+                rows = array.shape[0]
+            elif array.shape[0] != rows:
+                raise StoreError(f"{where}: signal {name} has {array.shape[0]} samples, the others {rows}")
+            out.append(
+                (name, array, array.dtype.str, json.dumps(list(array.shape)), array.tobytes(), array_checksum(array))
+            )
+        return out
+
+    def summaries(self, run_id: int) -> list[IterationSummary]:
+        rows = self.db.execute(
+            "SELECT summary_json FROM iterations WHERE run_id = ? ORDER BY iteration", (run_id,)
+        ).fetchall()
+        return [IterationSummary(**json.loads(r[0])) for r in rows]
+
+    def signals(self, run_id: int, iteration: int) -> dict[str, np.ndarray]:
+        """Full-rate signals of one pass, checksum verified; {} if none were kept for it."""
+        exists = self.db.execute(
+            "SELECT 1 FROM iterations WHERE run_id = ? AND iteration = ?", (run_id, iteration)
+        ).fetchone()
+        if exists is None:
+            self._require_run(run_id)
+            raise StoreError(f"{self.path}: run {run_id} has no iteration {iteration}")
+        rows = self.db.execute(
+            "SELECT name, dtype, shape_json, data, sha256 FROM signals WHERE run_id = ? AND iteration = ?"
+            " ORDER BY name",
+            (run_id, iteration),
+        ).fetchall()
+        found = {}
+        for name, dtype, shape, data, digest in rows:
+            what = f"signal {name} of run {run_id} iteration {iteration}"
+            array = self._decode(what, dtype, shape, data, digest)
+            found[name] = array
+        order = {n: k for k, n in enumerate(SIGNAL_NAMES)}
+        return dict(sorted(found.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])))
+
+    def signal_iterations(self, run_id: int) -> list[int]:
+        """Iterations of the run whose signals are still stored."""
+        rows = self.db.execute(
+            "SELECT DISTINCT iteration FROM signals WHERE run_id = ? ORDER BY iteration", (run_id,)
+        ).fetchall()
+        return [int(r[0]) for r in rows]
+
+    # -- profiles ----------------------------------------------------------------------------
+
+    def _decode(self, what: str, dtype: str, shape: str, data: bytes, digest: str) -> np.ndarray:
+        try:
+            array = np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape))
+        except (TypeError, ValueError) as exc:
+            raise StoreError(f"{self.path}: {what} cannot be decoded ({exc}); checksum cannot match") from exc
+        if array_checksum(array) != digest:
+            raise StoreError(f"{self.path}: {what} fails its checksum")
+        return array.copy()
+
+    def profile(self, run_id: int, iteration: int | None = None) -> StoredProfile:
+        """The profile learned from ``iteration`` (default: the last one), checksum verified."""
+        sql = (
+            "SELECT iteration, kp_json, kd_json, dtype, shape_json, sample_time, data, sha256 FROM profiles"
+            " WHERE run_id = ?"
+        )
+        args: tuple = (run_id,)
+        if iteration is not None:
+            sql += " AND iteration = ?"
+            args += (iteration,)
+        row = self.db.execute(sql + " ORDER BY iteration DESC LIMIT 1", args).fetchone()
+        if row is None:
+            which = "any iteration" if iteration is None else f"iteration {iteration}"
+            raise StoreError(f"{self.path}: run {run_id} has no stored profile for {which}")
+        it, kp, kd, dtype, shape, ts, data, digest = row
+        array = self._decode(f"profile of run {run_id} iteration {it}", dtype, shape, data, digest)
+        return StoredProfile(run_id, it, tuple(json.loads(kp)), tuple(json.loads(kd)), ts, array)
+
+    def profiles(self, run_id: int) -> list[StoredProfile]:
+        """Every profile of the run, oldest first, each checksum verified."""
+        rows = self.db.execute(
+            "SELECT iteration FROM profiles WHERE run_id = ? ORDER BY iteration", (run_id,)
+        ).fetchall()
+        return [self.profile(run_id, int(r[0])) for r in rows]
+
+    def last_completed(self, run_id: int) -> StoredProfile:
+        """What ``run --resume RUN`` continues from: the profile learned from the run's last
+        completed pass. Aborted passes taught nothing and are skipped; a run that itself
+        completed no pass but resumed another continues that one's profile (so resuming a
+        resume that crashed at once still works), and ``run_id`` of the result says whose it is.
+        """
+        chain: list[int] = []
+        current: int | None = run_id
+        while current is not None and current not in chain:
+            info = self.run_info(current)  # StoreError "no run N"
+            chain.append(current)
+            row = self.db.execute(
+                "SELECT MAX(i.iteration) FROM iterations i JOIN profiles p"
+                " ON p.run_id = i.run_id AND p.iteration = i.iteration"
+                " WHERE i.run_id = ? AND i.status = 'completed'",
+                (current,),
+            ).fetchone()
+            if row[0] is not None:
+                return self.profile(current, int(row[0]))
+            current = info.resumed_from
+        via = "".join(f", nor has run {r} it resumed" for r in chain[1:])
+        raise StoreError(f"{self.path}: run {run_id} has no completed iteration to resume from{via}")

@@ -1,0 +1,71 @@
+"""Backends are found through the entry-point group ``railc_hil.hal.registry`` (name -> factory),
+the way python-can finds its interfaces: the core never imports a driver, and a third party
+adds one by installing a package."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from importlib.metadata import EntryPoint, entry_points
+from typing import TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+from railc_hil.app.config import Config
+from railc_hil.hal.axes import AxisGroup
+
+Options = TypeVar("Options", bound=BaseModel)
+GROUP = "railc_hil.backends"
+EMULATORS = "railc_hil.emulators"
+BackendFactory = Callable[[Config], AxisGroup]
+EmulatorServer = Callable[[Config, str], int]  # (config, endpoint) -> exit status; runs until stopped
+
+
+class BackendError(RuntimeError):
+    pass
+
+
+def options_error(exc: ValidationError, prefix: str = "backend.options") -> BackendError:
+    """A backend's pydantic error as one BackendError, each problem with its TOML path."""
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
+        lines.append(f"{prefix}{'.' + loc if loc else ''}: {msg}")
+    return BackendError("; ".join(lines))
+
+
+def validated_options(model: type[Options], config: Config) -> Options:
+    """``config.backend.options`` checked against a backend's own pydantic model: every side of
+    a wire protocol (driver and emulator) validates its options the same way."""
+    try:
+        return model.model_validate(config.backend.options)
+    except ValidationError as exc:
+        raise options_error(exc) from exc
+
+
+def available(group: str = GROUP) -> list[str]:
+    return sorted(ep.name for ep in entry_points(group=group))
+
+
+def create_backend(config: Config) -> AxisGroup:
+    name = config.backend.name
+    found = [ep for ep in entry_points(group=GROUP) if ep.name == name]
+    if not found:
+        raise BackendError(f"backend.name: no backend {name!r}; installed: {', '.join(available()) or 'none'}")
+    factory: BackendFactory = _load(found[0])
+    return factory(config)
+
+
+def emulator_server(kind: str) -> EmulatorServer:
+    """The plant emulator that serves a wire protocol (``can``, ``serial``) as its own process."""
+    found = [ep for ep in entry_points(group=EMULATORS) if ep.name == kind]
+    if not found:
+        raise BackendError(f"no plant emulator for {kind!r}; installed: {', '.join(available(EMULATORS)) or 'none'}")
+    return _load(found[0])
+
+
+def _load(entry: EntryPoint) -> Callable:
+    try:
+        return entry.load()
+    except ImportError as exc:
+        raise BackendError(f"{entry.group} {entry.name!r} is registered but cannot be loaded: {exc}") from exc

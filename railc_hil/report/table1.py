@@ -1,0 +1,41 @@
+"""The paper's Table I (max |e_j| at iterations 0, 5, 10, 15), printed beside our numbers.
+
+The printed figures are kept only to be compared with; docs/table1.md explains why a
+consistent model does not reproduce them from the stated gains.
+"""
+
+from __future__ import annotations
+
+from railc_hil.data.metrics import IterationSummary
+
+ITERATIONS = (0, 5, 10, 15)
+PAPER = {
+    "asl-pd": {
+        0: (0.0316, 0.0437, 0.1661),
+        5: (0.0007, 0.0008, 0.0040),
+        10: (0.0008, 0.0005, 0.0028),
+        15: (0.0007, 0.0006, 0.0023),
+    },
+    "railc": {
+        0: (0.0316, 0.0437, 0.1661),
+        5: (0.0001, 0.0002, 0.0003),
+        10: (5.4e-5, 2.5e-5, 0.0001),
+        15: (3.4e-5, 1.3e-5, 5.6e-5),
+    },
+}
+
+
+def format_table(results: dict[str, list[IterationSummary]]) -> str:
+    """Rows: law, joint, source (paper / ours); columns: the Table I iterations."""
+    its = [i for i in ITERATIONS if all(i < len(r) for r in results.values())]
+    head = f"{'law':<7} {'max|e_j|':<9} {'source':<6} " + " ".join(f"{'it ' + str(i):>10}" for i in its)
+    lines = [head, "-" * len(head)]
+    for law, summaries in results.items():
+        for j in range(3):
+            paper = PAPER.get(law)
+            if paper is not None:
+                cells = " ".join(f"{paper[i][j]:>10.2e}" for i in its)
+                lines.append(f"{law:<7} {'joint ' + str(j + 1):<9} {'paper':<6} {cells}")
+            cells = " ".join(f"{summaries[i].max_abs_error[j]:>10.2e}" for i in its)
+            lines.append(f"{law:<7} {'joint ' + str(j + 1):<9} {'ours':<6} {cells}")
+    return "\n".join(lines)

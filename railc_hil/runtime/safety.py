@@ -1,0 +1,136 @@
+"""Limits enforced by the loop, not by each driver: actuator saturation (counted per joint)
+and the supervisor that stops a pass on any unsafe sample."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from railc_hil.hal.axes import AxisFault, AxisState
+
+
+class ActuatorLimits:
+    """Symmetric per-joint command limits |u_j| <= u_max_j (N·m / N, or rad/s / m/s).
+
+    Saturated samples are counted per joint so that a pass's summary says how often the
+    actuator, not the law, decided the command; learning from a saturated pass is then
+    learning from the plant's real input.
+    """
+
+    def __init__(self, maximum: tuple[float, ...]) -> None:
+        if any(not (m > 0) for m in maximum):
+            raise ValueError(f"actuator limits must be > 0, got {maximum}")
+        self.maximum = tuple(float(m) for m in maximum)
+        self.saturated = [0] * len(maximum)
+
+    def reset_counts(self) -> None:
+        self.saturated = [0] * len(self.maximum)
+
+    def clamp(self, u: Sequence[float]) -> Sequence[float]:
+        """u limited to the actuator range; a non-finite command is a trip, never clamped."""
+        for x, m in zip(u, self.maximum):
+            if not -m <= x <= m:  # also true for NaN
+                break
+        else:
+            return u  # the common case: nothing to clamp, nothing to copy
+        out = list(u)
+        for j, (x, m) in enumerate(zip(u, self.maximum)):
+            if not math.isfinite(x):  # before the range tests: inf must trip, not saturate
+                raise PassAborted(f"non-finite command on {_axis(j)}: {x}")
+            if x > m:
+                out[j] = m
+                self.saturated[j] += 1
+            elif x < -m:
+                out[j] = -m
+                self.saturated[j] += 1
+        return out
+
+
+class PassAborted(Exception):
+    """A safety trip: the message is the reason stored with the aborted pass."""
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Per-axis limits the supervisor enforces (SI units)."""
+
+    position_min: tuple[float, ...]
+    position_max: tuple[float, ...]
+    velocity_max: tuple[float, ...]
+    following_error_max: tuple[float, ...]
+    stale_cycles: int  # consecutive samples without fresh feedback that are tolerated
+
+
+AXES = ("q1", "q2", "d3")
+
+
+def _axis(j: int) -> str:
+    return AXES[j] if j < len(AXES) else f"axis {j + 1}"
+
+
+class Supervisor:
+    """Checks every sample and every command; a failed check raises PassAborted.
+
+    The checks are written as range tests (lo <= x <= hi), which are False for NaN, so one
+    comparison per value covers both "out of range" and "not finite"; the slow path that
+    explains the trip runs only when one fails. A stop request (a signal) is honoured at the
+    next tick, through the same abort path.
+    """
+
+    def __init__(self, limits: SafetyLimits, actuator: ActuatorLimits) -> None:
+        self.limits = limits
+        self.actuator = actuator
+        self._ranges = list(zip(limits.position_min, limits.position_max))
+        self._healthy = (AxisFault.NONE,) * len(limits.position_min)
+        self.stop_reason: str | None = None
+        self._stale = 0
+
+    def request_stop(self, reason: str) -> None:
+        self.stop_reason = reason
+
+    def start_pass(self) -> None:
+        self._stale = 0
+
+    def check_feedback(self, state: AxisState, e: Sequence[float]) -> None:
+        if self.stop_reason is not None:
+            raise PassAborted(self.stop_reason)
+        if state.faults != self._healthy:
+            raise PassAborted(_describe_faults(state.faults))
+        if state.fresh:
+            self._stale = 0
+        else:
+            self._stale += 1
+            if self._stale > self.limits.stale_cycles:
+                raise PassAborted(f"stale feedback for {self._stale} cycles (limit {self.limits.stale_cycles})")
+        for x, (lo, hi) in zip(state.q, self._ranges):
+            if not lo <= x <= hi:
+                raise PassAborted(self._explain(state, e))
+        for v, vm, x, em in zip(state.qdot, self.limits.velocity_max, e, self.limits.following_error_max):
+            if not (-vm <= v <= vm and -em <= x <= em):
+                raise PassAborted(self._explain(state, e))
+
+    def _explain(self, state: AxisState, e: Sequence[float]) -> str:
+        """The slow path: which check failed first, on which axis, by how much."""
+        lim = self.limits
+        for j, (x, (lo, hi)) in enumerate(zip(state.q, self._ranges)):
+            if not lo <= x <= hi:
+                return _out_of("position", j, x, f"[{lo:g}, {hi:g}]")
+        for j, (v, m) in enumerate(zip(state.qdot, lim.velocity_max)):
+            if not -m <= v <= m:
+                return _out_of("velocity", j, v, f"+-{m:g}")
+        for j, (x, m) in enumerate(zip(e, lim.following_error_max)):
+            if not -m <= x <= m:
+                return _out_of("following error", j, x, f"+-{m:g}")
+        return "supervisor check failed"
+
+
+def _out_of(what: str, j: int, value: float, bound: str) -> str:
+    if not math.isfinite(value):
+        return f"non-finite {what} on {_axis(j)}: {value}"
+    return f"{what} limit on {_axis(j)}: {value:.4g} outside {bound}"
+
+
+def _describe_faults(faults: tuple[AxisFault, ...]) -> str:
+    parts = [f"{_axis(j)}: {AxisFault(f).name}" for j, f in enumerate(faults) if f]
+    return "drive fault (" + ", ".join(parts) + ")"

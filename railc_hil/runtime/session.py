@@ -1,0 +1,229 @@
+"""The iteration lifecycle: reset, run one pass, learn, persist, report; and the abort path.
+
+Learning happens only from a completed pass, and the summary of pass i together with the
+profile and gains learned from it (and its full-rate signals) is committed in one transaction
+before pass i+1 starts, so a crash never leaves a profile without the pass that made it.
+
+Abort (a safety trip, lost feedback, a signal, a failed reset): zero command and disable
+first, then store the pass as aborted with its reason and what it recorded; nothing is
+learned from it, and earlier passes are untouched. The run then ends.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import signal
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, replace
+
+from railc_hil.app.config import ResetSection
+from railc_hil.control.guard import DivergenceGuard
+from railc_hil.control.laws import LearningLaw
+from railc_hil.control.trajectory import Reference
+from railc_hil.data.metrics import IterationSummary, summarize
+from railc_hil.data.store import Store, StoredProfile
+from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.runtime.loop import Clock, PassInterrupted, PassSignals, SampleHook, run_pass
+from railc_hil.runtime.reset import Gravity, move_to_start
+from railc_hil.runtime.safety import ActuatorLimits, PassAborted, Supervisor
+
+log = logging.getLogger(__name__)
+
+EXIT_ABORTED = 3  # process status after a fault-aborted pass; the unit file has RestartPreventExitStatus=3
+OnPass = Callable[[IterationSummary, PassSignals | None], None]
+# (state, iteration, reason) on each change: idle, resetting, running, aborted, stopped (telemetry)
+OnStatus = Callable[[str, int, str | None], None]
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """No collector pauses inside a pass: collect before, freeze what survives, disable.
+
+    What was frozen stays frozen until the session ends (Session.run unfreezes), so the
+    collection between passes only scans what the last pass left, not the whole heap again:
+    14 ms per pass here otherwise. Frozen objects are still freed by reference counting; only
+    cyclic garbage waits for the unfreeze."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+
+
+class Session:
+    def __init__(
+        self,
+        axes: AxisGroup,
+        law: LearningLaw,
+        reference: Reference,
+        limits: ActuatorLimits,
+        supervisor: Supervisor,
+        clock: Clock,
+        reset: ResetSection,
+        store: Store | None = None,
+        run_id: int | None = None,
+        on_pass: OnPass | None = None,
+        keepalive: Callable[[], None] | None = None,
+        signal_retention: int | None = None,
+        reset_gravity: Gravity | None = None,
+        on_sample: SampleHook | None = None,
+        guard: DivergenceGuard | None = None,
+        on_status: OnStatus | None = None,
+    ) -> None:
+        if axes.n_axes != reference.n_axes:
+            raise ValueError(f"backend has {axes.n_axes} axes, the reference {reference.n_axes}")
+        self.axes, self.law, self.reference, self.limits = axes, law, reference, limits
+        self.supervisor, self.clock, self.reset_cfg = supervisor, clock, reset
+        self.store, self.run_id = store, run_id
+        self.on_pass = on_pass or (lambda summary, signals: None)
+        self.keepalive = keepalive
+        self.signal_retention = signal_retention
+        self.reset_gravity = reset_gravity if axes.command_mode is CommandMode.TORQUE else None
+        self.on_sample = on_sample
+        self.guard = guard
+        self.on_status = on_status or (lambda state, iteration, reason: None)
+        self.aborted: IterationSummary | None = None
+
+    def run(self, iterations: int | None, period: float = 0.0) -> list[IterationSummary]:
+        """Passes until the law has done ``iterations`` (None: until stopped; a resumed law counts
+        its earlier ones), each starting ``period`` s after the previous one, or until a pass
+        aborts. The axes are enabled only while this runs."""
+        summaries: list[IterationSummary] = []
+        self.axes.open()
+        try:
+            self.axes.enable()
+            started = time.monotonic()
+            while (iterations is None or self.law.iteration < iterations) and self.supervisor.stop_reason is None:
+                summary = self.run_one()
+                summaries.append(summary)
+                if summary.status != "completed":
+                    if summary.guard is None:
+                        break
+                    self.axes.enable()  # the guard rolled back: power up again and go on
+                self.on_status("idle", self.law.iteration, None)
+                started = self._wait_for_next(started, period)
+        finally:
+            self.axes.close()
+            log.info("axes disabled and closed")
+            gc.unfreeze()
+            state, reason = self.outcome()
+            self.on_status("aborted" if state == "aborted" else "stopped", self.law.iteration, reason)
+        return summaries
+
+    def stop_on_signals(self) -> None:
+        """SIGTERM / SIGINT end the pass in flight through the abort path, at the next tick."""
+
+        def handler(signum: int, frame: object) -> None:
+            self.supervisor.request_stop(f"stopped by {signal.Signals(signum).name}")
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def outcome(self) -> tuple[str, str | None]:
+        """(status, reason) of the run: completed, interrupted (a stop request) or aborted."""
+        stop = self.supervisor.stop_reason
+        if self.aborted is None:
+            return ("completed", None) if stop is None else ("interrupted", stop)  # a stop between passes
+        return ("interrupted" if stop is not None else "aborted"), self.aborted.reason
+
+    def _wait_for_next(self, started: float, period: float) -> float:
+        """Sleep until the next scheduled start, waking for stop requests and keep-alives."""
+        due = started + period
+        while (left := due - time.monotonic()) > 0 and self.supervisor.stop_reason is None:
+            if self.keepalive is not None:
+                self.keepalive()
+            time.sleep(min(left, 0.1))
+        return max(due, time.monotonic()) if period > 0 else time.monotonic()
+
+    def run_one(self) -> IterationSummary:
+        law = self.law
+        i, kp, kd = law.iteration, law.kp, law.kd
+        started = law.state  # end_pass installs new arrays, so this stays as it is
+        if self.guard is not None:
+            self.guard.remember_start(law)
+        reset_error = None
+        try:
+            self.on_status("resetting", i, None)
+            reset_error = self._reset()
+            self.axes.prepare_pass(i)
+            self.on_status("running", i, None)
+            with gc_paused():
+                signals = run_pass(
+                    self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
+                    self.on_sample,
+                )
+            self.axes.end_pass()
+        except PassInterrupted as exc:
+            return self._abort(i, kp, kd, exc.reason, exc.signals if reset_error is not None else None,
+                               reset_error)
+        except PassAborted as exc:
+            return self._abort(i, kp, kd, str(exc), None, reset_error)
+        except Exception as exc:  # a backend that failed (port gone, driver error): lost feedback
+            log.exception("pass %d: backend error", i)
+            return self._abort(i, kp, kd, f"backend error: {type(exc).__name__}: {exc}", None, reset_error)
+        summary = self._summary(signals, i, kp, kd, reset_error)
+        law.end_pass(signals.record())
+        if self.guard is not None:
+            note = self.guard.after_pass(summary, law, started)
+            if note is not None:
+                log.warning("pass %d: %s", i, note)
+                summary = replace(summary, guard=note)
+        if self.store is not None and self.run_id is not None:
+            learned = StoredProfile(self.run_id, i, law.kp, law.kd, self.reference.sample_time, law.feedforward)
+            self.store.commit_iteration(self.run_id, summary, learned, signals.stored(), self.signal_retention)
+        self.aborted = None  # the run's outcome is its last pass's
+        log.info("pass %d %s: max|e| %s", i, summary.status, " ".join(f"{x:.3g}" for x in summary.max_abs_error))
+        self.on_pass(summary, signals)
+        return summary
+
+    def _reset(self) -> list[float]:
+        """Assumption 2 where the backend can honour it (ideal), else a move to q_d(0) at rest."""
+        q0, v0 = self.reference.q_rows[0], self.reference.qdot_rows[0]
+        mode = self.reset_cfg.mode
+        if mode in ("auto", "ideal") and self.axes.ideal_reset(tuple(q0), tuple(v0)):
+            return [0.0] * len(q0)
+        if mode == "ideal":
+            raise PassAborted("reset.mode = 'ideal' but this backend offers no ideal reset")
+        try:
+            with gc_paused():
+                return move_to_start(self.axes, list(q0), self.reset_cfg, self.limits, self.supervisor,
+                                     self.clock, self.reference.sample_time, self.reset_gravity, self.keepalive)
+        except PassInterrupted as exc:
+            raise PassAborted(f"during reset: {exc.reason}") from exc
+
+    def _summary(self, signals: PassSignals, i: int, kp, kd, reset_error) -> IterationSummary:
+        return replace(summarize(signals, i, self.law.name, kp, kd),
+                       timing=asdict(self.clock.stats()), reset_error=reset_error)
+
+    def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error) -> IterationSummary:
+        self.axes.disable()  # zero command, power off: before anything that could fail or block
+        self.axes.end_pass()
+        self.on_status("stopped" if self.supervisor.stop_reason is not None else "aborted", i, reason)
+        level = logging.WARNING if self.supervisor.stop_reason is not None else logging.ERROR
+        log.log(level, "pass %d aborted: %s", i, reason)
+        if signals is not None and signals.e.shape[0] > 0:
+            summary = self._summary(signals, i, kp, kd, reset_error)
+        else:
+            n = self.reference.n_axes
+            # no pass samples; the clock's statistics are the reset move's if the reset failed
+            timing = asdict(self.clock.stats()) if reset_error is not None else None
+            summary = IterationSummary(i, self.law.name, "aborted", [None] * n, [None] * n, [None] * n,
+                                       [0] * n, list(kp), list(kd), timing=timing, reset_error=reset_error)
+        summary = replace(summary, status="aborted", reason=reason)
+        # the guard only answers for passes that ran: a reset that trips is not the profile's doing
+        if self.guard is not None and self.supervisor.stop_reason is None and reset_error is not None:
+            note = self.guard.after_abort(summary, self.law)
+            if note is not None:
+                log.warning("pass %d: %s", i, note)
+                summary = replace(summary, guard=note)
+        if self.store is not None and self.run_id is not None:
+            stored = signals.stored() if signals is not None else None
+            self.store.commit_iteration(self.run_id, summary, None, stored, self.signal_retention)
+        self.aborted = summary
+        self.on_pass(summary, signals)
+        return summary

@@ -1,0 +1,405 @@
+"""`railc-hil monitor` and `railc-hil fetch-profile`: a remote view of arms' telemetry.
+
+The monitor subscribes first and, whenever an arm's ``alive`` token appears (at start, or when
+a robot starts or restarts later), asks that arm's queryables for its status and its current
+run's summaries, so a pass that ends in between is not lost (duplicates are dropped by run and
+iteration). It only reads: nothing it does reaches a robot. On a terminal it redraws a screen per arm (status,
+the per-iteration error table, a trend of the max error, alerts on aborted passes); on a pipe
+it prints one line per event instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import zenoh
+from pydantic import TypeAdapter, ValidationError
+
+from railc_hil.app.config import KeyChunk, TelemetrySection
+from railc_hil.data.profile_file import write_profile
+from railc_hil.data.store import StoredProfile
+from railc_hil.telemetry.publisher import (
+    ROOT,
+    TelemetryError,
+    Unreachable,
+    arm_prefix,
+    decode_json,
+    decode_profile,
+    decode_samples,
+    open_subscriber,
+    subscriber_config,
+)
+
+SPARKS = "▁▂▃▄▅▆▇█"
+TABLE_ROWS = 16  # newest iterations shown per arm
+REDRAW = 0.25  # s between screen redraws at most
+Event = tuple[str, str, str, Any]  # (kind, robot, arm, decoded payload)
+
+
+def split_key(key: str) -> tuple[str, str, str]:
+    """(robot, arm, leaf) of a key railc/@v1/<robot>/<arm>/<leaf...>."""
+    parts = str(key).split("/")
+    if len(parts) < 5 or "/".join(parts[:2]) != ROOT:
+        raise TelemetryError(f"key {key} is not under {ROOT}/<robot>/<arm>/")
+    return parts[2], parts[3], "/".join(parts[4:])
+
+
+def sparkline(values: list[float]) -> str:
+    """One character per value on a log scale from the smallest to the largest."""
+    logs = [math.log10(v) for v in values if v > 0]
+    if not logs:
+        return ""
+    lo, hi = min(logs), max(logs)
+    span = (hi - lo) or 1.0
+    return "".join(SPARKS[round((math.log10(v) - lo) / span * (len(SPARKS) - 1))] if v > 0 else " " for v in values)
+
+
+def _cells(values: list | None, width: int = 9) -> str:
+    values = values or []
+    return " ".join(f"{x:{width}.2e}" if isinstance(x, int | float) else f"{'-':>{width}}" for x in values)
+
+
+@dataclass
+class ArmView:
+    """What the monitor knows about one arm: its current run's summaries and its last status."""
+
+    robot: str
+    arm: str
+    alive: bool | None = None
+    status: dict | None = None
+    run_id: int | None = None
+    summaries: dict[int, dict] = field(default_factory=dict)
+    alerts: list[str] = field(default_factory=list)
+    alerted: set[tuple[int, int]] = field(default_factory=set)
+    live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
+
+    @property
+    def name(self) -> str:
+        return f"{self.robot}/{self.arm}"
+
+    def follow_run(self, run_id: int | None) -> bool:
+        """Whether data of ``run_id`` belongs on screen: of the current run, or of a newer one,
+        which replaces it (a restarted daemon); None is telemetry before its first run."""
+        if run_id is None:
+            return True
+        if self.run_id is not None and run_id < self.run_id:
+            return False
+        if run_id != self.run_id:
+            self.run_id, self.summaries, self.live = run_id, {}, None
+        return True
+
+    def alert(self, iteration: int, reason: str | None) -> list[str]:
+        key = (self.run_id or 0, iteration)
+        if key in self.alerted:
+            return []
+        self.alerted.add(key)
+        line = f"ALERT {self.name} run {self.run_id} pass {iteration} aborted: {reason or 'no reason given'}"
+        self.alerts.append(line)
+        return [line]
+
+
+def row(iteration: int, summary: dict) -> str:
+    status = summary.get("status", "?")
+    tail = "" if status == "completed" else f"  {status.upper()}: {summary.get('reason')}"
+    return f"{iteration:4d}  {_cells(summary.get('max_abs_error'))}   {_cells(summary.get('rms_error'))}{tail}"
+
+
+HEADER = f"{'it':>4}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'rms e1':>9} {'rms e2':>9} {'rms e3':>9}"
+
+
+class MonitorState:
+    """Applies decoded telemetry events; returns the lines worth printing for each."""
+
+    def __init__(self) -> None:
+        self.views: dict[tuple[str, str], ArmView] = {}
+
+    def view(self, robot: str, arm: str) -> ArmView:
+        return self.views.setdefault((robot, arm), ArmView(robot, arm))
+
+    def apply(self, event: Event) -> list[str]:
+        kind, robot, arm, data = event
+        if kind == "error":
+            return [f"warning: {data}"]
+        try:
+            return self._apply(self.view(robot, arm), kind, data)
+        except (KeyError, TypeError, ValueError) as exc:  # valid JSON, but not what docs/telemetry.md says
+            return [f"warning: malformed {kind} message from {robot}/{arm}: {exc!r}"]
+
+    def _apply(self, view: ArmView, kind: str, data: Any) -> list[str]:
+        if kind == "alive":
+            changed = view.alive is not data
+            view.alive = data
+            return [f"{view.name}: {'alive' if data else 'GONE (telemetry session ended)'}"] if changed else []
+        if kind == "status":
+            return self._status(view, data)
+        if kind == "iteration":
+            return self._iteration(view, data)
+        run_id, iteration, records = data  # samples
+        if len(records) and view.follow_run(run_id):
+            view.live = (iteration, float(records["t"][-1]), [float(x) for x in records["e"][-1]])
+        return []
+
+    @staticmethod
+    def _status(view: ArmView, status: dict) -> list[str]:
+        before = view.status
+        if not view.follow_run(status.get("run_id")) or (before and status.get("time", 0) < before.get("time", 0)):
+            return []  # an older run's, or a history reply that live data overtook
+        view.status = status
+        lines = []
+        if before is None or (before.get("state"), before.get("iteration")) != (status["state"], status["iteration"]):
+            reason = f": {status['reason']}" if status.get("reason") else ""
+            lines.append(f"{view.name}: {status['state']} run {status.get('run_id')} pass {status['iteration']}"
+                         f"{reason}")
+        if status["state"] == "aborted":
+            lines += view.alert(status["iteration"], status.get("reason"))
+        return lines
+
+    @staticmethod
+    def _iteration(view: ArmView, message: dict) -> list[str]:
+        summary = message["summary"]
+        i = int(summary["iteration"])
+        if not view.follow_run(message["run_id"]) or i in view.summaries:
+            return []
+        view.summaries[i] = summary
+        lines = [f"{view.name} run {view.run_id}: {row(i, summary)}"]
+        if summary.get("status") == "aborted":
+            lines += view.alert(i, summary.get("reason"))
+        return lines
+
+
+def render(state: MonitorState) -> str:
+    """The whole screen: one block per arm."""
+    blocks = [f"railc-hil monitor   {time.strftime('%Y-%m-%d %H:%M:%S')}   (Ctrl-C quits)"]
+    if not state.views:
+        blocks.append("no telemetry seen yet")
+    for view in state.views.values():
+        s = view.status or {}
+        alive = {True: "alive", False: "GONE", None: "?"}[view.alive]
+        head = f"{view.name}  [{alive}]  {s.get('state', '?')}  run {view.run_id}  pass {s.get('iteration', '?')}"
+        lines = [head + (f"  drops {s['dropped']}" if s.get("dropped") else "")]
+        if view.live is not None:
+            it, t, e = view.live
+            lines.append(f"  live: pass {it} t = {t:7.3f} s   e = " + " ".join(f"{x:+.2e}" for x in e))
+        lines.append("  " + HEADER)
+        shown = sorted(view.summaries)[-TABLE_ROWS:]
+        lines += ["  " + row(i, view.summaries[i]) for i in shown]
+        done = [view.summaries[i] for i in sorted(view.summaries) if view.summaries[i].get("status") == "completed"]
+        peaks = [max((x for x in s["max_abs_error"] if x is not None), default=0.0) for s in done]
+        if peaks:
+            lines.append(f"  trend of max_j max|e_j| (log): {sparkline(peaks)}  {peaks[0]:.2e} -> {peaks[-1]:.2e}")
+        lines += ["  " + a for a in view.alerts[-5:]]
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks) + "\n"
+
+
+# -- Zenoh side -------------------------------------------------------------------------------
+
+
+def _decode(kind: str, sample: zenoh.Sample) -> Any:
+    payload = sample.payload.to_bytes()
+    if kind == "samples":
+        return decode_samples(payload)
+    return decode_json(payload, f"{kind} message on {sample.key_expr}")
+
+
+def _events_from(kind: str, put: Callable[[Event], None]) -> Callable[[zenoh.Sample], None]:
+    """A Zenoh callback that decodes and hands over; it runs in a Zenoh thread."""
+
+    def callback(sample: zenoh.Sample) -> None:
+        try:
+            robot, arm, _ = split_key(str(sample.key_expr))
+            if kind == "alive":
+                put(("alive", robot, arm, sample.kind == zenoh.SampleKind.PUT))
+            else:
+                put((kind, robot, arm, _decode(kind, sample)))
+        except TelemetryError as exc:
+            put(("error", "", "", str(exc)))
+
+    return callback
+
+
+def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
+    """The current status of each arm under ``base`` (wildcards allowed) and its current run's
+    summaries so far, from the arms' queryables."""
+    events: list[Event] = []
+    for reply in session.get(f"{base}/status", timeout=timeout):
+        if reply.ok is None:
+            continue
+        robot, arm, _ = split_key(str(reply.ok.key_expr))
+        status = decode_json(reply.ok.payload.to_bytes(), "status reply")
+        events.append(("status", robot, arm, status))
+    for _, robot, arm, status in list(events):
+        if status.get("run_id") is None:
+            continue
+        key = f"{arm_prefix(robot, arm)}/history/run/{status['run_id']}/iteration/*"
+        for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
+            if reply.ok is not None:
+                events.append(("iteration", robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
+            else:
+                events.append(("error", robot, arm, reply.err.payload.to_string()))
+    return events
+
+
+def monitor(session: zenoh.Session, robot: str, arm: str, out: TextIO, duration: float | None = None,
+            screen: bool | None = None, timeout: float = 3.0) -> MonitorState:
+    """Follow the arms matching ``robot``/``arm`` (wildcards allowed) until ``duration`` s pass
+    (None: until Ctrl-C); ``screen`` redraws (default: when ``out`` is a terminal). Each arm's
+    history is asked for when its ``alive`` token appears, so a robot that starts or restarts
+    after the monitor is caught up too."""
+    screen = out.isatty() if screen is None else screen
+    base = arm_prefix(robot, arm)
+    inbox: queue.Queue[Event] = queue.Queue()
+    subscribers = [session.declare_subscriber(f"{base}/{kind}", _events_from(kind, inbox.put))
+                   for kind in ("status", "iteration", "samples")]
+    subscribers.append(session.liveliness().declare_subscriber(f"{base}/alive", _events_from("alive", inbox.put),
+                                                               history=True))
+    state = MonitorState()
+    if not screen:
+        print(f"following {base}", file=out, flush=True)
+    end = None if duration is None else time.monotonic() + duration
+    drawn = 0.0
+    try:
+        while end is None or time.monotonic() < end:
+            wait = REDRAW if end is None else max(0.0, min(REDRAW, end - time.monotonic()))
+            try:
+                event = inbox.get(timeout=wait)
+            except queue.Empty:
+                event = None
+            lines = []
+            if event is not None:
+                kind, robot_name, arm_name, data = event
+                came_up = kind == "alive" and data and state.view(robot_name, arm_name).alive is not True
+                lines = state.apply(event)
+                if came_up:  # subscribed already, so nothing between the history and live data is lost
+                    for past in history(session, arm_prefix(robot_name, arm_name), timeout):
+                        inbox.put(past)
+            if screen and time.monotonic() - drawn >= REDRAW:
+                out.write("\033[H\033[2J" + render(state))
+                out.flush()
+                drawn = time.monotonic()
+            elif not screen and lines:
+                print("\n".join(lines), file=out, flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for sub in subscribers:
+            sub.undeclare()
+    return state
+
+
+def fetch_profile(session: zenoh.Session, robot: str, arm: str, run: int | None = None,
+                  iteration: int | None = None, timeout: float = 5.0) -> StoredProfile:
+    """A stored profile from the arm's history queryable: the newest, a run's newest, or one
+    pass's; its checksum verified."""
+    base = f"{arm_prefix(robot, arm)}/history"
+    if iteration is not None:
+        if run is None:
+            raise TelemetryError("fetch-profile: --iteration needs --run")
+        selector = f"{base}/run/{run}/profile/{iteration}"
+    else:
+        selector = f"{base}/latest/profile" + (f"?run={run}" if run is not None else "")
+    errors = []
+    for reply in session.get(selector, timeout=timeout):
+        if reply.ok is not None:
+            attachment = reply.ok.attachment
+            return decode_profile(reply.ok.payload.to_bytes(), None if attachment is None else attachment.to_bytes())
+        try:
+            errors.append(str(decode_json(reply.err.payload.to_bytes(), "error reply")["error"]))
+        except (TelemetryError, KeyError, TypeError):
+            errors.append(reply.err.payload.to_string())
+    if errors:
+        raise TelemetryError(f"{selector}: " + "; ".join(errors))
+    raise TelemetryError(f"no reply to {selector} (waited up to {timeout:g} s): is railc-hil running there with "
+                         "telemetry enabled, and are --robot / --arm right?")
+
+
+# -- commands ---------------------------------------------------------------------------------
+
+
+def _chunk(text: str) -> str:
+    try:
+        return TypeAdapter(KeyChunk).validate_python(text)
+    except ValidationError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not one key chunk (letters, digits, _ . -)") from None
+
+
+def open_waiting(connect: str | None, zenoh_config: Path | None, until: float | None) -> zenoh.Session | None:
+    """A session to the robot, retried until it is reachable (None if ``until`` passes first);
+    a bad Zenoh file is an error at once."""
+    subscriber_config(connect, zenoh_config)
+    said = False
+    while True:
+        try:
+            return open_subscriber(connect, zenoh_config)
+        except Unreachable as exc:
+            if not said:
+                print(f"waiting: {exc}", file=sys.stderr, flush=True)
+                said = True
+            if until is not None and time.monotonic() >= until:
+                return None
+            time.sleep(0.5 if until is None else max(0.0, min(0.5, until - time.monotonic())))
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    until = None if args.duration is None else time.monotonic() + args.duration
+    try:
+        session = open_waiting(args.connect, args.zenoh_config, until)
+    except KeyboardInterrupt:
+        return 0
+    if session is None:
+        return 0
+    try:
+        left = None if until is None else max(0.0, until - time.monotonic())
+        monitor(session, args.robot, args.arm, sys.stdout, left)
+    finally:
+        session.close()
+    return 0
+
+
+def cmd_fetch_profile(args: argparse.Namespace) -> int:
+    session = open_subscriber(args.connect, args.zenoh_config)
+    try:
+        profile = fetch_profile(session, args.robot, args.arm, args.run, args.iteration, args.timeout)
+    finally:
+        session.close()
+    write_profile(args.output, profile)
+    n, axes = profile.feedforward.shape
+    print(f"{args.output}: profile of run {profile.run_id} iteration {profile.iteration} ({n} samples x {axes} axes,"
+          f" Ts {profile.sample_time:g} s); `railc-hil run --profile {args.output}` continues from it")
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """The ``monitor`` and ``fetch-profile`` subcommands of ``railc-hil``."""
+    defaults = TelemetrySection()
+
+    def zenoh_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--connect", metavar="ENDPOINT",
+                       help="Zenoh endpoint of the robot (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
+        p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                       help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
+
+    mon = sub.add_parser("monitor", help="live view of arms' telemetry over Zenoh (history first)")
+    zenoh_options(mon)
+    mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
+    mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
+    mon.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
+    mon.set_defaults(func=cmd_monitor)
+
+    fetch = sub.add_parser("fetch-profile", help="save a learned profile from a robot's history to a file")
+    zenoh_options(fetch)
+    fetch.add_argument("--robot", type=_chunk, default=defaults.robot, help="default: %(default)s")
+    fetch.add_argument("--arm", type=_chunk, default=defaults.arm, help="default: %(default)s")
+    fetch.add_argument("--run", type=int, help="the run (default: the newest with a profile)")
+    fetch.add_argument("--iteration", type=int, help="the pass the profile was learned from (needs --run)")
+    fetch.add_argument("--timeout", type=float, default=5.0, help="s to wait for the reply (default: %(default)s)")
+    fetch.add_argument("-o", "--output", type=Path, required=True, metavar="FILE", help="profile file (.npz)")
+    fetch.set_defaults(func=cmd_fetch_profile)

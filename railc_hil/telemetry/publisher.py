@@ -1,0 +1,595 @@
+"""Zenoh telemetry: one arm's status, pass summaries, learned profiles and live samples, and a
+history queryable served from the SQLite store. Wire formats: docs/telemetry.md.
+
+The control loop never waits on the network. The session's hooks only append to bounded
+queues that drop their oldest entry when full (and count it); a publisher thread of its own
+encodes and puts. Zenoh puts release the GIL, so even a put held up by a subscriber that stopped
+reading (congestion control BLOCK, until Zenoh closes that link) costs the loop nothing.
+
+Publish-only: nothing received over Zenoh reaches the loop. The queryables answer from the
+store and from the last status sent, and never write.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+import sqlite3
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from railc_hil.app.config import Config, TelemetrySection
+from railc_hil.control.laws import LearningLaw
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.profile_file import FORMAT as PROFILE_FORMAT
+from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
+from railc_hil.runtime.loop import PassSignals
+
+log = logging.getLogger(__name__)
+
+ROOT = "railc/@v1"  # '@v1' is a verbatim chunk: 'railc/**' does not match it, 'railc/@v1/**' does
+LOCAL_ENDPOINT = "tcp/127.0.0.1:7447"
+# The built-in Zenoh config when telemetry.zenoh_config is unset; configs/zenoh-local.json5 is
+# the same as a file (tests/test_telemetry.py keeps them equal).
+LOCAL_ZENOH_CONFIG = (
+    '{mode: "peer", scouting: {multicast: {enabled: false}}, '
+    f'listen: {{endpoints: ["{LOCAL_ENDPOINT}"]}}, connect: {{endpoints: []}}, '
+    "transport: {link: {tx: {queue: {congestion_control: {block: {wait_before_close: 1000000}}}}}}}"
+)
+STATES = ("idle", "resetting", "running", "aborted", "stopped")
+PROFILE_ENCODING = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(PROFILE_FORMAT)
+SAMPLES_SCHEMA = "railc-hil-samples/1"
+SAMPLES_ENCODING = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(SAMPLES_SCHEMA)
+JSON = zenoh.Encoding.APPLICATION_JSON
+SAMPLES_HEADER = struct.Struct("<IIII")  # run_id, iteration, n_axes, count
+FLUSH_INTERVAL = 0.02  # s: how often the publisher thread sends the samples queued meanwhile
+MAX_PROFILES_PER_QUERY = 64  # ~150 kB each at 1 kHz: a wider query is refused with a hint
+
+
+class TelemetryError(RuntimeError):
+    """Telemetry cannot start, or a message or reply cannot be decoded; the message says why."""
+
+
+def arm_prefix(robot: str, arm: str) -> str:
+    return f"{ROOT}/{robot}/{arm}"
+
+
+def zenoh_message(exc: BaseException) -> str:
+    """A ZError's text without the Rust source location Zenoh appends (' at /root/.cargo/...')."""
+    return re.sub(r" at /\S+:\d+\.?", "", str(exc)).strip()
+
+
+# -- encodings ------------------------------------------------------------------------------
+
+
+def _finite(value: Any) -> Any:
+    """JSON that every parser reads: NaN and infinities become null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def encode_json(value: Any) -> bytes:
+    return json.dumps(_finite(value), separators=(",", ":"), allow_nan=False).encode()
+
+
+def decode_json(payload: bytes, what: str) -> Any:
+    try:
+        return json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise TelemetryError(f"{what}: not JSON ({exc})") from exc
+
+
+def iteration_payload(run_id: int, summary: IterationSummary) -> bytes:
+    """The ``iteration`` message, identical live and from history: {"run_id", "summary"}."""
+    return encode_json({"run_id": run_id, "summary": summary.to_json()})
+
+
+def status_payload(state: str, run_id: int | None, iteration: int, reason: str | None, dropped: int,
+                   wall_time: float) -> bytes:
+    return encode_json({"state": state, "run_id": run_id, "iteration": iteration, "reason": reason,
+                        "dropped": dropped, "time": wall_time})
+
+
+def profile_message(profile: StoredProfile) -> tuple[bytes, bytes]:
+    """(payload, attachment): the raw little-endian float64 bytes of H in C order, and JSON
+    metadata with what a reader needs to rebuild and verify it."""
+    ff = np.ascontiguousarray(profile.feedforward, dtype="<f8")
+    meta = {
+        "format": PROFILE_FORMAT,
+        "run_id": profile.run_id,
+        "iteration": profile.iteration,
+        "dtype": ff.dtype.str,
+        "shape": list(ff.shape),
+        "order": "C",
+        "sample_time": profile.sample_time,
+        "kp": [float(x) for x in profile.kp],
+        "kd": [float(x) for x in profile.kd],
+        "sha256": array_checksum(ff),
+    }
+    return ff.tobytes(), encode_json(meta)
+
+
+def decode_profile(payload: bytes, attachment: bytes | None) -> StoredProfile:
+    """The profile of a ``profile`` message or history reply, its checksum verified."""
+    if attachment is None:
+        raise TelemetryError("profile message has no attachment (its dtype, shape and checksum)")
+    meta = decode_json(attachment, "profile attachment")
+    try:
+        if meta["format"] != PROFILE_FORMAT:
+            raise TelemetryError(f"profile format is {meta['format']!r}, expected {PROFILE_FORMAT!r}")
+        dtype, shape = np.dtype(meta["dtype"]), tuple(int(x) for x in meta["shape"])
+        array = np.frombuffer(payload, dtype=dtype).reshape(shape)
+        profile = StoredProfile(int(meta["run_id"]), int(meta["iteration"]), tuple(meta["kp"]), tuple(meta["kd"]),
+                                float(meta["sample_time"]), array.copy())
+        expected = meta["sha256"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise TelemetryError(f"profile message is malformed: {exc!r}") from exc
+    if array_checksum(profile.feedforward) != expected:
+        raise TelemetryError(f"profile of run {profile.run_id} iteration {profile.iteration} fails its checksum")
+    return profile
+
+
+def samples_dtype(n_axes: int) -> np.dtype:
+    """One live-sample record: tick, time, then q, qdot, e, u with one float64 per axis."""
+    return np.dtype([("k", "<u8"), ("t", "<f8"), ("q", "<f8", (n_axes,)), ("qdot", "<f8", (n_axes,)),
+                     ("e", "<f8", (n_axes,)), ("u", "<f8", (n_axes,))])
+
+
+def samples_payload(run_id: int, iteration: int, rows: Sequence[tuple]) -> bytes:
+    """A batch of queued samples (k, t, q, qdot, e, u) of one pass, after a 16-byte header."""
+    n = len(rows[0][2])
+    record = struct.Struct(f"<Qd{4 * n}d")
+    body = b"".join(record.pack(k, t, *q, *v, *e, *u) for k, t, q, v, e, u in rows)
+    return SAMPLES_HEADER.pack(run_id, iteration, n, len(rows)) + body
+
+
+def decode_samples(payload: bytes) -> tuple[int, int, np.ndarray]:
+    """(run_id, iteration, records) of a ``samples`` message; records has samples_dtype fields."""
+    if len(payload) < SAMPLES_HEADER.size:
+        raise TelemetryError(f"samples message of {len(payload)} bytes is shorter than its header")
+    run_id, iteration, n, count = SAMPLES_HEADER.unpack_from(payload)
+    dtype = samples_dtype(n)
+    if len(payload) != SAMPLES_HEADER.size + count * dtype.itemsize:
+        raise TelemetryError(f"samples message: {len(payload)} bytes do not hold {count} records of {n} axes")
+    return run_id, iteration, np.frombuffer(payload, dtype=dtype, offset=SAMPLES_HEADER.size, count=count)
+
+
+# -- the queue between the loop and the publisher thread --------------------------------------
+
+
+class DropOldestQueue:
+    """Bounded FIFO for one producer thread and one consumer thread that never makes the
+    producer wait: appending to a full queue drops its oldest item and counts it.
+
+    deque append / popleft are atomic under the GIL, so there is no lock the loop could wait
+    on. The drop count may be one too high when the consumer pops from a full queue between
+    the producer's length check and its append (only ever in a queue that was full)."""
+
+    def __init__(self, size: int) -> None:
+        if size < 1:
+            raise ValueError(f"queue size must be >= 1, got {size}")
+        self._items: deque = deque(maxlen=size)
+        self.size = size
+        self.dropped = 0  # written by the producer only
+
+    def put(self, item: object) -> None:
+        if len(self._items) == self.size:
+            self.dropped += 1
+        self._items.append(item)
+
+    def pop(self) -> Any | None:
+        try:
+            return self._items.popleft()
+        except IndexError:
+            return None
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+# -- the session's hooks ---------------------------------------------------------------------
+
+
+class SampleTap:
+    """The loop's ``on_sample`` (railc_hil.runtime.loop.SampleHook): every ``every``-th tick, one append.
+    The loop's values are kept as they are (it never changes them after the tick)."""
+
+    def __init__(self, queue: DropOldestQueue, every: int, run_id: int) -> None:
+        self.queue, self.every, self.run_id = queue, every, run_id
+        self.iteration = 0  # set by the status hook when a pass starts
+
+    def __call__(self, k: int, t: float, q: Sequence[float], qdot: Sequence[float], e: Sequence[float],
+                 u: Sequence[float]) -> None:
+        self.queue.put((self.run_id, self.iteration, k, t, q, qdot, e, u))
+
+
+@dataclass(frozen=True)
+class SessionHooks:
+    """What make_session takes: ``on_pass`` (chain it with your own), ``on_sample`` and
+    ``on_status`` (None when telemetry is off, so the loop does not even call them)."""
+
+    on_pass: Callable[[IterationSummary, PassSignals | None], None]
+    on_sample: SampleTap | None = None
+    on_status: Callable[[str, int, str | None], None] | None = None
+
+
+NO_HOOKS = SessionHooks(on_pass=lambda summary, signals: None)
+
+
+def sample_every(sample_rate: float, sample_time: float) -> int:
+    """Ticks between live samples for ``sample_rate`` Hz at ``sample_time`` s; 0 for none."""
+    return max(1, round(1.0 / (sample_rate * sample_time))) if sample_rate > 0 else 0
+
+
+# -- history ---------------------------------------------------------------------------------
+
+
+class HistoryQueryError(ValueError):
+    """A history query this server cannot answer; the querier gets the message as an error reply."""
+
+
+def _int_parameter(parameters: zenoh.Parameters, name: str) -> int | None:
+    text = parameters.get(name)
+    if text is None:
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise HistoryQueryError(f"parameter {name}: expected an integer, got {text!r}") from None
+
+
+Reply = tuple[str, bytes, zenoh.Encoding, bytes | None]
+
+
+class HistoryServer:
+    """The ``history/**`` queryable: what the store holds, as keys a late joiner can ask for.
+
+        history/run/<run>                      run info (JSON)
+        history/run/<run>/iteration/<i>        the pass summary, as the live ``iteration`` message
+        history/run/<run>/profile/<i>          the profile learned from pass i, as ``profile``
+        history/latest/profile[?run=R]         the newest stored profile (of run R)
+
+    Wildcards select several; ``?from=A;to=B`` limits iterations and profiles to A <= i <= B.
+    The store is opened per query in the replying thread (sqlite3 connections stay in theirs)
+    and read in one snapshot; nothing is written (opening a missing file creates the empty
+    schema, as the session's own opening would)."""
+
+    def __init__(self, store_path: Path, prefix: str) -> None:
+        self.store_path, self.base = Path(store_path), f"{prefix}/history"
+
+    def __call__(self, query: zenoh.Query) -> None:
+        try:
+            with Store(self.store_path) as store, store.snapshot():
+                replies = list(self.replies(store, query.key_expr, query.parameters))
+        except (HistoryQueryError, StoreError, sqlite3.Error) as exc:
+            query.reply_err(encode_json({"error": str(exc)}))
+            return
+        except Exception as exc:  # a bug here must not leave the querier waiting for its timeout
+            log.exception("telemetry: history query %s failed", query.selector)
+            query.reply_err(encode_json({"error": f"internal error: {exc!r}"}))
+            return
+        if not replies and "*" not in str(query.key_expr):  # one named entry: say it is not there
+            query.reply_err(encode_json({"error": f"{self.store_path}: nothing stored under {query.key_expr}"}))
+        for key, payload, encoding, attachment in replies:
+            query.reply(key, payload, encoding=encoding, attachment=attachment)
+
+    def replies(self, store: Store, wanted: zenoh.KeyExpr, parameters: zenoh.Parameters) -> Iterator[Reply]:
+        lo, hi = _int_parameter(parameters, "from"), _int_parameter(parameters, "to")
+
+        def in_range(i: int) -> bool:
+            return (lo is None or i >= lo) and (hi is None or i <= hi)
+
+        profiles: list[tuple[str, int, int]] = []
+        for run in store.runs():
+            run_key = f"{self.base}/run/{run.id}"
+            if wanted.intersects(run_key):
+                yield run_key, encode_json(asdict(run)), JSON, None
+            want_iterations = wanted.intersects(f"{run_key}/iteration/*")
+            want_profiles = wanted.intersects(f"{run_key}/profile/*")
+            if not (want_iterations or want_profiles):
+                continue
+            for summary in store.summaries(run.id):
+                i = summary.iteration
+                if not in_range(i):
+                    continue
+                if want_iterations and wanted.intersects(key := f"{run_key}/iteration/{i}"):
+                    yield key, iteration_payload(run.id, summary), JSON, None
+                if want_profiles and summary.status == "completed" and wanted.intersects(
+                        key := f"{run_key}/profile/{i}"):
+                    profiles.append((key, run.id, i))
+        if len(profiles) > MAX_PROFILES_PER_QUERY:
+            raise HistoryQueryError(
+                f"the query matches {len(profiles)} profiles, more than {MAX_PROFILES_PER_QUERY}: name a run and"
+                " an iteration (history/run/<run>/profile/<i>), limit them with ?from=;to=, or ask for"
+                " history/latest/profile"
+            )
+        for key, run_id, i in profiles:
+            payload, attachment = profile_message(store.profile(run_id, i))
+            yield key, payload, PROFILE_ENCODING, attachment
+        latest = f"{self.base}/latest/profile"
+        if wanted.intersects(latest):
+            profile = self.latest(store, _int_parameter(parameters, "run"))
+            payload, attachment = profile_message(profile)
+            yield latest, payload, PROFILE_ENCODING, attachment
+
+    @staticmethod
+    def latest(store: Store, run_id: int | None) -> StoredProfile:
+        if run_id is not None:
+            return store.profile(run_id)
+        for run in reversed(store.runs()):
+            try:
+                return store.profile(run.id)
+            except StoreError:
+                continue
+        raise HistoryQueryError(f"{store.path}: no run has a stored profile yet")
+
+
+# -- the publisher ---------------------------------------------------------------------------
+
+
+class Telemetry:
+    """One arm's telemetry on an open Zenoh session; ``close`` (or ``with``) ends it."""
+
+    def __init__(self, session: zenoh.Session, section: TelemetrySection, store_path: Path | None) -> None:
+        self.session, self.section = session, section
+        self.prefix = arm_prefix(section.robot, section.arm)
+        self.events = DropOldestQueue(section.queue_size)  # status, iteration, profile
+        self.samples = DropOldestQueue(section.queue_size)
+        self._wake = threading.Event()
+        self._stopping = False
+        self._closed = False
+        self._last_status: tuple | None = None
+        self._status_bytes = status_payload("idle", None, 0, None, 0, time.time())
+        self._failures: set[str] = set()
+        reliable = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        self._publishers = {
+            "status": session.declare_publisher(f"{self.prefix}/status", encoding=JSON, **reliable),
+            "iteration": session.declare_publisher(f"{self.prefix}/iteration", encoding=JSON, **reliable),
+            "profile": session.declare_publisher(f"{self.prefix}/profile", encoding=PROFILE_ENCODING, **reliable),
+            "samples": session.declare_publisher(f"{self.prefix}/samples", encoding=SAMPLES_ENCODING,
+                                                 congestion_control=zenoh.CongestionControl.DROP,
+                                                 priority=zenoh.Priority.DATA_LOW),
+        }
+        self._declared: list = [  # kept: a dropped liveliness token would be withdrawn
+            session.declare_queryable(f"{self.prefix}/status", self._reply_status),
+            session.liveliness().declare_token(f"{self.prefix}/alive"),
+        ]
+        if store_path is not None:
+            self._declared.append(session.declare_queryable(f"{self.prefix}/history/**",
+                                                            HistoryServer(store_path, self.prefix)))
+        self._thread = threading.Thread(target=self._run, name="railc-telemetry", daemon=True)
+        self._thread.start()
+
+    @property
+    def dropped(self) -> int:
+        """Messages dropped because a queue was full (the publisher could not keep up)."""
+        return self.events.dropped + self.samples.dropped
+
+    @property
+    def subscribed(self) -> bool:
+        """Whether a subscriber matches the ``iteration`` key now (tests and benchmarks wait for one)."""
+        return self._publishers["iteration"].matching_status
+
+    # -- producer side: the session thread ------------------------------------------------------
+
+    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
+        """Hooks for one run: a status on each change, the summary (and, for a completed pass,
+        the profile the law just learned) after each pass, live samples at telemetry.sample_rate."""
+        every = sample_every(self.section.sample_rate, sample_time)
+        tap = SampleTap(self.samples, every, run_id) if every else None
+
+        def on_status(state: str, iteration: int, reason: str | None) -> None:
+            if tap is not None:
+                tap.iteration = iteration
+            self.status(state, run_id, iteration, reason)
+
+        def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
+            self._event(("iteration", run_id, summary))
+            if summary.status == "completed":  # law.feedforward is replaced each pass, copy anyway
+                profile = StoredProfile(run_id, summary.iteration, tuple(law.kp), tuple(law.kd), sample_time,
+                                        np.array(law.feedforward, dtype=np.float64))
+                self._event(("profile", profile))
+
+        on_status("idle", law.iteration, None)
+        return SessionHooks(on_pass, tap, on_status)
+
+    def status(self, state: str, run_id: int | None, iteration: int, reason: str | None = None) -> None:
+        """Publish the session state if it changed."""
+        if state not in STATES:
+            raise ValueError(f"telemetry status must be one of {', '.join(STATES)}, got {state!r}")
+        current = (state, run_id, iteration, reason)
+        if current != self._last_status:
+            self._last_status = current
+            self._event(("status", *current, time.time()))
+
+    def _event(self, item: tuple) -> None:
+        self.events.put(item)
+        self._wake.set()
+
+    # -- consumer side: the publisher thread ------------------------------------------------------
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait(FLUSH_INTERVAL)
+            self._wake.clear()
+            stopping = self._stopping
+            self._drain()
+            if stopping:
+                return
+
+    def _drain(self) -> None:
+        """Events first, then the samples queued since, batched per pass (256 at most)."""
+        while (item := self.events.pop()) is not None:
+            self._send(item[0], self._publish_event, item)
+        batch: list[tuple] = []
+        while (row := self.samples.pop()) is not None:
+            if batch and (row[:2] != batch[0][:2] or len(batch) >= 256):
+                self._send("samples", self._publish_samples, batch)
+                batch = []
+            batch.append(row)
+        if batch:
+            self._send("samples", self._publish_samples, batch)
+
+    def _publish_event(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == "status":
+            _, state, run_id, iteration, reason, wall_time = item
+            self._status_bytes = status_payload(state, run_id, iteration, reason, self.dropped, wall_time)
+            self._publishers["status"].put(self._status_bytes)
+        elif kind == "iteration":
+            self._publishers["iteration"].put(iteration_payload(item[1], item[2]))
+        else:
+            payload, attachment = profile_message(item[1])
+            self._publishers["profile"].put(payload, attachment=attachment)
+
+    def _publish_samples(self, batch: list[tuple]) -> None:
+        run_id, iteration = batch[0][:2]
+        self._publishers["samples"].put(samples_payload(run_id, iteration, [row[2:] for row in batch]))
+
+    def _send(self, kind: str, publish: Callable[[Any], None], what: Any) -> None:
+        """Publish; a failure is logged once per kind and never ends the thread."""
+        try:
+            publish(what)
+        except (zenoh.ZError, TelemetryError, ValueError) as exc:
+            if kind not in self._failures:
+                self._failures.add(kind)
+                log.warning("telemetry: publishing %s failed: %s (further failures of this kind not logged)",
+                            kind, zenoh_message(exc))
+
+    def _reply_status(self, query: zenoh.Query) -> None:
+        query.reply(f"{self.prefix}/status", self._status_bytes, encoding=JSON)
+
+    # -- shutdown ------------------------------------------------------------------------------
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Send what is queued (for up to ``timeout`` s), then close the Zenoh session, which
+        withdraws the ``alive`` token. A publisher thread held up by a subscriber that stopped
+        reading is left behind (it is a daemon thread); Zenoh's own block timeout
+        (transport.link.tx.queue.congestion_control.block.wait_before_close) bounds the close."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stopping = True
+        self._wake.set()
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            log.warning("telemetry: %d queued messages not sent within %g s (a subscriber not reading?)",
+                        len(self.events) + len(self.samples), timeout)
+        if self.dropped:
+            log.warning("telemetry: %d messages were dropped (queue full: the publisher could not keep up)",
+                        self.dropped)
+        try:
+            self.session.close()
+        except zenoh.ZError as exc:
+            log.warning("telemetry: closing the Zenoh session: %s", zenoh_message(exc))
+
+    def __enter__(self) -> Telemetry:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class TelemetryOff:
+    """Telemetry disabled, or failed to start when not required: hooks that do nothing."""
+
+    dropped = 0
+
+    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
+        return NO_HOOKS
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> TelemetryOff:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+
+# -- starting ---------------------------------------------------------------------------------
+
+
+def publisher_config(section: TelemetrySection) -> zenoh.Config:
+    """The Zenoh config of the publishing side: the file, passed through, or the local defaults."""
+    if section.zenoh_config is None:
+        return zenoh.Config.from_json5(LOCAL_ZENOH_CONFIG)
+    try:
+        config = zenoh.Config.from_file(str(section.zenoh_config))
+    except zenoh.ZError as exc:
+        raise TelemetryError(f"telemetry.zenoh_config: {section.zenoh_config}: {zenoh_message(exc)}") from exc
+    if config.get_json("scouting/multicast/enabled") != "false":
+        log.warning("telemetry: %s leaves multicast scouting on (Zenoh's default): this session announces itself "
+                    "on the local network", section.zenoh_config)
+    return config
+
+
+def start_telemetry(config: Config) -> Telemetry | TelemetryOff:
+    """Telemetry as configured. A failure to start (bad Zenoh config, port taken) is a warning
+    and telemetry stays off, unless telemetry.required: then TelemetryError, before any motion."""
+    section = config.telemetry
+    if not section.enabled:
+        return TelemetryOff()
+    try:
+        session = zenoh.open(publisher_config(section))
+    except (TelemetryError, zenoh.ZError) as exc:
+        problem = str(exc) if isinstance(exc, TelemetryError) else zenoh_message(exc)
+        if section.required:
+            raise TelemetryError(f"telemetry could not start: {problem} (telemetry.required = true)") from exc
+        log.warning("telemetry could not start: %s; the run goes on without telemetry", problem)
+        return TelemetryOff()
+    try:
+        return Telemetry(session, section, config.store.path)
+    except zenoh.ZError as exc:
+        session.close()
+        if section.required:
+            raise TelemetryError(f"telemetry could not start: {zenoh_message(exc)}") from exc
+        log.warning("telemetry could not start: %s; the run goes on without telemetry", zenoh_message(exc))
+        return TelemetryOff()
+
+
+class Unreachable(TelemetryError):
+    """The Zenoh session could not connect (nothing listens there yet, or it refused us)."""
+
+
+def subscriber_config(connect: str | None, zenoh_config: Path | None) -> zenoh.Config:
+    """The monitor's and fetch-profile's Zenoh config: client mode to ``connect`` (default
+    tcp/127.0.0.1:7447) with scouting off, or the given Zenoh file (TLS, user/password) with
+    ``connect`` replacing its endpoints. Never listens unless the file says so."""
+    if zenoh_config is None:
+        config = zenoh.Config.from_json5('{mode: "client", scouting: {multicast: {enabled: false}}}')
+    else:
+        try:
+            config = zenoh.Config.from_file(str(zenoh_config))
+        except zenoh.ZError as exc:
+            raise TelemetryError(f"{zenoh_config}: {zenoh_message(exc)}") from exc
+    if connect is not None or zenoh_config is None:
+        config.insert_json5("connect/endpoints", json.dumps([connect or LOCAL_ENDPOINT]))
+    return config
+
+
+def open_subscriber(connect: str | None, zenoh_config: Path | None) -> zenoh.Session:
+    """A session as subscriber_config has it; Unreachable when it cannot connect."""
+    config = subscriber_config(connect, zenoh_config)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        where = connect or (str(zenoh_config) if zenoh_config else LOCAL_ENDPOINT)
+        raise Unreachable(f"cannot open a Zenoh session to {where}: {zenoh_message(exc)}") from exc

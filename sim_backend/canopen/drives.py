@@ -1,0 +1,283 @@
+"""The plant emulator as CANopen drives: one emulated DCS303 (CiA 402) per joint on one bus,
+around one Plant. Emulator entry point ``can``: ``railc-hil sim-plant --can INTERFACE:CHANNEL``.
+
+SYNC is the plant's clock. Lockstep: each SYNC ends one sample, integrated with the torque of
+the RPDO received since the previous SYNC, and the TPDOs report the state at its end (so a SYNC
+loop reproduces the in-process emulator's read / write / step order exactly). Free running: the
+plant follows the wall clock; at each SYNC it is integrated over the time since the previous
+one with the torque latched then, and the RPDO received in between is latched now (CiA 301
+synchronous RPDO semantics, one cycle of actuation delay as on real drives). The first SYNC
+after the emulator's ideal reset (object 0x5001) reports the reset state without stepping.
+A monitor thread checks each drive's 0x1016 consumer heartbeat (loss of master): not the SYNC,
+which stops with the master.
+
+It imports nothing from drivers/: the two sides share the EDS and the wire.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+
+import can
+import canopen
+
+from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
+from railc_hil.app.config import Config
+from railc_hil.hal.registry import BackendError
+from sim_backend.canopen.node import EmulatedDrive, EmulatorCounters
+from sim_backend.canopen.options import FROM_BOOT, BusView, CanFault, parse_bus_view
+from sim_backend.plant import Plant
+
+log = logging.getLogger(__name__)
+
+SYNC_ID = 0x080
+MAX_CATCH_UP = 1.0  # s of plant time integrated at most in one SYNC (free running)
+NOTIFIER_CYCLE = 0.1  # s the receive thread blocks at most, hence the longest wait for it at stop
+MONITOR_CYCLE = 0.005  # s between two checks of the consumer heartbeats
+
+
+class TrafficAccount(can.Listener):
+    """Counts frames of COB-IDs that no emulated node uses (a babbling node, a foreign network)."""
+
+    def __init__(self, known: set[int], counters: EmulatorCounters) -> None:
+        self.known, self.counters = known, counters
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_extended_id or msg.is_error_frame or msg.arbitration_id not in self.known:
+            self.counters.unknown_cob_id += 1
+
+
+class DriveBus:
+    """The emulated drives and the plant they share; also the fault-injection control API."""
+
+    def __init__(self, plant: Plant, bus: can.BusABC, view: BusView, lockstep: bool, substeps: int = 1,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.plant = plant
+        self.lockstep = lockstep
+        self.substeps = substeps
+        self.clock = clock
+        self.lock = threading.RLock()
+        self.counters = EmulatorCounters()
+        self.faults = list(view.emulator.faults)
+        self._scheduled: list[CanFault] = []
+        self._samples = 0
+        self._dt: float | None = None
+        self._hold = True  # the next SYNC reports without stepping
+        self._last_sync: float | None = None
+        self._carry = 0.0
+        self._base_disturbance = plant.disturbance
+        parameters = {d.node_id: d.objects() for d in view.emulator.drives}
+        self._known: set[int] = set()
+        self._monitor: threading.Thread | None = None
+        self._monitor_stop = threading.Event()
+        self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE
+        self.drives = [EmulatedDrive(axis, nid, view.eds, self.network, self, self.counters, parameters.get(nid, {}))
+                       for axis, nid in enumerate(view.node_ids)]
+        self._known |= self._known_ids()
+        self.network.listeners.append(TrafficAccount(self._known, self.counters))
+        for fault in self.faults:
+            if fault.kind in FROM_BOOT:
+                self.inject(fault)
+
+    def _known_ids(self) -> set[int]:
+        known = {0x000, SYNC_ID, 0x7E4, 0x7E5}
+        for d in self.drives:
+            nid = d.node.id
+            known |= {0x080 + nid, 0x580 + nid, 0x600 + nid, 0x700 + nid}
+            od = d.node.object_dictionary
+            known |= {od[i][1].default & 0x7FF for i in range(0x1400, 0x1A00) if i in od and 1 in od[i]}
+        return known
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def start(self) -> DriveBus:
+        self.network.connect()
+        self.network.subscribe(SYNC_ID, self._on_sync)
+        for d in self.drives:
+            d.boot()
+        self._monitor_stop.clear()
+        self._monitor = threading.Thread(target=self._watch_masters, name="can-heartbeat-consumer", daemon=True)
+        self._monitor.start()
+        return self
+
+    def _watch_masters(self) -> None:
+        while not self._monitor_stop.wait(MONITOR_CYCLE):
+            now = time.monotonic()
+            for d in self.drives:
+                if d.check_master(now):
+                    self.counters.master_heartbeat_lost += 1
+
+    def stop(self) -> None:
+        if self._monitor is not None:
+            self._monitor_stop.set()
+            self._monitor.join()
+            self._monitor = None
+        for d in self.drives:
+            d.node.nmt.stop_heartbeat()
+            d.cancel_delayed()
+        self.network.disconnect()
+
+    def __enter__(self) -> DriveBus:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # -- hooks the drives call (Plant402Hooks) ------------------------------------------------------
+    def q(self, axis: int) -> tuple[float, float]:
+        return self.plant.q[axis], self.plant.qdot[axis]
+
+    def prepare_pass(self, iteration: int) -> None:
+        """Pass ``iteration`` starts: pass time 0, the disturbance by pass index, its faults armed."""
+        with self.lock:
+            d = self._base_disturbance
+            self.plant.disturbance_on = d is not None and d.active(iteration)
+            self.plant.t = 0.0
+            self._samples = 0
+            self._scheduled = [f for f in self.faults if f.iteration == iteration and f.kind not in FROM_BOOT]
+
+    def set_axis_state(self, axis: int, sub: int, value: float) -> None:
+        """The ideal reset of one axis (0x5001.1 position, .2 velocity)."""
+        with self.lock:
+            p = self.plant
+            q, qdot = list(p.q), list(p.qdot)
+            (q if sub == 1 else qdot)[axis] = value
+            p.set_state(q, qdot, 0.0)
+            self._hold = True
+
+    def period_changed(self) -> None:
+        self._dt = None
+
+    def heartbeat_consumed(self, cob_id: int) -> None:
+        self._known.add(cob_id)  # the master's heartbeat is traffic of this network
+
+    def inject(self, fault: CanFault) -> None:
+        """Activate a fault now (the control API; scheduled faults from the config come here too)."""
+        with self.lock:
+            d = self.drives[fault.axis]
+            if fault.kind == "drop-tpdo":
+                d.drop_tpdo = True
+            elif fault.kind == "delay-tpdo":
+                d.delay_tpdo = fault.delay
+            elif fault.kind == "emcy":
+                d.error_code = fault.code
+                d.node.emcy.send(fault.code, 0x01)
+            elif fault.kind == "drive-fault":
+                d.fault(fault.code)
+            elif fault.kind in ("silent", "no-heartbeat"):
+                d.node.nmt.stop_heartbeat()
+                d.tx.silent = fault.kind == "silent"
+            elif fault.kind == "refuse-enable":
+                d.machine.refuse_enable = True
+            elif fault.kind == "early-pdo":
+                d.early_pdo = True
+            elif fault.kind == "no-master-monitoring":
+                d.no_master_monitoring = True
+            log.info("fault injected on node %d: %s", d.node.id, fault.kind)
+
+    # -- SYNC ------------------------------------------------------------------------------------
+    def sample_time(self) -> float:
+        """The drives' interpolation period 0x60C2 as the master set it (all must agree)."""
+        if self._dt is None:
+            periods = {d.value(0x60C2, 1) * 10.0 ** d.value(0x60C2, 2) for d in self.drives}
+            if len(periods) != 1:
+                log.error("drives disagree on 0x60C2 (%s); using the first", sorted(periods))
+            self._dt = self.drives[0].value(0x60C2, 1) * 10.0 ** self.drives[0].value(0x60C2, 2)
+        return self._dt
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) > 1:
+            self.counters.wrong_dlc += 1
+            return
+        with self.lock:
+            self.counters.syncs += 1
+            if self.lockstep:
+                for d in self.drives:
+                    d.apply_pending()
+                if self._hold:
+                    self._hold = False
+                else:
+                    self._step(1)
+            else:
+                self._follow_wall_clock()
+                for d in self.drives:
+                    d.apply_pending()
+            if self._scheduled:
+                due = [f for f in self._scheduled if f.sample <= self._samples]
+                self._scheduled = [f for f in self._scheduled if f not in due]
+                for f in due:
+                    self.inject(f)
+            self._samples += 1
+            for d in self.drives:
+                d.send_sync_tpdos()
+
+    def _follow_wall_clock(self) -> None:
+        now = self.clock()
+        if self._hold or self._last_sync is None:
+            self._hold, self._last_sync, self._carry = False, now, 0.0
+            return
+        dt = self.sample_time()
+        elapsed = now - self._last_sync + self._carry
+        n = int(elapsed / dt + 1e-9)  # 2.5 ms + 0.5 ms carried is 3 samples, not 2.9999...
+        self._carry, self._last_sync = elapsed - n * dt, now
+        limit = int(MAX_CATCH_UP / dt)
+        if n > limit:
+            self.counters.dropped_catch_up += n - limit
+            n = limit
+        self._step(n)
+
+    def _step(self, samples: int) -> None:
+        dt = self.sample_time()
+        tau = tuple(d.torque for d in self.drives)
+        try:
+            for _ in range(samples):
+                self.plant.step(tau, dt, self.substeps)
+        except (ValueError, OverflowError, ZeroDivisionError):
+            # an unstable loop drove the state to inf: a real drive trips long before
+            nan = (float("nan"),) * len(self.drives)
+            self.plant.set_state(nan, nan, self.plant.t)
+            for d in self.drives:
+                d.fault()
+
+
+def create_emulator(config: Config, bus: can.BusABC, view: BusView | None = None,
+                    clock: Callable[[], float] = time.monotonic) -> DriveBus:
+    """The emulated drives for ``config``'s [plant] on ``bus`` (not started)."""
+    view = view if view is not None else parse_bus_view(config)
+    scenario = getattr(config.plant, "scenario", None)
+    if scenario is not None and scenario != type(scenario)():
+        log.warning("plant.scenario is not modelled by the CAN emulator: the wire's quantisation is its imperfection")
+    plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
+    return DriveBus(plant, bus, view, view.lockstep(config), config.plant.substeps, clock)
+
+
+def serve(config: Config, endpoint: str) -> int:
+    """``railc-hil sim-plant --can INTERFACE:CHANNEL``: serve until SIGTERM / SIGINT."""
+    interface, sep, channel = endpoint.partition(":")
+    if not (sep and interface and channel):
+        raise BackendError(f"--can: expected INTERFACE:CHANNEL (e.g. socketcan:vcan0), got {endpoint!r}")
+    view = parse_bus_view(config)
+    kwargs = {"interface": interface, "channel": channel}
+    if view.bitrate is not None:
+        kwargs["bitrate"] = view.bitrate
+    try:
+        bus = can.Bus(**kwargs)
+    except (can.CanError, OSError, ImportError, ValueError) as exc:
+        raise BackendError(f"--can: cannot open {endpoint}: {exc}") from exc
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    emulator = create_emulator(config, bus, view)
+    with emulator:
+        mode = "lockstep" if emulator.lockstep else "free running"
+        print(f"sim-plant: CiA 402 drives, nodes {', '.join(map(str, view.node_ids))}, on {endpoint} ({mode})",
+              flush=True)
+        while not stop.wait(0.5):
+            pass
+    states = ", ".join(f"node {d.node.id} {d.machine.state.name}" for d in emulator.drives)
+    log.warning("sim-plant stopped: %s; drives: %s", emulator.counters, states)
+    return 0
