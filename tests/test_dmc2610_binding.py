@@ -1,7 +1,9 @@
 """The DMC2610 driver's ctypes binding against the emulated vendor library, built here with gcc.
 
-Expected values are computed in the tests from the vendor header (transcribed below) and from
-the config's wiring numbers, never taken from the driver.
+The card is served by this process (sim_backend.dmc2610.emu.EmulatedCard, lockstep: each edge
+of the driver's watchdog feed steps it one sample); the driver is the unchanged one. Expected
+values are computed in the tests from the vendor header (transcribed below) and from the
+config's wiring numbers, never taken from the driver.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from drivers.dmc2610.driver import create
 from railc_hil.app.config import Config, load_config
 from railc_hil.hal.axes import AxisFault, LifecycleError
 from railc_hil.hal.registry import BackendError
-from sim_backend.dmc2610.emu import SOURCE_DIR, CardTime, EmulatedCard, build_library, with_library
+from sim_backend.dmc2610.emu import SOURCE_DIR, EmulatedCard, build_library, with_library
 from tests.conftest import CONFIGS
 
 # From the vendor's DMC2610.h (the functions the driver or these tests use), exactly as declared
@@ -30,6 +32,8 @@ WORD d2610_board_init(void);
 void d2610_board_close(void);
 void d2610_write_SEVON_PIN(WORD axis, WORD on_off);
 int d2610_read_SEVON_PIN(WORD axis);
+int d2610_read_inbit(WORD cardno, WORD bitno);
+void d2610_write_outbit(WORD cardno, WORD bitno,WORD on_off);
 void d2610_decel_stop(WORD axis,double Tdec);
 void d2610_imd_stop(WORD axis);
 void d2610_emg_stop(void) ;
@@ -69,14 +73,19 @@ def config(library) -> Config:
 
 
 @pytest.fixture
-def card(library, config) -> EmulatedCard:
-    return EmulatedCard(library, config)
+def card(library, config, tmp_path) -> EmulatedCard:
+    with EmulatedCard(library, config, tmp_path / "card") as served:
+        yield served
+
+
+@pytest.fixture
+def ctl(card):
+    return card.control
 
 
 @pytest.fixture
 def axes(card, config):
     group = create(config)
-    group.timebase = CardTime(card)
     yield group
     group.close()
 
@@ -108,7 +117,7 @@ def test_emulator_exports_the_vendor_signatures() -> None:
     assert prototypes(VENDOR_HEADER) == {name: emulated[name] for name in prototypes(VENDOR_HEADER)}
 
 
-def test_arguments_and_results_cross_the_abi_intact(axes, card, library) -> None:
+def test_arguments_and_results_cross_the_abi_intact(axes, ctl, library) -> None:
     """Every declared function called with distinctive values; the library saw exactly those."""
     lib = axes.lib
     assert lib.d2610_board_init() == 1
@@ -124,17 +133,20 @@ def test_arguments_and_results_cross_the_abi_intact(axes, card, library) -> None
         "d2610_get_encoder": (2,),
         "d2610_decel_stop": (4, 0.0625),
         "d2610_imd_stop": (3,),
+        "d2610_get_position": (4,),
+        "d2610_write_outbit": (0, 17, 1),
+        "d2610_read_inbit": (0, 9),
     }
     for name, args in calls.items():
         getattr(lib, name)(*args)
-        assert card.last_args(name, len(args)) == pytest.approx(list(args), abs=0), name
-    assert card.calls("d2610_board_init") == 1
+        assert ctl.last_args(name, len(args)) == pytest.approx(list(args), abs=0), name
+    assert ctl.calls("d2610_board_init") == 1
     lib.d2610_emg_stop()
-    assert card.calls("d2610_emg_stop") == 1
+    assert ctl.calls("d2610_emg_stop") == 1
     assert lib.d2610_read_SEVON_PIN(5) == 1
     vendor(library, "d2610_set_encoder")(2, -123456789)
     assert lib.d2610_get_encoder(2) == -123456789  # a signed 32-bit long both ways
-    card.set_alarm(3, True)
+    ctl.set_alarm(3, True)
     assert lib.d2610_axis_io_status(3) == 1 << 11
     lib.d2610_set_profile(1, 500.0, 500.0, 0.1, 0.1)
     lib.d2610_t_vmove(1, 0)
@@ -143,7 +155,7 @@ def test_arguments_and_results_cross_the_abi_intact(axes, card, library) -> None
     lib.d2610_imd_stop(1)
     assert lib.d2610_check_done(1) == 1
     lib.d2610_board_close()
-    assert card.api_errors() == 0, card.last_error()
+    assert ctl.api_errors() == 0, ctl.last_error()
 
 
 # -- unit conversions ---------------------------------------------------------------------------
@@ -160,24 +172,24 @@ def test_encoder_counts_to_rad_and_m(axes, config, library) -> None:
     assert q == pytest.approx([2 * math.pi, -2 * math.pi, 0.1], rel=1e-12)
 
 
-def test_velocity_to_pulse_rate_both_directions(axes, card, config) -> None:
+def test_velocity_to_pulse_rate_both_directions(axes, card, ctl, config) -> None:
     o = config.backend.options
     per_unit = [o["pulses_per_rev"][j] * o["gear_ratio"][j] / o["travel_per_rev"][j] for j in range(3)]
     axes.open()
     axes.enable()
     axes.write((1.0, -0.5, 0.25))
     expected = [per_unit[0], -0.5 * per_unit[1], 0.25 * per_unit[2]]
-    assert [card.pulse_rate(a) for a in range(3)] == pytest.approx(expected)
-    assert card.last_args("d2610_t_vmove", 2) == [2, 1]
+    assert [ctl.pulse_rate(a) for a in range(3)] == pytest.approx(expected)
+    assert ctl.last_args("d2610_t_vmove", 2) == [2, 1]
     axes.write((1.0, 0.5, 0.25))  # q2 reverses: stop, then a move the other way
-    assert card.pulse_rate(1) == pytest.approx(0.5 * per_unit[1])
-    assert card.calls("d2610_imd_stop") == 1
+    assert ctl.pulse_rate(1) == pytest.approx(0.5 * per_unit[1])
+    assert ctl.calls("d2610_imd_stop") == 1
     axes.write((2.0, 0.5, 0.25))  # same directions: a speed change, q2 and d3 untouched
     card.advance(1e-3)  # the new rate takes effect in the next period of the pulse generator
-    assert card.pulse_rate(0) == pytest.approx(2 * per_unit[0])
-    assert card.calls("d2610_change_speed") == 1
-    assert card.calls("d2610_t_vmove") == 4
-    assert card.api_errors() == 0, card.last_error()
+    assert ctl.pulse_rate(0) == pytest.approx(2 * per_unit[0])
+    assert ctl.calls("d2610_change_speed") == 1
+    assert ctl.calls("d2610_t_vmove") == 5  # four on the joints, one starting the timer axis at open
+    assert ctl.api_errors() == 0, ctl.last_error()
 
 
 def test_positions_follow_the_emulated_arm(axes, card, config) -> None:
@@ -185,43 +197,44 @@ def test_positions_follow_the_emulated_arm(axes, card, config) -> None:
     counts_per_unit = axes.options.counts_per_unit()
     axes.open()
     axes.enable()
-    axes.write((0.5, -0.5, 0.2))
-    for _ in range(200):
-        card.advance(1e-3)
+    for _ in range(200):  # the loop's tick: read, write, cycle (whose watchdog edge steps the card a sample)
         state = axes.read()
+        axes.write((0.5, -0.5, 0.2))
+        axes.cycle()
+    state = axes.read()
     assert state.q[0] > 0.08 and state.q[1] < -0.08 and state.q[2] > 0.03
     assert state.q == pytest.approx(card.plant.q, abs=max(1 / c for c in counts_per_unit))
     assert state.qdot == pytest.approx((0.5, -0.5, 0.2), abs=0.05)
 
 
 # -- faults -------------------------------------------------------------------------------------
-def test_no_card_is_a_clear_error(axes, card) -> None:
-    card.set_cards(0)
+def test_no_card_is_a_clear_error(axes, card, ctl) -> None:
+    ctl.set_cards(0)
     with pytest.raises(BackendError, match="d2610_board_init found no card"):
         axes.open()
 
 
-def test_axes_beyond_the_card_are_refused(card, config) -> None:
+def test_axes_beyond_the_card_are_refused(card, config, ctl) -> None:
     group = create(options(config, axes=[0, 1, 7]))
     with pytest.raises(BackendError, match=r"backend.options.axes: card axes \[7\] do not exist"):
         group.open()
-    assert card.calls("d2610_board_close") == 1
+    assert ctl.calls("d2610_board_close") == 1
 
 
-def test_alarm_pin_is_an_alarm_fault_on_its_axis(axes, card) -> None:
+def test_alarm_pin_is_an_alarm_fault_on_its_axis(axes, card, ctl) -> None:
     axes.open()
     assert axes.read().faults == (AxisFault.NONE,) * 3
-    card.set_alarm(1, True)
+    ctl.set_alarm(1, True)
     assert axes.read().faults == (AxisFault.NONE, AxisFault.ALARM, AxisFault.NONE)
-    card.set_alarm(1, False)
+    ctl.set_alarm(1, False)
     assert axes.read().faults == (AxisFault.NONE,) * 3
 
 
-def test_encoder_glitch_latches_a_feedback_fault(axes, card, caplog) -> None:
+def test_encoder_glitch_latches_a_feedback_fault(axes, card, caplog, ctl) -> None:
     axes.open()
     card.advance(1e-3)
     axes.read()
-    card.glitch(2, 5000)
+    ctl.glitch(2, 5000)
     card.advance(1e-3)
     with caplog.at_level(logging.ERROR):
         assert axes.read().faults == (AxisFault.NONE, AxisFault.NONE, AxisFault.COMMUNICATION)
@@ -230,12 +243,12 @@ def test_encoder_glitch_latches_a_feedback_fault(axes, card, caplog) -> None:
     assert axes.read().faults[2] == AxisFault.COMMUNICATION  # latched: the position is lost
 
 
-def test_pulse_rate_is_clamped_and_counted(axes, card, config) -> None:
+def test_pulse_rate_is_clamped_and_counted(axes, card, config, ctl) -> None:
     limit = config.backend.options["max_pulse_rate"]
     axes.open()
     axes.enable()
     axes.write((100.0, -100.0, 0.1))
-    assert card.pulse_rate(0) == limit[0] and card.pulse_rate(1) == -limit[1]
+    assert ctl.pulse_rate(0) == limit[0] and ctl.pulse_rate(1) == -limit[1]
     axes.write((100.0, 0.1, 0.1))
     assert axes.pulse_rate_clamps == [2, 1, 0]
 
@@ -248,7 +261,7 @@ def test_encoder_register_wraps_around_without_a_jump(axes, card, library) -> No
     q0 = axes.read().q[0]
     axes.write((0.1, 0.0, 0.0))  # about 4800 counts/s on q1
     for _ in range(50):
-        card.advance(1e-3)
+        axes.cycle()
         axes.read()
     raw = axes.lib.d2610_get_encoder(0)
     assert raw < 0  # the register wrapped
@@ -258,8 +271,8 @@ def test_encoder_register_wraps_around_without_a_jump(axes, card, library) -> No
 
 
 # -- lifecycle and stops ------------------------------------------------------------------------
-def test_servo_on_only_while_enabled(axes, card) -> None:
-    level = card.servo_level
+def test_servo_on_only_while_enabled(axes, card, ctl) -> None:
+    level = ctl.servo_level
     with pytest.raises(LifecycleError):
         axes.write((0.0, 0.0, 0.0))
     axes.open()
@@ -268,33 +281,98 @@ def test_servo_on_only_while_enabled(axes, card) -> None:
     assert [level(a) for a in range(3)] == [0, 0, 0]  # servo_on_level = 0
     axes.close()
     assert [level(a) for a in range(3)] == [1, 1, 1]
-    assert card.calls("d2610_board_close") == 1
+    assert ctl.calls("d2610_board_close") == 1
 
 
-def test_normal_stop_decelerates_then_switches_the_servos_off(axes, card) -> None:
+def test_normal_stop_decelerates_then_switches_the_servos_off(axes, card, ctl) -> None:
     axes.open()
     axes.enable()
     axes.write((1.0, -1.0, 0.5))
     card.advance(0.05)
     axes.close()
-    assert card.calls("d2610_decel_stop") == 3
-    assert card.last_args("d2610_decel_stop", 2)[1] == axes.options.stop_time
-    assert card.calls("d2610_emg_stop") == 0
-    assert [card.pulse_rate(a) for a in range(3)] == [0.0, 0.0, 0.0]
-    assert [card.servo_level(a) for a in range(3)] == [1, 1, 1]
-    assert card.api_errors() == 0, card.last_error()
+    assert ctl.calls("d2610_decel_stop") == 3
+    assert ctl.last_args("d2610_decel_stop", 2)[1] == axes.options.stop_time
+    assert ctl.calls("d2610_emg_stop") == 0
+    assert [ctl.pulse_rate(a) for a in range(3)] == [0.0, 0.0, 0.0]
+    assert [ctl.servo_level(a) for a in range(3)] == [1, 1, 1]
+    assert ctl.api_errors() == 0, ctl.last_error()
 
 
-def test_abort_stops_every_pulse_output_at_once(axes, card) -> None:
+def test_abort_stops_every_pulse_output_at_once(axes, card, ctl) -> None:
     axes.open()
     axes.enable()
     axes.write((1.0, -1.0, 0.5))
     card.advance(0.05)
     axes.disable()
-    assert card.calls("d2610_emg_stop") == 1
-    assert card.calls("d2610_decel_stop") == 0
-    assert [card.pulse_rate(a) for a in range(3)] == [0.0, 0.0, 0.0]
-    assert [card.servo_level(a) for a in range(3)] == [1, 1, 1]
+    assert ctl.calls("d2610_emg_stop") == 1
+    assert ctl.calls("d2610_decel_stop") == 0
+    assert [ctl.pulse_rate(a) for a in range(3)] == [0.0, 0.0, 0.0]
+    assert [ctl.servo_level(a) for a in range(3)] == [1, 1, 1]
+
+
+# -- the card's clock and the watchdog relay ------------------------------------------------------
+def test_samples_are_stamped_with_the_card_clock(axes, ctl) -> None:
+    """The time stamp is the timer axis's pulse count over its rate: the card's time since open."""
+    axes.open()
+    opened = ctl.time()
+    axes.enable()
+    for _ in range(25):
+        state = axes.read()
+        axes.cycle()
+    state = axes.read()
+    assert state.t == pytest.approx(ctl.time() - opened, abs=1e-9)
+    assert state.t >= 25e-3 and state.fresh
+
+
+def test_a_tick_whose_card_clock_stood_still_is_stale(axes, library) -> None:
+    axes.open()
+    axes.enable()
+    axes.read()
+    axes.cycle()
+    assert axes.read().fresh
+    vendor(library, "d2610_imd_stop")(axes.options.timer_axis)  # the card's clock stops
+    axes.cycle()
+    assert not axes.read().fresh
+    assert axes.stale_samples == 1
+
+
+def test_the_relay_drops_servo_on_when_the_feed_stops(axes, card, ctl) -> None:
+    """The controller stops ticking mid-motion (killed, hung): the card keeps pulsing, the relay
+    drops servo-on after its time, the driver's next read sees it, and the arm comes to rest:
+    q1 coasts against its friction, the brakes hold q2 and d3."""
+    relay_time = 0.1  # CardModel's
+    axes.open()
+    axes.enable()
+    for _ in range(100):
+        axes.read()
+        axes.write((0.5, -0.5, 0.2))
+        axes.cycle()
+    card.advance(relay_time - 0.002)
+    assert all(ctl.drive_on(a) for a in range(3)) and ctl.relay().closed
+    card.advance(0.003)
+    relay = ctl.relay()
+    assert not relay.closed and relay.trips == 1
+    assert relay_time <= relay.opened_at - relay.last_edge <= relay_time + 1e-3 + 1e-9  # within a drive period
+    assert not any(ctl.drive_on(a) for a in range(3))
+    assert ctl.pulse_rate(0) > 0  # the card itself knows nothing: it pulses on
+    assert axes.read().faults == (AxisFault.DRIVE,) * 3
+    dropped = [ctl.joint(j)[0] for j in range(3)]
+    card.advance(1.0)
+    settled = [ctl.joint(j)[0] for j in range(3)]
+    card.advance(0.5)
+    later = [ctl.joint(j)[0] for j in range(3)]
+    one_count = [1 / c for c in axes.options.counts_per_unit()]
+    assert all(abs(a - b) < c for a, b, c in zip(later, settled, one_count)), (settled, later)  # at rest
+    assert settled[1:] == pytest.approx(dropped[1:], abs=5e-3)  # braked under the arm's weight, not fallen
+
+
+def test_enable_fails_when_the_relay_does_not_close(card, config) -> None:
+    """The driver reads the relay's contact on an input the relay is not wired to: it never closes."""
+    group = create(options(config, relay_input=2))
+    group.open()
+    with pytest.raises(BackendError, match="watchdog relay fed by output 1 did not close within 0.1 s"):
+        group.enable()
+    group.close()
 
 
 # -- configuration errors -----------------------------------------------------------------------
@@ -326,6 +404,7 @@ def test_a_library_without_the_functions_is_refused(config) -> None:
         ({"min_pulse_rate": [1.0, 1e6, 1.0]}, "backend.options.min_pulse_rate: 1e\\+06 on axis 2"),
         ({"quadrature": [3, 4, 4]}, "backend.options.quadrature.0"),
         ({"encoder_lines": 5}, "backend.options.encoder_lines: unknown key"),
+        ({"timer_axis": 2}, "backend.options.timer_axis: card axis 2 drives a joint"),
     ],
 )
 def test_bad_options_name_their_path(config, change, message) -> None:

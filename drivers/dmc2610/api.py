@@ -33,9 +33,12 @@ SIGNATURES: dict[str, tuple[Any, tuple[Any, ...]]] = {
     "d2610_board_close": (None, ()),
     "d2610_write_SEVON_PIN": (None, (WORD, WORD)),  # (axis, level)
     "d2610_read_SEVON_PIN": (ctypes.c_int, (WORD,)),
+    "d2610_read_inbit": (ctypes.c_int, (WORD, WORD)),  # (card, input bit 1..): 1 = signal present
+    "d2610_write_outbit": (None, (WORD, WORD, WORD)),  # (card, output bit 1.., level)
     "d2610_decel_stop": (None, (WORD, ctypes.c_double)),  # (axis, Tdec s)
     "d2610_imd_stop": (None, (WORD,)),
     "d2610_emg_stop": (None, ()),  # every axis of every card, at once
+    "d2610_get_position": (LONG, (WORD,)),  # command pulse counter
     "d2610_check_done": (WORD, (WORD,)),
     "d2610_axis_io_status": (WORD, (WORD,)),
     "d2610_variety_speed_range": (None, (WORD, WORD, ctypes.c_double)),  # (axis, enable, Max_Vel pps)

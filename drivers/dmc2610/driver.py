@@ -3,7 +3,8 @@
 The card outputs step/direction pulse trains to position-mode drives (DCS303) and counts the
 motor encoders; it has no analog output. So the group takes velocities (rad/s, m/s), sends them
 as pulse rates, and reads positions from the encoder registers; velocities are filtered encoder
-differences (drivers/dmc2610/feedback.py). Only the vendor API is used (drivers/dmc2610/api.py).
+differences (drivers/dmc2610/feedback.py), stamped with the card's own clock, a spare axis's
+pulse counter (drivers/dmc2610/timer.py). Only the vendor API is used (drivers/dmc2610/api.py).
 
 Units at the edge, per axis (docs/dmc2610.md):
 
@@ -13,24 +14,32 @@ Units at the edge, per axis (docs/dmc2610.md):
 with travel_per_rev = 2 pi for a revolute joint (rad per output revolution) and the lead
 (m per output revolution) for a linear one.
 
+Loss of master: the card's API has no reaction of its own (a killed controller leaves it pulsing
+at the last rate), so the servo-on line runs through an external watchdog relay fed by a
+general-purpose output that the driver toggles every tick; the relay drops servo-on when the
+toggling stops for its time, and its monitor contact on an input tells the driver it is closed.
+
 Stops: ``disable()`` is the abort path's last word (axes.py), so it stops every pulse output at
-once with ``d2610_emg_stop`` before the servos go off; ``close()`` after a normal run first
-brings the moving axes down with ``d2610_decel_stop`` over ``stop_time`` and waits for the
-card to report them done. Faults: the ALM input (bit 11 of ``d2610_axis_io_status``) is
-AxisFault.ALARM while asserted; an encoder glitch is AxisFault.COMMUNICATION, latched.
+once with ``d2610_emg_stop`` before the servos go off; ``close()`` after a normal run, and the end
+of every pass, bring the moving axes down with ``d2610_decel_stop`` over ``stop_time`` and wait
+for the card to report them done. Faults: the ALM input (bit 11 of ``d2610_axis_io_status``) is
+AxisFault.ALARM while asserted; an encoder glitch is AxisFault.COMMUNICATION, latched; the relay
+open while enabled is AxisFault.DRIVE on every axis (the drives have lost servo-on).
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from typing import Annotated, Literal, Protocol
+from collections.abc import Callable
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from drivers.dmc2610.api import ALM_BIT, AXES_PER_CARD, MOVING, CallingConvention, Dmc2610Library
 from drivers.dmc2610.feedback import EncoderFeedback
 from drivers.dmc2610.motion import PulseAxis
+from drivers.dmc2610.timer import CardTimer
 from railc_hil.app.config import N_AXES, Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
 from railc_hil.hal.registry import BackendError
@@ -38,6 +47,9 @@ from railc_hil.hal.registry import BackendError
 log = logging.getLogger(__name__)
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+IoBit = Annotated[int, Field(ge=1, le=32)]
+CARD = 0  # the card number of the general-purpose I/O (one card)
+WALL_GUARD = 10.0  # a wait measured on the card's clock also ends after this many times its length of wall time
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 PER_AXIS = ("counts_per_rev", "quadrature", "gear_ratio", "travel_per_rev", "pulses_per_rev", "max_pulse_rate",
             "min_pulse_rate")
@@ -62,6 +74,11 @@ class Dmc2610Options(BaseModel):
     velocity_cutoff_hz: Positive = 100.0  # first-order filter on the encoder velocity
     glitch_margin: Annotated[float, Field(gt=1, allow_inf_nan=False)] = 2.0  # x max_pulse_rate, in counts
     servo_on_level: Literal[0, 1] = 0  # SEVON output level that enables the drive
+    timer_axis: Annotated[int, Field(ge=0, le=65535)] = 5  # a card axis with nothing connected: the card's clock
+    timer_rate: Positive = 1e6  # pulses/s of the timer axis (within the card's maximum pulse frequency)
+    watchdog_output: IoBit = 1  # general-purpose output feeding the watchdog relay on the servo-on line
+    relay_input: IoBit | None = 1  # general-purpose input on the relay's monitor contact (None: not wired)
+    relay_pull_in: Positive = 0.1  # s the relay may take to close once fed
 
     @model_validator(mode="after")
     def _consistent(self) -> Dmc2610Options:
@@ -74,6 +91,8 @@ class Dmc2610Options(BaseModel):
             wrong.append(f"axes: expected {N_AXES} card axes (q1, q2, d3), got {len(self.axes)}")
         elif len(set(self.axes)) != len(self.axes):
             wrong.append(f"axes: each joint needs its own card axis, got {self.axes}")
+        elif self.timer_axis in self.axes:
+            wrong.append(f"timer_axis: card axis {self.timer_axis} drives a joint; the timer needs a free one")
         if not wrong:
             for j, (lo, hi) in enumerate(zip(self.min_pulse_rate, self.max_pulse_rate)):
                 if lo >= hi:
@@ -90,31 +109,8 @@ class Dmc2610Options(BaseModel):
         return [p * g / t for p, g, t in zip(self.pulses_per_rev, self.gear_ratio, self.travel_per_rev)]
 
 
-class Timebase(Protocol):
-    """Where the driver's time stamps and waits come from."""
-
-    def now(self) -> float: ...
-
-    def sleep(self, seconds: float) -> None: ...
-
-
-class WallTime:
-    """The card runs in real time: the monotonic clock and a real sleep."""
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    def sleep(self, seconds: float) -> None:
-        time.sleep(seconds)
-
-
 class Dmc2610Axes(AxisGroup):
-    """The joints on card axes, in velocity mode.
-
-    ``timebase`` stamps the encoder reads (the velocity's dt) and paces the wait of a normal
-    stop. It is the wall clock for hardware; a lockstep emulator sets its own, because an
-    emulated card's time is the emulator's, not the wall's.
-    """
+    """The joints on card axes, in velocity mode."""
 
     command_mode = CommandMode.VELOCITY
 
@@ -122,7 +118,7 @@ class Dmc2610Axes(AxisGroup):
         super().__init__()
         self.lib, self.options, self.sample_time = lib, options, sample_time
         self.n_axes = len(options.axes)
-        self.timebase: Timebase = WallTime()
+        self.timer = CardTimer(lib, options.timer_axis, options.timer_rate)
         self._pulses_per_unit = options.pulses_per_unit()
         counts_per_unit = options.counts_per_unit()
         max_count_rate = [options.glitch_margin * r * c / p
@@ -130,10 +126,16 @@ class Dmc2610Axes(AxisGroup):
         self.feedback = EncoderFeedback(counts_per_unit, options.velocity_cutoff_hz, sample_time / 2, max_count_rate)
         self.pulses = [PulseAxis(lib, a, hi, lo, options.stop_time)
                        for a, hi, lo in zip(options.axes, options.max_pulse_rate, options.min_pulse_rate)]
+        self.stale_samples = 0  # reads whose card clock had not moved since the previous tick
         self._t0 = 0.0
+        self._now = 0.0  # card time of the latest read
+        self._seen = 0.0  # card time of the latest read before the last tick ended
+        self._feed_level = 0
+        self._relay_reported = False
         self._reported_glitch = [False] * self.n_axes
         self._clamped_reported = [0] * self.n_axes
         self._healthy = (AxisFault.NONE,) * self.n_axes
+        self._relay_open = (AxisFault.DRIVE,) * self.n_axes
         self._set_status(AxisStatus.READY)
 
     @property
@@ -148,43 +150,58 @@ class Dmc2610Axes(AxisGroup):
         if cards == 0:
             raise BackendError(
                 f"dmc2610: d2610_board_init found no card ({self.lib.path}): is the DMC2610 seated and its "
-                "driver installed (or, emulated, the plant attached)?"
+                "driver installed? (the library may say why on stderr)"
             )
         present = AXES_PER_CARD * cards
         missing = [a for a in axes if a >= present]
-        if missing:
+        wrong = [f"backend.options.axes: card axes {missing} do not exist"] if missing else []
+        if self.options.timer_axis >= present:
+            wrong.append(f"backend.options.timer_axis: card axis {self.options.timer_axis} does not exist")
+        if wrong:
             lib.d2610_board_close()
-            raise BackendError(f"backend.options.axes: card axes {missing} do not exist; {cards} card(s) have "
-                               f"axes 0..{present - 1}")
+            raise BackendError(f"{'; '.join(wrong)}; {cards} card(s) have axes 0..{present - 1}")
         off = 1 - self.options.servo_on_level
         for a in axes:
             lib.d2610_write_SEVON_PIN(a, off)
+        self._feed_level = 0
+        lib.d2610_write_outbit(CARD, self.options.watchdog_output, 0)
         for p in self.pulses:
             p.clamped = 0
             p.stopped()
         self._clamped_reported = [0] * self.n_axes
         self._reported_glitch = [False] * self.n_axes
-        now = self.timebase.now()
-        self._t0 = now
-        self.feedback.start([lib.d2610_get_encoder(a) for a in axes], now)
+        self._relay_reported = False
+        self.stale_samples = 0
+        self.timer.start()
+        self._t0 = self._now = self.timer.now()
+        self._seen = -1.0  # the first read after open is news
+        self.feedback.start([lib.d2610_get_encoder(a) for a in axes], self._now)
 
     def _enable(self) -> None:
-        lib, on = self.lib, self.options.servo_on_level
+        lib, on, o = self.lib, self.options.servo_on_level, self.options
+        self._feed()
+        if not self._wait(o.relay_pull_in, self._relay_closed):
+            raise BackendError(f"dmc2610: the watchdog relay fed by output {o.watchdog_output} did not close within "
+                               f"{o.relay_pull_in:g} s (its contact on input {o.relay_input} reads open): check the "
+                               "relay, its supply and its wiring (docs/dmc2610.md)")
         for p in self.pulses:
             p.enable()
             lib.d2610_write_SEVON_PIN(p.axis, on)
-        wrong = [a for a in self.options.axes if lib.d2610_read_SEVON_PIN(a) != on]
+        wrong = [a for a in o.axes if lib.d2610_read_SEVON_PIN(a) != on]
         if wrong:
             self._servo_off()
             raise BackendError(f"dmc2610: SEVON of card axes {wrong} does not read back level {on} after writing it")
+        self._relay_reported = False
         self._set_status(AxisStatus.READY | AxisStatus.ENABLED)
 
     def disable(self) -> None:
-        """The abort path: every pulse output off at once (d2610_emg_stop), then the base class
-        zeroes the command and ``_disable`` switches the servos off. Nothing is emergency-stopped
-        when nothing moves (after the controlled stop of ``close``)."""
+        """The abort path: every pulse output off at once (d2610_emg_stop, which stops the timer
+        axis too, so it is restarted), then the base class zeroes the command and ``_disable``
+        switches the servos off. Nothing is emergency-stopped when nothing moves (after the
+        controlled stop of ``close``)."""
         if self.phase is Phase.ENABLED and any(self.lib.d2610_check_done(a) == MOVING for a in self.options.axes):
             self.lib.d2610_emg_stop()
+            self.timer.run()
             for p in self.pulses:
                 p.stopped()
         super().disable()
@@ -199,26 +216,47 @@ class Dmc2610Axes(AxisGroup):
             super().close()
 
     def end_pass(self) -> None:
-        """The card would keep pulsing at the pass's last rate (qdot_d(t_f), 2 rad/s in the
-        paper's reference) while the session learns and commits: decelerate to rest, and the
-        position-mode servos hold there until the reset move commands again."""
+        """The pass boundary: the card would keep pulsing at the pass's last rate (qdot_d(t_f),
+        2 rad/s in the paper's reference) while the session learns and commits, so decelerate
+        to rest; the position-mode servos hold there until the reset move commands again."""
         if self.phase is Phase.ENABLED:
             self._decelerate()
+        self._report_clamps()
 
     def _decelerate(self) -> None:
-        lib, tb, stop = self.lib, self.timebase, self.options.stop_time
+        lib, stop = self.lib, self.options.stop_time
         moving = [a for a in self.options.axes if lib.d2610_check_done(a) == MOVING]
         for a in moving:
             lib.d2610_decel_stop(a, stop)
-        deadline = tb.now() + 2 * stop + 0.1
-        while moving and tb.now() < deadline:
-            tb.sleep(min(self.sample_time, 0.01))
-            moving = [a for a in moving if lib.d2610_check_done(a) == MOVING]
-        if moving:
+        if not self._wait(2 * stop + 0.1, lambda: all(lib.d2610_check_done(a) != MOVING for a in moving)):
             log.warning("dmc2610: card axes %s still moving %.2g s after decel_stop; emergency stop", moving, stop)
             lib.d2610_emg_stop()
+            self.timer.run()
         for p in self.pulses:
             p.stopped()
+
+    def _wait(self, seconds: float, done: Callable[[], bool]) -> bool:
+        """Wait up to ``seconds`` of card time until ``done()``, feeding the watchdog relay
+        meanwhile (a wait must not let it drop out); a card whose clock has stopped ends the
+        wait after WALL_GUARD times as long on the host's clock."""
+        card_end = self.timer.now() + seconds
+        wall_end = time.monotonic() + WALL_GUARD * seconds
+        pause = min(self.sample_time, 0.01)
+        while not done():
+            if self.timer.now() >= card_end or time.monotonic() >= wall_end:
+                return False
+            time.sleep(pause)
+            self._feed()
+        return True
+
+    def _relay_closed(self) -> bool:
+        bit = self.options.relay_input
+        return bit is None or self.lib.d2610_read_inbit(CARD, bit) == 1
+
+    def _feed(self) -> None:
+        """One edge on the watchdog relay's feed output."""
+        self._feed_level ^= 1
+        self.lib.d2610_write_outbit(CARD, self.options.watchdog_output, self._feed_level)
 
     def _disable(self) -> None:
         self._servo_off()
@@ -234,6 +272,7 @@ class Dmc2610Axes(AxisGroup):
             log.error("dmc2610: SEVON of card axes %s does not read back 'off' (level %d)", still_on, off)
 
     def _close(self) -> None:
+        self.lib.d2610_imd_stop(self.options.timer_axis)
         self.lib.d2610_board_close()
 
     # -- cyclic ----------------------------------------------------------------------------
@@ -241,7 +280,11 @@ class Dmc2610Axes(AxisGroup):
         lib, axes = self.lib, self.options.axes
         raw = [lib.d2610_get_encoder(a) for a in axes]
         alarms = [lib.d2610_axis_io_status(a) & ALM_BIT for a in axes]
-        now = self.timebase.now()
+        now = self.timer.now()
+        fresh = now > self._seen
+        if not fresh:
+            self.stale_samples += 1
+        self._now = now
         q, qdot = self.feedback.update(raw, now)
         glitched = self.feedback.glitched
         if any(alarms) or any(glitched):
@@ -252,21 +295,30 @@ class Dmc2610Axes(AxisGroup):
             self._report_glitches()
         else:
             faults = self._healthy
-        return AxisState(now - self._t0, q, qdot, faults, self._status)
+        if self.phase is Phase.ENABLED and not self._relay_closed():
+            faults = tuple(f | d for f, d in zip(faults, self._relay_open))
+            self._report_relay()
+        return AxisState(now - self._t0, q, qdot, faults, self._status, fresh)
 
     def _write(self, command: tuple[float, ...]) -> None:
         for p, u, k in zip(self.pulses, command, self._pulses_per_unit):
             p.command(u * k)
 
     def _cycle(self) -> None:
-        """Nothing to synchronise: the card generates the pulse trains on its own clock."""
-
-    def prepare_pass(self, iteration: int) -> None:
-        self._report_clamps()
+        """The tick's end: feed the watchdog relay (the card generates the pulse trains on its
+        own clock, so there is nothing else to synchronise)."""
+        self._seen = self._now
+        self._feed()
 
     # -- helpers ---------------------------------------------------------------------------
     def _set_status(self, flags: AxisStatus) -> None:
         self._status = (flags,) * self.n_axes
+
+    def _report_relay(self) -> None:
+        if not self._relay_reported:
+            self._relay_reported = True
+            log.error("dmc2610: the watchdog relay is open while the drives are enabled: servo-on is cut on every "
+                      "drive (ticks stopped for longer than the relay's time?)")
 
     def _report_glitches(self) -> None:
         for j, (g, done) in enumerate(zip(self.feedback.glitched, self._reported_glitch)):

@@ -246,7 +246,12 @@ def cmd_daemon(args: argparse.Namespace) -> int:
 def cmd_sim_plant(args: argparse.Namespace) -> int:
     """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
     config = load_config(args.config)
-    kind, endpoint = ("can", args.can) if args.can is not None else ("serial", args.serial or "")
+    if args.can is not None:
+        kind, endpoint = "can", args.can
+    elif args.dmc2610 is not None:
+        kind, endpoint = "dmc2610", args.dmc2610
+    else:
+        kind, endpoint = "serial", args.serial or ""
     return emulator_server(kind)(config, endpoint)
 
 
@@ -305,12 +310,15 @@ def build_parser() -> argparse.ArgumentParser:
     daemon = with_config(sub.add_parser("daemon", help="the long-running service (systemd Type=notify)"))
     daemon.set_defaults(func=cmd_daemon)
 
-    plant = with_config(sub.add_parser("sim-plant", help="serve the emulated plant over CAN or serial"))
+    plant = with_config(sub.add_parser("sim-plant", help="serve the emulated plant over CAN, serial or a DMC2610"))
     wire = plant.add_mutually_exclusive_group(required=True)
     wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
     wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
                       help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
                            "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
+    wire.add_argument("--dmc2610", nargs="?", const="", metavar="PATH",
+                      help="the emulated DMC2610 card, served at PATH (default $DMC2610_EMU_SHM, else "
+                           "/dev/shm/railc-hil-dmc2610), where the emulated vendor library finds it")
     plant.set_defaults(func=cmd_sim_plant)
     monitor.add_commands(sub)
     return parser

@@ -1,20 +1,22 @@
-"""The Python side of the emulated DMC2610 (sim_backend/dmc2610/emu.c): build, load, attach the arm.
+"""The emulated DMC2610's hardware side: the card, its drives and the arm, served at a shared file.
 
-The C library is the card and its position-mode drives; this module gives it the mechanics: the
-arm of railc_hil.model with friction and disturbance (sim_backend.plant.Plant), registered as
-the callback the library steps once per drive period. It reads from ``[backend.options]`` only
-the wiring facts that a real card's encoders and drives would embody (card axes, encoder lines,
-quadrature, gear, travel, pulses per revolution), with its own model: it shares the config
-file with the driver, never the driver's code.
+The C library (emu.c, card.c, link.c) is the card and its position-mode drives; this module
+gives it the mechanics: the arm of railc_hil.model with friction and disturbance
+(sim_backend.plant.Plant), registered as the callback the library steps once per drive period.
+It reads from ``[backend.options]`` only the wiring facts that the real card's encoders, drives
+and watchdog relay would embody (card axes, encoder lines, quadrature, gear, travel, pulses per
+revolution, the relay's feed output and monitor input), with its own model: it shares the
+config file with the driver, never the driver's code.
 
-Lockstep: the real card has no step function, so a run against the emulator is paced from
-here. ``lockstep(session, card)`` gives the session a Clock whose wait() advances the card one
-sample, gives the driver the card's time as its time base, and tells the card the pass index
-(the disturbance starts at a given iteration). The loop and the driver are unchanged.
+``EmulatedCard`` serves the card from this process: ``railc-hil sim-plant --dmc2610`` runs one
+(sim_backend/dmc2610/serve.py), and the fast tests run one beside the controller in the same
+process (``run``), where each watchdog edge of the driver steps the card at once. Either way the
+controller drives it through the unchanged driver and its d2610_* calls.
 
     python -m sim_backend.dmc2610.emu [--config configs/dmc2610.toml] [--iterations N]
 
-builds the library (make), runs the configured passes in lockstep and prints the errors.
+builds the library (make), runs the configured passes in lockstep in this process and prints
+the errors.
 """
 
 from __future__ import annotations
@@ -22,51 +24,26 @@ from __future__ import annotations
 import argparse
 import ctypes
 import math
+import os
 import subprocess
 import sys
+import tempfile
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict
 
 from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_law, make_reference, make_session
 from railc_hil.app.config import Config, ScenarioSection, load_config
 from railc_hil.data.metrics import IterationSummary
-from railc_hil.hal.axes import AxisGroup
-from railc_hil.runtime.loop import TimingStats
 from railc_hil.runtime.session import Session
+from sim_backend.dmc2610.control import PLANT_FN, CardControl, CardFault, EmulatorError, load
 from sim_backend.plant import Plant
 
 SOURCE_DIR = Path(__file__).resolve().parent
 LIBRARY_NAME = "libdmc2610_emu.so"
-PLANT_FN = ctypes.CFUNCTYPE(None, ctypes.c_double, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
-                            ctypes.POINTER(ctypes.c_double))
-ALL_AXES = 6
-
-_EMU_SIGNATURES = {
-    "emu_reset": (None, ()),
-    "emu_attach_plant": (ctypes.c_int, (PLANT_FN, ctypes.c_int, ctypes.POINTER(ctypes.c_int),
-                                        ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
-                                        ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double))),
-    "emu_set_servo_period": (ctypes.c_int, (ctypes.c_double,)),
-    "emu_set_cards": (None, (ctypes.c_int,)),
-    "emu_set_alarm": (None, (ctypes.c_int, ctypes.c_int)),
-    "emu_glitch": (None, (ctypes.c_int, ctypes.c_int)),
-    "emu_advance": (ctypes.c_int, (ctypes.c_double,)),
-    "emu_time": (ctypes.c_double, ()),
-    "emu_pulse_rate": (ctypes.c_double, (ctypes.c_int,)),
-    "emu_sevon": (ctypes.c_int, (ctypes.c_int,)),
-    "emu_calls": (ctypes.c_long, (ctypes.c_char_p,)),
-    "emu_last_args": (ctypes.c_int, (ctypes.c_char_p, ctypes.POINTER(ctypes.c_double), ctypes.c_int)),
-    "emu_errors": (ctypes.c_int, ()),
-    "emu_last_error": (ctypes.c_char_p, ()),
-}
-
-
-class EmulatorError(RuntimeError):
-    pass
 
 
 def build_library(build_dir: Path, timeout: float = 120.0) -> Path:
@@ -87,10 +64,12 @@ class Wiring(BaseModel):
     model_config = ConfigDict(extra="ignore")
     axes: list[int] = [0, 1, 2]
     counts_per_rev: list[int]
-    quadrature: list[Literal[1, 2, 4]] = [4, 4, 4]
+    quadrature: list[int] = [4, 4, 4]
     gear_ratio: list[float]
     travel_per_rev: list[float]
     pulses_per_rev: list[float]
+    watchdog_output: int = 1  # general-purpose output feeding the watchdog relay
+    relay_input: int | None = 1  # general-purpose input on the relay's monitor contact
 
     def counts_per_unit(self) -> list[float]:
         return [c * m * g / t for c, m, g, t in
@@ -101,213 +80,136 @@ class Wiring(BaseModel):
 
 
 @dataclass(frozen=True)
-class DriveModel:
-    """The DCS303 stand-in: PD on the pulse position with natural frequency ``bandwidth`` and
-    damping ``damping`` for each joint's own inertia at q = 0, run every ``period`` s.
+class CardModel:
+    """The hardware around the card that the config does not describe.
 
-    Per-joint gains see the arm's coupled (q2, d3) inertia, whose fast mode is about 3.4 times
-    the joint's own: 100 rad/s keeps a 1 ms drive loop stable along the whole reference (150
-    does not); docs/dmc2610.md."""
+    Drives: the DCS303 stand-in, PD on the pulse position with natural frequency ``bandwidth``
+    and damping ``damping`` for each joint's own inertia at q = 0, run every ``period`` s. The
+    coupled (q2, d3) inertia puts a mode at about 3.4 times the joint's own: 100 rad/s keeps a
+    1 ms drive loop stable along the whole reference (150 does not); docs/dmc2610.md.
+
+    Watchdog relay: drops servo-on of every drive ``relay_time`` s after the last edge on its
+    feed output. Holding brakes (N·m, N; 0: none) grip a joint while its drive is off: q2 and d3
+    carry the arm's weight (11 N·m and 24.5 N at most), q1 turns about a vertical axis and
+    coasts."""
 
     bandwidth: float = 100.0  # rad/s
     damping: float = 0.7
     period: float = 1e-3  # s
+    relay_time: float = 0.1  # s
+    brake_torque: tuple[float, ...] = (0.0, 20.0, 50.0)
 
 
-class CardFault(BaseModel):
-    """A fault the emulated card raises ``time`` s into pass ``iteration``: the drive's alarm
-    (ALM input), or an encoder glitch of ``counts`` counts on card axis ``axis``."""
-
-    model_config = ConfigDict(extra="forbid")
-    kind: Literal["alarm", "glitch"]
-    iteration: int = Field(ge=0)
-    time: float = Field(ge=0)
-    axis: int = Field(ge=0, lt=ALL_AXES)
-    counts: int = 0
+_serving: EmulatedCard | None = None  # the card this process serves (the library maps one)
 
 
 class EmulatedCard:
-    """One loaded emulator library with the arm attached. The library's state is per process
-    (ctypes loads a path once), so constructing an EmulatedCard resets it to power-up."""
+    """The card served at ``path`` by this process, with the arm attached: lockstep (one
+    controller sample per watchdog edge) or free running (``serve`` steps it by the wall clock).
+    A process serves one card; making another closes the previous one."""
 
-    def __init__(self, library: Path, config: Config, drive: DriveModel = DriveModel(),
-                 faults: list[CardFault] | None = None) -> None:
-        self.lib = ctypes.CDLL(str(library))
-        for name, (restype, argtypes) in _EMU_SIGNATURES.items():
-            fn = getattr(self.lib, name)
-            fn.restype, fn.argtypes = restype, argtypes
-        self.lib.emu_reset()
+    def __init__(self, library: Path, config: Config, path: Path, lockstep: bool = True,
+                 model: CardModel = CardModel()) -> None:
+        global _serving
+        if _serving is not None:
+            _serving.close()
         if config.plant.scenario != ScenarioSection():
             raise EmulatorError("plant.scenario: not modelled by the emulated DMC2610, whose measurement and reset "
                                 "are the card's own (encoder counts, reset moves); leave it at its defaults")
+        self.lib = load(library)
+        self.path = Path(path)
         self.wiring = Wiring.model_validate(config.backend.options)
         arm = make_arm(config)
         self.plant = Plant(arm, make_friction(config), make_disturbance(config))
         self.substeps = config.plant.substeps
         self.duration = config.timing.duration
-        self._disturbed = False
-        self.faults = list(faults or [])
-        self._due: list[CardFault] = []
         self.failure: str | None = None
+        if self.lib.emu_host_create(str(self.path).encode(), int(lockstep), config.timing.sample_time,
+                                    model.period) != 0:
+            raise EmulatorError(f"cannot serve an emulated DMC2610 at {self.path} (see stderr)")
+        _serving = self
+        self.open = True
+        self.control = CardControl(library, self.path)
         n = arm.n
         inertia = np.diag(arm.inertia(np.zeros(n)))
-        w, z = drive.bandwidth, drive.damping
-        kp = [w * w * m for m in inertia]
-        kd = [2 * z * w * m for m in inertia]
+        w, z = model.bandwidth, model.damping
+        doubles = ctypes.c_double * n
         self._callback = PLANT_FN(self._step)  # kept: the library holds only the pointer
-        arrays = (ctypes.c_int * n)(*self.wiring.axes), *((ctypes.c_double * n)(*v) for v in (
-            self.wiring.counts_per_unit(), self.wiring.pulses_per_unit(), kp, kd))
-        if self.lib.emu_set_servo_period(drive.period) != 0 or self.lib.emu_attach_plant(self._callback, n, *arrays):
-            raise EmulatorError(f"emulated DMC2610: {self.last_error() or 'bad drive period'}")
+        w_ = self.wiring
+        if self.lib.emu_attach_plant(self._callback, n, (ctypes.c_int * n)(*w_.axes), doubles(*w_.counts_per_unit()),
+                                     doubles(*w_.pulses_per_unit()), doubles(*(w * w * m for m in inertia)),
+                                     doubles(*(2 * z * w * m for m in inertia)), doubles(*([0.0] * n)),
+                                     doubles(*model.brake_torque)) != 0:
+            self.close()
+            raise EmulatorError(f"emulated DMC2610: {self.control.last_error() or 'bad wiring'}")
+        if self.lib.emu_set_watchdog(w_.watchdog_output, w_.relay_input or 0, model.relay_time) != 0:
+            self.close()
+            raise EmulatorError(f"emulated DMC2610: relay_time {model.relay_time} s must exceed the sample time "
+                                f"{config.timing.sample_time} s, and I/O bits lie in 1..32")
+        self.lib.emu_host_ready()
 
-    def _step(self, dt: float, tau, q, qdot) -> None:  # tau, q, qdot: ctypes double pointers
+    def _step(self, dt: float, tau, q, qdot, pass_index: int, pass_time: float) -> int:
         """The plant callback: integrate dt under the drives' torques, hand back q and qdot.
 
         An exception cannot cross into C, so an integration that blows up (an unstable loop)
-        leaves the arm where it was, at rest, and raises every drive's alarm, as a real drive
-        trips on overcurrent; ``failure`` says why."""
+        leaves the arm where it was, at rest, and returns 1: the card raises every drive's alarm,
+        as a real drive trips on overcurrent; ``failure`` says why."""
         p = self.plant
         n = p.model.n
-        if dt > 0 and self.failure is not None:
-            p.t += dt  # frozen, but pass time goes on
-        elif dt > 0:
+        failed = 0
+        if dt > 0:
+            d = p.disturbance
+            p.disturbance_on = d is not None and pass_index >= 0 and d.active(pass_index) and pass_time < self.duration
+            p.t = pass_time
             before = p.q
-            p.disturbance_on = self._disturbed and p.t < self.duration
             try:
                 p.step(tau[:n], dt, self.substeps)
                 if not all(math.isfinite(x) for x in (*p.q, *p.qdot)):
                     raise OverflowError("non-finite state")
             except (ArithmeticError, ValueError) as exc:
-                self.failure = f"plant integration failed at t = {p.t:.4g} s: {exc}"
+                self.failure = f"plant integration failed at pass time {pass_time:.4g} s: {exc}"
                 p.set_state(before, (0.0,) * n, p.t)
-                for a in self.wiring.axes:
-                    self.lib.emu_set_alarm(a, 1)
+                failed = 1
         for j in range(n):
             q[j] = p.q[j]
             qdot[j] = p.qdot[j]
+        return failed
 
-    # -- pacing ------------------------------------------------------------------------------
     def advance(self, seconds: float) -> None:
-        """Card, drives and arm forward by ``seconds``, raising the faults that fall due."""
-        end = self.plant.t + seconds
-        while self._due and self._due[0].time <= end:
-            fault = self._due.pop(0)
-            if fault.time > self.plant.t:
-                self._advance(fault.time - self.plant.t)
-            if fault.kind == "alarm":
-                self.lib.emu_set_alarm(fault.axis, 1)
-            else:
-                self.lib.emu_glitch(fault.axis, fault.counts)
-            seconds = end - self.plant.t
-        self._advance(seconds)
-
-    def _advance(self, seconds: float) -> None:
+        """Card, drives and arm forward by ``seconds`` (a test driving the card by hand)."""
+        self._check_open()
         if self.lib.emu_advance(seconds) != 0:
-            raise EmulatorError(f"emulated DMC2610: {self.last_error()}")
+            raise EmulatorError("emulated DMC2610: no plant attached")
 
-    def prepare_pass(self, iteration: int) -> None:
-        """Pass ``iteration`` starts now: pass time restarts at 0 and that pass's faults are
-        armed. The disturbance belongs to the task: from its start iteration on it acts over
-        each pass, [0, duration) of pass time, and not during the reset moves between passes
-        (the torque-mode emulator resets in no time, so there it never acts between passes)."""
-        d = self.plant.disturbance
-        self._disturbed = d is not None and d.active(iteration)
-        self.plant.t = 0.0
-        self._due = sorted((f for f in self.faults if f.iteration == iteration), key=lambda f: f.time)
+    def serve(self, seconds: float) -> int:
+        """Serve the controller for up to ``seconds``: lockstep, step the edges that come;
+        free running, step the drive periods as the wall clock passes them."""
+        self._check_open()
+        if self.control.lockstep():
+            return self.lib.emu_serve(seconds)
+        return self.lib.emu_follow_wall(seconds)
 
-    def time(self) -> float:
-        return self.lib.emu_time()
+    def skipped_periods(self) -> int:
+        return self.lib.emu_skipped_periods()
 
-    # -- inspection (tests) ------------------------------------------------------------------
-    def pulse_rate(self, axis: int) -> float:
-        return self.lib.emu_pulse_rate(axis)
+    def close(self) -> None:
+        global _serving
+        if self.open:
+            self.open = False
+            self.control.close()
+            self.lib.emu_host_close()
+            if _serving is self:
+                _serving = None
 
-    def servo_level(self, axis: int) -> int:
-        """The SEVON output level of a card axis (kept while the card is closed)."""
-        return self.lib.emu_sevon(axis)
+    def _check_open(self) -> None:
+        if not self.open:
+            raise EmulatorError(f"the emulated card at {self.path} is closed")
 
-    def calls(self, function: str) -> int:
-        count = self.lib.emu_calls(function.encode())
-        if count < 0:
-            raise EmulatorError(f"the emulated library has no function {function}")
-        return count
+    def __enter__(self) -> EmulatedCard:
+        return self
 
-    def last_args(self, function: str, n: int) -> list[float]:
-        out = (ctypes.c_double * n)()
-        if self.lib.emu_last_args(function.encode(), out, n) != 0:
-            raise EmulatorError(f"the emulated library has no function {function}")
-        return list(out)
-
-    def api_errors(self) -> int:
-        return self.lib.emu_errors()
-
-    def last_error(self) -> str:
-        return (self.lib.emu_last_error() or b"").decode()
-
-    def set_cards(self, n: int) -> None:
-        self.lib.emu_set_cards(n)
-
-    def set_alarm(self, axis: int, on: bool) -> None:
-        self.lib.emu_set_alarm(axis, int(on))
-
-    def glitch(self, axis: int, counts: int) -> None:
-        self.lib.emu_glitch(axis, counts)
-
-
-class CardClock:
-    """The loop's Clock in lockstep: each wait() advances the emulated card one sample (the
-    counterpart of SteppedClock, whose in-process plant steps in cycle())."""
-
-    def __init__(self, card: EmulatedCard, sample_time: float) -> None:
-        self.card, self.sample_time, self.ticks = card, sample_time, 0
-
-    def start(self) -> None:
-        self.ticks = 0
-
-    def wait(self) -> None:
-        self.card.advance(self.sample_time)
-        self.ticks += 1
-
-    def stats(self) -> TimingStats:
-        return TimingStats(self.ticks, 0.0, 0.0, 0.0, 0.0, 0)
-
-
-class CardTime:
-    """The driver's time base in lockstep: the card's time; sleeping advances the card."""
-
-    def __init__(self, card: EmulatedCard) -> None:
-        self.card = card
-
-    def now(self) -> float:
-        return self.card.time()
-
-    def sleep(self, seconds: float) -> None:
-        self.card.advance(seconds)
-
-
-class PassHooks:
-    """The backend as the session sees it, with the card told of each pass (the driver,
-    being hardware-only, ignores prepare_pass); everything else is the backend's own."""
-
-    def __init__(self, axes: AxisGroup, card: EmulatedCard) -> None:
-        self._axes, self._card = axes, card
-
-    def prepare_pass(self, iteration: int) -> None:
-        self._card.prepare_pass(iteration)
-        self._axes.prepare_pass(iteration)
-
-    def __getattr__(self, name: str) -> object:
-        return getattr(self._axes, name)
-
-
-def lockstep(session: Session, card: EmulatedCard) -> Session:
-    """Pace ``session`` by the emulated card: its clock, its time base, its pass hook."""
-    if not hasattr(session.axes, "timebase"):
-        raise EmulatorError(f"backend {type(session.axes).__name__} has no timebase to run in lockstep with a card")
-    session.axes.timebase = CardTime(card)
-    session.axes = PassHooks(session.axes, card)
-    session.clock = CardClock(card, session.reference.sample_time)
-    return session
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def with_library(config: Config, library: Path) -> Config:
@@ -317,13 +219,18 @@ def with_library(config: Config, library: Path) -> Config:
     return Config.model_validate(data)
 
 
-def run(config: Config, library: Path, iterations: int | None = None, drive: DriveModel = DriveModel(),
+def run(config: Config, library: Path, iterations: int | None = None, model: CardModel = CardModel(),
         faults: list[CardFault] | None = None) -> tuple[list[IterationSummary], EmulatedCard, Session]:
-    """The configured passes on the emulated card in lockstep."""
+    """The configured passes on a card served by this process, in lockstep: the session and the
+    driver are the ones ``railc-hil run`` makes; the card learns each pass through its side
+    channel (the session's status hook). The card stays open for inspection until the next one."""
     config = with_library(config, library)
-    card = EmulatedCard(library, config, drive, faults)
+    path = Path(tempfile.gettempdir()) / f"railc-hil-dmc2610-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    card = EmulatedCard(library, config, path, lockstep=True, model=model)
+    for fault in faults or []:
+        card.control.schedule(fault)
     reference = make_reference(config)
-    session = lockstep(make_session(config, reference, make_law(config, reference.n_samples)), card)
+    session = make_session(config, reference, make_law(config, reference.n_samples), on_status=card.control.on_status)
     return session.run(iterations or config.run.iterations), card, session
 
 
@@ -335,17 +242,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     config = load_config(args.config)
     summaries, card, _ = run(config, build_library(args.build_dir), args.iterations)
-    print(f"{'it':>3}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'|u1|':>6} {'|u2|':>6} {'|u3|':>6}   status")
+    print(f"{'it':>3}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   status")
     for s in summaries:
         e = " ".join(f"{x:9.2e}" if x is not None else f"{'-':>9}" for x in s.max_abs_error)
-        u = " ".join(f"{x:6.2f}" if x is not None else f"{'-':>6}" for x in s.peak_torque)
-        print(f"{s.iteration:3d}  {e}   {u}   {s.status}{': ' + s.reason if s.reason else ''}")
-    first, last = summaries[0], summaries[-1]
-    if last.status == "completed" and len(summaries) > 1:
-        ratio = np.array(first.max_abs_error) / np.array(last.max_abs_error)
-        print("reduction max|e| first/last: " + " ".join(f"{r:.0f}x" for r in ratio))
-    print(f"card API misuse: {card.api_errors()}{' (' + card.last_error() + ')' if card.api_errors() else ''}")
-    return 0 if last.status == "completed" else 3
+        print(f"{s.iteration:3d}  {e}   {s.status}{': ' + s.reason if s.reason else ''}")
+    errors = card.control.api_errors()
+    print(f"card API misuse: {errors}{' (' + card.control.last_error() + ')' if errors else ''}")
+    card.close()
+    return 0 if summaries[-1].status == "completed" else 3
 
 
 if __name__ == "__main__":

@@ -1,0 +1,218 @@
+"""The emulated DMC2610's side channel: emulator control and inspection from any process.
+
+The card lives in a shared file (link.c); the vendor functions the driver calls are its
+registers, and the ``emu_*`` functions of the same library are the emulator's own, which no
+driver calls: the pass index (pass time restarts, the disturbance and scheduled faults follow
+the pass), fault injection, and what a test checks (pulse rates, SEVON levels, the drives,
+the watchdog relay, the arm's state, call counts, API misuse, free-running lag).
+
+``CardControl(library, path)`` maps the card that ``railc-hil sim-plant --dmc2610`` (or an
+in-process EmulatedCard) serves at ``path``. ``on_status`` fits the session's status hook, so a
+run tells the emulator each pass as it starts, without anything in the driver.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+ALL_AXES = 6
+PLANT_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
+                            ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double), ctypes.c_int,
+                            ctypes.c_double)
+_D, _I, _L = ctypes.c_double, ctypes.c_int, ctypes.c_long
+_PD, _PI, _PL = ctypes.POINTER(_D), ctypes.POINTER(_I), ctypes.POINTER(_L)
+FAULT_KINDS = {"alarm": 1, "glitch": 2}
+
+# name -> (restype, argtypes) of the emulator's own exports (card.c, link.c)
+EMU_SIGNATURES: dict[str, tuple[Any, tuple[Any, ...]]] = {
+    "emu_host_create": (_I, (ctypes.c_char_p, _I, _D, _D)),
+    "emu_host_ready": (None, ()),
+    "emu_host_close": (None, ()),
+    "emu_attach_plant": (_I, (PLANT_FN, _I, _PI, _PD, _PD, _PD, _PD, _PD, _PD)),
+    "emu_set_watchdog": (_I, (_I, _I, _D)),
+    "emu_advance": (_I, (_D,)),
+    "emu_serve": (_I, (_D,)),
+    "emu_follow_wall": (_L, (_D,)),
+    "emu_skipped_periods": (_L, ()),
+    "emu_attach": (_I, (ctypes.c_char_p,)),
+    "emu_detach": (None, ()),
+    "emu_begin_pass": (None, (_I,)),
+    "emu_schedule_fault": (_I, (_I, _I, _D, _I, _I)),
+    "emu_set_cards": (None, (_I,)),
+    "emu_set_alarm": (None, (_I, _I)),
+    "emu_glitch": (None, (_I, _I)),
+    "emu_lockstep": (_I, ()),
+    "emu_time": (_D, ()),
+    "emu_steps": (_L, ()),
+    "emu_plant_failed": (_I, ()),
+    "emu_sevon": (_I, (_I,)),
+    "emu_drive_on": (_I, (_I,)),
+    "emu_pulse_rate": (_D, (_I,)),
+    "emu_joint": (_I, (_I, _PD, _PD)),
+    "emu_relay": (_I, (_PD, _PD, _PL)),
+    "emu_lag": (None, (_PL, _PL, _PD, _PD)),
+    "emu_calls": (_L, (ctypes.c_char_p,)),
+    "emu_last_args": (_I, (ctypes.c_char_p, _PD, _I)),
+    "emu_errors": (_I, ()),
+    "emu_last_error": (ctypes.c_char_p, ()),
+}
+
+
+class EmulatorError(RuntimeError):
+    pass
+
+
+def load(library: Path) -> ctypes.CDLL:
+    """The emulator library with its emu_* functions declared (ctypes loads a path once per
+    process, so every handle of one path shares the one card this process maps)."""
+    lib = ctypes.CDLL(str(library))
+    for name, (restype, argtypes) in EMU_SIGNATURES.items():
+        fn = getattr(lib, name)
+        fn.restype, fn.argtypes = restype, argtypes
+    return lib
+
+
+class CardFault(BaseModel):
+    """A fault the emulated card raises ``time`` s into pass ``iteration``: the drive's alarm
+    (ALM input), or an encoder glitch of ``counts`` counts on card axis ``axis``."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["alarm", "glitch"]
+    iteration: int = Field(ge=0)
+    time: float = Field(ge=0)
+    axis: int = Field(ge=0, lt=ALL_AXES)
+    counts: int = 0
+
+
+@dataclass(frozen=True)
+class Relay:
+    """The watchdog relay as the card saw it: times are card time (s)."""
+
+    closed: bool
+    last_edge: float  # the last edge on its feed output
+    opened_at: float  # its last drop-out
+    trips: int
+
+
+@dataclass(frozen=True)
+class Lag:
+    """Free running: encoder reads, reads that found the stepped state over two drive periods
+    behind the wall clock, and the mean and largest lag (s)."""
+
+    reads: int
+    late: int
+    mean: float
+    max: float
+
+
+class CardControl:
+    """Control and inspection of the card served at ``path`` (see the module)."""
+
+    def __init__(self, library: Path, path: Path) -> None:
+        self.lib = load(library)
+        self.path = Path(path)
+        if self.lib.emu_attach(str(self.path).encode()) != 0:
+            raise EmulatorError(f"no emulated DMC2610 served at {self.path} (see stderr)")
+        self.attached = True
+
+    def close(self) -> None:
+        if self.attached:
+            self.attached = False
+            self.lib.emu_detach()
+
+    def __enter__(self) -> CardControl:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _call(self, name: str, *args: Any) -> Any:
+        if not self.attached:
+            raise EmulatorError(f"card control of {self.path} is closed")
+        return getattr(self.lib, name)(*args)
+
+    # -- the pass and faults -----------------------------------------------------------------------
+    def begin_pass(self, iteration: int) -> None:
+        """Pass ``iteration`` starts now: pass time restarts at 0 and that pass's faults are armed.
+        The disturbance belongs to the task: from its start iteration on it acts over each pass,
+        [0, duration) of pass time, and not during the reset moves between passes."""
+        self._call("emu_begin_pass", iteration)
+
+    def on_status(self, state: str, iteration: int, reason: str | None) -> None:
+        """The session's status hook: "running" comes just before tick 0 of a pass."""
+        if state == "running":
+            self.begin_pass(iteration)
+
+    def schedule(self, fault: CardFault) -> None:
+        if self._call("emu_schedule_fault", FAULT_KINDS[fault.kind], fault.iteration, fault.time, fault.axis,
+                      fault.counts) != 0:
+            raise EmulatorError(f"cannot schedule {fault} (at most 8 faults)")
+
+    def set_cards(self, n: int) -> None:
+        self._call("emu_set_cards", n)
+
+    def set_alarm(self, axis: int, on: bool) -> None:
+        self._call("emu_set_alarm", axis, int(on))
+
+    def glitch(self, axis: int, counts: int) -> None:
+        self._call("emu_glitch", axis, counts)
+
+    # -- inspection --------------------------------------------------------------------------------
+    def lockstep(self) -> bool:
+        return bool(self._call("emu_lockstep"))
+
+    def time(self) -> float:
+        return self._call("emu_time")
+
+    def plant_failed(self) -> bool:
+        return bool(self._call("emu_plant_failed"))
+
+    def pulse_rate(self, axis: int) -> float:
+        return self._call("emu_pulse_rate", axis)
+
+    def servo_level(self, axis: int) -> int:
+        """The SEVON output level of a card axis (kept while the card is closed)."""
+        return self._call("emu_sevon", axis)
+
+    def drive_on(self, axis: int) -> bool:
+        """Whether the drive behind a card axis is powered (SEVON, relay and alarm allowing it)."""
+        return bool(self._call("emu_drive_on", axis))
+
+    def joint(self, j: int) -> tuple[float, float]:
+        q, v = ctypes.c_double(), ctypes.c_double()
+        if self._call("emu_joint", j, ctypes.byref(q), ctypes.byref(v)) != 0:
+            raise EmulatorError(f"the emulated arm has no joint {j}")
+        return q.value, v.value
+
+    def relay(self) -> Relay:
+        edge, opened, trips = ctypes.c_double(), ctypes.c_double(), ctypes.c_long()
+        closed = self._call("emu_relay", ctypes.byref(edge), ctypes.byref(opened), ctypes.byref(trips))
+        return Relay(bool(closed), edge.value, opened.value, trips.value)
+
+    def lag(self) -> Lag:
+        reads, late, mean, worst = ctypes.c_long(), ctypes.c_long(), ctypes.c_double(), ctypes.c_double()
+        self._call("emu_lag", ctypes.byref(reads), ctypes.byref(late), ctypes.byref(mean), ctypes.byref(worst))
+        return Lag(reads.value, late.value, mean.value, worst.value)
+
+    def calls(self, function: str) -> int:
+        count = self._call("emu_calls", function.encode())
+        if count < 0:
+            raise EmulatorError(f"the emulated library has no function {function}")
+        return count
+
+    def last_args(self, function: str, n: int) -> list[float]:
+        out = (ctypes.c_double * n)()
+        if self._call("emu_last_args", function.encode(), out, n) != 0:
+            raise EmulatorError(f"the emulated library has no function {function}")
+        return list(out)
+
+    def api_errors(self) -> int:
+        return self._call("emu_errors")
+
+    def last_error(self) -> str:
+        return (self._call("emu_last_error") or b"").decode()

@@ -1,0 +1,80 @@
+"""`railc-hil sim-plant --dmc2610 [PATH]`: the emulated DMC2610, its drives and the arm as a
+process of their own. Emulator entry point ``dmc2610``.
+
+It serves the card at PATH (default: $DMC2610_EMU_SHM, else /dev/shm/railc-hil-dmc2610), the file
+that the controller's copy of the emulated vendor library (``backend.options.library``) maps at
+d2610_board_init; so `railc-hil run` and `railc-hil daemon` drive it through the DMC2610 driver
+exactly as they drive the card on the robot. Lockstep with a stepped clock (one controller sample
+per edge of the watchdog feed), free running with a real-time one (the card follows the wall
+clock, a drive period at a time), as the config's ``clock.kind`` says.
+
+The library is built first (make) into the folder ``backend.options.library`` names, so both
+processes load the same build.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import threading
+from pathlib import Path
+
+from railc_hil.app.config import Config
+from railc_hil.hal.registry import BackendError
+from sim_backend.dmc2610.control import EmulatorError
+from sim_backend.dmc2610.emu import LIBRARY_NAME, CardModel, EmulatedCard, build_library
+
+log = logging.getLogger(__name__)
+
+ENV_PATH = "DMC2610_EMU_SHM"
+DEFAULT_PATH = Path("/dev/shm/railc-hil-dmc2610")
+SERVE_SLICE = 0.2  # s the card is served between two looks at the stop flag
+
+
+def card_path(endpoint: str) -> Path:
+    """Where the card is served: the command line's PATH, else the variable the library reads."""
+    return Path(endpoint or os.environ.get(ENV_PATH) or DEFAULT_PATH)
+
+
+def emulator_library(config: Config) -> Path:
+    """The configured library, built from source if it is this emulator's."""
+    library = Path(config.backend.options.get("library", ""))
+    if library.name != LIBRARY_NAME:
+        raise BackendError(f"backend.options.library: {str(library)!r} is not the emulated card ({LIBRARY_NAME})")
+    try:
+        return build_library(library.parent)
+    except EmulatorError as exc:
+        raise BackendError(str(exc)) from exc
+
+
+def serve(config: Config, endpoint: str) -> int:
+    """Serve the card until SIGTERM / SIGINT."""
+    if config.backend.name != "dmc2610":
+        raise BackendError(f"backend.name: sim-plant --dmc2610 emulates the dmc2610 backend, not "
+                           f"{config.backend.name!r}")
+    library, path = emulator_library(config), card_path(endpoint)
+    lockstep = config.clock.kind == "stepped"
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        card = EmulatedCard(library, config, path, lockstep, CardModel())
+    except EmulatorError as exc:
+        raise BackendError(str(exc)) from exc
+    with card:
+        mode = "lockstep" if lockstep else "free running"
+        print(f"sim-plant: emulated DMC2610 at {path} ({mode}); the controller finds it with {ENV_PATH}={path}",
+              flush=True)
+        while not stop.is_set():
+            card.serve(SERVE_SLICE)
+        control = card.control
+        relay, lag = control.relay(), control.lag()
+        summary = (f"card time {control.time():.3f} s, relay drop-outs {relay.trips}, card API misuse "
+                   f"{control.api_errors()}{' (' + control.last_error() + ')' if control.api_errors() else ''}")
+        if not lockstep:
+            summary += (f", encoder reads {lag.reads} of which over two drive periods behind {lag.late} (lag mean "
+                        f"{lag.mean * 1e6:.0f} us, max {lag.max * 1e6:.0f} us), periods skipped "
+                        f"{card.skipped_periods()}")
+    log.warning("sim-plant stopped: %s", summary)
+    return 0
