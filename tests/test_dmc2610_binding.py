@@ -324,7 +324,7 @@ def test_samples_are_stamped_with_the_card_clock(axes, ctl) -> None:
     assert state.t >= 25e-3 and state.fresh
 
 
-def test_a_tick_whose_card_clock_stood_still_is_stale(axes, library) -> None:
+def test_a_tick_whose_card_clock_stood_still_is_stale(axes, library, caplog) -> None:
     axes.open()
     axes.enable()
     axes.read()
@@ -334,6 +334,9 @@ def test_a_tick_whose_card_clock_stood_still_is_stale(axes, library) -> None:
     axes.cycle()
     assert not axes.read().fresh
     assert axes.stale_samples == 1
+    with caplog.at_level(logging.WARNING):
+        axes.end_pass()
+    assert "1 tick(s) since the last report found the card's clock standing" in caplog.text
 
 
 def test_the_relay_drops_servo_on_when_the_feed_stops(axes, card, ctl) -> None:
@@ -364,6 +367,29 @@ def test_the_relay_drops_servo_on_when_the_feed_stops(axes, card, ctl) -> None:
     one_count = [1 / c for c in axes.options.counts_per_unit()]
     assert all(abs(a - b) < c for a, b, c in zip(later, settled, one_count)), (settled, later)  # at rest
     assert settled[1:] == pytest.approx(dropped[1:], abs=5e-3)  # braked under the arm's weight, not fallen
+
+
+def test_a_pause_at_rest_drops_the_relay_and_the_next_ticks_close_it(axes, card, ctl) -> None:
+    """Between passes the session learns and commits without ticking: if that outlasts the relay's
+    time, the drives drop onto their brakes at rest, and the next ticks feed the relay closed
+    again without a fault."""
+    axes.open()
+    axes.enable()
+    for _ in range(50):
+        axes.read()
+        axes.write((0.5, -0.5, 0.2))
+        axes.cycle()
+    axes.end_pass()  # decelerate to rest
+    before = [ctl.joint(j)[0] for j in range(3)]
+    card.advance(0.3)  # the pause
+    assert not ctl.relay().closed and not any(ctl.drive_on(a) for a in range(3))
+    for _ in range(3):
+        state = axes.read()
+        assert state.faults == (AxisFault.NONE,) * 3
+        axes.write((0.0, 0.0, 0.0))
+        axes.cycle()
+    assert ctl.relay().closed and all(ctl.drive_on(a) for a in range(3))
+    assert [ctl.joint(j)[0] for j in range(3)] == pytest.approx(before, abs=5e-3)  # held (the brakes give 4 mrad)
 
 
 def test_enable_fails_when_the_relay_does_not_close(card, config) -> None:

@@ -1,7 +1,9 @@
 """The loop and session on the emulated DMC2610 in lockstep: short passes, the stop and abort paths.
 
-Passes are shortened to 0.4 s (the sinusoid of configs/dmc2610.toml, cut): what these tests
-check, how a pass ends, does not depend on the pass length; convergence has its own file.
+The card is served by this process (sim_backend.dmc2610.emu.run); the session and the driver
+are the ones `railc-hil run` makes. Passes are shortened to 0.4 s (the sinusoid of
+configs/dmc2610.toml, cut): what these tests check, how a pass ends, does not depend on the pass
+length; convergence has its own file.
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ import pytest
 
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config, load_config
-from sim_backend.dmc2610.emu import CardFault, DriveModel, EmulatorError, build_library, run, with_library
+from sim_backend.dmc2610.control import CardFault, EmulatorError
+from sim_backend.dmc2610.emu import CardModel, build_library, run, with_library
 from tests.conftest import CONFIGS
 
 PASS = 0.4  # s
@@ -32,16 +35,16 @@ def short_config(**safety) -> Config:
 
 def assert_safe(card) -> None:
     """Pulses stopped and every servo off, as the card itself reports."""
-    axes = card.wiring.axes
-    assert [card.pulse_rate(a) for a in axes] == [0.0, 0.0, 0.0]
-    assert [card.servo_level(a) for a in axes] == [1, 1, 1]  # servo_on_level = 0, so off is 1
-    assert card.api_errors() == 0, card.last_error()
+    axes, ctl = card.wiring.axes, card.control
+    assert [ctl.pulse_rate(a) for a in axes] == [0.0, 0.0, 0.0]
+    assert [ctl.servo_level(a) for a in axes] == [1, 1, 1]  # servo_on_level = 0, so off is 1
+    assert ctl.api_errors() == 0, ctl.last_error()
 
 
 def test_completed_run_ends_with_a_decelerated_stop(library) -> None:
     summaries, card, _ = run(short_config(), library, iterations=2)
     assert [s.status for s in summaries] == ["completed", "completed"]
-    assert card.calls("d2610_decel_stop") >= 1 and card.calls("d2610_emg_stop") == 0
+    assert card.control.calls("d2610_decel_stop") >= 1 and card.control.calls("d2610_emg_stop") == 0
     assert_safe(card)
 
 
@@ -62,7 +65,7 @@ def test_card_faults_abort_with_pulses_stopped_and_servos_off(library, fault, re
     summaries, card, session = run(short_config(), library, iterations=3, faults=[fault])
     assert [s.status for s in summaries] == ["completed", "aborted"]
     assert reason in summaries[1].reason
-    assert card.calls("d2610_emg_stop") == 1  # the abort path, not the decelerated stop
+    assert card.control.calls("d2610_emg_stop") == 1  # the abort path, not the decelerated stop
     assert session.law.iteration == 1  # nothing learned from the aborted pass
     assert_safe(card)
 
@@ -74,7 +77,7 @@ def test_supervisor_trip_aborts_the_same_way(library) -> None:
     assert [s.status for s in summaries] == ["aborted"]
     assert "velocity limit on q1" in summaries[0].reason
     assert not summaries[0].reason.startswith("during reset")
-    assert card.calls("d2610_emg_stop") == 1
+    assert card.control.calls("d2610_emg_stop") == 1
     assert_safe(card)
 
 
@@ -86,7 +89,7 @@ def test_a_blown_up_plant_trips_the_drives(library) -> None:
             "position_max": [1e9] * 3}
     data = short_config(**wide).model_dump()
     data["backend"]["options"]["glitch_margin"] = 1e300
-    summaries, card, _ = run(Config.model_validate(data), library, iterations=1, drive=DriveModel(bandwidth=1000.0))
+    summaries, card, _ = run(Config.model_validate(data), library, iterations=1, model=CardModel(bandwidth=1000.0))
     assert summaries[-1].status == "aborted"
     assert "ALARM" in summaries[-1].reason
     assert card.failure is not None and "integration failed" in card.failure

@@ -127,10 +127,13 @@ class Dmc2610Axes(AxisGroup):
         self.pulses = [PulseAxis(lib, a, hi, lo, options.stop_time)
                        for a, hi, lo in zip(options.axes, options.max_pulse_rate, options.min_pulse_rate)]
         self.stale_samples = 0  # reads whose card clock had not moved since the previous tick
+        self._stale_reported = 0
         self._t0 = 0.0
         self._now = 0.0  # card time of the latest read
         self._seen = 0.0  # card time of the latest read before the last tick ended
         self._feed_level = 0
+        self._open_since: float | None = None  # card time the relay was found open, None while closed
+        self._opened_moving = False  # it was found open while the card was pulsing
         self._relay_reported = False
         self._reported_glitch = [False] * self.n_axes
         self._clamped_reported = [0] * self.n_axes
@@ -170,8 +173,8 @@ class Dmc2610Axes(AxisGroup):
             p.stopped()
         self._clamped_reported = [0] * self.n_axes
         self._reported_glitch = [False] * self.n_axes
-        self._relay_reported = False
-        self.stale_samples = 0
+        self._open_since, self._relay_reported = None, False
+        self.stale_samples = self._stale_reported = 0
         self.timer.start()
         self._t0 = self._now = self.timer.now()
         self._seen = -1.0  # the first read after open is news
@@ -191,7 +194,7 @@ class Dmc2610Axes(AxisGroup):
         if wrong:
             self._servo_off()
             raise BackendError(f"dmc2610: SEVON of card axes {wrong} does not read back level {on} after writing it")
-        self._relay_reported = False
+        self._open_since, self._relay_reported = None, False
         self._set_status(AxisStatus.READY | AxisStatus.ENABLED)
 
     def disable(self) -> None:
@@ -222,6 +225,7 @@ class Dmc2610Axes(AxisGroup):
         if self.phase is Phase.ENABLED:
             self._decelerate()
         self._report_clamps()
+        self._report_stale()
 
     def _decelerate(self) -> None:
         lib, stop = self.lib, self.options.stop_time
@@ -262,6 +266,7 @@ class Dmc2610Axes(AxisGroup):
         self._servo_off()
         self._set_status(AxisStatus.READY)
         self._report_clamps()
+        self._report_stale()
 
     def _servo_off(self) -> None:
         lib, off = self.lib, 1 - self.options.servo_on_level
@@ -295,7 +300,7 @@ class Dmc2610Axes(AxisGroup):
             self._report_glitches()
         else:
             faults = self._healthy
-        if self.phase is Phase.ENABLED and not self._relay_closed():
+        if self.phase is Phase.ENABLED and not self._relay_tolerated(now):
             faults = tuple(f | d for f, d in zip(faults, self._relay_open))
             self._report_relay()
         return AxisState(now - self._t0, q, qdot, faults, self._status, fresh)
@@ -314,11 +319,29 @@ class Dmc2610Axes(AxisGroup):
     def _set_status(self, flags: AxisStatus) -> None:
         self._status = (flags,) * self.n_axes
 
+    def _relay_tolerated(self, now: float) -> bool:
+        """Whether the relay is closed, or open in a way that is part of the design: a pause at
+        rest without ticks (between passes: learning and the store's commit) outlasted the
+        relay's time, the drives dropped onto their brakes, and the ticks since feed it again;
+        it may take relay_pull_in to close. Open while the card pulses, or for longer, is a fault:
+        the drives have lost servo-on in motion."""
+        if self._relay_closed():
+            self._open_since = None
+            return True
+        if self._open_since is None:
+            self._open_since = now
+            self._opened_moving = any(self.lib.d2610_check_done(a) == MOVING for a in self.options.axes)
+            if not self._opened_moving:
+                log.info("dmc2610: the watchdog relay dropped out during a pause at rest; feeding it again")
+        return not self._opened_moving and now - self._open_since <= self.options.relay_pull_in
+
     def _report_relay(self) -> None:
         if not self._relay_reported:
             self._relay_reported = True
-            log.error("dmc2610: the watchdog relay is open while the drives are enabled: servo-on is cut on every "
-                      "drive (ticks stopped for longer than the relay's time?)")
+            why = ("in motion (ticks stopped for longer than the relay's time?)" if self._opened_moving else
+                   f"and did not close again within {self.options.relay_pull_in:g} s of feeding")
+            log.error("dmc2610: the watchdog relay is open while the drives are enabled, %s: servo-on is cut on "
+                      "every drive", why)
 
     def _report_glitches(self) -> None:
         for j, (g, done) in enumerate(zip(self.feedback.glitched, self._reported_glitch)):
@@ -327,6 +350,13 @@ class Dmc2610Axes(AxisGroup):
                 log.error("dmc2610: encoder of card axis %d jumped %d counts in one sample, faster than the axis "
                           "can move: noise on the encoder lines; its position is not trusted until reopened",
                           self.options.axes[j], self.feedback.last_jump[j])
+
+    def _report_stale(self) -> None:
+        new = self.stale_samples - self._stale_reported
+        if new:
+            log.warning("dmc2610: %d tick(s) since the last report found the card's clock standing (stale samples; "
+                        "%d since open)", new, self.stale_samples)
+            self._stale_reported = self.stale_samples
 
     def _report_clamps(self) -> None:
         new = [c - r for c, r in zip(self.pulse_rate_clamps, self._clamped_reported)]

@@ -65,6 +65,8 @@ static double ramp_rate(const struct axis *a) {
 }
 
 void card_watchdog_edge(double t) {
+    if (card->fed && t - card->last_edge > card->longest_gap) card->longest_gap = t - card->last_edge;
+    card->fed = 1;
     card->last_edge = t;
     card->relay_closed = 1; /* a retriggerable relay pulls in at the first edge */
 }
@@ -289,27 +291,31 @@ API int emu_joint(int j, double *q, double *qdot) {
     return 0;
 }
 
-/* The relay: closed now, card time of the last feed edge and of the last drop-out, drop-outs. */
-API int emu_relay(double *last_edge, double *opened_at, long *trips) {
+/* The relay: closed now, card time of the last feed edge and of the last drop-out, drop-outs, and
+ * the longest time between two edges since d2610_board_init. */
+API int emu_relay(double *last_edge, double *opened_at, long *trips, double *longest_gap) {
     if (!card) return -1;
     link_lock();
     int closed = card->relay_closed;
     *last_edge = card->last_edge;
     *opened_at = card->relay_opened_at;
     *trips = card->relay_trips;
+    *longest_gap = card->longest_gap;
     link_unlock();
     return closed;
 }
 
 /* Free running: encoder reads, those that found the stepped state more than two drive periods
- * behind the wall clock, and the mean and largest lag (s). */
-API void emu_lag(long *reads, long *late, double *mean, double *max) {
+ * behind the wall clock, the mean and largest lag (s), and the emulator's latest wake-up (s
+ * after the end of the drive period it was to step). */
+API void emu_lag(long *reads, long *late, double *mean, double *max, double *wake_max) {
     if (!card) return;
     link_lock();
     *reads = card->lag_reads;
     *late = card->late_reads;
     *mean = card->lag_reads ? card->lag_sum / card->lag_reads : 0.0;
     *max = card->lag_max;
+    *wake_max = card->wake_max;
     link_unlock();
 }
 

@@ -99,6 +99,8 @@ struct card {
     int relay_closed;
     double last_edge;       /* card time of the last edge on watchdog_output */
     double relay_opened_at; /* card time the relay last dropped out */
+    double longest_gap;     /* the longest time between two edges since d2610_board_init, s: the relay time's margin */
+    int fed;                /* an edge has come since d2610_board_init */
     long relay_trips;
 
     /* the emulator's side channel (sim_backend/dmc2610/control.py): pass index and faults */
@@ -110,6 +112,7 @@ struct card {
     /* free running: how far behind the wall clock the stepped state was at encoder reads */
     long lag_reads, late_reads;
     double lag_sum, lag_max;
+    double wake_max; /* free running: the emulator's latest wake-up after a drive period's end, s */
 
     long calls[FN_COUNT];
     double last_args[FN_COUNT][MAX_ARGS];

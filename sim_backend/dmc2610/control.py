@@ -54,8 +54,8 @@ EMU_SIGNATURES: dict[str, tuple[Any, tuple[Any, ...]]] = {
     "emu_drive_on": (_I, (_I,)),
     "emu_pulse_rate": (_D, (_I,)),
     "emu_joint": (_I, (_I, _PD, _PD)),
-    "emu_relay": (_I, (_PD, _PD, _PL)),
-    "emu_lag": (None, (_PL, _PL, _PD, _PD)),
+    "emu_relay": (_I, (_PD, _PD, _PL, _PD)),
+    "emu_lag": (None, (_PL, _PL, _PD, _PD, _PD)),
     "emu_calls": (_L, (ctypes.c_char_p,)),
     "emu_last_args": (_I, (ctypes.c_char_p, _PD, _I)),
     "emu_errors": (_I, ()),
@@ -97,17 +97,20 @@ class Relay:
     last_edge: float  # the last edge on its feed output
     opened_at: float  # its last drop-out
     trips: int
+    longest_gap: float  # the longest time between two edges since d2610_board_init: the relay time's margin
 
 
 @dataclass(frozen=True)
 class Lag:
     """Free running: encoder reads, reads that found the stepped state over two drive periods
-    behind the wall clock, and the mean and largest lag (s)."""
+    behind the wall clock, the mean and largest lag (s), and the emulator's latest wake-up (s
+    after the end of a drive period)."""
 
     reads: int
     late: int
     mean: float
     max: float
+    wake_max: float
 
 
 class CardControl:
@@ -190,14 +193,16 @@ class CardControl:
         return q.value, v.value
 
     def relay(self) -> Relay:
-        edge, opened, trips = ctypes.c_double(), ctypes.c_double(), ctypes.c_long()
-        closed = self._call("emu_relay", ctypes.byref(edge), ctypes.byref(opened), ctypes.byref(trips))
-        return Relay(bool(closed), edge.value, opened.value, trips.value)
+        edge, opened, trips, gap = ctypes.c_double(), ctypes.c_double(), ctypes.c_long(), ctypes.c_double()
+        closed = self._call("emu_relay", ctypes.byref(edge), ctypes.byref(opened), ctypes.byref(trips),
+                            ctypes.byref(gap))
+        return Relay(bool(closed), edge.value, opened.value, trips.value, gap.value)
 
     def lag(self) -> Lag:
-        reads, late, mean, worst = ctypes.c_long(), ctypes.c_long(), ctypes.c_double(), ctypes.c_double()
-        self._call("emu_lag", ctypes.byref(reads), ctypes.byref(late), ctypes.byref(mean), ctypes.byref(worst))
-        return Lag(reads.value, late.value, mean.value, worst.value)
+        reads, late = ctypes.c_long(), ctypes.c_long()
+        mean, worst, wake = ctypes.c_double(), ctypes.c_double(), ctypes.c_double()
+        self._call("emu_lag", *(ctypes.byref(x) for x in (reads, late, mean, worst, wake)))
+        return Lag(reads.value, late.value, mean.value, worst.value, wake.value)
 
     def calls(self, function: str) -> int:
         count = self._call("emu_calls", function.encode())

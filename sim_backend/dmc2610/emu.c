@@ -19,7 +19,8 @@
  * Free running, a read between two of the emulator's drive periods sees the counters where the
  * last period left them, carried forward to the wall clock at their rates (encoder at the arm's
  * velocity, pulse counter at its pulse rate): the card's counters run continuously, the arm is
- * integrated in 1 ms steps. A card whose emulator has stopped stepping freezes.
+ * integrated in 1 ms steps. They are carried two periods at most: a card whose emulator has
+ * fallen further behind (or stopped) stands still until it catches up.
  *
  * Where the vendor manual leaves behaviour open, this emulator is strict: a call it does not
  * accept (a speed change without d2610_variety_speed_range, a t_vmove on a moving axis, a call
@@ -45,7 +46,7 @@
 typedef uint16_t WORD;
 typedef int32_t LONG32; /* the vendor header's long */
 
-#define FREEZE_LAG 0.05 /* s: an emulator this far behind the wall clock has stopped; its counters stand */
+#define CARRY_PERIODS 2 /* drive periods the counters are carried forward at most; an emulator further behind is late */
 
 static void note(enum fn f, int n, const double *args) {
     card->calls[f]++;
@@ -87,18 +88,21 @@ static int bit_for(enum fn f, WORD cardno, WORD bitno) {
     return bitno;
 }
 
-/* How far the wall clock is past the last stepped drive period (free running; 0 in lockstep). */
+/* How far the counters are carried forward from the last stepped drive period: free running, the
+ * wall clock's lead, at most CARRY_PERIODS periods (an emulator further behind has fallen late, and
+ * its counters stop there until it catches up: the card's clock stands, which the driver sees as a
+ * stale sample); 0 in lockstep. */
 static double lag(int count) {
     if (card->lockstep) return 0.0;
-    double d = link_now() - card->time;
+    double d = link_now() - card->time, cap = CARRY_PERIODS * card->servo_period;
     if (d < 0) d = 0;
     if (count) {
         card->lag_reads++;
         card->lag_sum += d;
         if (d > card->lag_max) card->lag_max = d;
-        if (d > 2 * card->servo_period) card->late_reads++;
+        if (d > cap) card->late_reads++;
     }
-    return d < FREEZE_LAG ? d : 0.0;
+    return d < cap ? d : cap;
 }
 
 /* ---- the vendor API ---------------------------------------------------------------------- */
@@ -111,6 +115,7 @@ API WORD CALL d2610_board_init(void) {
         fprintf(stderr, "dmc2610 emulator: the card's emulator has not attached the arm yet\n");
     } else if (card->cards_present) {
         for (int i = 0; i < AXES_PER_CARD; i++) card_stop_axis(&card->ax[i]); /* initialisation stops the pulses */
+        card->fed = 0;
         card->open = 1;
         cards = (WORD)card->cards_present;
     }

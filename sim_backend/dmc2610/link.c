@@ -322,6 +322,7 @@ API long emu_follow_wall(double seconds) {
             card->wall_base += skip * period;
             target -= skip * period;
         }
+        if (target - card->time - period > card->wake_max) card->wake_max = target - card->time - period;
         while (card->time + period <= target) {
             card_step(period);
             n++;

@@ -14,6 +14,7 @@ processes load the same build.
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
@@ -62,6 +63,9 @@ def serve(config: Config, endpoint: str) -> int:
         card = EmulatedCard(library, config, path, lockstep, CardModel())
     except EmulatorError as exc:
         raise BackendError(str(exc)) from exc
+    gc.collect()
+    gc.freeze()
+    gc.disable()  # no collector pause between two drive periods: stepping the arm makes no cycles
     with card:
         mode = "lockstep" if lockstep else "free running"
         print(f"sim-plant: emulated DMC2610 at {path} ({mode}); the controller finds it with {ENV_PATH}={path}",
@@ -70,11 +74,12 @@ def serve(config: Config, endpoint: str) -> int:
             card.serve(SERVE_SLICE)
         control = card.control
         relay, lag = control.relay(), control.lag()
-        summary = (f"card time {control.time():.3f} s, relay drop-outs {relay.trips}, card API misuse "
+        summary = (f"card time {control.time():.3f} s, relay drop-outs {relay.trips}, longest pause of the watchdog "
+                   f"feed {relay.longest_gap * 1e3:.1f} ms, card API misuse "
                    f"{control.api_errors()}{' (' + control.last_error() + ')' if control.api_errors() else ''}")
         if not lockstep:
-            summary += (f", encoder reads {lag.reads} of which over two drive periods behind {lag.late} (lag mean "
-                        f"{lag.mean * 1e6:.0f} us, max {lag.max * 1e6:.0f} us), periods skipped "
-                        f"{card.skipped_periods()}")
+            summary += (f", encoder reads {lag.reads} of which over two drive periods late {lag.late} (lag mean "
+                        f"{lag.mean * 1e6:.0f} us, max {lag.max * 1e6:.0f} us), latest wake-up "
+                        f"{lag.wake_max * 1e6:.0f} us, periods skipped {card.skipped_periods()}")
     log.warning("sim-plant stopped: %s", summary)
     return 0
