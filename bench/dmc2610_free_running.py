@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import tempfile
 import time
 from pathlib import Path
@@ -26,26 +25,19 @@ import numpy as np
 
 from railc_hil.app.config import load_config
 from sim_backend.dmc2610.emu import build_library
-from sim_backend.dmc2610.process import PlantProcess, run_controller
+from sim_backend.dmc2610.process import PlantProcess, config_variant, run_controller
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_running_config(source: Path, folder: Path, library: Path, seconds: float, priority: int) -> Path:
     """A copy of ``source`` with the real-time clock, enough passes, and its files in ``folder``."""
-    config = load_config(source)
-    passes = max(1, math.ceil(seconds / config.timing.duration))
-    text = source.read_text()
-    for pattern, value in ((r'(?m)^kind = "stepped".*$', f'kind = "realtime"\npriority = {priority}'),
-                           (r"(?m)^iterations = \d+", f"iterations = {passes}"),
-                           (r'(?m)^library = ".*?"', f'library = "{library}"'),
-                           (r'(?m)^path = "var/railc-hil.sqlite"', f'path = "{folder / "store.sqlite"}"'),
-                           (r'(?m)^plots_dir = ".*?"', f'plots_dir = "{folder / "plots"}"')):
-        text, n = re.subn(pattern, value, text)
-        assert n == 1, pattern
-    path = folder / source.name
-    path.write_text(text)
-    return path
+    passes = max(1, math.ceil(seconds / load_config(source).timing.duration))
+    return config_variant(source, folder, {
+        "clock.kind": "realtime", "clock.priority": priority, "run.iterations": passes,
+        "backend.options.library": str(library), "store.path": str(folder / "store.sqlite"),
+        "output.plots_dir": str(folder / "plots"),
+    })
 
 
 def main() -> None:

@@ -71,7 +71,7 @@ class Dmc2610Options(BaseModel):
     max_pulse_rate: list[Positive]  # pulses/s; faster commands are clamped and counted
     min_pulse_rate: list[NonNegative] = [1.0, 1.0, 1.0]  # pulses/s; slower commands stop the axis
     stop_time: Positive = 0.1  # s, deceleration of a normal stop (and Tacc/Tdec of the profiles)
-    velocity_cutoff_hz: Positive = 100.0  # first-order filter on the encoder velocity
+    velocity_bandwidth_hz: Positive = 80.0  # the velocity tracker's poles, exp(-2 pi f dt) per sample (feedback.py)
     glitch_margin: Annotated[float, Field(gt=1, allow_inf_nan=False)] = 2.0  # x max_pulse_rate, in counts
     servo_on_level: Literal[0, 1] = 0  # SEVON output level that enables the drive
     timer_axis: Annotated[int, Field(ge=0, le=65535)] = 5  # a card axis with nothing connected: the card's clock
@@ -123,7 +123,7 @@ class Dmc2610Axes(AxisGroup):
         counts_per_unit = options.counts_per_unit()
         max_count_rate = [options.glitch_margin * r * c / p
                           for r, c, p in zip(options.max_pulse_rate, counts_per_unit, self._pulses_per_unit)]
-        self.feedback = EncoderFeedback(counts_per_unit, options.velocity_cutoff_hz, sample_time / 2, max_count_rate)
+        self.feedback = EncoderFeedback(counts_per_unit, options.velocity_bandwidth_hz, sample_time / 2, max_count_rate)
         self.pulses = [PulseAxis(lib, a, hi, lo, options.stop_time)
                        for a, hi, lo in zip(options.axes, options.max_pulse_rate, options.min_pulse_rate)]
         self.stale_samples = 0  # reads whose card clock had not moved since the previous tick

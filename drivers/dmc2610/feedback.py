@@ -5,20 +5,22 @@ difference of two reads taken modulo 2^32 as a signed number is the motion betwe
 long as that is under 2^31 counts (over half an hour at 10^6 counts/s), so the driver adds
 these differences to a Python int, which never wraps.
 
-Velocity: the slope at the newest sample of the parabola through the last three velocity
-samples (unwrapped counts at t0, t1, t2, any spacing), through a first-order low-pass filter,
+Velocity: an alpha-beta-gamma tracker per axis, the steady-state Kalman filter of motion at
+constant acceleration, on the unwrapped counts. Each sample it predicts position, velocity and
+acceleration over the actual dt and corrects them by the residual r = counts - predicted:
 
-    v += a (v_parabola - v),   a = 1 - exp(-2 pi f_c dt).
+    q += g r,   v += h r / dt,   a += 2 k r / dt^2,
+    g = 1 - th^3,  h = 1.5 (1 - th)^2 (1 + th),  k = 0.5 (1 - th)^3,  th = exp(-2 pi f dt)
 
-Why the estimator's lag matters: the learning law drives Kp e + Kd edot to zero, so a velocity
-estimate that lags by tau makes the passes converge to e = -(Kd / Kp) qddot tau, not to e = 0
-(with the shipped Kd / Kp = 0.02 and the reference's 4 rad/s^2: 8e-5 tau/ms rad). The two-point
-difference (c2 - c1) / dt lags by half a sample; the parabola's slope is exact for constant
-acceleration, so only the filter's lag 1 / (2 pi f_c) is left (0.8 ms at 200 Hz). The filter
-is the exact discretisation of 1 / (1 + s / (2 pi f_c)) for the actual dt, so it keeps its
-cutoff at any loop rate or when a sample comes late. It smooths the quantisation: one count per
-sample is a velocity step of 1 / (counts_per_unit Ts), and the parabola's weights 3/2, -2, 1/2
-amplify that 1.8 times more than a plain difference. Measured trade-off: docs/dmc2610.md.
+(the fading-memory gains: the estimation error's three poles all at th, critically damped;
+th = 0 is the parabola through the last three samples). Why: the learning law drives
+Kp e + Kd edot to zero, so a velocity estimate that lags by tau makes the passes converge to
+e = -(Kd / Kp) qddot tau, not to e = 0, and a plain low-pass lags by 1 / (2 pi f). The tracker
+follows constant acceleration without lag, so it can filter the quantisation (one count per
+sample is a velocity step of 1 / (counts_per_unit Ts)) without that bias. Measured trade-off:
+docs/dmc2610.md.
+
+Only the velocity is estimated: the positions reported are the counts as read.
 
 A read less than ``min_interval`` after the last velocity sample (a second read in the same
 loop tick) refreshes the positions only: one count over microseconds would read as a huge speed.
@@ -41,12 +43,12 @@ class EncoderFeedback:
     def __init__(
         self,
         counts_per_unit: Sequence[float],
-        cutoff_hz: float,
+        bandwidth_hz: float,
         min_interval: float,
         max_count_rate: Sequence[float],
     ) -> None:
         self.scale = tuple(1.0 / c for c in counts_per_unit)
-        self.omega = 2 * math.pi * cutoff_hz
+        self.omega = 2 * math.pi * bandwidth_hz
         self.min_interval = min_interval
         self.max_count_rate = tuple(max_count_rate)
         n = len(self.scale)
@@ -55,9 +57,8 @@ class EncoderFeedback:
         self.last_jump = [0] * n  # the offending change per axis, counts
         self._raw = [0] * n
         self._counts_at_v = [0] * n
-        self._counts_before = [0] * n
-        self._h_prev = 0.0
         self._t_v = 0.0
+        self._state = [[0.0, 0.0, 0.0] for _ in range(n)]  # per axis: counts, counts/s, counts/s^2
         self.velocity = [0.0] * n
 
     def start(self, raw: Sequence[int], t: float) -> None:
@@ -66,40 +67,35 @@ class EncoderFeedback:
         self._raw = list(raw)
         self.counts = list(raw)
         self._counts_at_v = list(raw)
-        self._counts_before = list(raw)
-        self._h_prev = 0.0
         self._t_v = t
+        self._state = [[float(c), 0.0, 0.0] for c in raw]
         self.velocity = [0.0] * n
         self.glitched = [False] * n
         self.last_jump = [0] * n
 
     def update(self, raw: Sequence[int], t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """Positions (counts / counts_per_unit) and filtered velocities after a read at time t."""
+        """Positions (counts / counts_per_unit) and tracked velocities after a read at time t."""
         counts = self.counts
         for j, (r, r0) in enumerate(zip(raw, self._raw)):
             counts[j] += (r - r0 + HALF) % WRAP - HALF
         self._raw = list(raw)
-        h2 = t - self._t_v
-        if h2 >= self.min_interval:
-            h1 = self._h_prev
-            a = 1.0 - math.exp(-self.omega * h2)
+        dt = t - self._t_v
+        if dt >= self.min_interval:
+            th = math.exp(-self.omega * dt)
+            g, h, k = 1.0 - th**3, 1.5 * (1.0 - th) ** 2 * (1.0 + th) / dt, (1.0 - th) ** 3 / (dt * dt)
+            half_dt2 = 0.5 * dt * dt
             v = self.velocity
-            # derivative at t of the parabola through the last three samples (the first after
-            # start uses two): exact for constant acceleration, where a two-point difference
-            # would lag by half a sample
-            w0 = h2 / (h1 * (h1 + h2)) if h1 else 0.0
-            w1 = (h1 + h2) / (h1 * h2) if h1 else 1.0 / h2
-            w2 = (h1 + 2 * h2) / (h2 * (h1 + h2)) if h1 else 1.0 / h2
-            for j, (c, c1, c0, s, m) in enumerate(
-                zip(counts, self._counts_at_v, self._counts_before, self.scale, self.max_count_rate)
-            ):
+            for j, (c, c1, x, s, m) in enumerate(zip(counts, self._counts_at_v, self._state, self.scale,
+                                                     self.max_count_rate)):
                 step = c - c1
-                if abs(step) > m * h2 + 1 and not self.glitched[j]:
+                if abs(step) > m * dt + 1 and not self.glitched[j]:
                     self.glitched[j] = True
                     self.last_jump[j] = step
-                v[j] += a * ((w2 * c - w1 * c1 + w0 * c0) * s - v[j])
-            self._counts_before = self._counts_at_v
+                r = c - (x[0] + x[1] * dt + x[2] * half_dt2)
+                x[0] += x[1] * dt + x[2] * half_dt2 + g * r
+                x[1] += x[2] * dt + h * r
+                x[2] += k * r
+                v[j] = x[1] * s
             self._counts_at_v = list(counts)
             self._t_v = t
-            self._h_prev = h2
         return tuple(c * s for c, s in zip(counts, self.scale)), tuple(self.velocity)

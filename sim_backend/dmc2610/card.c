@@ -75,7 +75,12 @@ static void relay_check(void) {
     if (card->watchdog_output && card->relay_closed && card->time - card->last_edge >= card->relay_time) {
         card->relay_closed = 0;
         card->relay_opened_at = card->time;
-        card->relay_trips++;
+        for (int i = 0; i < AXES_PER_CARD; i++) {
+            if (card->ax[i].joint >= 0 && card->ax[i].sevon_level == SERVO_ON_LEVEL) { /* it cut a servo-on */
+                card->relay_trips++;
+                break;
+            }
+        }
     }
 }
 
@@ -130,12 +135,10 @@ void card_step(double h) {
         if (on && a->drive_on) {
             a->braking = 0;
             a->ref += (floor(a->pulses) - before) / a->pulses_per_unit;
-            double e = a->ref - q_enc, v_ref = a->dir * a->speed / a->pulses_per_unit;
-            a->integral += e * h;
-            tau[j] = a->kp * e + a->kd * (v_ref - card->qdot[j]) + a->ki * a->integral;
+            double v_ref = a->dir * a->speed / a->pulses_per_unit;
+            tau[j] = a->kp * (a->ref - q_enc) + a->kd * (v_ref - card->qdot[j]);
         } else {
             a->ref = q_enc; /* a disabled drive follows the shaft, so enabling does not jerk */
-            a->integral = 0.0;
             if (a->brake_torque > 0) tau[j] = brake(a, j);
         }
         a->drive_on = on;
@@ -156,11 +159,11 @@ void card_step(double h) {
 /* ---- the emulator's own exports ------------------------------------------------------------ */
 
 /* Connect n joints of a plant to card axes: per joint the card axis, the encoder counts and
- * command pulses per joint unit (rad or m), the drive's PID gains (N·m/rad, N·m·s/rad, N·m/(rad·s);
- * N/m... for a linear joint) and its holding brake (N·m or N; 0: none). The plant is called
- * with dt = 0 once to read its state. Returns 0, or -1 (and a message in emu_last_error). */
+ * command pulses per joint unit (rad or m), the drive's PD gains (N·m/rad and N·m·s/rad, or N/m
+ * and N·s/m) and its holding brake (N·m or N; 0: none). The plant is called with dt = 0 once to
+ * read its state. Returns 0, or -1 (and a message in emu_last_error). */
 API int emu_attach_plant(emu_plant_fn fn, int n, const int *axes, const double *counts_per_unit,
-                         const double *pulses_per_unit, const double *kp, const double *kd, const double *ki,
+                         const double *pulses_per_unit, const double *kp, const double *kd,
                          const double *brake_torque) {
     if (!card || !fn || n < 1 || n > AXES_PER_CARD) {
         if (card) card_misuse("emu_attach_plant: need a plant and 1..%d joints, got %d", AXES_PER_CARD, n);
@@ -171,8 +174,7 @@ API int emu_attach_plant(emu_plant_fn fn, int n, const int *axes, const double *
             card_misuse("emu_attach_plant: joint %d: axis %d is out of range or taken", j, axes[j]);
             return -1;
         }
-        if (!(counts_per_unit[j] > 0 && pulses_per_unit[j] > 0 && kp[j] > 0 && kd[j] >= 0 && ki[j] >= 0 &&
-              brake_torque[j] >= 0)) {
+        if (!(counts_per_unit[j] > 0 && pulses_per_unit[j] > 0 && kp[j] > 0 && kd[j] >= 0 && brake_torque[j] >= 0)) {
             card_misuse("emu_attach_plant: joint %d: scales and kp must be > 0, the rest >= 0", j);
             return -1;
         }
@@ -182,7 +184,6 @@ API int emu_attach_plant(emu_plant_fn fn, int n, const int *axes, const double *
         a->pulses_per_unit = pulses_per_unit[j];
         a->kp = kp[j];
         a->kd = kd[j];
-        a->ki = ki[j];
         a->brake_torque = brake_torque[j];
     }
     double zero[AXES_PER_CARD] = {0};
@@ -291,8 +292,9 @@ API int emu_joint(int j, double *q, double *qdot) {
     return 0;
 }
 
-/* The relay: closed now, card time of the last feed edge and of the last drop-out, drop-outs, and
- * the longest time between two edges since d2610_board_init. */
+/* The relay: closed now, card time of the last feed edge and of the last drop-out, drop-outs that
+ * cut servo-on (not those after the controller switched the servos off), and the longest time
+ * between two edges since d2610_board_init. */
 API int emu_relay(double *last_edge, double *opened_at, long *trips, double *longest_gap) {
     if (!card) return -1;
     link_lock();

@@ -46,9 +46,8 @@ struct axis {
     int alarm;
     /* drive and joint behind this axis (joint < 0: nothing connected) */
     int joint;
-    double counts_per_unit, pulses_per_unit, kp, kd, ki;
-    double ref;      /* the drive's position command, joint units */
-    double integral; /* of the drive's position error, joint units x s */
+    double counts_per_unit, pulses_per_unit, kp, kd;
+    double ref; /* the drive's position command, joint units */
     int drive_on;
     /* holding brake: applied while the drive is off (spring-applied, released by servo-on) */
     double brake_torque; /* N·m or N it holds at most; 0: no brake */
@@ -101,7 +100,7 @@ struct card {
     double relay_opened_at; /* card time the relay last dropped out */
     double longest_gap;     /* the longest time between two edges since d2610_board_init, s: the relay time's margin */
     int fed;                /* an edge has come since d2610_board_init */
-    long relay_trips;
+    long relay_trips;       /* drop-outs that cut a servo-on the controller had commanded */
 
     /* the emulator's side channel (sim_backend/dmc2610/control.py): pass index and faults */
     int pass_index; /* -1 until a controller's emulator control says which pass runs */

@@ -33,7 +33,7 @@ EMU_SIGNATURES: dict[str, tuple[Any, tuple[Any, ...]]] = {
     "emu_host_create": (_I, (ctypes.c_char_p, _I, _D, _D)),
     "emu_host_ready": (None, ()),
     "emu_host_close": (None, ()),
-    "emu_attach_plant": (_I, (PLANT_FN, _I, _PI, _PD, _PD, _PD, _PD, _PD, _PD)),
+    "emu_attach_plant": (_I, (PLANT_FN, _I, _PI, _PD, _PD, _PD, _PD, _PD)),
     "emu_set_watchdog": (_I, (_I, _I, _D)),
     "emu_advance": (_I, (_D,)),
     "emu_serve": (_I, (_D,)),
@@ -96,7 +96,7 @@ class Relay:
     closed: bool
     last_edge: float  # the last edge on its feed output
     opened_at: float  # its last drop-out
-    trips: int
+    trips: int  # drop-outs that cut a servo-on (not those after the servos were switched off)
     longest_gap: float  # the longest time between two edges since d2610_board_init: the relay time's margin
 
 

@@ -138,8 +138,7 @@ class EmulatedCard:
         w_ = self.wiring
         if self.lib.emu_attach_plant(self._callback, n, (ctypes.c_int * n)(*w_.axes), doubles(*w_.counts_per_unit()),
                                      doubles(*w_.pulses_per_unit()), doubles(*(w * w * m for m in inertia)),
-                                     doubles(*(2 * z * w * m for m in inertia)), doubles(*([0.0] * n)),
-                                     doubles(*model.brake_torque)) != 0:
+                                     doubles(*(2 * z * w * m for m in inertia)), doubles(*model.brake_torque)) != 0:
             self.close()
             raise EmulatorError(f"emulated DMC2610: {self.control.last_error() or 'bad wiring'}")
         if self.lib.emu_set_watchdog(w_.watchdog_output, w_.relay_input or 0, model.relay_time) != 0:

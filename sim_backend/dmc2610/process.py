@@ -1,14 +1,17 @@
 """`railc-hil sim-plant --dmc2610` as a child process, for the tests and benches that put the
 controller in another process than the card (as on the robot, where the card is hardware).
 
-    with PlantProcess(config_file, card_path) as plant:
-        ...  # a controller with DMC2610_EMU_SHM=card_path finds the card
+    path = config_variant(Path("configs/dmc2610.toml"), folder, {"clock.kind": "realtime"})
+    with PlantProcess(path, card_path) as plant:
+        done = run_controller(path, card_path)  # `railc-hil run` with DMC2610_EMU_SHM=card_path
     plant.summary  # the emulator's last log line: relay drop-outs, feed pauses, free-running lag
 """
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import selectors
 import signal
 import subprocess
@@ -19,6 +22,28 @@ from sim_backend.dmc2610.control import EmulatorError
 from sim_backend.dmc2610.serve import ENV_PATH
 
 READY = "sim-plant: emulated DMC2610 at"
+
+
+def config_variant(source: Path, folder: Path, changes: dict[str, object]) -> Path:
+    """A copy of the TOML file ``source`` in ``folder`` with ``changes`` ({"section.key": value},
+    values written as JSON, which TOML reads alike for numbers, strings, booleans and lists):
+    each key's line replaced in its section, or added under the section's header."""
+    text = source.read_text()
+    for dotted, value in changes.items():
+        section, key = dotted.rsplit(".", 1)
+        header = re.search(rf"(?m)^\[{re.escape(section)}\][^\n]*\n", text)
+        if header is None:
+            raise ValueError(f"{source}: no section [{section}]")
+        end = re.search(r"(?m)^\[", text[header.end():])
+        body = text[header.end(): header.end() + end.start() if end else len(text)]
+        line = f"{key} = {json.dumps(value)}"
+        body, n = re.subn(rf"(?m)^{re.escape(key)}\s*=.*$", line, body, count=1)
+        if not n:
+            body = line + "\n" + body
+        text = text[:header.end()] + body + (text[header.end() + end.start():] if end else "")
+    path = Path(folder) / source.name
+    path.write_text(text)
+    return path
 
 
 class PlantProcess:

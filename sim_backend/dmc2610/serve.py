@@ -74,8 +74,8 @@ def serve(config: Config, endpoint: str) -> int:
             card.serve(SERVE_SLICE)
         control = card.control
         relay, lag = control.relay(), control.lag()
-        summary = (f"card time {control.time():.3f} s, relay drop-outs {relay.trips}, longest pause of the watchdog "
-                   f"feed {relay.longest_gap * 1e3:.1f} ms, card API misuse "
+        summary = (f"card time {control.time():.3f} s, relay drop-outs cutting servo-on {relay.trips}, longest "
+                   f"pause of the watchdog feed {relay.longest_gap * 1e3:.1f} ms, card API misuse "
                    f"{control.api_errors()}{' (' + control.last_error() + ')' if control.api_errors() else ''}")
         if not lockstep:
             summary += (f", encoder reads {lag.reads} of which over two drive periods late {lag.late} (lag mean "
