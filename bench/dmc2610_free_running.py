@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from railc_hil.app.config import load_config
+from sim_backend.dmc2610.control import scratch_card_path
 from sim_backend.dmc2610.emu import build_library
 from sim_backend.dmc2610.process import PlantProcess, config_variant, run_controller
 
@@ -54,7 +55,7 @@ def main() -> None:
         counts = np.array(config.backend.options["counts_per_rev"]) * np.array(config.backend.options["quadrature"]) \
             * np.array(config.backend.options["gear_ratio"]) / np.array(config.backend.options["travel_per_rev"])
         t0 = time.perf_counter()
-        with PlantProcess(config_file, folder / "card", cwd=ROOT, priority=args.priority) as plant:
+        with PlantProcess(config_file, scratch_card_path(), cwd=ROOT, priority=args.priority) as plant:
             done = run_controller(config_file, plant.card, cwd=ROOT, timeout=10 * args.seconds + 120)
         wall = time.perf_counter() - t0
     summaries = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]

@@ -1,20 +1,21 @@
 """Per-pass max errors of the learning laws in velocity mode on the emulated DMC2610, in SI units
 and in encoder counts, at 1 kHz and at 10 ms.
 
-    .venv/bin/python bench/dmc2610_report.py [--passes 16] [--laws railc,railc-q]
+    .venv/bin/python bench/dmc2610_report.py [--passes 16] [--laws railc,railc-q] [--configs dmc2610.toml,...]
+                                             [--set section.key=JSON ...]
 
 Builds the emulated library (make, into a temporary folder) and runs configs/dmc2610.toml and
 configs/dmc2610-10ms.toml in lockstep on a card served by this process (the emulator told each
 pass, so the disturbance acts from iteration 5), once with each config's own law and once with
 each of --laws on the same gains; prints max |e_j| per pass (rad, rad, m) and in counts, the
 first/last ratio, and the wall time per run (the machine is shared: time is indicative, the
-errors are deterministic). A law whose options do not fit a config (railc-q's Q-filter cutoff
-above the 10 ms Nyquist frequency) is run with that config's q_cutoff.
+errors are deterministic). ``--set`` changes the configs first (e.g. --set gains.kp=[10,10,10]).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import tempfile
 import time
 from pathlib import Path
@@ -33,6 +34,19 @@ def counts_per_unit(config: Config) -> np.ndarray:
     o = config.backend.options
     return np.array([c * m * g / t for c, m, g, t in
                      zip(o["counts_per_rev"], o["quadrature"], o["gear_ratio"], o["travel_per_rev"])])
+
+
+def with_settings(config: Config, settings: list[str]) -> Config:
+    """The config with each ``section.key=JSON`` applied (validated like the file)."""
+    data = config.model_dump()
+    for setting in settings:
+        dotted, _, value = setting.partition("=")
+        *path, key = dotted.split(".")
+        node = data
+        for part in path:
+            node = node[part]
+        node[key] = json.loads(value)
+    return Config.model_validate(data)
 
 
 def table(title: str, summaries: list[IterationSummary], counts: np.ndarray, wall: float) -> None:
@@ -54,11 +68,14 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--passes", type=int, default=16)
     parser.add_argument("--laws", default="railc,railc-q", help="laws run beside each config's own, comma-separated")
+    parser.add_argument("--configs", default="dmc2610.toml,dmc2610-10ms.toml")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=JSON")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as build:
         library = build_library(Path(build))
-        for name, rate in (("dmc2610.toml", "1 kHz"), ("dmc2610-10ms.toml", "10 ms")):
-            base = load_config(CONFIGS / name)
+        for name in args.configs.split(","):
+            base = with_settings(load_config(CONFIGS / name), args.set)
+            rate = f"{1 / base.timing.sample_time:g} Hz"
             laws = [base.learning.law] + [x for x in args.laws.split(",") if x and x != base.learning.law]
             for law in laws:
                 config = with_overrides(base, law=law)

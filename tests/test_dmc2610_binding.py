@@ -22,6 +22,7 @@ from drivers.dmc2610.driver import create
 from railc_hil.app.config import Config, load_config
 from railc_hil.hal.axes import AxisFault, LifecycleError
 from railc_hil.hal.registry import BackendError
+from sim_backend.dmc2610.control import scratch_card_path
 from sim_backend.dmc2610.emu import SOURCE_DIR, EmulatedCard, build_library, with_library
 from tests.conftest import CONFIGS
 
@@ -73,8 +74,8 @@ def config(library) -> Config:
 
 
 @pytest.fixture
-def card(library, config, tmp_path) -> EmulatedCard:
-    with EmulatedCard(library, config, tmp_path / "card") as served:
+def card(library, config) -> EmulatedCard:
+    with EmulatedCard(library, config, scratch_card_path()) as served:
         yield served
 
 

@@ -21,10 +21,9 @@ from pathlib import Path
 import pytest
 
 from railc_hil.app.config import load_config
-from sim_backend.dmc2610.control import CardControl
+from sim_backend.dmc2610.control import ENV_PATH, CardControl, scratch_card_path
 from sim_backend.dmc2610.emu import CardModel, build_library, run
 from sim_backend.dmc2610.process import PlantProcess, config_variant, run_controller
-from sim_backend.dmc2610.serve import ENV_PATH
 from tests.conftest import CONFIGS, ROOT
 
 RELAY_TIME = CardModel().relay_time
@@ -54,7 +53,7 @@ def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path, librar
     """`railc-hil run` tells the card nothing but the d2610_* calls, so the disturbance, which
     follows the pass index of the emulator's side channel, stays off in both runs."""
     config = experiment(tmp_path, library, timing__duration=0.4, run__iterations=3, plant__disturbance__enabled=False)
-    with PlantProcess(config, tmp_path / "card", cwd=ROOT) as plant:
+    with PlantProcess(config, scratch_card_path(), cwd=ROOT) as plant:
         done = run_controller(config, plant.card, cwd=ROOT, timeout=300)
     assert done.returncode == 0, done.stderr
     two = summaries(done)
@@ -80,12 +79,13 @@ def test_no_card_is_a_clear_error_at_once(tmp_path, library) -> None:
 
 def test_a_card_left_by_a_killed_emulator_is_no_card(tmp_path, library) -> None:
     """The emulator died (SIGKILL: its file stays): the card is gone, not hanging."""
-    config = experiment(tmp_path, library)
-    plant = PlantProcess(config, tmp_path / "card", cwd=ROOT).__enter__()
+    config, card = experiment(tmp_path, library), scratch_card_path()
+    plant = PlantProcess(config, card, cwd=ROOT).__enter__()
     plant.proc.kill()
     plant.stop()
-    assert (tmp_path / "card").exists()
-    done = run_controller(config, tmp_path / "card", cwd=ROOT, timeout=60)
+    assert card.exists()
+    done = run_controller(config, card, cwd=ROOT, timeout=60)
+    card.unlink()
     assert done.returncode == 2, done.stderr
     assert "nothing serves" in done.stderr and "found no card" in done.stderr
 
@@ -97,7 +97,7 @@ def test_sigkill_of_the_controller_drops_servo_on_within_the_relay_time(tmp_path
     comes to rest in the emulator (q1 coasting, q2 and d3 on their brakes)."""
     config = experiment(tmp_path, library, "dmc2610-10ms.toml", run__iterations=2, clock__kind="realtime",
                         clock__max_consecutive_overruns=1000)
-    card = tmp_path / "card"
+    card = scratch_card_path()
     with PlantProcess(config, card, cwd=ROOT) as plant, CardControl(library, card) as ctl:
         controller = subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", "run", "--config", str(config)],
                                       cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -121,6 +121,8 @@ def test_sigkill_of_the_controller_drops_servo_on_within_the_relay_time(tmp_path
             assert RELAY_TIME <= relay.opened_at - relay.last_edge <= RELAY_TIME + PERIOD + 1e-9
             assert any(ctl.pulse_rate(a) != 0 for a in range(3))  # the card itself pulses on
             assert not any(ctl.drive_on(a) for a in range(3))
+            print(f"killed at card time {killed:.4f} s, last feed edge {relay.last_edge:.4f} s, relay open at "
+                  f"{relay.opened_at:.4f} s ({(relay.opened_at - relay.last_edge) * 1e3:.1f} ms after the last edge)")
             time.sleep(1.0)
             settled = [ctl.joint(j)[0] for j in range(3)]
             time.sleep(0.5)
@@ -136,14 +138,19 @@ def test_sigkill_of_the_controller_drops_servo_on_within_the_relay_time(tmp_path
     assert "card API misuse 0" in plant.summary, plant.summary
 
 
+@pytest.mark.slow
 def test_sixty_seconds_free_running(tmp_path, library) -> None:
     """`railc-hil run` with the real-time clock against the free-running card for 60 s of passes
     (10 ms configuration): every pass completes, no tick finds the card's clock standing (no stale
     sample), the relay never drops in motion. Lateness and the emulator's lag are printed. Both
-    processes run under SCHED_FIFO where the test may set it (PRIORITY)."""
+    processes run under SCHED_FIFO where the test may set it (PRIORITY).
+
+    Slow (70 s), and it needs a machine that keeps real-time deadlines: on a shared virtual
+    machine a bare SCHED_FIFO sleeper was measured 55 ms late (docs/dmc2610.md), and a stall of
+    the emulator over three ticks aborts the run as stale feedback. Run it with -m slow."""
     config = experiment(tmp_path, library, "dmc2610-10ms.toml", run__iterations=10, clock__kind="realtime",
                         clock__max_consecutive_overruns=1000, clock__priority=PRIORITY)
-    with PlantProcess(config, tmp_path / "card", cwd=ROOT, priority=PRIORITY) as plant:
+    with PlantProcess(config, scratch_card_path(), cwd=ROOT, priority=PRIORITY) as plant:
         done = run_controller(config, plant.card, cwd=ROOT, timeout=600)
     passes = summaries(done)
     for s in passes:

@@ -14,6 +14,9 @@ run tells the emulator each pass as it starts, without anything in the driver.
 from __future__ import annotations
 
 import ctypes
+import os
+import tempfile
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -21,6 +24,8 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 ALL_AXES = 6
+ENV_PATH = "DMC2610_EMU_SHM"  # where the emulated library looks for the card (link.c)
+DEFAULT_PATH = Path("/dev/shm/railc-hil-dmc2610")  # and where it looks without it
 PLANT_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                             ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double), ctypes.c_int,
                             ctypes.c_double)
@@ -65,6 +70,13 @@ EMU_SIGNATURES: dict[str, tuple[Any, tuple[Any, ...]]] = {
 
 class EmulatorError(RuntimeError):
     pass
+
+
+def scratch_card_path() -> Path:
+    """A fresh card path for a test or a bench, on tmpfs (/dev/shm) where there is one, as the
+    default path is: the card is memory, and a mapping of a file on disk is also written back."""
+    folder = DEFAULT_PATH.parent if DEFAULT_PATH.parent.is_dir() else Path(tempfile.gettempdir())
+    return folder / f"railc-hil-dmc2610-{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
 
 def load(library: Path) -> ctypes.CDLL:

@@ -24,11 +24,8 @@ from __future__ import annotations
 import argparse
 import ctypes
 import math
-import os
 import subprocess
 import sys
-import tempfile
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,7 +36,7 @@ from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, ma
 from railc_hil.app.config import Config, ScenarioSection, load_config
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.runtime.session import Session
-from sim_backend.dmc2610.control import PLANT_FN, CardControl, CardFault, EmulatorError, load
+from sim_backend.dmc2610.control import PLANT_FN, CardControl, CardFault, EmulatorError, load, scratch_card_path
 from sim_backend.plant import Plant
 
 SOURCE_DIR = Path(__file__).resolve().parent
@@ -224,8 +221,7 @@ def run(config: Config, library: Path, iterations: int | None = None, model: Car
     driver are the ones ``railc-hil run`` makes; the card learns each pass through its side
     channel (the session's status hook). The card stays open for inspection until the next one."""
     config = with_library(config, library)
-    path = Path(tempfile.gettempdir()) / f"railc-hil-dmc2610-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    card = EmulatedCard(library, config, path, lockstep=True, model=model)
+    card = EmulatedCard(library, config, scratch_card_path(), lockstep=True, model=model)
     for fault in faults or []:
         card.control.schedule(fault)
     reference = make_reference(config)

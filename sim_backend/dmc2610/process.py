@@ -18,8 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sim_backend.dmc2610.control import EmulatorError
-from sim_backend.dmc2610.serve import ENV_PATH
+from sim_backend.dmc2610.control import ENV_PATH, EmulatorError
 
 READY = "sim-plant: emulated DMC2610 at"
 

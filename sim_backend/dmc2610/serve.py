@@ -23,13 +23,11 @@ from pathlib import Path
 
 from railc_hil.app.config import Config
 from railc_hil.hal.registry import BackendError
-from sim_backend.dmc2610.control import EmulatorError
+from sim_backend.dmc2610.control import DEFAULT_PATH, ENV_PATH, EmulatorError
 from sim_backend.dmc2610.emu import LIBRARY_NAME, CardModel, EmulatedCard, build_library
 
 log = logging.getLogger(__name__)
 
-ENV_PATH = "DMC2610_EMU_SHM"
-DEFAULT_PATH = Path("/dev/shm/railc-hil-dmc2610")
 SERVE_SLICE = 0.2  # s the card is served between two looks at the stop flag
 
 
