@@ -22,7 +22,7 @@ from drivers.dmc2610.driver import create
 from railc_hil.app.config import Config, load_config
 from railc_hil.hal.axes import AxisFault, LifecycleError
 from railc_hil.hal.registry import BackendError
-from sim_backend.dmc2610.control import scratch_card_path
+from sim_backend.dmc2610.control import ENV_PATH, connect, scratch_card_path
 from sim_backend.dmc2610.emu import SOURCE_DIR, EmulatedCard, build_library, with_library
 from tests.conftest import CONFIGS
 
@@ -400,6 +400,18 @@ def test_enable_fails_when_the_relay_does_not_close(card, config) -> None:
     with pytest.raises(BackendError, match="watchdog relay fed by output 1 did not close within 0.1 s"):
         group.enable()
     group.close()
+
+
+def test_the_side_channel_is_found_from_the_options_only_for_the_emulator(card, config, tmp_path,
+                                                                          monkeypatch) -> None:
+    """A run finds the emulator's controls from the backend's options: the card this process
+    serves, or the one at the library's path; none for another library or where nothing serves."""
+    with connect(config.backend.options) as found:
+        assert found.path == card.path
+    card.close()
+    monkeypatch.setenv(ENV_PATH, str(tmp_path / "nobody-serves-this"))
+    assert connect(config.backend.options) is None
+    assert connect({**config.backend.options, "library": "DMC2610.dll"}) is None
 
 
 # -- configuration errors -----------------------------------------------------------------------

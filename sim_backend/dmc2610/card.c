@@ -224,12 +224,24 @@ API int emu_advance(double seconds) {
     return 0;
 }
 
-/* The side channel: pass `index` begins now (pass time restarts; that pass's faults are armed). */
-API void emu_begin_pass(int index) {
+/* The side channel: pass `index` begins now (pass time restarts, that pass's disturbance and
+ * faults are armed). */
+API void emu_start_pass(int index) {
     if (!card) return;
     link_lock();
     card->pass_index = index;
     card->pass_t0 = link_now();
+    link_unlock();
+}
+
+/* The pass has ended: no pass runs until the next start (the disturbance is off in the reset
+ * moves), and its faults that have not fired never will. */
+API void emu_end_pass(void) {
+    if (!card) return;
+    link_lock();
+    for (int i = 0; i < card->n_faults; i++)
+        if (card->faults[i].pass == card->pass_index) card->faults[i].done = 1;
+    card->pass_index = -1;
     link_unlock();
 }
 

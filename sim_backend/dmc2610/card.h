@@ -103,7 +103,7 @@ struct card {
     long relay_trips;       /* drop-outs that cut a servo-on the controller had commanded */
 
     /* the emulator's side channel (sim_backend/dmc2610/control.py): pass index and faults */
-    int pass_index; /* -1 until a controller's emulator control says which pass runs */
+    int pass_index; /* the pass running, as the side channel says; -1 between passes */
     double pass_t0; /* card time pass_index began */
     struct scheduled_fault faults[MAX_FAULTS];
     int n_faults;

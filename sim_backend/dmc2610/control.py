@@ -2,13 +2,14 @@
 
 The card lives in a shared file (link.c); the vendor functions the driver calls are its
 registers, and the ``emu_*`` functions of the same library are the emulator's own, which no
-driver calls: the pass index (pass time restarts, the disturbance and scheduled faults follow
-the pass), fault injection, and what a test checks (pulse rates, SEVON levels, the drives,
+driver calls: the pass (pass time restarts, the disturbance and scheduled faults follow the
+pass index), fault injection, and what a test checks (pulse rates, SEVON levels, the drives,
 the watchdog relay, the arm's state, call counts, API misuse, free-running lag).
 
 ``CardControl(library, path)`` maps the card that ``railc-hil sim-plant --dmc2610`` (or an
-in-process EmulatedCard) serves at ``path``. ``on_status`` fits the session's status hook, so a
-run tells the emulator each pass as it starts, without anything in the driver.
+in-process EmulatedCard) serves at ``path``; ``connect(options)`` finds it from a backend's
+options, None for a real card. Its start_pass / end_pass / place are the session's
+EmulatorControl; ``on_status`` fits the session's status hook for a session without one.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import ctypes
 import os
 import tempfile
 import uuid
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -24,6 +26,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 ALL_AXES = 6
+LIBRARY_NAME = "libdmc2610_emu.so"
 ENV_PATH = "DMC2610_EMU_SHM"  # where the emulated library looks for the card (link.c)
 DEFAULT_PATH = Path("/dev/shm/railc-hil-dmc2610")  # and where it looks without it
 PLANT_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
@@ -46,7 +49,9 @@ EMU_SIGNATURES: dict[str, tuple[Any, tuple[Any, ...]]] = {
     "emu_skipped_periods": (_L, ()),
     "emu_attach": (_I, (ctypes.c_char_p,)),
     "emu_detach": (None, ()),
-    "emu_begin_pass": (None, (_I,)),
+    "emu_start_pass": (None, (_I,)),
+    "emu_end_pass": (None, ()),
+    "emu_mapped_path": (ctypes.c_char_p, ()),
     "emu_schedule_fault": (_I, (_I, _I, _D, _I, _I)),
     "emu_set_cards": (None, (_I,)),
     "emu_set_alarm": (None, (_I, _I)),
@@ -87,6 +92,22 @@ def load(library: Path) -> ctypes.CDLL:
         fn = getattr(lib, name)
         fn.restype, fn.argtypes = restype, argtypes
     return lib
+
+
+def connect(options: Mapping[str, Any]) -> CardControl | None:
+    """The side channel of the emulated card the dmc2610 backend with these options drives: None
+    when the library is not the emulator's (the vendor's DLL) or nothing serves a card. The card is
+    the one this process already maps (an in-process EmulatedCard), else the one at the path the
+    library looks at ($DMC2610_EMU_SHM, else the default)."""
+    library = Path(str(options.get("library", "")))
+    if library.name != LIBRARY_NAME or not library.is_file():
+        return None
+    mapped = (load(library).emu_mapped_path() or b"").decode()
+    path = Path(mapped) if mapped else Path(os.environ.get(ENV_PATH) or DEFAULT_PATH)
+    try:
+        return CardControl(library, path)
+    except EmulatorError:
+        return None
 
 
 class CardFault(BaseModel):
@@ -151,17 +172,28 @@ class CardControl:
             raise EmulatorError(f"card control of {self.path} is closed")
         return getattr(self.lib, name)(*args)
 
-    # -- the pass and faults -----------------------------------------------------------------------
-    def begin_pass(self, iteration: int) -> None:
+    # -- EmulatorControl: the pass and faults ------------------------------------------------------
+    def start_pass(self, iteration: int) -> None:
         """Pass ``iteration`` starts now: pass time restarts at 0 and that pass's faults are armed.
-        The disturbance belongs to the task: from its start iteration on it acts over each pass,
-        [0, duration) of pass time, and not during the reset moves between passes."""
-        self._call("emu_begin_pass", iteration)
+        The disturbance belongs to the task: from its start iteration on it acts from here to
+        ``end_pass``, not during the reset moves between passes."""
+        self._call("emu_start_pass", iteration)
+
+    def end_pass(self) -> None:
+        """The pass has ended: no disturbance until the next start, its unfired faults never fire."""
+        self._call("emu_end_pass")
+
+    def place(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
+        """No ideal reset: a card-driven arm is moved to the start by its servos, as on the robot."""
+        return False
 
     def on_status(self, state: str, iteration: int, reason: str | None) -> None:
-        """The session's status hook: "running" comes just before tick 0 of a pass."""
+        """The session's status hook: "running" comes just before tick 0 of a pass, any other state
+        after it (or before the next reset)."""
         if state == "running":
-            self.begin_pass(iteration)
+            self.start_pass(iteration)
+        else:
+            self.end_pass()
 
     def schedule(self, fault: CardFault) -> None:
         if self._call("emu_schedule_fault", FAULT_KINDS[fault.kind], fault.iteration, fault.time, fault.axis,

@@ -36,11 +36,19 @@ from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, ma
 from railc_hil.app.config import Config, ScenarioSection, load_config
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.runtime.session import Session
-from sim_backend.dmc2610.control import PLANT_FN, CardControl, CardFault, EmulatorError, load, scratch_card_path
+from sim_backend.dmc2610.control import (
+    LIBRARY_NAME,
+    PLANT_FN,
+    CardControl,
+    CardFault,
+    EmulatorError,
+    connect,
+    load,
+    scratch_card_path,
+)
 from sim_backend.plant import Plant
 
 SOURCE_DIR = Path(__file__).resolve().parent
-LIBRARY_NAME = "libdmc2610_emu.so"
 
 
 def build_library(build_dir: Path, timeout: float = 120.0) -> Path:
@@ -119,7 +127,6 @@ class EmulatedCard:
         arm = make_arm(config)
         self.plant = Plant(arm, make_friction(config), make_disturbance(config))
         self.substeps = config.plant.substeps
-        self.duration = config.timing.duration
         self.failure: str | None = None
         if self.lib.emu_host_create(str(self.path).encode(), int(lockstep), config.timing.sample_time,
                                     model.period) != 0:
@@ -155,7 +162,7 @@ class EmulatedCard:
         failed = 0
         if dt > 0:
             d = p.disturbance
-            p.disturbance_on = d is not None and pass_index >= 0 and d.active(pass_index) and pass_time < self.duration
+            p.disturbance_on = d is not None and pass_index >= 0 and d.active(pass_index)
             p.t = pass_time
             before = p.q
             try:
@@ -218,15 +225,22 @@ def with_library(config: Config, library: Path) -> Config:
 def run(config: Config, library: Path, iterations: int | None = None, model: CardModel = CardModel(),
         faults: list[CardFault] | None = None) -> tuple[list[IterationSummary], EmulatedCard, Session]:
     """The configured passes on a card served by this process, in lockstep: the session and the
-    driver are the ones ``railc-hil run`` makes; the card learns each pass through its side
-    channel (the session's status hook). The card stays open for inspection until the next one."""
+    driver are the ones ``railc-hil run`` makes, and the card's side channel (found from the
+    backend's options, as a run finds it) is told each pass through the session's status hook.
+    The card stays open for inspection until the next one."""
     config = with_library(config, library)
     card = EmulatedCard(library, config, scratch_card_path(), lockstep=True, model=model)
+    control = connect(config.backend.options)
+    if control is None:
+        raise EmulatorError(f"the card served at {card.path} is not found from the config's options")
     for fault in faults or []:
-        card.control.schedule(fault)
+        control.schedule(fault)
     reference = make_reference(config)
-    session = make_session(config, reference, make_law(config, reference.n_samples), on_status=card.control.on_status)
-    return session.run(iterations or config.run.iterations), card, session
+    session = make_session(config, reference, make_law(config, reference.n_samples), on_status=control.on_status)
+    try:
+        return session.run(iterations or config.run.iterations), card, session
+    finally:
+        control.close()
 
 
 def main(argv: list[str] | None = None) -> int:

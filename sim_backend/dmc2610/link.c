@@ -350,3 +350,6 @@ API void emu_detach(void) {
     attached = 0;
     unmap_if_unused();
 }
+
+/* The path of the card this process maps (serves, drives or inspects), or "" for none. */
+API const char *emu_mapped_path(void) { return card ? mapped_path : ""; }

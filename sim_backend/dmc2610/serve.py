@@ -23,8 +23,8 @@ from pathlib import Path
 
 from railc_hil.app.config import Config
 from railc_hil.hal.registry import BackendError
-from sim_backend.dmc2610.control import DEFAULT_PATH, ENV_PATH, EmulatorError
-from sim_backend.dmc2610.emu import LIBRARY_NAME, CardModel, EmulatedCard, build_library
+from sim_backend.dmc2610.control import DEFAULT_PATH, ENV_PATH, LIBRARY_NAME, EmulatorError
+from sim_backend.dmc2610.emu import CardModel, EmulatedCard, build_library
 
 log = logging.getLogger(__name__)
 
