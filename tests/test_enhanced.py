@@ -13,7 +13,6 @@ from railc_hil.control.enhanced import EnhancedRailc, advanced, gaussian_kernel,
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LawState, PassRecord, Railc
 from railc_hil.control.schedule import GainSchedule
-from railc_hil.data.metrics import IterationSummary
 from tests.conftest import CONFIGS
 
 TS = 1e-3
@@ -115,10 +114,6 @@ def test_q_cutoff_above_nyquist_is_a_config_error() -> None:
         make_law(config, 10)
 
 
-def summary(i: int, rms: list[float], status: str = "completed", reason: str | None = None) -> IterationSummary:
-    return IterationSummary(i, "railc", status, rms, rms, [0.0] * 3, [0] * 3, [1.0] * 3, [1.0] * 3, reason=reason)
-
-
 def test_guard_rolls_back_after_growth_and_halves_alpha() -> None:
     law = Railc(5, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 2.0)
     guard = DivergenceGuard(grow_passes=2, shrink=0.5, recover_aborts=True)
@@ -128,7 +123,7 @@ def test_guard_rolls_back_after_growth_and_halves_alpha() -> None:
         start = law.state
         profiles.append(start.feedforward.copy())
         law.load_state(LawState(i + 1, law.kp, law.kd, np.full((5, 3), float(i + 1))))  # "learned"
-        note = guard.after_pass(summary(i, rms), law, start)
+        note = guard.after_pass(i, rms, law, start)
     # pass 1 was best (0.5 everywhere); joint 2 grew in passes 2 and 3 although the others fell
     assert note is not None and "pass 1 ran with" in note and "alpha 2 -> 1" in note
     np.testing.assert_array_equal(law.feedforward, profiles[1])
@@ -139,12 +134,12 @@ def test_guard_recovers_learning_trips_only() -> None:
     law = Railc(5, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 1.0)
     guard = DivergenceGuard(2, 0.5, recover_aborts=True)
     guard.remember_start(law)
-    assert guard.after_abort(summary(0, [1.0] * 3, "aborted", "drive fault (q1: DRIVE)"), law) is None
-    note = guard.after_abort(summary(0, [1.0] * 3, "aborted", "following error on q2: 2.1 outside +-2"), law)
+    assert guard.after_abort("drive fault (q1: DRIVE)", law) is None
+    note = guard.after_abort("following error on q2: 2.1 outside +-2", law)
     assert note is not None and law.iteration == 1  # the aborted pass used up its index
     off = DivergenceGuard(2, 0.5, recover_aborts=False)
     off.remember_start(law)
-    assert off.after_abort(summary(1, [1.0] * 3, "aborted", "following error on q2"), law) is None
+    assert off.after_abort("following error on q2", law) is None
 
 
 def short(text: str, passes: int) -> str:
@@ -237,7 +232,7 @@ def test_guard_gives_up_after_max_recoveries_in_a_row() -> None:
     guard.remember_start(law)
     trip = "following error limit on q2: 2.1 outside +-2"
     tries = range(DivergenceGuard.MAX_RECOVERIES + 1)
-    notes = [guard.after_abort(summary(i, [1.0] * 3, "aborted", trip), law) for i in tries]
+    notes = [guard.after_abort(trip, law) for _ in tries]
     assert all(notes[:-1]) and notes[-1] is None
 
 

@@ -27,8 +27,9 @@ from railc_hil.control import (
     Railc,
 )
 from railc_hil.control.trajectory import Reference, sinusoid
+from railc_hil.data.signals import PassSignals
 from railc_hil.model import DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
-from railc_hil.runtime.loop import PassSignals, SteppedClock, run_pass
+from railc_hil.runtime.loop import SteppedClock, run_pass
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
 from sim_backend.plant import Plant, PlantEmulator
 

@@ -21,9 +21,9 @@ from railc_hil.app.assemble import make_law, make_reference, make_session, with_
 from railc_hil.app.config import Config, parse_config
 from railc_hil.control.laws import LawState
 from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.signals import PassSignals
 from railc_hil.data.store import SIGNAL_NAMES, Store
 from railc_hil.hal.axes import Phase
-from railc_hil.runtime.loop import PassSignals
 from railc_hil.runtime.session import Session
 from tests.conftest import CONFIGS
 from tests.test_cli import railc
@@ -283,5 +283,4 @@ def test_session_refuses_a_backend_with_another_axis_count() -> None:
     session = make_session(config, reference, make_law(config, reference.n_samples))
     session.axes.n_axes = 2
     with pytest.raises(ValueError, match="backend has 2 axes, the reference 3"):
-        Session(session.axes, session.law, reference, session.limits, session.supervisor, session.clock,
-                config.reset)
+        Session(session.rig, session.law, reference)

@@ -21,7 +21,7 @@ from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, Vi
 from railc_hil.runtime.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.runtime.realtime import prepare_process
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
-from railc_hil.runtime.session import OnPass, OnStatus, Session
+from railc_hil.runtime.session import OnPass, OnStatus, Recorder, Rig, Session, SessionHooks
 
 LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive")
 
@@ -144,6 +144,14 @@ def stable_gain_scale(config: Config, reference: trajectory.Reference) -> float:
     return gain_scale_bound(**linearised_loop(config, reference))
 
 
+def make_rig(config: Config, axes: AxisGroup | None = None) -> Rig:
+    """The backend (unless given: callers create it first, so a bad backend fails before a run is
+    recorded), with the configured limits, supervisor, clock and reset."""
+    limits = make_limits(config)
+    return Rig(axes if axes is not None else create_backend(config), limits, make_supervisor(config, limits),
+               make_clock(config), config.reset, make_arm(config).gravity)
+
+
 def make_session(
     config: Config,
     reference: trajectory.Reference,
@@ -156,13 +164,9 @@ def make_session(
     on_status: OnStatus | None = None,
     axes: AxisGroup | None = None,
 ) -> Session:
-    """Backend (unless given: callers create it first so a bad backend fails before a run is
-    recorded), limits, supervisor and clock from the config around a law and a reference;
-    ``on_sample`` and ``on_status`` are telemetry's hooks (railc_hil.telemetry.publisher.SessionHooks)."""
-    limits = make_limits(config)
-    return Session(
-        axes if axes is not None else create_backend(config), law, reference, limits,
-        make_supervisor(config, limits), make_clock(config),
-        config.reset, store, run_id, on_pass, keepalive, config.store.signal_retention,
-        reset_gravity=make_arm(config).gravity, on_sample=on_sample, guard=make_guard(config), on_status=on_status,
-    )
+    """A session of the configured rig around a law and a reference, recording into ``store``
+    under ``run_id`` when both are given; ``on_sample`` and ``on_status`` are telemetry's hooks."""
+    recorder = Recorder(store, run_id, config.store.signal_retention) if store is not None and run_id is not None \
+        else None
+    return Session(make_rig(config, axes), law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive),
+                   recorder, make_guard(config))

@@ -15,26 +15,26 @@ import numpy as np
 
 from railc_hil.app.assemble import (
     LAWS,
-    make_law,
     make_reference,
-    make_session,
     spectral_radius,
     stable_gain_scale,
     with_overrides,
 )
 from railc_hil.app.config import Config, ConfigError, load_config
-from railc_hil.control.laws import LawState, LearningLaw
+from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
+from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference, ReferenceError
 from railc_hil.data.export import export_run
 from railc_hil.data.metrics import IterationSummary
-from railc_hil.data.profile_file import ProfileError, check_profile_fits, read_profile
-from railc_hil.data.store import Store, StoredProfile, StoreError
-from railc_hil.hal.registry import BackendError, create_backend, emulator_server
+from railc_hil.data.profile_file import ProfileError
+from railc_hil.data.signals import PassSignals
+from railc_hil.data.states import PassStatus, RunStatus
+from railc_hil.data.store import Store, StoreError
+from railc_hil.hal.registry import BackendError, emulator_server
 from railc_hil.report import plots, table1
-from railc_hil.runtime.loop import PassSignals
-from railc_hil.runtime.session import EXIT_ABORTED
+from railc_hil.runtime.session import EXIT_ABORTED, Session
 from railc_hil.telemetry import monitor
-from railc_hil.telemetry.publisher import TelemetryError, start_telemetry
+from railc_hil.telemetry.publisher import TelemetryError
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
 EXIT_USAGE = 2
@@ -71,7 +71,7 @@ def row(summary: IterationSummary) -> str:
     tau = _cells(summary.peak_torque, "6.1f", 6)
     sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
     line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
-    if summary.status != "completed":
+    if summary.status != PassStatus.COMPLETED:
         line += f"   ABORTED: {summary.reason}"
     return line + (f"\n     {summary.guard}" if summary.guard else "")
 
@@ -84,22 +84,47 @@ HEADER = (
 
 @dataclass
 class RunOutcome:
-    run_id: int
+    run_id: int = 0
     summaries: list[IterationSummary] = field(default_factory=list)
     first_q: np.ndarray | None = None
     last_q: np.ndarray | None = None
-    status: str = "completed"
+    status: RunStatus = RunStatus.COMPLETED
 
 
-def starting_state(store: Store, reference: Reference, resume: int | None, profile: Path | None) -> LawState | None:
-    """The law state to continue from: a stored run's last completed pass, or a profile file;
-    refused (ProfileError) when its shape, axis count or sample time does not fit."""
-    if resume is None and profile is None:
-        return None
-    stored: StoredProfile = store.last_completed(resume) if resume is not None else read_profile(profile)
-    source = f"run {resume}" if resume is not None else str(profile)
-    check_profile_fits(stored, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
-    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward)
+class TablePrinter(RunObserver):
+    """`railc-hil run`: a header, a row per pass (and a JSON line with --json), the progress bar."""
+
+    def __init__(self, config: Config, as_json: bool, human: TextIO) -> None:
+        self.config, self.as_json, self.human = config, as_json, human
+        self.outcome = RunOutcome()
+        self.progress: Progress | None = None
+
+    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
+        self.outcome.run_id = run_id
+        self.progress = Progress(self.config.run.iterations - law.iteration, sys.stderr)
+        start = f", continuing at iteration {law.iteration}" if resumed else ""
+        print(f"run {run_id}: law {self.config.learning.law}, backend {self.config.backend.name}, "
+              f"Ts {reference.sample_time * 1e3:g} ms, {reference.n_samples} samples/pass{start}", file=self.human)
+        print(HEADER, file=self.human)
+
+    def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
+        outcome = self.outcome
+        outcome.summaries.append(summary)
+        if signals is not None and summary.status == PassStatus.COMPLETED:
+            if outcome.first_q is None:
+                outcome.first_q = signals.q
+            outcome.last_q = signals.q
+        if self.as_json:
+            print(json.dumps(summary.to_json()), flush=True)
+        assert self.progress is not None
+        self.progress.update(len(outcome.summaries))
+        if self.progress.live:
+            self.human.write("\r\033[K")
+        print(row(summary), file=self.human, flush=True)
+
+    def finished(self, session: Session) -> None:
+        if self.progress is not None:
+            self.progress.finish()
 
 
 def execute(
@@ -111,53 +136,16 @@ def execute(
     profile: Path | None = None,
 ) -> RunOutcome:
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes."""
-    reference = make_reference(config)
-    warn_if_unstable(config, reference)
-    law: LearningLaw = make_law(config, reference.n_samples)
-    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
-        state = starting_state(store, reference, resume, profile)
-        if state is not None:
-            law.load_state(state)
-        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
-        run_id = store.create_run(
-            law.name, config.backend.name, reference.n_axes, reference.sample_time, reference.n_samples,
-            config_text, resumed_from=resume,
-        )
-        outcome = RunOutcome(run_id)
-        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
-        progress = Progress(config.run.iterations - law.iteration, sys.stderr)
-        start = f", continuing at iteration {law.iteration}" if state is not None else ""
-        print(f"run {run_id}: law {config.learning.law}, backend {config.backend.name}, "
-              f"Ts {reference.sample_time * 1e3:g} ms, {reference.n_samples} samples/pass{start}", file=human)
-        print(HEADER, file=human)
-
-        def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
-            outcome.summaries.append(summary)
-            if signals is not None and summary.status == "completed":
-                if outcome.first_q is None:
-                    outcome.first_q = signals.q
-                outcome.last_q = signals.q
-            if as_json:
-                print(json.dumps(summary.to_json()), flush=True)
-            progress.update(len(outcome.summaries))
-            if progress.live:
-                human.write("\r\033[K")
-            print(row(summary), file=human, flush=True)
-            hooks.on_pass(summary, signals)
-
-        session = make_session(config, reference, law, store, run_id, on_pass, on_sample=hooks.on_sample,
-                               on_status=hooks.on_status, axes=axes)
-        session.stop_on_signals()
-        with store.recording_failure(run_id):
-            session.run(config.run.iterations)
-        progress.finish()
-        outcome.status, reason = session.outcome()
-        store.set_run_status(run_id, outcome.status, reason)
-        if reason:
-            print(f"run {run_id} {outcome.status}: {reason}; completed passes are stored, "
-                  f"`railc-hil run --resume {run_id}` continues", file=human)
+    warn_if_unstable(config, make_reference(config))
+    printer = TablePrinter(config, as_json, human)
+    result = execute_run(config, config_text, RunPlan(config.run.iterations, resume=resume, profile=profile), printer)
+    outcome = printer.outcome
+    outcome.status = result.status
+    if result.reason:
+        print(f"run {result.run_id} {result.status}: {result.reason}; completed passes are stored, "
+              f"`railc-hil run --resume {result.run_id}` continues", file=human)
     if config.output.plots and outcome.last_q is not None:
-        write_plots(config, reference, outcome, human)
+        write_plots(config, make_reference(config), outcome, human)
     return outcome
 
 
@@ -179,7 +167,7 @@ def write_plots(config: Config, reference: Reference, outcome: RunOutcome, human
 
 
 def exit_code(outcome: RunOutcome) -> int:
-    return EXIT_ABORTED if outcome.status == "aborted" else 0
+    return EXIT_ABORTED if outcome.status == RunStatus.ABORTED else 0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -194,7 +182,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     results = {}
     for law in ("asl-pd", "railc"):
         outcome = execute(with_overrides(config, law=law), text, args.json, human)
-        if outcome.status != "completed":
+        if outcome.status != RunStatus.COMPLETED:
             return exit_code(outcome)
         results[law] = outcome.summaries
     print("\nTable I, max |e_j| (paper vs ours; see docs/table1.md for why they differ)", file=human)

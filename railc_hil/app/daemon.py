@@ -12,55 +12,52 @@ from __future__ import annotations
 import logging
 import sys
 
-from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config
+from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
 from railc_hil.app.sd_notify import Notifier
+from railc_hil.control.laws import LearningLaw
+from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary
-from railc_hil.data.store import Store
-from railc_hil.hal.registry import create_backend
-from railc_hil.runtime.loop import PassSignals
-from railc_hil.runtime.session import EXIT_ABORTED
-from railc_hil.telemetry.publisher import start_telemetry
+from railc_hil.data.signals import PassSignals
+from railc_hil.data.states import LoopState, RunStatus
+from railc_hil.runtime.session import EXIT_ABORTED, Session
 
 log = logging.getLogger("railc_hil.app.daemon")
+
+
+class SystemdReporter(RunObserver):
+    """systemd's side of the run: READY once the drives are enabled, a status line per pass, the
+    watchdog kicked from inside the loop and between passes, STOPPING at the end."""
+
+    def __init__(self, config: Config, notifier: Notifier) -> None:
+        self.config, self.notifier, self.run_id = config, notifier, 0
+
+    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
+        self.run_id = run_id
+        log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, self.config.backend.name,
+                 reference.sample_time, self.config.service.passes or "unlimited")
+
+    def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
+        self.notifier.status(f"run {self.run_id}: pass {summary.iteration} {summary.status}")
+        self.notifier.keepalive()
+
+    def on_status(self, state: LoopState, iteration: int, reason: str | None) -> None:
+        # READY only once the drives are open and enabled (the first status comes after
+        # enable): the watchdog starts with READY, and opening CAN drives can take seconds
+        if not self.notifier.is_ready:
+            self.notifier.ready(f"run {self.run_id} started")
+
+    def keepalive(self) -> None:
+        self.notifier.keepalive()
+
+    def finished(self, session: Session) -> None:
+        self.notifier.stopping()
 
 
 def run_daemon(config: Config, config_text: str) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr,
                         force=True)
-    notifier = Notifier.from_env()
-    reference = make_reference(config)
-    law = make_law(config, reference.n_samples)
-    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
-        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
-        run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
-                                  reference.n_samples, config_text)
-        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
-
-        def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
-            notifier.status(f"run {run_id}: pass {summary.iteration} {summary.status}")
-            notifier.keepalive()
-            hooks.on_pass(summary, signals)
-
-        def on_status(state: str, iteration: int, reason: str | None) -> None:
-            # READY only once the drives are open and enabled (the first status comes after
-            # enable): the watchdog starts with READY, and opening CAN drives can take seconds
-            if not notifier.is_ready:
-                notifier.ready(f"run {run_id} started")
-            if hooks.on_status is not None:
-                hooks.on_status(state, iteration, reason)
-
-        session = make_session(config, reference, law, store, run_id, on_pass, notifier.keepalive, hooks.on_sample,
-                               on_status, axes=axes)
-        session.stop_on_signals()
-        log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, config.backend.name,
-                 reference.sample_time, config.service.passes or "unlimited")
-        try:
-            with store.recording_failure(run_id):
-                session.run(config.service.passes or None, config.service.period)
-        finally:
-            notifier.stopping()
-        status, reason = session.outcome()
-        store.set_run_status(run_id, status, reason)
-    log.info("run %d %s%s", run_id, status, f": {reason}" if reason else "")
-    return EXIT_ABORTED if status == "aborted" else 0
+    plan = RunPlan(config.service.passes or None, config.service.period)
+    result = execute_run(config, config_text, plan, SystemdReporter(config, Notifier.from_env()))
+    log.info("run %d %s%s", result.run_id, result.status, f": {result.reason}" if result.reason else "")
+    return EXIT_ABORTED if result.status == RunStatus.ABORTED else 0

@@ -12,12 +12,12 @@ reset (that is not the profile's doing).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from railc_hil.control.laws import LawState, LearningLaw
-from railc_hil.data.metrics import IterationSummary
 
 # Trips a bad profile can cause; drive faults, lost feedback and stop requests are not the
 # law's doing and end the run as before.
@@ -55,16 +55,18 @@ class DivergenceGuard:
         if self._best is None:
             self._best = _Best(float("inf"), law.iteration, _copy(law.state))
 
-    def after_pass(self, summary: IterationSummary, law: LearningLaw, started_from: LawState) -> str | None:
+    def after_pass(
+        self, iteration: int, rms_error: Sequence[float], law: LearningLaw, started_from: LawState
+    ) -> str | None:
         """Review a completed pass after the law learned from it; maybe roll back. Growth is
         counted when any axis's RMS error grew, so one axis diverging cannot hide behind others
         converging."""
         self._recoveries = 0
-        rms = np.asarray(summary.rms_error, dtype=float)
+        rms = np.asarray(rms_error, dtype=float)
         score = self._score(rms)
         assert self._best is not None
         if score < self._best.error:
-            self._best = _Best(score, summary.iteration, _copy(started_from))
+            self._best = _Best(score, iteration, _copy(started_from))
         grew = self._last is not None and bool(np.any(rms > self._last))
         self._growing = self._growing + 1 if grew else 0
         self._last = rms
@@ -72,15 +74,15 @@ class DivergenceGuard:
             return self._roll_back(law, f"error grew for {self._growing} passes")
         return None
 
-    def after_abort(self, summary: IterationSummary, law: LearningLaw) -> str | None:
+    def after_abort(self, reason: str, law: LearningLaw) -> str | None:
         """An aborted pass: roll back if the trip is one learning can cause and recovery is on."""
-        if not self.recover_aborts or not any(t in (summary.reason or "") for t in LEARNING_TRIPS):
+        if not self.recover_aborts or not any(t in reason for t in LEARNING_TRIPS):
             return None
         if self._recoveries >= self.MAX_RECOVERIES:  # rolling back has not helped: a person must look
             return None
         self._recoveries += 1
         # the aborted pass used up its iteration index: the next pass is the one after it
-        return self._roll_back(law, f"pass aborted ({summary.reason})", next_iteration=law.iteration + 1)
+        return self._roll_back(law, f"pass aborted ({reason})", next_iteration=law.iteration + 1)
 
     def _roll_back(self, law: LearningLaw, why: str, next_iteration: int | None = None) -> str:
         assert self._best is not None

@@ -6,14 +6,15 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from railc_hil.runtime.loop import PassSignals
+from railc_hil.data.signals import PassSignals
+from railc_hil.data.states import PassStatus
 
 
 @dataclass(frozen=True)
 class IterationSummary:
     iteration: int
     law: str
-    status: str  # "completed" or "aborted"
+    status: PassStatus
     max_abs_error: list[float]  # per axis, rad / m
     rms_error: list[float]
     peak_torque: list[float]  # peak |applied command| per axis, N·m / N
@@ -36,7 +37,7 @@ def summarize(
     return IterationSummary(
         iteration=iteration,
         law=law,
-        status="completed",
+        status=PassStatus.COMPLETED,
         max_abs_error=np.max(np.abs(e), axis=0).tolist(),
         rms_error=np.sqrt(np.mean(e * e, axis=0)).tolist(),
         peak_torque=np.max(np.abs(signals.applied), axis=0).tolist(),

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.states import PassStatus, RunStatus
 
 SCHEMA_VERSION = 2
 
@@ -65,8 +66,8 @@ SCHEMA_V1: tuple[str, ...] = (
 )
 SCHEMA = ";\n".join(SCHEMA_V1) + ";\n"  # the v1 DDL as one script (for tests that build v1 files)
 
-RUN_STATUSES = ("running", "completed", "aborted", "interrupted")
-ITERATION_STATUSES = ("completed", "aborted")
+RUN_STATUSES = tuple(RunStatus)
+ITERATION_STATUSES = tuple(PassStatus)
 SIGNAL_NAMES = ("q", "qdot", "q_d", "e", "tau", "H")  # the per-pass signals the session stores
 
 # MIGRATIONS[v]: the statements that take a version v-1 database to version v.

@@ -10,10 +10,10 @@ timeout expires. The residual error is stored with the pass.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Literal, Protocol
 
 import numpy as np
 
-from railc_hil.app.config import ResetSection
 from railc_hil.control.laws import LearningLaw, PassRecord
 from railc_hil.control.trajectory import Reference, move
 from railc_hil.hal.axes import AxisGroup
@@ -23,6 +23,21 @@ from railc_hil.runtime.safety import ActuatorLimits, PassAborted, Supervisor
 
 class ResetFailed(PassAborted):
     pass
+
+
+class ResetSettings(Protocol):
+    """What a reset needs to know ([reset] of the config, railc_hil.app.config.ResetSection):
+    per-axis PID gains and peak speed, the settle tolerances and the time-out."""
+
+    mode: Literal["auto", "ideal", "move"]
+    kp: Sequence[float]
+    kd: Sequence[float]
+    ki: Sequence[float]
+    max_velocity: Sequence[float]
+    settle_position: float
+    settle_velocity: float
+    settle_time: float
+    timeout: float
 
 
 Gravity = Callable[[Sequence[float]], Sequence[float]]
@@ -39,7 +54,7 @@ class ResetController(LearningLaw):
     def __init__(
         self,
         reference: Reference,
-        cfg: ResetSection,
+        cfg: ResetSettings,
         limit: tuple[float, ...],
         gravity: Gravity | None = None,
     ) -> None:
@@ -74,7 +89,7 @@ class ResetController(LearningLaw):
 def move_to_start(
     axes: AxisGroup,
     target: list[float],
-    cfg: ResetSection,
+    cfg: ResetSettings,
     limits: ActuatorLimits,
     supervisor: Supervisor,
     clock: Clock,
@@ -106,5 +121,5 @@ def move_to_start(
     return (np.asarray(axes.read().q) - np.asarray(target)).tolist()
 
 
-def _settled(e: np.ndarray, qdot: np.ndarray, cfg: ResetSection) -> bool:
+def _settled(e: np.ndarray, qdot: np.ndarray, cfg: ResetSettings) -> bool:
     return bool(np.all(np.abs(e) <= cfg.settle_position) and np.all(np.abs(qdot) <= cfg.settle_velocity))

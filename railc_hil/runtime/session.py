@@ -17,25 +17,61 @@ import signal
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 
-from railc_hil.app.config import ResetSection
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary, summarize
+from railc_hil.data.signals import PassSignals
+from railc_hil.data.states import LoopState, PassStatus, RunStatus
 from railc_hil.data.store import Store, StoredProfile
 from railc_hil.hal.axes import AxisGroup, CommandMode
-from railc_hil.runtime.loop import Clock, PassInterrupted, PassSignals, SampleHook, run_pass
-from railc_hil.runtime.reset import Gravity, move_to_start
+from railc_hil.runtime.loop import Clock, PassInterrupted, SampleHook, run_pass
+from railc_hil.runtime.reset import Gravity, ResetSettings, move_to_start
 from railc_hil.runtime.safety import ActuatorLimits, PassAborted, Supervisor
 
 log = logging.getLogger(__name__)
 
 EXIT_ABORTED = 3  # process status after a fault-aborted pass; the unit file has RestartPreventExitStatus=3
 OnPass = Callable[[IterationSummary, PassSignals | None], None]
-# (state, iteration, reason) on each change: idle, resetting, running, aborted, stopped (telemetry)
-OnStatus = Callable[[str, int, str | None], None]
+OnStatus = Callable[[LoopState, int, str | None], None]  # (state, iteration, reason) on each change
+
+
+@dataclass
+class Rig:
+    """The hardware side of a session: the axes and what guards and paces them."""
+
+    axes: AxisGroup
+    limits: ActuatorLimits
+    supervisor: Supervisor
+    clock: Clock
+    reset: ResetSettings
+    reset_gravity: Gravity | None = None  # the nominal model's G(q), held during a torque-mode reset move
+
+
+@dataclass
+class SessionHooks:
+    """Who hears about the session: each pass's summary and signals, each state change, decimated
+    live samples from inside the loop, and a keep-alive (systemd's watchdog) called while it runs."""
+
+    on_pass: OnPass | None = None
+    on_status: OnStatus | None = None
+    on_sample: SampleHook | None = None
+    keepalive: Callable[[], None] | None = None
+
+
+@dataclass
+class Recorder:
+    """Where completed and aborted passes are committed: a store and the run they belong to."""
+
+    store: Store
+    run_id: int
+    signal_retention: int | None = None  # keep full-rate signals of the newest N passes; None: all
+
+    def commit(self, summary: IterationSummary, profile: StoredProfile | None, signals: PassSignals | None) -> None:
+        stored = signals.stored() if signals is not None else None
+        self.store.commit_iteration(self.run_id, summary, profile, stored, self.signal_retention)
 
 
 @contextmanager
@@ -58,35 +94,22 @@ def gc_paused() -> Iterator[None]:
 class Session:
     def __init__(
         self,
-        axes: AxisGroup,
+        rig: Rig,
         law: LearningLaw,
         reference: Reference,
-        limits: ActuatorLimits,
-        supervisor: Supervisor,
-        clock: Clock,
-        reset: ResetSection,
-        store: Store | None = None,
-        run_id: int | None = None,
-        on_pass: OnPass | None = None,
-        keepalive: Callable[[], None] | None = None,
-        signal_retention: int | None = None,
-        reset_gravity: Gravity | None = None,
-        on_sample: SampleHook | None = None,
+        hooks: SessionHooks | None = None,
+        recorder: Recorder | None = None,
         guard: DivergenceGuard | None = None,
-        on_status: OnStatus | None = None,
     ) -> None:
-        if axes.n_axes != reference.n_axes:
-            raise ValueError(f"backend has {axes.n_axes} axes, the reference {reference.n_axes}")
-        self.axes, self.law, self.reference, self.limits = axes, law, reference, limits
-        self.supervisor, self.clock, self.reset_cfg = supervisor, clock, reset
-        self.store, self.run_id = store, run_id
-        self.on_pass = on_pass or (lambda summary, signals: None)
-        self.keepalive = keepalive
-        self.signal_retention = signal_retention
-        self.reset_gravity = reset_gravity if axes.command_mode is CommandMode.TORQUE else None
-        self.on_sample = on_sample
-        self.guard = guard
-        self.on_status = on_status or (lambda state, iteration, reason: None)
+        if rig.axes.n_axes != reference.n_axes:
+            raise ValueError(f"backend has {rig.axes.n_axes} axes, the reference {reference.n_axes}")
+        hooks = hooks or SessionHooks()
+        self.rig, self.law, self.reference, self.recorder, self.guard = rig, law, reference, recorder, guard
+        self.axes, self.limits, self.supervisor, self.clock = rig.axes, rig.limits, rig.supervisor, rig.clock
+        self.reset_gravity = rig.reset_gravity if rig.axes.command_mode is CommandMode.TORQUE else None
+        self.on_pass = hooks.on_pass or (lambda summary, signals: None)
+        self.on_status = hooks.on_status or (lambda state, iteration, reason: None)
+        self.on_sample, self.keepalive = hooks.on_sample, hooks.keepalive
         self.aborted: IterationSummary | None = None
 
     def run(self, iterations: int | None, period: float = 0.0) -> list[IterationSummary]:
@@ -101,18 +124,19 @@ class Session:
             while (iterations is None or self.law.iteration < iterations) and self.supervisor.stop_reason is None:
                 summary = self.run_one()
                 summaries.append(summary)
-                if summary.status != "completed":
+                if summary.status != PassStatus.COMPLETED:
                     if summary.guard is None:
                         break
                     self.axes.enable()  # the guard rolled back: power up again and go on
-                self.on_status("idle", self.law.iteration, None)
+                self.on_status(LoopState.IDLE, self.law.iteration, None)
                 started = self._wait_for_next(started, period)
         finally:
             self.axes.close()
             log.info("axes disabled and closed")
             gc.unfreeze()
             state, reason = self.outcome()
-            self.on_status("aborted" if state == "aborted" else "stopped", self.law.iteration, reason)
+            self.on_status(LoopState.ABORTED if state is RunStatus.ABORTED else LoopState.STOPPED,
+                           self.law.iteration, reason)
         return summaries
 
     def stop_on_signals(self) -> None:
@@ -124,12 +148,12 @@ class Session:
         signal.signal(signal.SIGTERM, handler)
         signal.signal(signal.SIGINT, handler)
 
-    def outcome(self) -> tuple[str, str | None]:
+    def outcome(self) -> tuple[RunStatus, str | None]:
         """(status, reason) of the run: completed, interrupted (a stop request) or aborted."""
         stop = self.supervisor.stop_reason
-        if self.aborted is None:
-            return ("completed", None) if stop is None else ("interrupted", stop)  # a stop between passes
-        return ("interrupted" if stop is not None else "aborted"), self.aborted.reason
+        if self.aborted is None:  # a stop between passes interrupts
+            return (RunStatus.COMPLETED, None) if stop is None else (RunStatus.INTERRUPTED, stop)
+        return (RunStatus.INTERRUPTED if stop is not None else RunStatus.ABORTED), self.aborted.reason
 
     def _wait_for_next(self, started: float, period: float) -> float:
         """Sleep until the next scheduled start, waking for stop requests and keep-alives."""
@@ -148,10 +172,10 @@ class Session:
             self.guard.remember_start(law)
         reset_error = None
         try:
-            self.on_status("resetting", i, None)
+            self.on_status(LoopState.RESETTING, i, None)
             reset_error = self._reset()
             self.axes.prepare_pass(i)
-            self.on_status("running", i, None)
+            self.on_status(LoopState.RUNNING, i, None)
             with gc_paused():
                 signals = run_pass(
                     self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
@@ -169,13 +193,14 @@ class Session:
         summary = self._summary(signals, i, kp, kd, reset_error)
         law.end_pass(signals.record())
         if self.guard is not None:
-            note = self.guard.after_pass(summary, law, started)
+            note = self.guard.after_pass(i, summary.rms_error, law, started)
             if note is not None:
                 log.warning("pass %d: %s", i, note)
                 summary = replace(summary, guard=note)
-        if self.store is not None and self.run_id is not None:
-            learned = StoredProfile(self.run_id, i, law.kp, law.kd, self.reference.sample_time, law.feedforward)
-            self.store.commit_iteration(self.run_id, summary, learned, signals.stored(), self.signal_retention)
+        if self.recorder is not None:
+            learned = StoredProfile(self.recorder.run_id, i, law.kp, law.kd, self.reference.sample_time,
+                                    law.feedforward)
+            self.recorder.commit(summary, learned, signals)
         self.aborted = None  # the run's outcome is its last pass's
         log.info("pass %d %s: max|e| %s", i, summary.status, " ".join(f"{x:.3g}" for x in summary.max_abs_error))
         self.on_pass(summary, signals)
@@ -184,14 +209,14 @@ class Session:
     def _reset(self) -> list[float]:
         """Assumption 2 where the backend can honour it (ideal), else a move to q_d(0) at rest."""
         q0, v0 = self.reference.q_rows[0], self.reference.qdot_rows[0]
-        mode = self.reset_cfg.mode
+        mode = self.rig.reset.mode
         if mode in ("auto", "ideal") and self.axes.ideal_reset(tuple(q0), tuple(v0)):
             return [0.0] * len(q0)
         if mode == "ideal":
             raise PassAborted("reset.mode = 'ideal' but this backend offers no ideal reset")
         try:
             with gc_paused():
-                return move_to_start(self.axes, list(q0), self.reset_cfg, self.limits, self.supervisor,
+                return move_to_start(self.axes, list(q0), self.rig.reset, self.limits, self.supervisor,
                                      self.clock, self.reference.sample_time, self.reset_gravity, self.keepalive)
         except PassInterrupted as exc:
             raise PassAborted(f"during reset: {exc.reason}") from exc
@@ -203,7 +228,7 @@ class Session:
     def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error) -> IterationSummary:
         self.axes.disable()  # zero command, power off: before anything that could fail or block
         self.axes.end_pass()
-        self.on_status("stopped" if self.supervisor.stop_reason is not None else "aborted", i, reason)
+        self.on_status(LoopState.STOPPED if self.supervisor.stop_reason is not None else LoopState.ABORTED, i, reason)
         level = logging.WARNING if self.supervisor.stop_reason is not None else logging.ERROR
         log.log(level, "pass %d aborted: %s", i, reason)
         if signals is not None and signals.e.shape[0] > 0:
@@ -212,18 +237,17 @@ class Session:
             n = self.reference.n_axes
             # no pass samples; the clock's statistics are the reset move's if the reset failed
             timing = asdict(self.clock.stats()) if reset_error is not None else None
-            summary = IterationSummary(i, self.law.name, "aborted", [None] * n, [None] * n, [None] * n,
+            summary = IterationSummary(i, self.law.name, PassStatus.ABORTED, [None] * n, [None] * n, [None] * n,
                                        [0] * n, list(kp), list(kd), timing=timing, reset_error=reset_error)
-        summary = replace(summary, status="aborted", reason=reason)
+        summary = replace(summary, status=PassStatus.ABORTED, reason=reason)
         # the guard only answers for passes that ran: a reset that trips is not the profile's doing
         if self.guard is not None and self.supervisor.stop_reason is None and reset_error is not None:
-            note = self.guard.after_abort(summary, self.law)
+            note = self.guard.after_abort(reason, self.law)
             if note is not None:
                 log.warning("pass %d: %s", i, note)
                 summary = replace(summary, guard=note)
-        if self.store is not None and self.run_id is not None:
-            stored = signals.stored() if signals is not None else None
-            self.store.commit_iteration(self.run_id, summary, None, stored, self.signal_retention)
+        if self.recorder is not None:
+            self.recorder.commit(summary, None, signals)
         self.aborted = summary
         self.on_pass(summary, signals)
         return summary

@@ -22,7 +22,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +33,10 @@ from railc_hil.app.config import Config, TelemetrySection
 from railc_hil.control.laws import LearningLaw
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import FORMAT as PROFILE_FORMAT
+from railc_hil.data.signals import PassSignals
+from railc_hil.data.states import LoopState
 from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
-from railc_hil.runtime.loop import PassSignals
+from railc_hil.runtime.session import SessionHooks
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +49,7 @@ LOCAL_ZENOH_CONFIG = (
     f'listen: {{endpoints: ["{LOCAL_ENDPOINT}"]}}, connect: {{endpoints: []}}, '
     "transport: {link: {tx: {queue: {congestion_control: {block: {wait_before_close: 1000000}}}}}}}"
 )
-STATES = ("idle", "resetting", "running", "aborted", "stopped")
+STATES = tuple(LoopState)
 PROFILE_ENCODING = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(PROFILE_FORMAT)
 SAMPLES_SCHEMA = "railc-hil-samples/1"
 SAMPLES_ENCODING = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(SAMPLES_SCHEMA)
@@ -219,17 +221,7 @@ class SampleTap:
         self.queue.put((self.run_id, self.iteration, k, t, q, qdot, e, u))
 
 
-@dataclass(frozen=True)
-class SessionHooks:
-    """What make_session takes: ``on_pass`` (chain it with your own), ``on_sample`` and
-    ``on_status`` (None when telemetry is off, so the loop does not even call them)."""
-
-    on_pass: Callable[[IterationSummary, PassSignals | None], None]
-    on_sample: SampleTap | None = None
-    on_status: Callable[[str, int, str | None], None] | None = None
-
-
-NO_HOOKS = SessionHooks(on_pass=lambda summary, signals: None)
+NO_HOOKS = SessionHooks(on_pass=lambda summary, signals: None)  # a callable on_pass, so callers may chain it
 
 
 def sample_every(sample_rate: float, sample_time: float) -> int:
@@ -407,7 +399,7 @@ class Telemetry:
                 self._event(("profile", profile))
 
         on_status("idle", law.iteration, None)
-        return SessionHooks(on_pass, tap, on_status)
+        return SessionHooks(on_pass=on_pass, on_status=on_status, on_sample=tap)
 
     def status(self, state: str, run_id: int | None, iteration: int, reason: str | None = None) -> None:
         """Publish the session state if it changed."""

@@ -1,0 +1,102 @@
+"""The one run sequence of `railc-hil run` and `railc-hil daemon`: reference and law from the
+config, a starting state (resume or profile file) checked against them, the backend created
+before a run is recorded, the session stored and published, its outcome recorded.
+
+What differs between the two commands (a table and plots, or systemd's notifications) comes in
+through a ``RunObserver``; the sequence itself is written once."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import Config
+from railc_hil.control.laws import LawState, LearningLaw
+from railc_hil.control.trajectory import Reference
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.profile_file import check_profile_fits, read_profile
+from railc_hil.data.signals import PassSignals
+from railc_hil.data.states import LoopState, RunStatus
+from railc_hil.data.store import Store, StoredProfile
+from railc_hil.hal.registry import create_backend
+from railc_hil.runtime.session import Session
+from railc_hil.telemetry.publisher import start_telemetry
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """How many passes, how far apart, and where the law starts from."""
+
+    passes: int | None  # None: until stopped
+    period: float = 0.0  # s from one pass's start to the next's
+    resume: int | None = None  # continue this stored run's last completed pass
+    profile: Path | None = None  # or start from a profile file
+
+
+@dataclass(frozen=True)
+class RunResult:
+    run_id: int
+    status: RunStatus
+    reason: str | None
+
+
+class RunObserver:
+    """What a command adds to the sequence; every method is optional."""
+
+    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None: ...
+
+    def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None: ...
+
+    def on_status(self, state: LoopState, iteration: int, reason: str | None) -> None: ...
+
+    def keepalive(self) -> None: ...
+
+    def finished(self, session: Session) -> None:
+        """The axes are closed; called also when the run ended in an exception."""
+
+
+def starting_state(store: Store, reference: Reference, resume: int | None, profile: Path | None) -> LawState | None:
+    """The law state to continue from: a stored run's last completed pass, or a profile file;
+    refused (ProfileError) when its shape, axis count or sample time does not fit."""
+    if resume is None and profile is None:
+        return None
+    stored: StoredProfile = store.last_completed(resume) if resume is not None else read_profile(profile)
+    source = f"run {resume}" if resume is not None else str(profile)
+    check_profile_fits(stored, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
+    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward)
+
+
+def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunObserver) -> RunResult:
+    reference = make_reference(config)
+    law = make_law(config, reference.n_samples)
+    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
+        state = starting_state(store, reference, plan.resume, plan.profile)
+        if state is not None:
+            law.load_state(state)
+        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
+        run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
+                                  reference.n_samples, config_text, resumed_from=plan.resume)
+        published = telemetry.session_hooks(run_id, law, reference.sample_time)
+        observer.started(run_id, law, reference, state is not None)
+
+        def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
+            observer.on_pass(summary, signals)
+            published.on_pass(summary, signals)
+
+        def on_status(state: LoopState, iteration: int, reason: str | None) -> None:
+            observer.on_status(state, iteration, reason)
+            if published.on_status is not None:
+                published.on_status(state, iteration, reason)
+
+        session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
+                               published.on_sample, on_status, axes=axes)
+        session.stop_on_signals()
+        try:
+            with store.recording_failure(run_id):
+                session.run(plan.passes, plan.period)
+        finally:
+            observer.finished(session)
+        status, reason = session.outcome()
+        store.set_run_status(run_id, status, reason)
+    return RunResult(run_id, status, reason)
