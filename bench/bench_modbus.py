@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from drivers.modbus.map import load_register_map  # noqa: E402
 from drivers.modbus.rtu import ModbusAxes, create  # noqa: E402
 from drivers.modbus.timing import cycle_budget  # noqa: E402
-from railc_hil.app.config import Config, parse_config  # noqa: E402
+from railc_hil.app.config import Config, effective_toml, load_config, parse_config  # noqa: E402
 from railc_hil.runtime.loop import RealTimeClock  # noqa: E402
 from sim_backend.modbus.process import SerialPlantProcess, config_variant  # noqa: E402
 
@@ -52,10 +52,10 @@ def experiment(folder: Path, regmap: Path, line_timing: bool) -> tuple[Path, Con
     """serial.toml with the given map, the emulator's line timing and the driver's gaps set, and the
     sample time raised to the map's line limit where that is slower."""
     period = cycle_budget(load_register_map(regmap)).period
-    base = parse_config(SERIAL.read_text())
+    base = load_config(SERIAL)
     options = dict(base.backend.options, map=str(regmap), enforce_gaps=line_timing, reply_timeout=0.5,
                    emulator={"line_timing": line_timing})
-    text = config_variant(SERIAL.read_text(), options,
+    text = config_variant(effective_toml(load_config(SERIAL)), options,
                           sample_time=max(base.timing.sample_time, round(period + 1e-4, 4)))
     path = folder / f"bench-{regmap.stem}-{line_timing}.toml"
     path.write_text(text)

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_law, make_reference, make_session
+from railc_hil.app.assemble import make_law, make_plant_spec, make_reference, make_session
 from railc_hil.app.config import Config, load_config
 from railc_hil.runtime.loop import SteppedClock, run_pass
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
@@ -84,8 +84,8 @@ def tick_times(config: Config, plant_type: type[Plant], passes: int) -> np.ndarr
     wide = (1e9,) * reference.n_axes  # the no-op plant never follows: keep every check passing
     limits = ActuatorLimits(wide)
     supervisor = Supervisor(SafetyLimits(tuple(-x for x in wide), wide, wide, wide, 3), limits)
-    plant = plant_type(make_arm(config), make_friction(config), make_disturbance(config))
-    axes = PlantEmulator(plant, config.timing.sample_time, config.plant.substeps)
+    plant = plant_type.from_spec(make_plant_spec(config))
+    axes = PlantEmulator(plant, config.timing.sample_time, make_plant_spec(config).substeps)
     clock = StampingClock(config.timing.sample_time)
     out = []
     with axes:

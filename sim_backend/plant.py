@@ -12,16 +12,15 @@ import random
 from dataclasses import replace
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
-from railc_hil.app.config import Config, ScenarioSection
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
-from railc_hil.hal.registry import BackendError
-from railc_hil.model.deicing_arm import DeicingArm
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.registry import BackendError, validated_options
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator, Vector
+from railc_hil.model.plant_spec import PlantSpec, Scenario
 
 
 class Plant:
@@ -40,6 +39,10 @@ class Plant:
         self.t = 0.0
         self.q: Vector = (0.0,) * model.n
         self.qdot: Vector = (0.0,) * model.n
+
+    @classmethod
+    def from_spec(cls, spec: PlantSpec) -> Plant:
+        return cls(spec.arm, spec.friction, spec.disturbance)
 
     def set_state(self, q: Vector, qdot: Vector, t: float = 0.0) -> None:
         self.q, self.qdot, self.t = tuple(q), tuple(qdot), t
@@ -109,11 +112,11 @@ class SimOptions(BaseModel):
     faults: list[Fault] = []
 
 
-class Scenario:
+class EmulatedScenario:
     """Imperfections of the emulated measurement and reset ([plant.scenario]), seeded so a run
     is repeatable."""
 
-    def __init__(self, cfg: ScenarioSection, sample_time: float) -> None:
+    def __init__(self, cfg: Scenario, sample_time: float) -> None:
         self.cfg = cfg
         self.rng = random.Random(cfg.seed)
         self.sample_time = sample_time
@@ -156,7 +159,7 @@ class PlantEmulator(AxisGroup):
         sample_time: float,
         substeps: int = 1,
         faults: list[Fault] | None = None,
-        scenario: Scenario | None = None,
+        scenario: EmulatedScenario | None = None,
     ) -> None:
         super().__init__()
         if substeps < 1:
@@ -272,17 +275,12 @@ class PlantEmulator(AxisGroup):
             self._ok = (AxisFault.DRIVE,) * self.n_axes
 
 
-def create(config: Config) -> PlantEmulator:
-    """Entry point ``sim``: the emulated de-icing arm described by the config's [plant]."""
-    try:
-        options = SimOptions.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise BackendError(f"backend.options: {exc}") from exc
-    sc = config.plant.scenario
-    arm = make_arm(config)
-    if sc.mass_scale != [1.0, 1.0, 1.0]:  # model mismatch: the plant differs from the nominal [plant.arm]
-        p = arm.params
-        arm = DeicingArm(replace(p, m1=p.m1 * sc.mass_scale[0], m2=p.m2 * sc.mass_scale[1], m3=p.m3 * sc.mass_scale[2]))
-    plant = Plant(arm, make_friction(config), make_disturbance(config))
-    scenario = Scenario(sc, config.timing.sample_time) if sc != ScenarioSection() else None
-    return PlantEmulator(plant, config.timing.sample_time, config.plant.substeps, options.faults, scenario)
+def create(info: HardwareInfo) -> PlantEmulator:
+    """Entry point ``sim``: the plant the description's PlantSpec asks for ([plant] of the config)."""
+    options = validated_options(SimOptions, info)
+    spec: PlantSpec = info.plant
+    if spec.arm.n != info.n_joints:
+        raise BackendError(f"sim backend: the plant has {spec.arm.n} joints, the description {info.n_joints}")
+    plant = Plant.from_spec(spec)
+    scenario = EmulatedScenario(spec.scenario, info.sample_time) if not spec.scenario.is_ideal else None
+    return PlantEmulator(plant, info.sample_time, spec.substeps, options.faults, scenario)

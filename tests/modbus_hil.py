@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from railc_hil.app.assemble import make_law, make_reference, make_session
-from railc_hil.app.config import Config, load_config
+from railc_hil.app.config import Config, effective_toml, load_config
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.runtime.session import Session
 from sim_backend.modbus.process import config_variant
@@ -25,7 +25,7 @@ def experiment(tmp_path: Path, emulator: dict | None = None, retries: int = 2, r
     if command_timeout is not None:
         options["command_timeout"] = command_timeout
     path = tmp_path / "serial.toml"
-    path.write_text(config_variant(SERIAL.read_text(), options, **timing))
+    path.write_text(config_variant(effective_toml(load_config(SERIAL)), options, **timing))
     return path
 
 

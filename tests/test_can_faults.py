@@ -12,7 +12,7 @@ from can.interfaces.virtual import VirtualBus
 
 from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.options import parse_options
-from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
 from railc_hil.hal.axes import Phase
 from railc_hil.hal.registry import BackendError
 from sim_backend.canopen.state402 import State
@@ -72,7 +72,7 @@ def test_emcy_error_reset_is_not_a_fault() -> None:
     """EMCY 0x0000 (error reset) ends an emergency; it must not trip a healthy pass."""
     config = can_config()
     with emulated_drives(config) as emulator:
-        axes = Cia402Axes(config, parse_options(config))
+        axes = Cia402Axes(hardware_info(config), parse_options(hardware_info(config)))
         axes.open()
         try:
             emulator.drives[0].node.emcy.reset()

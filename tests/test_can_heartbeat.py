@@ -13,7 +13,7 @@ import pytest
 
 from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.options import parse_options
-from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
 from railc_hil.app.config import Config
 from railc_hil.hal.registry import BackendError
 from sim_backend.canopen.node import HEARTBEAT_ERROR
@@ -25,7 +25,7 @@ PERIOD, TIMEOUT = 0.02, 0.5  # the defaults of backend.options
 
 
 def opened(config: Config) -> Cia402Axes:
-    axes = Cia402Axes(config, parse_options(config))
+    axes = Cia402Axes(hardware_info(config), parse_options(hardware_info(config)))
     axes.open()
     return axes
 
@@ -152,7 +152,7 @@ def test_a_drive_never_configured_by_a_master_does_not_monitor() -> None:
 def test_a_drive_refusing_the_consumer_objects_is_named_at_open() -> None:
     config = can_config(emulator={"faults": [{"kind": "no-master-monitoring", "axis": 1}]})
     with emulated_drives(config):
-        axes = Cia402Axes(config, parse_options(config))
+        axes = Cia402Axes(hardware_info(config), parse_options(hardware_info(config)))
         with pytest.raises(BackendError, match=r"q2 \(node 2\): SDO write of 2 to 0x6007: .*"
                                                r"loss-of-master reaction: abort connection option code 0x6007"):
             axes.open()
@@ -183,4 +183,4 @@ def test_bad_master_options_are_named(change, message) -> None:
     data = can_config().model_dump()
     data["backend"]["options"].update(change)
     with pytest.raises(BackendError, match=message):
-        parse_options(Config.model_validate(data))
+        parse_options(hardware_info(Config.model_validate(data)))

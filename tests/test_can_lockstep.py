@@ -38,7 +38,7 @@ def wire_tolerance(config) -> np.ndarray:
     """
     ts = config.timing.sample_time
     kp, kd = np.array(config.gains.kp), np.array(config.gains.kd)
-    damping = kd + np.array(config.plant.friction.viscous)
+    damping = kd + np.array(config.model.friction.viscous)
     sigma = TORQUE_STEP / math.sqrt(12) * np.sqrt(ts / (2 * damping * kp))
     return POSITION_STEP + 6 * sigma
 

@@ -15,9 +15,9 @@ import pytest
 from drivers.canopen.bus import resolve_channel
 from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.options import parse_options
-from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
 from railc_hil.app.cli import main
-from railc_hil.app.config import BackendSection, Config, parse_config
+from railc_hil.app.config import BackendSection, Config, load_config
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.hal.registry import BackendError
 from sim_backend.canopen.drives import DriveBus, create_emulator
@@ -29,8 +29,8 @@ CAN_TOML = CONFIGS / "can.toml"
 def can_config(duration: float = 0.3, iterations: int = 2, emulator: dict[str, Any] | None = None,
                **options: Any) -> Config:
     """configs/can.toml with shorter passes, a channel of its own and quick SDO timeouts."""
-    text = CAN_TOML.read_text().replace("duration = 6.283185307179586", f"duration = {duration}")
-    data = parse_config(text).model_dump()
+    data = load_config(CAN_TOML).model_dump()
+    data["timing"]["duration"] = duration
     data["run"]["iterations"] = iterations
     opts = data["backend"]["options"]
     opts.update({"channel": f"railc-test-{uuid.uuid4().hex[:8]}", "sdo_timeout": 0.1}, **options)
@@ -42,7 +42,7 @@ def can_config(duration: float = 0.3, iterations: int = 2, emulator: dict[str, A
 def emulated_drives(config: Config) -> Iterator[DriveBus]:
     """The plant emulator on the config's virtual channel, answering from its own Notifier thread."""
     bus = can.Bus(interface="virtual", channel=config.backend.options["channel"])
-    emulator = create_emulator(config, bus).start()
+    emulator = create_emulator(hardware_info(config), bus).start()
     try:
         yield emulator
     finally:
@@ -68,7 +68,7 @@ def test_python_can_configuration_supplies_unset_channel(monkeypatch, tmp_path) 
     data = can_config().model_dump()
     for key in ("interface", "channel", "bitrate"):
         del data["backend"]["options"][key]
-    settings = resolve_channel(parse_options(Config.model_validate(data)))
+    settings = resolve_channel(parse_options(hardware_info(Config.model_validate(data))))
     assert (settings["interface"], settings["channel"]) == ("virtual", "from-the-environment")
 
 
@@ -81,7 +81,7 @@ def test_missing_interface_is_named(monkeypatch, tmp_path) -> None:
     data = can_config().model_dump()
     del data["backend"]["options"]["interface"]
     with pytest.raises(BackendError, match=r"backend\.options\.interface: not set"):
-        resolve_channel(parse_options(Config.model_validate(data)))
+        resolve_channel(parse_options(hardware_info(Config.model_validate(data))))
 
 
 @pytest.mark.parametrize(
@@ -99,7 +99,7 @@ def test_bad_options_are_named(change, message) -> None:
     data = can_config().model_dump()
     data["backend"]["options"].update(change)
     with pytest.raises(BackendError, match=message):
-        parse_options(Config.model_validate(data))
+        parse_options(hardware_info(Config.model_validate(data)))
 
 
 def test_sim_plant_names_a_malformed_endpoint(capsys) -> None:
@@ -109,7 +109,7 @@ def test_sim_plant_names_a_malformed_endpoint(capsys) -> None:
 
 def test_no_drives_on_the_bus_times_out_naming_the_node() -> None:
     config = can_config(boot_timeout=0.2)
-    axes = Cia402Axes(config, parse_options(config))
+    axes = Cia402Axes(hardware_info(config), parse_options(hardware_info(config)))
     with pytest.raises(BackendError, match=r"q1 \(node 1\): no boot-up message within 0\.2 s"):
         axes.open()
     assert axes.network is None  # the bus was shut down again
@@ -118,7 +118,7 @@ def test_no_drives_on_the_bus_times_out_naming_the_node() -> None:
 def test_the_group_opens_again_after_close() -> None:
     config = can_config()
     with emulated_drives(config):
-        axes = Cia402Axes(config, parse_options(config))
+        axes = Cia402Axes(hardware_info(config), parse_options(hardware_info(config)))
         for _ in range(2):
             axes.open()
             axes.cycle()

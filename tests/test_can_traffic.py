@@ -11,6 +11,7 @@ import pytest
 
 from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.options import parse_options
+from railc_hil.app.assemble import hardware_info
 from tests.test_can_support import can_config, emulated_drives, run
 
 BABBLE = 2000
@@ -60,7 +61,7 @@ def test_pdos_before_configuration_are_counted_and_the_run_goes_on() -> None:
 
 def test_wrong_dlc_unknown_ids_and_a_babbling_node_are_counted_and_survived(rig) -> None:
     config, emulator, rogue = rig
-    axes = Cia402Axes(config, parse_options(config))
+    axes = Cia402Axes(hardware_info(config), parse_options(hardware_info(config)))
     axes.open()
     try:
         axes.enable()

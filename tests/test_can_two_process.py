@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from railc_hil.app.config import effective_toml, load_config
 from tests.conftest import ROOT
 from tests.test_can_lockstep import wire_tolerance
 from tests.test_can_support import CAN_TOML, can_config, emulated_drives, in_process, run
@@ -77,7 +78,7 @@ def vcan_missing_reason() -> str | None:
 
 
 def config_file(tmp_path: Path, interface: str, channel: str) -> Path:
-    text = CAN_TOML.read_text()
+    text = effective_toml(load_config(CAN_TOML))
     replacements = [
         ('interface = "virtual"', f'interface = "{interface}"'),
         ('channel = "railc-hil"', f'channel = "{channel}"'),

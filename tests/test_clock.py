@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from railc_hil.app.assemble import make_arm, make_clock, make_disturbance, make_friction, make_reference
+from railc_hil.app.assemble import make_clock, make_plant_spec, make_reference
 from railc_hil.app.config import parse_config
 from railc_hil.runtime import realtime
 from railc_hil.runtime.loop import OverrunAbort, RealTimeClock, SteppedClock
@@ -137,8 +137,8 @@ def test_overruns_abort_the_pass_and_timing_is_stored(tmp_path) -> None:
     config = parse_config(experiment_text(0.3, REALTIME).replace("sample_time = 0.001 ", "sample_time = 0.002 "))
     assert config.timing.sample_time == 0.002
     with make_rig(config, tmp_path) as rig:
-        plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
-        rig.session.axes = SlowFromPassOne(plant, config.timing.sample_time, config.plant.substeps)
+        plant = Plant.from_spec(make_plant_spec(config))
+        rig.session.axes = SlowFromPassOne(plant, config.timing.sample_time, make_plant_spec(config).substeps)
         summaries = rig.run(3)
         assert [s.status for s in summaries] == ["completed", "aborted"]
         assert "26 consecutive overruns (limit 25)" in summaries[1].reason

@@ -28,7 +28,7 @@ def test_defaults_are_the_papers_experiment() -> None:
     config = parse_config("")
     assert config.gains.kp == [30.0] * 3 and config.learning.alpha == 0.8
     assert config.timing.duration == pytest.approx(2 * math.pi)
-    assert config.plant.disturbance.start_iteration == 5
+    assert config.plant is None and config.model.kind == "deicing-arm" and config.n_joints == 3
 
 
 def test_unknown_key_is_named() -> None:
@@ -49,15 +49,15 @@ def test_every_bad_field_gets_its_own_line() -> None:
 
 def test_per_axis_lengths() -> None:
     lines = problems("[gains]\nkp = [1.0, 2.0]\n[limits]\ncommand = [1.0, 2.0, 3.0, 4.0]\n")
-    assert "f.toml: gains.kp: expected 3 values (one per axis), got 2" in lines
-    assert "f.toml: limits.command: expected 3 values (one per axis), got 4" in lines
+    assert "f.toml: gains.kp: expected 3 values (one per joint), got 2" in lines
+    assert "f.toml: limits.command: expected 3 values (one per joint), got 4" in lines
 
 
 def test_non_finite_and_negative_values() -> None:
-    assert problems("[plant.friction]\nviscous = [20.0, nan, 4.0]\n")[0].startswith(
-        "f.toml: plant.friction.viscous.1:"
+    assert problems("[model.friction]\nviscous = [20.0, nan, 4.0]\n")[0].startswith(
+        "f.toml: model.friction.viscous.1:"
     )
-    assert problems("[plant.arm]\nm1 = -3.0\n")[0].startswith("f.toml: plant.arm.m1:")
+    assert problems("[model]\nm1 = -3.0\n")[0].startswith("f.toml: model.m1:")
 
 
 def test_sample_time_must_be_below_duration() -> None:
@@ -68,7 +68,7 @@ def test_sample_time_must_be_below_duration() -> None:
 
 def test_reference_kind_is_discriminated() -> None:
     lines = problems("[reference]\nkind = 'step'\namplitude = [1.0, 1.0, 1.0]\n")
-    assert {line.split(":")[1].strip() for line in lines} == {"reference.step.period", "reference.step.rise_time"}
+    assert {line.split(":")[1].strip() for line in lines} == {"reference.period", "reference.rise_time"}
 
 
 def test_bad_toml_is_one_line() -> None:

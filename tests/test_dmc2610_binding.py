@@ -15,8 +15,9 @@ from pathlib import Path
 
 import pytest
 
+from drivers.dmc2610 import driver
 from drivers.dmc2610.api import SIGNATURES
-from drivers.dmc2610.driver import create
+from railc_hil.app.assemble import hardware_info
 from railc_hil.app.config import Config, load_config
 from railc_hil.hal.axes import AxisFault, LifecycleError
 from railc_hil.hal.registry import BackendError
@@ -50,6 +51,11 @@ C_TYPES = {"WORD": ctypes.c_uint16, "long": ctypes.c_int32, "LONG32": ctypes.c_i
 PROTOTYPE = re.compile(r"(\w+)\s+(?:CALL\s+)?(d2610_\w+)\s*\(([^)]*)\)")
 
 
+def create_for(config):
+    """The DMC2610 factory on the config's robot description."""
+    return driver.create(hardware_info(config))
+
+
 def prototypes(text: str) -> dict[str, tuple[object, tuple[object, ...]]]:
     found = {}
     for ret, name, args in PROTOTYPE.findall(text):
@@ -75,7 +81,7 @@ def card(library, config) -> EmulatedCard:
 
 @pytest.fixture
 def axes(card, config):
-    group = create(config)
+    group = create_for(config)
     group.timebase = CardTime(card)
     yield group
     group.close()
@@ -202,7 +208,7 @@ def test_no_card_is_a_clear_error(axes, card) -> None:
 
 
 def test_axes_beyond_the_card_are_refused(card, config) -> None:
-    group = create(options(config, axes=[0, 1, 7]))
+    group = create_for(options(config, axes=[0, 1, 7]))
     with pytest.raises(BackendError, match=r"backend.options.axes: card axes \[7\] do not exist"):
         group.open()
     assert card.calls("d2610_board_close") == 1
@@ -300,14 +306,14 @@ def test_abort_stops_every_pulse_output_at_once(axes, card) -> None:
 # -- configuration errors -----------------------------------------------------------------------
 def test_missing_library_names_the_option(config, tmp_path) -> None:
     with pytest.raises(BackendError, match="backend.options.library: cannot load"):
-        create(options(config, library=str(tmp_path / "nope.so")))
+        create_for(options(config, library=str(tmp_path / "nope.so")))
 
 
 def test_stdcall_needs_windows(config) -> None:
     if hasattr(ctypes, "WinDLL"):
         pytest.skip("Windows has WinDLL")
     with pytest.raises(BackendError, match="backend.options.calling_convention: 'stdcall'"):
-        create(options(config, calling_convention="stdcall"))
+        create_for(options(config, calling_convention="stdcall"))
 
 
 def test_a_library_without_the_functions_is_refused(config) -> None:
@@ -315,7 +321,7 @@ def test_a_library_without_the_functions_is_refused(config) -> None:
     if libm is None:
         pytest.skip("no libm to load")
     with pytest.raises(BackendError, match="has no function d2610_board_init"):
-        create(options(config, library=libm))
+        create_for(options(config, library=libm))
 
 
 @pytest.mark.parametrize(
@@ -330,4 +336,4 @@ def test_a_library_without_the_functions_is_refused(config) -> None:
 )
 def test_bad_options_name_their_path(config, change, message) -> None:
     with pytest.raises(BackendError, match=message):
-        create(options(config, **change))
+        create_for(options(config, **change))

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
-from railc_hil.app.config import ConfigError, parse_config
+from railc_hil.app.config import Config, ConfigError, effective_toml, load_config, parse_config
 from railc_hil.control.enhanced import EnhancedRailc, advanced, gaussian_kernel, zero_phase
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LawState, PassRecord, Railc
@@ -151,7 +152,7 @@ def short(text: str, passes: int) -> str:
 def test_guard_demo_recovers_where_plain_railc_aborts(tmp_path) -> None:
     """alpha = 3: without the guard the run ends with an aborted pass; with it, it goes on and
     ends far below the first pass."""
-    text = short((CONFIGS / "guard-demo.toml").read_text(), 8).replace("var/", f"{tmp_path}/")
+    text = short(effective_toml(load_config(CONFIGS / "guard-demo.toml")), 8).replace("var/", f"{tmp_path}/")
     guarded = parse_config(text)
     plain = with_overrides(
         parse_config(text.replace("[learning.guard]\nenabled = true", "[learning.guard]\nenabled = false"))
@@ -214,7 +215,7 @@ def test_random_disturbance_phase_changes_each_pass(tmp_path) -> None:
     fixed = make_law(config, ref.n_samples)
     a = first_samples(config, 2)
     plain = config.model_copy(update={"plant": config.plant.model_copy(
-        update={"scenario": config.plant.scenario.model_copy(update={"random_disturbance_phase": False})})})
+        update={"scenario": replace(config.plant.scenario, random_disturbance_phase=False)})})
     b = first_samples(plain, 1)
     assert law.iteration == fixed.iteration == 0
     assert not np.allclose(a[0], b[0])  # pass 0 already has a random phase
@@ -239,9 +240,11 @@ def test_guard_gives_up_after_max_recoveries_in_a_row() -> None:
 def test_guard_does_not_recover_a_trip_during_the_reset(tmp_path) -> None:
     """Rolling back the profile cannot help a reset move that trips (a jammed axis): the run
     must end aborted after the first such pass instead of re-enabling the drives again and again."""
-    text = short((CONFIGS / "guard-demo.toml").read_text(), 6).replace("var/", f"{tmp_path}/")
-    text += "\n[reset]\nmode = 'move'\n\n[safety]\nfollowing_error_max = [1e-4, 1e-4, 1e-4]\n"
-    config = parse_config(text)
+    text = short(effective_toml(load_config(CONFIGS / "guard-demo.toml")), 6).replace("var/", f"{tmp_path}/")
+    data = parse_config(text).model_dump()
+    data["reset"]["mode"] = "move"
+    data["safety"]["following_error_max"] = [1e-4] * 3
+    config = Config.model_validate(data)
     ref = make_reference(config)
     session = make_session(config, ref, make_law(config, ref.n_samples))
     summaries = session.run(config.run.iterations)

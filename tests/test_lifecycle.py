@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import pytest
 
+from railc_hil.app.assemble import create_backend
 from railc_hil.app.config import Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisStatus, CommandMode, LifecycleError, Phase
-from railc_hil.hal.registry import BackendError, available, create_backend
+from railc_hil.hal.registry import BackendError, available
 from sim_backend.plant import Plant, PlantEmulator
 from tests.test_cli import railc
 from tests.test_session import experiment, experiment_text, fault
@@ -161,11 +162,11 @@ def test_disable_removes_power_even_when_the_zero_write_fails() -> None:
 
 def test_bad_backend_options_are_a_backend_error_with_the_path() -> None:
     config = experiment(0.3, fault("bogus", 0, 0))
-    with pytest.raises(BackendError, match="(?s)^backend.options: .*faults.0.kind"):
+    with pytest.raises(BackendError, match="(?s)^backend.options.faults.0.kind"):
         create_backend(config)
     unknown_key = Config.model_validate({**experiment(0.3).model_dump(),
                                          "backend": {"name": "sim", "options": {"fault": []}}})
-    with pytest.raises(BackendError, match="(?s)^backend.options: .*fault.*Extra inputs are not permitted"):
+    with pytest.raises(BackendError, match="(?s)^backend.options.fault: unknown key"):
         create_backend(unknown_key)
 
 

@@ -8,8 +8,9 @@ import pytest
 
 from drivers.modbus.map import MapError, load_register_map
 from drivers.modbus.timing import cycle_budget
-from railc_hil.app.config import Config, load_config
-from railc_hil.hal.registry import BackendError, create_backend
+from railc_hil.app.assemble import create_backend
+from railc_hil.app.config import Config, effective_toml, load_config
+from railc_hil.hal.registry import BackendError
 from sim_backend.modbus.process import config_variant
 from tests.conftest import CONFIGS
 
@@ -35,7 +36,7 @@ def shared_line(tmp_path: Path) -> Path:
 def serial_config(tmp_path: Path, regmap: Path, ports: int = 3, **timing: float) -> Config:
     options = {"ports": [f"/dev/null{k}" for k in range(ports)], "map": str(regmap), "enforce_gaps": False}
     path = tmp_path / "serial.toml"
-    path.write_text(config_variant(SERIAL.read_text(), options, **timing))
+    path.write_text(config_variant(effective_toml(load_config(SERIAL)), options, **timing))
     return load_config(path)
 
 
@@ -112,7 +113,7 @@ def test_backend_options_are_checked(tmp_path) -> None:
         create_backend(serial_config(tmp_path, MAP, ports=1))
     with pytest.raises(BackendError, match="backend.options.map: .*nope.toml: cannot read register map"):
         create_backend(serial_config(tmp_path, tmp_path / "nope.toml"))
-    text = config_variant(SERIAL.read_text(), {"ports": ["a", "b", "c"], "retry": 3})
+    text = config_variant(effective_toml(load_config(SERIAL)), {"ports": ["a", "b", "c"], "retry": 3})
     (tmp_path / "bad.toml").write_text(text)
     with pytest.raises(BackendError, match="backend.options.retry: unknown key"):
         create_backend(load_config(tmp_path / "bad.toml"))

@@ -11,13 +11,16 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
+import tomli_w
 
 from drivers.modbus.rtu import ModbusAxes
+from railc_hil.app.assemble import create_backend
 from railc_hil.hal.axes import AxisStatus
-from railc_hil.hal.registry import BackendError, create_backend
+from railc_hil.hal.registry import BackendError
 from sim_backend.modbus.process import SerialPlantProcess
 from tests.modbus_hil import MAP, SHORT, experiment, session, with_ports
 
@@ -112,7 +115,9 @@ def test_a_sigkilled_controller_leaves_every_drive_off(tmp_path) -> None:
     timeout = 0.1
     path = experiment(tmp_path, command_timeout=timeout, **SHORT)
     with SerialPlantProcess(path, lines=3) as plant:
-        path.write_text(path.read_text().replace('["unset", "unset", "unset"]', str(plant.paths).replace("'", '"')))
+        data = tomllib.loads(path.read_text())
+        data["backend"]["options"]["ports"] = plant.paths
+        path.write_text(tomli_w.dumps(data))
         controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, str(path)], cwd=ROOT, stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, text=True)
         try:

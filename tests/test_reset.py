@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_reference
+from railc_hil.app.assemble import make_plant_spec, make_reference
 from railc_hil.app.config import Config
 from railc_hil.hal.axes import AxisGroup, Phase
 from sim_backend.plant import Plant, PlantEmulator
@@ -23,8 +23,8 @@ def move_config(extra: str = "", mode: str = "move") -> Config:
 
 
 def emulator(config: Config, cls: type[PlantEmulator]) -> PlantEmulator:
-    plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
-    return cls(plant, config.timing.sample_time, config.plant.substeps)
+    plant = Plant.from_spec(make_plant_spec(config))
+    return cls(plant, config.timing.sample_time, make_plant_spec(config).substeps)
 
 
 class NoIdealReset(PlantEmulator):

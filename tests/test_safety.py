@@ -20,6 +20,8 @@ from railc_hil.runtime.session import EXIT_ABORTED
 from tests.test_cli import railc
 from tests.test_session import Rig, experiment, experiment_text, fault, make_rig
 
+ARM_JOINTS = ("q1", "q2", "d3")  # the names the de-icing arm's [[joints]] give
+
 DURATION = 0.3  # s per pass: 300 samples
 WIDE_VELOCITY = "velocity_max = [1000.0, 1000.0, 1000.0]\n"
 
@@ -151,7 +153,7 @@ ON = (AxisStatus.READY | AxisStatus.ENABLED,) * 3
 
 def supervisor(stale_cycles: int = 2) -> Supervisor:
     limits = SafetyLimits((-1.0, -1.0, -0.5), (1.0, 1.0, 0.5), (2.0, 2.0, 1.0), (0.1, 0.1, 0.1), stale_cycles)
-    return Supervisor(limits, ActuatorLimits((10.0, 10.0, 10.0)))
+    return Supervisor(limits, ActuatorLimits((10.0, 10.0, 10.0), ARM_JOINTS))
 
 
 def state(q=(0.0, 0.0, 0.0), qdot=(0.0, 0.0, 0.0), faults=OK, fresh=True) -> AxisState:
@@ -199,7 +201,7 @@ def test_stop_request_trips_at_the_next_check() -> None:
 
 
 def test_clamp_saturates_and_counts_per_axis() -> None:
-    limits = ActuatorLimits((10.0, 5.0, 1.0))
+    limits = ActuatorLimits((10.0, 5.0, 1.0), ARM_JOINTS)
     inside = [9.9, -5.0, 0.0]
     assert limits.clamp(inside) == inside
     assert limits.clamp([11.0, -7.0, 0.5]) == [10.0, -5.0, 0.5]
@@ -210,7 +212,7 @@ def test_clamp_saturates_and_counts_per_axis() -> None:
 
 
 def test_clamp_trips_on_nan_even_next_to_a_saturated_axis() -> None:
-    limits = ActuatorLimits((10.0, 10.0, 10.0))
+    limits = ActuatorLimits((10.0, 10.0, 10.0), ARM_JOINTS)
     with pytest.raises(PassAborted, match=r"^non-finite command on d3: nan$"):
         limits.clamp([50.0, 0.0, math.nan])
 

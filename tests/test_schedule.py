@@ -10,6 +10,8 @@ import pytest
 from railc_hil.control import GainSchedule
 from railc_hil.runtime.safety import ActuatorLimits, PassAborted
 
+ARM_JOINTS = ("q1", "q2", "d3")  # the names the de-icing arm's [[joints]] give
+
 
 # ------------------------------------------------------------------------------ factors
 def test_default_schedule_keeps_gains() -> None:
@@ -66,7 +68,7 @@ def test_shrinking_schedule() -> None:
 
 # ------------------------------------------------------------------------------ actuator limits
 def test_clamp_hand_values_and_counts() -> None:
-    lim = ActuatorLimits((10.0, 5.0, 1.0))
+    lim = ActuatorLimits((10.0, 5.0, 1.0), ARM_JOINTS)
     assert tuple(lim.clamp([3.0, -7.0, 1.0])) == (3.0, -5.0, 1.0)  # exactly at the limit is not saturated
     assert lim.saturated == [0, 1, 0]
     assert tuple(lim.clamp([12.0, 2.0, -1.5])) == (10.0, 2.0, -1.0)

@@ -27,10 +27,10 @@ from drivers.canopen.drive import Drive
 from drivers.canopen.options import CanOptions, parse_options
 from drivers.canopen.pdo import CommandPdo, Counters, CyclicFeedback, is_sync
 from drivers.canopen.scale import AxisScale
-from railc_hil.app.config import Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
+from railc_hil.hal.description import HardwareInfo
 from railc_hil.hal.registry import BackendError
-from railc_hil.runtime.safety import AXES, PassAborted
+from railc_hil.runtime.safety import PassAborted
 
 log = logging.getLogger(__name__)
 
@@ -71,15 +71,15 @@ class TrafficAccount(can.Listener):
 class Cia402Axes(AxisGroup):
     command_mode = CommandMode.TORQUE
 
-    def __init__(self, config: Config, options: CanOptions) -> None:
+    def __init__(self, info: HardwareInfo, options: CanOptions) -> None:
         super().__init__()
         self.n_axes = len(options.node_ids)
-        self.names = AXES[: self.n_axes]
+        self.names = info.joint_names
         self.options = options
         self.settings = resolve_channel(options)
-        self.sample_time = config.timing.sample_time
-        self.deadline = options.deadline(config)
-        self.command_limits = tuple(config.limits.command)
+        self.sample_time = info.sample_time
+        self.deadline = options.deadline(info)
+        self.command_limits = info.command_limits
         self.counters = Counters()  # over the group's life, across re-opens
         self.feedback = CyclicFeedback(self.n_axes, self.counters, self._on_statusword)
         self.network: canopen.Network | None = None
@@ -347,5 +347,5 @@ class Cia402Axes(AxisGroup):
         return True
 
 
-def create(config: Config) -> Cia402Axes:
-    return Cia402Axes(config, parse_options(config))
+def create(info: HardwareInfo) -> Cia402Axes:
+    return Cia402Axes(info, parse_options(info))

@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from railc_hil.app.config import N_AXES, Config
+from railc_hil.hal.description import HardwareInfo
 from railc_hil.hal.registry import BackendError, validated_options
 
 EDS = Path(__file__).resolve().parents[2] / "configs" / "dcs303.eds"
@@ -56,8 +56,6 @@ class CanOptions(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> CanOptions:
-        if len(self.node_ids) != N_AXES:
-            raise ValueError(f"node_ids: expected {N_AXES} node ids (one per axis), got {len(self.node_ids)}")
         if len(set(self.node_ids)) != len(self.node_ids):
             raise ValueError(f"node_ids: must be distinct, got {self.node_ids}")
         if self.heartbeat_timeout <= self.heartbeat_period:
@@ -81,14 +79,17 @@ class CanOptions(BaseModel):
         """0x1016.1 for the drives: the master's node id in bits 16-23, the timeout in ms below."""
         return self.master_node_id << 16 | round(self.master_heartbeat_timeout * 1000)
 
-    def deadline(self, config: Config) -> float:
+    def deadline(self, info: HardwareInfo) -> float:
         if self.feedback_deadline is not None:
             return self.feedback_deadline
-        return 0.8 * config.timing.sample_time if config.clock.kind == "realtime" else 0.1
+        return 0.8 * info.sample_time if info.free_running else 0.1
 
 
-def parse_options(config: Config) -> CanOptions:
-    options = validated_options(CanOptions, config)
+def parse_options(info: HardwareInfo) -> CanOptions:
+    options = validated_options(CanOptions, info)
+    if len(options.node_ids) != info.n_joints:
+        raise BackendError(f"backend.options.node_ids: expected {info.n_joints} node ids (one per joint), "
+                           f"got {len(options.node_ids)}")
     if not options.eds.is_file():
         raise BackendError(f"backend.options.eds: no object dictionary at {options.eds}")
     return options

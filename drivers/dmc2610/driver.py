@@ -26,14 +26,14 @@ import logging
 import time
 from typing import Annotated, Literal, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.dmc2610.api import ALM_BIT, AXES_PER_CARD, MOVING, CallingConvention, Dmc2610Library
 from drivers.dmc2610.feedback import EncoderFeedback
 from drivers.dmc2610.motion import PulseAxis
-from railc_hil.app.config import N_AXES, Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
-from railc_hil.hal.registry import BackendError
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.registry import BackendError, validated_options
 
 log = logging.getLogger(__name__)
 
@@ -68,11 +68,9 @@ class Dmc2610Options(BaseModel):
         wrong = []
         for name in PER_AXIS:
             value = getattr(self, name)
-            if len(value) != N_AXES:
-                wrong.append(f"{name}: expected {N_AXES} values (one per axis), got {len(value)}")
-        if len(self.axes) != N_AXES:
-            wrong.append(f"axes: expected {N_AXES} card axes (q1, q2, d3), got {len(self.axes)}")
-        elif len(set(self.axes)) != len(self.axes):
+            if len(value) != len(self.axes):
+                wrong.append(f"{name}: expected {len(self.axes)} values (one per card axis), got {len(value)}")
+        if len(set(self.axes)) != len(self.axes):
             wrong.append(f"axes: each joint needs its own card axis, got {self.axes}")
         if not wrong:
             for j, (lo, hi) in enumerate(zip(self.min_pulse_rate, self.max_pulse_rate)):
@@ -283,28 +281,19 @@ class Dmc2610Axes(AxisGroup):
             self._clamped_reported = self.pulse_rate_clamps
 
 
-def create(config: Config) -> Dmc2610Axes:
+def create(info: HardwareInfo) -> Dmc2610Axes:
     """Entry point ``dmc2610``: the card described by ``[backend.options]``."""
-    try:
-        options = Dmc2610Options.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise BackendError("; ".join(_describe(err) for err in exc.errors())) from exc
-    _warn_if_limits_exceed_pulse_rate(config, options)
-    return Dmc2610Axes(Dmc2610Library(options.library, options.calling_convention), options,
-                       config.timing.sample_time)
+    options = validated_options(Dmc2610Options, info)
+    if len(options.axes) != info.n_joints:
+        raise BackendError(f"backend.options.axes: expected {info.n_joints} card axes (one per joint), "
+                           f"got {len(options.axes)}")
+    _warn_if_limits_exceed_pulse_rate(info, options)
+    return Dmc2610Axes(Dmc2610Library(options.library, options.calling_convention), options, info.sample_time)
 
 
-def _describe(err: dict) -> str:
-    loc = ".".join(str(p) for p in err["loc"])
-    msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
-    if loc:
-        return f"backend.options.{loc}: {msg}"
-    return "; ".join(f"backend.options.{part}" for part in msg.split("; "))  # the model check names its fields
-
-
-def _warn_if_limits_exceed_pulse_rate(config: Config, options: Dmc2610Options) -> None:
+def _warn_if_limits_exceed_pulse_rate(info: HardwareInfo, options: Dmc2610Options) -> None:
     """limits.command should bind before the pulse-rate clamp, so saturation is counted by the loop."""
-    for j, (u, k, r) in enumerate(zip(config.limits.command, options.pulses_per_unit(), options.max_pulse_rate)):
+    for j, (u, k, r) in enumerate(zip(info.command_limits, options.pulses_per_unit(), options.max_pulse_rate)):
         if u * k > r * (1 + 1e-9):
             log.warning("limits.command[%d] = %g is %.3g pulses/s, above max_pulse_rate %g: the driver clamps first",
                         j, u, u * k, r)

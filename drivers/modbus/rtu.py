@@ -57,8 +57,8 @@ from drivers.modbus.frames import (
 from drivers.modbus.link import Link, LinkError, LinkStats
 from drivers.modbus.map import Axis, MapError, Register, RegisterMap, load_register_map
 from drivers.modbus.timing import cycle_budget, line_timing
-from railc_hil.app.config import N_AXES, Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
+from railc_hil.hal.description import HardwareInfo
 from railc_hil.hal.registry import BackendError, validated_options
 from railc_hil.runtime.safety import PassAborted
 
@@ -402,38 +402,38 @@ class ModbusAxes(AxisGroup):
         self.stats.retries += 1
 
 
-def _check_command_range(config: Config, regmap: RegisterMap) -> None:
+def _check_command_range(info: HardwareInfo, regmap: RegisterMap) -> None:
     """The loop clamps commands to limits.command; those must fit the command register."""
     reg: Register = regmap.registers.command
     top = 0x7FFF if reg.type == "int16" else 2**31 - 1
-    for ax, limit in zip(regmap.axes, config.limits.command):
+    for ax, limit in zip(regmap.axes, info.command_limits):
         if limit / ax.command_scale > top:
             raise BackendError(f"limits.command: {limit:g} on {ax.name} is {limit / ax.command_scale:.0f} counts at "
                                f"command_scale {ax.command_scale:g}, beyond the {reg.type} command register ({top})")
 
 
-def create(config: Config) -> ModbusAxes:
+def create(info: HardwareInfo) -> ModbusAxes:
     """Entry point ``modbus``: the axes of the register map ``backend.options.map`` on the
     serial ports ``backend.options.ports`` (one per line); nothing is opened until open()."""
-    options = validated_options(ModbusOptions, config)
+    options = validated_options(ModbusOptions, info)
     try:
         regmap = load_register_map(options.map)
     except MapError as exc:
         raise BackendError(f"backend.options.map: {exc}") from exc
-    if len(regmap.axes) != N_AXES:
+    if len(regmap.axes) != info.n_joints:
         raise BackendError(f"backend.options.map: {options.map} describes {len(regmap.axes)} axes, "
-                           f"the arm has {N_AXES}")
+                           f"the robot has {info.n_joints} joints")
     if len(options.ports) != regmap.n_lines:
         raise BackendError(f"backend.options.ports: {options.map} uses {regmap.n_lines} line(s), "
                            f"so {regmap.n_lines} port(s) are needed; got {len(options.ports)}")
-    if refusal := cycle_budget(regmap).refusal(config.timing.sample_time):
+    if refusal := cycle_budget(regmap).refusal(info.sample_time):
         raise BackendError(refusal)
-    _check_command_range(config, regmap)
-    timeout, ts = options.command_timeout, config.timing.sample_time
+    _check_command_range(info, regmap)
+    timeout, ts = options.command_timeout, info.sample_time
     if timeout is not None and timeout > MAX_COMMAND_TIMEOUT:
         raise BackendError(f"backend.options.command_timeout: {timeout:g} s is more than the 16-bit ms register "
                            f"holds ({MAX_COMMAND_TIMEOUT:g} s)")
     if timeout is not None and 0 < timeout < 2 * ts:
         raise BackendError(f"backend.options.command_timeout: {timeout * 1e3:g} ms is shorter than two cycles "
                            f"({2 * ts * 1e3:g} ms): the drives would power off in a healthy run (0 turns it off)")
-    return ModbusAxes(regmap, options, config.timing.sample_time, config.clock.kind == "realtime")
+    return ModbusAxes(regmap, options, info.sample_time, info.free_running)

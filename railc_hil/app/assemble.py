@@ -7,7 +7,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from railc_hil.app.config import N_AXES, Config, ConfigError, CsvReference, SinusoidReference, StepReference
+from railc_hil.app.config import (
+    Config,
+    ConfigError,
+    CsvReference,
+    FrictionSection,
+    PlanarArmModel,
+    PlantSection,
+    SinusoidReference,
+    StepReference,
+)
 from railc_hil.control import trajectory
 from railc_hil.control.enhanced import EnhancedRailc
 from railc_hil.control.guard import DivergenceGuard
@@ -15,9 +24,12 @@ from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LearningLaw, Rail
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.data.store import Store
+from railc_hil.hal import registry
 from railc_hil.hal.axes import AxisGroup
-from railc_hil.hal.registry import create_backend
-from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.model import ArmParameters, DeicingArm, Manipulator, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.model.planar_arm import PlanarArmParameters, PlanarTwoLinkArm
+from railc_hil.model.plant_spec import PlantSpec
 from railc_hil.runtime.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.runtime.realtime import prepare_process
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
@@ -33,7 +45,7 @@ def make_reference(config: Config) -> trajectory.Reference:
     if isinstance(ref, StepReference):
         return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
     assert isinstance(ref, CsvReference)
-    return trajectory.from_csv(ref.path, ts, N_AXES)
+    return trajectory.from_csv(ref.path, ts, config.n_joints)
 
 
 def make_schedule(config: Config) -> GainSchedule:
@@ -55,7 +67,7 @@ def make_law(config: Config, n_samples: int) -> LearningLaw:
     if lc.law == "railc":
         return Railc(n_samples, kp, kd, make_schedule(config), lc.alpha)
     if lc.law.startswith("arimoto"):
-        gamma_d = tuple(lc.gamma_d) if lc.law == "arimoto-pd" else (0.0,) * N_AXES
+        gamma_d = tuple(lc.gamma_d) if lc.law == "arimoto-pd" else (0.0,) * config.n_joints
         return ArimotoIlc(n_samples, kp, kd, tuple(lc.gamma_p), gamma_d)
     q_cutoff = lc.q_cutoff if lc.law in ("railc-q", "railc-adaptive") else 0.0
     adaptive = (lc.alpha_min, lc.alpha_max, lc.alpha_grow, lc.alpha_shrink) if lc.law == "railc-adaptive" else None
@@ -72,7 +84,7 @@ def make_guard(config: Config) -> DivergenceGuard | None:
 
 
 def make_limits(config: Config) -> ActuatorLimits:
-    return ActuatorLimits(tuple(config.limits.command))
+    return ActuatorLimits(tuple(config.limits.command), [j.name for j in config.joints])
 
 
 def make_supervisor(config: Config, limits: ActuatorLimits) -> Supervisor:
@@ -105,29 +117,56 @@ def with_overrides(config: Config, iterations: int | None = None, law: str | Non
     return Config.model_validate(update)
 
 
-def make_arm(config: Config) -> DeicingArm:
-    return DeicingArm(ArmParameters(**config.plant.arm.model_dump()))
+def make_arm(config: Config) -> Manipulator:
+    """The controller's model of the arm ([model]): what the gain bound, the reset's gravity
+    compensation and model-based learning use. Never the emulator's plant."""
+    m = config.model
+    params = m.model_dump(exclude={"kind", "friction"})
+    if isinstance(m, PlanarArmModel):
+        return PlanarTwoLinkArm(PlanarArmParameters(**params))
+    return DeicingArm(ArmParameters(**params))
+
+
+def _friction(section: FrictionSection) -> ViscousCoulombFriction | None:
+    return ViscousCoulombFriction(tuple(section.viscous), tuple(section.coulomb)) if section.enabled else None
 
 
 def make_friction(config: Config) -> ViscousCoulombFriction | None:
-    f = config.plant.friction
-    return ViscousCoulombFriction(tuple(f.viscous), tuple(f.coulomb)) if f.enabled else None
+    """The model's friction ([model.friction])."""
+    return _friction(config.model.friction)
 
 
-def make_disturbance(config: Config) -> SinusoidalDisturbance | None:
-    d = config.plant.disturbance
-    return SinusoidalDisturbance(tuple(d.amplitude), d.omega, d.start_iteration) if d.enabled else None
+def make_plant_spec(config: Config) -> PlantSpec:
+    """What an emulator simulates ([plant], each part defaulting to the model's)."""
+    plant = config.plant or PlantSection()
+    d = plant.disturbance
+    disturbance = SinusoidalDisturbance(tuple(d.amplitude), d.omega, d.start_iteration) if d.enabled else None
+    friction = _friction(plant.friction) if plant.friction is not None else make_friction(config)
+    arm = make_arm(config)
+    if any(s != 1.0 for s in plant.scenario.mass_scale):  # model mismatch: the plant differs from [model]
+        arm = arm.with_masses_scaled(plant.scenario.mass_scale)
+    return PlantSpec(arm, friction, disturbance, plant.scenario, plant.substeps)
+
+
+def hardware_info(config: Config) -> HardwareInfo:
+    """The robot description a backend is created from."""
+    return HardwareInfo(config.joints, config.timing.sample_time, tuple(config.limits.command),
+                        config.clock.kind == "realtime", config.backend.options, make_plant_spec(config))
+
+
+def create_backend(config: Config) -> AxisGroup:
+    return registry.create_backend(config.backend.name, hardware_info(config))
 
 
 def linearised_loop(config: Config, reference: trajectory.Reference) -> dict:
     """Arguments of railc_hil.control.stability for this config: the arm at configurations of
-    the reference every 50 ms, the plant's viscous friction, the configured gains and Ts."""
+    the reference every 50 ms, the model's viscous friction, the configured gains and Ts."""
     step = max(1, int(round(0.05 / reference.sample_time)))
-    friction = config.plant.friction
+    friction = config.model.friction
     return {
         "model": make_arm(config),
         "configurations": reference.q[::step],
-        "viscous": np.asarray(friction.viscous if friction.enabled else [0.0] * N_AXES, float),
+        "viscous": np.asarray(friction.viscous if friction.enabled else [0.0] * config.n_joints, float),
         "kp": np.asarray(config.gains.kp, float),
         "kd": np.asarray(config.gains.kd, float),
         "sample_time": reference.sample_time,

@@ -15,12 +15,13 @@ import numpy as np
 
 from railc_hil.app.assemble import (
     LAWS,
+    hardware_info,
     make_reference,
     spectral_radius,
     stable_gain_scale,
     with_overrides,
 )
-from railc_hil.app.config import Config, ConfigError, load_config
+from railc_hil.app.config import Config, ConfigError, effective_toml, load_config
 from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference, ReferenceError
@@ -228,14 +229,14 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     from railc_hil.app.daemon import run_daemon
 
     config = load_config(args.config)
-    return run_daemon(config, args.config.read_text())
+    return run_daemon(config, effective_toml(config))
 
 
 def cmd_sim_plant(args: argparse.Namespace) -> int:
     """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
     config = load_config(args.config)
     kind, endpoint = ("can", args.can) if args.can is not None else ("serial", args.serial or "")
-    return emulator_server(kind)(config, endpoint)
+    return emulator_server(kind)(hardware_info(config), endpoint)
 
 
 def warn_if_unstable(config: Config, reference: Reference) -> None:
@@ -250,7 +251,13 @@ def warn_if_unstable(config: Config, reference: Reference) -> None:
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
     config = load_config(args.config)
     config = with_overrides(config, iterations=args.iterations, law=getattr(args, "law", None))
-    return config, args.config.read_text()
+    return config, effective_toml(config)
+
+
+def cmd_config_show(args: argparse.Namespace) -> int:
+    """The effective config: the file over the chain it extends, every default filled in."""
+    sys.stdout.write(effective_toml(load_config(args.config)))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -280,6 +287,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     bound = with_config(sub.add_parser("gain-bound", help="the sampled-data stability bound of the gains"))
     bound.set_defaults(func=cmd_gain_bound, iterations=None)
+
+    config_cmd = sub.add_parser("config", help="inspect a config")
+    config_sub = config_cmd.add_subparsers(dest="config_command", required=True)
+    show = with_config(config_sub.add_parser("show", help="the effective config, every default filled in"))
+    show.set_defaults(func=cmd_config_show)
 
     runs = with_config(sub.add_parser("runs", help="list the stored runs"))
     runs.set_defaults(func=cmd_runs)

@@ -7,11 +7,14 @@ them at once, and the CLI exits with status 2.
 
 from __future__ import annotations
 
+import copy
 import math
 import tomllib
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import tomli_w
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -22,11 +25,13 @@ from pydantic import (
     model_validator,
 )
 
+from railc_hil.hal.description import Joint
+from railc_hil.model.plant_spec import Scenario
+
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 KeyChunk = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]  # one Zenoh key chunk, no wildcards
-N_AXES = 3  # the de-icing arm; the only plant the built-in emulator models
 
 
 class Strict(BaseModel):
@@ -42,19 +47,47 @@ class TimingSection(Strict):
     duration: PositiveFloat = 2 * math.pi  # s, t_f of one pass
 
 
-class ArmSection(Strict):
+DEICING_ARM_JOINTS = (Joint("q1", "revolute"), Joint("q2", "revolute"), Joint("d3", "prismatic"))
+
+
+class FrictionSection(Strict):
+    """Viscous plus Coulomb joint friction, eq. (29)."""
+
+    enabled: bool = True
+    viscous: list[NonNegative] = [20.0, 4.0, 4.0]
+    coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
+
+
+class DeicingArmModel(Strict):
+    """The de-icing robot's R-R-P arm (railc_hil/model/deicing_arm.py); the paper's section IV values."""
+
+    kind: Literal["deicing-arm"] = "deicing-arm"
     m1: Positive = 3.0
     m2: Positive = 2.0
     m3: Positive = 2.5
     l1: Positive = 0.14
     l2: Positive = 0.32
     g: NonNegative = 9.8
+    friction: FrictionSection = FrictionSection()
 
 
-class FrictionSection(Strict):
-    enabled: bool = True
-    viscous: list[NonNegative] = [20.0, 4.0, 4.0]
-    coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
+class PlanarArmModel(Strict):
+    """A planar two-link R-R arm in the vertical plane (railc_hil/model/planar_arm.py)."""
+
+    kind: Literal["planar-2link"]
+    m1: Positive = 1.0
+    m2: Positive = 1.0
+    l1: Positive = 0.5
+    l2: Positive = 0.4
+    g: NonNegative = 9.8
+    friction: FrictionSection = FrictionSection(viscous=[2.0, 2.0], coulomb=[0.0, 0.0])
+
+
+# [model]: the nominal arm the controller uses (the gain bound, the reset's gravity compensation,
+# model-based learning). A real robot has only this; the emulator's [plant] defaults to it.
+ModelSection = Annotated[DeicingArmModel | PlanarArmModel, Field(discriminator="kind")]
+TAGS = {"deicing-arm", "planar-2link", "sinusoid", "step", "csv"}
+MODEL_JOINT_KINDS = {"deicing-arm": ("revolute", "revolute", "prismatic"), "planar-2link": ("revolute", "revolute")}
 
 
 class DisturbanceSection(Strict):
@@ -64,25 +97,14 @@ class DisturbanceSection(Strict):
     start_iteration: Annotated[int, Field(ge=0)] = 5
 
 
-class ScenarioSection(Strict):
-    """What makes the emulated plant less ideal than the paper's (docs/learning.md)."""
-
-    seed: int = 0
-    position_noise: NonNegative = 0.0  # std of white noise on measured q (rad / m); qdot is then
-    velocity_from_position: bool = False  # ... measured as the difference of noisy q over Ts
-    random_disturbance_phase: bool = False  # f1 = A sin(omega t + phi), phi new each pass
-    reset_error: list[NonNegative] = [0.0, 0.0, 0.0]  # ideal reset lands uniformly within +- this
-    mass_scale: list[Positive] = [1.0, 1.0, 1.0]  # plant masses m1..m3 = scale * nominal ([plant.arm])
-
-
 class PlantSection(Strict):
-    """The plant the emulator simulates (and the nominal model the gain-bound analysis and the
-    reset's gravity compensation use)."""
+    """What an emulator simulates: the model's arm (masses scaled by ``scenario.mass_scale``), its
+    own friction (default: the model's), the external disturbance and the scenario. Emulators
+    only: a config for real drives has no [plant]."""
 
-    arm: ArmSection = ArmSection()
-    friction: FrictionSection = FrictionSection()
+    friction: FrictionSection | None = None
     disturbance: DisturbanceSection = DisturbanceSection()
-    scenario: ScenarioSection = ScenarioSection()
+    scenario: Scenario = Scenario()
     substeps: PositiveInt = 1  # RK4 steps per sample
 
 
@@ -106,7 +128,7 @@ class CsvReference(Strict):
     path: Path  # relative paths are taken from the config file's folder
 
 
-Reference = Annotated[SinusoidReference | StepReference | CsvReference, Field(discriminator="kind")]
+ReferenceSection = Annotated[SinusoidReference | StepReference | CsvReference, Field(discriminator="kind")]
 
 
 class GainsSection(Strict):
@@ -230,6 +252,8 @@ class OutputSection(Strict):
 
 
 PER_AXIS = {
+    ("model", "friction", "viscous"),
+    ("model", "friction", "coulomb"),
     ("plant", "friction", "viscous"),
     ("plant", "friction", "coulomb"),
     ("plant", "disturbance", "amplitude"),
@@ -258,10 +282,12 @@ PER_AXIS = {
 
 
 class Config(Strict):
+    joints: tuple[Joint, ...] = DEICING_ARM_JOINTS
+    model: ModelSection = DeicingArmModel()
     run: RunSection = RunSection()
     timing: TimingSection = TimingSection()
-    plant: PlantSection = PlantSection()
-    reference: Reference = SinusoidReference()
+    plant: PlantSection | None = None
+    reference: ReferenceSection = SinusoidReference()
     gains: GainsSection = GainsSection()
     schedule: ScheduleSection = ScheduleSection()
     learning: LearningSection = LearningSection()
@@ -275,15 +301,41 @@ class Config(Strict):
     output: OutputSection = OutputSection()
     telemetry: TelemetrySection = TelemetrySection()
 
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _per_joint_defaults(cls, data: Any) -> Any:
+        """Per-joint values may be given as one number for every joint; a per-joint setting left
+        out takes its default when that default is the same on every joint (so a robot with
+        another joint count needs to state only what differs from joint to joint)."""
+        if not isinstance(data, dict):
+            return data
+        if isinstance(data.get("model"), dict) and "kind" not in data["model"]:
+            data = {**data, "model": {**data["model"], "kind": "deicing-arm"}}  # the default model's kind
+        joints = data.get("joints", DEICING_ARM_JOINTS)
+        n = len(joints) if isinstance(joints, list | tuple) else len(DEICING_ARM_JOINTS)
+        return _fill_per_joint(data, n)
+
     @model_validator(mode="after")
     def _one_value_per_axis(self) -> Config:
         wrong = []
+        n = self.n_joints
+        names = [j.name for j in self.joints]
+        if len(set(names)) != n:
+            wrong.append(f"joints: names must be distinct, got {names}")
+        kinds = MODEL_JOINT_KINDS[self.model.kind]
+        if tuple(j.kind for j in self.joints) != kinds:
+            wrong.append(f"joints: model {self.model.kind!r} has joints of kinds {list(kinds)}, "
+                         f"the description {[j.kind for j in self.joints]}")
         for path in sorted(PER_AXIS):
             value: Any = self
             for part in path:
                 value = getattr(value, part, None)
-            if value is not None and len(value) != N_AXES:
-                wrong.append(f"{'.'.join(path)}: expected {N_AXES} values (one per axis), got {len(value)}")
+            if value is not None and len(value) != n:
+                wrong.append(f"{'.'.join(path)}: expected {n} values (one per joint), got {len(value)}")
         if self.timing.sample_time >= self.timing.duration:
             wrong.append("timing.sample_time: must be smaller than timing.duration")
         s = self.safety
@@ -308,37 +360,129 @@ class ConfigError(Exception):
 
 
 def parse_config(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
+    """A config from TOML text; ``base_dir`` is the file's folder: relative paths in it, and the
+    file named by ``extends``, are taken from there."""
+    data = _layers(_parse_toml(text, source), source, base_dir, ())
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([f"{source}: not valid TOML: {exc}"]) from exc
-    try:
-        config = Config.model_validate(data)
+        return Config.model_validate(data)
     except ValidationError as exc:
         raise ConfigError([line for err in exc.errors() for line in _describe(source, err)]) from exc
-    ref = config.reference
-    if isinstance(ref, CsvReference) and not ref.path.is_absolute() and base_dir is not None:
-        config = config.model_copy(update={"reference": ref.model_copy(update={"path": base_dir / ref.path})})
-    tel = config.telemetry
-    if tel.zenoh_config is not None and not tel.zenoh_config.is_absolute() and base_dir is not None:
-        moved = tel.model_copy(update={"zenoh_config": base_dir / tel.zenoh_config})
-        config = config.model_copy(update={"telemetry": moved})
-    return config
 
 
 def load_config(path: Path) -> Config:
+    return parse_config(_read(path), str(path), path.parent)
+
+
+def effective_toml(config: Config) -> str:
+    """The config with every default filled in, as TOML (`railc-hil config show`; what a run
+    stores, so a stored run needs no other file to be understood or repeated)."""
+    return tomli_w.dumps(config.model_dump(mode="json", exclude_none=True))
+
+
+# Paths a config may hold, each relative to the folder of the file that sets it.
+PATH_KEYS = (("telemetry", "zenoh_config"),)
+
+
+def _read(path: Path) -> str:
     try:
-        text = path.read_text()
+        return path.read_text()
     except OSError as exc:
         raise ConfigError([f"{path}: cannot read config: {exc.strerror}"]) from exc
-    return parse_config(text, str(path), path.parent)
+
+
+def _parse_toml(text: str, source: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([f"{source}: not valid TOML: {exc}"]) from exc
+
+
+def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]) -> dict:
+    """``data`` with its relative paths anchored at ``folder``, merged over the file it ``extends``
+    (tables merge key by key; values and arrays, [[joints]] too, replace)."""
+    base_name = data.pop("extends", None)
+    if folder is not None:
+        _anchor_paths(data, folder)
+    if base_name is None:
+        return data
+    if not isinstance(base_name, str) or not base_name:
+        raise ConfigError([f"{source}: extends: expected the file name of a base config"])
+    if folder is None and not Path(base_name).is_absolute():
+        raise ConfigError([f"{source}: extends: {base_name!r} is relative, and this config has no folder"])
+    base_path = Path(base_name) if Path(base_name).is_absolute() else folder / base_name
+    if base_path.resolve() in seen:
+        raise ConfigError([f"{source}: extends: {base_path} extends itself (through {len(seen)} file(s))"])
+    if not base_path.is_file():
+        raise ConfigError([f"{source}: extends: no config at {base_path}"])
+    base = _layers(_parse_toml(_read(base_path), str(base_path)), str(base_path), base_path.parent,
+                   (*seen, base_path.resolve()))
+    return _merge(base, data)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def _anchor_paths(data: dict, folder: Path) -> None:
+    """Relative paths set in this file are made absolute against its folder, before merging."""
+    ref = data.get("reference")
+    keys = [*PATH_KEYS, ("reference", "path")] if isinstance(ref, dict) and ref.get("kind") == "csv" else PATH_KEYS
+    for section, key in keys:
+        table = data.get(section)
+        if isinstance(table, dict) and isinstance(table.get(key), str) and not Path(table[key]).is_absolute():
+            table[key] = str(folder / table[key])
 
 
 def _describe(source: str, err: Any) -> list[str]:
-    loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
+    # pydantic puts a discriminated union's tag (the model kind, the reference kind) into the path
+    loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after") and p not in TAGS)
     msg = err["msg"].removeprefix("Value error, ")
-    if err["type"] == "extra_forbidden":
+    if err["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
         msg = "unknown key"
     if not loc:  # a model-level check names its own paths, several per message
         return [f"{source}: {part}" for part in msg.split("; ")]
     return [f"{source}: {loc}: {msg}"]
+
+
+def _fill_per_joint(data: dict, n: int) -> dict:
+    """A copy of the raw config with per-joint scalars broadcast to n values and, for a robot that
+    does not have the de-icing arm's three joints, uniform per-joint defaults filled in for n
+    joints ([plant] is optional and left out when the file has none)."""
+    out = copy.deepcopy(data)
+    for path in PER_AXIS:
+        parent: Any = out
+        for part in path[:-1]:
+            if not isinstance(parent, dict):
+                break
+            if part not in parent and n != len(DEICING_ARM_JOINTS) and not (parent is out and part == "plant"):
+                parent[part] = {}  # a section left out, to be filled with defaults for n joints
+            parent = parent.get(part)
+        if not isinstance(parent, dict):
+            continue
+        key = path[-1]
+        value = parent.get(key)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            parent[key] = [float(value)] * n
+        elif key not in parent and n != len(DEICING_ARM_JOINTS) and (default := _uniform_default(path)) is not None:
+            parent[key] = [default] * n
+    return out
+
+
+def _uniform_default(path: tuple[str, ...]) -> float | None:
+    """The default of a per-joint field when it is the same on every joint, else None."""
+    model: Any = Config
+    for part in path[:-1]:
+        field = model.model_fields.get(part)
+        if field is None:
+            return None
+        members = [t for t in typing.get_args(field.annotation) if t is not type(None)] or [field.annotation]
+        model = members[0]
+        if not hasattr(model, "model_fields"):
+            return None
+    default = model.model_fields[path[-1]].default
+    if isinstance(default, list | tuple) and default and len(set(default)) == 1:
+        return float(default[0])
+    return None

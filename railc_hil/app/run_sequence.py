@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config
 from railc_hil.control.laws import LawState, LearningLaw
 from railc_hil.control.trajectory import Reference
@@ -19,7 +19,6 @@ from railc_hil.data.profile_file import check_profile_fits, read_profile
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
 from railc_hil.data.store import Store, StoredProfile
-from railc_hil.hal.registry import create_backend
 from railc_hil.runtime.session import Session
 from railc_hil.telemetry.publisher import start_telemetry
 

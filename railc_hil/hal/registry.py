@@ -10,14 +10,14 @@ from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from railc_hil.app.config import Config
 from railc_hil.hal.axes import AxisGroup
+from railc_hil.hal.description import HardwareInfo
 
 Options = TypeVar("Options", bound=BaseModel)
 GROUP = "railc_hil.backends"
 EMULATORS = "railc_hil.emulators"
-BackendFactory = Callable[[Config], AxisGroup]
-EmulatorServer = Callable[[Config, str], int]  # (config, endpoint) -> exit status; runs until stopped
+BackendFactory = Callable[[HardwareInfo], AxisGroup]
+EmulatorServer = Callable[[HardwareInfo, str], int]  # (description, endpoint) -> exit status; runs until stopped
 
 
 class BackendError(RuntimeError):
@@ -30,15 +30,18 @@ def options_error(exc: ValidationError, prefix: str = "backend.options") -> Back
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"])
         msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
-        lines.append(f"{prefix}{'.' + loc if loc else ''}: {msg}")
+        if loc:
+            lines.append(f"{prefix}.{loc}: {msg}")
+        else:  # a model-level check names its own fields, several per message
+            lines.extend(f"{prefix}.{part}" for part in msg.split("; "))
     return BackendError("; ".join(lines))
 
 
-def validated_options(model: type[Options], config: Config) -> Options:
-    """``config.backend.options`` checked against a backend's own pydantic model: every side of
-    a wire protocol (driver and emulator) validates its options the same way."""
+def validated_options(model: type[Options], info: HardwareInfo) -> Options:
+    """``[backend.options]`` checked against a backend's own pydantic model: every side of a wire
+    protocol (driver and emulator) validates its options the same way."""
     try:
-        return model.model_validate(config.backend.options)
+        return model.model_validate(dict(info.options))
     except ValidationError as exc:
         raise options_error(exc) from exc
 
@@ -47,13 +50,12 @@ def available(group: str = GROUP) -> list[str]:
     return sorted(ep.name for ep in entry_points(group=group))
 
 
-def create_backend(config: Config) -> AxisGroup:
-    name = config.backend.name
+def create_backend(name: str, info: HardwareInfo) -> AxisGroup:
     found = [ep for ep in entry_points(group=GROUP) if ep.name == name]
     if not found:
         raise BackendError(f"backend.name: no backend {name!r}; installed: {', '.join(available()) or 'none'}")
     factory: BackendFactory = _load(found[0])
-    return factory(config)
+    return factory(info)
 
 
 def emulator_server(kind: str) -> EmulatorServer:

@@ -15,7 +15,7 @@ and C follows from the Christoffel symbols, so Ddot - 2C is skew-symmetric (Prop
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -55,6 +55,11 @@ class DeicingArm:
         self._g3 = p.m3 * p.g
         # constants of the scalar fast path, so ``acceleration`` does no attribute chasing
         self._fast = (p.m1 * p.l1**2 / 4, p.m2, p.m3, p.l1, p.l2, p.m3 * p.l2)
+
+    def with_masses_scaled(self, scale: Vector) -> DeicingArm:
+        """The same geometry with m_j multiplied by scale_j (a plant heavier or lighter than the model)."""
+        p = self.params
+        return DeicingArm(replace(p, m1=p.m1 * scale[0], m2=p.m2 * scale[1], m3=p.m3 * scale[2]))
 
     def _d11_and_slope(self, c2: float, s2: float) -> tuple[float, float]:
         """D11 and dD11/dq2, the two quantities every Coriolis term is built from."""

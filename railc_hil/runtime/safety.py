@@ -18,10 +18,12 @@ class ActuatorLimits:
     learning from the plant's real input.
     """
 
-    def __init__(self, maximum: tuple[float, ...]) -> None:
+    def __init__(self, maximum: tuple[float, ...], names: Sequence[str] | None = None) -> None:
         if any(not (m > 0) for m in maximum):
             raise ValueError(f"actuator limits must be > 0, got {maximum}")
         self.maximum = tuple(float(m) for m in maximum)
+        # the joints' names ([[joints]]), so that a trip says which joint
+        self.names = tuple(names) if names is not None else tuple(f"axis {j + 1}" for j in range(len(maximum)))
         self.saturated = [0] * len(maximum)
 
     def reset_counts(self) -> None:
@@ -37,7 +39,7 @@ class ActuatorLimits:
         out = list(u)
         for j, (x, m) in enumerate(zip(u, self.maximum)):
             if not math.isfinite(x):  # before the range tests: inf must trip, not saturate
-                raise PassAborted(f"non-finite command on {_axis(j)}: {x}")
+                raise PassAborted(f"non-finite command on {self.names[j]}: {x}")
             if x > m:
                 out[j] = m
                 self.saturated[j] += 1
@@ -62,13 +64,6 @@ class SafetyLimits:
     stale_cycles: int  # consecutive samples without fresh feedback that are tolerated
 
 
-AXES = ("q1", "q2", "d3")
-
-
-def _axis(j: int) -> str:
-    return AXES[j] if j < len(AXES) else f"axis {j + 1}"
-
-
 class Supervisor:
     """Checks every sample and every command; a failed check raises PassAborted.
 
@@ -81,6 +76,7 @@ class Supervisor:
     def __init__(self, limits: SafetyLimits, actuator: ActuatorLimits) -> None:
         self.limits = limits
         self.actuator = actuator
+        self.names = actuator.names
         self._ranges = list(zip(limits.position_min, limits.position_max))
         self._healthy = (AxisFault.NONE,) * len(limits.position_min)
         self.stop_reason: str | None = None
@@ -96,7 +92,7 @@ class Supervisor:
         if self.stop_reason is not None:
             raise PassAborted(self.stop_reason)
         if state.faults != self._healthy:
-            raise PassAborted(_describe_faults(state.faults))
+            raise PassAborted(describe_faults(state.faults, self.names))
         if state.fresh:
             self._stale = 0
         else:
@@ -115,22 +111,22 @@ class Supervisor:
         lim = self.limits
         for j, (x, (lo, hi)) in enumerate(zip(state.q, self._ranges)):
             if not lo <= x <= hi:
-                return _out_of("position", j, x, f"[{lo:g}, {hi:g}]")
+                return _out_of("position", self.names[j], x, f"[{lo:g}, {hi:g}]")
         for j, (v, m) in enumerate(zip(state.qdot, lim.velocity_max)):
             if not -m <= v <= m:
-                return _out_of("velocity", j, v, f"+-{m:g}")
+                return _out_of("velocity", self.names[j], v, f"+-{m:g}")
         for j, (x, m) in enumerate(zip(e, lim.following_error_max)):
             if not -m <= x <= m:
-                return _out_of("following error", j, x, f"+-{m:g}")
+                return _out_of("following error", self.names[j], x, f"+-{m:g}")
         return "supervisor check failed"
 
 
-def _out_of(what: str, j: int, value: float, bound: str) -> str:
+def _out_of(what: str, name: str, value: float, bound: str) -> str:
     if not math.isfinite(value):
-        return f"non-finite {what} on {_axis(j)}: {value}"
-    return f"{what} limit on {_axis(j)}: {value:.4g} outside {bound}"
+        return f"non-finite {what} on {name}: {value}"
+    return f"{what} limit on {name}: {value:.4g} outside {bound}"
 
 
-def _describe_faults(faults: tuple[AxisFault, ...]) -> str:
-    parts = [f"{_axis(j)}: {AxisFault(f).name}" for j, f in enumerate(faults) if f]
+def describe_faults(faults: tuple[AxisFault, ...], names: Sequence[str]) -> str:
+    parts = [f"{names[j]}: {AxisFault(f).name}" for j, f in enumerate(faults) if f]
     return "drive fault (" + ", ".join(parts) + ")"

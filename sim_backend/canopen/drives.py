@@ -25,9 +25,9 @@ from collections.abc import Callable
 import can
 import canopen
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
-from railc_hil.app.config import Config
+from railc_hil.hal.description import HardwareInfo
 from railc_hil.hal.registry import BackendError
+from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.canopen.node import EmulatedDrive, EmulatorCounters
 from sim_backend.canopen.options import FROM_BOOT, BusView, CanFault, parse_bus_view
 from sim_backend.plant import Plant
@@ -244,23 +244,23 @@ class DriveBus:
                 d.fault()
 
 
-def create_emulator(config: Config, bus: can.BusABC, view: BusView | None = None,
+def create_emulator(info: HardwareInfo, bus: can.BusABC, view: BusView | None = None,
                     clock: Callable[[], float] = time.monotonic) -> DriveBus:
-    """The emulated drives for ``config``'s [plant] on ``bus`` (not started)."""
-    view = view if view is not None else parse_bus_view(config)
-    scenario = getattr(config.plant, "scenario", None)
-    if scenario is not None and scenario != type(scenario)():
+    """The emulated drives for the description's plant on ``bus`` (not started)."""
+    view = view if view is not None else parse_bus_view(info)
+    spec: PlantSpec = info.plant
+    if not spec.scenario.is_ideal:
         log.warning("plant.scenario is not modelled by the CAN emulator: the wire's quantisation is its imperfection")
-    plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
-    return DriveBus(plant, bus, view, view.lockstep(config), config.plant.substeps, clock)
+    plant = Plant.from_spec(spec)
+    return DriveBus(plant, bus, view, view.lockstep(info), spec.substeps, clock)
 
 
-def serve(config: Config, endpoint: str) -> int:
+def serve(info: HardwareInfo, endpoint: str) -> int:
     """``railc-hil sim-plant --can INTERFACE:CHANNEL``: serve until SIGTERM / SIGINT."""
     interface, sep, channel = endpoint.partition(":")
     if not (sep and interface and channel):
         raise BackendError(f"--can: expected INTERFACE:CHANNEL (e.g. socketcan:vcan0), got {endpoint!r}")
-    view = parse_bus_view(config)
+    view = parse_bus_view(info)
     kwargs = {"interface": interface, "channel": channel}
     if view.bitrate is not None:
         kwargs["bitrate"] = view.bitrate
@@ -271,7 +271,7 @@ def serve(config: Config, endpoint: str) -> int:
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
-    emulator = create_emulator(config, bus, view)
+    emulator = create_emulator(info, bus, view)
     with emulator:
         mode = "lockstep" if emulator.lockstep else "free running"
         print(f"sim-plant: CiA 402 drives, nodes {', '.join(map(str, view.node_ids))}, on {endpoint} ({mode})",

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from railc_hil.app.config import N_AXES, Config
+from railc_hil.hal.description import HardwareInfo
 from railc_hil.hal.registry import BackendError, validated_options
 
 EDS = Path(__file__).resolve().parents[2] / "configs" / "dcs303.eds"
@@ -38,7 +38,7 @@ class CanFault(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     kind: Literal["drop-tpdo", "delay-tpdo", "emcy", "drive-fault", "silent", "no-heartbeat", "refuse-enable",
                   "early-pdo", "no-master-monitoring"]
-    axis: Annotated[int, Field(ge=0, lt=N_AXES)] = 0
+    axis: Annotated[int, Field(ge=0)] = 0
     iteration: Annotated[int, Field(ge=0)] = 0
     sample: Annotated[int, Field(ge=0)] = 0
     delay: Annotated[float, Field(gt=0, le=10)] = 0.01
@@ -88,20 +88,25 @@ class BusView(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> BusView:
-        if len(self.node_ids) != N_AXES or len(set(self.node_ids)) != N_AXES:
-            raise ValueError(f"node_ids: expected {N_AXES} distinct node ids, got {self.node_ids}")
+        if len(set(self.node_ids)) != len(self.node_ids):
+            raise ValueError(f"node_ids: expected distinct node ids, got {self.node_ids}")
         unknown = [d.node_id for d in self.emulator.drives if d.node_id not in self.node_ids]
         if unknown:
             raise ValueError(f"emulator.drives: node ids {unknown} are not in node_ids {self.node_ids}")
         return self
 
-    def lockstep(self, config: Config) -> bool:
+    def lockstep(self, info: HardwareInfo) -> bool:
         mode = self.emulator.mode
-        return mode == "lockstep" or (mode == "auto" and config.clock.kind == "stepped")
+        return mode == "lockstep" or (mode == "auto" and not info.free_running)
 
 
-def parse_bus_view(config: Config) -> BusView:
-    view = validated_options(BusView, config)
+def parse_bus_view(info: HardwareInfo) -> BusView:
+    view = validated_options(BusView, info)
+    if len(view.node_ids) != info.n_joints:
+        raise BackendError(f"backend.options.node_ids: expected {info.n_joints} node ids (one per joint), "
+                           f"got {view.node_ids}")
+    if bad := [f.axis for f in view.emulator.faults if f.axis >= info.n_joints]:
+        raise BackendError(f"backend.options.emulator.faults: axis {bad[0]} does not exist ({info.n_joints} joints)")
     if not view.eds.is_file():
         raise BackendError(f"backend.options.eds: no object dictionary at {view.eds}")
     return view

@@ -31,8 +31,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_law, make_reference, make_session
-from railc_hil.app.config import Config, ScenarioSection, load_config
+from railc_hil.app.assemble import make_law, make_plant_spec, make_reference, make_session
+from railc_hil.app.config import Config, load_config
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.hal.axes import AxisGroup
 from railc_hil.runtime.loop import TimingStats
@@ -137,13 +137,14 @@ class EmulatedCard:
             fn = getattr(self.lib, name)
             fn.restype, fn.argtypes = restype, argtypes
         self.lib.emu_reset()
-        if config.plant.scenario != ScenarioSection():
+        spec = make_plant_spec(config)
+        if not spec.scenario.is_ideal or any(x != 1.0 for x in spec.scenario.mass_scale):
             raise EmulatorError("plant.scenario: not modelled by the emulated DMC2610, whose measurement and reset "
                                 "are the card's own (encoder counts, reset moves); leave it at its defaults")
         self.wiring = Wiring.model_validate(config.backend.options)
-        arm = make_arm(config)
-        self.plant = Plant(arm, make_friction(config), make_disturbance(config))
-        self.substeps = config.plant.substeps
+        arm = spec.arm
+        self.plant = Plant(arm, spec.friction, spec.disturbance)
+        self.substeps = spec.substeps
         self.duration = config.timing.duration
         self._disturbed = False
         self.faults = list(faults or [])

@@ -6,12 +6,14 @@ they exercise is what a user runs."""
 from __future__ import annotations
 
 import json
-import re
 import signal
 import subprocess
 import sys
 import threading
+import tomllib
 from pathlib import Path
+
+import tomli_w
 
 
 class SerialPlantProcess:
@@ -70,31 +72,10 @@ class SerialPlantProcess:
         return self.proc.stderr.read().strip()
 
 
-def toml_value(value: object) -> str:
-    """A TOML value (inline tables for dicts) of the plain types configs hold."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, (str, Path)):
-        return json.dumps(str(value))
-    if isinstance(value, list):
-        return "[" + ", ".join(toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
-    raise TypeError(f"no TOML for {value!r}")
-
-
 def config_variant(text: str, options: dict, **timing: float) -> str:
-    """``text`` (a config with a [backend.options] table) with that table replaced by
-    ``options`` and the given [timing] keys (sample_time, duration) set."""
-    body = "".join(f"{k} = {toml_value(v)}\n" for k, v in options.items())
-    text, n = re.subn(r"^\[backend\.options\]\n(?:(?!\[).*\n)*", lambda _: f"[backend.options]\n{body}\n", text,
-                      flags=re.M)
-    if n != 1:
-        raise ValueError("config_variant: the config needs exactly one [backend.options] table")
-    for key, value in timing.items():
-        text, n = re.subn(rf"^{key} = .*$", f"{key} = {value!r}", text, count=1, flags=re.M)
-        if n != 1:
-            raise ValueError(f"config_variant: no timing key {key!r} in the config")
-    return text
+    """``text`` (a self-contained config, e.g. `railc-hil config show` output) with its
+    [backend.options] replaced by ``options`` and the given [timing] keys set."""
+    data = tomllib.loads(text)
+    data.setdefault("backend", {})["options"] = json.loads(json.dumps(options, default=str))  # Paths as str
+    data.setdefault("timing", {}).update(timing)
+    return tomli_w.dumps(data)

@@ -34,9 +34,9 @@ import serial
 from pydantic import BaseModel, ConfigDict
 from pymodbus.framer.rtu import FramerRTU
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
-from railc_hil.app.config import Config
+from railc_hil.hal.description import HardwareInfo
 from railc_hil.hal.registry import BackendError, validated_options
+from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.modbus.drives import DriveBank, IllegalAddress, Layout, load_layout
 from sim_backend.modbus.faults import Fault, FaultPlan
 from sim_backend.plant import Plant
@@ -259,25 +259,26 @@ class SerialPlant:
                 "bad_requests": self.bad_requests, "injected": dict(self.plan.injected)}
 
 
-def _options(config: Config, n_axes: int) -> SlaveOptions:
-    options = validated_options(SlaveOptions, config)
+def _options(info: HardwareInfo, n_axes: int) -> SlaveOptions:
+    options = validated_options(SlaveOptions, info)
     for f in options.emulator.faults:
         if f.axis >= n_axes:
             raise BackendError(f"backend.options.emulator.faults: axis {f.axis} does not exist ({n_axes} axes)")
     return options
 
 
-def serve(config: Config, endpoint: str) -> int:
+def serve(info: HardwareInfo, endpoint: str) -> int:
     """Entry point ``serial``: serve until SIGTERM / SIGINT; exit status 0."""
-    plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
-    options = _options(config, plant.model.n)
+    spec: PlantSpec = info.plant
+    plant = Plant.from_spec(spec)
+    options = _options(info, plant.model.n)
     layout = load_layout(options.map)
     if len(layout.axis) != plant.model.n:
         raise BackendError(f"backend.options.map: {options.map} has {len(layout.axis)} axes, the plant {plant.model.n}")
     if layout.command_mode != "torque":
         raise BackendError(f"backend.options.map: command_mode {layout.command_mode!r}: the emulated drives take "
                            "torque (the plant has no velocity loop)")
-    bank = DriveBank(layout, plant, config.timing.sample_time, config.plant.substeps)
+    bank = DriveBank(layout, plant, info.sample_time, spec.substeps)
     ports = open_ports(layout, endpoint)
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_w, False)
