@@ -12,12 +12,13 @@ import random
 from dataclasses import replace
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
 from railc_hil.app.config import Config, ScenarioSection
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
-from railc_hil.hal.registry import BackendError
+from railc_hil.hal.emulator import EmulatorControl
+from railc_hil.hal.registry import BackendError, validated_options
 from railc_hil.model.deicing_arm import DeicingArm
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
@@ -146,7 +147,8 @@ class Scenario:
 
 
 class PlantEmulator(AxisGroup):
-    """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``."""
+    """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``; being the
+    emulator, it is its own EmulatorControl (``emulator``), with no wire in between."""
 
     command_mode = CommandMode.TORQUE
 
@@ -177,9 +179,15 @@ class PlantEmulator(AxisGroup):
         self._tau: Vector = (0.0,) * self.n_axes
         self._zero: Vector = (0.0,) * self.n_axes
         self._ok = (AxisFault.NONE,) * self.n_axes
+        self._placed = False  # the next cycle reports the placed state without a step
         self._set_enabled(False)
 
-    def prepare_pass(self, iteration: int) -> None:
+    # -- EmulatorControl -------------------------------------------------------------------
+    @property
+    def emulator(self) -> EmulatorControl:
+        return self
+
+    def start_pass(self, iteration: int) -> None:
         """Tick 0 of pass ``iteration``: pass time restarts at zero (the disturbance repeats per
         pass), faults of this pass count samples from here."""
         d = self._base_disturbance
@@ -198,12 +206,18 @@ class PlantEmulator(AxisGroup):
         self._pending = []
         self._active = []
 
-    def ideal_reset(self, q: Vector, qdot: Vector) -> bool:
+    def place(self, q: Vector, qdot: Vector) -> bool:
         self.plant.set_state(q if self.scenario is None else self.scenario.reset_offset(q), qdot, 0.0)
+        self._placed = True
         return True
+
+    # -- AxisGroup ---------------------------------------------------------------------------
+    def _hold(self) -> None:
+        """Nothing: the plant does not move between cycles."""
 
     def _open(self) -> None:
         self._tau = (0.0,) * self.n_axes
+        self._placed = False
         self._ok = (AxisFault.NONE,) * self.n_axes
 
     def _enable(self) -> None:
@@ -255,6 +269,9 @@ class PlantEmulator(AxisGroup):
         self._tau = command
 
     def _cycle(self) -> None:
+        if self._placed:  # the synchronisation point after place(): nothing to step
+            self._placed = False
+            return
         tau = self._tau if self._enabled else self._zero
         if self._active:
             tau = list(tau)
@@ -274,10 +291,7 @@ class PlantEmulator(AxisGroup):
 
 def create(config: Config) -> PlantEmulator:
     """Entry point ``sim``: the emulated de-icing arm described by the config's [plant]."""
-    try:
-        options = SimOptions.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise BackendError(f"backend.options: {exc}") from exc
+    options = validated_options(SimOptions, config)
     sc = config.plant.scenario
     arm = make_arm(config)
     if sc.mass_scale != [1.0, 1.0, 1.0]:  # model mismatch: the plant differs from the nominal [plant.arm]

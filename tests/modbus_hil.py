@@ -18,10 +18,12 @@ SHORT = {"duration": 0.5}  # 45 samples at 11.1 ms: enough to inject a fault mid
 
 def experiment(tmp_path: Path, emulator: dict | None = None, retries: int = 2, reply_timeout: float = 0.5,
                command_timeout: float | None = None, **timing: float) -> Path:
-    """configs/serial.toml with the default map, no gap keeping (a pty), and emulator settings.
-    The ports are placeholders: the emulator prints the real ones, ``with_ports`` puts them in."""
+    """configs/serial.toml with the default map, no gap keeping (a pty), and emulator settings
+    (its control socket in ``tmp_path`` unless they name one). The ports are placeholders: the
+    emulator prints the real ones, ``with_ports`` puts them in."""
+    emulator = {"control": str(tmp_path / "emulator.sock"), **(emulator or {})}
     options = {"ports": ["unset"] * 3, "map": str(MAP), "enforce_gaps": False, "reply_timeout": reply_timeout,
-               "retries": retries, "emulator": emulator or {}}
+               "retries": retries, "emulator": emulator}
     if command_timeout is not None:
         options["command_timeout"] = command_timeout
     path = tmp_path / "serial.toml"

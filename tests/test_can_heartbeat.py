@@ -15,6 +15,7 @@ from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.options import parse_options
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config
+from railc_hil.hal.errors import CommunicationLost
 from railc_hil.hal.registry import BackendError
 from sim_backend.canopen.node import HEARTBEAT_ERROR
 from sim_backend.canopen.state402 import State
@@ -94,7 +95,7 @@ def test_a_dead_master_leaves_no_drive_enabled(kill, abort_option) -> None:
                     assert TIMEOUT - PERIOD - 0.002 <= f.timestamp - killed <= TIMEOUT + 0.3, f.timestamp - killed
         finally:
             watcher.shutdown()
-            with contextlib.suppress(can.CanError):  # the disable of close() on a dead bus
+            with contextlib.suppress(CommunicationLost):  # the disable of close() on a dead bus
                 axes.close()
 
 

@@ -4,9 +4,11 @@ through python-can's configuration and the options' error messages."""
 
 from __future__ import annotations
 
+import tempfile
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import can
@@ -28,13 +30,16 @@ CAN_TOML = CONFIGS / "can.toml"
 
 def can_config(duration: float = 0.3, iterations: int = 2, emulator: dict[str, Any] | None = None,
                **options: Any) -> Config:
-    """configs/can.toml with shorter passes, a channel of its own and quick SDO timeouts."""
+    """configs/can.toml with shorter passes, a channel and an emulator control socket of its own
+    and quick SDO timeouts."""
     text = CAN_TOML.read_text().replace("duration = 6.283185307179586", f"duration = {duration}")
     data = parse_config(text).model_dump()
     data["run"]["iterations"] = iterations
     opts = data["backend"]["options"]
-    opts.update({"channel": f"railc-test-{uuid.uuid4().hex[:8]}", "sdo_timeout": 0.1}, **options)
-    opts["emulator"] = {**opts["emulator"], **(emulator or {})}
+    name = f"railc-test-{uuid.uuid4().hex[:8]}"
+    opts.update({"channel": name, "sdo_timeout": 0.1}, **options)
+    opts["emulator"] = {**opts["emulator"], "control": str(Path(tempfile.gettempdir()) / f"{name}.sock"),
+                        **(emulator or {})}
     return Config.model_validate(data)
 
 

@@ -64,7 +64,9 @@ def test_wrong_dlc_unknown_ids_and_a_babbling_node_are_counted_and_survived(rig)
     axes.open()
     try:
         axes.enable()
-        axes.ideal_reset((0.0, 1.0, 0.0), (0.0, 0.0, 0.0))
+        emulator.place((0.0, 1.0, 0.0), (0.0, 0.0, 0.0))  # the ideal reset, as the session makes it
+        axes.cycle()
+        assert axes.read().q[1] == pytest.approx(1.0, abs=1e-4)
         babbler = threading.Thread(target=lambda: [rogue.send(frame(0x050, b"\xff" * 8)) for _ in range(BABBLE)])
         fresh = []
         for k in range(300):

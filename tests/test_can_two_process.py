@@ -86,7 +86,8 @@ def config_file(tmp_path: Path, interface: str, channel: str) -> Path:
         ('path = "var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"'),
         ('plots_dir = "var/plots"', f'plots_dir = "{tmp_path / "plots"}"'),
         # lockstep: the deadline only proves liveness (a busy machine must not make a sample stale)
-        ("emulator_hooks = true", "emulator_hooks = true\nfeedback_deadline = 1.0"),
+        ("abort_connection_option = 2", "abort_connection_option = 2\nfeedback_deadline = 1.0"),
+        ('control = "var/can-emulator.sock"', f'control = "{tmp_path / "emulator.sock"}"'),
     ]
     for old, new in replacements:
         assert old in text, old

@@ -123,9 +123,9 @@ class SlowFromPassOne(PlantEmulator):
 
     pass_index = -1
 
-    def prepare_pass(self, iteration: int) -> None:
+    def start_pass(self, iteration: int) -> None:
         self.pass_index = iteration
-        super().prepare_pass(iteration)
+        super().start_pass(iteration)
 
     def _cycle(self) -> None:
         super()._cycle()

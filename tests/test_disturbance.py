@@ -93,15 +93,15 @@ def test_disturbance_subtract_hand_values() -> None:
 
 
 def test_emulator_switches_disturbance_by_pass_index() -> None:
-    """prepare_pass(i) is how the emulator learns the pass index; before start_iteration the
+    """start_pass(i) is how the emulator learns the pass index; before start_iteration the
     plant must not feel f1, from it on it must."""
     plant = Plant(DeicingArm(), None, SinusoidalDisturbance(start_iteration=3))
     emu = PlantEmulator(plant, 1e-3)
     for i, on in [(0, False), (2, False), (3, True), (4, True), (1, False)]:
-        emu.prepare_pass(i)
+        emu.start_pass(i)
         assert plant.disturbance_on is on
     emu_none = PlantEmulator(Plant(DeicingArm(), None, None), 1e-3)
-    emu_none.prepare_pass(10)
+    emu_none.start_pass(10)
     assert emu_none.plant.disturbance_on is False
 
 

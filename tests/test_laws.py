@@ -142,8 +142,9 @@ def real_run(
     emu.enable()
     try:
         for i in range(passes):
-            emu.prepare_pass(i)
-            assert emu.ideal_reset(tuple(ref.q_rows[0]), tuple(ref.qdot_rows[0]))
+            assert emu.place(tuple(ref.q_rows[0]), tuple(ref.qdot_rows[0]))
+            emu.cycle()  # the synchronisation point after a placement: no plant step
+            emu.start_pass(i)
             clock = SteppedClock(TS)
             signals = run_pass(emu, law, ref, limits, unbounded_supervisor(limits), clock)
             assert clock.ticks == ref.n_samples
@@ -215,7 +216,7 @@ def test_railc_matches_independent_simulation(ref: Reference) -> None:
 
 
 def test_railc_with_disturbance_from_second_pass(ref: Reference) -> None:
-    """f1 switched on by prepare_pass(1): pass 0 must not feel it, pass 1 must, and both must
+    """f1 switched on by start_pass(1): pass 0 must not feel it, pass 1 must, and both must
     match the test's own plant with f1 = 5 sin(5t) subtracted inside every RK4 stage."""
     alpha = 0.8
 

@@ -148,6 +148,9 @@ class BrokenWrite(AxisGroup):
     def _cycle(self) -> None:
         pass
 
+    def _hold(self) -> None:
+        pass
+
 
 def test_disable_removes_power_even_when_the_zero_write_fails() -> None:
     group = BrokenWrite()
@@ -161,11 +164,11 @@ def test_disable_removes_power_even_when_the_zero_write_fails() -> None:
 
 def test_bad_backend_options_are_a_backend_error_with_the_path() -> None:
     config = experiment(0.3, fault("bogus", 0, 0))
-    with pytest.raises(BackendError, match="(?s)^backend.options: .*faults.0.kind"):
+    with pytest.raises(BackendError, match=r"^backend\.options\.faults\.0\.kind: Input should be 'nan-feedback'"):
         create_backend(config)
     unknown_key = Config.model_validate({**experiment(0.3).model_dump(),
                                          "backend": {"name": "sim", "options": {"fault": []}}})
-    with pytest.raises(BackendError, match="(?s)^backend.options: .*fault.*Extra inputs are not permitted"):
+    with pytest.raises(BackendError, match=r"^backend\.options\.fault: unknown key$"):
         create_backend(unknown_key)
 
 

@@ -10,8 +10,11 @@ import sys
 
 from pymodbus.client import ModbusSerialClient
 
+from sim_backend.control import ControlClient
 from sim_backend.modbus.process import SerialPlantProcess
 from tests.modbus_hil import MAP, experiment
+
+Q1_COUNT, VELOCITY_COUNT = 3.141592653589793e-05, 0.001  # the map's q1 position_scale, velocity_scale
 
 
 def position_and_velocity(client: ModbusSerialClient) -> tuple[int, int]:
@@ -33,10 +36,11 @@ def test_registers_lockstep_and_exceptions_for_a_third_party_master(tmp_path) ->
             q1, q2, d3 = clients
             status = q1.read_holding_registers(0, count=1, device_id=1)
             assert status.registers == [0b001]  # ready (bit 0), not enabled, no fault
-            # a state preset: position -123456 counts, velocity -250 counts, high word first
-            assert not q1.write_registers(33, list(struct.unpack(">HHH", struct.pack(">ih", -123456, -250))),
-                                          device_id=1).isError()
+            # an ideal reset through the control socket, not the registers: in SI units, read back in counts
+            control = ControlClient(tmp_path / "emulator.sock")
+            assert control.place((-123456 * Q1_COUNT, 0.0, 0.0), (-250 * VELOCITY_COUNT, 0.0, 0.0))
             assert position_and_velocity(q1) == (-123456, -250)
+            assert q1.read_holding_registers(33, count=1, device_id=1).exception_code == 2  # no emulator registers
             for c in clients:  # enable, zero torque; the toggle bit stays 0: not a new cycle
                 assert not c.write_registers(16, [0, 0b1], device_id=1).isError()
             assert q1.read_holding_registers(0, count=1, device_id=1).registers == [0b011]
@@ -56,6 +60,7 @@ def test_registers_lockstep_and_exceptions_for_a_third_party_master(tmp_path) ->
         report = plant.stop()
     assert report["steps"] == 1
     assert report["requests"] == 14 and report["bad_requests"] == 0  # every request above, answered
+    assert report["control_calls"] == 1
     assert not any(os.path.lexists(p) for p in links)  # the symlinks went with the emulator
 
 

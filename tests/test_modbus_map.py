@@ -44,7 +44,7 @@ def test_default_map_is_what_the_file_says() -> None:
     assert [(a.name, a.line, a.slave) for a in m.axes] == [("q1", 0, 1), ("q2", 1, 1), ("d3", 2, 1)]
     assert m.registers.read_block == (0, 4)  # status, position (2), velocity: one FC03
     assert m.registers.write_block == (16, 2)  # command, control: one FC16
-    assert m.line.bits_per_char == 11 and m.emulator is not None
+    assert m.line.bits_per_char == 11
     assert m.registers.command_timeout.address == 20 and m.fault_codes[m.watchdog.fault_code] == "communication timeout"
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_reference
 from railc_hil.app.config import Config
-from railc_hil.hal.axes import AxisGroup, Phase
+from railc_hil.hal.axes import Phase
 from sim_backend.plant import Plant, PlantEmulator
 from tests.test_session import Rig, experiment, fault, make_rig
 
@@ -28,9 +28,12 @@ def emulator(config: Config, cls: type[PlantEmulator]) -> PlantEmulator:
 
 
 class NoIdealReset(PlantEmulator):
-    """The emulator as real hardware is: it cannot put the arm anywhere, the session must move it."""
+    """The emulator as real hardware is: no EmulatorControl, so nothing puts the arm anywhere and
+    the session must move it."""
 
-    ideal_reset = AxisGroup.ideal_reset
+    @property
+    def emulator(self) -> None:
+        return None
 
 
 class CountingCycles(PlantEmulator):

@@ -141,7 +141,7 @@ def test_each_pass_is_committed_before_the_next_starts(tmp_path) -> None:
     with make_rig(experiment(0.3), tmp_path) as rig:
         watcher = sqlite3.connect(f"file:{tmp_path / 'store.sqlite'}?mode=ro", uri=True)
         visible: dict[int, tuple] = {}
-        prepare = rig.emulator.prepare_pass
+        prepare = rig.emulator.start_pass
 
         def look_then_prepare(iteration: int) -> None:
             rows = lambda table: watcher.execute(  # noqa: E731
@@ -150,7 +150,7 @@ def test_each_pass_is_committed_before_the_next_starts(tmp_path) -> None:
             visible[iteration] = (rows("iterations"), rows("profiles"), {r[0] for r in signal_names})
             prepare(iteration)
 
-        rig.emulator.prepare_pass = look_then_prepare
+        rig.emulator.start_pass = look_then_prepare
         rig.run(3)
         watcher.close()
     assert visible[0] == ([], [], set())

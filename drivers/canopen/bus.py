@@ -13,7 +13,7 @@ from typing import Any
 import can
 
 from drivers.canopen.options import CanOptions
-from railc_hil.hal.registry import BackendError
+from railc_hil.hal.errors import BackendError, CommunicationLost
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +42,7 @@ def open_bus(settings: dict[str, Any]) -> can.BusABC:
         return can.Bus(**settings)
     except (can.CanError, OSError, ImportError, ValueError) as exc:
         where = f"{settings.get('interface')}:{settings.get('channel')}"
-        raise BackendError(f"backend.options.channel: cannot open CAN channel {where}: {exc}") from exc
+        raise CommunicationLost(f"backend.options.channel: cannot open CAN channel {where}: {exc}") from exc
 
 
 def frame_bits(dlc: int) -> tuple[int, int]:

@@ -10,7 +10,10 @@ state machine to Operation enabled. Per cycle: ``cycle`` sends SYNC; ``read`` wa
 TPDOs of all axes up to a deadline (else the sample is not fresh, which the supervisor turns
 into a stale-feedback abort); ``write`` sends one RPDO per axis. EMCY, a lost heartbeat and the
 statusword's fault bit (or leaving Operation enabled) become per-axis faults; disable sends a
-quick stop to all (RPDO and SYNC), then disable voltage to each (SDO, confirmed).
+quick stop to all (RPDO and SYNC), then disable voltage to each (SDO, confirmed). Between passes
+(``hold``) nothing is sent: in cyclic synchronous torque a drive keeps its last target torque.
+A bus that refuses a frame is CommunicationLost; open and enable fail with the AxisError of
+drivers/canopen/drive.py. Nothing here knows of a plant emulator: it has its own side channel.
 """
 
 from __future__ import annotations
@@ -26,22 +29,34 @@ from drivers.canopen.bus import log_bus_load, open_bus, resolve_channel
 from drivers.canopen.drive import Drive
 from drivers.canopen.options import CanOptions, parse_options
 from drivers.canopen.pdo import CommandPdo, Counters, CyclicFeedback, is_sync
+from drivers.canopen.profile import (
+    CW_ENABLE_OPERATION,
+    CW_QUICK_STOP,
+    EMCY_BASE,
+    HEARTBEAT_BASE,
+    HEARTBEAT_OPERATIONAL,
+    LSS_IDS,
+    NMT_ID,
+    NMT_PRE_OPERATIONAL,
+    NMT_RESET_COMMUNICATION,
+    NMT_START,
+    SDO_REQUEST_BASE,
+    SDO_RESPONSE_BASE,
+    STATUSWORD,
+    SW_FAULT_BIT,
+    SW_OPERATION_ENABLED,
+    SYNC_ID,
+)
 from drivers.canopen.scale import AxisScale
 from railc_hil.app.config import Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
-from railc_hil.hal.registry import BackendError
-from railc_hil.runtime.safety import AXES, PassAborted
+from railc_hil.hal.errors import CommunicationLost, DriveMismatch
+from railc_hil.runtime.safety import AXES
 
 log = logging.getLogger(__name__)
 
-SYNC_ID, NMT_ID = 0x080, 0x000
-CW_ENABLE_OPERATION, CW_QUICK_STOP = 0x0F, 0x02
-NMT_START, NMT_PRE_OPERATIONAL, NMT_RESET_COMMUNICATION = 0x01, 0x80, 0x82
-MASTER_OPERATIONAL = 0x05  # the NMT state our heartbeat reports
-OPERATION_ENABLED = (0x6F, 0x27)  # statusword mask, value
-FAULT_BIT = 0x08
 READY, ENABLED = AxisStatus.READY, AxisStatus.READY | AxisStatus.ENABLED
-FIRST_FEEDBACK_TIMEOUT = 1.0  # s for the TPDOs of a SYNC outside the loop (open, ideal reset)
+FIRST_FEEDBACK_TIMEOUT = 1.0  # s for the TPDOs of the SYNC at open
 NOTIFIER_CYCLE = 0.1  # s the receive thread blocks at most, hence the longest wait for it at close
 
 
@@ -106,11 +121,11 @@ class Cia402Axes(AxisGroup):
         log.error("%s: %s", self.drives[axis].label, why)
 
     def _on_statusword(self, axis: int, word: int) -> None:
-        self.drives[axis].node.tpdo_values[0x6041] = word
-        enabled = word & OPERATION_ENABLED[0] == OPERATION_ENABLED[1]
+        self.drives[axis].node.tpdo_values[STATUSWORD] = word
+        enabled = word & SW_OPERATION_ENABLED[0] == SW_OPERATION_ENABLED[1]
         self._status[axis] = ENABLED if enabled else READY
         self._status_tuple = tuple(self._status)
-        if word & FAULT_BIT:
+        if word & SW_FAULT_BIT:
             self._raise_fault(axis, AxisFault.DRIVE, f"statusword 0x{word:04X} reports a fault")
         elif self._enabled and not enabled:
             self._raise_fault(axis, AxisFault.DRIVE, f"statusword 0x{word:04X}: left Operation enabled")
@@ -139,21 +154,24 @@ class Cia402Axes(AxisGroup):
             self._boot()
             self._configure_drives()
             self._start(network)
+        except can.CanError as exc:
+            self._shutdown_network()
+            raise CommunicationLost(f"CAN {self.settings['interface']}:{self.settings['channel']}: {exc}") from exc
         except BaseException:
             self._shutdown_network()
             raise
 
     def _expect_traffic(self, account: TrafficAccount) -> None:
         """The COB-IDs of this network, including our own (udp_multicast echoes them back)."""
-        for cid in (NMT_ID, SYNC_ID, 0x7E4, 0x7E5):  # NMT, SYNC, LSS
+        for cid in (NMT_ID, SYNC_ID, *LSS_IDS):
             account.expect(cid, None)
-        account.expect(0x700 + self.options.master_node_id, 1)  # our heartbeat
+        account.expect(HEARTBEAT_BASE + self.options.master_node_id, 1)  # our heartbeat
         for d in self.drives:
             nid = d.node_id
-            account.expect(0x080 + nid, 8)  # EMCY
-            account.expect(0x700 + nid, 1)  # heartbeat / boot-up
-            account.expect(0x580 + nid, 8)  # SDO response
-            account.expect(0x600 + nid, 8)  # SDO request (ours)
+            account.expect(EMCY_BASE + nid, 8)
+            account.expect(HEARTBEAT_BASE + nid, 1)  # heartbeat / boot-up
+            account.expect(SDO_RESPONSE_BASE + nid, 8)
+            account.expect(SDO_REQUEST_BASE + nid, 8)  # ours
             for pdo in d.tpdos():
                 account.expect(pdo.cob_id, len(pdo.data))
                 account.tpdo_ids.add(pdo.cob_id)
@@ -167,7 +185,7 @@ class Cia402Axes(AxisGroup):
         deadline = time.monotonic() + self.options.boot_timeout
         for d in self.drives:
             if not d.booted.wait(max(0.0, deadline - time.monotonic())):
-                raise BackendError(f"{d.label}: no boot-up message within {self.options.boot_timeout:g} s of NMT "
+                raise CommunicationLost(f"{d.label}: no boot-up message within {self.options.boot_timeout:g} s of NMT "
                                    f"reset communication on {self.settings['interface']}:{self.settings['channel']}")
 
     def _configure_drives(self) -> None:
@@ -183,7 +201,7 @@ class Cia402Axes(AxisGroup):
             try:
                 needed = abs(scale.permille(d.label, limit))
             except ValueError as exc:
-                raise BackendError(f"limits.command: {exc}") from exc
+                raise DriveMismatch(f"limits.command: {exc}") from exc
             if needed > scale.max_permille:
                 log.warning("%s: limits.command %g needs %d x 0.1 %% of rated torque, above the drive's max torque "
                             "0x6072 = %d: the drive saturates first", d.label, limit, needed, scale.max_permille)
@@ -198,7 +216,7 @@ class Cia402Axes(AxisGroup):
             for pdo in d.tpdos():
                 network.subscribe(pdo.cob_id, self.feedback.handler(axis, pdo))
             d.node.emcy.add_callback(lambda error, axis=axis: self._on_emcy(axis, error))
-            self._on_statusword(axis, d.read(0x6041))
+            self._on_statusword(axis, d.read(STATUSWORD))
         self._frames = [can.Message(arbitration_id=c.cob_id, data=c.encode(CW_ENABLE_OPERATION, 0),
                                     is_extended_id=False) for c in self._commands]
         self._sync = can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False)
@@ -212,7 +230,7 @@ class Cia402Axes(AxisGroup):
             d.last_heartbeat = max(d.last_heartbeat, now)
         self._t0 = now
         if not self._sync_and_wait():
-            raise BackendError("no TPDOs after the first SYNC following NMT start (check node ids, the PDO "
+            raise CommunicationLost("no TPDOs after the first SYNC following NMT start (check node ids, the PDO "
                                f"mapping and the bus): {self.counters.summary()}")
 
     def _start_heartbeat(self, bus: can.BusABC) -> None:
@@ -220,12 +238,12 @@ class Cia402Axes(AxisGroup):
         (SocketCAN: the kernel's broadcast manager, bound to our socket; else a thread of this
         process), so it stops when this process dies or the bus is shut down, and every drive
         then takes its 0x6007 reaction within master_heartbeat_timeout."""
-        beat = can.Message(arbitration_id=0x700 + self.options.master_node_id, data=bytes([MASTER_OPERATIONAL]),
-                           is_extended_id=False)
+        beat = can.Message(arbitration_id=HEARTBEAT_BASE + self.options.master_node_id,
+                           data=bytes([HEARTBEAT_OPERATIONAL]), is_extended_id=False)
         try:
             self._heartbeat = bus.send_periodic(beat, self.options.master_heartbeat_period)
         except can.CanError as exc:
-            raise BackendError(f"cannot start the master heartbeat (COB-ID 0x{beat.arbitration_id:03X}): "
+            raise CommunicationLost(f"cannot start the master heartbeat (COB-ID 0x{beat.arbitration_id:03X}): "
                                f"{exc}") from exc
 
     def _stop_heartbeat(self) -> None:
@@ -237,7 +255,7 @@ class Cia402Axes(AxisGroup):
                 log.error("close: master heartbeat not stopped cleanly: %s", exc)
 
     def _sync_and_wait(self) -> bool:
-        """A SYNC outside the loop (at open, after an ideal reset), with time to answer."""
+        """A SYNC outside the loop (at open), with time to answer."""
         self._cycle()
         self._awaiting = False
         return self.feedback.wait_until(self._sync_time + max(self.deadline, FIRST_FEEDBACK_TIMEOUT))
@@ -247,7 +265,7 @@ class Cia402Axes(AxisGroup):
             self._reset_faults()
             for axis, d in enumerate(self.drives):
                 d.enable()
-                self._on_statusword(axis, d.node.tpdo_values[0x6041])
+                self._on_statusword(axis, d.node.tpdo_values[STATUSWORD])
         except BaseException:
             # every drive, not only those that got there: the one that timed out may have
             # reached SWITCHED ON or OPERATION ENABLED just after its deadline
@@ -263,7 +281,7 @@ class Cia402Axes(AxisGroup):
         try:  # quick stop on every drive at once: RPDO, made effective by one more SYNC
             self._send_frames([c.encode(CW_QUICK_STOP, 0) for c in self._commands])
             self._cycle()
-        except can.CanError as exc:
+        except CommunicationLost as exc:
             log.error("disable: quick-stop RPDOs not sent: %s", exc)
         for d in self.drives:
             d.quick_stop_and_disable()
@@ -288,8 +306,11 @@ class Cia402Axes(AxisGroup):
     def _cycle(self) -> None:
         self.feedback.start_cycle()
         self._sync_time = time.monotonic()
-        with self._send_lock:
-            self._bus_send(self._sync)
+        try:
+            with self._send_lock:
+                self._bus_send(self._sync)
+        except can.CanError as exc:
+            raise CommunicationLost(f"SYNC not sent: {exc}") from exc
         self._awaiting = True
 
     def _read(self) -> AxisState:
@@ -323,28 +344,17 @@ class Cia402Axes(AxisGroup):
         self._send_frames(frames)
 
     def _send_frames(self, payloads: list[bytes]) -> None:
-        with self._send_lock:
-            for msg, data in zip(self._frames, payloads):
-                msg.data = bytearray(data)
-                msg.dlc = len(data)
-                self._bus_send(msg)
+        try:
+            with self._send_lock:
+                for msg, data in zip(self._frames, payloads):
+                    msg.data = bytearray(data)
+                    msg.dlc = len(data)
+                    self._bus_send(msg)
+        except can.CanError as exc:
+            raise CommunicationLost(f"RPDO not sent: {exc}") from exc
 
-    # -- the plant emulator's hooks ------------------------------------------------------------
-    def prepare_pass(self, iteration: int) -> None:
-        if self.options.emulator_hooks:
-            for d in self.drives:
-                d.emulator_pass(iteration)
-
-    def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
-        """With emulator_hooks: place the emulated plant at (q, qdot), then one SYNC, which the
-        emulator answers with the new state without stepping (so tick 0 reads it)."""
-        if not self.options.emulator_hooks:
-            return False
-        for d, x, v in zip(self.drives, q, qdot):
-            d.emulator_state(x, v)
-        if not self._sync_and_wait():
-            raise PassAborted(f"ideal reset: no feedback within {FIRST_FEEDBACK_TIMEOUT:g} s of the SYNC after it")
-        return True
+    def _hold(self) -> None:
+        """Nothing to send: without SYNCs each drive keeps its last target torque."""
 
 
 def create(config: Config) -> Cia402Axes:

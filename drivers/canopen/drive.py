@@ -2,34 +2,57 @@
 
 Everything here runs outside the cycle, so it uses canopen as it is: SDO uploads and downloads,
 PdoMap.save for the mapping, BaseNode402's state machine for the transitions. Every failure is
-raised as a BackendError that names the axis, the node and the object or state involved.
+raised as an AxisError (railc_hil.hal.errors) that names the axis, the node and the object or
+state involved: CommunicationLost when the drive does not answer, DriveMismatch when it refuses
+or does not keep a setting (an SDO abort, a value that reads back otherwise), DriveFault when it
+does not reach the state asked for.
 """
 
 from __future__ import annotations
 
 import logging
-import math
-import struct
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import can
 import canopen
 from canopen.pdo.base import PdoMap
-from canopen.profiles.p402 import BaseNode402, OperationMode
+from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
+from drivers.canopen.profile import (
+    ABORT_CONNECTION,
+    CONSUMER_HEARTBEAT,
+    CONTROLWORD,
+    CST,
+    CST_SUPPORTED,
+    CW_DISABLE_VOLTAGE,
+    DEVICE_TYPE,
+    ENCODER_RESOLUTION,
+    FEED_CONSTANT,
+    GEAR_RATIO,
+    HEARTBEAT_BASE,
+    INTERPOLATION_PERIOD,
+    MAX_TORQUE,
+    MODES_DISPLAY,
+    MODES_OF_OPERATION,
+    PRODUCER_HEARTBEAT,
+    PROFILE_402,
+    RATED_TORQUE,
+    SDO_DOWNLOAD_2_BYTES,
+    SDO_REQUEST_BASE,
+    STATUSWORD,
+    SUPPORTED_MODES,
+    SW_OPERATION_ENABLED,
+    TARGET_TORQUE,
+)
 from drivers.canopen.scale import AxisScale
-from railc_hil.hal.registry import BackendError
+from railc_hil.hal.errors import AxisError, CommunicationLost, DriveFault, DriveMismatch
 
 log = logging.getLogger(__name__)
-
-CST = 10  # modes of operation: cyclic synchronous torque
-PROFILE_402 = 402  # low 16 bits of the device type 0x1000
-EMULATOR_PASS, EMULATOR_STATE = 0x5000, 0x5001  # objects only the plant emulator has
-SDO_ERRORS = (SdoAbortedError, SdoCommunicationError)
 
 
 class Node402(BaseNode402):
@@ -38,8 +61,8 @@ class Node402(BaseNode402):
     never end, and its plain read would busy-spin on a value nobody refreshes."""
 
     def check_statusword(self, timeout: float | None = None) -> int:
-        self.tpdo_values[0x6041] = self.sdo[0x6041].raw
-        return self.tpdo_values[0x6041]
+        self.tpdo_values[STATUSWORD] = self.sdo[STATUSWORD].raw
+        return self.tpdo_values[STATUSWORD]
 
 
 def encode_period(seconds: float) -> tuple[int, int]:
@@ -69,7 +92,7 @@ class Drive:
         self.node.tpdo.read(from_od=True)
         self.node.rpdo.read(from_od=True)
         self._unsubscribe_pdo_machinery(network)
-        network.subscribe(0x700 + node_id, self._on_heartbeat)
+        network.subscribe(HEARTBEAT_BASE + node_id, self._on_heartbeat)
 
     @property
     def node_id(self) -> int:
@@ -98,15 +121,17 @@ class Drive:
     def rpdo(self) -> PdoMap:
         enabled = [p for p in self.node.rpdo.values() if p.enabled]
         if len(enabled) != 1:
-            raise BackendError(f"backend.options.eds: {self.label} needs exactly one enabled RPDO, has {len(enabled)}")
+            raise DriveMismatch(f"backend.options.eds: {self.label} needs exactly one enabled RPDO, has {len(enabled)}")
         return enabled[0]
 
     # -- SDO helpers ---------------------------------------------------------------------------
     def _sdo(self, what: str, action: Callable[[], Any]) -> Any:
         try:
             return action()
-        except SDO_ERRORS as exc:
-            raise BackendError(f"{self.label}: {what}: {exc}") from exc
+        except SdoAbortedError as exc:
+            raise DriveMismatch(f"{self.label}: {what}: {exc}") from exc
+        except (SdoCommunicationError, can.CanError) as exc:
+            raise CommunicationLost(f"{self.label}: {what}: {exc}") from exc
 
     def read(self, index: int, sub: int | None = None) -> Any:
         obj = self.node.sdo[index] if sub is None else self.node.sdo[index][sub]
@@ -124,29 +149,29 @@ class Drive:
 
     # -- open ----------------------------------------------------------------------------------
     def check_profile(self) -> None:
-        device = self.read(0x1000)
+        device = self.read(DEVICE_TYPE)
         if device & 0xFFFF != PROFILE_402:
-            raise BackendError(f"{self.label}: device type 0x1000 = 0x{device:08X} is not a CiA 402 drive")
-        supported = self.read(0x6502)
-        if not supported & OperationMode.SUPPORTED["CYCLIC SYNCHRONOUS TORQUE"]:
-            raise BackendError(f"{self.label}: 0x6502 supported drive modes 0x{supported:08X} lack cyclic "
+            raise DriveMismatch(f"{self.label}: device type 0x1000 = 0x{device:08X} is not a CiA 402 drive")
+        supported = self.read(SUPPORTED_MODES)
+        if not supported & CST_SUPPORTED:
+            raise DriveMismatch(f"{self.label}: 0x6502 supported drive modes 0x{supported:08X} lack cyclic "
                                "synchronous torque (bit 9)")
 
     def set_cycle(self, sample_time: float) -> None:
         value, index = encode_period(sample_time)
-        self.write(0x60C2, 1, value)
-        self.write(0x60C2, 2, index)
-        back = (self.read(0x60C2, 1), self.read(0x60C2, 2))
+        self.write(INTERPOLATION_PERIOD, 1, value)
+        self.write(INTERPOLATION_PERIOD, 2, index)
+        back = (self.read(INTERPOLATION_PERIOD, 1), self.read(INTERPOLATION_PERIOD, 2))
         if back != (value, index):
-            raise BackendError(f"{self.label}: 0x60C2 interpolation period reads {back}, wrote {(value, index)}")
+            raise DriveMismatch(f"{self.label}: 0x60C2 interpolation period reads {back}, wrote {(value, index)}")
 
     def set_torque_mode(self) -> None:
         """0x6060 = 10, confirmed through 0x6061 (BaseNode402.op_mode only logs its timeouts)."""
-        self.write(0x6060, None, CST)
+        self.write(MODES_OF_OPERATION, None, CST)
         deadline = time.monotonic() + self.state_timeout
-        while (shown := self.read(0x6061)) != CST:
+        while (shown := self.read(MODES_DISPLAY)) != CST:
             if time.monotonic() > deadline:
-                raise BackendError(f"{self.label}: modes of operation display 0x6061 is {shown}, not {CST} "
+                raise DriveMismatch(f"{self.label}: modes of operation display 0x6061 is {shown}, not {CST} "
                                    f"(cyclic synchronous torque) {self.state_timeout:g} s after 0x6060 = {CST}")
             time.sleep(0.001)
 
@@ -158,52 +183,54 @@ class Drive:
         self._unsubscribe_pdo_machinery(self.node.network)
 
     def set_heartbeat(self, period: float) -> None:
-        self.write(0x1017, None, int(round(period * 1000)))
+        self.write(PRODUCER_HEARTBEAT, None, int(round(period * 1000)))
 
     def set_master_monitoring(self, consumer: int, abort_option: int) -> None:
         """Loss of master: 0x6007 abort connection option code first (the reaction is in place
         before monitoring starts), then 0x1016.1 consumer heartbeat time; each read back."""
-        for index, sub, value, what in ((0x6007, None, abort_option, "abort connection option code"),
-                                        (0x1016, 1, consumer, "consumer heartbeat time")):
+        for index, sub, value, what in ((ABORT_CONNECTION, None, abort_option, "abort connection option code"),
+                                        (CONSUMER_HEARTBEAT, 1, consumer, "consumer heartbeat time")):
             where = f"0x{index:04X}" + ("" if sub is None else f".{sub}")
             try:
                 self.write(index, sub, value)
                 back = self.read(index, sub)
-            except BackendError as exc:
-                raise BackendError(f"{exc} (loss-of-master reaction: {what} {where})") from exc
+            except AxisError as exc:
+                raise type(exc)(f"{exc} (loss-of-master reaction: {what} {where})") from exc
             if back != value:
-                raise BackendError(f"{self.label}: {what} {where} reads 0x{back:X}, wrote 0x{value:X} "
+                raise DriveMismatch(f"{self.label}: {what} {where} reads 0x{back:X}, wrote 0x{value:X} "
                                    "(loss-of-master reaction)")
 
     def scale(self) -> AxisScale:
         try:
             return AxisScale.from_objects(
                 self.label,
-                (self.read(0x608F, 1), self.read(0x608F, 2)),
-                (self.read(0x6091, 1), self.read(0x6091, 2)),
-                (self.read(0x6092, 1), self.read(0x6092, 2)),
-                self.read(0x6076),
-                self.read(0x6072),
+                (self.read(ENCODER_RESOLUTION, 1), self.read(ENCODER_RESOLUTION, 2)),
+                (self.read(GEAR_RATIO, 1), self.read(GEAR_RATIO, 2)),
+                (self.read(FEED_CONSTANT, 1), self.read(FEED_CONSTANT, 2)),
+                self.read(RATED_TORQUE),
+                self.read(MAX_TORQUE),
             )
         except ValueError as exc:
-            raise BackendError(str(exc)) from exc
+            raise DriveMismatch(str(exc)) from exc
 
     # -- enable / disable ----------------------------------------------------------------------
     def _go(self, target: str) -> None:
         try:
             self.node.state = target
         except RuntimeError as exc:  # BaseNode402: "Timeout when trying to change state"
-            word = self.node.tpdo_values.get(0x6041, 0)
-            raise BackendError(f"{self.label}: not {target} within {self.node.TIMEOUT_SWITCH_STATE_FINAL:g} s; "
-                               f"the drive stays in {self.node.state} (statusword 0x{word:04X})") from exc
+            word = self.node.tpdo_values.get(STATUSWORD, 0)
+            raise DriveFault(f"{self.label}: not {target} within {self.node.TIMEOUT_SWITCH_STATE_FINAL:g} s; "
+                             f"the drive stays in {self.node.state} (statusword 0x{word:04X})") from exc
         except ValueError as exc:
-            raise BackendError(f"{self.label}: {exc}") from exc
-        except SDO_ERRORS as exc:
-            raise BackendError(f"{self.label}: on the way to {target}: {exc}") from exc
+            raise DriveFault(f"{self.label}: {exc}") from exc
+        except SdoAbortedError as exc:
+            raise DriveFault(f"{self.label}: on the way to {target}: {exc}") from exc
+        except (SdoCommunicationError, can.CanError) as exc:
+            raise CommunicationLost(f"{self.label}: on the way to {target}: {exc}") from exc
 
     def enable(self) -> None:
         """Target torque zero first (CST applies it as soon as operation is enabled)."""
-        self.write(0x6071, None, 0)
+        self.write(TARGET_TORQUE, None, 0)
         self._sdo("statusword", self.node.check_statusword)
         self._go("OPERATION ENABLED")
 
@@ -213,26 +240,17 @@ class Drive:
         A drive that does not answer still gets "disable voltage", unconfirmed: a drive whose
         transmitter died may still receive."""
         try:
-            if self._sdo("statusword", self.node.check_statusword) & 0x6F == 0x27:
+            mask, enabled = SW_OPERATION_ENABLED
+            if self._sdo("statusword", self.node.check_statusword) & mask == enabled:
                 self._go("QUICK STOP ACTIVE")
             self._go("SWITCH ON DISABLED")
             return True
-        except Exception as exc:  # BackendError, and can.CanError from a bus that refuses to send
+        except Exception as exc:  # an AxisError, or anything else: this path must not raise
             log.error("disable: %s; sending disable voltage unconfirmed", exc)
-            try:  # expedited SDO download of 2 bytes: 0x6040.0 = 0x0000
-                self.node.network.send_message(0x600 + self.node_id, bytes([0x2B, 0x40, 0x60, 0x00, 0, 0, 0, 0]))
+            try:  # expedited SDO download of 2 bytes: controlword 0x6040.0 = disable voltage
+                request = bytes([SDO_DOWNLOAD_2_BYTES, *CONTROLWORD.to_bytes(2, "little"), 0,
+                                 *CW_DISABLE_VOLTAGE.to_bytes(2, "little"), 0, 0])
+                self.node.network.send_message(SDO_REQUEST_BASE + self.node_id, request)
             except Exception as send_exc:
                 log.error("disable: unconfirmed disable voltage not sent either: %s", send_exc)
             return False
-
-    # -- the plant emulator's objects (emulator_hooks) -------------------------------------------
-    def emulator_pass(self, iteration: int) -> None:
-        self._sdo("emulator pass index 0x5000",
-                  lambda: self.node.sdo.download(EMULATOR_PASS, 0, iteration.to_bytes(4, "little")))
-
-    def emulator_state(self, q: float, qdot: float) -> None:
-        if not (math.isfinite(q) and math.isfinite(qdot)):
-            raise ValueError(f"{self.label}: ideal reset to a non-finite state ({q}, {qdot})")
-        self._sdo("emulator position 0x5001.1", lambda: self.node.sdo.download(EMULATOR_STATE, 1, struct.pack("<d", q)))
-        self._sdo("emulator velocity 0x5001.2",
-                  lambda: self.node.sdo.download(EMULATOR_STATE, 2, struct.pack("<d", qdot)))

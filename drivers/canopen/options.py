@@ -48,10 +48,8 @@ class CanOptions(BaseModel):
     sdo_timeout: Seconds = 0.3
     boot_timeout: Seconds = 2.0  # boot-up message after NMT reset communication
     state_timeout: Seconds = 0.5  # each CiA 402 state change and the switch to mode 10
-    # pass index (0x5000) and ideal reset (0x5001) through the plant emulator's own objects;
-    # never on real drives, which do not have them (the session then moves to q_d(0))
-    emulator_hooks: bool = False
-    # settings of the plant emulator on this bus (sim_backend reads them; the driver does not)
+    # the table of a plant emulator on this bus, tolerated and never read: the emulator and its
+    # side channel (sim_backend) read it from the same file, the driver knows nothing of them
     emulator: dict[str, Any] = {}
 
     @model_validator(mode="after")

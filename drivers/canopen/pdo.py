@@ -18,8 +18,15 @@ from dataclasses import dataclass, field
 from canopen.objectdictionary import datatypes
 from canopen.pdo.base import PdoMap
 
-POSITION, VELOCITY, STATUSWORD, TORQUE = 0x6064, 0x606C, 0x6041, 0x6077
-CONTROLWORD, TARGET_TORQUE = 0x6040, 0x6071
+from drivers.canopen.profile import (
+    CONTROLWORD,
+    POSITION_ACTUAL,
+    STATUSWORD,
+    TARGET_TORQUE,
+    TORQUE_ACTUAL,
+    VELOCITY_ACTUAL,
+)
+
 SYNC_TYPES = range(1, 241)  # transmission types sent on every n-th SYNC
 
 
@@ -80,8 +87,8 @@ class CyclicFeedback:
         """The receive callback of one TPDO (canopen's network.subscribe signature)."""
         unpack, indices = layout(pdo)
         size = unpack.size
-        targets = [(i, {POSITION: self.position, VELOCITY: self.velocity, TORQUE: self.torque}.get(index))
-                   for i, index in enumerate(indices)]
+        into = {POSITION_ACTUAL: self.position, VELOCITY_ACTUAL: self.velocity, TORQUE_ACTUAL: self.torque}
+        targets = [(i, into.get(index)) for i, index in enumerate(indices)]
         words = [i for i, index in enumerate(indices) if index == STATUSWORD]
         counts = is_sync(pdo)
         if counts:

@@ -198,12 +198,12 @@ class Dmc2610Axes(AxisGroup):
         finally:
             super().close()
 
-    def end_pass(self) -> None:
+    def _hold(self) -> None:
         """The card would keep pulsing at the pass's last rate (qdot_d(t_f), 2 rad/s in the
         paper's reference) while the session learns and commits: decelerate to rest, and the
         position-mode servos hold there until the reset move commands again."""
-        if self.phase is Phase.ENABLED:
-            self._decelerate()
+        self._decelerate()
+        self._report_clamps()
 
     def _decelerate(self) -> None:
         lib, tb, stop = self.lib, self.timebase, self.options.stop_time
@@ -260,9 +260,6 @@ class Dmc2610Axes(AxisGroup):
 
     def _cycle(self) -> None:
         """Nothing to synchronise: the card generates the pulse trains on its own clock."""
-
-    def prepare_pass(self, iteration: int) -> None:
-        self._report_clamps()
 
     # -- helpers ---------------------------------------------------------------------------
     def _set_status(self, flags: AxisStatus) -> None:

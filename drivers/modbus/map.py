@@ -2,7 +2,8 @@
 
 The map, not the code, says which slave on which line is which axis, where each value lives,
 how wide it is, which word comes first and what a count is worth in SI units, so a different
-firmware needs a new file. Everything the cyclic exchange relies on is checked here once:
+firmware needs a new file. It describes drives only (a plant emulator's pass index and ideal
+reset are its own side channel's). Everything the cyclic exchange relies on is checked here once:
 registers do not overlap, the per-cycle read and write are each one contiguous block (one FC03,
 one FC16), and (line, slave) pairs are unique.
 """
@@ -14,6 +15,8 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from railc_hil.hal.registry import problems
 
 Bit = Annotated[int, Field(ge=0, le=15)]
 Scale = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -136,23 +139,6 @@ class Watchdog(Strict):
     fault_code: Annotated[int, Field(ge=1, le=0xFFFF)]  # latched when the command timeout expires
 
 
-class EmulatorRegisters(Strict):
-    pass_index: Register
-    preset_position: Register
-    preset_velocity: Register
-
-    @model_validator(mode="after")
-    def _layout(self) -> EmulatorRegisters:
-        _word("pass_index", self.pass_index)
-        _numeric("preset_position", self.preset_position)
-        _numeric("preset_velocity", self.preset_velocity)
-        if self.preset_position.address > self.preset_velocity.address:
-            raise ValueError("preset_velocity: must follow preset_position (one FC16 writes the preset)")
-        _block(["preset_position", "preset_velocity"], [self.preset_position, self.preset_velocity], "the preset",
-               MAX_WRITE)
-        return self
-
-
 class RegisterMap(Strict):
     command_mode: Literal["torque", "velocity"]
     line: Line
@@ -162,7 +148,6 @@ class RegisterMap(Strict):
     control_bits: ControlBits
     fault_codes: dict[Annotated[int, Field(ge=1, le=0xFFFF)], str] = {}
     watchdog: Watchdog
-    emulator: EmulatorRegisters | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> RegisterMap:
@@ -197,10 +182,7 @@ class RegisterMap(Strict):
         return self
 
     def _all_registers(self) -> dict[str, Register]:
-        regs = {f"registers.{k}": v for k, v in self.registers if isinstance(v, Register)}
-        if self.emulator is not None:
-            regs |= {f"emulator.{k}": v for k, v in self.emulator}
-        return regs
+        return {f"registers.{k}": v for k, v in self.registers if isinstance(v, Register)}
 
     @property
     def n_lines(self) -> int:
@@ -224,9 +206,5 @@ def load_register_map(path: Path) -> RegisterMap:
     try:
         return RegisterMap.model_validate(data)
     except ValidationError as exc:
-        lines = []
-        for err in exc.errors():
-            loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
-            msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
-            lines += [f"{path}: {loc + ': ' if loc else ''}{part}" for part in msg.split("; ")]
-        raise MapError("\n".join(lines)) from exc
+        raise MapError("\n".join(f"{path}: {loc + ': ' if loc else ''}{part}"
+                                 for loc, msg in problems(exc) for part in msg.split("; "))) from exc

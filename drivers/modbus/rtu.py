@@ -8,7 +8,7 @@ map at start (drivers/modbus/timing.py), and a faster ``timing.sample_time`` is 
 
 A failed attempt (no reply, CRC error, exception reply, malformed reply) is retried, up to
 ``retries`` times and, with a real-time clock, only while one more transaction still ends within
-the tick's period; then it is a fault: ModbusFault, a PassAborted, so the session's abort path
+the tick's period; then it is CommunicationLost (an AxisError), so the session's abort path
 zeroes the command and disables the drives with the reason stored. With a stepped clock (lockstep
 against the emulator) wall time is not loop time, and only the count bounds the retries.
 
@@ -20,9 +20,13 @@ The drives' command timeout (their communication watchdog, docs/serial.md) is wr
 read back. Inside a pass the cyclic FC16 is what keeps it from expiring; between passes (learning,
 the store's commit, a daemon's wait, the collection before a pass) nothing cyclic runs, so a
 keeper thread repeats the last command write (same toggle: not a new cycle) every quarter of the
-timeout, from the end of enable(), end_pass(), prepare_pass() and ideal_reset() until the next
-transaction of the session's own thread, which stops it first. A killed process takes the keeper
-with it, and the drives power off within the timeout.
+timeout, from the end of enable() and hold() until the next transaction of the session's own
+thread, which stops it first. (After a reset by a move, the move's last write and the pass's first
+read are one garbage collection apart, milliseconds, well inside the timeout.) A killed process
+takes the keeper with it, and the drives power off within the timeout.
+
+The map describes drives only: a plant emulator's pass index and ideal reset go over its own
+side channel (sim_backend/control.py), never through these registers.
 """
 
 from __future__ import annotations
@@ -59,8 +63,8 @@ from drivers.modbus.map import Axis, MapError, Register, RegisterMap, load_regis
 from drivers.modbus.timing import cycle_budget, line_timing
 from railc_hil.app.config import N_AXES, Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
+from railc_hil.hal.errors import CommunicationLost, DriveFault, DriveMismatch
 from railc_hil.hal.registry import BackendError, validated_options
-from railc_hil.runtime.safety import PassAborted
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +79,7 @@ class ModbusOptions(BaseModel):
     # s the drives wait for a command write before they power off by themselves (0: off; None:
     # default_command_timeout(), a few sample times)
     command_timeout: NonNegativeFloat | None = None
-    emulator: dict[str, Any] = {}  # settings of the plant emulator (sim_backend/modbus/slave.py checks them)
+    emulator: dict[str, Any] = {}  # a plant emulator's table: tolerated, never read (sim_backend reads it)
 
 
 MAX_COMMAND_TIMEOUT = 0xFFFF / 1000  # s: the register holds ms in 16 bits
@@ -92,10 +96,6 @@ def default_command_timeout(options: ModbusOptions, sample_time: float, realtime
     if not realtime:
         timeout += (2 * options.retries + 1) * options.reply_timeout
     return timeout
-
-
-class ModbusFault(PassAborted):
-    """A transaction failed beyond its retries, or a port failed, during cyclic operation."""
 
 
 @dataclass(frozen=True)
@@ -130,7 +130,7 @@ class ModbusAxes(AxisGroup):
         self._enable_bit, self._toggle_bit = 1 << cb.enable, 1 << cb.toggle
         self._toggle = 0
         self._budget_end = math.inf
-        self._write_failure: ModbusFault | None = None
+        self._write_failure: CommunicationLost | None = None
         self._faulted = [False] * self.n_axes
         timeout = options.command_timeout
         if timeout is None:
@@ -147,15 +147,15 @@ class ModbusAxes(AxisGroup):
                 self.links.append(Link(path, self.map.line, self.timing, self.options.enforce_gaps, self.stats))
         except LinkError as exc:
             self._close()
-            raise BackendError(f"backend.options.ports[{len(self.links)}]: {exc}") from exc
+            raise CommunicationLost(f"backend.options.ports[{len(self.links)}]: {exc}") from exc
         try:
             status = self._status_words()
-        except ModbusFault as exc:
+        except CommunicationLost as exc:
             self._close()
-            raise BackendError(f"backend: the drives do not answer: {exc}") from exc
+            raise CommunicationLost(f"backend: the drives do not answer: {exc}") from exc
         if missing := [ax.name for ax, w in zip(self.axes, status) if not w & self._ready]:
             self._close()
-            raise BackendError(f"backend: drives not ready: {', '.join(missing)}")
+            raise DriveFault(f"backend: drives not ready: {', '.join(missing)}")
         self._set_command_timeout()
 
     def _set_command_timeout(self) -> None:
@@ -166,12 +166,12 @@ class ModbusAxes(AxisGroup):
             self._exchange([self._write_job(j, "writing the command timeout", reg.address, [ms])
                             for j in range(self.n_axes)])
             back = [w[0] for w in self._exchange([self._read_job(j, reg.address, 1) for j in range(self.n_axes)])]
-        except ModbusFault as exc:
+        except CommunicationLost as exc:
             self._close()
-            raise BackendError(f"backend: setting the drives' command timeout failed: {exc}") from exc
+            raise CommunicationLost(f"backend: setting the drives' command timeout failed: {exc}") from exc
         if wrong := [f"{ax.name} reads back {w} ms" for ax, w in zip(self.axes, back) if w != ms]:
             self._close()
-            raise BackendError(f"backend: the command timeout (register {reg.address}) was written as {ms} ms, but "
+            raise DriveMismatch(f"backend: the command timeout (register {reg.address}) was written as {ms} ms, but "
                                f"{', '.join(wrong)}")
 
     def _enable(self) -> None:
@@ -181,14 +181,14 @@ class ModbusAxes(AxisGroup):
         try:
             self._exchange([self._command_job(j, 0, self._enable_bit) for j in range(self.n_axes)])
             status = self._status_words()
-        except ModbusFault as exc:
+        except CommunicationLost as exc:
             self._disable()
-            raise BackendError(f"backend: enabling the drives failed: {exc}") from exc
+            raise CommunicationLost(f"backend: enabling the drives failed: {exc}") from exc
         refused = [f"{ax.name} ({self._describe_status(j, w)})" for j, (ax, w) in enumerate(zip(self.axes, status))
                    if not w & self._enabled]
         if refused:
             self._disable()
-            raise BackendError(f"backend: drives did not enable: {'; '.join(refused)}")
+            raise DriveFault(f"backend: drives did not enable: {'; '.join(refused)}")
         self._write_failure = None
         self._faulted = [False] * self.n_axes
         self._last_command = [self._command_job(j, 0, self._enable_bit) for j in range(self.n_axes)]
@@ -205,7 +205,7 @@ class ModbusAxes(AxisGroup):
         for j, ax in enumerate(self.axes):
             try:
                 self._exchange([self._command_job(j, 0, 0)])
-            except ModbusFault as exc:
+            except CommunicationLost as exc:
                 log.error("modbus: could not disable %s: %s", ax.name, exc)
 
     def _close(self) -> None:
@@ -245,7 +245,7 @@ class ModbusAxes(AxisGroup):
         self._last_command = jobs
         try:
             self._exchange(jobs)
-        except ModbusFault as exc:
+        except CommunicationLost as exc:
             self._write_failure = exc
 
     def _cycle(self) -> None:
@@ -253,42 +253,13 @@ class ModbusAxes(AxisGroup):
             failure, self._write_failure = self._write_failure, None
             raise failure
 
-    # -- emulator hooks ------------------------------------------------------------------
-    def prepare_pass(self, iteration: int) -> None:
-        """Tell an emulator the pass index (its disturbance starts at a pass, its pass time
-        restarts); a map without the emulator table is a real drive, which has no such register."""
-        emu = self.map.emulator
-        if emu is not None:
-            self._budget_end = math.inf
-            words = encode(min(iteration, 0xFFFF), emu.pass_index, self._high_first)
-            self._exchange([self._write_job(0, "writing the pass index", emu.pass_index.address, words)])
-        self._keep_between_passes()
-
-    def end_pass(self) -> None:
-        """The pass is over; until the next pass's commands the keeper holds the drives' command
-        timeout off (the session's thread is learning and storing now, not writing)."""
-        self._keep_between_passes()
-
-    def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
-        emu = self.map.emulator
-        if emu is None:
-            return False
-        self._budget_end = math.inf
-        hf = self._high_first
-        self._exchange([
-            self._write_job(j, "writing the state preset", emu.preset_position.address,
-                            encode(round(x / ax.position_scale), emu.preset_position, hf)
-                            + encode(round(xd / ax.velocity_scale), emu.preset_velocity, hf))
-            for j, (ax, x, xd) in enumerate(zip(self.axes, q, qdot))
-        ])
-        self._keep_between_passes()
-        return True
+    # -- between passes ------------------------------------------------------------------
+    def _hold(self) -> None:
+        """The pass is over; until the next commands the keeper holds the drives' command timeout
+        off (the session's thread is learning and storing now, not writing)."""
+        self._start_keeper()
 
     # -- the keeper between passes -------------------------------------------------------
-    def _keep_between_passes(self) -> None:
-        if self.phase is Phase.ENABLED:
-            self._start_keeper()
-
     def _start_keeper(self) -> None:
         if self.command_timeout_ms == 0 or self._keeper is not None or not self._last_command:
             return
@@ -309,7 +280,7 @@ class ModbusAxes(AxisGroup):
         while not self._keeper_stop.wait(period):
             try:
                 self._transact(jobs)
-            except ModbusFault as exc:  # the drives will time out; the next read reports their fault
+            except CommunicationLost as exc:  # the drives will time out; the next read reports their fault
                 log.error("modbus: repeating the command between passes failed: %s", exc)
                 return
 
@@ -342,7 +313,7 @@ class ModbusAxes(AxisGroup):
         if word & self._fault:
             try:
                 (code,) = self._exchange([self._read_job(j, self.map.registers.fault_code.address, 1)])[0]
-            except ModbusFault as exc:
+            except CommunicationLost as exc:
                 return f"{text}, fault code unreadable: {exc}"
             text += f", fault code {code} ({self.map.fault_codes.get(code, 'not in the map')})"
         return text
@@ -377,7 +348,7 @@ class ModbusAxes(AxisGroup):
                         errors[i].append(str(exc))
                         self._retry_or_fail(job, errors[i])
             except LinkError as exc:
-                raise ModbusFault(f"modbus: {exc}") from exc
+                raise CommunicationLost(f"modbus: {exc}") from exc
         return results
 
     def _count(self, exc: ReplyError) -> None:
@@ -395,10 +366,10 @@ class ModbusAxes(AxisGroup):
         ax = self.axes[job.axis]
         where = f"{ax.name} (line {ax.line} {self.options.ports[ax.line]}, slave {ax.slave})"
         if len(errors) > self.options.retries:
-            raise ModbusFault(f"modbus: {where}: {job.what} failed {len(errors)} times: {'; '.join(errors)}")
+            raise CommunicationLost(f"modbus: {where}: {job.what} failed {len(errors)} times: {'; '.join(errors)}")
         if time.monotonic() + self._transaction > self._budget_end:
-            raise ModbusFault(f"modbus: {where}: {job.what} failed ({'; '.join(errors)}) and a retry does not fit "
-                              f"in the {self.sample_time * 1e3:g} ms cycle")
+            raise CommunicationLost(f"modbus: {where}: {job.what} failed ({'; '.join(errors)}) and a retry does not "
+                                    f"fit in the {self.sample_time * 1e3:g} ms cycle")
         self.stats.retries += 1
 
 

@@ -16,7 +16,7 @@ from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.data.store import Store
 from railc_hil.hal.axes import AxisGroup
-from railc_hil.hal.registry import create_backend
+from railc_hil.hal.registry import create_backend, emulator_control
 from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
 from railc_hil.runtime.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.runtime.realtime import prepare_process
@@ -157,7 +157,8 @@ def make_session(
     axes: AxisGroup | None = None,
 ) -> Session:
     """Backend (unless given: callers create it first so a bad backend fails before a run is
-    recorded), limits, supervisor and clock from the config around a law and a reference;
+    recorded), limits, supervisor and clock from the config around a law and a reference, and the
+    side channel of a plant emulator behind the backend's wire when the config names one;
     ``on_sample`` and ``on_status`` are telemetry's hooks (railc_hil.telemetry.publisher.SessionHooks)."""
     limits = make_limits(config)
     return Session(
@@ -165,4 +166,5 @@ def make_session(
         make_supervisor(config, limits), make_clock(config),
         config.reset, store, run_id, on_pass, keepalive, config.store.signal_retention,
         reset_gravity=make_arm(config).gravity, on_sample=on_sample, guard=make_guard(config), on_status=on_status,
+        emulator=emulator_control(config),
     )

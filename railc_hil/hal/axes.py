@@ -1,9 +1,11 @@
 """The abstract axis interface every backend implements (emulator, CAN, serial, motion card).
 
 Lifecycle, as in ros2_control: open() (communication up, feedback readable, no motion) ->
-enable() (drives powered, commands accepted) -> cyclic read() / write(u) / cycle() ->
-disable() -> close(). The base class enforces the order, so no backend can accept a command
-while disabled; backends implement the underscored hooks.
+enable() (drives powered, commands accepted) -> cyclic read() / write(u) / cycle(), and hold()
+after each pass -> disable() -> close(). The base class enforces the order, so no backend can
+accept a command while disabled; backends implement the underscored hooks. Failures in use are
+railc_hil.hal.errors.AxisError. What only an emulator can do (pass index, ideal placement,
+fault injection) is not here: railc_hil.hal.emulator.
 
 Per-tick values are plain float tuples of length n in SI units (rad, m, rad/s, m/s, N·m, N):
 the loop touches them a dozen times per tick, where NumPy (3,) arrays would cost more than the
@@ -15,6 +17,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from enum import Enum, IntFlag, StrEnum
 from typing import NamedTuple
+
+from railc_hil.hal.emulator import EmulatorControl
 
 
 class CommandMode(StrEnum):
@@ -115,22 +119,23 @@ class AxisGroup(ABC):
             raise LifecycleError("cycle() before open()")
         self._cycle()
 
-    # -- hooks for emulators ----------------------------------------------------------------
-    def prepare_pass(self, iteration: int) -> None:
-        """Told after the reset, just before tick 0 of pass ``iteration``: emulators restart their
-        pass clock and switch disturbances and injected faults on by pass index. Real hardware
-        ignores it."""
+    # -- between passes --------------------------------------------------------------------
+    def hold(self) -> None:
+        """Told when a pass has completed: no cyclic command comes now until the next reset or
+        pass (the session learns, commits, maybe waits for the schedule). The group keeps its
+        axes safe on its own meanwhile: a pulse-train card, which would go on pulsing at the
+        pass's last rate, decelerates to rest; a serial drive whose command watchdog would
+        expire has the last command repeated; a CiA 402 drive in cyclic synchronous torque keeps
+        its last target torque without SYNCs and needs nothing. Only while enabled."""
+        if self.phase is Phase.ENABLED:
+            self._hold()
 
-    def end_pass(self) -> None:
-        """Told when a pass has ended (after the abort path's disable if it was aborted):
-        emulators end that pass's injected faults, so they do not act during the next reset; a
-        pulse-train card that would keep running at the last rate while the session learns
-        brings its axes to rest. Torque drives ignore it (they hold the last torque)."""
-
-    def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
-        """Put the axes exactly at (q, qdot) if the backend can (an emulator); False if not,
-        and then the session moves there."""
-        return False
+    @property
+    def emulator(self) -> EmulatorControl | None:
+        """The emulator's controls when this backend is the plant emulator itself; None for a
+        driver, which only talks to drives (an emulator behind its wire has its own side
+        channel, railc_hil.hal.registry.emulator_control)."""
+        return None
 
     # -- implemented by backends -----------------------------------------------------------
     @abstractmethod
@@ -153,6 +158,9 @@ class AxisGroup(ABC):
 
     @abstractmethod
     def _cycle(self) -> None: ...
+
+    @abstractmethod
+    def _hold(self) -> None: ...
 
     def __enter__(self) -> AxisGroup:
         return self

@@ -1,6 +1,7 @@
-"""Backends are found through the entry-point group ``railc_hil.hal.registry`` (name -> factory),
+"""Backends are found through the entry-point group ``railc_hil.backends`` (name -> factory),
 the way python-can finds its interfaces: the core never imports a driver, and a third party
-adds one by installing a package."""
+adds one by installing a package. Plant emulators register theirs too: ``railc_hil.emulators``
+(the emulator as a process of its own) and ``railc_hil.emulator_controls`` (its side channel)."""
 
 from __future__ import annotations
 
@@ -12,26 +13,34 @@ from pydantic import BaseModel, ValidationError
 
 from railc_hil.app.config import Config
 from railc_hil.hal.axes import AxisGroup
+from railc_hil.hal.emulator import EmulatorControl
+from railc_hil.hal.errors import BackendError
 
 Options = TypeVar("Options", bound=BaseModel)
 GROUP = "railc_hil.backends"
 EMULATORS = "railc_hil.emulators"
+CONTROLS = "railc_hil.emulator_controls"
 BackendFactory = Callable[[Config], AxisGroup]
 EmulatorServer = Callable[[Config, str], int]  # (config, endpoint) -> exit status; runs until stopped
+# config -> the side channel of the emulator on the backend's wire, or None (the config names none)
+ControlFactory = Callable[[Config], EmulatorControl | None]
 
 
-class BackendError(RuntimeError):
-    pass
+def problems(exc: ValidationError) -> list[tuple[str, str]]:
+    """(dotted TOML path, message) of each problem in a pydantic error, worded as every options
+    and data-file error is: "unknown key" for a key the model lacks, a validator's own message
+    without pydantic's prefix, and no validator names in the path."""
+    out = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-"))
+        out.append((loc, "unknown key" if err["type"] == "extra_forbidden"
+                    else err["msg"].removeprefix("Value error, ")))
+    return out
 
 
 def options_error(exc: ValidationError, prefix: str = "backend.options") -> BackendError:
     """A backend's pydantic error as one BackendError, each problem with its TOML path."""
-    lines = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"])
-        msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
-        lines.append(f"{prefix}{'.' + loc if loc else ''}: {msg}")
-    return BackendError("; ".join(lines))
+    return BackendError("; ".join(f"{prefix}{'.' + loc if loc else ''}: {msg}" for loc, msg in problems(exc)))
 
 
 def validated_options(model: type[Options], config: Config) -> Options:
@@ -62,6 +71,18 @@ def emulator_server(kind: str) -> EmulatorServer:
     if not found:
         raise BackendError(f"no plant emulator for {kind!r}; installed: {', '.join(available(EMULATORS)) or 'none'}")
     return _load(found[0])
+
+
+def emulator_control(config: Config) -> EmulatorControl | None:
+    """The controls of the plant emulator behind a driver's wire, when the config names one:
+    registered by the emulator's package under the backend's name, so neither the session nor
+    the driver knows how they are reached. None for a backend nobody registered (real hardware
+    only, or the in-process ``sim``, which is its own ``AxisGroup.emulator``)."""
+    found = [ep for ep in entry_points(group=CONTROLS) if ep.name == config.backend.name]
+    if not found:
+        return None
+    factory: ControlFactory = _load(found[0])
+    return factory(config)
 
 
 def _load(entry: EntryPoint) -> Callable:

@@ -18,6 +18,7 @@ import numpy as np
 from railc_hil.control.laws import LearningLaw, PassRecord
 from railc_hil.control.trajectory import Reference
 from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.hal.errors import AxisError
 from railc_hil.runtime.safety import ActuatorLimits, PassAborted, Supervisor
 
 
@@ -190,10 +191,11 @@ def run_pass(
     trips there), write, cycle. In velocity mode the command is qdot_d + the law's output
     (reference adjustment: the law learns a velocity correction, in rad/s and m/s).
 
-    A safety trip raises PassInterrupted with what was recorded; the caller (the session) owns
-    the abort path. ``keepalive`` (the systemd watchdog) is called every 50 ms of loop time (it
-    rate-limits itself), so a hung loop stops kicking it. ``on_sample`` (live telemetry) sees
-    every ``on_sample.every``-th tick and must return at once (it only enqueues).
+    A safety trip or a fault of the axes (AxisError) raises PassInterrupted with what was
+    recorded; the caller (the session) owns the abort path. ``keepalive`` (the systemd watchdog)
+    is called every 50 ms of loop time (it rate-limits itself), so a hung loop stops kicking it.
+    ``on_sample`` (live telemetry) sees every ``on_sample.every``-th tick and must return at once
+    (it only enqueues).
     """
     n_samples = reference.n_samples
     q_d, qdot_d = reference.q_rows, reference.qdot_rows
@@ -229,7 +231,7 @@ def run_pass(
                 keepalive()
             if sample_every and k % sample_every == 0:
                 on_sample(k, state.t, q, v, e, applied)
-    except PassAborted as exc:
+    except (PassAborted, AxisError) as exc:
         signals = _signals(reference, law, limits, q_log, v_log, u_log, a_log, k, velocity_mode)  # 0..k-1 done
         raise PassInterrupted(str(exc), signals) from exc
     return _signals(reference, law, limits, q_log, v_log, u_log, a_log, n_samples, velocity_mode)

@@ -4,9 +4,15 @@ Learning happens only from a completed pass, and the summary of pass i together 
 profile and gains learned from it (and its full-rate signals) is committed in one transaction
 before pass i+1 starts, so a crash never leaves a profile without the pass that made it.
 
-Abort (a safety trip, lost feedback, a signal, a failed reset): zero command and disable
-first, then store the pass as aborted with its reason and what it recorded; nothing is
-learned from it, and earlier passes are untouched. The run then ends.
+Abort (a safety trip, lost feedback, a signal, a failed reset, an AxisError of the backend):
+zero command and disable first, then store the pass as aborted with its reason and what it
+recorded; nothing is learned from it, and earlier passes are untouched. The run then ends. Any
+other exception is a bug, not a fault of the plant: it takes the same abort path, disabling
+first, and is logged with its traceback.
+
+The pass index, the injected faults and the ideal reset are an emulator's (EmulatorControl:
+the backend's own ``axes.emulator``, or the side channel of the emulator behind a driver's
+wire); a real drive never sees them. Between passes the axes are told to ``hold()``.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary, summarize
 from railc_hil.data.store import Store, StoredProfile
 from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.hal.emulator import EmulatorControl
+from railc_hil.hal.errors import AxisError
 from railc_hil.runtime.loop import Clock, PassInterrupted, PassSignals, SampleHook, run_pass
 from railc_hil.runtime.reset import Gravity, move_to_start
 from railc_hil.runtime.safety import ActuatorLimits, PassAborted, Supervisor
@@ -74,6 +82,7 @@ class Session:
         on_sample: SampleHook | None = None,
         guard: DivergenceGuard | None = None,
         on_status: OnStatus | None = None,
+        emulator: EmulatorControl | None = None,
     ) -> None:
         if axes.n_axes != reference.n_axes:
             raise ValueError(f"backend has {axes.n_axes} axes, the reference {reference.n_axes}")
@@ -88,6 +97,12 @@ class Session:
         self.guard = guard
         self.on_status = on_status or (lambda state, iteration, reason: None)
         self.aborted: IterationSummary | None = None
+        self.emulator = emulator  # the side channel of an emulator behind the wire; else axes.emulator
+
+    @property
+    def control(self) -> EmulatorControl | None:
+        """The emulator's controls, or None on real hardware."""
+        return self.emulator if self.emulator is not None else self.axes.emulator
 
     def run(self, iterations: int | None, period: float = 0.0) -> list[IterationSummary]:
         """Passes until the law has done ``iterations`` (None: until stopped; a resumed law counts
@@ -147,25 +162,29 @@ class Session:
         if self.guard is not None:
             self.guard.remember_start(law)
         reset_error = None
+        control = self.control
         try:
             self.on_status("resetting", i, None)
             reset_error = self._reset()
-            self.axes.prepare_pass(i)
+            if control is not None:
+                control.start_pass(i)
             self.on_status("running", i, None)
             with gc_paused():
                 signals = run_pass(
                     self.axes, law, self.reference, self.limits, self.supervisor, self.clock, self.keepalive,
                     self.on_sample,
                 )
-            self.axes.end_pass()
-        except PassInterrupted as exc:
+            self.axes.hold()
+            if control is not None:
+                control.end_pass()
+        except PassInterrupted as exc:  # a trip or an AxisError inside the loop: with what it recorded
             return self._abort(i, kp, kd, exc.reason, exc.signals if reset_error is not None else None,
                                reset_error)
-        except PassAborted as exc:
+        except (PassAborted, AxisError) as exc:
             return self._abort(i, kp, kd, str(exc), None, reset_error)
-        except Exception as exc:  # a backend that failed (port gone, driver error): lost feedback
-            log.exception("pass %d: backend error", i)
-            return self._abort(i, kp, kd, f"backend error: {type(exc).__name__}: {exc}", None, reset_error)
+        except Exception as exc:  # not a fault of the plant or its wiring: a bug (ours or a driver's)
+            return self._abort(i, kp, kd, f"bug: {type(exc).__name__}: {exc} (traceback in the log)", None,
+                               reset_error, bug=exc)
         summary = self._summary(signals, i, kp, kd, reset_error)
         law.end_pass(signals.record())
         if self.guard is not None:
@@ -185,7 +204,9 @@ class Session:
         """Assumption 2 where the backend can honour it (ideal), else a move to q_d(0) at rest."""
         q0, v0 = self.reference.q_rows[0], self.reference.qdot_rows[0]
         mode = self.reset_cfg.mode
-        if mode in ("auto", "ideal") and self.axes.ideal_reset(tuple(q0), tuple(v0)):
+        control = self.control
+        if mode in ("auto", "ideal") and control is not None and control.place(tuple(q0), tuple(v0)):
+            self.axes.cycle()  # reports the placed state without a plant step, so tick 0 reads it
             return [0.0] * len(q0)
         if mode == "ideal":
             raise PassAborted("reset.mode = 'ideal' but this backend offers no ideal reset")
@@ -200,9 +221,20 @@ class Session:
         return replace(summarize(signals, i, self.law.name, kp, kd),
                        timing=asdict(self.clock.stats()), reset_error=reset_error)
 
-    def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error) -> IterationSummary:
-        self.axes.disable()  # zero command, power off: before anything that could fail or block
-        self.axes.end_pass()
+    def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error,
+               bug: Exception | None = None) -> IterationSummary:
+        try:
+            self.axes.disable()  # zero command, power off: before anything that could fail or block
+        except Exception:
+            log.exception("pass %d: disable failed", i)
+        if bug is not None:
+            log.error("pass %d: %s: a bug, not a fault of the axes", i, type(bug).__name__, exc_info=bug)
+        control = self.control
+        if control is not None:
+            try:
+                control.end_pass()
+            except AxisError as exc:  # its faults may fire in the next reset; this pass is stored anyway
+                log.error("pass %d: telling the emulator the pass ended failed: %s", i, exc)
         self.on_status("stopped" if self.supervisor.stop_reason is not None else "aborted", i, reason)
         level = logging.WARNING if self.supervisor.stop_reason is not None else logging.ERROR
         log.log(level, "pass %d aborted: %s", i, reason)

@@ -6,10 +6,14 @@ the RPDO received since the previous SYNC, and the TPDOs report the state at its
 loop reproduces the in-process emulator's read / write / step order exactly). Free running: the
 plant follows the wall clock; at each SYNC it is integrated over the time since the previous
 one with the torque latched then, and the RPDO received in between is latched now (CiA 301
-synchronous RPDO semantics, one cycle of actuation delay as on real drives). The first SYNC
-after the emulator's ideal reset (object 0x5001) reports the reset state without stepping.
-A monitor thread checks each drive's 0x1016 consumer heartbeat (loss of master): not the SYNC,
-which stops with the master.
+synchronous RPDO semantics, one cycle of actuation delay as on real drives). A monitor thread
+checks each drive's 0x1016 consumer heartbeat (loss of master): not the SYNC, which stops with
+the master.
+
+The pass index and the ideal reset are not on the bus (a real drive has no such objects): the
+emulator serves them on its own control socket (sim_backend/control.py), and the first SYNC
+after a placement reports the placed state without stepping. Emulator controls entry point
+``can``: ``control(config)``, the session's client for that socket.
 
 It imports nothing from drivers/: the two sides share the EDS and the wire.
 """
@@ -30,6 +34,7 @@ from railc_hil.app.config import Config
 from railc_hil.hal.registry import BackendError
 from sim_backend.canopen.node import EmulatedDrive, EmulatorCounters
 from sim_backend.canopen.options import FROM_BOOT, BusView, CanFault, parse_bus_view
+from sim_backend.control import ControlClient, ControlServer, connect
 from sim_backend.plant import Plant
 
 log = logging.getLogger(__name__)
@@ -52,7 +57,8 @@ class TrafficAccount(can.Listener):
 
 
 class DriveBus:
-    """The emulated drives and the plant they share; also the fault-injection control API."""
+    """The emulated drives and the plant they share; its EmulatorControl (served on the control
+    socket when the options name one) and the fault-injection API."""
 
     def __init__(self, plant: Plant, bus: can.BusABC, view: BusView, lockstep: bool, substeps: int = 1,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -63,6 +69,8 @@ class DriveBus:
         self.lock = threading.RLock()
         self.counters = EmulatorCounters()
         self.faults = list(view.emulator.faults)
+        self.control_path = view.emulator.control
+        self.control: ControlServer | None = None
         self._scheduled: list[CanFault] = []
         self._samples = 0
         self._dt: float | None = None
@@ -95,6 +103,8 @@ class DriveBus:
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> DriveBus:
+        if self.control_path is not None:
+            self.control = ControlServer(self.control_path, self).serve_in_thread()
         self.network.connect()
         self.network.subscribe(SYNC_ID, self._on_sync)
         for d in self.drives:
@@ -112,6 +122,9 @@ class DriveBus:
                     self.counters.master_heartbeat_lost += 1
 
     def stop(self) -> None:
+        if self.control is not None:
+            self.control.close()
+            self.control = None
         if self._monitor is not None:
             self._monitor_stop.set()
             self._monitor.join()
@@ -131,7 +144,8 @@ class DriveBus:
     def q(self, axis: int) -> tuple[float, float]:
         return self.plant.q[axis], self.plant.qdot[axis]
 
-    def prepare_pass(self, iteration: int) -> None:
+    # -- EmulatorControl (the control socket) ------------------------------------------------
+    def start_pass(self, iteration: int) -> None:
         """Pass ``iteration`` starts: pass time 0, the disturbance by pass index, its faults armed."""
         with self.lock:
             d = self._base_disturbance
@@ -140,14 +154,20 @@ class DriveBus:
             self._samples = 0
             self._scheduled = [f for f in self.faults if f.iteration == iteration and f.kind not in FROM_BOOT]
 
-    def set_axis_state(self, axis: int, sub: int, value: float) -> None:
-        """The ideal reset of one axis (0x5001.1 position, .2 velocity)."""
+    def end_pass(self) -> None:
+        """The pass's faults not yet due never come; those injected last to the end of the run
+        (a drive gone silent or in Fault stays so)."""
         with self.lock:
-            p = self.plant
-            q, qdot = list(p.q), list(p.qdot)
-            (q if sub == 1 else qdot)[axis] = value
-            p.set_state(q, qdot, 0.0)
+            self._scheduled = []
+
+    def place(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
+        """The ideal reset: the plant at (q, qdot), reported by the next SYNC without a step."""
+        if len(q) != len(self.drives) or len(qdot) != len(self.drives):
+            raise ValueError(f"place: {len(self.drives)} axes, got q of {len(q)} and qdot of {len(qdot)}")
+        with self.lock:
+            self.plant.set_state(q, qdot, 0.0)
             self._hold = True
+        return True
 
     def period_changed(self) -> None:
         self._dt = None
@@ -253,6 +273,11 @@ def create_emulator(config: Config, bus: can.BusABC, view: BusView | None = None
         log.warning("plant.scenario is not modelled by the CAN emulator: the wire's quantisation is its imperfection")
     plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
     return DriveBus(plant, bus, view, view.lockstep(config), config.plant.substeps, clock)
+
+
+def control(config: Config) -> ControlClient | None:
+    """Emulator controls entry point ``can``: the client of ``[backend.options.emulator] control``."""
+    return connect(parse_bus_view(config).emulator.control)
 
 
 def serve(config: Config, endpoint: str) -> int:

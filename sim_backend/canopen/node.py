@@ -21,7 +21,7 @@ from typing import Protocol
 
 import can
 import canopen
-from canopen.objectdictionary import ODRecord, ODVariable, datatypes
+from canopen.objectdictionary import ODVariable, datatypes
 from canopen.sdo import SdoAbortedError
 
 from sim_backend.canopen.state402 import State, StateMachine402
@@ -30,7 +30,6 @@ log = logging.getLogger(__name__)
 
 OPERATIONAL, PRE_OPERATIONAL = 5, 127
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION, NMT_ENTER_PRE_OPERATIONAL = 0x81, 0x82, 0x80
-PASS_OBJECT, STATE_OBJECT = 0x5000, 0x5001  # emulator-only: pass index; ideal reset (SI, REAL64)
 CST = 10
 ABORT_RANGE, ABORT_NOT_MAPPABLE, ABORT_PDO_TOO_LONG = 0x06090030, 0x06040041, 0x06040042
 ABORT_NO_OBJECT = 0x06020000
@@ -58,22 +57,6 @@ class PdoLayout:
     indices: list[int]
 
 
-def _emulator_objects(od: canopen.ObjectDictionary) -> None:
-    """0x5000 / 0x5001: the test harness's hooks into the plant; no real drive has them."""
-    pass_index = ODVariable("Emulator pass index", PASS_OBJECT)
-    pass_index.data_type, pass_index.access_type, pass_index.default = datatypes.UNSIGNED32, "rw", 0
-    od.add_object(pass_index)
-    state = ODRecord("Emulator state", STATE_OBJECT)
-    count = ODVariable("Highest sub-index supported", STATE_OBJECT, 0)
-    count.data_type, count.access_type, count.default = datatypes.UNSIGNED8, "ro", 2
-    state.add_member(count)
-    for sub, name in ((1, "Position (SI)"), (2, "Velocity (SI)")):
-        var = ODVariable(name, STATE_OBJECT, sub)
-        var.data_type, var.access_type, var.default = datatypes.REAL64, "rw", 0.0
-        state.add_member(var)
-    od.add_object(state)
-
-
 class Transmitter:
     """The node's transmit path, which the ``silent`` fault cuts (reception still works)."""
 
@@ -98,8 +81,6 @@ class Plant402Hooks(Protocol):
     """What a drive needs from the bus that holds the plant (sim_backend.canopen.drives)."""
 
     q: Callable[[int], tuple[float, float]]  # axis -> (position, velocity), SI
-    prepare_pass: Callable[[int], None]
-    set_axis_state: Callable[[int, int, float], None]  # axis, sub (1: q, 2: qdot), value
     period_changed: Callable[[], None]  # 0x60C2 written
     heartbeat_consumed: Callable[[int], None]  # 0x1016 names a producer: its COB-ID is known traffic
     lock: threading.RLock
@@ -112,7 +93,6 @@ class EmulatedDrive:
         self.hooks = hooks
         self.counters = counters
         od = canopen.import_od(str(eds), node_id)
-        _emulator_objects(od)
         self.node = canopen.LocalNode(node_id, od)
         network.add_node(self.node)
         self.tx = Transmitter(network)
@@ -193,10 +173,6 @@ class EmulatedDrive:
                 self.target = od.decode_raw(data)
             elif index == 0x6072:
                 self.max_permille = od.decode_raw(data)
-            elif index == PASS_OBJECT:
-                self.hooks.prepare_pass(od.decode_raw(data))
-            elif index == STATE_OBJECT and subindex in (1, 2):
-                self.hooks.set_axis_state(self.axis, subindex, od.decode_raw(data))
             elif index == 0x60C2:
                 self.hooks.period_changed()
             elif index in (CONSUMER_HEARTBEAT, ABORT_CONNECTION) and self.no_master_monitoring:

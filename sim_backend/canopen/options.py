@@ -1,6 +1,7 @@
 """What the CAN plant emulator reads from the shared config: the bus wiring of
 ``[backend.options]`` (node ids, EDS, bit rate) and its own ``[backend.options.emulator]``
-table: mode, each drive's commissioned parameters, and the faults to inject.
+table: mode, each drive's commissioned parameters, the faults to inject and the path of its
+control socket (sim_backend/control.py).
 
 Its own models, not the driver's: the two sides share the file and the wire, not code.
 """
@@ -69,12 +70,15 @@ class DriveParameters(BaseModel):
 
 class EmulatorOptions(BaseModel):
     """``mode``: lockstep (one plant sample per SYNC) or free-running (the plant follows the
-    wall clock); ``auto`` takes lockstep with a stepped clock and free-running with a real-time one."""
+    wall clock); ``auto`` takes lockstep with a stepped clock and free-running with a real-time one.
+    ``control``: the Unix socket of the emulator's side channel (pass index, ideal reset); unset,
+    the emulator has none and the session resets by a move."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     mode: Literal["auto", "lockstep", "free-running"] = "auto"
     drives: list[DriveParameters] = []
     faults: list[CanFault] = []
+    control: Path | None = None
 
 
 class BusView(BaseModel):

@@ -34,7 +34,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_law, make_reference, make_session
 from railc_hil.app.config import Config, ScenarioSection, load_config
 from railc_hil.data.metrics import IterationSummary
-from railc_hil.hal.axes import AxisGroup
 from railc_hil.runtime.loop import TimingStats
 from railc_hil.runtime.session import Session
 from sim_backend.plant import Plant
@@ -205,7 +204,8 @@ class EmulatedCard:
         if self.lib.emu_advance(seconds) != 0:
             raise EmulatorError(f"emulated DMC2610: {self.last_error()}")
 
-    def prepare_pass(self, iteration: int) -> None:
+    # -- EmulatorControl (the session's, set by lockstep) -----------------------------------
+    def start_pass(self, iteration: int) -> None:
         """Pass ``iteration`` starts now: pass time restarts at 0 and that pass's faults are
         armed. The disturbance belongs to the task: from its start iteration on it acts over
         each pass, [0, duration) of pass time, and not during the reset moves between passes
@@ -214,6 +214,14 @@ class EmulatedCard:
         self._disturbed = d is not None and d.active(iteration)
         self.plant.t = 0.0
         self._due = sorted((f for f in self.faults if f.iteration == iteration), key=lambda f: f.time)
+
+    def end_pass(self) -> None:
+        """The pass's faults not yet due never come."""
+        self._due = []
+
+    def place(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
+        """No: the card's servos are moved to the start like real ones (velocity mode)."""
+        return False
 
     def time(self) -> float:
         return self.lib.emu_time()
@@ -285,27 +293,13 @@ class CardTime:
         self.card.advance(seconds)
 
 
-class PassHooks:
-    """The backend as the session sees it, with the card told of each pass (the driver,
-    being hardware-only, ignores prepare_pass); everything else is the backend's own."""
-
-    def __init__(self, axes: AxisGroup, card: EmulatedCard) -> None:
-        self._axes, self._card = axes, card
-
-    def prepare_pass(self, iteration: int) -> None:
-        self._card.prepare_pass(iteration)
-        self._axes.prepare_pass(iteration)
-
-    def __getattr__(self, name: str) -> object:
-        return getattr(self._axes, name)
-
-
 def lockstep(session: Session, card: EmulatedCard) -> Session:
-    """Pace ``session`` by the emulated card: its clock, its time base, its pass hook."""
+    """Pace ``session`` by the emulated card: its clock, its time base, and the card as the
+    session's EmulatorControl (the pass index; the driver knows nothing of it)."""
     if not hasattr(session.axes, "timebase"):
         raise EmulatorError(f"backend {type(session.axes).__name__} has no timebase to run in lockstep with a card")
     session.axes.timebase = CardTime(card)
-    session.axes = PassHooks(session.axes, card)
+    session.emulator = card
     session.clock = CardClock(card, session.reference.sample_time)
     return session
 

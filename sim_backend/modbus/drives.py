@@ -24,7 +24,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from railc_hil.hal.registry import BackendError
+from railc_hil.hal.registry import BackendError, problems
 from sim_backend.plant import Plant
 
 DIVERGED_CODE = 1  # the fault code an exploding integration reports (over-current, the first trip)
@@ -74,12 +74,6 @@ class WatchdogEntry(_Model):
     fault_code: int
 
 
-class EmulatorRegisters(_Model):
-    pass_index: Reg
-    preset_position: Reg
-    preset_velocity: Reg
-
-
 class StatusBits(_Model):
     ready: int
     enabled: int
@@ -100,7 +94,6 @@ class Layout(_Model):
     status_bits: StatusBits
     control_bits: ControlBits
     watchdog: WatchdogEntry | None = None
-    emulator: EmulatorRegisters | None = None
 
     @property
     def n_lines(self) -> int:
@@ -112,8 +105,11 @@ def load_layout(path: Path) -> Layout:
         return Layout.model_validate(tomllib.loads(path.read_text()))
     except OSError as exc:
         raise BackendError(f"backend.options.map: cannot read {path}: {exc.strerror}") from exc
-    except (tomllib.TOMLDecodeError, ValidationError) as exc:
-        raise BackendError(f"backend.options.map: {path}: {exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise BackendError(f"backend.options.map: {path}: not valid TOML: {exc}") from exc
+    except ValidationError as exc:
+        raise BackendError("; ".join(f"backend.options.map: {path}: {loc + ': ' if loc else ''}{msg}"
+                                     for loc, msg in problems(exc))) from exc
 
 
 class IllegalAddress(Exception):
@@ -173,7 +169,7 @@ class DriveBank:
         self.sample = 0  # plant steps since the pass started
         self.steps = 0
         self._new = [False] * len(self.drives)  # new command (toggle changed) since the last step
-        r, e = layout.registers, layout.emulator
+        r = layout.registers
         self._measured = {"status": r.status, "position": r.position, "velocity": r.velocity,
                           "fault_code": r.fault_code}
         self._writable = {"command": r.command, "control": r.control}
@@ -181,9 +177,6 @@ class DriveBank:
             self._writable["command_timeout"] = r.command_timeout
         self.timeout_code = layout.watchdog.fault_code if layout.watchdog is not None else 0
         self.timeouts = 0  # watchdog trips
-        if e is not None:
-            self._writable |= {"pass_index": e.pass_index, "preset_position": e.preset_position,
-                               "preset_velocity": e.preset_velocity}
         self._write_at = {reg.address + k: name for name, reg in self._writable.items() for k in range(reg.words)}
         self._read_at = {reg.address + k: (name, k) for name, reg in (self._measured | self._writable).items()
                          for k in range(reg.words)}
@@ -233,10 +226,6 @@ class DriveBank:
             d.command = self._held(d, "command")
         if "control" in names:
             self._control(j, self._held(d, "control"))
-        if "preset_velocity" in names:  # the preset block's last register: apply it
-            self._preset(j, self._held(d, "preset_position"), self._held(d, "preset_velocity"))
-        if "pass_index" in names:
-            self._start_pass(self._held(d, "pass_index"))
         if all(self._new):
             self._step()
 
@@ -270,13 +259,15 @@ class DriveBank:
             self._new[j] = True
         d.control = word
 
-    def _preset(self, j: int, position: int, velocity: int) -> None:
-        e, p = self.drives[j].entry, self.plant
-        q, v = list(p.q), list(p.qdot)
-        q[j], v[j] = position * e.position_scale, velocity * e.velocity_scale
-        p.set_state(q, v, p.t)
+    # -- what the emulator's control socket asks (SerialPlant) ------------------------------------
+    def place(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> None:
+        """The ideal reset: the plant at (q, qdot), in SI units, not quantised to counts (the
+        drives' registers quantise what they report of it, as for any other state)."""
+        if len(q) != len(self.drives) or len(qdot) != len(self.drives):
+            raise ValueError(f"place: {len(self.drives)} axes, got q of {len(q)} and qdot of {len(qdot)}")
+        self.plant.set_state(q, qdot, self.plant.t)
 
-    def _start_pass(self, index: int) -> None:
+    def start_pass(self, index: int) -> None:
         d = self.plant.disturbance
         self.pass_index = index
         self.plant.disturbance_on = d is not None and d.active(index)

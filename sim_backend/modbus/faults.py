@@ -1,4 +1,5 @@
-"""Faults the serial plant emulator injects, from sample ``sample`` of pass ``iteration`` on.
+"""Faults the serial plant emulator injects, from sample ``sample`` of pass ``iteration`` on,
+until that pass ends.
 
 On the reply to a request for ``axis`` (``count`` replies in a row, matching ``function``):
   bad-crc    the request is executed, the reply's CRC is corrupted
@@ -58,6 +59,12 @@ class FaultPlan:
                     self.injected["garbage_bytes"] += f.bytes
                 return f
         return None
+
+    def end_pass(self, iteration: int) -> None:
+        """Pass ``iteration`` has ended: what is left of its faults is dropped."""
+        for k, f in enumerate(self.faults):
+            if f.iteration == iteration:
+                self.left[k] = 0
 
     def on_drive(self, iteration: int, sample: int) -> list[Fault]:
         """Drive faults and vanishing lines due now (each happens once)."""

@@ -86,11 +86,12 @@ def toml_value(value: object) -> str:
 
 
 def config_variant(text: str, options: dict, **timing: float) -> str:
-    """``text`` (a config with a [backend.options] table) with that table replaced by
-    ``options`` and the given [timing] keys (sample_time, duration) set."""
+    """``text`` (a config with a [backend.options] table) with that table and its sub-tables
+    replaced by ``options`` and the given [timing] keys (sample_time, duration) set."""
     body = "".join(f"{k} = {toml_value(v)}\n" for k, v in options.items())
-    text, n = re.subn(r"^\[backend\.options\]\n(?:(?!\[).*\n)*", lambda _: f"[backend.options]\n{body}\n", text,
-                      flags=re.M)
+    table = r"(?:(?!\[).*\n)*"  # a table's lines, up to the next header
+    text, n = re.subn(rf"^\[backend\.options\]\n{table}(?:\[backend\.options\.[^\]\n]*\].*\n{table})*",
+                      lambda _: f"[backend.options]\n{body}\n", text, flags=re.M)
     if n != 1:
         raise ValueError("config_variant: the config needs exactly one [backend.options] table")
     for key, value in timing.items():

@@ -9,6 +9,11 @@ It runs until SIGTERM / SIGINT and then prints one JSON line: the drives' final 
 requests served and the faults injected (``backend.options.emulator.faults``,
 sim_backend/modbus/faults.py).
 
+The pass index and the ideal reset are not registers (a real drive has none): with
+``backend.options.emulator.control`` set, the emulator answers them on its own control socket
+(sim_backend/control.py), served from the same select loop as the lines, so a call is ordered
+with the requests around it. Emulator controls entry point ``modbus``: ``control(config)``.
+
 Requests are framed by length from the function code, which is how a pty delivers them (all at
 once, with no line timing). With ``emulator.line_timing`` each reply is held back until the wire
 time of request and reply at the map's baud rate and the 3.5-character gap have passed, so the
@@ -37,6 +42,7 @@ from pymodbus.framer.rtu import FramerRTU
 from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
 from railc_hil.app.config import Config
 from railc_hil.hal.registry import BackendError, validated_options
+from sim_backend.control import ControlClient, ControlServer, connect
 from sim_backend.modbus.drives import DriveBank, IllegalAddress, Layout, load_layout
 from sim_backend.modbus.faults import Fault, FaultPlan
 from sim_backend.plant import Plant
@@ -50,6 +56,7 @@ class EmulatorOptions(BaseModel):
     faults: list[Fault] = []
     line_timing: bool = False  # hold replies back by the wire time at the map's baud rate
     seed: int = 0  # garbage bytes
+    control: Path | None = None  # the control socket (pass index, ideal reset); unset: none
 
 
 class SlaveOptions(BaseModel):
@@ -161,10 +168,12 @@ def _open_port(line: int, path: str, layout: Layout) -> Port:
 
 
 class SerialPlant:
-    """The select loop over the lines: frame requests, execute them, inject faults, reply."""
+    """The select loop over the lines: frame requests, execute them, inject faults, reply; and
+    the emulator's EmulatorControl, answered on ``control`` from the same loop."""
 
     def __init__(self, bank: DriveBank, ports: list[Port], options: EmulatorOptions, layout: Layout) -> None:
         self.bank, self.ports, self.options = bank, ports, options
+        self.control: ControlServer | None = None
         self.plan = FaultPlan(options.faults)
         self.rng = random.Random(options.seed)
         lf = layout.line
@@ -180,9 +189,12 @@ class SerialPlant:
             if (deadline := self.bank.deadline()) is not None:  # the drives' command timeout
                 dues.append(deadline)
             timeout = max(0.0, min(dues) - time.monotonic()) if dues else None
-            ready, _, _ = select.select([wake] + [p.fd for p in live], [], [], timeout)
+            control = [self.control.fileno()] if self.control is not None else []
+            ready, _, _ = select.select([wake, *control] + [p.fd for p in live], [], [], timeout)
             if wake in ready:
                 return
+            if control and control[0] in ready:
+                self.control.answer()
             for p in live:
                 if p.fd in ready:
                     self._receive(p)
@@ -253,9 +265,20 @@ class SerialPlant:
             port.outbox.clear()
             port.close()
 
+    # -- EmulatorControl ---------------------------------------------------------------------
+    def start_pass(self, iteration: int) -> None:
+        self.bank.start_pass(iteration)
+
+    def end_pass(self) -> None:
+        self.plan.end_pass(self.bank.pass_index)
+
+    def place(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
+        self.bank.place(q, qdot)
+        return True
+
     def report(self) -> dict:
         return {"drives": self.bank.report(), "steps": self.bank.steps, "timeouts": self.bank.timeouts,
-                "requests": self.requests,
+                "requests": self.requests, "control_calls": self.control.calls if self.control is not None else 0,
                 "bad_requests": self.bad_requests, "injected": dict(self.plan.injected)}
 
 
@@ -265,6 +288,11 @@ def _options(config: Config, n_axes: int) -> SlaveOptions:
         if f.axis >= n_axes:
             raise BackendError(f"backend.options.emulator.faults: axis {f.axis} does not exist ({n_axes} axes)")
     return options
+
+
+def control(config: Config) -> ControlClient | None:
+    """Emulator controls entry point ``modbus``: the client of ``[backend.options.emulator] control``."""
+    return connect(validated_options(SlaveOptions, config).emulator.control)
 
 
 def serve(config: Config, endpoint: str) -> int:
@@ -285,10 +313,14 @@ def serve(config: Config, endpoint: str) -> int:
     old_wakeup = signal.set_wakeup_fd(wake_w)
     emulator = SerialPlant(bank, ports, options.emulator, layout)
     try:
+        if options.emulator.control is not None:
+            emulator.control = ControlServer(options.emulator.control, emulator)
         for p in ports:
             print(p.path, flush=True)
         emulator.run(wake_r)
     finally:
+        if emulator.control is not None:
+            emulator.control.close()
         signal.set_wakeup_fd(old_wakeup)
         for s, handler in previous.items():
             signal.signal(s, handler)
