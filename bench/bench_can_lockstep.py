@@ -60,8 +60,9 @@ def main() -> None:
         sync_at.clear()  # what came before the pass (learning, store, reset) is no cycle
         prepare(iteration)
 
-    prepare = axes.prepare_pass
-    axes.cycle, axes.write, axes.prepare_pass = timed_cycle, timed_write, pass_starts
+    control = session.emulator  # the emulator's control socket, which tells it the pass index
+    prepare = control.start_pass
+    axes.cycle, axes.write, control.start_pass = timed_cycle, timed_write, pass_starts
     t0 = time.perf_counter()
     summaries = session.run(config.run.iterations)
     wall = time.perf_counter() - t0

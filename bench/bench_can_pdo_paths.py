@@ -104,7 +104,9 @@ def main() -> None:
     theirs: list[float] = []
     try:
         axes.enable()
-        axes.ideal_reset((0.0, 1.0, 0.0), (0.0, 0.0, 0.0))
+        emulator.place((0.0, 1.0, 0.0), (0.0, 0.0, 0.0))  # the ideal reset, as the session makes it
+        axes.cycle()
+        axes.read()
         canopen_path = CanopenPath(axes)
         per_block = max(1, args.cycles // args.blocks)
         for _ in range(args.blocks):

@@ -92,8 +92,9 @@ def tick_times(config: Config, plant_type: type[Plant], passes: int) -> np.ndarr
         axes.open()
         axes.enable()
         for i in range(passes):
-            axes.ideal_reset(tuple(reference.q[0]), tuple(reference.qdot[0]))
-            axes.prepare_pass(i)
+            axes.place(tuple(reference.q[0]), tuple(reference.qdot[0]))
+            axes.cycle()  # the placement's synchronisation point: no plant step
+            axes.start_pass(i)
             with gc_paused():
                 run_pass(axes, law, reference, limits, supervisor, clock)
             out.append(np.diff(clock.stamps))

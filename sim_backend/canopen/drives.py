@@ -34,12 +34,25 @@ from railc_hil.app.config import Config
 from railc_hil.hal.registry import BackendError
 from sim_backend.canopen.node import EmulatedDrive, EmulatorCounters
 from sim_backend.canopen.options import FROM_BOOT, BusView, CanFault, parse_bus_view
+from sim_backend.canopen.profile import (
+    COB_ID_MASK,
+    EMCY_BASE,
+    GENERIC_ERROR_BIT,
+    HEARTBEAT_BASE,
+    INTERPOLATION_PERIOD,
+    LSS_IDS,
+    NMT_ID,
+    RPDO_COMMUNICATION,
+    SDO_REQUEST_BASE,
+    SDO_RESPONSE_BASE,
+    SYNC_ID,
+    TPDO_MAPPING,
+)
 from sim_backend.control import ControlClient, ControlServer, connect
 from sim_backend.plant import Plant
 
 log = logging.getLogger(__name__)
 
-SYNC_ID = 0x080
 MAX_CATCH_UP = 1.0  # s of plant time integrated at most in one SYNC (free running)
 NOTIFIER_CYCLE = 0.1  # s the receive thread blocks at most, hence the longest wait for it at stop
 MONITOR_CYCLE = 0.005  # s between two checks of the consumer heartbeats
@@ -93,12 +106,13 @@ class DriveBus:
                 self.inject(fault)
 
     def _known_ids(self) -> set[int]:
-        known = {0x000, SYNC_ID, 0x7E4, 0x7E5}
+        known = {NMT_ID, SYNC_ID, *LSS_IDS}
         for d in self.drives:
             nid = d.node.id
-            known |= {0x080 + nid, 0x580 + nid, 0x600 + nid, 0x700 + nid}
-            od = d.node.object_dictionary
-            known |= {od[i][1].default & 0x7FF for i in range(0x1400, 0x1A00) if i in od and 1 in od[i]}
+            known |= {EMCY_BASE + nid, SDO_RESPONSE_BASE + nid, SDO_REQUEST_BASE + nid, HEARTBEAT_BASE + nid}
+            od = d.node.object_dictionary  # the PDOs' COB-IDs: the communication objects 0x1400..0x19FF
+            known |= {od[i][1].default & COB_ID_MASK for i in range(RPDO_COMMUNICATION, TPDO_MAPPING)
+                      if i in od and 1 in od[i]}
         return known
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -185,7 +199,7 @@ class DriveBus:
                 d.delay_tpdo = fault.delay
             elif fault.kind == "emcy":
                 d.error_code = fault.code
-                d.node.emcy.send(fault.code, 0x01)
+                d.node.emcy.send(fault.code, GENERIC_ERROR_BIT)
             elif fault.kind == "drive-fault":
                 d.fault(fault.code)
             elif fault.kind in ("silent", "no-heartbeat"):
@@ -203,10 +217,11 @@ class DriveBus:
     def sample_time(self) -> float:
         """The drives' interpolation period 0x60C2 as the master set it (all must agree)."""
         if self._dt is None:
-            periods = {d.value(0x60C2, 1) * 10.0 ** d.value(0x60C2, 2) for d in self.drives}
-            if len(periods) != 1:
-                log.error("drives disagree on 0x60C2 (%s); using the first", sorted(periods))
-            self._dt = self.drives[0].value(0x60C2, 1) * 10.0 ** self.drives[0].value(0x60C2, 2)
+            periods = [d.value(INTERPOLATION_PERIOD, 1) * 10.0 ** d.value(INTERPOLATION_PERIOD, 2)
+                       for d in self.drives]
+            if len(set(periods)) != 1:
+                log.error("drives disagree on 0x60C2 (%s); using the first", sorted(set(periods)))
+            self._dt = periods[0]
         return self._dt
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:

@@ -24,19 +24,53 @@ import canopen
 from canopen.objectdictionary import ODVariable, datatypes
 from canopen.sdo import SdoAbortedError
 
+from sim_backend.canopen.profile import (
+    ABORT_CONNECTION,
+    ABORT_NO_OBJECT,
+    ABORT_NOT_MAPPABLE,
+    ABORT_PDO_TOO_LONG,
+    ABORT_RANGE,
+    COB_ID_INVALID,
+    COB_ID_MASK,
+    COMMUNICATION_ERROR_BIT,
+    COMMUNICATION_PARAMETERS,
+    CONSUMER_HEARTBEAT,
+    CONTROLWORD,
+    CST,
+    ENCODER_RESOLUTION,
+    ERROR_CODE,
+    FEED_CONSTANT,
+    GEAR_RATIO,
+    GENERIC_ERROR,
+    HEARTBEAT_BASE,
+    HEARTBEAT_ERROR,
+    INTERPOLATION_PERIOD,
+    MAPPING_OBJECTS,
+    MAX_TORQUE,
+    MODES_DISPLAY,
+    MODES_OF_OPERATION,
+    NMT_ENTER_PRE_OPERATIONAL,
+    NMT_RESET_COMMUNICATION,
+    NMT_RESET_NODE,
+    POSITION_ACTUAL,
+    RATED_TORQUE,
+    RPDO_COMMUNICATION,
+    RPDO_MAPPING,
+    SDO_REQUEST_BASE,
+    STATUSWORD,
+    SUPPORTED_MODES,
+    TARGET_TORQUE,
+    TORQUE_ACTUAL,
+    TPDO_COMMUNICATION,
+    TPDO_MAPPING,
+    VELOCITY_ACTUAL,
+)
 from sim_backend.canopen.state402 import State, StateMachine402
 
 log = logging.getLogger(__name__)
 
-OPERATIONAL, PRE_OPERATIONAL = 5, 127
-NMT_RESET_NODE, NMT_RESET_COMMUNICATION, NMT_ENTER_PRE_OPERATIONAL = 0x81, 0x82, 0x80
-CST = 10
-ABORT_RANGE, ABORT_NOT_MAPPABLE, ABORT_PDO_TOO_LONG = 0x06090030, 0x06040041, 0x06040042
-ABORT_NO_OBJECT = 0x06020000
-CONSUMER_HEARTBEAT, ABORT_CONNECTION = 0x1016, 0x6007
-HEARTBEAT_ERROR, COMMUNICATION_ERROR = 0x8130, 0x10  # EMCY code (life guard / heartbeat), error register bit 4
 INT32 = (-(2**31), 2**31 - 1)
-POSITION_VELOCITY = [0x6064, 0x606C]
+POSITION_VELOCITY = [POSITION_ACTUAL, VELOCITY_ACTUAL]
 
 
 @dataclass
@@ -119,7 +153,7 @@ class EmulatedDrive:
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
         network.subscribe(0, self._on_nmt)  # after LocalNode's own NMT handler
-        network.subscribe(0x600 + node_id, self._on_sdo_request)
+        network.subscribe(SDO_REQUEST_BASE + node_id, self._on_sdo_request)
         self._rpdo_handlers: dict[int, Callable] = {}
         self._scale()
 
@@ -136,44 +170,44 @@ class EmulatedDrive:
 
     def _scale(self) -> None:
         """Increments per SI unit and joint torque per 0.1 %, from this drive's own objects."""
-        enc = self.value(0x608F, 1) / self.value(0x608F, 2)  # increments per motor revolution
-        gear = self.value(0x6091, 1) / self.value(0x6091, 2)  # motor revolutions per shaft revolution
-        feed = self.value(0x6092, 1) / self.value(0x6092, 2) * 1e-6  # SI per shaft revolution
+        enc = self.value(ENCODER_RESOLUTION, 1) / self.value(ENCODER_RESOLUTION, 2)  # increments per motor rev
+        gear = self.value(GEAR_RATIO, 1) / self.value(GEAR_RATIO, 2)  # motor revolutions per shaft revolution
+        feed = self.value(FEED_CONSTANT, 1) / self.value(FEED_CONSTANT, 2) * 1e-6  # SI per shaft revolution
         self.increments_per_si = enc * gear / feed
-        self.torque_per_permille = self.value(0x6076) * 1e-6 * gear * 2 * math.pi / feed
-        self.max_permille = self.value(0x6072)
+        self.torque_per_permille = self.value(RATED_TORQUE) * 1e-6 * gear * 2 * math.pi / feed
+        self.max_permille = self.value(MAX_TORQUE)
 
     @property
     def operational(self) -> bool:
         return self.node.nmt.state == "OPERATIONAL"
 
     def _on_read(self, index: int, subindex: int, od: ODVariable):
-        if index == 0x6041:
+        if index == STATUSWORD:
             return self.machine.statusword
-        if index == 0x6061:
+        if index == MODES_DISPLAY:
             return self.mode
-        if index == 0x603F:
+        if index == ERROR_CODE:
             return self.error_code
-        if index in (0x6064, 0x606C):
-            return self.sensors()[0 if index == 0x6064 else 1]
-        if index == 0x6077:
+        if index in POSITION_VELOCITY:
+            return self.sensors()[POSITION_VELOCITY.index(index)]
+        if index == TORQUE_ACTUAL:
             return self.torque_permille
         return None
 
     def _on_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
         with self.hooks.lock:
-            if index == 0x6040:
+            if index == CONTROLWORD:
                 self._command(od.decode_raw(data))
-            elif index == 0x6060:
+            elif index == MODES_OF_OPERATION:
                 mode = od.decode_raw(data)
-                if mode != CST or not self.value(0x6502) & (1 << (CST - 1)):
+                if mode != CST or not self.value(SUPPORTED_MODES) & (1 << (CST - 1)):
                     raise SdoAbortedError(ABORT_RANGE)
                 self.mode = mode
-            elif index == 0x6071:
+            elif index == TARGET_TORQUE:
                 self.target = od.decode_raw(data)
-            elif index == 0x6072:
+            elif index == MAX_TORQUE:
                 self.max_permille = od.decode_raw(data)
-            elif index == 0x60C2:
+            elif index == INTERPOLATION_PERIOD:
                 self.hooks.period_changed()
             elif index in (CONSUMER_HEARTBEAT, ABORT_CONNECTION) and self.no_master_monitoring:
                 raise SdoAbortedError(ABORT_NO_OBJECT)
@@ -181,7 +215,7 @@ class EmulatedDrive:
                 self._consume(od.decode_raw(data))
             elif index == ABORT_CONNECTION and not 0 <= od.decode_raw(data) <= 3:
                 raise SdoAbortedError(ABORT_RANGE)
-            elif 0x1600 <= index <= 0x17FF or 0x1A00 <= index <= 0x1BFF:
+            elif any(index in objects for objects in MAPPING_OBJECTS):
                 self._check_mapping(index, subindex, od.decode_raw(data))
 
     def _check_mapping(self, index: int, sub: int, value: int) -> None:
@@ -215,8 +249,8 @@ class EmulatedDrive:
         self.master_seen = None
         self.consumer = (producer, timeout_ms / 1000.0) if producer and timeout_ms else None
         if self.consumer is not None:
-            self._master_handler = (0x700 + producer, self._on_master_heartbeat)
-            self.hooks.heartbeat_consumed(0x700 + producer)
+            self._master_handler = (HEARTBEAT_BASE + producer, self._on_master_heartbeat)
+            self.hooks.heartbeat_consumed(HEARTBEAT_BASE + producer)
             self.network.subscribe(*self._master_handler)
 
     def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
@@ -240,7 +274,7 @@ class EmulatedDrive:
         (0 none, 1 fault, 2 disable voltage, 3 quick stop), torque zero, the latched RPDO dropped."""
         log.error("node %d: master heartbeat lost (0x1016: node %d, %g s)", self.node.id, *self.consumer or (0, 0))
         self.error_code = HEARTBEAT_ERROR
-        self.node.emcy.send(HEARTBEAT_ERROR, COMMUNICATION_ERROR)
+        self.node.emcy.send(HEARTBEAT_ERROR, COMMUNICATION_ERROR_BIT)
         if self.machine.state is not State.OPERATION_ENABLED:
             return
         option = self.value(ABORT_CONNECTION)
@@ -266,7 +300,7 @@ class EmulatedDrive:
             return
         with self.hooks.lock:
             if data[0] in (NMT_RESET_NODE, NMT_RESET_COMMUNICATION):
-                for index in [i for i in self.node.data_store if 0x1000 <= i <= 0x1FFF]:
+                for index in [i for i in self.node.data_store if i in COMMUNICATION_PARAMETERS]:
                     del self.node.data_store[index]  # communication parameters back to the EDS
                 self._consume(0)  # 0x1016 among them: no master monitored
                 if data[0] == NMT_RESET_NODE:
@@ -278,14 +312,14 @@ class EmulatedDrive:
 
     def _start_pdos(self) -> None:
         """Entering Operational: the mapping as the master wrote it, event TPDOs sent once."""
-        self.tpdos = self._layouts(0x1800, 0x1A00)
+        self.tpdos = self._layouts(TPDO_COMMUNICATION, TPDO_MAPPING)
         self._listen_rpdos()
         self._last_event.clear()
         self.send_event_tpdos()
 
     def _listen_rpdos(self) -> None:
         """RPDO handlers for the current mapping; they count and drop what comes outside Operational."""
-        self.rpdos = self._layouts(0x1400, 0x1600)
+        self.rpdos = self._layouts(RPDO_COMMUNICATION, RPDO_MAPPING)
         for cob_id, handler in self._rpdo_handlers.items():
             self.network.unsubscribe(cob_id, handler)
         self._rpdo_handlers = {p.cob_id: self._rpdo_handler(p) for p in self.rpdos}
@@ -298,7 +332,7 @@ class EmulatedDrive:
             if comm_base + n not in od:
                 break
             cob_id = self.value(comm_base + n, 1)
-            if cob_id & 0x80000000:
+            if cob_id & COB_ID_INVALID:
                 continue
             codes, indices = ["<"], []
             for s in range(1, self.value(map_base + n, 0) + 1):
@@ -309,14 +343,15 @@ class EmulatedDrive:
                 code = {8: "b", 16: "h", 32: "i", 64: "q"}[bits]
                 codes.append(code if var.data_type in datatypes.SIGNED_TYPES else code.upper())
                 indices.append(index)
-            out.append(PdoLayout(cob_id & 0x7FF, self.value(comm_base + n, 2), struct.Struct("".join(codes)), indices))
+            out.append(PdoLayout(cob_id & COB_ID_MASK, self.value(comm_base + n, 2), struct.Struct("".join(codes)),
+                                 indices))
         return out
 
     # -- RPDO ------------------------------------------------------------------------------------
     def _rpdo_handler(self, layout: PdoLayout) -> Callable[[int, bytearray, float], None]:
         size, unpack, indices = layout.codec.size, layout.codec.unpack, layout.indices
-        cw_at = indices.index(0x6040) if 0x6040 in indices else None
-        tt_at = indices.index(0x6071) if 0x6071 in indices else None
+        cw_at = indices.index(CONTROLWORD) if CONTROLWORD in indices else None
+        tt_at = indices.index(TARGET_TORQUE) if TARGET_TORQUE in indices else None
         synchronous = layout.trans_type <= 240
 
         def on_rpdo(can_id: int, data: bytearray, timestamp: float) -> None:
@@ -383,14 +418,15 @@ class EmulatedDrive:
 
     def fault(self, code: int = 0) -> None:
         self.machine.fault()
-        self.error_code = code or 0x1000
+        self.error_code = code or GENERIC_ERROR
         self.target = 0
         self.send_event_tpdos()
 
     # -- TPDO ------------------------------------------------------------------------------------
     def _values(self, position: int, velocity: int) -> dict[int, int]:
-        return {0x6064: position, 0x606C: velocity, 0x6041: self.machine.statusword, 0x6077: self.torque_permille,
-                0x6061: self.mode, 0x603F: self.error_code, 0x6040: 0, 0x6071: self.target}
+        return {POSITION_ACTUAL: position, VELOCITY_ACTUAL: velocity, STATUSWORD: self.machine.statusword,
+                TORQUE_ACTUAL: self.torque_permille, MODES_DISPLAY: self.mode, ERROR_CODE: self.error_code,
+                CONTROLWORD: 0, TARGET_TORQUE: self.target}
 
     def _encode(self, layout: PdoLayout, position: int, velocity: int) -> bytes:
         if layout.indices == POSITION_VELOCITY:  # the EDS's SYNC TPDO: no dictionary per cycle
@@ -435,7 +471,7 @@ class EmulatedDrive:
     def _on_sdo_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
         """early-pdo fault: firmware that transmits a PDO before it is configured and started."""
         if self.early_pdo and not self.operational:
-            layouts = self.tpdos or self._layouts(0x1800, 0x1A00)
+            layouts = self.tpdos or self._layouts(TPDO_COMMUNICATION, TPDO_MAPPING)
             for p in layouts:
                 self.tx.send_frame(can.Message(arbitration_id=p.cob_id, data=bytes(p.codec.size),
                                                is_extended_id=False))

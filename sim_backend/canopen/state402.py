@@ -9,6 +9,16 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from sim_backend.canopen.profile import (
+    CMD_DISABLE_VOLTAGE,
+    CMD_QUICK_STOP,
+    CMD_SHUTDOWN,
+    CMD_SWITCH_ON,
+    CW_FAULT_RESET,
+    SW_REMOTE,
+    SW_VOLTAGE_ENABLED,
+)
+
 
 class State(IntEnum):
     """The statusword pattern of each state (bits 0-3, 5, 6)."""
@@ -24,8 +34,12 @@ class State(IntEnum):
 
 
 POWERED = {State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE}
-VOLTAGE_ENABLED, REMOTE = 0x10, 0x200
 S = State
+
+
+def _is(word: int, command: tuple[int, int]) -> bool:
+    mask, value = command
+    return word & mask == value
 
 
 class StateMachine402:
@@ -36,7 +50,7 @@ class StateMachine402:
 
     @property
     def statusword(self) -> int:
-        return self.state | (VOLTAGE_ENABLED if self.state in POWERED else 0) | REMOTE
+        return self.state | (SW_VOLTAGE_ENABLED if self.state in POWERED else 0) | SW_REMOTE
 
     @property
     def producing_torque(self) -> bool:
@@ -51,18 +65,18 @@ class StateMachine402:
         self._last_controlword = word
         st = self.state
         if st in (S.FAULT, S.FAULT_REACTION_ACTIVE):
-            if st is S.FAULT and rising & 0x80:
+            if st is S.FAULT and rising & CW_FAULT_RESET:
                 self.state = S.SWITCH_ON_DISABLED  # transition 15
             return self.state
-        if word & 0x80:  # fault reset outside Fault: no command
+        if word & CW_FAULT_RESET:  # fault reset outside Fault: no command
             return st
-        if word & 0x02 == 0:  # disable voltage: transitions 7, 9, 10, 12
+        if _is(word, CMD_DISABLE_VOLTAGE):  # transitions 7, 9, 10, 12
             nxt = S.SWITCH_ON_DISABLED
-        elif word & 0x06 == 0x02:  # quick stop: 7, 10 (not enabled), 11 (enabled)
+        elif _is(word, CMD_QUICK_STOP):  # 7, 10 (not enabled), 11 (enabled)
             nxt = S.QUICK_STOP_ACTIVE if st in (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE) else S.SWITCH_ON_DISABLED
-        elif word & 0x07 == 0x06:  # shutdown: 2, 6, 8
+        elif _is(word, CMD_SHUTDOWN):  # 2, 6, 8
             nxt = S.READY_TO_SWITCH_ON if st is not S.QUICK_STOP_ACTIVE else st
-        elif word & 0x0F == 0x07:  # switch on / disable operation: 3, 5
+        elif _is(word, CMD_SWITCH_ON):  # switch on / disable operation: 3, 5
             nxt = S.SWITCHED_ON if st in (S.READY_TO_SWITCH_ON, S.OPERATION_ENABLED) else st
         else:  # 0x0F, enable operation: 4, 16, and 3 + 4 from Ready to switch on
             nxt = S.OPERATION_ENABLED if st in (S.SWITCHED_ON, S.QUICK_STOP_ACTIVE, S.READY_TO_SWITCH_ON) else st
