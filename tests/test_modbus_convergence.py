@@ -49,6 +49,15 @@ def test_sixteen_passes_converge_like_the_in_process_emulator(runs) -> None:
     assert stats.retries == stats.bad_crc == stats.no_reply == stats.stray_bytes == 0
 
 
+def test_the_driver_has_no_emulator_and_the_resets_went_beside_the_lines(runs) -> None:
+    """The pass index and the ideal reset reach the emulator over its control socket (three calls
+    a pass: place, start_pass, end_pass), never through the driver or the registers."""
+    over_serial, _, session, report, _ = runs
+    assert session.axes.emulator is None and session.control is session.emulator is not None
+    assert report["control_calls"] == 3 * 16
+    assert all(s.reset_error == [0.0, 0.0, 0.0] for s in over_serial)
+
+
 def test_the_plant_stepped_once_per_cycle_and_ended_safe(runs) -> None:
     over_serial, _, _, report, _ = runs
     samples = math.floor(2 * math.pi / 0.0111)

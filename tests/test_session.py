@@ -245,7 +245,9 @@ def test_gc_is_frozen_and_disabled_during_a_pass_and_back_after(tmp_path) -> Non
 
 
 def lose_the_port_in_pass_one(rig: Rig) -> None:
-    """From 0.1 s into pass 1 on, reading the emulator raises as a driver whose port is gone would."""
+    """From 0.1 s into pass 1 on, reading the emulator raises the OSError of a port that is gone,
+    as a driver would that lets its library's exception out instead of a CommunicationLost (a
+    bug under the error contract; tests/test_emulator_control.py has the fault's own path)."""
     emulator = rig.emulator
     read = emulator._read
 
@@ -258,7 +260,7 @@ def lose_the_port_in_pass_one(rig: Rig) -> None:
 
 
 def test_backend_exception_mid_pass_still_disables_and_closes(tmp_path) -> None:
-    """A backend that raises (a port gone) must not leave the drives powered."""
+    """A backend that raises (a port gone, not even wrapped) must not leave the drives powered."""
     with make_rig(experiment(0.3), tmp_path) as rig:
         emulator = rig.emulator
         lose_the_port_in_pass_one(rig)
