@@ -185,8 +185,9 @@ class Cia402Axes(AxisGroup):
         deadline = time.monotonic() + self.options.boot_timeout
         for d in self.drives:
             if not d.booted.wait(max(0.0, deadline - time.monotonic())):
+                where = f"{self.settings['interface']}:{self.settings['channel']}"
                 raise CommunicationLost(f"{d.label}: no boot-up message within {self.options.boot_timeout:g} s of NMT "
-                                   f"reset communication on {self.settings['interface']}:{self.settings['channel']}")
+                                        f"reset communication on {where}")
 
     def _configure_drives(self) -> None:
         for d in self.drives:
@@ -231,7 +232,7 @@ class Cia402Axes(AxisGroup):
         self._t0 = now
         if not self._sync_and_wait():
             raise CommunicationLost("no TPDOs after the first SYNC following NMT start (check node ids, the PDO "
-                               f"mapping and the bus): {self.counters.summary()}")
+                                    f"mapping and the bus): {self.counters.summary()}")
 
     def _start_heartbeat(self, bus: can.BusABC) -> None:
         """Our heartbeat, which the drives' 0x1016 consumers watch: a periodic task of python-can
@@ -244,7 +245,7 @@ class Cia402Axes(AxisGroup):
             self._heartbeat = bus.send_periodic(beat, self.options.master_heartbeat_period)
         except can.CanError as exc:
             raise CommunicationLost(f"cannot start the master heartbeat (COB-ID 0x{beat.arbitration_id:03X}): "
-                               f"{exc}") from exc
+                                    f"{exc}") from exc
 
     def _stop_heartbeat(self) -> None:
         task, self._heartbeat = self._heartbeat, None

@@ -155,7 +155,7 @@ class Drive:
         supported = self.read(SUPPORTED_MODES)
         if not supported & CST_SUPPORTED:
             raise DriveMismatch(f"{self.label}: 0x6502 supported drive modes 0x{supported:08X} lack cyclic "
-                               "synchronous torque (bit 9)")
+                                "synchronous torque (bit 9)")
 
     def set_cycle(self, sample_time: float) -> None:
         value, index = encode_period(sample_time)
@@ -172,7 +172,7 @@ class Drive:
         while (shown := self.read(MODES_DISPLAY)) != CST:
             if time.monotonic() > deadline:
                 raise DriveMismatch(f"{self.label}: modes of operation display 0x6061 is {shown}, not {CST} "
-                                   f"(cyclic synchronous torque) {self.state_timeout:g} s after 0x6060 = {CST}")
+                                    f"(cyclic synchronous torque) {self.state_timeout:g} s after 0x6060 = {CST}")
             time.sleep(0.001)
 
     def write_mapping(self) -> None:
@@ -198,7 +198,7 @@ class Drive:
                 raise type(exc)(f"{exc} (loss-of-master reaction: {what} {where})") from exc
             if back != value:
                 raise DriveMismatch(f"{self.label}: {what} {where} reads 0x{back:X}, wrote 0x{value:X} "
-                                   "(loss-of-master reaction)")
+                                    "(loss-of-master reaction)")
 
     def scale(self) -> AxisScale:
         try:

@@ -171,8 +171,8 @@ class ModbusAxes(AxisGroup):
             raise CommunicationLost(f"backend: setting the drives' command timeout failed: {exc}") from exc
         if wrong := [f"{ax.name} reads back {w} ms" for ax, w in zip(self.axes, back) if w != ms]:
             self._close()
-            raise DriveMismatch(f"backend: the command timeout (register {reg.address}) was written as {ms} ms, but "
-                               f"{', '.join(wrong)}")
+            raise DriveMismatch(f"backend: the command timeout (register {reg.address}) was written as {ms} ms, "
+                                f"but {', '.join(wrong)}")
 
     def _enable(self) -> None:
         """Enable every drive or none: on failure the ones that did enable are disabled again,

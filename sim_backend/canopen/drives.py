@@ -314,8 +314,9 @@ def serve(config: Config, endpoint: str) -> int:
     emulator = create_emulator(config, bus, view)
     with emulator:
         mode = "lockstep" if emulator.lockstep else "free running"
-        print(f"sim-plant: CiA 402 drives, nodes {', '.join(map(str, view.node_ids))}, on {endpoint} ({mode})",
-              flush=True)
+        control = f", control {view.emulator.control}" if view.emulator.control is not None else ""
+        print(f"sim-plant: CiA 402 drives, nodes {', '.join(map(str, view.node_ids))}, on {endpoint} "
+              f"({mode}{control})", flush=True)
         while not stop.wait(0.5):
             pass
     states = ", ".join(f"node {d.node.id} {d.machine.state.name}" for d in emulator.drives)
