@@ -42,7 +42,8 @@ def test_sixteen_passes_converge_like_the_in_process_emulator(runs) -> None:
     hil, ref = errors(over_serial), errors(in_process)
     assert np.all(hil[0] / hil[15] >= 50), hil[0] / hil[15]  # an order of magnitude and more on every axis
     # the same plant, law and rate: only the registers' quantisation (3e-5 rad, 1e-3 rad/s, 0.01 N·m)
-    # separates them, under 5 % in any pass here; a sample of extra delay or a wrong scale would not be
+    # separates them, 6 % at most here (pass 14, where the errors are smallest; median 0.02 %); a sample
+    # of extra delay or a wrong scale would not be within 10 %
     np.testing.assert_allclose(hil, ref, rtol=0.10)
     assert hil[5][1] > hil[4][1]  # the disturbance from pass 5 on reached the emulated plant (q2's error rises)
     stats = session.axes.stats
