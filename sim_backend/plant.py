@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
 from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.emulator import EmulatorControl
 from railc_hil.hal.registry import BackendError, validated_options
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
@@ -149,7 +150,8 @@ class EmulatedScenario:
 
 
 class PlantEmulator(AxisGroup):
-    """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``."""
+    """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``; being the
+    emulator, it is its own EmulatorControl (``emulator``), with no wire in between."""
 
     command_mode = CommandMode.TORQUE
 
@@ -180,9 +182,15 @@ class PlantEmulator(AxisGroup):
         self._tau: Vector = (0.0,) * self.n_axes
         self._zero: Vector = (0.0,) * self.n_axes
         self._ok = (AxisFault.NONE,) * self.n_axes
+        self._placed = False  # the next cycle reports the placed state without a step
         self._set_enabled(False)
 
-    def prepare_pass(self, iteration: int) -> None:
+    # -- EmulatorControl -------------------------------------------------------------------
+    @property
+    def emulator(self) -> EmulatorControl:
+        return self
+
+    def start_pass(self, iteration: int) -> None:
         """Tick 0 of pass ``iteration``: pass time restarts at zero (the disturbance repeats per
         pass), faults of this pass count samples from here."""
         d = self._base_disturbance
@@ -201,12 +209,18 @@ class PlantEmulator(AxisGroup):
         self._pending = []
         self._active = []
 
-    def ideal_reset(self, q: Vector, qdot: Vector) -> bool:
+    def place(self, q: Vector, qdot: Vector) -> bool:
         self.plant.set_state(q if self.scenario is None else self.scenario.reset_offset(q), qdot, 0.0)
+        self._placed = True
         return True
+
+    # -- AxisGroup ---------------------------------------------------------------------------
+    def _hold(self) -> None:
+        """Nothing: the plant does not move between cycles."""
 
     def _open(self) -> None:
         self._tau = (0.0,) * self.n_axes
+        self._placed = False
         self._ok = (AxisFault.NONE,) * self.n_axes
 
     def _enable(self) -> None:
@@ -258,6 +272,9 @@ class PlantEmulator(AxisGroup):
         self._tau = command
 
     def _cycle(self) -> None:
+        if self._placed:  # the synchronisation point after place(): nothing to step
+            self._placed = False
+            return
         tau = self._tau if self._enabled else self._zero
         if self._active:
             tau = list(tau)

@@ -185,10 +185,12 @@ def stable_gain_scale(config: Config, reference: trajectory.Reference) -> float:
 
 def make_rig(config: Config, axes: AxisGroup | None = None) -> Rig:
     """The backend (unless given: callers create it first, so a bad backend fails before a run is
-    recorded), with the configured limits, supervisor, clock and reset."""
+    recorded), with the configured limits, supervisor, clock and reset, and the side channel of a
+    plant emulator behind the backend's wire when the backend's options name one."""
     limits = make_limits(config)
     return Rig(axes if axes is not None else create_backend(config), limits, make_supervisor(config, limits),
-               make_clock(config), config.reset, make_arm(config).gravity)
+               make_clock(config), config.reset, make_arm(config).gravity,
+               registry.emulator_control(config.backend.name, hardware_info(config)))
 
 
 def make_session(

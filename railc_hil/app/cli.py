@@ -77,10 +77,14 @@ def row(summary: IterationSummary) -> str:
     return line + (f"\n     {summary.guard}" if summary.guard else "")
 
 
-HEADER = (
-    f"{'it':>3}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'rms e1':>9} {'rms e2':>9} {'rms e3':>9}"
-    f"   {'|tau1|':>6} {'|tau2|':>6} {'|tau3|':>6}   {'sat':>4} {'':>4} {'':>4}"
-)
+def header(n_joints: int) -> str:
+    """The table's header for n joints, aligned with ``row``."""
+
+    def columns(label: str, width: int) -> str:
+        return " ".join(f"{label.format(j + 1):>{width}}" for j in range(n_joints))
+
+    sat = " ".join([f"{'sat':>4}", *[f"{'':>4}"] * (n_joints - 1)])
+    return f"{'it':>3}  {columns('max|e{}|', 9)}   {columns('rms e{}', 9)}   {columns('|tau{}|', 6)}   {sat}"
 
 
 @dataclass
@@ -106,7 +110,7 @@ class TablePrinter(RunObserver):
         start = f", continuing at iteration {law.iteration}" if resumed else ""
         print(f"run {run_id}: law {self.config.learning.law}, backend {self.config.backend.name}, "
               f"Ts {reference.sample_time * 1e3:g} ms, {reference.n_samples} samples/pass{start}", file=self.human)
-        print(HEADER, file=self.human)
+        print(header(reference.n_axes), file=self.human)
 
     def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
         outcome = self.outcome

@@ -8,8 +8,10 @@ them at once, and the CLI exits with status 2.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import tomllib
+import types
 import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -27,11 +29,11 @@ from pydantic import (
 
 from railc_hil.hal.description import Joint
 from railc_hil.model.plant_spec import Scenario
+from railc_hil.telemetry.settings import TelemetrySection
 
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-KeyChunk = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]  # one Zenoh key chunk, no wildcards
 
 
 class Strict(BaseModel):
@@ -87,6 +89,7 @@ class PlanarArmModel(Strict):
 # model-based learning). A real robot has only this; the emulator's [plant] defaults to it.
 ModelSection = Annotated[DeicingArmModel | PlanarArmModel, Field(discriminator="kind")]
 TAGS = {"deicing-arm", "planar-2link", "sinusoid", "step", "csv"}
+DEFAULT_KINDS = {"model": "deicing-arm", "reference": "sinusoid"}
 MODEL_JOINT_KINDS = {"deicing-arm": ("revolute", "revolute", "prismatic"), "planar-2link": ("revolute", "revolute")}
 
 
@@ -231,21 +234,6 @@ class StoreSection(Strict):
     signal_retention: Annotated[int, Field(ge=0)] | None = None  # full-rate signals of the newest N passes; None: all
 
 
-class TelemetrySection(Strict):
-    """Zenoh telemetry (railc_hil/telemetry/publisher.py, docs/telemetry.md), publish-only. ``zenoh_config``
-    (relative to this file's folder) goes to zenoh.Config.from_file as it is: TLS, user/password
-    and access control are Zenoh's own. Unset: peer mode, no multicast scouting, listening on
-    tcp/127.0.0.1:7447 only. A failure to start is a warning unless ``required``."""
-
-    enabled: bool = False
-    robot: KeyChunk = "deicer"  # key space railc/@v1/<robot>/<arm>/...
-    arm: KeyChunk = "arm"
-    zenoh_config: Path | None = None
-    sample_rate: NonNegative = 50.0  # Hz of live samples; 0: none
-    queue_size: PositiveInt = 4096  # per queue (events, samples); full: the oldest is dropped and counted
-    required: bool = False
-
-
 class OutputSection(Strict):
     plots: bool = True  # PNG plots of each run under plots_dir/run-N/
     plots_dir: Path = Path("var/plots")
@@ -313,8 +301,9 @@ class Config(Strict):
         another joint count needs to state only what differs from joint to joint)."""
         if not isinstance(data, dict):
             return data
-        if isinstance(data.get("model"), dict) and "kind" not in data["model"]:
-            data = {**data, "model": {**data["model"], "kind": "deicing-arm"}}  # the default model's kind
+        for section, kind in DEFAULT_KINDS.items():  # a table that names no kind is of the default's
+            if isinstance(data.get(section), dict) and "kind" not in data[section]:
+                data = {**data, section: {**data[section], "kind": kind}}
         joints = data.get("joints", DEICING_ARM_JOINTS)
         n = len(joints) if isinstance(joints, list | tuple) else len(DEICING_ARM_JOINTS)
         return _fill_per_joint(data, n)
@@ -399,7 +388,7 @@ def _parse_toml(text: str, source: str) -> dict:
 
 def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]) -> dict:
     """``data`` with its relative paths anchored at ``folder``, merged over the file it ``extends``
-    (tables merge key by key; values and arrays, [[joints]] too, replace)."""
+    (tables merge key by key, see _merge; values and arrays, [[joints]] too, replace)."""
     base_name = data.pop("extends", None)
     if folder is not None:
         _anchor_paths(data, folder)
@@ -420,9 +409,14 @@ def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]
 
 
 def _merge(base: dict, over: dict) -> dict:
+    """Tables merge key by key, except a table of another ``kind`` ([model], [reference]), which
+    replaces the base's: a planar arm inherits none of the de-icing arm's parameters."""
     out = dict(base)
     for key, value in over.items():
-        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        old = out.get(key)
+        same_kind = isinstance(old, dict) and isinstance(value, dict) and old.get("kind", value.get("kind")) == \
+            value.get("kind", old.get("kind"))
+        out[key] = _merge(old, value) if same_kind else value
     return out
 
 
@@ -450,14 +444,14 @@ def _describe(source: str, err: Any) -> list[str]:
 def _fill_per_joint(data: dict, n: int) -> dict:
     """A copy of the raw config with per-joint scalars broadcast to n values and, for a robot that
     does not have the de-icing arm's three joints, uniform per-joint defaults filled in for n
-    joints ([plant] is optional and left out when the file has none)."""
+    joints (optional sections such as [plant] are left out when the file has none)."""
     out = copy.deepcopy(data)
     for path in PER_AXIS:
         parent: Any = out
-        for part in path[:-1]:
+        for depth, part in enumerate(path[:-1]):
             if not isinstance(parent, dict):
                 break
-            if part not in parent and n != len(DEICING_ARM_JOINTS) and not (parent is out and part == "plant"):
+            if part not in parent and n != len(DEICING_ARM_JOINTS) and _section_default(path[: depth + 1]):
                 parent[part] = {}  # a section left out, to be filled with defaults for n joints
             parent = parent.get(part)
         if not isinstance(parent, dict):
@@ -471,18 +465,39 @@ def _fill_per_joint(data: dict, n: int) -> dict:
     return out
 
 
+def _field(path: tuple[str, ...]) -> tuple[Any, Any] | None:
+    """(type, default) of the config field at ``path``; Optional[X] is seen as X."""
+    owner: Any = Config
+    kind: Any = None
+    default: Any = None
+    for part in path:
+        if hasattr(owner, "model_fields"):
+            field = owner.model_fields.get(part)
+            if field is None:
+                return None
+            kind, default = field.annotation, field.default
+        elif dataclasses.is_dataclass(owner):
+            found = {f.name: f for f in dataclasses.fields(owner)}.get(part)
+            if found is None:
+                return None
+            kind, default = found.type, found.default
+        else:
+            return None
+        members = [t for t in typing.get_args(kind) if t is not type(None)]
+        owner = members[0] if members and typing.get_origin(kind) in (typing.Union, types.UnionType) else kind
+    return owner, default
+
+
+def _section_default(path: tuple[str, ...]) -> bool:
+    """Whether a section left out of the file is there anyway (its default is not None)."""
+    found = _field(path)
+    return found is not None and found[1] is not None
+
+
 def _uniform_default(path: tuple[str, ...]) -> float | None:
     """The default of a per-joint field when it is the same on every joint, else None."""
-    model: Any = Config
-    for part in path[:-1]:
-        field = model.model_fields.get(part)
-        if field is None:
-            return None
-        members = [t for t in typing.get_args(field.annotation) if t is not type(None)] or [field.annotation]
-        model = members[0]
-        if not hasattr(model, "model_fields"):
-            return None
-    default = model.model_fields[path[-1]].default
+    found = _field(path)
+    default = found[1] if found is not None else None
     if isinstance(default, list | tuple) and default and len(set(default)) == 1:
         return float(default[0])
     return None

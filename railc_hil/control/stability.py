@@ -12,9 +12,15 @@ about 9 at 10 ms. See docs/gain-bound.md.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
-from railc_hil.model.manipulator import Manipulator
+
+class Inertial(Protocol):
+    """What the bound needs of an arm model (railc_hil.model's manipulators have it)."""
+
+    def inertia(self, q: np.ndarray) -> np.ndarray: ...
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
@@ -52,7 +58,7 @@ def zoh_spectral_radius(
 
 
 def worst_spectral_radius(
-    model: Manipulator,
+    model: Inertial,
     configurations: np.ndarray,
     viscous: np.ndarray,
     kp: np.ndarray,
@@ -63,7 +69,7 @@ def worst_spectral_radius(
 
 
 def gain_scale_bound(
-    model: Manipulator,
+    model: Inertial,
     configurations: np.ndarray,
     viscous: np.ndarray,
     kp: np.ndarray,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
@@ -34,3 +35,14 @@ class Manipulator(Protocol):
     def acceleration(self, q: Vector, qdot: Vector, force: Vector) -> list[float]:
         """qddot = D(q)^-1 (force - C(q, qdot) qdot - G(q)); force is everything but C and G."""
         ...
+
+
+def check_parameters(params: object, positive: tuple[str, ...]) -> None:
+    """Masses and lengths positive and finite, gravity finite and >= 0: the arms' parameter check."""
+    for name in positive:
+        value = getattr(params, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"arm parameter {name} must be a positive finite number, got {value!r}")
+    g = params.g
+    if not (math.isfinite(g) and g >= 0):
+        raise ValueError(f"arm parameter g must be finite and >= 0, got {g!r}")

@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from railc_hil.model.manipulator import Vector
+from railc_hil.model.manipulator import Vector, check_parameters
 
 
 @dataclass(frozen=True)
@@ -31,12 +31,7 @@ class PlanarArmParameters:
     g: float = 9.8
 
     def __post_init__(self) -> None:
-        for name in ("m1", "m2", "l1", "l2"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"arm parameter {name} must be a positive finite number, got {value!r}")
-        if not (math.isfinite(self.g) and self.g >= 0):
-            raise ValueError(f"arm parameter g must be finite and >= 0, got {self.g!r}")
+        check_parameters(self, ("m1", "m2", "l1", "l2"))
 
 
 class PlanarTwoLinkArm:

@@ -23,7 +23,6 @@ from typing import Any, TextIO
 import zenoh
 from pydantic import TypeAdapter, ValidationError
 
-from railc_hil.app.config import KeyChunk, TelemetrySection
 from railc_hil.data.profile_file import write_profile
 from railc_hil.data.store import StoredProfile
 from railc_hil.telemetry.publisher import (
@@ -37,6 +36,7 @@ from railc_hil.telemetry.publisher import (
     open_subscriber,
     subscriber_config,
 )
+from railc_hil.telemetry.settings import KeyChunk, TelemetrySection
 
 SPARKS = "▁▂▃▄▅▆▇█"
 TABLE_ROWS = 16  # newest iterations shown per arm

@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from railc_hil.app.config import Config, TelemetrySection
 from railc_hil.control.laws import LearningLaw
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import FORMAT as PROFILE_FORMAT
@@ -37,6 +36,7 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState
 from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
 from railc_hil.runtime.session import SessionHooks
+from railc_hil.telemetry.settings import TelemetryConfig, TelemetrySection
 
 log = logging.getLogger(__name__)
 
@@ -533,7 +533,7 @@ def publisher_config(section: TelemetrySection) -> zenoh.Config:
     return config
 
 
-def start_telemetry(config: Config) -> Telemetry | TelemetryOff:
+def start_telemetry(config: TelemetryConfig) -> Telemetry | TelemetryOff:
     """Telemetry as configured. A failure to start (bad Zenoh config, port taken) is a warning
     and telemetry stays off, unless telemetry.required: then TelemetryError, before any motion."""
     section = config.telemetry
