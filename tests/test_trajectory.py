@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from railc_hil.control.trajectory import Reference, ReferenceError, from_csv, periodic_step, sinusoid
+from railc_hil.control.trajectory import Reference, TrajectoryError, from_csv, periodic_step, sinusoid
 
 
 def central_diff(x: np.ndarray, ts: float) -> np.ndarray:
@@ -51,9 +51,9 @@ def test_sinusoid_derivatives_match_finite_differences() -> None:
 
 
 def test_sample_grid_errors() -> None:
-    with pytest.raises(ReferenceError, match="sample_time"):
+    with pytest.raises(TrajectoryError, match="sample_time"):
         sinusoid(0.0, 1.0, [1], [1], [0], [0])
-    with pytest.raises(ReferenceError, match="sample_time"):
+    with pytest.raises(TrajectoryError, match="sample_time"):
         sinusoid(1.0, 1.0, [1], [1], [0], [0])
 
 
@@ -115,9 +115,9 @@ def test_periodic_step_derivatives_match_finite_differences(step: Reference) -> 
 
 
 def test_periodic_step_rise_time_validation() -> None:
-    with pytest.raises(ReferenceError, match="rise_time"):
+    with pytest.raises(TrajectoryError, match="rise_time"):
         periodic_step(TS, 1.0, [1.0], 1.0, 0.6)
-    with pytest.raises(ReferenceError, match="rise_time"):
+    with pytest.raises(TrajectoryError, match="rise_time"):
         periodic_step(TS, 1.0, [1.0], 1.0, 0.0)
     ok = periodic_step(TS, 1.0, [1.0], 1.0, 0.5)  # rise_time = period/2 is the limit case
     assert ok.q.max() == pytest.approx(1.0, abs=1e-6)
@@ -168,7 +168,7 @@ def test_from_csv_column_order_and_whitespace(tmp_path: Path) -> None:
 
 
 def expect_error(path: Path, sample_time: float, n_axes: int, *fragments: str) -> str:
-    with pytest.raises(ReferenceError) as info:
+    with pytest.raises(TrajectoryError) as info:
         from_csv(path, sample_time, n_axes)
     message = str(info.value)
     assert str(path) in message  # names the file
@@ -231,4 +231,4 @@ def test_from_csv_header_only(tmp_path: Path) -> None:
 
 def test_reference_error_is_a_value_error() -> None:
     """Callers that validate configuration catch ValueError; a bad reference is one."""
-    assert issubclass(ReferenceError, ValueError)
+    assert issubclass(TrajectoryError, ValueError)

@@ -24,7 +24,7 @@ from railc_hil.app.assemble import (
 from railc_hil.app.config import Config, ConfigError, effective_toml, load_config
 from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
 from railc_hil.control.laws import LearningLaw
-from railc_hil.control.trajectory import Reference, ReferenceError
+from railc_hil.control.trajectory import Reference, TrajectoryError
 from railc_hil.data.export import export_run
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import ProfileError
@@ -329,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         for line in exc.lines:
             print(f"config error: {line}", file=sys.stderr)
         return EXIT_USAGE
-    except (ReferenceError, BackendError, StoreError, ProfileError, TelemetryError) as exc:
+    except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 

@@ -28,6 +28,7 @@ from pydantic import (
 )
 
 from railc_hil.hal.description import Joint
+from railc_hil.hal.registry import located, problems
 from railc_hil.model.plant_spec import Scenario
 from railc_hil.telemetry.settings import TelemetrySection
 
@@ -88,7 +89,7 @@ class PlanarArmModel(Strict):
 # [model]: the nominal arm the controller uses (the gain bound, the reset's gravity compensation,
 # model-based learning). A real robot has only this; the emulator's [plant] defaults to it.
 ModelSection = Annotated[DeicingArmModel | PlanarArmModel, Field(discriminator="kind")]
-TAGS = {"deicing-arm", "planar-2link", "sinusoid", "step", "csv"}
+TAGS = frozenset({"deicing-arm", "planar-2link", "sinusoid", "step", "csv"})  # discriminators' tags
 DEFAULT_KINDS = {"model": "deicing-arm", "reference": "sinusoid"}
 MODEL_JOINT_KINDS = {"deicing-arm": ("revolute", "revolute", "prismatic"), "planar-2link": ("revolute", "revolute")}
 
@@ -355,7 +356,7 @@ def parse_config(text: str, source: str = "<config>", base_dir: Path | None = No
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError([line for err in exc.errors() for line in _describe(source, err)]) from exc
+        raise ConfigError(located(problems(exc, TAGS), source, ": ")) from exc
 
 
 def load_config(path: Path) -> Config:
@@ -428,17 +429,6 @@ def _anchor_paths(data: dict, folder: Path) -> None:
         table = data.get(section)
         if isinstance(table, dict) and isinstance(table.get(key), str) and not Path(table[key]).is_absolute():
             table[key] = str(folder / table[key])
-
-
-def _describe(source: str, err: Any) -> list[str]:
-    # pydantic puts a discriminated union's tag (the model kind, the reference kind) into the path
-    loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after") and p not in TAGS)
-    msg = err["msg"].removeprefix("Value error, ")
-    if err["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
-        msg = "unknown key"
-    if not loc:  # a model-level check names its own paths, several per message
-        return [f"{source}: {part}" for part in msg.split("; ")]
-    return [f"{source}: {loc}: {msg}"]
 
 
 def _fill_per_joint(data: dict, n: int) -> dict:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 
-class ReferenceError(ValueError):
+class TrajectoryError(ValueError):
     """A reference that cannot be used by the loop; the message names the problem."""
 
 
@@ -30,12 +30,12 @@ class Reference:
 
     def __post_init__(self) -> None:
         if not (self.q.shape == self.qdot.shape == self.qddot.shape) or self.q.ndim != 2:
-            raise ReferenceError("reference: q, qdot and qddot must be (N, n) arrays of one shape")
+            raise TrajectoryError("reference: q, qdot and qddot must be (N, n) arrays of one shape")
         if self.q.shape[0] < 2:
-            raise ReferenceError("reference: needs at least two samples")
+            raise TrajectoryError("reference: needs at least two samples")
         for name in ("q", "qdot", "qddot"):
             if not np.all(np.isfinite(getattr(self, name))):
-                raise ReferenceError(f"reference: {name} has non-finite values")
+                raise TrajectoryError(f"reference: {name} has non-finite values")
         object.__setattr__(self, "q_rows", self.q.tolist())
         object.__setattr__(self, "qdot_rows", self.qdot.tolist())
 
@@ -55,7 +55,7 @@ class Reference:
 def sample_grid(sample_time: float, duration: float) -> np.ndarray:
     """Tick times k*Ts for k = 0 .. floor(duration/Ts) - 1: one pass covers [0, N*Ts)."""
     if sample_time <= 0 or duration <= sample_time:
-        raise ReferenceError(f"reference: need 0 < sample_time < duration, got {sample_time}, {duration}")
+        raise TrajectoryError(f"reference: need 0 < sample_time < duration, got {sample_time}, {duration}")
     n = int(math.floor(duration / sample_time + 1e-9))
     return np.arange(n) * sample_time
 
@@ -97,7 +97,7 @@ def periodic_step(
     """The paper's experiment: each joint steps 0 -> A_j -> 0 once per period, each edge a
     quintic blend of ``rise_time``; the first half-period rises, the second falls."""
     if not 0 < rise_time <= period / 2:
-        raise ReferenceError(f"reference: rise_time must be in (0, period/2], got {rise_time}")
+        raise TrajectoryError(f"reference: rise_time must be in (0, period/2], got {rise_time}")
     t = sample_grid(sample_time, duration)
     phase = np.mod(t, period)
     half = period / 2
@@ -124,34 +124,34 @@ def from_csv(path: Path, sample_time: float, n_axes: int) -> Reference:
         with open(path, newline="") as fh:
             rows = list(csv.reader(fh))
     except OSError as exc:
-        raise ReferenceError(f"{where}: cannot read: {exc.strerror}") from exc
+        raise TrajectoryError(f"{where}: cannot read: {exc.strerror}") from exc
     if not rows:
-        raise ReferenceError(f"{where}: file is empty")
+        raise TrajectoryError(f"{where}: file is empty")
     header = [h.strip() for h in rows[0]]
     needed = ["t"] + [f"q{j + 1}" for j in range(n_axes)]
     missing = [c for c in needed if c not in header]
     if missing:
-        raise ReferenceError(f"{where}: missing columns {', '.join(missing)} (header: {', '.join(header)})")
+        raise TrajectoryError(f"{where}: missing columns {', '.join(missing)} (header: {', '.join(header)})")
     body = [(i + 2, r) for i, r in enumerate(rows[1:]) if r]
     for line, r in body:
         if len(r) != len(header):
-            raise ReferenceError(f"{where}: row {line} has {len(r)} values, the header {len(header)}")
+            raise TrajectoryError(f"{where}: row {line} has {len(r)} values, the header {len(header)}")
     try:
         data = np.array([[float(x) for x in r] for _, r in body], dtype=float)
     except ValueError as exc:
-        raise ReferenceError(f"{where}: non-numeric value ({exc})") from exc
+        raise TrajectoryError(f"{where}: non-numeric value ({exc})") from exc
     if data.shape[0] < 2:
-        raise ReferenceError(f"{where}: needs at least two data rows")
+        raise TrajectoryError(f"{where}: needs at least two data rows")
     bad = np.argwhere(~np.isfinite(data))
     if bad.size:
         r, c = bad[0]
-        raise ReferenceError(f"{where}: non-finite value in row {r + 2}, column {header[c]}")
+        raise TrajectoryError(f"{where}: non-finite value in row {r + 2}, column {header[c]}")
     col = {name: data[:, i] for i, name in enumerate(header)}
     t = col["t"]
     steps = np.diff(t)
     if abs(t[0]) > 1e-9 or np.max(np.abs(steps - sample_time)) > 1e-6 * max(sample_time, 1e-3):
         worst = int(np.argmax(np.abs(steps - sample_time)))
-        raise ReferenceError(
+        raise TrajectoryError(
             f"{where}: time grid must start at 0 and step by the loop period {sample_time} s; "
             f"t[0] = {t[0]}, step {worst + 1} is {steps[worst]}"
         )

@@ -26,27 +26,34 @@ CONTROLS = "railc_hil.emulator_controls"
 ControlFactory = Callable[[HardwareInfo], EmulatorControl | None]
 
 
-def problems(exc: ValidationError) -> list[tuple[str, str]]:
-    """(dotted TOML path, message) of each problem in a pydantic error, worded as every options
-    and data-file error is: "unknown key" for a key the model lacks, a validator's own message
-    without pydantic's prefix, and no validator names in the path."""
+def problems(exc: ValidationError, tags: frozenset[str] = frozenset()) -> list[tuple[str, str]]:
+    """(dotted TOML path, message) of each problem in a pydantic error, worded as every config,
+    options and data-file error is: "unknown key" for a key the model lacks, a validator's own
+    message without pydantic's prefix, and neither validator names nor the ``tags`` of
+    discriminated unions (a model's kind) in the path."""
     out = []
     for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-"))
-        out.append((loc, "unknown key" if err["type"] == "extra_forbidden"
-                    else err["msg"].removeprefix("Value error, ")))
+        loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-") and p not in tags)
+        unknown = err["type"] in ("extra_forbidden", "unexpected_keyword_argument")
+        out.append((loc, "unknown key" if unknown else err["msg"].removeprefix("Value error, ")))
     return out
 
 
 def options_error(exc: ValidationError, prefix: str = "backend.options") -> BackendError:
     """A backend's pydantic error as one BackendError, each problem with its TOML path."""
+    return BackendError("; ".join(located(problems(exc), prefix, ".")))
+
+
+def located(found: list[tuple[str, str]], prefix: str, joiner: str) -> list[str]:
+    """Problems as lines under ``prefix`` (a TOML path or a file name); a model-level check
+    without a path names its own fields, several per message."""
     lines = []
-    for loc, msg in problems(exc):
+    for loc, msg in found:
         if loc:
-            lines.append(f"{prefix}.{loc}: {msg}")
-        else:  # a model-level check names its own fields, several per message
-            lines.extend(f"{prefix}.{part}" for part in msg.split("; "))
-    return BackendError("; ".join(lines))
+            lines.append(f"{prefix}{joiner}{loc}: {msg}")
+        else:
+            lines.extend(f"{prefix}{joiner}{part}" for part in msg.split("; "))
+    return lines
 
 
 def validated_options(model: type[Options], info: HardwareInfo) -> Options:
