@@ -114,3 +114,20 @@ class DeicingArm:
             (m3 * b2 - d23 * b3) / det,
             (self._d22 * b3 - d23 * b2) / det,
         ]
+
+    def accelerations(self, q: np.ndarray, qdot: np.ndarray, force: np.ndarray) -> np.ndarray:
+        """``acceleration`` for a batch of states, (B, 3) arrays: the controller's sampled model
+        (railc_hil/model/sampled.py) linearises along a whole pass in one call, where a loop over
+        the scalar path would take seconds. Same formulas; tests/test_sampled.py compares them."""
+        d11_m1, m2, m3, l1, l2, m3l2 = self._fast
+        c2, s2 = np.cos(q[:, 1]), np.sin(q[:, 1])
+        r2, r3 = l1 + 0.5 * l2 * c2, l1 + l2 * c2
+        d11 = d11_m1 + m2 * r2 * r2 + m3 * r3 * r3
+        d11_q2 = -l2 * s2 * (m2 * r2 + 2.0 * m3 * r3)
+        v1, v2 = qdot[:, 0], qdot[:, 1]
+        d23 = m3l2 * c2
+        b2 = force[:, 1] + 0.5 * d11_q2 * v1 * v1 - self._g2 * c2
+        b3 = force[:, 2] + m3l2 * s2 * v2 * v2 - self._g3
+        det = self._d22 * m3 - d23 * d23
+        return np.column_stack([(force[:, 0] - d11_q2 * v1 * v2) / d11, (m3 * b2 - d23 * b3) / det,
+                                (self._d22 * b3 - d23 * b2) / det])
