@@ -98,7 +98,7 @@ def starting_state(store: Store, reference: Reference, resume: int | None, profi
     stored: StoredProfile = store.last_completed(resume) if resume is not None else read_profile(profile)
     source = f"run {resume}" if resume is not None else str(profile)
     check_profile_fits(stored, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
-    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward)
+    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward, stored.learning_gain)
 
 
 def execute(

@@ -10,6 +10,7 @@ produce them, so the format is plain NumPy NPZ (``numpy.savez``, never pickle) w
     iteration    0-d int    the pass the profile was learned from
     sha256       0-d str    railc_hil.store.array_checksum(feedforward)
     run_id       0-d int    optional: the run it came from (0 or absent: none)
+    learning_gain 0-d float optional: the law's alpha / gamma for the next pass (absent: the config's)
 
 Reading checks everything it can (tag, keys, shapes, finiteness, checksum) because a wrong
 profile drives real actuators; ``check_profile_fits`` then checks it against the experiment,
@@ -59,6 +60,9 @@ def _validate(where: str, profile: StoredProfile) -> None:
         raise ProfileError(f"{where}: sample_time must be a finite value > 0, got {profile.sample_time}")
     if profile.iteration < 0:
         raise ProfileError(f"{where}: iteration must be >= 0, got {profile.iteration}")
+    gain = profile.learning_gain
+    if gain is not None and not (math.isfinite(gain) and gain > 0):
+        raise ProfileError(f"{where}: learning_gain must be a finite value > 0, got {gain}")
 
 
 def write_profile(path: Path, profile: StoredProfile) -> None:
@@ -77,6 +81,8 @@ def write_profile(path: Path, profile: StoredProfile) -> None:
         "sha256": np.array(array_checksum(ff)),
         "run_id": np.array(int(profile.run_id), dtype=np.int64),
     }
+    if profile.learning_gain is not None:
+        arrays["learning_gain"] = np.array(float(profile.learning_gain))
     atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
@@ -169,7 +175,8 @@ def read_profile(path: Path) -> StoredProfile:
     sample_time = float(_scalar(where, arrays, "sample_time", "iuf"))
     iteration = int(_scalar(where, arrays, "iteration", "iu"))
     run_id = int(_scalar(where, arrays, "run_id", "iu")) if "run_id" in arrays else 0
-    profile = StoredProfile(run_id, iteration, gains["kp"], gains["kd"], sample_time, ff.astype(np.float64))
+    gain = float(_scalar(where, arrays, "learning_gain", "f")) if "learning_gain" in arrays else None
+    profile = StoredProfile(run_id, iteration, gains["kp"], gains["kd"], sample_time, ff.astype(np.float64), gain)
     _validate(where, profile)
     return profile
 

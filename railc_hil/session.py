@@ -174,7 +174,8 @@ class Session:
                 log.warning("pass %d: %s", i, note)
                 summary = replace(summary, guard=note)
         if self.store is not None and self.run_id is not None:
-            learned = StoredProfile(self.run_id, i, law.kp, law.kd, self.reference.sample_time, law.feedforward)
+            learned = StoredProfile(self.run_id, i, law.kp, law.kd, self.reference.sample_time, law.feedforward,
+                                    law.learning_gain)
             self.store.commit_iteration(self.run_id, summary, learned, signals.stored(), self.signal_retention)
         self.aborted = None  # the run's outcome is its last pass's
         log.info("pass %d %s: max|e| %s", i, summary.status, " ".join(f"{x:.3g}" for x in summary.max_abs_error))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import re
 import sqlite3
 from collections.abc import Iterator, Mapping
@@ -27,7 +28,9 @@ import numpy as np
 
 from railc_hil.metrics import IterationSummary
 
-SCHEMA_VERSION = 2
+log = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 3
 
 # Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
 SCHEMA_V1: tuple[str, ...] = (
@@ -95,6 +98,19 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     FOREIGN KEY (run_id, iteration) REFERENCES iterations(run_id, iteration)
 )""",
     ),
+    3: (
+        # the learning gain (alpha, gamma) a law, or the divergence guard, left for the next pass
+        "ALTER TABLE profiles ADD COLUMN learning_gain REAL",
+        # what is expensive to compute and fixed by its inputs (the noilc Riccati gains), by
+        # content key, so a restart loads instead of recomputing
+        """CREATE TABLE cache (
+    key TEXT PRIMARY KEY,
+    kind TEXT NOT NULL,
+    created_at TEXT NOT NULL,
+    data BLOB NOT NULL,
+    sha256 TEXT NOT NULL
+)""",
+    ),
 }
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")  # signal names become npz keys and CSV columns
@@ -125,6 +141,7 @@ class StoredProfile:
     kd: tuple[float, ...]
     sample_time: float
     feedforward: np.ndarray
+    learning_gain: float | None = None  # alpha / gamma for the next pass; None: the config's
 
 
 @dataclass(frozen=True)
@@ -335,6 +352,9 @@ class Store:
                 )
             if not (np.isfinite(ff).all() and np.isfinite(profile.kp).all() and np.isfinite(profile.kd).all()):
                 raise StoreError(f"{where}: profile or gains are not finite; refusing to store them")
+            if profile.learning_gain is not None and not (np.isfinite(profile.learning_gain)
+                                                          and profile.learning_gain > 0):
+                raise StoreError(f"{where}: learning gain {profile.learning_gain} is not a finite value > 0")
         keep = signal_retention is None or signal_retention > 0
         blobs = self._signal_blobs(where, signals) if (signals and keep) else []
 
@@ -362,7 +382,7 @@ class Store:
             if profile is not None and ff is not None:
                 db.execute(
                     "INSERT INTO profiles (run_id, iteration, kp_json, kd_json, dtype, shape_json, sample_time,"
-                    " data, sha256) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    " data, sha256, learning_gain) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     (
                         run_id,
                         profile.iteration,
@@ -373,6 +393,7 @@ class Store:
                         profile.sample_time,
                         ff.tobytes(),
                         array_checksum(ff),
+                        profile.learning_gain,
                     ),
                 )
             for name, _array, dtype, shape, data, digest in blobs:
@@ -460,8 +481,8 @@ class Store:
     def profile(self, run_id: int, iteration: int | None = None) -> StoredProfile:
         """The profile learned from ``iteration`` (default: the last one), checksum verified."""
         sql = (
-            "SELECT iteration, kp_json, kd_json, dtype, shape_json, sample_time, data, sha256 FROM profiles"
-            " WHERE run_id = ?"
+            "SELECT iteration, kp_json, kd_json, dtype, shape_json, sample_time, data, sha256, learning_gain"
+            " FROM profiles WHERE run_id = ?"
         )
         args: tuple = (run_id,)
         if iteration is not None:
@@ -471,9 +492,9 @@ class Store:
         if row is None:
             which = "any iteration" if iteration is None else f"iteration {iteration}"
             raise StoreError(f"{self.path}: run {run_id} has no stored profile for {which}")
-        it, kp, kd, dtype, shape, ts, data, digest = row
+        it, kp, kd, dtype, shape, ts, data, digest, gain = row
         array = self._decode(f"profile of run {run_id} iteration {it}", dtype, shape, data, digest)
-        return StoredProfile(run_id, it, tuple(json.loads(kp)), tuple(json.loads(kd)), ts, array)
+        return StoredProfile(run_id, it, tuple(json.loads(kp)), tuple(json.loads(kd)), ts, array, gain)
 
     def profiles(self, run_id: int) -> list[StoredProfile]:
         """Every profile of the run, oldest first, each checksum verified."""
@@ -504,3 +525,25 @@ class Store:
             current = info.resumed_from
         via = "".join(f", nor has run {r} it resumed" for r in chain[1:])
         raise StoreError(f"{self.path}: run {run_id} has no completed iteration to resume from{via}")
+
+    # -- cache -------------------------------------------------------------------------------
+
+    def cache_get(self, key: str) -> bytes | None:
+        """The bytes stored under ``key``, or None; an entry that fails its checksum is a miss
+        (logged), so it is recomputed and replaced rather than used."""
+        row = self.db.execute("SELECT data, sha256 FROM cache WHERE key = ?", (key,)).fetchone()
+        if row is None:
+            return None
+        data, digest = bytes(row[0]), row[1]
+        if hashlib.sha256(data).hexdigest() != digest:
+            log.warning("%s: cache entry %s fails its checksum; recomputing it", self.path, key[:16])
+            return None
+        return data
+
+    def cache_put(self, key: str, kind: str, data: bytes) -> None:
+        """Store ``data`` under ``key`` (replacing what was there), with its SHA-256."""
+        with self.transaction() as db:
+            db.execute(
+                "INSERT OR REPLACE INTO cache (key, kind, created_at, data, sha256) VALUES (?, ?, ?, ?, ?)",
+                (key, kind, datetime.now(UTC).isoformat(), data, hashlib.sha256(data).hexdigest()),
+            )

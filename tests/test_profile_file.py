@@ -213,3 +213,15 @@ def test_wrong_kinds_of_arrays(tmp_path, prof) -> None:
     rewrite(path, good | {"sample_time": np.array(-1.0)})
     with pytest.raises(ProfileError, match="sample_time must be"):
         read_profile(path)
+
+
+def test_learning_gain_round_trips_and_is_optional(tmp_path, prof) -> None:
+    from dataclasses import replace
+
+    path = tmp_path / "p.npz"
+    write_profile(path, replace(prof, learning_gain=0.375))
+    assert read_profile(path).learning_gain == 0.375
+    write_profile(path, prof)
+    assert "learning_gain" not in fields(path) and read_profile(path).learning_gain is None
+    with pytest.raises(ProfileError, match="learning_gain must be a finite value > 0"):
+        write_profile(path, replace(prof, learning_gain=-1.0))

@@ -55,7 +55,7 @@ def test_round_trip_is_bit_exact(tmp_path) -> None:
 def test_wal_mode_and_version(tmp_path) -> None:
     with Store(tmp_path / "s.sqlite") as store:
         assert store.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 2
+        assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 3
         assert store.integrity_check() == "ok"
 
 
@@ -151,13 +151,15 @@ def test_migration_from_v1_keeps_data(tmp_path) -> None:
     path = tmp_path / "v1.sqlite"
     v1_summary = make_v1_file(path, ff)
     with Store(path) as store:
-        assert store.schema_version() == 2
+        assert store.schema_version() == 3
         assert store.integrity_check() == "ok"
         assert store.db.execute("PRAGMA foreign_key_check").fetchall() == []
         assert {"resumed_from", "status", "reason"} <= set(columns(store.db, "runs"))
         assert {"reason", "timing_json", "reset_error_json"} <= set(columns(store.db, "iterations"))
         assert columns(store.db, "signals") == ["run_id", "iteration", "name", "dtype", "shape_json", "data",
                                                  "sha256"]
+        assert "learning_gain" in columns(store.db, "profiles")
+        assert columns(store.db, "cache") == ["key", "kind", "created_at", "data", "sha256"]
         info = store.run_info(1)
         assert (info.iterations, info.n_samples, info.resumed_from) == (1, N, None)
         assert info.status == "interrupted" and "schema version 2" in info.reason
@@ -165,12 +167,13 @@ def test_migration_from_v1_keeps_data(tmp_path) -> None:
         assert s == IterationSummary(**v1_summary) and s.reason is None and s.timing is None
         back = store.last_completed(1)
         assert back.iteration == 0 and back.kp == (31.0,) * 3 and np.array_equal(back.feedforward, ff)
-        # the migrated run takes v2 commits, and a resume of it
+        assert back.learning_gain is None  # v1 profiles have none: the config's gain applies
+        # the migrated run takes new commits, and a resume of it
         store.commit_iteration(1, summary(1), profile(1, 1, rng), signals(rng))
         assert set(store.signals(1, 1)) == set(SIGNAL_NAMES)
         assert new_run(store, resumed_from=1) == 2
-    with Store(path) as store:  # reopening a v2 file migrates nothing
-        assert store.schema_version() == 2 and len(store.summaries(1)) == 2
+    with Store(path) as store:  # reopening a current file migrates nothing
+        assert store.schema_version() == 3 and len(store.summaries(1)) == 2
 
 
 def test_fresh_and_migrated_schemas_are_identical(tmp_path) -> None:
@@ -194,7 +197,7 @@ def test_failed_migration_leaves_v1_intact(tmp_path, monkeypatch) -> None:
     raw.close()
     monkeypatch.undo()
     with Store(path) as store:  # the real migration still works afterwards
-        assert store.schema_version() == 2 and store.integrity_check() == "ok"
+        assert store.schema_version() == 3 and store.integrity_check() == "ok"
 
 
 # -- iterations, signals, retention ----------------------------------------------------------
@@ -355,3 +358,28 @@ def test_run_status_and_info(tmp_path) -> None:
         with pytest.raises(StoreError, match="no run 42"):
             store.run_info(42)
         assert store.config_toml(run) == "[run]\n"
+
+
+def test_learning_gain_is_stored_with_the_profile(tmp_path) -> None:
+    from dataclasses import replace
+
+    rng = np.random.default_rng(11)
+    with Store(tmp_path / "s.sqlite") as store:
+        run = new_run(store)
+        store.commit_iteration(run, summary(0), replace(profile(run, 0, rng), learning_gain=0.25))
+        store.commit_iteration(run, summary(1), profile(run, 1, rng))
+        assert store.profile(run, 0).learning_gain == 0.25 and store.profile(run, 1).learning_gain is None
+        with pytest.raises(StoreError, match="learning gain nan"):
+            store.commit_iteration(run, summary(2), replace(profile(run, 2, rng), learning_gain=float("nan")))
+
+
+def test_cache_round_trip_replace_and_corruption(tmp_path) -> None:
+    with Store(tmp_path / "s.sqlite") as store:
+        assert store.cache_get("k") is None
+        store.cache_put("k", "noilc", b"\x00first")
+        store.cache_put("k", "noilc", b"\x00second")  # replaces
+        assert store.cache_get("k") == b"\x00second"
+    with Store(tmp_path / "s.sqlite") as store:  # survives a reopen
+        assert store.cache_get("k") == b"\x00second"
+        store.db.execute("UPDATE cache SET data = ? WHERE key = 'k'", (b"\x00tampered",))
+        assert store.cache_get("k") is None  # a checksum failure is a miss, never used

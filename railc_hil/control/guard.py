@@ -83,19 +83,21 @@ class DivergenceGuard:
         return self._roll_back(law, f"pass aborted ({summary.reason})", next_iteration=law.iteration + 1)
 
     def _roll_back(self, law: LearningLaw, why: str, next_iteration: int | None = None) -> str:
+        """Reinstall the best state with the learning gain shrunk (it is part of the law's state,
+        so a resumed run continues with the gain the guard reached)."""
         assert self._best is not None
         best = self._best
-        old_alpha = getattr(law, "alpha", None)
+        old = law.learning_gain
         iteration = law.iteration if next_iteration is None else next_iteration
-        law.load_state(LawState(iteration, best.state.kp, best.state.kd, best.state.feedforward.copy()))
+        gain = None if old is None else old * self.shrink
+        law.load_state(LawState(iteration, best.state.kp, best.state.kd, best.state.feedforward.copy(), gain))
         self._growing = 0
         self._last = None
-        if old_alpha is None:
+        if old is None:
             return f"guard: {why}; rolled back to the profile pass {best.iteration} ran with"
-        law.alpha = old_alpha * self.shrink
         return (f"guard: {why}; rolled back to the profile pass {best.iteration} ran with, "
-                f"alpha {old_alpha:.3g} -> {law.alpha:.3g}")
+                f"{law.gain_name} {old:.3g} -> {law.learning_gain:.3g}")
 
 
 def _copy(state: LawState) -> LawState:
-    return LawState(state.iteration, state.kp, state.kd, state.feedforward.copy())
+    return LawState(state.iteration, state.kp, state.kd, state.feedforward.copy(), state.learning_gain)

@@ -38,16 +38,20 @@ class PassRecord:
 
 @dataclass(frozen=True)
 class LawState:
-    """Everything a law needs to continue: the next pass's index, gains and profile."""
+    """Everything a law needs to continue: the next pass's index, gains and profile, and its
+    learning gain (alpha, gamma) as the law or the divergence guard left it; None keeps the
+    law's own (a fresh start, or a law without one)."""
 
     iteration: int
     kp: Gains
     kd: Gains
     feedforward: np.ndarray
+    learning_gain: float | None = None
 
 
 class LearningLaw(ABC):
     name: ClassVar[str]
+    gain_name: ClassVar[str | None] = None  # the attribute holding the learning gain, if the law has one
 
     def __init__(self, n_samples: int, kp: Gains, kd: Gains, schedule: GainSchedule = FIXED) -> None:
         if len(kp) != len(kd):
@@ -56,8 +60,12 @@ class LearningLaw(ABC):
         self.load_state(LawState(0, tuple(kp), tuple(kd), np.zeros((n_samples, len(kp)))))
 
     @property
+    def learning_gain(self) -> float | None:
+        return None if self.gain_name is None else float(getattr(self, self.gain_name))
+
+    @property
     def state(self) -> LawState:
-        return LawState(self.iteration, self.kp, self.kd, self.feedforward)
+        return LawState(self.iteration, self.kp, self.kd, self.feedforward, self.learning_gain)
 
     def load_state(self, state: LawState) -> None:
         """Install gains and profile (a fresh start, or a resume from the store)."""
@@ -67,6 +75,10 @@ class LearningLaw(ABC):
         self.kp, self.kd = tuple(map(float, state.kp)), tuple(map(float, state.kd))
         self.feedforward = np.array(state.feedforward, dtype=float)
         self._rows = self.feedforward.tolist()
+        if state.learning_gain is not None and self.gain_name is not None:
+            if not state.learning_gain > 0:
+                raise ValueError(f"law: {self.gain_name} must be > 0, got {state.learning_gain}")
+            setattr(self, self.gain_name, float(state.learning_gain))
 
     def tick(self, k: int, e: Sequence[float], edot: Sequence[float]) -> list[float]:
         h = self._rows[k]
@@ -80,7 +92,7 @@ class LearningLaw(ABC):
         """Learn from a completed pass; never call this for an aborted one."""
         profile = self._next_profile(record)
         kp, kd = self.schedule.next_gains(self.iteration, self.kp, self.kd)
-        self.load_state(LawState(self.iteration + 1, kp, kd, profile))
+        self.load_state(LawState(self.iteration + 1, kp, kd, profile, self.learning_gain))
 
     @abstractmethod
     def _next_profile(self, record: PassRecord) -> np.ndarray: ...
@@ -113,6 +125,7 @@ class Railc(LearningLaw):
     """RAILC, eqs. (3)-(5): H^{i+1} = H^i + alpha tau_e^i with H^0 = 0 and switched gains."""
 
     name = "railc"
+    gain_name = "alpha"
 
     def __init__(self, n_samples: int, kp: Gains, kd: Gains, schedule: GainSchedule, alpha: float) -> None:
         if not alpha > 0:
