@@ -8,22 +8,24 @@ from collections.abc import Callable
 import numpy as np
 
 from railc_hil import trajectory
-from railc_hil.axes import AxisGroup
+from railc_hil.axes import AxisGroup, CommandMode
 from railc_hil.backends import create_backend
 from railc_hil.config import N_AXES, Config, ConfigError, CsvReference, SinusoidReference, StepReference
 from railc_hil.control.enhanced import EnhancedRailc
 from railc_hil.control.guard import DivergenceGuard
-from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LearningLaw, Railc
+from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LawState, LearningLaw, Railc
+from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, SolutionCache, cached_solve
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.model.sampled import SampledArm, ServoArm
 from railc_hil.realtime import prepare_process
 from railc_hil.safety import ActuatorLimits, SafetyLimits, Supervisor
 from railc_hil.session import OnPass, OnStatus, Session
 from railc_hil.store import Store
 
-LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive")
+LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc")
 
 
 def make_reference(config: Config) -> trajectory.Reference:
@@ -45,9 +47,59 @@ def _tuple_or_none(values: list[float] | None) -> tuple[float, ...] | None:
     return None if values is None else tuple(values)
 
 
-def make_law(config: Config, n_samples: int) -> LearningLaw:
+def make_law(
+    config: Config, n_samples: int, cache: SolutionCache | None = None, reference: trajectory.Reference | None = None
+) -> LearningLaw:
+    """The configured law, starting from H^0 = 0 or the model's inverse dynamics. The model-based
+    parts need the reference (made from the config unless given); noilc's gains come through
+    ``cache`` (the store) when there is one, so a restart loads them instead of solving again."""
+    model_based = config.learning.law == "noilc" or config.learning.initial == "inverse-dynamics"
+    if model_based and reference is None:
+        reference = make_reference(config)
+    if reference is not None and reference.n_samples != n_samples:
+        raise ValueError(f"make_law: {n_samples} samples asked for, the reference has {reference.n_samples}")
+    law = _make_law(config, n_samples, cache, reference)
+    if config.learning.initial == "inverse-dynamics":
+        assert reference is not None
+        h0 = make_model_loop(config, reference).feedforward(reference.q, reference.qdot, reference.qddot)
+        law.load_state(LawState(0, law.kp, law.kd, h0))
+    return law
+
+
+def make_model_loop(config: Config, reference: trajectory.Reference) -> SampledArm | ServoArm:
+    """The controller's model of the sampled loop: the configured (nominal) arm and friction,
+    behind the modelled drives in velocity mode. Never the emulator's plant (mass_scale and the
+    other scenario settings are the plant's, unknown to the controller)."""
+    arm = SampledArm(make_arm(config), make_friction(config), reference.sample_time, config.plant.substeps)
+    if config.learning.command_mode == "torque":
+        return arm
+    s = config.learning.servo
+    try:
+        return ServoArm(arm, s.bandwidth, s.damping, s.period)
+    except ValueError as exc:
+        raise ConfigError([f"learning.servo: {exc}"]) from exc
+
+
+def _make_noilc(config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference) -> NoIlc:
+    kp, kd, nc = tuple(config.gains.kp), tuple(config.gains.kd), config.learning.noilc
+    loop = make_model_loop(config, reference)
+    settings = NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu)
+    solution = cached_solve(cache, loop, reference.q, reference.qdot, reference.qddot, kp, kd, settings)
+    coulomb = CoulombCorrection(loop.coulomb, reference.qdot, nc.coulomb_width) if nc.coulomb_width > 0 else None
+    return NoIlc(n_samples, kp, kd, solution, nc.gamma, reference.sample_time, nc.velocity_cutoff, coulomb)
+
+
+def _make_law(
+    config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference | None
+) -> LearningLaw:
     kp, kd = tuple(config.gains.kp), tuple(config.gains.kd)
     lc = config.learning
+    if lc.law == "noilc":
+        assert reference is not None
+        try:
+            return _make_noilc(config, n_samples, cache, reference)
+        except ValueError as exc:
+            raise ConfigError([f"learning.noilc: {exc}"]) from exc
     if lc.law == "pd":
         return FixedPd(n_samples, kp, kd)
     if lc.law == "asl-pd":
@@ -160,9 +212,23 @@ def make_session(
     recorded), limits, supervisor and clock from the config around a law and a reference;
     ``on_sample`` and ``on_status`` are telemetry's hooks (railc_hil.telemetry.SessionHooks)."""
     limits = make_limits(config)
+    axes = axes if axes is not None else create_backend(config)
+    check_command_mode(config, axes)
     return Session(
-        axes if axes is not None else create_backend(config), law, reference, limits,
+        axes, law, reference, limits,
         make_supervisor(config, limits), make_clock(config),
         config.reset, store, run_id, on_pass, keepalive, config.store.signal_retention,
         reset_gravity=make_arm(config).gravity, on_sample=on_sample, guard=make_guard(config), on_status=on_status,
     )
+
+
+def check_command_mode(config: Config, axes: AxisGroup) -> None:
+    """The model-based parts model one loop (learning.command_mode); a backend that commands
+    the other would get a profile in the wrong units."""
+    lc = config.learning
+    if lc.law != "noilc" and lc.initial != "inverse-dynamics":
+        return
+    mode = "velocity" if axes.command_mode is CommandMode.VELOCITY else "torque"
+    if mode != lc.command_mode:
+        raise ConfigError([f"learning.command_mode: {lc.command_mode!r}, but backend {config.backend.name!r} "
+                           f"commands {mode}"])

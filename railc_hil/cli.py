@@ -112,8 +112,8 @@ def execute(
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes."""
     reference = make_reference(config)
     warn_if_unstable(config, reference)
-    law: LearningLaw = make_law(config, reference.n_samples)
     with start_telemetry(config) as telemetry, Store(config.store.path) as store:
+        law: LearningLaw = make_law(config, reference.n_samples, cache=store, reference=reference)
         state = starting_state(store, reference, resume, profile)
         if state is not None:
             law.load_state(state)

@@ -132,10 +132,36 @@ class GuardSection(Strict):
     recover_aborts: bool = True  # a following-error / limit / non-finite trip rolls back and goes on
 
 
+class NoilcSection(Strict):
+    """Norm-optimal ILC on the model's linearised sampled loop (railc_hil/control/noilc.py)."""
+
+    q: list[Positive] = [1.0, 1.0, 1.0]  # weight on z = e + lambda edot, per axis
+    r: list[Positive] = [1e-10, 1e-10, 1e-10]  # weight on the change of H per pass, per axis
+    gamma: Annotated[float, Field(gt=0, le=2)] = 1.0  # learning gain on the optimal change
+    z_lambda: NonNegative = 0.03  # s
+    mu: NonNegative = 0.0  # s, a further weight mu^2 Q on edot
+    velocity_cutoff: NonNegative = 0.0  # Hz, zero-phase low-pass on e before its derivative; 0: none
+    coulomb_width: NonNegative = 0.01  # rad/s (m/s), smoothed sign of the Coulomb correction; 0: off
+
+
+class ServoSection(Strict):
+    """The position-mode drives behind a velocity command, as the model-based parts assume them
+    (command_mode = "velocity"): PD tuned to ``bandwidth`` (rad/s) and ``damping`` on each
+    joint's own inertia at q = 0, run every ``period`` s (docs/dmc2610.md)."""
+
+    bandwidth: Positive = 100.0
+    damping: NonNegative = 0.7
+    period: Positive = 1e-3
+
+
 class LearningSection(Strict):
     law: Literal[
-        "pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive"
+        "pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc"
     ] = "railc"
+    # H^0: zero (the paper), or the controller's model's inverse dynamics along the reference
+    initial: Literal["zero", "inverse-dynamics"] = "zero"
+    # the loop the model-based parts (noilc, initial = "inverse-dynamics") model; the backend's must match
+    command_mode: Literal["torque", "velocity"] = "torque"
     alpha: Positive = 0.8
     gamma_p: list[NonNegative] = [0.0, 0.0, 0.0]  # Arimoto learning gains
     gamma_d: list[NonNegative] = [0.0, 0.0, 0.0]
@@ -146,6 +172,8 @@ class LearningSection(Strict):
     alpha_max: Positive = 1.5
     alpha_grow: Annotated[float, Field(ge=1)] = 1.1
     alpha_shrink: Annotated[float, Field(gt=0, le=1)] = 0.5
+    noilc: NoilcSection = NoilcSection()
+    servo: ServoSection = ServoSection()
     guard: GuardSection = GuardSection()
 
 
@@ -245,6 +273,8 @@ PER_AXIS = {
     ("schedule", "kd_max"),
     ("learning", "gamma_p"),
     ("learning", "gamma_d"),
+    ("learning", "noilc", "q"),
+    ("learning", "noilc", "r"),
     ("limits", "command"),
     ("safety", "position_min"),
     ("safety", "position_max"),

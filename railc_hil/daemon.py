@@ -30,8 +30,8 @@ def run_daemon(config: Config, config_text: str) -> int:
                         force=True)
     notifier = Notifier.from_env()
     reference = make_reference(config)
-    law = make_law(config, reference.n_samples)
     with start_telemetry(config) as telemetry, Store(config.store.path) as store:
+        law = make_law(config, reference.n_samples, cache=store, reference=reference)
         axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text)

@@ -1,0 +1,338 @@
+"""Norm-optimal ILC (Amann, Owens, Rogers 1996) on the linearised sampled closed loop.
+
+Every other law here corrects H with the error it sees; this one asks the controller's model
+how the whole next pass will respond to a change of H and picks the change that minimises
+
+    J = sum_k |z^{i+1}_k|_Q^2 + |H^{i+1}_k - H^i_k|_R^2,   z = e + lambda edot,
+
+along the pass. The model is the sampled closed loop (arm, friction, the PD and the ZOH; in
+velocity mode also the position-mode drive), linearised once along the reference:
+
+    dx_{k+1} = A_k dx_k + B_k dH_k,   A_k = df/dx - df/dw [Kp Kd 0],   dz_k = -C dx_k,
+
+with f one sample of the loop under a held input w (what the loop writes: PD + H, plus qdot_d
+in velocity mode) and C = [I, lambda I, 0]. With z^{i+1} = z^i - C dx, J is a finite-horizon
+LQ tracking problem: a Riccati recursion gives gains K_k, L_k and the closed-loop matrices F_k
+once (they depend on model, reference, gains, Ts and the weights only, so they are cached);
+each update is one backward costate pass and one forward state pass, O(N) and no N x N matrix:
+
+    s_k = C' Q z^i_k + F_k' s_{k+1},   dH_k = -K_k dx_k + L_k s_{k+1},   dx_{k+1} = F_k dx_k + B_k L_k s_{k+1}
+
+and H^{i+1} = H^i + gamma dH (gamma <= 1 trades speed for robustness to the model's error).
+
+Why z = e + lambda edot and not e: a held input reaches q only through two integrations, so
+e alone has a sampling zero near -1 and its last samples are nearly uncontrollable; adding
+lambda edot moves that zero to (lambda - Ts/2) / (lambda + Ts/2), inside the unit circle, and
+z -> 0 still drives e -> 0 (e = z low-passed by 1 / (1 + lambda s)). The velocity used is the
+derivative of the zero-phase filtered e of the completed pass, never the differenced velocity
+the loop measured (it carries the position noise divided by Ts).
+
+This module imports nothing of the model: the loop comes as anything with the ``SampledLoop``
+shape (railc_hil/model/sampled.py has the arm's).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+from railc_hil.control.enhanced import gaussian_kernel, zero_phase
+from railc_hil.control.laws import FIXED, LearningLaw, PassRecord
+from railc_hil.control.schedule import Gains
+
+SOLUTION_FORMAT = "railc-hil-noilc/1"  # bump when the solution's content or layout changes
+
+
+class SampledLoop(Protocol):
+    """One loop period of the controller's model, for a batch of states."""
+
+    n_axes: int
+    n_state: int  # the first 2 n_axes entries of a state are q and qdot
+    sample_time: float
+    velocity_command: bool  # the loop adds qdot_d to the law's output
+
+    def step(self, x: np.ndarray, w: np.ndarray, force: np.ndarray | None = None) -> np.ndarray:
+        """(B, n_state) states, (B, n_axes) held inputs and extra joint forces that act as
+        friction does -> the states one sample later."""
+        ...
+
+    def operating_point(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States (N, n_state) and held inputs (N, n_axes) that keep the model on the reference."""
+        ...
+
+    def identity(self) -> dict[str, Any]:
+        """Everything ``step`` depends on, JSON-able (the cache key)."""
+        ...
+
+
+class SolutionCache(Protocol):
+    """Where solved gains are kept across restarts (railc_hil.store.Store has this shape)."""
+
+    def cache_get(self, key: str) -> bytes | None: ...
+
+    def cache_put(self, key: str, kind: str, data: bytes) -> None: ...
+
+
+@dataclass(frozen=True)
+class NoilcSettings:
+    """The weights of J: per axis on z and on the change of H; lambda (s) of z = e + lambda
+    edot, and mu (s), a separate weight mu^2 Q on edot (0: none)."""
+
+    q: tuple[float, ...]
+    r: tuple[float, ...]
+    z_lambda: float
+    mu: float = 0.0
+
+    def __post_init__(self) -> None:
+        if len(self.q) != len(self.r) or min(self.q) <= 0 or min(self.r) <= 0:
+            raise ValueError("noilc: q and r need one value > 0 per axis")
+        if self.z_lambda < 0 or self.mu < 0:
+            raise ValueError("noilc: lambda and mu must be >= 0")
+
+    def weight(self) -> np.ndarray:
+        """W with |z|_Q^2 + mu^2 |edot|_Q^2 = [e; edot]' W [e; edot]."""
+        q, lam = np.diag(self.q), self.z_lambda
+        return np.block([[q, lam * q], [lam * q, (lam**2 + self.mu**2) * q]])
+
+
+@dataclass(frozen=True)
+class NoilcSolution:
+    """The Riccati solution along one reference: everything an update needs, (N, ...) arrays.
+
+    ``f`` = A - B K (N, nx, nx), ``k`` (N, n, nx), ``l`` = (R + B'PB)^-1 B' (N, n, nx),
+    ``bl`` = B L (N, nx, nx), ``ctw`` = C'W (nx, 2n) with C the (q, qdot) rows of the state and W
+    the weight on (e, edot) (``NoilcSettings.weight``); and the loop itself for the friction
+    correction: ``a`` (N, nx, nx) and ``bd`` (N, nx, n), the response to a joint force. Row N-1
+    of the gains is unused (its input acts after the pass) and holds zeros."""
+
+    f: np.ndarray
+    k: np.ndarray
+    l: np.ndarray  # noqa: E741 (the textbook's name)
+    bl: np.ndarray
+    ctw: np.ndarray
+    a: np.ndarray
+    bd: np.ndarray
+
+    ARRAYS: ClassVar[tuple[str, ...]] = ("f", "k", "l", "bl", "ctw", "a", "bd")
+
+    @property
+    def n_samples(self) -> int:
+        return self.f.shape[0]
+
+    def to_bytes(self) -> bytes:
+        """NPZ bytes (numpy.savez, no pickle), the form the store keeps."""
+        out = io.BytesIO()
+        np.savez(out, format=np.array(SOLUTION_FORMAT), **{name: getattr(self, name) for name in self.ARRAYS})
+        return out.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> NoilcSolution:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            if str(npz["format"]) != SOLUTION_FORMAT:
+                raise ValueError(f"noilc: cached solution has format {npz['format']}, expected {SOLUTION_FORMAT}")
+            return cls(**{name: npz[name] for name in cls.ARRAYS})
+
+
+# -- linearisation and Riccati --------------------------------------------------------------------
+
+
+def linearise(loop: SampledLoop, x_op: np.ndarray, w_op: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A_k = df/dx, B_k = df/dw and Bd_k = df/d(joint force) of one loop sample at
+    (x_op[k], w_op[k]) for every k, by central differences in one batched call. Steps: 1e-6 on
+    states; 1e-4 of the input's size (at least 1e-4) on inputs and forces, large enough that
+    their tiny position response stays clear of rounding."""
+    n_samples, nx = x_op.shape
+    nu = w_op.shape[1]
+    n_probe = nx + 2 * nu  # probe j moves one entry of (x, w, force)
+    steps = np.concatenate([np.full(nx, 1e-6), np.full(2 * nu, 1e-4 * max(1.0, float(np.max(np.abs(w_op)))))])
+    moves = np.diag(steps)
+    moves = np.concatenate([moves, -moves])  # (2 n_probe, nx + 2 nu): every probe up, then down
+    x = (x_op[:, None, :] + moves[None, :, :nx]).reshape(-1, nx)
+    w = (w_op[:, None, :] + moves[None, :, nx : nx + nu]).reshape(-1, nu)
+    force = np.tile(moves[:, nx + nu :], (n_samples, 1))
+    out = loop.step(x, w, force).reshape(n_samples, 2 * n_probe, nx)
+    jac = ((out[:, :n_probe] - out[:, n_probe:]) / (2 * steps[None, :, None])).transpose(0, 2, 1)  # (N, nx, probe)
+    return jac[:, :, :nx], jac[:, :, nx : nx + nu], jac[:, :, nx + nu :]
+
+
+def closed_loop(a: np.ndarray, b: np.ndarray, kp: Gains, kd: Gains) -> np.ndarray:
+    """A of the loop with its PD: w = Kp e + Kd edot + H and e = q_d - q, so dw = -Kp dq - Kd dqdot + dH."""
+    n = b.shape[2]
+    pd = np.zeros((n, a.shape[1]))
+    pd[:, :n] = np.diag(kp)
+    pd[:, n : 2 * n] = np.diag(kd)
+    return a - b @ pd
+
+
+def output_matrix(n_axes: int, n_state: int) -> np.ndarray:
+    """C with d(e, edot) = -C dx: the (q, qdot) rows of the state."""
+    return np.eye(2 * n_axes, n_state)
+
+
+def riccati(a: np.ndarray, b: np.ndarray, bd: np.ndarray, settings: NoilcSettings) -> NoilcSolution:
+    """The backward Riccati recursion of the LQ tracking problem (module docstring), once;
+    ``a`` is the closed loop's, ``bd`` is kept for the friction correction."""
+    n_samples, nx, _ = a.shape
+    nu = b.shape[2]
+    c = output_matrix(nu, nx)
+    ctw = c.T @ settings.weight()
+    ctwc = ctw @ c
+    r = np.diag(settings.r)
+    f, k, l = np.zeros_like(a), np.zeros((n_samples, nu, nx)), np.zeros((n_samples, nu, nx))  # noqa: E741
+    p = ctwc.copy()
+    for i in range(n_samples - 2, -1, -1):
+        ai, bi = a[i], b[i]
+        btp = bi.T @ p
+        m = r + btp @ bi
+        k[i] = np.linalg.solve(m, btp @ ai)
+        l[i] = np.linalg.solve(m, bi.T)
+        f[i] = ai - bi @ k[i]
+        p = ctwc + ai.T @ p @ f[i]
+        p = 0.5 * (p + p.T)
+    return NoilcSolution(f, k, l, b @ l, ctw, a, bd)
+
+
+def solve(
+    loop: SampledLoop, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray, kp: Gains, kd: Gains,
+    settings: NoilcSettings,
+) -> NoilcSolution:
+    """Linearise the closed loop along the reference (q, qdot, qddot) and solve the Riccati recursion."""
+    x_op, w_op = loop.operating_point(q, qdot, qddot)
+    a, b, bd = linearise(loop, x_op, w_op)
+    return riccati(closed_loop(a, b, kp, kd), b, bd, settings)
+
+
+def solution_key(
+    loop: SampledLoop, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray, kp: Gains, kd: Gains,
+    settings: NoilcSettings,
+) -> str:
+    """SHA-256 of everything the solution depends on: a changed model, reference, gain, Ts or
+    weight gives a new key, so a cached solution can never be used for another loop."""
+    h = hashlib.sha256()
+    what = {"format": SOLUTION_FORMAT, "loop": loop.identity(), "kp": list(map(float, kp)),
+            "kd": list(map(float, kd)), "q": list(settings.q), "r": list(settings.r), "z_lambda": settings.z_lambda,
+            "mu": settings.mu}
+    h.update(json.dumps(what, sort_keys=True).encode())
+    for array in (q, qdot, qddot):
+        h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def cached_solve(
+    cache: SolutionCache | None, loop: SampledLoop, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
+    kp: Gains, kd: Gains, settings: NoilcSettings,
+) -> NoilcSolution:
+    """``solve``, through ``cache`` when there is one: loaded if its key is there, else solved and put."""
+    if cache is None:
+        return solve(loop, q, qdot, qddot, kp, kd, settings)
+    key = solution_key(loop, q, qdot, qddot, kp, kd, settings)
+    data = cache.cache_get(key)
+    if data is not None:
+        return NoilcSolution.from_bytes(data)
+    solution = solve(loop, q, qdot, qddot, kp, kd, settings)
+    cache.cache_put(key, "noilc", solution.to_bytes())
+    return solution
+
+
+# -- the update -----------------------------------------------------------------------------------
+
+
+def optimal_change(solution: NoilcSolution, y: np.ndarray) -> np.ndarray:
+    """dH minimising |y - C dx|_W^2 + |dH|_R^2 over the pass, y = (e, edot) (N, 2n): the costate
+    backward, the state forward."""
+    n_samples = solution.n_samples
+    c = y @ solution.ctw.T  # (N, nx): C'W y_k
+    s = np.empty_like(c)
+    s[-1] = c[-1]
+    f_t = solution.f.transpose(0, 2, 1)
+    acc = c[-1]
+    for i in range(n_samples - 2, -1, -1):
+        acc = c[i] + f_t[i] @ acc
+        s[i] = acc
+    drive = np.einsum("kij,kj->ki", solution.bl[:-1], s[1:])  # B_k L_k s_{k+1}
+    x = np.empty_like(c)
+    x[0] = 0.0
+    state = x[0]
+    f = solution.f
+    for i in range(n_samples - 1):
+        state = f[i] @ state + drive[i]
+        x[i + 1] = state
+    dh = np.zeros((n_samples, solution.k.shape[1]))
+    dh[:-1] = np.einsum("kij,kj->ki", solution.l[:-1], s[1:]) - np.einsum("kij,kj->ki", solution.k[:-1], x[:-1])
+    return dh
+
+
+@dataclass(frozen=True)
+class CoulombCorrection:
+    """The Coulomb friction the model expects, for the correction of ``corrected``: its
+    coefficients (N·m or N per axis), the reference velocity (N, n) and the width (rad/s or
+    m/s) of the smoothed sign it is evaluated with."""
+
+    coulomb: tuple[float, ...]
+    reference_velocity: np.ndarray
+    width: float
+
+    def __post_init__(self) -> None:
+        if not self.width > 0:
+            raise ValueError(f"noilc: coulomb_width must be > 0, got {self.width}")
+
+    def change(self, velocity: np.ndarray) -> np.ndarray:
+        """Friction at the pass's velocity less friction at the reference's, (N, n)."""
+        c, w = np.asarray(self.coulomb), self.width
+        return c * (np.tanh(velocity / w) - np.tanh(self.reference_velocity / w))
+
+
+def response(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """States (N, nx) of dx_{k+1} = A_k dx_k + B_k u_k from dx_0 = 0."""
+    drive = np.einsum("kij,kj->ki", b[:-1], u[:-1])
+    x = np.zeros((len(u), a.shape[1]))
+    state = x[0]
+    for i in range(len(u) - 1):
+        state = a[i] @ state + drive[i]
+        x[i + 1] = state
+    return x
+
+
+def corrected(solution: NoilcSolution, y: np.ndarray, friction_change: np.ndarray) -> np.ndarray:
+    """y = (e, edot) as it would have been had the pass met the friction of the linearisation's operating
+    point: the pass's own Coulomb pattern (which the next, closer pass will not repeat) is
+    taken out through the linear loop. A reversal that came early or late in this pass made a
+    friction step the model's linearisation cannot see; left in y, the update would correct for
+    a step that the next pass does not have."""
+    x = response(solution.a, solution.bd, friction_change)
+    return y + x[:, : y.shape[1]]
+
+
+class NoIlc(LearningLaw):
+    """Norm-optimal ILC with a learning gain gamma (module docstring); the gains stay constant."""
+
+    name = "noilc"
+    gain_name = "gamma"
+
+    def __init__(
+        self, n_samples: int, kp: Gains, kd: Gains, solution: NoilcSolution, gamma: float, sample_time: float,
+        velocity_cutoff: float, coulomb: CoulombCorrection | None = None,
+    ) -> None:
+        if solution.n_samples != n_samples:
+            raise ValueError(f"noilc: solution has {solution.n_samples} samples, the pass {n_samples}")
+        if not 0 < gamma <= 2:
+            raise ValueError(f"noilc: gamma must be in (0, 2], got {gamma}")
+        if velocity_cutoff < 0 or velocity_cutoff >= 0.5 / sample_time:
+            raise ValueError(f"noilc: velocity_cutoff must be in [0, Nyquist {0.5 / sample_time:g} Hz), "
+                             f"got {velocity_cutoff}")
+        self.solution, self.gamma, self.sample_time, self.coulomb = solution, gamma, sample_time, coulomb
+        self.kernel = gaussian_kernel(velocity_cutoff, sample_time) if velocity_cutoff > 0 else None
+        super().__init__(n_samples, kp, kd, FIXED)
+
+    def _next_profile(self, record: PassRecord) -> np.ndarray:
+        e = record.e if self.kernel is None else zero_phase(record.e, self.kernel)
+        edot = np.gradient(e, self.sample_time, axis=0)
+        y = np.hstack([e, edot])
+        if self.coulomb is not None:
+            y = corrected(self.solution, y, self.coulomb.change(self.coulomb.reference_velocity - edot))
+        return self.feedforward + self.gamma * optimal_change(self.solution, y)
