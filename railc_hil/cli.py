@@ -187,17 +187,32 @@ def cmd_run(args: argparse.Namespace) -> int:
     return exit_code(execute(config, text, args.json, human, args.resume, args.profile))
 
 
+def law_list(text: str) -> list[str]:
+    """``--laws a,b,c``: known law names, each once, in the order given."""
+    laws = [w.strip() for w in text.split(",") if w.strip()]
+    unknown = [w for w in laws if w not in LAWS]
+    if unknown or not laws or len(set(laws)) != len(laws):
+        raise argparse.ArgumentTypeError(f"need distinct laws from {', '.join(LAWS)}; got {text!r}")
+    return laws
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
-    results = {}
-    for law in ("asl-pd", "railc"):
+    results, runs = {}, []
+    for law in args.laws:
         outcome = execute(with_overrides(config, law=law), text, args.json, human)
         if outcome.status != "completed":
             return exit_code(outcome)
         results[law] = outcome.summaries
+        runs.append(outcome.run_id)
     print("\nTable I, max |e_j| (paper vs ours; see docs/table1.md for why they differ)", file=human)
     print(table1.format_table(results), file=human)
+    if config.output.plots:
+        folder = config.output.plots_dir / f"compare-{'-'.join(map(str, runs))}"
+        folder.mkdir(parents=True, exist_ok=True)
+        path = plots.error_overlay(results, folder / "max-error.png", "max |e_j| per iteration: " + ", ".join(results))
+        print(f"plot: {path}", file=human)
     return 0
 
 
@@ -285,8 +300,10 @@ def build_parser() -> argparse.ArgumentParser:
     start.add_argument("--profile", type=Path, metavar="FILE", help="start from a profile file (.npz)")
     run.set_defaults(func=cmd_run)
 
-    compare = sub.add_parser("compare", help="run ASL-PD and RAILC and print Table I beside the paper's")
+    compare = sub.add_parser("compare", help="run several laws, print Table I beside the paper's, plot them together")
     common(compare)
+    compare.add_argument("--laws", type=law_list, default=["asl-pd", "railc"], metavar="LAW,LAW,...",
+                         help="laws to run, in order (default: asl-pd,railc)")
     compare.set_defaults(func=cmd_compare)
 
     bound = with_config(sub.add_parser("gain-bound", help="the sampled-data stability bound of the gains"))

@@ -34,6 +34,27 @@ def error_trend(summaries: list[IterationSummary], path: Path, title: str) -> Pa
     return path
 
 
+def error_overlay(results: dict[str, list[IterationSummary]], path: Path, title: str) -> Path:
+    """Several laws' max |e_j| per iteration on one log axis per joint (``compare --laws``)."""
+    n = len(next(iter(results.values()))[0].max_abs_error)
+    fig, axes = plt.subplots(1, n, figsize=(11, 3.2), constrained_layout=True)
+    for law, summaries in results.items():
+        its = [s.iteration for s in summaries]
+        errs = np.array([s.max_abs_error for s in summaries], dtype=float)
+        for j, ax in enumerate(axes):
+            ax.semilogy(its, errs[:, j], "o-", ms=3, label=law)
+    for j, ax in enumerate(axes):
+        ax.set_xlabel("iteration")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_ylabel(f"max |e{j + 1}|")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def tracking(reference: Reference, passes: dict[str, np.ndarray], path: Path, title: str) -> Path:
     """``passes`` maps a label ("iteration 0") to that pass's q, (N, n)."""
     t = reference.times

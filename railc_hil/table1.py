@@ -28,14 +28,15 @@ PAPER = {
 def format_table(results: dict[str, list[IterationSummary]]) -> str:
     """Rows: law, joint, source (paper / ours); columns: the Table I iterations."""
     its = [i for i in ITERATIONS if all(i < len(r) for r in results.values())]
-    head = f"{'law':<7} {'max|e_j|':<9} {'source':<6} " + " ".join(f"{'it ' + str(i):>10}" for i in its)
+    w = max(7, *map(len, results))
+    head = f"{'law':<{w}} {'max|e_j|':<9} {'source':<6} " + " ".join(f"{'it ' + str(i):>10}" for i in its)
     lines = [head, "-" * len(head)]
     for law, summaries in results.items():
         for j in range(3):
             paper = PAPER.get(law)
             if paper is not None:
                 cells = " ".join(f"{paper[i][j]:>10.2e}" for i in its)
-                lines.append(f"{law:<7} {'joint ' + str(j + 1):<9} {'paper':<6} {cells}")
+                lines.append(f"{law:<{w}} {'joint ' + str(j + 1):<9} {'paper':<6} {cells}")
             cells = " ".join(f"{summaries[i].max_abs_error[j]:>10.2e}" for i in its)
-            lines.append(f"{law:<7} {'joint ' + str(j + 1):<9} {'ours':<6} {cells}")
+            lines.append(f"{law:<{w}} {'joint ' + str(j + 1):<9} {'ours':<6} {cells}")
     return "\n".join(lines)

@@ -77,3 +77,19 @@ def test_unknown_backend_exits_2(tmp_path, short_config_text) -> None:
     done = railc("run", "--config", str(cfg), cwd=tmp_path)
     assert done.returncode == 2
     assert "no backend 'warp-drive'" in done.stderr and "sim" in done.stderr
+
+
+def test_compare_any_laws_one_table_one_overlay(tmp_path, short_config_text) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text)
+    done = railc("compare", "--config", str(cfg), "--iterations", "6", "--laws", "railc,railc-q,noilc", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    rows = [line.split() for line in done.stdout.splitlines()]
+    for law in ("railc", "railc-q", "noilc"):
+        (cells,) = [r[4:] for r in rows if r[:4] == [law, "joint", "3", "ours"]]
+        assert len(cells) == 2
+    assert not [r for r in rows if r[:1] == ["asl-pd"]]
+    (plot,) = (tmp_path / "var/plots").glob("compare-1-2-3/max-error.png")
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = railc("compare", "--config", str(cfg), "--laws", "railc,nope", cwd=tmp_path)
+    assert bad.returncode == 2 and "argument --laws: need distinct laws from" in bad.stderr
