@@ -191,3 +191,31 @@ def test_friction_correction_vanishes_on_the_reference() -> None:
     late = c.change(np.array([[-0.002], [-0.001], [0.006]]))
     assert late[1, 0] == pytest.approx(-4.0) and late[0, 0] == late[2, 0] == 0
     assert math.isclose(noilc.CoulombCorrection((2.0,), vd, 1e-2).change(vd + 1e-4)[0, 0], 2 * 1e-4 / 1e-2, rel_tol=0.1)
+
+
+@pytest.mark.parametrize("n_samples", [2, 3, 17, 101, 6283])
+def test_blocked_recurrence_is_the_plain_loop(n_samples: int) -> None:
+    rng = np.random.default_rng(n_samples)
+    m = rng.normal(size=(n_samples - 1, 4, 4))
+    m /= 1.05 * np.abs(np.linalg.eigvals(m)).max(axis=1)[:, None, None]  # each step contracts, as F_k does
+    g, x0 = rng.normal(size=(n_samples - 1, 4)), rng.normal(size=4)
+    expected = [x0]
+    for k in range(n_samples - 1):
+        expected.append(m[k] @ expected[-1] + g[k])
+    np.testing.assert_allclose(noilc.linear_recurrence(m, g, x0), expected, rtol=1e-9, atol=1e-9)
+
+
+def test_velocity_mode_on_the_emulated_dmc2610(tmp_path) -> None:
+    """The same law on the velocity-mode loop (the card's pulse trains into position-mode
+    drives, the loop adding qdot_d): from the servo model's inverse dynamics pass 0 is within a
+    few encoder counts where railc's pass 0 is 20-60 counts off, and learning keeps it there."""
+    from sim_backend.dmc2610_emu import build_library, run
+
+    library = build_library(tmp_path / "build")
+    learning = 'law = "noilc"\ninitial = "inverse-dynamics"\ncommand_mode = "velocity"'
+    text = config_text(tmp_path, learning, "dmc2610.toml") + "\n[learning.noilc]\nvelocity_cutoff = 100.0\n"
+    config = parse_config(text.replace("iterations = 16", "iterations = 3"))
+    summaries, card, _ = run(config, library)
+    counts = np.array([[e * c for e, c in zip(s.max_abs_error, (47746.5, 47746.5, 60000.0))] for s in summaries])
+    assert [s.status for s in summaries] == ["completed"] * 3 and card.api_errors() == 0
+    assert np.all(counts < 3.0), counts

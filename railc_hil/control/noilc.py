@@ -36,6 +36,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
@@ -242,27 +243,42 @@ def cached_solve(
 # -- the update -----------------------------------------------------------------------------------
 
 
+def linear_recurrence(m: np.ndarray, g: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+    """x (N, n) with x_0 = x0 (default 0) and x_{k+1} = m_k x_k + g_k, from m (N-1, n, n), g (N-1, n).
+
+    Every update is such a recurrence, and N Python steps of a 6 x 6 product cost ~15 ms. So in
+    blocks of b ~ sqrt(N) steps: all blocks run side by side from a zero state, keeping their
+    transition products, then one pass over the blocks joins them. 2 sqrt(N) vectorised steps,
+    the same arithmetic up to rounding (the blocks' products of stable closed-loop matrices)."""
+    steps, n = g.shape
+    b = max(1, math.isqrt(steps))
+    blocks = -(-steps // b)
+    pad = blocks * b - steps  # identity steps with no input at the end
+    m = np.concatenate([m, np.broadcast_to(np.eye(n), (pad, n, n))]).reshape(blocks, b, n, n)
+    g = np.concatenate([g, np.zeros((pad, n))]).reshape(blocks, b, n)
+    z = np.zeros((blocks, b + 1, n))  # each block's states from a zero start
+    phi = np.empty((blocks, b + 1, n, n))  # and its transition from the block's start
+    phi[:, 0] = np.eye(n)
+    for j in range(b):
+        z[:, j + 1] = np.einsum("bik,bk->bi", m[:, j], z[:, j]) + g[:, j]
+        phi[:, j + 1] = m[:, j] @ phi[:, j]
+    starts = np.empty((blocks + 1, n))
+    starts[0] = 0.0 if x0 is None else x0
+    for i in range(blocks):
+        starts[i + 1] = phi[i, b] @ starts[i] + z[i, b]
+    x = z[:, :b] + np.einsum("bjik,bk->bji", phi[:, :b], starts[:-1])
+    return np.concatenate([x.reshape(-1, n), starts[-1:]])[: steps + 1]
+
+
 def optimal_change(solution: NoilcSolution, y: np.ndarray) -> np.ndarray:
     """dH minimising |y - C dx|_W^2 + |dH|_R^2 over the pass, y = (e, edot) (N, 2n): the costate
     backward, the state forward."""
-    n_samples = solution.n_samples
     c = y @ solution.ctw.T  # (N, nx): C'W y_k
-    s = np.empty_like(c)
-    s[-1] = c[-1]
-    f_t = solution.f.transpose(0, 2, 1)
-    acc = c[-1]
-    for i in range(n_samples - 2, -1, -1):
-        acc = c[i] + f_t[i] @ acc
-        s[i] = acc
+    # s_{N-1} = c_{N-1}, s_k = c_k + F_k' s_{k+1}: in reversed time a recurrence from c_{N-1}
+    s = linear_recurrence(solution.f[-2::-1].transpose(0, 2, 1), c[-2::-1], c[-1])[::-1]
     drive = np.einsum("kij,kj->ki", solution.bl[:-1], s[1:])  # B_k L_k s_{k+1}
-    x = np.empty_like(c)
-    x[0] = 0.0
-    state = x[0]
-    f = solution.f
-    for i in range(n_samples - 1):
-        state = f[i] @ state + drive[i]
-        x[i + 1] = state
-    dh = np.zeros((n_samples, solution.k.shape[1]))
+    x = linear_recurrence(solution.f[:-1], drive)
+    dh = np.zeros((solution.n_samples, solution.k.shape[1]))
     dh[:-1] = np.einsum("kij,kj->ki", solution.l[:-1], s[1:]) - np.einsum("kij,kj->ki", solution.k[:-1], x[:-1])
     return dh
 
@@ -289,13 +305,7 @@ class CoulombCorrection:
 
 def response(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
     """States (N, nx) of dx_{k+1} = A_k dx_k + B_k u_k from dx_0 = 0."""
-    drive = np.einsum("kij,kj->ki", b[:-1], u[:-1])
-    x = np.zeros((len(u), a.shape[1]))
-    state = x[0]
-    for i in range(len(u) - 1):
-        state = a[i] @ state + drive[i]
-        x[i + 1] = state
-    return x
+    return linear_recurrence(a[:-1], np.einsum("kij,kj->ki", b[:-1], u[:-1]))
 
 
 def corrected(solution: NoilcSolution, y: np.ndarray, friction_change: np.ndarray) -> np.ndarray:
