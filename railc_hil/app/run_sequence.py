@@ -63,13 +63,13 @@ def starting_state(store: Store, reference: Reference, resume: int | None, profi
     stored: StoredProfile = store.last_completed(resume) if resume is not None else read_profile(profile)
     source = f"run {resume}" if resume is not None else str(profile)
     check_profile_fits(stored, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
-    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward)
+    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward, stored.learning_gain)
 
 
 def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunObserver) -> RunResult:
     reference = make_reference(config)
-    law = make_law(config, reference.n_samples)
     with start_telemetry(config) as telemetry, Store(config.store.path) as store:
+        law = make_law(config, reference.n_samples, cache=store, reference=reference)  # noilc's gains cached
         state = starting_state(store, reference, plan.resume, plan.profile)
         if state is not None:
             law.load_state(state)

@@ -218,7 +218,7 @@ class Session:
                 summary = replace(summary, guard=note)
         if self.recorder is not None:
             learned = StoredProfile(self.recorder.run_id, i, law.kp, law.kd, self.reference.sample_time,
-                                    law.feedforward)
+                                    law.feedforward, law.learning_gain)
             self.recorder.commit(summary, learned, signals)
         self.aborted = None  # the run's outcome is its last pass's
         log.info("pass %d %s: max|e| %s", i, summary.status, " ".join(f"{x:.3g}" for x in summary.max_abs_error))
