@@ -65,6 +65,13 @@ def arm_prefix(robot: str, arm: str) -> str:
     return f"{ROOT}/{robot}/{arm}"
 
 
+def pass_key(prefix: str, kind: str, run_id: int, iteration: int) -> str:
+    """The per-pass key of a summary (``kind`` "iteration") or a profile ("profile"):
+    ``<prefix>/run/<run>/<kind>/<i>``. One key per pass, so a Zenoh storage (which keeps the
+    latest value per key) keeps every pass, and answers the same selectors as the history."""
+    return f"{prefix}/run/{run_id}/{kind}/{iteration}"
+
+
 def zenoh_message(exc: BaseException) -> str:
     """A ZError's text without the Rust source location Zenoh appends (' at /root/.cargo/...')."""
     return re.sub(r" at /\S+:\d+\.?", "", str(exc)).strip()
@@ -258,24 +265,28 @@ Reply = tuple[str, bytes, zenoh.Encoding, bytes | None]
 
 
 class HistoryServer:
-    """The ``history/**`` queryable: what the store holds, as keys a late joiner can ask for.
+    """A queryable on what the store holds, as keys a late joiner can ask for, under ``base``
+    (``<prefix>/history``, or ``<prefix>`` itself for the per-pass keys the publisher puts):
 
-        history/run/<run>                      run info (JSON)
-        history/run/<run>/iteration/<i>        the pass summary, as the live ``iteration`` message
-        history/run/<run>/profile/<i>          the profile learned from pass i, as ``profile``
-        history/latest/profile[?run=R]         the newest stored profile (of run R)
+        <base>/run/<run>                      run info (JSON)
+        <base>/run/<run>/iteration/<i>        the pass summary, as the live ``iteration`` message
+        <base>/run/<run>/profile/<i>          the profile learned from pass i, as ``profile``
+        <base>/latest/profile[?run=R]         the newest stored profile (of run R); only if ``latest``
 
     Wildcards select several; ``?from=A;to=B`` limits iterations and profiles to A <= i <= B.
-    The store is opened per query in the replying thread (sqlite3 connections stay in theirs)
-    and read in one snapshot; nothing is written (opening a missing file creates the empty
-    schema, as the session's own opening would)."""
+    The store is opened per query (``open_store``) in the replying thread (sqlite3 connections
+    stay in theirs) and read in one snapshot; nothing is written (the default opener creates the
+    empty schema of a missing file, as the session's own opening would; the history server's
+    read-only opener refuses it)."""
 
-    def __init__(self, store_path: Path, prefix: str) -> None:
-        self.store_path, self.base = Path(store_path), f"{prefix}/history"
+    def __init__(self, store_path: Path, base: str, *, latest: bool = True,
+                 open_store: Callable[[Path], Store] = Store) -> None:
+        self.store_path, self.base, self.latest_key = Path(store_path), base, latest
+        self.open_store = open_store
 
     def __call__(self, query: zenoh.Query) -> None:
         try:
-            with Store(self.store_path) as store, store.snapshot():
+            with self.open_store(self.store_path) as store, store.snapshot():
                 replies = list(self.replies(store, query.key_expr, query.parameters))
         except (HistoryQueryError, StoreError, sqlite3.Error) as exc:
             query.reply_err(encode_json({"error": str(exc)}))
@@ -323,7 +334,7 @@ class HistoryServer:
             payload, attachment = profile_message(store.profile(run_id, i))
             yield key, payload, PROFILE_ENCODING, attachment
         latest = f"{self.base}/latest/profile"
-        if wanted.intersects(latest):
+        if self.latest_key and wanted.intersects(latest):
             profile = self.latest(store, _int_parameter(parameters, "run"))
             payload, attachment = profile_message(profile)
             yield latest, payload, PROFILE_ENCODING, attachment
@@ -338,6 +349,16 @@ class HistoryServer:
             except StoreError:
                 continue
         raise HistoryQueryError(f"{store.path}: no run has a stored profile yet")
+
+
+def declare_history(session: zenoh.Session, prefix: str, store_path: Path,
+                    open_store: Callable[[Path], Store] = Store) -> list[zenoh.Queryable]:
+    """The two history queryables of one arm: ``<prefix>/history/**`` and ``<prefix>/run/**``
+    (the per-pass keys, as a router's storage has them). Keep the returned handles."""
+    return [session.declare_queryable(f"{prefix}/history/**", HistoryServer(store_path, f"{prefix}/history",
+                                                                            open_store=open_store)),
+            session.declare_queryable(f"{prefix}/run/**", HistoryServer(store_path, prefix, latest=False,
+                                                                       open_store=open_store))]
 
 
 # -- the publisher ---------------------------------------------------------------------------
@@ -371,8 +392,7 @@ class Telemetry:
             session.liveliness().declare_token(f"{self.prefix}/alive"),
         ]
         if store_path is not None:
-            self._declared.append(session.declare_queryable(f"{self.prefix}/history/**",
-                                                            HistoryServer(store_path, self.prefix)))
+            self._declared += declare_history(session, self.prefix, store_path)
         self._thread = threading.Thread(target=self._run, name="railc-telemetry", daemon=True)
         self._thread.start()
 
@@ -453,10 +473,18 @@ class Telemetry:
             self._status_bytes = status_payload(state, run_id, iteration, reason, self.dropped, wall_time)
             self._publishers["status"].put(self._status_bytes)
         elif kind == "iteration":
-            self._publishers["iteration"].put(iteration_payload(item[1], item[2]))
+            run_id, summary = item[1:]
+            payload = iteration_payload(run_id, summary)
+            self._publishers["iteration"].put(payload)
+            self.session.put(pass_key(self.prefix, "iteration", run_id, summary.iteration), payload, encoding=JSON,
+                             congestion_control=zenoh.CongestionControl.BLOCK)
         else:
-            payload, attachment = profile_message(item[1])
+            profile = item[1]
+            payload, attachment = profile_message(profile)
             self._publishers["profile"].put(payload, attachment=attachment)
+            self.session.put(pass_key(self.prefix, "profile", profile.run_id, profile.iteration), payload,
+                             encoding=PROFILE_ENCODING, attachment=attachment,
+                             congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _publish_samples(self, batch: list[tuple]) -> None:
         run_id, iteration = batch[0][:2]

@@ -1,0 +1,13 @@
+"""The fleet commands of ``railc-hil``: watching many robots through a Zenoh router.
+See docs/fleet.md. ``railc-hil monitor --fleet`` is in railc_hil/monitor.py."""
+
+from __future__ import annotations
+
+import argparse
+
+from railc_hil import fleet_history
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """``history-server``, ``web`` and ``foxglove``."""
+    fleet_history.add_command(sub)
