@@ -4,8 +4,12 @@ The monitor subscribes first and, whenever an arm's ``alive`` token appears (at 
 a robot starts or restarts later), asks that arm's queryables for its status and its current
 run's summaries, so a pass that ends in between is not lost (duplicates are dropped by run and
 iteration). It only reads: nothing it does reaches a robot. On a terminal it redraws a screen per arm (status,
-the per-iteration error table, a trend of the max error, alerts on aborted passes); on a pipe
-it prints one line per event instead.
+the per-iteration error table, a trend of the max error, alerts on aborted passes), or with
+``--fleet`` one line per arm (railc_hil/fleet_monitor.py); on a pipe it prints one line per event.
+
+Every string that comes from a peer (key chunks, reasons, states) is made printable when its
+event is applied, so nothing a robot or an impostor sends can move the cursor, retitle the
+terminal or clear it. The web view and the Foxglove bridge share ``Feed`` and ``MonitorState``.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import math
 import queue
 import sys
 import time
+import unicodedata
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +47,23 @@ SPARKS = "▁▂▃▄▅▆▇█"
 TABLE_ROWS = 16  # newest iterations shown per arm
 REDRAW = 0.25  # s between screen redraws at most
 Event = tuple[str, str, str, Any]  # (kind, robot, arm, decoded payload)
+
+
+def printable(text: str) -> str:
+    """``text`` with every control, format (bidi overrides, zero-width), surrogate or unassigned
+    character replaced by U+FFFD: what a peer sends can never drive a terminal."""
+    return "".join("\ufffd" if unicodedata.category(c)[0] == "C" else c for c in text)
+
+
+def clean(value: Any) -> Any:
+    """Decoded JSON (or an event) with every string made printable, keys included."""
+    if isinstance(value, str):
+        return printable(value)
+    if isinstance(value, dict):
+        return {clean(k): clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(clean(v) for v in value)
+    return value
 
 
 def split_key(key: str) -> tuple[str, str, str]:
@@ -80,6 +102,7 @@ class ArmView:
     alerts: list[str] = field(default_factory=list)
     alerted: set[tuple[int, int]] = field(default_factory=set)
     live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
+    last_alert: str | None = None  # the newest alert without the arm's name
 
     @property
     def name(self) -> str:
@@ -101,7 +124,8 @@ class ArmView:
         if key in self.alerted:
             return []
         self.alerted.add(key)
-        line = f"ALERT {self.name} run {self.run_id} pass {iteration} aborted: {reason or 'no reason given'}"
+        self.last_alert = f"run {self.run_id} pass {iteration} aborted: {reason or 'no reason given'}"
+        line = f"ALERT {self.name} {self.last_alert}"
         self.alerts.append(line)
         return [line]
 
@@ -126,6 +150,8 @@ class MonitorState:
 
     def apply(self, event: Event) -> list[str]:
         kind, robot, arm, data = event
+        robot, arm = printable(robot), printable(arm)
+        data = data if kind == "samples" else clean(data)  # samples: numbers only (a numpy record array)
         if kind == "error":
             return [f"warning: {data}"]
         try:
@@ -228,7 +254,9 @@ def _events_from(kind: str, put: Callable[[Event], None]) -> Callable[[zenoh.Sam
 
 def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     """The current status of each arm under ``base`` (wildcards allowed) and its current run's
-    summaries so far, from the arms' queryables."""
+    summaries so far, from whoever answers: the arm's own queryables, its history server, or a
+    router's storage (which may also hold the last status of a robot that is off). Replies of
+    the same pass from several of them are dropped by MonitorState as duplicates."""
     events: list[Event] = []
     for reply in session.get(f"{base}/status", timeout=timeout):
         if reply.ok is None:
@@ -239,7 +267,7 @@ def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     for _, robot, arm, status in list(events):
         if status.get("run_id") is None:
             continue
-        key = f"{arm_prefix(robot, arm)}/history/run/{status['run_id']}/iteration/*"
+        key = f"{arm_prefix(robot, arm)}/run/{status['run_id']}/iteration/*"
         for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
             if reply.ok is not None:
                 events.append(("iteration", robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
@@ -248,41 +276,69 @@ def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     return events
 
 
+class Feed:
+    """Arms' telemetry under ``robot``/``arm`` (wildcards allowed) as decoded events applied to
+    ``state``: subscribed first, then caught up from history once at start (arms that are off
+    but stored somewhere) and again whenever an arm's ``alive`` token appears (a robot that
+    starts or restarts later), so nothing between history and live data is lost. Zenoh's
+    threads only enqueue; ``next`` applies in the caller's thread. ``close`` undeclares."""
+
+    def __init__(self, session: zenoh.Session, robot: str = "*", arm: str = "*", timeout: float = 3.0,
+                 samples: bool = True) -> None:
+        self.session, self.base, self.timeout = session, arm_prefix(robot, arm), timeout
+        self.state = MonitorState()
+        self.inbox: queue.Queue[Event] = queue.Queue()
+        kinds = ("status", "iteration", "samples") if samples else ("status", "iteration")
+        self._subscribers = [session.declare_subscriber(f"{self.base}/{kind}", _events_from(kind, self.inbox.put))
+                             for kind in kinds]
+        self._subscribers.append(session.liveliness().declare_subscriber(
+            f"{self.base}/alive", _events_from("alive", self.inbox.put), history=True))
+        for past in history(session, self.base, timeout):
+            self.inbox.put(past)
+
+    def next(self, wait: float | None) -> tuple[Event | None, list[str]]:
+        """The next event (None if none came within ``wait`` s), applied, and its lines."""
+        try:
+            event = self.inbox.get(timeout=wait)
+        except queue.Empty:
+            return None, []
+        kind, robot_name, arm_name, data = event
+        came_up = kind == "alive" and data and self.state.view(robot_name, arm_name).alive is not True
+        lines = self.state.apply(event)
+        if came_up:  # subscribed already, so nothing between the history and live data is lost
+            for past in history(self.session, arm_prefix(robot_name, arm_name), self.timeout):
+                self.inbox.put(past)
+        return event, lines
+
+    def close(self) -> None:
+        for sub in self._subscribers:
+            sub.undeclare()
+
+
 def monitor(session: zenoh.Session, robot: str, arm: str, out: TextIO, duration: float | None = None,
-            screen: bool | None = None, timeout: float = 3.0) -> MonitorState:
+            screen: bool | None = None, timeout: float = 3.0, fleet: bool = False) -> MonitorState:
     """Follow the arms matching ``robot``/``arm`` (wildcards allowed) until ``duration`` s pass
-    (None: until Ctrl-C); ``screen`` redraws (default: when ``out`` is a terminal). Each arm's
-    history is asked for when its ``alive`` token appears, so a robot that starts or restarts
-    after the monitor is caught up too."""
+    (None: until Ctrl-C); ``screen`` redraws (default: when ``out`` is a terminal), one block per
+    arm or, with ``fleet``, one line per arm with alerts first."""
     screen = out.isatty() if screen is None else screen
-    base = arm_prefix(robot, arm)
-    inbox: queue.Queue[Event] = queue.Queue()
-    subscribers = [session.declare_subscriber(f"{base}/{kind}", _events_from(kind, inbox.put))
-                   for kind in ("status", "iteration", "samples")]
-    subscribers.append(session.liveliness().declare_subscriber(f"{base}/alive", _events_from("alive", inbox.put),
-                                                               history=True))
-    state = MonitorState()
+    draw: Callable[[MonitorState], str] = render
+    if fleet:
+        from railc_hil.fleet_monitor import render_fleet  # imported here: it imports this module
+
+        def draw(state: MonitorState) -> str:
+            return render_fleet(state, out)
+
+    feed = Feed(session, robot, arm, timeout)
     if not screen:
-        print(f"following {base}", file=out, flush=True)
+        print(f"following {feed.base}", file=out, flush=True)
     end = None if duration is None else time.monotonic() + duration
     drawn = 0.0
     try:
         while end is None or time.monotonic() < end:
             wait = REDRAW if end is None else max(0.0, min(REDRAW, end - time.monotonic()))
-            try:
-                event = inbox.get(timeout=wait)
-            except queue.Empty:
-                event = None
-            lines = []
-            if event is not None:
-                kind, robot_name, arm_name, data = event
-                came_up = kind == "alive" and data and state.view(robot_name, arm_name).alive is not True
-                lines = state.apply(event)
-                if came_up:  # subscribed already, so nothing between the history and live data is lost
-                    for past in history(session, arm_prefix(robot_name, arm_name), timeout):
-                        inbox.put(past)
+            _, lines = feed.next(wait)
             if screen and time.monotonic() - drawn >= REDRAW:
-                out.write("\033[H\033[2J" + render(state))
+                out.write("\033[H\033[2J" + draw(feed.state))
                 out.flush()
                 drawn = time.monotonic()
             elif not screen and lines:
@@ -290,9 +346,8 @@ def monitor(session: zenoh.Session, robot: str, arm: str, out: TextIO, duration:
     except KeyboardInterrupt:
         pass
     finally:
-        for sub in subscribers:
-            sub.undeclare()
-    return state
+        feed.close()
+    return feed.state
 
 
 def fetch_profile(session: zenoh.Session, robot: str, arm: str, run: int | None = None,
@@ -358,7 +413,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
         return 0
     try:
         left = None if until is None else max(0.0, until - time.monotonic())
-        monitor(session, args.robot, args.arm, sys.stdout, left)
+        monitor(session, args.robot, args.arm, sys.stdout, left, fleet=args.fleet)
     finally:
         session.close()
     return 0
@@ -392,6 +447,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
     mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
     mon.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
+    mon.add_argument("--fleet", action="store_true",
+                     help="one line per arm (state, pass, last max|e| per joint, trend, alerts), alerts first")
     mon.set_defaults(func=cmd_monitor)
 
     fetch = sub.add_parser("fetch-profile", help="save a learned profile from a robot's history to a file")

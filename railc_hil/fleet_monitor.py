@@ -1,0 +1,84 @@
+"""`railc-hil monitor --fleet`: one line per arm, so a control room sees tens of robots on one
+screen (the per-arm view takes about 23 lines each). Arms with alerts come first, then arms
+whose telemetry is gone, then the rest by name; lines are cut to the terminal's width.
+
+    ARM     STATE            RUN  PASS    max|e1|   max|e2|   max|e3|  TREND       ALERTS
+    r2/arm  aborted            1     1   4.76e-02  4.12e-03  3.85e-02  ▁           1  run 1 pass 1 aborted: drive …
+    r3/arm  GONE(running)      1     5   2.10e-02  2.02e-03  9.61e-03  █▆▄▃▂
+    r1/arm  stopped            1     3   6.50e-02  5.78e-03  3.48e-02  █▄▁
+
+STATE is the last status, or GONE once the arm's ``alive`` token is withdrawn (its last state
+in brackets); max|e_j| is of the newest pass; TREND is max_j max|e_j| of the last completed
+passes on a log scale. Every string in it was made printable when its event was applied.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from typing import TextIO
+
+from railc_hil.monitor import ArmView, MonitorState, sparkline
+
+TREND_PASSES = 10
+NAME_WIDTH = 24
+STATE_WIDTH = 15  # GONE(resetting)
+
+
+def _state(view: ArmView) -> str:
+    state = (view.status or {}).get("state", "?")
+    return f"GONE({state})" if view.alive is False else state
+
+
+def _errors(view: ArmView) -> str:
+    newest = view.summaries[max(view.summaries)] if view.summaries else {}
+    values = (newest.get("max_abs_error") or [])[:3]
+    cells = [f"{x:9.2e}" if isinstance(x, int | float) else f"{'-':>9}" for x in values]
+    return " ".join(cells + [f"{'-':>9}"] * (3 - len(cells)))
+
+
+def _trend(view: ArmView) -> str:
+    done = [view.summaries[i] for i in sorted(view.summaries) if view.summaries[i].get("status") == "completed"]
+    peaks = [max((x for x in s.get("max_abs_error") or [] if isinstance(x, int | float)), default=0.0)
+             for s in done[-TREND_PASSES:]]
+    return sparkline(peaks)
+
+
+def _alerts(view: ArmView) -> str:
+    return f"{len(view.alerts)}  {view.last_alert}" if view.alerts else ""
+
+
+def order(view: ArmView) -> tuple:
+    """Alerts first, then arms whose telemetry is gone, then by name."""
+    return (not view.alerts, view.alive is not False, view.robot, view.arm)
+
+
+def fleet_lines(state: MonitorState) -> list[str]:
+    """The header and one line per arm."""
+    views = sorted(state.views.values(), key=order)
+    width = min(NAME_WIDTH, max([len("ARM")] + [len(v.name) for v in views]))
+    errors = " ".join(f"{f'max|e{j}|':>9}" for j in (1, 2, 3))
+    lines = [f"{'ARM':<{width}}  {'STATE':<{STATE_WIDTH}} {'RUN':>4} {'PASS':>5}  {errors}  "
+             f"{'TREND':<{TREND_PASSES}}  ALERTS"]
+    for v in views:
+        run = "-" if v.run_id is None else v.run_id
+        head = f"{v.name[:width]:<{width}}  {_state(v)[:STATE_WIDTH]:<{STATE_WIDTH}} {run:>4}"
+        tail = f"{(v.status or {}).get('iteration', '-'):>5}  {_errors(v)}  {_trend(v):<{TREND_PASSES}}  {_alerts(v)}"
+        lines.append(f"{head} {tail}".rstrip())
+    return lines
+
+
+def render_fleet(state: MonitorState, out: TextIO | None = None) -> str:
+    """The whole screen: a title with the counts, then fleet_lines cut to the terminal width."""
+    try:  # the width of the terminal written to (COLUMNS in the environment may be another's)
+        columns = os.get_terminal_size(out.fileno()).columns if out is not None else shutil.get_terminal_size().columns
+    except (OSError, AttributeError, ValueError):  # not a terminal (a pipe, a StringIO): uncut
+        columns = 10_000
+    views = state.views.values()
+    alerts = sum(1 for v in views if v.alerts)
+    gone = sum(1 for v in views if v.alive is False)
+    title = (f"railc-hil fleet   {time.strftime('%Y-%m-%d %H:%M:%S')}   {len(state.views)} arms, {alerts} with "
+             f"alerts, {gone} gone   (Ctrl-C quits)")
+    body = fleet_lines(state) if state.views else ["no telemetry seen yet"]
+    return "\n".join(line[:columns] for line in [title, *body]) + "\n"
