@@ -1,0 +1,157 @@
+"""The web view's model: every arm's state as the browser shows it, kept from a Zenoh ``Feed``,
+and fanned out to the connected pages as JSON messages (server-sent events).
+
+One thread applies the feed's events (``run``); each page has a bounded queue of its own. A
+page that connects gets a snapshot and every message after it, taken under one lock, so it
+never misses or doubles a pass. A page that cannot keep up (its queue full) is disconnected:
+its EventSource reconnects by itself and starts again from a fresh snapshot.
+
+Messages (``type``):
+  snapshot  {"arms": [arm, ...]}                    first, on connecting
+  arm       {"arm": head}                           state, pass, alive or alerts changed
+  pass      {"key", "run", "pass": {...}}           a pass summary (live or from history)
+  samples   {"key", "run", "iteration", "t", "e"}   live samples of the running pass
+where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "alerts"}
+and an arm in a snapshot adds "passes" (the current run's) and "trace" (the running pass's
+e(t) so far). All strings were made printable by MonitorState.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+from railc_hil.monitor import ArmView, Feed
+
+TRACE_POINTS = 4000  # live samples kept per arm for the running pass (80 s at 50 Hz)
+PAGE_QUEUE = 20_000  # messages queued per page before it is cut off
+
+
+def _finite(values: Any) -> Any:
+    """Lists of numbers for JSON.parse: NaN and infinities become null."""
+    return [None if not isinstance(v, int | float) or not math.isfinite(v) else v for v in values or []]
+
+
+def pass_json(summary: dict) -> dict:
+    return {"iteration": summary.get("iteration"), "status": summary.get("status"), "reason": summary.get("reason"),
+            "max": _finite(summary.get("max_abs_error")), "rms": _finite(summary.get("rms_error"))}
+
+
+def head_json(view: ArmView) -> dict:
+    s = view.status or {}
+    return {"key": view.name, "robot": view.robot, "arm": view.arm, "alive": view.alive, "state": s.get("state"),
+            "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"),
+            "alerts": view.alerts[-5:], "alert_count": len(view.alerts)}
+
+
+class Page:
+    """One connected page: the messages for it; ``cut`` once it fell too far behind."""
+
+    def __init__(self) -> None:
+        self.queue: queue.Queue[str] = queue.Queue(PAGE_QUEUE)
+        self.cut = threading.Event()
+
+    def send(self, text: str) -> None:
+        try:
+            self.queue.put_nowait(text)
+        except queue.Full:
+            self.cut.set()
+
+
+class Hub:
+    """The arms as pages show them; ``run`` applies a Feed until ``stop`` is set."""
+
+    def __init__(self, feed: Feed) -> None:
+        self.feed = feed
+        self.lock = threading.Lock()
+        self.pages: set[Page] = set()
+        self.traces: dict[str, dict] = {}  # key -> {"run", "iteration", "t": [...], "e": [[...], ...]}
+        self.stop = threading.Event()
+
+    # -- pages -------------------------------------------------------------------------------
+
+    def snapshot(self) -> dict:
+        arms = []
+        for view in self.feed.state.views.values():
+            arm = head_json(view)
+            arm["passes"] = [pass_json(view.summaries[i]) for i in sorted(view.summaries)]
+            arm["trace"] = self.traces.get(view.name)
+            arms.append(arm)
+        return {"type": "snapshot", "arms": arms}
+
+    def connect(self) -> Page:
+        page = Page()
+        with self.lock:
+            page.send(json.dumps(self.snapshot(), allow_nan=False))
+            self.pages.add(page)
+        return page
+
+    def disconnect(self, page: Page) -> None:
+        with self.lock:
+            self.pages.discard(page)
+
+    def _broadcast(self, message: dict) -> None:
+        text = json.dumps(message, allow_nan=False)
+        for page in list(self.pages):
+            page.send(text)
+            if page.cut.is_set():  # its stream ends, the browser reconnects to a fresh snapshot
+                self.pages.discard(page)
+
+    # -- the feed ------------------------------------------------------------------------------
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            event, _ = self.feed.next(0.25)
+            if event is None:
+                continue
+            with self.lock:
+                for message in self.messages(event):
+                    self._broadcast(message)
+
+    def messages(self, event: tuple) -> Iterator[dict]:
+        """What the pages need to know after ``event`` was applied to the feed's state."""
+        kind, robot, arm, data = event
+        if kind == "error":
+            return
+        view = self.feed.state.views.get((robot, arm))
+        if view is None:
+            return
+        if kind == "samples":
+            run_id, iteration, records = data
+            if not len(records) or run_id != view.run_id:
+                return
+            trace = self.traces.get(view.name)
+            if trace is None or (trace["run"], trace["iteration"]) != (run_id, iteration):
+                trace = self.traces[view.name] = {"run": run_id, "iteration": iteration, "t": [], "e": []}
+            t = [float(x) for x in records["t"]]
+            e = [_finite(row) for row in records["e"].tolist()]
+            trace["t"] = (trace["t"] + t)[-TRACE_POINTS:]
+            trace["e"] = (trace["e"] + e)[-TRACE_POINTS:]
+            yield {"type": "samples", "key": view.name, "run": run_id, "iteration": iteration, "t": t, "e": e}
+            return
+        yield {"type": "arm", "arm": head_json(view)}
+        if kind == "iteration" and data.get("run_id") == view.run_id:
+            i = data.get("summary", {}).get("iteration")
+            if i in view.summaries:
+                yield {"type": "pass", "key": view.name, "run": view.run_id, "pass": pass_json(view.summaries[i])}
+
+    @staticmethod
+    def stream(page: Page, heartbeat: float = 15.0) -> Iterator[list[str]]:
+        """Batches of a page's messages as they come (an empty batch each ``heartbeat`` s);
+        ends when the page was cut off."""
+        while not page.cut.is_set():
+            try:
+                batch = [page.queue.get(timeout=heartbeat)]
+            except queue.Empty:
+                yield []
+                continue
+            while len(batch) < 256:
+                try:
+                    batch.append(page.queue.get_nowait())
+                except queue.Empty:
+                    break
+            yield batch

@@ -1,0 +1,199 @@
+"""`railc-hil web`: a live web view of every arm, served with the standard library's
+http.server from a Zenoh subscriber (a ``Feed``), pushed to the pages as server-sent events.
+
+    /                      every arm: state, pass, error per pass and joint (log scale), the
+                           running pass's e(t) from the live samples, alerts
+    /arm.html?robot=R&arm=A   one arm and its history (every stored run)
+    /events                the SSE stream (railc_hil/web/hub.py has its messages)
+    /api/runs?robot=R&arm=A            the arm's runs (history/run/*)
+    /api/run?robot=R&arm=A&run=N       that run's pass summaries (run/N/iteration/*)
+    /static/...            the page's own files, shipped in the package (no CDN)
+
+Read-only like the monitor: GET only, nothing reaches a robot. Peer strings reach the page as
+JSON and are shown as text (never as HTML); the Content-Security-Policy allows this origin only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import re
+import sys
+import threading
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
+
+import zenoh
+
+from railc_hil.monitor import Feed, clean, open_waiting
+from railc_hil.telemetry import arm_prefix, decode_json
+from railc_hil.web.hub import Hub, pass_json
+
+log = logging.getLogger(__name__)
+CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")  # one key chunk, no wildcards (config.KeyChunk)
+STATIC = {"index.html": "text/html", "arm.html": "text/html", "app.js": "text/javascript",
+          "arm.js": "text/javascript", "chart.js": "text/javascript", "style.css": "text/css"}
+HEADERS = {"Content-Security-Policy": "default-src 'self'; img-src 'self' data:", "X-Content-Type-Options": "nosniff",
+           "Cache-Control": "no-cache"}
+QUERY_TIMEOUT = 5.0
+
+
+class BadRequest(ValueError):
+    """A request this server does not answer; the message says why (400)."""
+
+
+def static_file(name: str) -> bytes:
+    return resources.files("railc_hil.web").joinpath("static", name).read_bytes()
+
+
+def _arm(params: dict[str, list[str]]) -> tuple[str, str]:
+    robot, arm = params.get("robot", [""])[0], params.get("arm", [""])[0]
+    for what, value in (("robot", robot), ("arm", arm)):
+        if not CHUNK.match(value):
+            raise BadRequest(f"{what}: expected one key chunk (letters, digits, _ . -), got {value!r}")
+    return robot, arm
+
+
+def _get(session: zenoh.Session, selector: str) -> list[tuple[str, object]]:
+    """(key, decoded JSON) of every ok reply, one per key (robot, history server or storage)."""
+    out: dict[str, object] = {}
+    for reply in session.get(selector, timeout=QUERY_TIMEOUT):
+        if reply.ok is not None:
+            out[str(reply.ok.key_expr)] = clean(decode_json(reply.ok.payload.to_bytes(), selector))
+    return sorted(out.items())
+
+
+def runs(session: zenoh.Session, robot: str, arm: str) -> list[dict]:
+    return [info for _, info in _get(session, f"{arm_prefix(robot, arm)}/history/run/*")]
+
+
+def run_passes(session: zenoh.Session, robot: str, arm: str, run_id: int) -> list[dict]:
+    passes = [pass_json(m["summary"]) for _, m in _get(session, f"{arm_prefix(robot, arm)}/run/{run_id}/iteration/*")]
+    return sorted(passes, key=lambda p: p["iteration"])
+
+
+class WebView(ThreadingHTTPServer):
+    """The HTTP server, its hub and the Zenoh session the history pages ask."""
+
+    daemon_threads = True
+
+    def __init__(self, address: tuple[str, int], session: zenoh.Session) -> None:
+        self.session = session
+        self.hub = Hub(Feed(session))
+        super().__init__(address, Handler)
+        self.feeder = threading.Thread(target=self.hub.run, name="railc-web-feed", daemon=True)
+        self.feeder.start()
+
+    def server_close(self) -> None:
+        self.hub.stop.set()
+        self.feeder.join(5)
+        self.hub.feed.close()
+        super().server_close()
+
+
+class Handler(BaseHTTPRequestHandler):
+    server: WebView
+    protocol_version = "HTTP/1.1"
+
+    def log_message(self, format: str, *args: object) -> None:  # noqa: A002 (the base class's name)
+        log.debug("%s " + format, self.address_string(), *args)
+
+    def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+        url = urlsplit(self.path)
+        params = parse_qs(url.query)
+        try:
+            if url.path == "/events":
+                self._events()
+            elif url.path == "/api/runs":
+                self._json(runs(self.server.session, *_arm(params)))
+            elif url.path == "/api/run":
+                try:
+                    run_id = int(params.get("run", [""])[0])
+                except ValueError:
+                    raise BadRequest("run: expected an integer") from None
+                self._json(run_passes(self.server.session, *_arm(params), run_id))
+            else:
+                name = {"/": "index.html", "/arm.html": "arm.html"}.get(url.path, url.path.removeprefix("/static/"))
+                if name not in STATIC:
+                    self._send(HTTPStatus.NOT_FOUND, b"not found\n", "text/plain")
+                    return
+                self._send(HTTPStatus.OK, static_file(name), STATIC[name])
+        except BadRequest as exc:
+            self._send(HTTPStatus.BAD_REQUEST, f"{exc}\n".encode(), "text/plain")
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+
+    def _send(self, status: HTTPStatus, body: bytes, kind: str) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", f"{kind}; charset=utf-8")
+        self.send_header("Content-Length", str(len(body)))
+        for name, value in HEADERS.items():
+            self.send_header(name, value)
+        self.end_headers()
+        self.wfile.write(body)
+
+    def _json(self, value: object) -> None:
+        self._send(HTTPStatus.OK, json.dumps(value, allow_nan=False).encode(), "application/json")
+
+    def _events(self) -> None:
+        self.send_response(HTTPStatus.OK)
+        self.send_header("Content-Type", "text/event-stream; charset=utf-8")
+        for name, value in HEADERS.items():
+            self.send_header(name, value)
+        self.send_header("Connection", "close")
+        self.end_headers()
+        self.close_connection = True
+        hub = self.server.hub
+        page = hub.connect()
+        try:
+            self.wfile.write(b"retry: 1000\n\n")
+            for batch in hub.stream(page):
+                if self.server.hub.stop.is_set():
+                    return
+                self.wfile.write("".join(f"data: {m}\n\n" for m in batch).encode() if batch else b": alive\n\n")
+                self.wfile.flush()
+        finally:
+            hub.disconnect(page)
+
+
+def parse_listen(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:8080)")
+    return host.strip("[]"), int(port)
+
+
+def cmd_web(args: argparse.Namespace) -> int:
+    session = open_waiting(args.connect, args.zenoh_config, None)
+    try:
+        try:
+            server = WebView(args.listen, session)
+        except OSError as exc:
+            print(f"error: web --listen {args.listen[0]}:{args.listen[1]}: {exc.strerror}", file=sys.stderr)
+            return 2
+        host, port = server.server_address[:2]
+        print(f"web: http://{host}:{port}/ (Ctrl-C quits)", flush=True)
+        try:
+            server.serve_forever(poll_interval=0.25)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.server_close()
+    finally:
+        session.close()
+    return 0
+
+
+def add_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("web", help="live web view of every arm (server-sent events from a Zenoh subscriber)")
+    p.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8080), metavar="HOST:PORT",
+                   help="where the page is served (default 127.0.0.1:8080)")
+    p.add_argument("--connect", metavar="ENDPOINT",
+                   help="Zenoh endpoint of the router (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
+    p.set_defaults(func=cmd_web)

@@ -1,0 +1,135 @@
+"""`railc-hil web` in headless Chromium: two robots through a router, the fleet page with both
+arms on it (the faulted one first), the page updating when a pass ends, the arm's history
+page, and a hostile peer's strings shown as text. Screenshots go to the test's tmp folder
+(RAILC_SCREENSHOTS=DIR keeps them)."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from railc_hil import telemetry as tm
+from railc_hil.web.server import WebView, parse_listen
+from tests.browser import Browser, chromium_path
+from tests.fleet_rig import robot_config, router, watcher
+from tests.test_telemetry_zenoh import run_passes, wait_for
+
+FAULT = '[backend.options]\nfaults = [{kind = "drive-fault", iteration = 1, sample = 120, axis = 1}]\n'
+REALTIME = '[clock]\nkind = "realtime"\nmax_consecutive_overruns = 1000000\n'
+
+
+@pytest.fixture(scope="module")
+def chromium() -> str:
+    binary, why = chromium_path()
+    if binary is None:
+        pytest.skip(why)
+    return binary
+
+
+def shots(tmp_path: Path) -> Path:
+    folder = Path(os.environ.get("RAILC_SCREENSHOTS", tmp_path))
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def card(key: str) -> str:
+    return f"document.querySelector('.card[data-key=\"{key}\"]')"
+
+
+def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_path, chromium) -> None:
+    folder = shots(tmp_path)
+    with router() as endpoint, watcher(endpoint) as session:
+        server = WebView(("127.0.0.1", 0), session)
+        serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True)
+        serving.start()
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        configs = [robot_config(tmp_path, "r1", endpoint, extra=REALTIME, duration=1.5),
+                   robot_config(tmp_path, "r2", endpoint, mode="client", extra=FAULT)]
+        robots = [tm.start_telemetry(c) for c in configs]
+        browser = Browser(chromium)
+        try:
+            browser.open(url + "/")
+            browser.wait_for("document.getElementById('link').textContent === 'live'")
+            assert wait_for(lambda: all(t.subscribed for t in robots))
+            r2 = threading.Thread(target=run_passes, args=(configs[1], robots[1], 2))
+            r2.start()
+            r2.join(60)
+            r1 = threading.Thread(target=run_passes, args=(configs[0], robots[0], 4))
+            r1.start()
+            # r1 in its second real-time pass: its e(t) so far is on the page from the live samples
+            browser.wait_for("window.railcDrawn.some(d => d.key === 'r1/arm' && d.iteration === 0)", 30)
+            browser.wait_for(f"{card('r1/arm')}.querySelector('.state').textContent === 'running'", 10)
+            time.sleep(0.6)
+            browser.screenshot(folder / "fleet.png")
+            order = browser.eval("[...document.querySelectorAll('.card')].map(c => c.dataset.key)")
+            assert order == ["r2/arm", "r1/arm"]  # the alert first
+            r2_text = browser.eval(f"{card('r2/arm')}.innerText")
+            assert "aborted" in r2_text and "pass 1 aborted: drive fault (q2: DRIVE)" in r2_text
+            assert browser.eval("document.getElementById('count').textContent") == "2 arms, 1 with alerts, 0 gone"
+
+            # a pass ends: the card's pass number, its chart and the log of drawn passes change
+            before = browser.eval(f"{card('r1/arm')}.querySelector('.passes').toDataURL()")
+            where = browser.eval(f"{card('r1/arm')}.querySelector('.where').textContent")
+            browser.wait_for("window.railcDrawn.some(d => d.key === 'r1/arm' && d.iteration === 1)", 10)
+            assert browser.eval(f"{card('r1/arm')}.querySelector('.passes').toDataURL()") != before
+            browser.wait_for(f"{card('r1/arm')}.querySelector('.where').textContent !== {json.dumps(where)}", 5)
+            r1.join(60)
+            browser.wait_for("window.railcDrawn.filter(d => d.key === 'r1/arm').length === 4", 10)
+            browser.wait_for(f"{card('r1/arm')}.querySelector('.state').textContent === 'stopped'", 10)
+            browser.screenshot(folder / "fleet-after.png")
+
+            # the arm's page: its history from the store, one row per pass
+            browser.open(url + "/arm.html?robot=r2&arm=arm")
+            browser.wait_for("document.querySelectorAll('#table tbody tr').length === 2")
+            rows = browser.eval("[...document.querySelectorAll('#table tbody tr')].map(r => r.innerText)")
+            assert rows[0].split("\t")[:2] == ["0", "completed"] and rows[1].split("\t")[:2] == ["1", "aborted"]
+            assert "drive fault" in rows[1]
+            browser.wait_for("document.getElementById('runs').options.length === 1")
+            browser.screenshot(folder / "arm-r2.png")
+
+            # a hostile peer: its strings are text on the page, never markup
+            with watcher(endpoint) as impostor:
+                publisher = impostor.declare_publisher("railc/@v1/evil/arm/status")
+                assert wait_for(lambda: publisher.matching_status.matching)
+                publisher.put(json.dumps({"state": "<img src=x onerror=alert(1)>", "run_id": 1, "iteration": 0,
+                                          "reason": None, "dropped": 0, "time": 1.0}).encode())
+                browser.open(url + "/")
+                browser.wait_for(f"{card('evil/arm')} !== null")
+                assert browser.eval(f"{card('evil/arm')}.querySelector('.state').textContent") == \
+                    "<img src=x onerror=alert(1)>"
+                assert browser.eval("document.querySelectorAll('img').length") == 0
+        finally:
+            browser.close()
+            for t in robots:
+                t.close()
+            server.shutdown()
+            server.server_close()
+
+
+def test_the_server_refuses_what_it_does_not_serve(tmp_path) -> None:
+    with router() as endpoint, watcher(endpoint) as session:
+        server = WebView(("127.0.0.1", 0), session)
+        serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True)
+        serving.start()
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        try:
+            with urllib.request.urlopen(url + "/static/chart.js") as reply:
+                assert reply.headers["Content-Type"].startswith("text/javascript")
+                assert "default-src 'self'" in reply.headers["Content-Security-Policy"]
+                assert b"function railcChart" in reply.read()
+            for path, code in (("/static/../server.py", 404), ("/api/runs?robot=*&arm=arm", 400),
+                               ("/api/run?robot=r1&arm=arm&run=x", 400)):
+                with pytest.raises(urllib.error.HTTPError) as error:
+                    urllib.request.urlopen(url + path)
+                assert error.value.code == code, path
+        finally:
+            server.shutdown()
+            server.server_close()
+    with pytest.raises(Exception, match="is not HOST:PORT"):
+        parse_listen("8080")
