@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from railc_hil import fleet_history
+from railc_hil import fleet_foxglove, fleet_history
 from railc_hil.web import server as web_server
 
 
@@ -13,3 +13,4 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     """``history-server``, ``web`` and ``foxglove``."""
     fleet_history.add_command(sub)
     web_server.add_command(sub)
+    fleet_foxglove.add_command(sub)
