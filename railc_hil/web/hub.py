@@ -105,15 +105,16 @@ class Hub:
 
     def run(self) -> None:
         while not self.stop.is_set():
-            event, _ = self.feed.next(0.25)
+            event, lines = self.feed.next(0.25)
             if event is None:
                 continue
             with self.lock:
-                for message in self.messages(event):
+                for message in self.messages(event, bool(lines)):
                     self._broadcast(message)
 
-    def messages(self, event: tuple) -> Iterator[dict]:
-        """What the pages need to know after ``event`` was applied to the feed's state."""
+    def messages(self, event: tuple, new: bool) -> Iterator[dict]:
+        """What the pages need to know after ``event`` was applied to the feed's state (``new``:
+        it changed something: a pass summary seen before, live and from history, is not sent twice)."""
         kind, robot, arm, data = event
         if kind == "error":
             return
@@ -134,7 +135,7 @@ class Hub:
             yield {"type": "samples", "key": view.name, "run": run_id, "iteration": iteration, "t": t, "e": e}
             return
         yield {"type": "arm", "arm": head_json(view)}
-        if kind == "iteration" and data.get("run_id") == view.run_id:
+        if kind == "iteration" and new and data.get("run_id") == view.run_id:
             i = data.get("summary", {}).get("iteration")
             if i in view.summaries:
                 yield {"type": "pass", "key": view.name, "run": view.run_id, "pass": pass_json(view.summaries[i])}
