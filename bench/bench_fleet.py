@@ -128,6 +128,7 @@ class FoxgloveClient:
 
     def __init__(self, port: int) -> None:
         self.passes: set[tuple[str, int, int]] = set()
+        self.advertised: set[str] = set()
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, args=(port,), daemon=True)
         self.thread.start()
@@ -155,6 +156,7 @@ class FoxgloveClient:
                         ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                             {"id": c["id"], "channelId": c["id"]} for c in new]}))
                         subscribed.update({c["id"]: c["topic"] for c in new})
+                        self.advertised.update(c["topic"] for c in new)
                 elif message[0] == 1:
                     (sub,) = struct.unpack_from("<I", message, 1)
                     m = json.loads(message[13:])
@@ -332,6 +334,7 @@ def watch(folder: Path, endpoint: str, phase: tuple[int, Path, int, float, int],
     for name, keys in got.items():
         print(f"   {name:38s} {len(keys & expected.keys())} of {len(expected)}, missing "
               f"{sorted(expected.keys() - keys)[:5]}")
+    print(f"   (the foxglove client saw {len(fox.advertised)} pass topics advertised)")
     if tmux:
         lines = [line for line in screen.split("\n") if line.startswith("r") and "/arm" in line]
         print(f"   monitor --fleet in tmux: {len(lines)} arm lines on screen, "

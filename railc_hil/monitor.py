@@ -281,13 +281,15 @@ class Feed:
     ``state``: subscribed first, then caught up from history once at start (arms that are off
     but stored somewhere) and again whenever an arm's ``alive`` token appears (a robot that
     starts or restarts later), so nothing between history and live data is lost. Zenoh's
-    threads only enqueue; ``next`` applies in the caller's thread. ``close`` undeclares."""
+    threads only enqueue; ``next`` (or ``take``, ``apply``, ``catch_up``) applies in the caller's
+    thread. ``close`` undeclares."""
 
     def __init__(self, session: zenoh.Session, robot: str = "*", arm: str = "*", timeout: float = 3.0,
                  samples: bool = True) -> None:
         self.session, self.base, self.timeout = session, arm_prefix(robot, arm), timeout
         self.state = MonitorState()
         self.inbox: queue.Queue[Event] = queue.Queue()
+        self._came_up: list[tuple[str, str]] = []
         kinds = ("status", "iteration", "samples") if samples else ("status", "iteration")
         self._subscribers = [session.declare_subscriber(f"{self.base}/{kind}", _events_from(kind, self.inbox.put))
                              for kind in kinds]
@@ -298,17 +300,34 @@ class Feed:
 
     def next(self, wait: float | None) -> tuple[Event | None, list[str]]:
         """The next event (None if none came within ``wait`` s), applied, and its lines."""
-        try:
-            event = self.inbox.get(timeout=wait)
-        except queue.Empty:
+        event = self.take(wait)
+        if event is None:
             return None, []
+        lines = self.apply(event)
+        self.catch_up()
+        return event, lines
+
+    def take(self, wait: float | None) -> Event | None:
+        try:
+            return self.inbox.get(timeout=wait)
+        except queue.Empty:
+            return None
+
+    def apply(self, event: Event) -> list[str]:
+        """Apply ``event`` to ``state``; an arm that came up is caught up by the next catch_up
+        (subscribed already, so nothing between its history and live data is lost)."""
         kind, robot_name, arm_name, data = event
-        came_up = kind == "alive" and data and self.state.view(robot_name, arm_name).alive is not True
-        lines = self.state.apply(event)
-        if came_up:  # subscribed already, so nothing between the history and live data is lost
+        if kind == "alive" and data and self.state.view(robot_name, arm_name).alive is not True:
+            self._came_up.append((robot_name, arm_name))
+        return self.state.apply(event)
+
+    def catch_up(self) -> None:
+        """Ask the history of the arms that came up (it blocks up to ``timeout``: call it
+        outside any lock a reader of ``state`` takes)."""
+        while self._came_up:
+            robot_name, arm_name = self._came_up.pop()
             for past in history(self.session, arm_prefix(robot_name, arm_name), self.timeout):
                 self.inbox.put(past)
-        return event, lines
 
     def close(self) -> None:
         for sub in self._subscribers:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -136,3 +137,26 @@ def test_run_info_is_served_on_the_per_pass_tree_too(fleet_run) -> None:
         finally:
             stop.set()
             server.join(10)
+
+
+def test_history_server_command_serves_until_sigterm_and_exits_0(fleet_run, tmp_path) -> None:
+    config, run, live, endpoint, session = fleet_run
+    zfile = tmp_path / "client.json5"
+    zfile.write_text(json.dumps({"mode": "client", "scouting": {"multicast": {"enabled": False}},
+                                 "connect": {"endpoints": [endpoint]}}))
+    toml = tmp_path / "robot.toml"
+    toml.write_text(f'[store]\npath = "{config.store.path}"\n[telemetry]\nenabled = true\nrobot = "r1"\n'
+                    f'zenoh_config = "{zfile.name}"\n')
+    before = digest(config.store.path)
+    server = subprocess.Popen([sys.executable, "-m", "railc_hil.cli", "history-server", "--config", str(toml)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout.readline().startswith("history-server: serving railc/@v1/r1/arm/{history,run}/** from")
+        assert wait_for(lambda: len(replies(session, f"{PREFIX}/run/{run.run_id}/iteration/*")) == 3)
+        server.send_signal(signal.SIGTERM)
+        assert server.wait(timeout=15) == 0, server.stderr.read()
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+    assert digest(config.store.path) == before

@@ -105,12 +105,14 @@ class Hub:
 
     def run(self) -> None:
         while not self.stop.is_set():
-            event, lines = self.feed.next(0.25)
+            event = self.feed.take(0.25)
             if event is None:
                 continue
-            with self.lock:
+            with self.lock:  # a page's snapshot never sees the state half-applied
+                lines = self.feed.apply(event)
                 for message in self.messages(event, bool(lines)):
                     self._broadcast(message)
+            self.feed.catch_up()
 
     def messages(self, event: tuple, new: bool) -> Iterator[dict]:
         """What the pages need to know after ``event`` was applied to the feed's state (``new``:
