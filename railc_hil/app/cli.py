@@ -13,6 +13,7 @@ from typing import TextIO
 
 import numpy as np
 
+from railc_hil.app import fleet_commands
 from railc_hil.app.assemble import (
     LAWS,
     hardware_info,
@@ -334,6 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
     plant.set_defaults(func=cmd_sim_plant)
     monitor.add_commands(sub)
+    fleet_commands.add_commands(sub)
     return parser
 
 
