@@ -10,8 +10,15 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
+def var_beside(text: str) -> str:
+    """A shipped config's text for a copy written elsewhere: the shipped files keep their store
+    and plots in the checkout's var/ (``../var/`` from configs/, paths being relative to the
+    config's folder), a copy in a test's folder keeps them in a var/ beside it."""
+    return text.replace('"../var/', '"var/')
+
+
 @pytest.fixture
 def short_config_text() -> str:
     """The default experiment shortened to 0.5 s per pass, so CLI tests run in a second."""
-    text = (CONFIGS / "sim.toml").read_text()
+    text = var_beside((CONFIGS / "sim.toml").read_text())
     return text.replace("duration = 6.283185307179586", "duration = 0.5")

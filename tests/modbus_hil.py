@@ -9,7 +9,7 @@ from railc_hil.app.config import Config, load_config
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.runtime.session import Session
 from sim_backend.modbus.process import config_variant
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, var_beside
 
 SERIAL = CONFIGS / "serial.toml"
 MAP = CONFIGS / "dcs303-modbus.toml"
@@ -25,7 +25,7 @@ def experiment(tmp_path: Path, emulator: dict | None = None, retries: int = 2, r
     if command_timeout is not None:
         options["command_timeout"] = command_timeout
     path = tmp_path / "serial.toml"
-    path.write_text(config_variant(SERIAL.read_text(), options, **timing))
+    path.write_text(config_variant(var_beside(SERIAL.read_text()), options, **timing))
     return path
 
 

@@ -83,8 +83,8 @@ def config_file(tmp_path: Path, interface: str, channel: str) -> Path:
         ('channel = "railc-hil"', f'channel = "{channel}"'),
         ("duration = 6.283185307179586", f"duration = {DURATION}"),
         ("iterations = 16", f"iterations = {PASSES}"),
-        ('path = "var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"'),
-        ('plots_dir = "var/plots"', f'plots_dir = "{tmp_path / "plots"}"'),
+        ('path = "../var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"'),
+        ('plots_dir = "../var/plots"', f'plots_dir = "{tmp_path / "plots"}"'),
         # lockstep: the deadline only proves liveness (a busy machine must not make a sample stale)
         ("emulator_hooks = true", "emulator_hooks = true\nfeedback_deadline = 1.0"),
     ]

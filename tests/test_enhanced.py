@@ -151,7 +151,7 @@ def short(text: str, passes: int) -> str:
 def test_guard_demo_recovers_where_plain_railc_aborts(tmp_path) -> None:
     """alpha = 3: without the guard the run ends with an aborted pass; with it, it goes on and
     ends far below the first pass."""
-    text = short((CONFIGS / "guard-demo.toml").read_text(), 8).replace("var/", f"{tmp_path}/")
+    text = short((CONFIGS / "guard-demo.toml").read_text(), 8).replace("../var/", f"{tmp_path}/")
     guarded = parse_config(text)
     plain = with_overrides(
         parse_config(text.replace("[learning.guard]\nenabled = true", "[learning.guard]\nenabled = false"))
@@ -172,7 +172,7 @@ def scenario_config(tmp_path, **scenario: object) -> object:
     lines = "\n".join(f"{k} = {v!r}".replace("True", "true").replace("False", "false") for k, v in scenario.items())
     text = (CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", "duration = 0.3")
     text = text.replace("[plant.disturbance]", f"[plant.scenario]\n{lines}\n\n[plant.disturbance]")
-    return parse_config(text.replace("var/", f"{tmp_path}/"))
+    return parse_config(text.replace("../var/", f"{tmp_path}/"))
 
 
 def first_samples(config, passes: int = 2) -> list[np.ndarray]:
@@ -239,7 +239,7 @@ def test_guard_gives_up_after_max_recoveries_in_a_row() -> None:
 def test_guard_does_not_recover_a_trip_during_the_reset(tmp_path) -> None:
     """Rolling back the profile cannot help a reset move that trips (a jammed axis): the run
     must end aborted after the first such pass instead of re-enabling the drives again and again."""
-    text = short((CONFIGS / "guard-demo.toml").read_text(), 6).replace("var/", f"{tmp_path}/")
+    text = short((CONFIGS / "guard-demo.toml").read_text(), 6).replace("../var/", f"{tmp_path}/")
     text += "\n[reset]\nmode = 'move'\n\n[safety]\nfollowing_error_max = [1e-4, 1e-4, 1e-4]\n"
     config = parse_config(text)
     ref = make_reference(config)

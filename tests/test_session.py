@@ -25,7 +25,7 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.store import SIGNAL_NAMES, Store
 from railc_hil.hal.axes import Phase
 from railc_hil.runtime.session import Session
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, var_beside
 from tests.test_cli import railc
 
 FULL_DURATION = "duration = 6.283185307179586"
@@ -34,7 +34,7 @@ FULL_DURATION = "duration = 6.283185307179586"
 def experiment_text(duration: float = 0.5, extra: str = "") -> str:
     """configs/sim.toml with passes of ``duration`` s, plus ``extra`` TOML (tables sim.toml lacks,
     e.g. [safety], [reset], [clock], [service], [[backend.options.faults]])."""
-    text = (CONFIGS / "sim.toml").read_text()
+    text = var_beside((CONFIGS / "sim.toml").read_text())
     assert FULL_DURATION in text, "configs/sim.toml changed its duration line"
     return text.replace(FULL_DURATION, f"duration = {duration!r}") + "\n" + extra
 

@@ -28,7 +28,7 @@ from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import read_profile
 from railc_hil.data.store import Store, StoredProfile
 from railc_hil.telemetry import publisher as tm
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, var_beside
 
 PREFIX = "railc/@v1/deicer/arm"
 
@@ -57,7 +57,7 @@ def block_timeout(microseconds: int) -> dict:
 def experiment(tmp_path: Path, zenoh_config: Path | None, duration: float = 0.5, extra: str = "",
                **telemetry: object) -> Config:
     text = (CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", f"duration = {duration}")
-    text = text.replace('path = "var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"')
+    text = text.replace('path = "../var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"')
     settings = {"enabled": True, **telemetry}
     if zenoh_config is not None:
         settings["zenoh_config"] = str(zenoh_config)
@@ -510,7 +510,7 @@ def test_wrong_credentials_receive_nothing(tmp_path) -> None:
 
 
 def cli_config(tmp_path: Path, port: int, required: bool) -> Path:
-    text = (CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", "duration = 0.5")
+    text = var_beside((CONFIGS / "sim.toml").read_text()).replace("duration = 6.283185307179586", "duration = 0.5")
     zfile = zenoh_file(tmp_path / "z.json5", listen=[f"tcp/127.0.0.1:{port}"])
     path = tmp_path / "c.toml"
     text = text.replace('plots_dir = "var/plots"', 'plots_dir = "var/plots"\nplots = false')

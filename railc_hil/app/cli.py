@@ -205,7 +205,7 @@ def cmd_gain_bound(args: argparse.Namespace) -> int:
 
 def cmd_runs(args: argparse.Namespace) -> int:
     config = load_config(args.config)
-    with Store(config.store.path) as store:
+    with Store(config.store.path, read_only=True) as store:
         print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
               f"{'status':<11} {'from':>4}  reason")
         for r in store.runs():
@@ -217,7 +217,7 @@ def cmd_runs(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     out = args.output or Path(f"var/export/run-{args.run}" + (".npz" if args.format == "npz" else ""))
-    with Store(config.store.path) as store:
+    with Store(config.store.path, read_only=True) as store:
         written = export_run(store, args.run, args.format, out)
     for path in written:
         print(path)

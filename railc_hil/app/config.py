@@ -8,6 +8,7 @@ them at once, and the CLI exits with status 2.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -308,6 +309,8 @@ class ConfigError(Exception):
 
 
 def parse_config(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
+    """The validated config; with ``base_dir`` (load_config gives the file's folder) every relative
+    path in it, its defaults included, is anchored there (``anchor_paths``)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -316,14 +319,7 @@ def parse_config(text: str, source: str = "<config>", base_dir: Path | None = No
         config = Config.model_validate(data)
     except ValidationError as exc:
         raise ConfigError([line for err in exc.errors() for line in _describe(source, err)]) from exc
-    ref = config.reference
-    if isinstance(ref, CsvReference) and not ref.path.is_absolute() and base_dir is not None:
-        config = config.model_copy(update={"reference": ref.model_copy(update={"path": base_dir / ref.path})})
-    tel = config.telemetry
-    if tel.zenoh_config is not None and not tel.zenoh_config.is_absolute() and base_dir is not None:
-        moved = tel.model_copy(update={"zenoh_config": base_dir / tel.zenoh_config})
-        config = config.model_copy(update={"telemetry": moved})
-    return config
+    return config if base_dir is None else anchor_paths(config, base_dir)
 
 
 def load_config(path: Path) -> Config:
@@ -332,6 +328,52 @@ def load_config(path: Path) -> Config:
     except OSError as exc:
         raise ConfigError([f"{path}: cannot read config: {exc.strerror}"]) from exc
     return parse_config(text, str(path), path.parent)
+
+
+# backend.options keys that name files, at any depth of the options' tables and in lists. The
+# options belong to the backend, so they are recognised by name, here in one place:
+#   FILE_OPTIONS are always paths (a relative one is anchored like any path of the config);
+#   NAMED_OPTIONS are paths only with a folder part: a bare name is the system's to look up
+#   (``library = "DMC2610.dll"`` for the dynamic loader, ``ports = ["COM3"]``).
+FILE_OPTIONS = frozenset({"eds", "map", "capture"})
+NAMED_OPTIONS = frozenset({"library", "ports"})
+
+
+def anchor_paths(config: Config, base_dir: Path) -> Config:
+    """The config with every relative path taken from ``base_dir``, the config file's folder:
+    each ``Path`` field of every section (store.path, output.plots_dir, telemetry.zenoh_config,
+    a CSV reference, defaults included) and the path options of [backend.options]. So one
+    config file means one store and one set of files, whatever folder a command is typed in."""
+    base = Path(os.path.normpath(Path(base_dir).resolve()))
+    anchored = _anchor_model(config, base)
+    options = _anchor_options(config.backend.options, base)
+    return anchored.model_copy(update={"backend": anchored.backend.model_copy(update={"options": options})})
+
+
+def _anchor(path: Path, base: Path) -> Path:
+    # normpath: "configs/../var" prints as "var"; safe because ``base`` has no symlinks left
+    return path if path.is_absolute() else Path(os.path.normpath(base / path))
+
+
+def _anchor_model(model: BaseModel, base: Path) -> Any:
+    update = {}
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        if isinstance(value, Path):
+            update[name] = _anchor(value, base)
+        elif isinstance(value, BaseModel):
+            update[name] = _anchor_model(value, base)
+    return model.model_copy(update=update)
+
+
+def _anchor_options(value: Any, base: Path, key: str = "") -> Any:
+    if isinstance(value, dict):
+        return {k: _anchor_options(v, base, k) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_anchor_options(v, base, key) for v in value]
+    if isinstance(value, str) and value and (key in FILE_OPTIONS or (key in NAMED_OPTIONS and "/" in value)):
+        return str(_anchor(Path(value), base))
+    return value
 
 
 def _describe(source: str, err: Any) -> list[str]:

@@ -150,15 +150,26 @@ _RUN_COLUMNS = (
 
 
 class Store:
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, read_only: bool = False) -> None:
+        """Open (or create, with its folder) the store at ``path``. ``read_only``: what `runs`,
+        `export` and `plot` use; a missing file is a StoreError rather than a new empty store,
+        nothing is created or migrated, and SQLite itself refuses writes (mode=ro)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
+        if read_only:
+            if not path.is_file():
+                raise StoreError(f"{path}: no store here (store.path of the config; nothing has run with it yet?)")
+            self.db = sqlite3.connect(path.absolute().as_uri() + "?mode=ro", uri=True, isolation_level=None)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
         try:
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA foreign_keys=ON")
-            self._ensure_schema()
+            if read_only:
+                self._check_schema()
+            else:
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute("PRAGMA foreign_keys=ON")
+                self._ensure_schema()
         except BaseException:
             self.db.close()
             raise
@@ -216,6 +227,13 @@ class Store:
                 for statement in MIGRATIONS[target]:
                     db.execute(statement)
                 db.execute("UPDATE schema_version SET version = ?", (target,))
+
+    def _check_schema(self) -> None:
+        """A read-only store must already be at SCHEMA_VERSION: migrating is a write."""
+        version = self.schema_version()
+        if version != SCHEMA_VERSION:
+            raise StoreError(f"{self.path}: schema version {version}, this railc-hil reads {SCHEMA_VERSION}"
+                             + (" (a `railc-hil run` with this store migrates it)" if version < SCHEMA_VERSION else ""))
 
     def schema_version(self) -> int:
         return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])
