@@ -130,7 +130,7 @@ def test_cli_json_equals_in_process_run_bit_for_bit(tmp_path) -> None:
     config = with_overrides(parse_config(text), iterations=7)
     reference = make_reference(config)
     in_process = make_session(config, reference, make_law(config, reference.n_samples)).run(7)
-    assert len(from_cli) == 7
+    assert len(from_cli) == 7 and {r.pop("run_id") for r in from_cli} == {1}
     assert from_cli == [s.to_json() for s in in_process]
     assert from_cli[4]["max_abs_error"] != from_cli[0]["max_abs_error"]  # the rows differ: it learns
 

@@ -1,130 +1,28 @@
-"""The ``railc-hil`` command."""
+"""railc-hil: the RAILC hardware-in-the-loop controller of the de-icing robot's arm.
+
+Building the parser imports only the standard library: NumPy, pydantic, matplotlib and Zenoh
+are imported by the commands that use them, so `railc-hil CMD --help` answers at once
+(bench/bench_help.py measures it).
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+import os
 import sys
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
-import numpy as np
-
-from railc_hil.app.assemble import (
-    LAWS,
-    make_reference,
-    spectral_radius,
-    stable_gain_scale,
-    with_overrides,
-)
-from railc_hil.app.config import Config, ConfigError, load_config
-from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
-from railc_hil.control.laws import LearningLaw
-from railc_hil.control.trajectory import Reference, ReferenceError
-from railc_hil.data.export import export_run
-from railc_hil.data.metrics import IterationSummary
-from railc_hil.data.profile_file import ProfileError
-from railc_hil.data.signals import PassSignals
-from railc_hil.data.states import PassStatus, RunStatus
-from railc_hil.data.store import Store, StoreError
-from railc_hil.hal.registry import BackendError, emulator_server
-from railc_hil.report import plots, table1
-from railc_hil.runtime.session import EXIT_ABORTED, Session
-from railc_hil.telemetry import monitor
-from railc_hil.telemetry.publisher import TelemetryError
+if TYPE_CHECKING:
+    from railc_hil.app.config import Config
+    from railc_hil.app.run_table import RunOutcome
+    from railc_hil.control.trajectory import Reference
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
+EXIT_UNSTABLE = 1  # gain-bound: the configured gains make the sampled loop unstable
 EXIT_USAGE = 2
-
-
-class Progress:
-    """A one-line bar on a terminal; silent when stderr is a file (the daemon's journal)."""
-
-    def __init__(self, total: int, out: TextIO) -> None:
-        self.total, self.out, self.t0 = total, out, time.perf_counter()
-        self.live = out.isatty()
-
-    def update(self, done: int) -> None:
-        if self.live:
-            width = 30
-            filled = int(width * done / max(self.total, 1))
-            elapsed = time.perf_counter() - self.t0
-            bar = "#" * filled + "." * (width - filled)
-            self.out.write(f"\r[{bar}] {done}/{self.total} passes {elapsed:5.1f} s")
-            self.out.flush()
-
-    def finish(self) -> None:
-        if self.live:
-            self.out.write("\n")
-
-
-def _cells(values: list, fmt: str, width: int) -> str:
-    return " ".join(f"{x:{fmt}}" if x is not None else f"{'-':>{width}}" for x in values)
-
-
-def row(summary: IterationSummary) -> str:
-    e = _cells(summary.max_abs_error, "9.2e", 9)
-    r = _cells(summary.rms_error, "9.2e", 9)
-    tau = _cells(summary.peak_torque, "6.1f", 6)
-    sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
-    line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
-    if summary.status != PassStatus.COMPLETED:
-        line += f"   ABORTED: {summary.reason}"
-    return line + (f"\n     {summary.guard}" if summary.guard else "")
-
-
-HEADER = (
-    f"{'it':>3}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'rms e1':>9} {'rms e2':>9} {'rms e3':>9}"
-    f"   {'|tau1|':>6} {'|tau2|':>6} {'|tau3|':>6}   {'sat':>4} {'':>4} {'':>4}"
-)
-
-
-@dataclass
-class RunOutcome:
-    run_id: int = 0
-    summaries: list[IterationSummary] = field(default_factory=list)
-    first_q: np.ndarray | None = None
-    last_q: np.ndarray | None = None
-    status: RunStatus = RunStatus.COMPLETED
-
-
-class TablePrinter(RunObserver):
-    """`railc-hil run`: a header, a row per pass (and a JSON line with --json), the progress bar."""
-
-    def __init__(self, config: Config, as_json: bool, human: TextIO) -> None:
-        self.config, self.as_json, self.human = config, as_json, human
-        self.outcome = RunOutcome()
-        self.progress: Progress | None = None
-
-    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
-        self.outcome.run_id = run_id
-        self.progress = Progress(self.config.run.iterations - law.iteration, sys.stderr)
-        start = f", continuing at iteration {law.iteration}" if resumed else ""
-        print(f"run {run_id}: law {self.config.learning.law}, backend {self.config.backend.name}, "
-              f"Ts {reference.sample_time * 1e3:g} ms, {reference.n_samples} samples/pass{start}", file=self.human)
-        print(HEADER, file=self.human)
-
-    def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
-        outcome = self.outcome
-        outcome.summaries.append(summary)
-        if signals is not None and summary.status == PassStatus.COMPLETED:
-            if outcome.first_q is None:
-                outcome.first_q = signals.q
-            outcome.last_q = signals.q
-        if self.as_json:
-            print(json.dumps(summary.to_json()), flush=True)
-        assert self.progress is not None
-        self.progress.update(len(outcome.summaries))
-        if self.progress.live:
-            self.human.write("\r\033[K")
-        print(row(summary), file=self.human, flush=True)
-
-    def finished(self, session: Session) -> None:
-        if self.progress is not None:
-            self.progress.finish()
+EXIT_PIPE = 128 + 13  # stdout closed early (`railc-hil runs | head`): what a shell reports for SIGPIPE
 
 
 def execute(
@@ -134,10 +32,16 @@ def execute(
     human: TextIO,
     resume: int | None = None,
     profile: Path | None = None,
+    quiet: bool = False,
 ) -> RunOutcome:
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes."""
+    from railc_hil.app.assemble import make_reference
+    from railc_hil.app.progress import Progress
+    from railc_hil.app.run_sequence import RunPlan, execute_run
+    from railc_hil.app.run_table import TablePrinter
+
     warn_if_unstable(config, make_reference(config))
-    printer = TablePrinter(config, as_json, human)
+    printer = TablePrinter(config, as_json, human, Progress.on_terminal(quiet), quiet)
     result = execute_run(config, config_text, RunPlan(config.run.iterations, resume=resume, profile=profile), printer)
     outcome = printer.outcome
     outcome.status = result.status
@@ -145,11 +49,13 @@ def execute(
         print(f"run {result.run_id} {result.status}: {result.reason}; completed passes are stored, "
               f"`railc-hil run --resume {result.run_id}` continues", file=human)
     if config.output.plots and outcome.last_q is not None:
-        write_plots(config, make_reference(config), outcome, human)
+        write_plots(config, make_reference(config), outcome, None if quiet else human)
     return outcome
 
 
-def write_plots(config: Config, reference: Reference, outcome: RunOutcome, human: TextIO) -> None:
+def write_plots(config: Config, reference: Reference, outcome: RunOutcome, human: TextIO | None) -> None:
+    from railc_hil.report import plots
+
     folder = config.output.plots_dir / f"run-{outcome.run_id}"
     folder.mkdir(parents=True, exist_ok=True)
     law = config.learning.law
@@ -163,25 +69,33 @@ def write_plots(config: Config, reference: Reference, outcome: RunOutcome, human
             f"{law}: q vs q_d, first and last pass",
         ),
     ]
-    print("plots: " + ", ".join(str(p) for p in made), file=human)
+    if human is not None:
+        print("plots: " + ", ".join(str(p) for p in made), file=human)
 
 
 def exit_code(outcome: RunOutcome) -> int:
+    from railc_hil.data.states import RunStatus
+    from railc_hil.runtime.session import EXIT_ABORTED
+
     return EXIT_ABORTED if outcome.status == RunStatus.ABORTED else 0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
-    return exit_code(execute(config, text, args.json, human, args.resume, args.profile))
+    return exit_code(execute(config, text, args.json, human, args.resume, args.profile, args.quiet))
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    from railc_hil.app.assemble import with_overrides
+    from railc_hil.data.states import RunStatus
+    from railc_hil.report import table1
+
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
     results = {}
     for law in ("asl-pd", "railc"):
-        outcome = execute(with_overrides(config, law=law), text, args.json, human)
+        outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet)
         if outcome.status != RunStatus.COMPLETED:
             return exit_code(outcome)
         results[law] = outcome.summaries
@@ -190,31 +104,62 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def gain_check(config: Config, reference: Reference) -> tuple[float, float]:
+    """(worst spectral radius, largest stable scale) of the configured gains; radius >= 1 diverges."""
+    from railc_hil.app.assemble import spectral_radius, stable_gain_scale
+
+    return spectral_radius(config, reference), stable_gain_scale(config, reference)
+
+
+def scale_statement(config: Config, scale: float) -> str:
+    """The bound as what it is: one factor on Kp and Kd together, not a limit on each."""
+    kp = [round(k * scale, 2) for k in config.gains.kp]
+    kd = [round(k * scale, 2) for k in config.gains.kd]
+    return (f"stable while Kp and Kd are scaled together by a factor s < {scale:.3f} "
+            f"(one factor for both; at s = {scale:.3f}: Kp = {kp}, Kd = {kd})")
+
+
 def cmd_gain_bound(args: argparse.Namespace) -> int:
+    from railc_hil.app.assemble import make_reference
+
     config, _ = _load(args)
     reference = make_reference(config)
-    radius, scale = spectral_radius(config, reference), stable_gain_scale(config, reference)
-    kp, kd = config.gains.kp, config.gains.kd
+    radius, scale = gain_check(config, reference)
     verdict = "stable" if radius < 1 else "UNSTABLE"
-    print(f"Ts = {reference.sample_time * 1e3:g} ms, Kp = {kp}, Kd = {kd}")
+    print(f"Ts = {reference.sample_time * 1e3:g} ms, Kp = {config.gains.kp}, Kd = {config.gains.kd}")
     print(f"worst spectral radius along the reference: {radius:.4f} ({verdict})")
-    print(f"largest stable scale of these gains: {scale:.3f}x, i.e. Kp < {[round(k * scale, 2) for k in kp]},"
-          f" Kd < {[round(k * scale, 2) for k in kd]}")
-    return 0
+    print(scale_statement(config, scale))
+    return 0 if radius < 1 else EXIT_UNSTABLE
 
 
 def cmd_runs(args: argparse.Namespace) -> int:
+    import json
+    from dataclasses import asdict
+
+    from railc_hil.app.config import load_config
+    from railc_hil.data.store import Store
+
     config = load_config(args.config)
     with Store(config.store.path, read_only=True) as store:
-        print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
-              f"{'status':<11} {'from':>4}  reason")
-        for r in store.runs():
-            print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<10} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
-                  f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  {r.reason or ''}")
+        runs = store.runs()
+    if args.json:
+        for r in runs:
+            info = asdict(r)
+            print(json.dumps({"run_id": info.pop("id"), **info}))
+        return 0
+    print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
+          f"{'status':<11} {'from':>4}  reason")
+    for r in runs:
+        print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<10} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
+              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  {r.reason or ''}")
     return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    from railc_hil.app.config import load_config
+    from railc_hil.data.export import export_run
+    from railc_hil.data.store import Store
+
     config = load_config(args.config)
     out = args.output or Path(f"var/export/run-{args.run}" + (".npz" if args.format == "npz" else ""))
     with Store(config.store.path, read_only=True) as store:
@@ -225,97 +170,172 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_daemon(args: argparse.Namespace) -> int:
+    from railc_hil.app.assemble import make_reference
+    from railc_hil.app.config import load_config
     from railc_hil.app.daemon import run_daemon
+    from railc_hil.app.journal import prefix
 
     config = load_config(args.config)
+    radius, scale = gain_check(config, make_reference(config))
+    if radius >= 1:
+        print(f"{prefix(logging.ERROR)}error: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled "
+              f"loop unstable at Ts = {config.timing.sample_time:g} s (spectral radius {radius:.2f}); the daemon "
+              f"refuses them: {scale_statement(config, scale)}", file=sys.stderr)
+        return EXIT_USAGE
     return run_daemon(config, args.config.read_text())
 
 
 def cmd_sim_plant(args: argparse.Namespace) -> int:
     """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
+    from railc_hil.app.config import load_config
+    from railc_hil.hal.registry import emulator_server
+
     config = load_config(args.config)
     kind, endpoint = ("can", args.can) if args.can is not None else ("serial", args.serial or "")
     return emulator_server(kind)(config, endpoint)
 
 
 def warn_if_unstable(config: Config, reference: Reference) -> None:
-    radius = spectral_radius(config, reference)
+    radius, scale = gain_check(config, reference)
     if radius >= 1:
-        scale = stable_gain_scale(config, reference)
         print(f"warning: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled loop unstable "
-              f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; stable below {scale:.2f}x "
-              "these gains, docs/gain-bound.md)", file=sys.stderr)
+              f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; {scale_statement(config, scale)}; "
+              "docs/gain-bound.md)", file=sys.stderr)
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
+    from railc_hil.app.assemble import LAWS, with_overrides
+    from railc_hil.app.config import load_config
+
+    law = getattr(args, "law", None)
+    if law is not None and law not in LAWS:
+        args.parser.error(f"argument --law: invalid choice: {law!r} (choose from {', '.join(LAWS)})")
     config = load_config(args.config)
-    config = with_overrides(config, iterations=args.iterations, law=getattr(args, "law", None))
+    config = with_overrides(config, iterations=getattr(args, "iterations", None), law=law)
     return config, args.config.read_text()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="railc-hil", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
+    return value
 
-    def with_config(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="TOML config (default: %(default)s)")
+
+class _Version(argparse.Action):
+    """--version, looked up only when asked (importlib.metadata is not free)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print the installed version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> None:
+        from importlib.metadata import version
+
+        print(f"railc-hil {version('railc-hil')}")
+        parser.exit()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from railc_hil.telemetry import commands as telemetry_commands
+
+    parser = argparse.ArgumentParser(prog="railc-hil", description=__doc__.split("\n")[0])
+    parser.add_argument("--version", action=_Version)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, help: str, func) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help, description=help)
+        p.set_defaults(func=func, parser=p)
         return p
 
-    def common(p: argparse.ArgumentParser) -> None:
+    def with_config(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, metavar="FILE",
+                       help="TOML config; its relative paths are taken from its folder (default: %(default)s)")
+        return p
+
+    def passes(p: argparse.ArgumentParser) -> None:
         with_config(p)
-        p.add_argument("--iterations", type=int, help="passes to run (overrides run.iterations)")
-        p.add_argument("--json", action="store_true", help="one JSON object per iteration on stdout")
+        p.add_argument("--iterations", type=_positive, metavar="N",
+                       help="passes to run (default: the config's run.iterations)")
+        p.add_argument("--json", action="store_true",
+                       help="one JSON object per pass on stdout, each with its run_id; the table goes to stderr")
+        p.add_argument("-q", "--quiet", action="store_true", help="no table and no progress bar")
 
-    run = sub.add_parser("run", help="run the learning loop on the configured backend")
-    common(run)
-    run.add_argument("--law", choices=LAWS, help="learning law (overrides learning.law)")
+    run = command("run", "run the learning loop on the configured backend", cmd_run)
+    passes(run)
+    run.add_argument("--law", metavar="LAW",
+                     help="learning law (default: the config's learning.law): pd, asl-pd, railc, arimoto-p, "
+                          "arimoto-pd, railc-lead, railc-q, railc-adaptive (docs/learning.md)")
     start = run.add_mutually_exclusive_group()
-    start.add_argument("--resume", type=int, metavar="RUN", help="continue from RUN's last completed pass")
+    start.add_argument("--resume", type=int, metavar="RUN",
+                       help="continue from RUN's last completed pass (default: start from zero)")
     start.add_argument("--profile", type=Path, metavar="FILE", help="start from a profile file (.npz)")
-    run.set_defaults(func=cmd_run)
 
-    compare = sub.add_parser("compare", help="run ASL-PD and RAILC and print Table I beside the paper's")
-    common(compare)
-    compare.set_defaults(func=cmd_compare)
+    passes(command("compare", "run ASL-PD and RAILC and print Table I beside the paper's", cmd_compare))
 
-    bound = with_config(sub.add_parser("gain-bound", help="the sampled-data stability bound of the gains"))
-    bound.set_defaults(func=cmd_gain_bound, iterations=None)
+    with_config(command("gain-bound", "the sampled-data stability bound of the gains (exit 1 if unstable)",
+                        cmd_gain_bound))
 
-    runs = with_config(sub.add_parser("runs", help="list the stored runs"))
-    runs.set_defaults(func=cmd_runs)
+    runs = with_config(command("runs", "list the stored runs (reads the store, never creates it)", cmd_runs))
+    runs.add_argument("--json", action="store_true", help="one JSON object per run (with its run_id)")
 
-    export = with_config(sub.add_parser("export", help="export a stored run to CSV files or one NPZ"))
+    export = with_config(command("export", "export a stored run to CSV files or one NPZ", cmd_export))
     export.add_argument("run", type=int, metavar="RUN")
-    export.add_argument("--format", choices=("csv", "npz"), default="npz")
-    export.add_argument("-o", "--output", type=Path, help="file (npz) or folder (csv)")
-    export.set_defaults(func=cmd_export)
+    export.add_argument("--format", choices=("csv", "npz"), default="npz", help="default: %(default)s")
+    export.add_argument("-o", "--output", type=Path,
+                        help="file (npz) or folder (csv) (default: var/export/run-RUN[.npz] here)")
 
-    daemon = with_config(sub.add_parser("daemon", help="the long-running service (systemd Type=notify)"))
-    daemon.set_defaults(func=cmd_daemon)
+    with_config(command("daemon", "the long-running service (systemd Type=notify; refuses unstable gains)",
+                        cmd_daemon))
 
-    plant = with_config(sub.add_parser("sim-plant", help="serve the emulated plant over CAN or serial"))
+    plant = with_config(command("sim-plant", "serve the emulated plant over CAN or serial", cmd_sim_plant))
     wire = plant.add_mutually_exclusive_group(required=True)
     wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
     wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
                       help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
                            "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
-    plant.set_defaults(func=cmd_sim_plant)
-    monitor.add_commands(sub)
+    telemetry_commands.add_commands(sub)
     return parser
+
+
+def _error(text: str) -> None:
+    from railc_hil.app.journal import prefix
+
+    print(f"{prefix(logging.ERROR)}{text}", file=sys.stderr)
+
+
+def _stdout_closed() -> int:
+    """The reader of stdout went away: say nothing more (the interpreter's last flush included)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    return EXIT_PIPE
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    # imported once the command is known, so that --help pays for none of them
+    from railc_hil.app.config import ConfigError
+    from railc_hil.app.journal import configure_logging
+    from railc_hil.control.trajectory import ReferenceError
+    from railc_hil.data.profile_file import ProfileError
+    from railc_hil.data.store import StoreError
+    from railc_hil.hal.registry import BackendError
+    from railc_hil.telemetry.publisher import TelemetryError
+
+    configure_logging(logging.WARNING)
     try:
         return args.func(args)
     except ConfigError as exc:
         for line in exc.lines:
-            print(f"config error: {line}", file=sys.stderr)
+            _error(f"config error: {line}")
         return EXIT_USAGE
     except (ReferenceError, BackendError, StoreError, ProfileError, TelemetryError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        _error(f"error: {exc}")
         return EXIT_USAGE
+    except BrokenPipeError:
+        return _stdout_closed()
 
 
 if __name__ == "__main__":

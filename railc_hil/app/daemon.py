@@ -10,9 +10,9 @@ for a person. systemd's readiness and watchdog notifications are sent when NOTIF
 from __future__ import annotations
 
 import logging
-import sys
 
 from railc_hil.app.config import Config
+from railc_hil.app.journal import configure_logging
 from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
 from railc_hil.app.sd_notify import Notifier
 from railc_hil.control.laws import LearningLaw
@@ -55,9 +55,9 @@ class SystemdReporter(RunObserver):
 
 
 def run_daemon(config: Config, config_text: str) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr,
-                        force=True)
+    configure_logging(logging.INFO, force=True)  # with syslog priorities when stderr is the journal
     plan = RunPlan(config.service.passes or None, config.service.period)
     result = execute_run(config, config_text, plan, SystemdReporter(config, Notifier.from_env()))
-    log.info("run %d %s%s", result.run_id, result.status, f": {result.reason}" if result.reason else "")
+    level = logging.ERROR if result.status == RunStatus.ABORTED else logging.INFO
+    log.log(level, "run %d %s%s", result.run_id, result.status, f": {result.reason}" if result.reason else "")
     return EXIT_ABORTED if result.status == RunStatus.ABORTED else 0

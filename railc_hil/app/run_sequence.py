@@ -20,6 +20,8 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
 from railc_hil.data.store import Store, StoredProfile
 from railc_hil.hal.registry import create_backend
+from railc_hil.runtime.loop import SampleHook
+from railc_hil.runtime.sample_hooks import combine
 from railc_hil.runtime.session import Session
 from railc_hil.telemetry.publisher import start_telemetry
 
@@ -51,6 +53,10 @@ class RunObserver:
     def on_status(self, state: LoopState, iteration: int, reason: str | None) -> None: ...
 
     def keepalive(self) -> None: ...
+
+    def sample_hook(self, sample_time: float) -> SampleHook | None:
+        """A hook on the loop's decimated samples (a progress bar), or None."""
+        return None
 
     def finished(self, session: Session) -> None:
         """The axes are closed; called also when the run ended in an exception."""
@@ -89,8 +95,9 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
             if published.on_status is not None:
                 published.on_status(state, iteration, reason)
 
+        on_sample = combine(published.on_sample, observer.sample_hook(reference.sample_time))
         session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
-                               published.on_sample, on_status, axes=axes)
+                               on_sample, on_status, axes=axes)
         session.stop_on_signals()
         try:
             with store.recording_failure(run_id):

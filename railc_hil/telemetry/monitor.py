@@ -21,9 +21,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import zenoh
-from pydantic import TypeAdapter, ValidationError
 
-from railc_hil.app.config import KeyChunk, TelemetrySection
 from railc_hil.data.profile_file import write_profile
 from railc_hil.data.store import StoredProfile
 from railc_hil.telemetry.publisher import (
@@ -321,14 +319,7 @@ def fetch_profile(session: zenoh.Session, robot: str, arm: str, run: int | None 
                          "telemetry enabled, and are --robot / --arm right?")
 
 
-# -- commands ---------------------------------------------------------------------------------
-
-
-def _chunk(text: str) -> str:
-    try:
-        return TypeAdapter(KeyChunk).validate_python(text)
-    except ValidationError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not one key chunk (letters, digits, _ . -)") from None
+# -- commands (their arguments: railc_hil/telemetry/commands.py) ------------------------------
 
 
 def open_waiting(connect: str | None, zenoh_config: Path | None, until: float | None) -> zenoh.Session | None:
@@ -375,31 +366,3 @@ def cmd_fetch_profile(args: argparse.Namespace) -> int:
     print(f"{args.output}: profile of run {profile.run_id} iteration {profile.iteration} ({n} samples x {axes} axes,"
           f" Ts {profile.sample_time:g} s); `railc-hil run --profile {args.output}` continues from it")
     return 0
-
-
-def add_commands(sub: argparse._SubParsersAction) -> None:
-    """The ``monitor`` and ``fetch-profile`` subcommands of ``railc-hil``."""
-    defaults = TelemetrySection()
-
-    def zenoh_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--connect", metavar="ENDPOINT",
-                       help="Zenoh endpoint of the robot (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
-        p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                       help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
-
-    mon = sub.add_parser("monitor", help="live view of arms' telemetry over Zenoh (history first)")
-    zenoh_options(mon)
-    mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
-    mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
-    mon.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
-    mon.set_defaults(func=cmd_monitor)
-
-    fetch = sub.add_parser("fetch-profile", help="save a learned profile from a robot's history to a file")
-    zenoh_options(fetch)
-    fetch.add_argument("--robot", type=_chunk, default=defaults.robot, help="default: %(default)s")
-    fetch.add_argument("--arm", type=_chunk, default=defaults.arm, help="default: %(default)s")
-    fetch.add_argument("--run", type=int, help="the run (default: the newest with a profile)")
-    fetch.add_argument("--iteration", type=int, help="the pass the profile was learned from (needs --run)")
-    fetch.add_argument("--timeout", type=float, default=5.0, help="s to wait for the reply (default: %(default)s)")
-    fetch.add_argument("-o", "--output", type=Path, required=True, metavar="FILE", help="profile file (.npz)")
-    fetch.set_defaults(func=cmd_fetch_profile)

@@ -1,0 +1,95 @@
+"""What `railc-hil run` and `compare` print while a run goes: a header, a row per pass, one JSON
+line per pass with --json (each with its ``run_id``), and the progress bar (railc_hil.app.progress).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import TextIO
+
+import numpy as np
+
+from railc_hil.app.config import Config
+from railc_hil.app.progress import Progress
+from railc_hil.app.run_sequence import RunObserver
+from railc_hil.control.laws import LearningLaw
+from railc_hil.control.trajectory import Reference
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.signals import PassSignals
+from railc_hil.data.states import PassStatus, RunStatus
+from railc_hil.runtime.session import Session
+
+
+def _cells(values: list, fmt: str, width: int) -> str:
+    return " ".join(f"{x:{fmt}}" if x is not None else f"{'-':>{width}}" for x in values)
+
+
+def row(summary: IterationSummary) -> str:
+    e = _cells(summary.max_abs_error, "9.2e", 9)
+    r = _cells(summary.rms_error, "9.2e", 9)
+    tau = _cells(summary.peak_torque, "6.1f", 6)
+    sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
+    line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
+    if summary.status != PassStatus.COMPLETED:
+        line += f"   ABORTED: {summary.reason}"
+    return line + (f"\n     {summary.guard}" if summary.guard else "")
+
+
+HEADER = (
+    f"{'it':>3}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'rms e1':>9} {'rms e2':>9} {'rms e3':>9}"
+    f"   {'|tau1|':>6} {'|tau2|':>6} {'|tau3|':>6}   {'sat':>4} {'':>4} {'':>4}"
+)
+
+
+def json_line(run_id: int, summary: IterationSummary) -> str:
+    """One pass as a JSON object, with the run it belongs to first."""
+    return json.dumps({"run_id": run_id, **summary.to_json()})
+
+
+@dataclass
+class RunOutcome:
+    run_id: int = 0
+    summaries: list[IterationSummary] = field(default_factory=list)
+    first_q: np.ndarray | None = None
+    last_q: np.ndarray | None = None
+    status: RunStatus = RunStatus.COMPLETED
+
+
+class TablePrinter(RunObserver):
+    """`railc-hil run`: a header and a row per pass on ``human`` (unless quiet), a JSON line per
+    pass on stdout with --json, and the progress bar."""
+
+    def __init__(self, config: Config, as_json: bool, human: TextIO, progress: Progress, quiet: bool = False) -> None:
+        self.config, self.as_json, self.human, self.progress, self.quiet = config, as_json, human, progress, quiet
+        self.outcome = RunOutcome()
+
+    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
+        self.outcome.run_id = run_id
+        self.progress.start(self.config.run.iterations, law.iteration, reference.n_samples)
+        start = f", continuing at iteration {law.iteration}" if resumed else ""
+        self._say(f"run {run_id}: law {self.config.learning.law}, backend {self.config.backend.name}, "
+                  f"Ts {reference.sample_time * 1e3:g} ms, {reference.n_samples} samples/pass{start}\n{HEADER}")
+
+    def sample_hook(self, sample_time: float):
+        return self.progress.sample_hook(sample_time)
+
+    def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
+        outcome = self.outcome
+        outcome.summaries.append(summary)
+        if signals is not None and summary.status == PassStatus.COMPLETED:
+            if outcome.first_q is None:
+                outcome.first_q = signals.q
+            outcome.last_q = signals.q
+        if self.as_json:
+            print(json_line(outcome.run_id, summary), flush=True)
+        self.progress.pass_done(summary.iteration)
+        self._say(row(summary))
+
+    def finished(self, session: Session) -> None:
+        self.progress.finish()
+
+    def _say(self, text: str) -> None:
+        if not self.quiet:
+            with self.progress.hidden():
+                print(text, file=self.human, flush=True)

@@ -1,0 +1,63 @@
+"""The arguments of `railc-hil monitor` and `railc-hil fetch-profile`, kept apart from
+railc_hil.telemetry.monitor so that building the parser (and every `--help`) imports neither
+Zenoh nor NumPy nor pydantic; the commands import the monitor when they run."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+# TelemetrySection's defaults of telemetry.robot and telemetry.arm (tests/test_cli_basics.py keeps
+# them equal), spelled out so that the help can show them without importing the config models
+DEFAULT_ROBOT, DEFAULT_ARM = "deicer", "arm"
+
+
+def _chunk(text: str) -> str:
+    """An argparse type: one Zenoh key chunk, checked as the config checks telemetry.robot."""
+    from pydantic import TypeAdapter, ValidationError
+
+    from railc_hil.app.config import KeyChunk
+
+    try:
+        return TypeAdapter(KeyChunk).validate_python(text)
+    except ValidationError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not one key chunk (letters, digits, _ . -)") from None
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    from railc_hil.telemetry.monitor import cmd_monitor as run
+
+    return run(args)
+
+
+def cmd_fetch_profile(args: argparse.Namespace) -> int:
+    from railc_hil.telemetry.monitor import cmd_fetch_profile as run
+
+    return run(args)
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """The ``monitor`` and ``fetch-profile`` subcommands of ``railc-hil``."""
+
+    def zenoh_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--connect", metavar="ENDPOINT",
+                       help="Zenoh endpoint of the robot (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
+        p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                       help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
+
+    mon = sub.add_parser("monitor", help="live view of arms' telemetry over Zenoh (history first)")
+    zenoh_options(mon)
+    mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
+    mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
+    mon.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
+    mon.set_defaults(func=cmd_monitor)
+
+    fetch = sub.add_parser("fetch-profile", help="save a learned profile from a robot's history to a file")
+    zenoh_options(fetch)
+    fetch.add_argument("--robot", type=_chunk, default=DEFAULT_ROBOT, help="default: %(default)s")
+    fetch.add_argument("--arm", type=_chunk, default=DEFAULT_ARM, help="default: %(default)s")
+    fetch.add_argument("--run", type=int, help="the run (default: the newest with a profile)")
+    fetch.add_argument("--iteration", type=int, help="the pass the profile was learned from (needs --run)")
+    fetch.add_argument("--timeout", type=float, default=5.0, help="s to wait for the reply (default: %(default)s)")
+    fetch.add_argument("-o", "--output", type=Path, required=True, metavar="FILE", help="profile file (.npz)")
+    fetch.set_defaults(func=cmd_fetch_profile)
