@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from railc_hil.data.store import Store
+from railc_hil.report.run_plots import store_folder
 
 
 def railc(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -33,9 +34,9 @@ def test_run_json_store_and_plots(tmp_path, short_config_text) -> None:
         assert run.iterations == 3 and run.law == "railc"
         assert [s.max_abs_error for s in store.summaries(run.id)] == [r["max_abs_error"] for r in rows]
         assert store.profile(run.id).feedforward.shape == (500, 3)
-    for name in ("max-error.png", "tracking.png"):
-        png = tmp_path / f"var/plots/run-{run.id}/{name}"
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    folder = store_folder(tmp_path / "var/plots", tmp_path / "var/railc-hil.sqlite") / f"run-{run.id}"
+    for name in ("max-error.png", "tracking.png", "error.png", "feedforward.png"):
+        assert (folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_law_override(tmp_path, short_config_text) -> None:

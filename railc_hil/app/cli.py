@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from railc_hil.app.config import Config
     from railc_hil.app.run_table import RunOutcome
     from railc_hil.control.trajectory import Reference
+    from railc_hil.report.run_plots import PlotSpec
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
 EXIT_UNSTABLE = 1  # gain-bound: the configured gains make the sampled loop unstable
@@ -48,29 +49,22 @@ def execute(
     if result.reason:
         print(f"run {result.run_id} {result.status}: {result.reason}; completed passes are stored, "
               f"`railc-hil run --resume {result.run_id}` continues", file=human)
-    if config.output.plots and outcome.last_q is not None:
-        write_plots(config, make_reference(config), outcome, None if quiet else human)
+    if config.output.plots and any(s.status == "completed" for s in outcome.summaries):
+        from railc_hil.app.plotting import plot_spec
+
+        written = write_plots(config, outcome.run_id, plot_spec(config, outcome.command_mode))
+        if not quiet:
+            print("plots: " + ", ".join(str(p) for p in written), file=human)
     return outcome
 
 
-def write_plots(config: Config, reference: Reference, outcome: RunOutcome, human: TextIO | None) -> None:
-    from railc_hil.report import plots
+def write_plots(config: Config, run_id: int, spec: PlotSpec, passes: list[int] | None = None) -> list[Path]:
+    """A stored run's figures, read back from the store (railc_hil.report.run_plots)."""
+    from railc_hil.data.store import Store
+    from railc_hil.report.run_plots import plot_run
 
-    folder = config.output.plots_dir / f"run-{outcome.run_id}"
-    folder.mkdir(parents=True, exist_ok=True)
-    law = config.learning.law
-    done = [s for s in outcome.summaries if s.status == "completed"]
-    made = [
-        plots.error_trend(done, folder / "max-error.png", f"{law}: max |e_j| per iteration"),
-        plots.tracking(
-            reference,
-            {f"iteration {done[0].iteration}": outcome.first_q, f"iteration {done[-1].iteration}": outcome.last_q},
-            folder / "tracking.png",
-            f"{law}: q vs q_d, first and last pass",
-        ),
-    ]
-    if human is not None:
-        print("plots: " + ", ".join(str(p) for p in made), file=human)
+    with Store(config.store.path, read_only=True) as store:
+        return plot_run(store, run_id, config.output.plots_dir, spec, passes)
 
 
 def exit_code(outcome: RunOutcome) -> int:
@@ -93,14 +87,40 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
-    results = {}
+    results, outcomes = {}, []
     for law in ("asl-pd", "railc"):
         outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet)
         if outcome.status != RunStatus.COMPLETED:
             return exit_code(outcome)
         results[law] = outcome.summaries
+        outcomes.append(outcome)
     print("\nTable I, max |e_j| (paper vs ours; see docs/table1.md for why they differ)", file=human)
     print(table1.format_table(results), file=human)
+    if config.output.plots:
+        from railc_hil.app.plotting import plot_spec
+        from railc_hil.data.store import Store
+        from railc_hil.report.run_plots import plot_comparison
+
+        with Store(config.store.path, read_only=True) as store:
+            path = plot_comparison(store, [o.run_id for o in outcomes], config.output.plots_dir,
+                                   plot_spec(config, outcomes[-1].command_mode))
+        if not args.quiet:
+            print(f"plot: {path}", file=human)
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from railc_hil.app.config import load_config
+    from railc_hil.app.plotting import backend_command_mode, plot_spec, stored_config
+    from railc_hil.data.store import Store
+
+    config = load_config(args.config)
+    with Store(config.store.path, read_only=True) as store:
+        store.run_info(args.run)  # "no run N" before anything else
+        run_config = stored_config(store, args.run, args.config, config)
+    spec = plot_spec(run_config, backend_command_mode(run_config))
+    for path in write_plots(config, args.run, spec, args.passes):
+        print(path)
     return 0
 
 
@@ -286,6 +306,13 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--format", choices=("csv", "npz"), default="npz", help="default: %(default)s")
     export.add_argument("-o", "--output", type=Path,
                         help="file (npz) or folder (csv) (default: var/export/run-RUN[.npz] here)")
+
+    plot = with_config(command("plot", "redraw a stored run's plots from the store (into output.plots_dir)",
+                               cmd_plot))
+    plot.add_argument("run", type=int, metavar="RUN")
+    plot.add_argument("--passes", type=int, nargs="+", metavar="I",
+                      help="passes for q(t), |e(t)| and H(t) (default: the first and the last kept, and the first "
+                           "disturbed one)")
 
     with_config(command("daemon", "the long-running service (systemd Type=notify; refuses unstable gains)",
                         cmd_daemon))

@@ -8,8 +8,6 @@ import json
 from dataclasses import dataclass, field
 from typing import TextIO
 
-import numpy as np
-
 from railc_hil.app.config import Config
 from railc_hil.app.progress import Progress
 from railc_hil.app.run_sequence import RunObserver
@@ -51,9 +49,8 @@ def json_line(run_id: int, summary: IterationSummary) -> str:
 class RunOutcome:
     run_id: int = 0
     summaries: list[IterationSummary] = field(default_factory=list)
-    first_q: np.ndarray | None = None
-    last_q: np.ndarray | None = None
     status: RunStatus = RunStatus.COMPLETED
+    command_mode: str | None = None  # the backend's, once the run is over (the units of H)
 
 
 class TablePrinter(RunObserver):
@@ -75,19 +72,16 @@ class TablePrinter(RunObserver):
         return self.progress.sample_hook(sample_time)
 
     def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
-        outcome = self.outcome
-        outcome.summaries.append(summary)
-        if signals is not None and summary.status == PassStatus.COMPLETED:
-            if outcome.first_q is None:
-                outcome.first_q = signals.q
-            outcome.last_q = signals.q
-        if self.as_json:
-            print(json_line(outcome.run_id, summary), flush=True)
+        self.outcome.summaries.append(summary)
         self.progress.pass_done(summary.iteration)
+        if self.as_json:
+            with self.progress.hidden():
+                print(json_line(self.outcome.run_id, summary), flush=True)
         self._say(row(summary))
 
     def finished(self, session: Session) -> None:
         self.progress.finish()
+        self.outcome.command_mode = session.axes.command_mode.value
 
     def _say(self, text: str) -> None:
         if not self.quiet:

@@ -1,52 +1,136 @@
-"""PNG plots of a run: the paper's Figs. 5 and 7 (max |e_j| per iteration, log axis) and
-Figs. 3, 4, 6 (q against q_d for the first and the last pass)."""
+"""PNG figures of a run, one subplot per joint, units on every axis (railc_hil.report.units).
+
+- ``error_trend``: max |e_j| per iteration on a log axis (the paper's Figs. 5 and 7), the
+  disturbance onset marked, aborted passes as crosses;
+- ``error_overlay``: the same for several runs on one figure (``compare``);
+- ``tracking``: q_j(t) of chosen passes against q_d(t) (Figs. 3, 4, 6);
+- ``error_in_time``: |e_j(t)| of chosen passes on a log axis, where the last pass is visible
+  (beside q_d it is a line on a line);
+- ``feedforward``: the learned profile H_j(t) after chosen passes.
+
+matplotlib is imported here only, with the Agg backend: files, no display (the daemon, CI).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
 
-matplotlib.use("Agg")  # files only; the daemon and CI have no display
+matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from railc_hil.control.trajectory import Reference  # noqa: E402
 from railc_hil.data.metrics import IterationSummary  # noqa: E402
+from railc_hil.data.states import PassStatus  # noqa: E402
+from railc_hil.report.units import command_unit, joint_name, position_unit  # noqa: E402
 
-JOINTS = ("q1 [rad]", "q2 [rad]", "d3 [m]")
+ROW = (11.5, 3.4)  # inches of one row of joint subplots
+DPI = 110
 
 
-def error_trend(summaries: list[IterationSummary], path: Path, title: str) -> Path:
-    its = [s.iteration for s in summaries]
-    errs = np.array([s.max_abs_error for s in summaries])
-    fig, axes = plt.subplots(1, errs.shape[1], figsize=(11, 3.2), constrained_layout=True)
-    for j, ax in enumerate(axes):
-        ax.semilogy(its, errs[:, j], "o-", ms=3)
-        ax.set_xlabel("iteration")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_ylabel(f"max |e{j + 1}|")
-        ax.grid(True, which="both", alpha=0.3)
+def _figure(kinds: Sequence[str], title: str):
+    fig, axes = plt.subplots(1, len(kinds), figsize=ROW, layout="constrained", squeeze=False)
     fig.suptitle(title)
-    fig.savefig(path, dpi=110)
+    return fig, axes[0]
+
+
+def _save(fig, axes, path: Path) -> Path:
+    """One legend for the row, under it, where it hides no curve."""
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
 
-def tracking(reference: Reference, passes: dict[str, np.ndarray], path: Path, title: str) -> Path:
-    """``passes`` maps a label ("iteration 0") to that pass's q, (N, n)."""
-    t = reference.times
-    fig, axes = plt.subplots(1, reference.n_axes, figsize=(11, 3.2), constrained_layout=True)
+def _colours(n: int) -> list:
+    """Ordered passes get ordered colours: early dark, late light."""
+    return [plt.cm.viridis(x) for x in np.linspace(0.0, 0.85, max(n, 1))]
+
+
+def _trend(ax, summaries: Sequence[IterationSummary], j: int, label: str | None, **style) -> None:
+    done = [s for s in summaries if s.status == PassStatus.COMPLETED]
+    ax.semilogy([s.iteration for s in done], [s.max_abs_error[j] for s in done], "o-", ms=3, label=label, **style)
+    aborted = [s for s in summaries if s.status != PassStatus.COMPLETED and s.max_abs_error[j] is not None]
+    if aborted:
+        ax.semilogy([s.iteration for s in aborted], [s.max_abs_error[j] for s in aborted], "x", color="red", ms=7,
+                    label="aborted" if label is None else f"{label}: aborted")
+
+
+def _iteration_axes(ax, kinds: Sequence[str], j: int, onset: int | None) -> None:
+    if onset is not None:
+        ax.axvline(onset, color="grey", ls=":", lw=1.2, label=f"disturbance from pass {onset}")
+    ax.set_xlabel("iteration")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_ylabel(f"max |e_{joint_name(kinds, j)}| [{position_unit(kinds[j])}]")
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def error_trend(summaries: Sequence[IterationSummary], path: Path, title: str, kinds: Sequence[str],
+                onset: int | None = None) -> Path:
+    """Max |e_j| per iteration; ``onset``: the pass the plant's disturbance switches on at."""
+    fig, axes = _figure(kinds, title)
     for j, ax in enumerate(axes):
-        ax.plot(t, reference.q[:, j], "k-", lw=1.2, label="q_d")
-        for label, q in passes.items():
-            ax.plot(t, q[:, j], "--", lw=1.0, label=label)
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel(JOINTS[j] if j < len(JOINTS) else f"q{j + 1}")
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(title)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+        _trend(ax, summaries, j, None)
+        _iteration_axes(ax, kinds, j, onset)
+    return _save(fig, axes, path)
+
+
+def error_overlay(results: Mapping[str, Sequence[IterationSummary]], path: Path, title: str, kinds: Sequence[str],
+                  onset: int | None = None) -> Path:
+    """Several runs' max |e_j| per iteration, one line each, on one figure (``compare``)."""
+    fig, axes = _figure(kinds, title)
+    for j, ax in enumerate(axes):
+        for label, summaries in results.items():
+            _trend(ax, summaries, j, label)
+        _iteration_axes(ax, kinds, j, onset)
+    return _save(fig, axes, path)
+
+
+def _time_axes(ax, ylabel: str) -> None:
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def tracking(t: np.ndarray, q_d: np.ndarray, passes: Mapping[str, np.ndarray], path: Path, title: str,
+             kinds: Sequence[str]) -> Path:
+    """q_j(t) of each pass in ``passes`` (label -> (N, n)) against q_d(t)."""
+    fig, axes = _figure(kinds, title)
+    colours = _colours(len(passes))
+    for j, ax in enumerate(axes):
+        ax.plot(t, q_d[:, j], "k-", lw=1.6, label="q_d")
+        for colour, (label, q) in zip(colours, passes.items()):
+            ax.plot(t[: len(q)], q[:, j], "--", lw=1.0, color=colour, label=label)
+        _time_axes(ax, f"{joint_name(kinds, j)} [{position_unit(kinds[j])}]")
+    return _save(fig, axes, path)
+
+
+def error_in_time(t: np.ndarray, passes: Mapping[str, np.ndarray], path: Path, title: str,
+                  kinds: Sequence[str]) -> Path:
+    """|e_j(t)| of each pass in ``passes`` (label -> (N, n)) on a log axis."""
+    fig, axes = _figure(kinds, title)
+    colours = _colours(len(passes))
+    for j, ax in enumerate(axes):
+        for colour, (label, e) in zip(colours, passes.items()):
+            ax.plot(t[: len(e)], np.abs(e[:, j]), lw=0.9, color=colour, label=label)
+        ax.set_yscale("log", nonpositive="mask")  # an ideal reset starts at e = 0 exactly
+        _time_axes(ax, f"|e_{joint_name(kinds, j)}| [{position_unit(kinds[j])}]")
+    return _save(fig, axes, path)
+
+
+def feedforward(t: np.ndarray, profiles: Mapping[str, np.ndarray], path: Path, title: str, kinds: Sequence[str],
+                command_mode: str | None) -> Path:
+    """The learned H_j(t) (label -> (N, n)), in the command's units."""
+    fig, axes = _figure(kinds, title)
+    colours = _colours(len(profiles))
+    for j, ax in enumerate(axes):
+        for colour, (label, h) in zip(colours, profiles.items()):
+            ax.plot(t[: len(h)], h[:, j], lw=1.0, color=colour, label=label)
+        ax.axhline(0.0, color="k", lw=0.5)
+        _time_axes(ax, f"H_{joint_name(kinds, j)} [{command_unit(kinds[j], command_mode)}]")
+    return _save(fig, axes, path)

@@ -1,0 +1,41 @@
+"""The config's side of a run's plots (railc_hil.report.run_plots): joint kinds, the disturbance
+onset and the command mode, for `run`, `compare` and `plot`."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from railc_hil.app.assemble import make_arm
+from railc_hil.app.config import Config, ConfigError, parse_config
+from railc_hil.data.store import Store
+from railc_hil.hal.registry import create_backend
+from railc_hil.report.run_plots import PlotSpec
+
+log = logging.getLogger(__name__)
+
+
+def plot_spec(config: Config, command_mode: str | None) -> PlotSpec:
+    d = config.plant.disturbance
+    return PlotSpec(tuple(make_arm(config).joint_kinds), command_mode, d.start_iteration if d.enabled else None)
+
+
+def backend_command_mode(config: Config) -> str | None:
+    """The command mode of the configured backend, which a stored run does not record: the backend
+    object is created and dropped, never opened (no bus, no port, no motion). None if it cannot be."""
+    try:
+        return create_backend(config).command_mode.value
+    except Exception as exc:  # a backend's own failure to be created: only the units of H are at stake
+        log.warning("plot: the backend cannot be created (%s); H is plotted without knowing its units", exc)
+        return None
+
+
+def stored_config(store: Store, run_id: int, config_file: Path, fallback: Config) -> Config:
+    """The config run ``run_id`` was started with (its paths taken from ``config_file``'s folder);
+    ``fallback`` if this railc-hil can no longer read it."""
+    try:
+        return parse_config(store.config_toml(run_id), f"run {run_id}'s config", config_file.parent)
+    except ConfigError as exc:
+        log.warning("plot: run %d's stored config does not parse any more (%s); using %s", run_id, exc.lines[0],
+                    config_file)
+        return fallback

@@ -1,0 +1,102 @@
+"""A stored run's plots, drawn from the store alone: the same figures after `railc-hil run` and
+from `railc-hil plot RUN` later (or on another machine with a copy of the store).
+
+Each store gets a folder of its own under the plots folder, named after the store's file and a
+hash of its absolute path, so two stores (two configs, a copy from the robot) never overwrite
+each other's ``run-1``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.states import PassStatus
+from railc_hil.data.store import Store, StoreError
+from railc_hil.report import plots
+
+
+@dataclass(frozen=True)
+class PlotSpec:
+    """What the figures need beyond the store: the joints' kinds (for units), the command mode
+    (the units of H; None: not known), the pass the plant's disturbance starts at (None: none)."""
+
+    kinds: tuple[str, ...]
+    command_mode: str | None = None
+    onset: int | None = None
+
+
+def store_folder(plots_dir: Path, store_path: Path) -> Path:
+    """``plots_dir/<store name>-<8 hex digits of its absolute path's SHA-256>``."""
+    path = Path(store_path).absolute()
+    return Path(plots_dir) / f"{path.stem}-{hashlib.sha256(str(path).encode()).hexdigest()[:8]}"
+
+
+def default_passes(summaries: Sequence[IterationSummary], kept: Sequence[int], onset: int | None) -> list[int]:
+    """The first and last pass whose signals are kept, and the first disturbed one between."""
+    kept = sorted(set(kept))
+    if not kept:
+        return []
+    chosen = {kept[0], kept[-1]}
+    if onset is not None and (disturbed := [i for i in kept if i >= onset]):
+        chosen.add(disturbed[0])
+    return sorted(chosen)
+
+
+def plot_run(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
+             passes: Sequence[int] | None = None) -> list[Path]:
+    """Write run ``run_id``'s figures into its folder and return them: max |e| per iteration, and
+    for ``passes`` (default: ``default_passes``) q against q_d, |e(t)| and the H learned from them.
+    A pass asked for whose signals the store no longer keeps is a StoreError naming the kept ones."""
+    with store.snapshot():
+        info = store.run_info(run_id)
+        summaries = store.summaries(run_id)
+        kept = store.signal_iterations(run_id)
+        chosen = list(passes) if passes else default_passes(summaries, kept, spec.onset)
+        if missing := [i for i in chosen if i not in kept]:
+            have = f"passes {kept[0]}..{kept[-1]}" if kept else "no pass"
+            raise StoreError(f"{store.path}: run {run_id} keeps full-rate signals of {have}, not of "
+                             f"{', '.join(map(str, missing))} (store.signal_retention)")
+        signals = {i: store.signals(run_id, i) for i in chosen}
+        learned = {i: store.profile(run_id, i).feedforward for i in chosen
+                   if _completed(summaries, i)}
+    folder = store_folder(plots_dir, store.path) / f"run-{run_id}"
+    folder.mkdir(parents=True, exist_ok=True)
+    title = f"run {run_id}, {info.law}"
+    made = []
+    if any(s.status == PassStatus.COMPLETED for s in summaries):
+        made.append(plots.error_trend(summaries, folder / "max-error.png", f"{title}: max |e| per iteration",
+                                      spec.kinds, spec.onset))
+    if signals:
+        t = np.arange(info.n_samples) * info.sample_time
+        q_d = next(iter(signals.values()))["q_d"]
+        label = {i: f"pass {i}" + (" (disturbed)" if spec.onset is not None and i >= spec.onset else "")
+                 for i in chosen}
+        made.append(plots.tracking(t, q_d, {label[i]: s["q"] for i, s in signals.items()},
+                                   folder / "tracking.png", f"{title}: q against q_d", spec.kinds))
+        made.append(plots.error_in_time(t, {label[i]: s["e"] for i, s in signals.items()},
+                                        folder / "error.png", f"{title}: tracking error |e(t)|", spec.kinds))
+        if learned:
+            made.append(plots.feedforward(t, {f"after pass {i}": h for i, h in learned.items()},
+                                          folder / "feedforward.png", f"{title}: learned feed-forward H(t)",
+                                          spec.kinds, spec.command_mode))
+    return made
+
+
+def plot_comparison(store: Store, run_ids: Sequence[int], plots_dir: Path, spec: PlotSpec) -> Path:
+    """One overlay of the runs' max |e| per iteration (``compare``), labelled by run and law."""
+    with store.snapshot():
+        results = {f"run {r}, {store.run_info(r).law}": store.summaries(r) for r in run_ids}
+    folder = store_folder(plots_dir, store.path) / f"compare-{'-'.join(map(str, run_ids))}"
+    folder.mkdir(parents=True, exist_ok=True)
+    return plots.error_overlay(results, folder / "max-error.png", "max |e| per iteration: " + "; ".join(results),
+                               spec.kinds, spec.onset)
+
+
+def _completed(summaries: Sequence[IterationSummary], iteration: int) -> bool:
+    return any(s.iteration == iteration and s.status == PassStatus.COMPLETED for s in summaries)
