@@ -60,7 +60,7 @@ def test_csv_matches_the_store(stored, tmp_path) -> None:
     written = export_run(store, run, "csv", out)
     assert store.db.total_changes == changes and dump(store) == before  # read only
     assert store.signal_iterations(run) == [1, 2, 3]  # retention 3 dropped pass 0's signals
-    expected_files = {"iterations.csv", "profile_0.csv", "profile_2.csv", "profile_3.csv",
+    expected_files = {"config.toml", "iterations.csv", "profile_0.csv", "profile_2.csv", "profile_3.csv",
                       "it1_signals.csv", "it2_signals.csv", "it3_signals.csv"}
     assert {p.name for p in written} == expected_files == {p.name for p in out.iterdir()}
 
@@ -142,7 +142,7 @@ def test_npz_into_a_folder_and_empty_run(stored, tmp_path) -> None:
     with np.load(path, allow_pickle=False) as npz:
         assert npz["iteration"].shape == (0,) and npz["max_abs_error"].shape == (0, NAX)
     written = export_run(store, 2, "csv", tmp_path / "empty")
-    assert [p.name for p in written] == ["iterations.csv"]
+    assert [p.name for p in written] == ["config.toml", "iterations.csv"]
     assert (tmp_path / "empty" / "iterations.csv").read_text().count("\n") == 1  # header only
 
 

@@ -177,13 +177,18 @@ def cmd_runs(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     from railc_hil.app.config import load_config
-    from railc_hil.data.export import export_run
+    from railc_hil.app.progress import Progress
+    from railc_hil.data.export import default_output, export_run
     from railc_hil.data.store import Store
 
     config = load_config(args.config)
-    out = args.output or Path(f"var/export/run-{args.run}" + (".npz" if args.format == "npz" else ""))
+    progress = Progress.on_terminal(args.quiet)
     with Store(config.store.path, read_only=True) as store:
-        written = export_run(store, args.run, args.format, out)
+        try:
+            written = export_run(store, args.run, args.format, args.output or default_output(args.run, args.format),
+                                 progress)
+        finally:
+            progress.finish()
     for path in written:
         print(path)
     return 0
@@ -301,11 +306,14 @@ def build_parser() -> argparse.ArgumentParser:
     runs = with_config(command("runs", "list the stored runs (reads the store, never creates it)", cmd_runs))
     runs.add_argument("--json", action="store_true", help="one JSON object per run (with its run_id)")
 
-    export = with_config(command("export", "export a stored run to CSV files or one NPZ", cmd_export))
+    export = with_config(command("export", "export a stored run (with its config) for other tools", cmd_export))
     export.add_argument("run", type=int, metavar="RUN")
-    export.add_argument("--format", choices=("csv", "npz"), default="npz", help="default: %(default)s")
+    export.add_argument("--format", choices=("npz", "csv", "mcap", "hdf5"), default="npz",
+                        help="npz (NumPy), csv (a folder), mcap (Foxglove, PlotJuggler), hdf5 (MATLAB) "
+                             "(default: %(default)s)")
     export.add_argument("-o", "--output", type=Path,
-                        help="file (npz) or folder (csv) (default: var/export/run-RUN[.npz] here)")
+                        help="file, or folder for csv (default: run-RUN.npz / run-RUN/ / .mcap / .h5 here)")
+    export.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
     plot = with_config(command("plot", "redraw a stored run's plots from the store (into output.plots_dir)",
                                cmd_plot))
@@ -346,6 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     from railc_hil.app.config import ConfigError
     from railc_hil.app.journal import configure_logging
     from railc_hil.control.trajectory import ReferenceError
+    from railc_hil.data.export import ExportError
     from railc_hil.data.profile_file import ProfileError
     from railc_hil.data.store import StoreError
     from railc_hil.hal.registry import BackendError
@@ -358,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
         for line in exc.lines:
             _error(f"config error: {line}")
         return EXIT_USAGE
-    except (ReferenceError, BackendError, StoreError, ProfileError, TelemetryError) as exc:
+    except (ReferenceError, BackendError, StoreError, ProfileError, TelemetryError, ExportError) as exc:
         _error(f"error: {exc}")
         return EXIT_USAGE
     except BrokenPipeError:

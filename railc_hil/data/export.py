@@ -1,4 +1,6 @@
-"""Export one stored run for analysis outside railc-hil, as CSV (a folder) or NPZ (one file).
+"""Export one stored run for analysis outside railc-hil: CSV (a folder), NPZ (one file), MCAP
+(Foxglove, PlotJuggler: railc_hil.data.export_mcap) or HDF5 (MATLAB: railc_hil.data.export_hdf5).
+Every format carries the run's config (the TOML text it was started with).
 
 Everything is read inside one read snapshot of the store, so an export taken while a session
 is still committing passes is consistent, and nothing in the store is written. Files are
@@ -11,30 +13,62 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import atomic_write
-from railc_hil.data.store import Store, StoredProfile
+from railc_hil.data.store import RunInfo, Store, StoredProfile
 
-FORMATS = ("csv", "npz")
+FORMATS = ("csv", "npz", "mcap", "hdf5")
+SUFFIXES = {"npz": ".npz", "mcap": ".mcap", "hdf5": ".h5", "csv": ""}
 EXPORT_FORMAT = "railc-hil-export/1"
 PER_AXIS = ("max_abs_error", "rms_error", "peak_torque", "saturated_samples", "kp", "kd")
+Format = Literal["csv", "npz", "mcap", "hdf5"]
 
 
 class ExportError(ValueError):
     """An export that cannot be made as asked (unknown format, unusable output path)."""
 
 
-def export_run(store: Store, run_id: int, fmt: Literal["csv", "npz"], out: Path) -> list[Path]:
+class Progress(Protocol):
+    """Told how many passes there are and when each is written (railc_hil.app.progress.Progress)."""
+
+    def start(self, last: int, first: int = 0, n_samples: int = 0) -> None: ...
+
+    def pass_done(self, index: int) -> None: ...
+
+
+@dataclass(frozen=True)
+class StoredRun:
+    """One run as the store holds it, read inside a snapshot; a pass's signals are read when a
+    format writes that pass, so a long run is never all in memory at once."""
+
+    store: Store
+    info: RunInfo
+    config_toml: str
+    summaries: list[IterationSummary]
+    profiles: dict[int, StoredProfile]
+
+    def signals(self, iteration: int) -> dict[str, np.ndarray]:
+        return self.store.signals(self.info.id, iteration)
+
+
+def default_output(run_id: int, fmt: Format) -> Path:
+    """Where `railc-hil export RUN` writes without -o: here, ``run-RUN`` plus the format's suffix."""
+    return Path(f"run-{run_id}{SUFFIXES[fmt]}")
+
+
+def export_run(store: Store, run_id: int, fmt: Format, out: Path, progress: Progress | None = None) -> list[Path]:
     """Write run ``run_id`` to ``out`` and return the files written.
 
-    npz: ``out`` is the file (or an existing folder, which gets ``run-{id}.npz``).
-    csv: ``out`` is a folder (created) with iterations.csv, it{i}_signals.csv, profile_{i}.csv.
-    An unknown run is the store's StoreError ("no run N"); a bad format is an ExportError.
+    npz, mcap, hdf5: ``out`` is the file (or an existing folder, which gets ``run-{id}.<suffix>``).
+    csv: ``out`` is a folder (created) with config.toml, iterations.csv, it{i}_signals.csv and
+    profile_{i}.csv. An unknown run is the store's StoreError ("no run N"); a bad format is an
+    ExportError. ``progress`` hears of each pass written.
     """
     if fmt not in FORMATS:
         raise ExportError(f"export format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -42,29 +76,63 @@ def export_run(store: Store, run_id: int, fmt: Literal["csv", "npz"], out: Path)
     with store.snapshot():
         info = store.run_info(run_id)
         summaries = store.summaries(run_id)
-        profiles = {p.iteration: p for p in store.profiles(run_id)}
+        run = StoredRun(store, info, store.config_toml(run_id), summaries,
+                        {p.iteration: p for p in store.profiles(run_id)})
+        if progress is not None:
+            progress.start(len(summaries))
+        if fmt == "csv":
+            return _write_csv_folder(run, out, progress)
+        target = out / f"run-{run_id}{SUFFIXES[fmt]}" if out.is_dir() else out
         if fmt == "npz":
-            target = out / f"run-{run_id}.npz" if out.is_dir() else out
-            signals = {s.iteration: store.signals(run_id, s.iteration) for s in summaries}
-            arrays = _npz_arrays(run_id, info.n_axes, info.sample_time, summaries, profiles, signals)
+            signals = {}
+            for k, s in enumerate(summaries):
+                signals[s.iteration] = run.signals(s.iteration)
+                if progress is not None:
+                    progress.pass_done(k)
+            arrays = _npz_arrays(run_id, info.n_axes, info.sample_time, summaries, run.profiles, signals)
+            arrays["config_toml"] = np.array(run.config_toml)
             atomic_write(target, lambda f: np.savez_compressed(f, **arrays))
-            return [target]
-        if out.exists() and not out.is_dir():
-            raise ExportError(f"{out}: csv export needs a folder, this is a file")
-        out.mkdir(parents=True, exist_ok=True)
-        written = [out / "iterations.csv"]
-        _write_csv(written[0], *_iteration_table(info.n_axes, summaries, profiles))
-        for s in summaries:
-            signals = store.signals(run_id, s.iteration)
-            if signals:
-                path = out / f"it{s.iteration}_signals.csv"
-                _write_csv(path, *_signal_table(info.sample_time, signals))
-                written.append(path)
-            if s.iteration in profiles:
-                path = out / f"profile_{s.iteration}.csv"
-                _write_csv(path, *_signal_table(info.sample_time, {"H": profiles[s.iteration].feedforward}))
-                written.append(path)
-        return written
+        else:
+            write = _writer(fmt)
+            atomic_write(target, lambda f: write(f, run, progress))
+        return [target]
+
+
+def _writer(fmt: Format):
+    """The mcap or hdf5 writer; their libraries are the ``export`` extra, imported only here."""
+    try:
+        if fmt == "mcap":
+            from railc_hil.data.export_mcap import write_mcap
+
+            return write_mcap
+        from railc_hil.data.export_hdf5 import write_hdf5
+
+        return write_hdf5
+    except ImportError as exc:
+        raise ExportError(f"--format {fmt} needs the export extra: pip install 'railc-hil[export]' ({exc})") from exc
+
+
+def _write_csv_folder(run: StoredRun, out: Path, progress: Progress | None) -> list[Path]:
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"{out}: csv export needs a folder, this is a file")
+    out.mkdir(parents=True, exist_ok=True)
+    info, summaries, profiles = run.info, run.summaries, run.profiles
+    written = [out / "config.toml", out / "iterations.csv"]
+    atomic_write(written[0], lambda f: f.write(run.config_toml.encode()))
+    _write_csv(written[1], *_iteration_table(info.n_axes, summaries, profiles))
+    for k, s in enumerate(summaries):
+        signals = run.signals(s.iteration)
+        if signals:
+            path = out / f"it{s.iteration}_signals.csv"
+            _write_csv(path, *_signal_table(info.sample_time, signals))
+            written.append(path)
+        if s.iteration in profiles:
+            path = out / f"profile_{s.iteration}.csv"
+            _write_csv(path, *_signal_table(info.sample_time, {"H": profiles[s.iteration].feedforward}))
+            written.append(path)
+        if progress is not None:
+            progress.pass_done(k)
+    return written
 
 
 def _matrix(rows: Iterable[Sequence[float | None] | None], n: int, dtype: type, fill: float) -> np.ndarray:

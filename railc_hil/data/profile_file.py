@@ -81,12 +81,15 @@ def write_profile(path: Path, profile: StoredProfile) -> None:
 
 
 def atomic_write(path: Path, write: Callable[[BinaryIO], object]) -> None:
-    """Run ``write(file)`` on a temporary sibling of ``path`` and move it into place."""
+    """Run ``write(file)`` on a temporary sibling of ``path`` and move it into place. The file
+    gets the mode any program's new file gets (0666 less the umask: 0644 usually), not the
+    0600 of the temporary file: exports and profiles are for other people's tools."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "wb") as f:
+        os.fchmod(fd, 0o666 & ~_umask())
+        with os.fdopen(fd, "w+b") as f:  # readable too: HDF5 reads back what it writes
             write(f)  # a file object, so numpy does not append ".npz" to the name
             f.flush()
             os.fsync(f.fileno())
@@ -101,6 +104,12 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], object]) -> None:
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
+
+
+def _umask() -> int:
+    mask = os.umask(0)  # the only way to read it is to set it
+    os.umask(mask)
+    return mask
 
 
 def _scalar(where: str, arrays: dict[str, np.ndarray], key: str, kinds: str) -> np.ndarray:

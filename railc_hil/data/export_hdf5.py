@@ -1,0 +1,67 @@
+"""A stored run as HDF5, for MATLAB (h5read, h5readatt, h5info) and anything else with an HDF5
+library. Layout (every array row k is sample k at k * Ts; per-axis columns in joint order):
+
+    /                      attributes: format, run_id, law, backend, n_axes, sample_time [s],
+                           n_samples, status, reason, created_at
+    /config_toml           the TOML text the run was started with (a string)
+    /t                     (N,) sample times [s]
+    /iterations/           one row per pass: iteration, status, reason, max_abs_error, rms_error,
+                           peak_torque, saturated_samples, kp, kd (I, n); reset_error; timing_*
+    /passes/it<i>/         q, qdot, q_d, e, tau, H of pass i, (N, n) each (fewer rows if aborted)
+    /profiles/it<i>/       feedforward (N, n) learned from pass i, kp and kd of the next pass
+
+MATLAB reads an (N, n) dataset as n-by-N (it is column-major): ``h5read(f, '/passes/it3/q')'``.
+Missing per-axis values (a pass aborted before its first sample) are NaN, or -1 for counts.
+Needs the ``export`` extra (h5py).
+"""
+
+from __future__ import annotations
+
+from typing import BinaryIO
+
+import h5py
+import numpy as np
+
+from railc_hil.data.export import EXPORT_FORMAT, PER_AXIS, Progress, StoredRun, _matrix, _timing_keys
+
+UNITS = {"q": "rad | m", "qdot": "rad/s | m/s", "q_d": "rad | m", "e": "rad | m", "tau": "N·m | N (command units)",
+         "H": "N·m | N (command units)"}
+
+
+def write_hdf5(f: BinaryIO, run: StoredRun, progress: Progress | None = None) -> None:
+    info, summaries = run.info, run.summaries
+    n = info.n_axes
+    strings = h5py.string_dtype()
+    with h5py.File(f, "w") as h5:
+        h5.attrs.update({
+            "format": EXPORT_FORMAT, "run_id": info.id, "law": info.law, "backend": info.backend, "n_axes": n,
+            "sample_time": info.sample_time, "n_samples": info.n_samples, "status": info.status,
+            "reason": info.reason or "", "created_at": info.created_at,
+        })
+        h5.create_dataset("config_toml", data=run.config_toml, dtype=strings)
+        h5.create_dataset("t", data=np.arange(info.n_samples) * info.sample_time).attrs["units"] = "s"
+        table = h5.create_group("iterations")
+        table.create_dataset("iteration", data=np.array([s.iteration for s in summaries], dtype=np.int64))
+        table.create_dataset("status", data=[str(s.status) for s in summaries], dtype=strings)
+        table.create_dataset("reason", data=[s.reason or "" for s in summaries], dtype=strings)
+        for name in PER_AXIS:
+            ints = name == "saturated_samples"
+            table.create_dataset(name, data=_matrix((getattr(s, name) for s in summaries), n,
+                                                    np.int64 if ints else np.float64, -1 if ints else np.nan))
+        table.create_dataset("reset_error", data=_matrix((s.reset_error for s in summaries), n, np.float64, np.nan))
+        for key in _timing_keys(summaries):
+            table.create_dataset(f"timing_{key}", data=[float((s.timing or {}).get(key, np.nan)) for s in summaries])
+        passes, profiles = h5.create_group("passes"), h5.create_group("profiles")
+        for k, s in enumerate(summaries):
+            group = passes.create_group(f"it{s.iteration}")
+            for name, array in run.signals(s.iteration).items():
+                group.create_dataset(name, data=array, compression="gzip", shuffle=True)
+                if name in UNITS:
+                    group[name].attrs["units"] = UNITS[name]
+            if (profile := run.profiles.get(s.iteration)) is not None:
+                learned = profiles.create_group(f"it{s.iteration}")
+                learned.create_dataset("feedforward", data=profile.feedforward, compression="gzip", shuffle=True)
+                learned.create_dataset("kp", data=np.asarray(profile.kp, dtype=np.float64))
+                learned.create_dataset("kd", data=np.asarray(profile.kd, dtype=np.float64))
+            if progress is not None:
+                progress.pass_done(k)
