@@ -264,6 +264,7 @@ class _Version(argparse.Action):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from railc_hil.app import store_commands
     from railc_hil.telemetry import commands as telemetry_commands
 
     parser = argparse.ArgumentParser(prog="railc-hil", description=__doc__.split("\n")[0])
@@ -331,6 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
                       help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
                            "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
+    store_commands.add_commands(sub, with_config)
     telemetry_commands.add_commands(sub)
     return parser
 

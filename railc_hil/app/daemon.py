@@ -24,6 +24,11 @@ from railc_hil.runtime.session import EXIT_ABORTED, Session
 
 log = logging.getLogger("railc_hil.app.daemon")
 
+# store.signal_retention when the config leaves it unset: full-rate signals of a run's newest
+# 100 passes (about 90 MB at 1 kHz for the paper's 6.28 s pass), since a daemon runs until
+# stopped. Summaries and profiles are all kept; `railc-hil store prune` thins them.
+DAEMON_SIGNAL_RETENTION = 100
+
 
 class SystemdReporter(RunObserver):
     """systemd's side of the run: READY once the drives are enabled, a status line per pass, the
@@ -56,8 +61,19 @@ class SystemdReporter(RunObserver):
 
 def run_daemon(config: Config, config_text: str) -> int:
     configure_logging(logging.INFO, force=True)  # with syslog priorities when stderr is the journal
+    config = bounded_retention(config)
+    log.info("store %s: full-rate signals of each run's newest %d passes are kept (store.signal_retention)",
+             config.store.path, config.store.signal_retention)
     plan = RunPlan(config.service.passes or None, config.service.period)
     result = execute_run(config, config_text, plan, SystemdReporter(config, Notifier.from_env()))
     level = logging.ERROR if result.status == RunStatus.ABORTED else logging.INFO
     log.log(level, "run %d %s%s", result.run_id, result.status, f": {result.reason}" if result.reason else "")
     return EXIT_ABORTED if result.status == RunStatus.ABORTED else 0
+
+
+def bounded_retention(config: Config) -> Config:
+    """The config with DAEMON_SIGNAL_RETENTION where store.signal_retention is unset."""
+    if config.store.signal_retention is not None:
+        return config
+    return config.model_copy(update={"store": config.store.model_copy(update={"signal_retention":
+                                                                                 DAEMON_SIGNAL_RETENTION})})
