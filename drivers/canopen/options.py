@@ -9,9 +9,10 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from railc_hil.app.config import N_AXES, Config
+from railc_hil.hal.devices import device_file
 from railc_hil.hal.registry import BackendError, validated_options
 
-EDS = Path(__file__).resolve().parents[2] / "configs" / "dcs303.eds"
+EDS = device_file("dcs303.eds")
 NodeId = Annotated[int, Field(ge=1, le=127)]
 Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
@@ -26,7 +27,7 @@ class CanOptions(BaseModel):
     interface: str | None = None
     channel: str | int | None = None
     bitrate: Annotated[int, Field(gt=0)] | None = None
-    eds: Path = EDS  # relative paths are taken from the working directory
+    eds: Path = EDS  # a relative path in a config is taken from the config file's folder
     node_ids: list[NodeId] = [1, 2, 3]  # q1, q2, d3
     heartbeat_period: Seconds = 0.1  # producer time written to each drive's 0x1017
     heartbeat_timeout: Seconds = 0.3  # no heartbeat for this long: a communication fault

@@ -59,6 +59,7 @@ from drivers.modbus.map import Axis, MapError, Register, RegisterMap, load_regis
 from drivers.modbus.timing import cycle_budget, line_timing
 from railc_hil.app.config import N_AXES, Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
+from railc_hil.hal.devices import device_file
 from railc_hil.hal.registry import BackendError, validated_options
 from railc_hil.runtime.safety import PassAborted
 
@@ -68,7 +69,7 @@ log = logging.getLogger(__name__)
 class ModbusOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
     ports: list[str] = Field(min_length=1)  # one serial device per line of the map, in line order
-    map: Path = Path("configs/dcs303-modbus.toml")  # relative to the working directory
+    map: Path = device_file("dcs303-modbus.toml")  # relative in a config: from the config file's folder
     reply_timeout: PositiveFloat = 0.02  # s from sending a request to its complete reply
     retries: int = Field(2, ge=0)  # further attempts after a failed one, within the cycle budget
     enforce_gaps: bool = True  # keep the 3.5-character silence before each request (off: pty lockstep)

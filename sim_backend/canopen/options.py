@@ -13,9 +13,10 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from railc_hil.app.config import N_AXES, Config
+from railc_hil.hal.devices import device_file
 from railc_hil.hal.registry import BackendError, validated_options
 
-EDS = Path(__file__).resolve().parents[2] / "configs" / "dcs303.eds"
+EDS = device_file("dcs303.eds")
 Pair = tuple[Annotated[int, Field(gt=0)], Annotated[int, Field(gt=0)]]
 
 FROM_BOOT = ("refuse-enable", "early-pdo", "no-master-monitoring")

@@ -36,6 +36,7 @@ from pymodbus.framer.rtu import FramerRTU
 
 from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
 from railc_hil.app.config import Config
+from railc_hil.hal.devices import device_file
 from railc_hil.hal.registry import BackendError, validated_options
 from sim_backend.modbus.drives import DriveBank, IllegalAddress, Layout, load_layout
 from sim_backend.modbus.faults import Fault, FaultPlan
@@ -54,7 +55,7 @@ class EmulatorOptions(BaseModel):
 
 class SlaveOptions(BaseModel):
     model_config = ConfigDict(extra="ignore")  # the driver's options (ports, retries, ...) are not ours
-    map: Path = Path("configs/dcs303-modbus.toml")
+    map: Path = device_file("dcs303-modbus.toml")
     emulator: EmulatorOptions = EmulatorOptions()
 
 

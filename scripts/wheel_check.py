@@ -1,0 +1,69 @@
+"""What scripts/wheel-check runs inside the fresh venv, from a folder outside the checkout: the
+installed wheel (not the checkout) must have everything it reads at run time."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from importlib.metadata import version
+from pathlib import Path
+
+import can
+
+import railc_hil
+from drivers.canopen.options import EDS
+from drivers.modbus.map import load_register_map
+from drivers.modbus.rtu import ModbusOptions
+from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.config import parse_config
+from sim_backend.canopen.drives import create_emulator
+from sim_backend.dmc2610.emu import build_library
+from sim_backend.modbus.slave import SlaveOptions
+
+SHORT = "[timing]\nduration = 0.3\n"
+
+
+def check(what: str, ok: bool) -> None:
+    print(f"wheel-check: {what}: {'ok' if ok else 'FAILED'}", flush=True)
+    if not ok:
+        sys.exit(1)
+
+
+def main() -> int:
+    venv = Path(sys.prefix)
+    check(f"railc_hil imported from the venv ({railc_hil.__file__})", Path(railc_hil.__file__).is_relative_to(venv))
+    cli = [str(venv / "bin" / "railc-hil")]
+    done = subprocess.run([*cli, "--version"], capture_output=True, text=True)
+    check("railc-hil --version", done.stdout.strip() == f"railc-hil {version('railc-hil')}")
+    Path("robot.toml").write_text(SHORT)
+    done = subprocess.run([*cli, "run", "--config", "robot.toml", "--iterations", "2", "--json"], capture_output=True,
+                          text=True)
+    rows = [json.loads(line) for line in done.stdout.splitlines()]
+    check("railc-hil run (sim, store, plots)", done.returncode == 0 and [r["status"] for r in rows] == ["completed"] * 2)
+    check("railc-hil runs", subprocess.run([*cli, "runs", "--config", "robot.toml"], capture_output=True).returncode == 0)
+
+    check(f"default EDS inside the venv ({EDS})", EDS.is_file() and EDS.is_relative_to(venv))
+    for options in (ModbusOptions(ports=["x"] * 3), SlaveOptions()):
+        regmap = load_register_map(options.map)
+        check(f"default register map of {type(options).__name__}", len(regmap.axes) == 3
+              and options.map.is_relative_to(venv))
+    with tempfile.TemporaryDirectory() as build:
+        check("emulated DMC2610 built from the installed C source", build_library(Path(build)).is_file())
+
+    config = parse_config(SHORT + '[backend]\nname = "can"\n[backend.options]\ninterface = "virtual"\n'
+                          'channel = "wheel-check"\nemulator_hooks = true\n')
+    bus = can.Bus(interface="virtual", channel="wheel-check")
+    emulator = create_emulator(config, bus).start()
+    try:
+        reference = make_reference(config)
+        (summary,) = make_session(config, reference, make_law(config, reference.n_samples)).run(1)
+    finally:
+        emulator.stop()
+    check("a CAN pass against the emulated drives (default EDS on both sides)", summary.status == "completed")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
