@@ -41,8 +41,10 @@ def main() -> int:
     done = subprocess.run([*cli, "run", "--config", "robot.toml", "--iterations", "2", "--json"], capture_output=True,
                           text=True)
     rows = [json.loads(line) for line in done.stdout.splitlines()]
-    check("railc-hil run (sim, store, plots)", done.returncode == 0 and [r["status"] for r in rows] == ["completed"] * 2)
-    check("railc-hil runs", subprocess.run([*cli, "runs", "--config", "robot.toml"], capture_output=True).returncode == 0)
+    completed = [r["status"] for r in rows] == ["completed"] * 2
+    check("railc-hil run (sim, store, plots)", done.returncode == 0 and completed)
+    listed = subprocess.run([*cli, "runs", "--config", "robot.toml"], capture_output=True)
+    check("railc-hil runs", listed.returncode == 0)
 
     check(f"default EDS inside the venv ({EDS})", EDS.is_file() and EDS.is_relative_to(venv))
     for options in (ModbusOptions(ports=["x"] * 3), SlaveOptions()):
