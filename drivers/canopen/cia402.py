@@ -21,6 +21,7 @@ import time
 
 import can
 import canopen
+from canopen.profiles.p402 import State402
 
 from drivers.canopen.bus import log_bus_load, open_bus, resolve_channel
 from drivers.canopen.drive import Drive
@@ -345,6 +346,20 @@ class Cia402Axes(AxisGroup):
         if not self._sync_and_wait():
             raise PassAborted(f"ideal reset: no feedback within {FIRST_FEEDBACK_TIMEOUT:g} s of the SYNC after it")
         return True
+
+
+    # -- inspection (railc-hil probe) -----------------------------------------------------------
+    def identify(self) -> list[dict]:
+        """Each drive's device type (0x1000), identity (0x1018) and CiA 402 state (0x6041), over SDO."""
+        found = super().identify()
+        for entry, drive in zip(found, self.drives):
+            vendor, product, revision, serial = (drive.read(0x1018, sub) for sub in range(1, 5))
+            word = drive.read(0x6041)
+            state = next((name for name, (mask, value) in State402.SW_MASK.items() if word & mask == value), "?")
+            entry.update(name=drive.name, node_id=drive.node.id, device_type=f"0x{drive.read(0x1000):08X}",
+                         vendor_id=f"0x{vendor:08X}", product_code=f"0x{product:08X}", revision=f"0x{revision:08X}",
+                         serial_number=f"0x{serial:08X}", statusword=f"0x{word:04X}", state=state)
+        return found
 
 
 def create(config: Config) -> Cia402Axes:

@@ -150,6 +150,7 @@ class Dmc2610Axes(AxisGroup):
                 f"dmc2610: d2610_board_init found no card ({self.lib.path}): is the DMC2610 seated and its "
                 "driver installed (or, emulated, the plant attached)?"
             )
+        self.cards = cards
         present = AXES_PER_CARD * cards
         missing = [a for a in axes if a >= present]
         if missing:
@@ -281,6 +282,16 @@ class Dmc2610Axes(AxisGroup):
         if any(new):
             log.warning("dmc2610: velocity commands clamped to max_pulse_rate since the last report, per axis: %s", new)
             self._clamped_reported = self.pulse_rate_clamps
+
+
+    # -- inspection (railc-hil probe) -----------------------------------------------------------
+    def identify(self) -> list[dict]:
+        """The cards found, each joint's card axis, its I/O status word (``d2610_axis_io_status``) and encoder."""
+        found = super().identify()
+        for entry, axis in zip(found, self.options.axes):
+            entry.update(cards=self.cards, card_axis=axis, io_status=f"0x{self.lib.d2610_axis_io_status(axis):04X}",
+                         encoder=self.lib.d2610_get_encoder(axis), library=str(self.lib.path))
+        return found
 
 
 def create(config: Config) -> Dmc2610Axes:

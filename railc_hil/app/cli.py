@@ -210,6 +210,22 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     return run_daemon(config, args.config.read_text())
 
 
+def cmd_probe(args: argparse.Namespace) -> int:
+    import json
+
+    from railc_hil.app.config import load_config
+    from railc_hil.app.probe import describe, probe
+
+    config = load_config(args.config)
+    mode, found = probe(config)
+    if args.json:
+        for entry in found:
+            print(json.dumps({"backend": config.backend.name, "command_mode": mode, **entry}))
+    else:
+        print(describe(config.backend.name, mode, found))
+    return 0
+
+
 def cmd_sim_plant(args: argparse.Namespace) -> int:
     """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
     from railc_hil.app.config import load_config
@@ -325,6 +341,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     with_config(command("daemon", "the long-running service (systemd Type=notify; refuses unstable gains)",
                         cmd_daemon))
+
+    probe = with_config(command("probe", "open the backend, read each axis's identity and state, close; never "
+                                "enables", cmd_probe))
+    probe.add_argument("--json", action="store_true", help="one JSON object per axis")
 
     plant = with_config(command("sim-plant", "serve the emulated plant over CAN or serial", cmd_sim_plant))
     wire = plant.add_mutually_exclusive_group(required=True)

@@ -127,6 +127,17 @@ class AxisGroup(ABC):
         pulse-train card that would keep running at the last rate while the session learns
         brings its axes to rest. Torque drives ignore it (they hold the last torque)."""
 
+    # -- inspection -------------------------------------------------------------------------
+    def identify(self) -> list[dict]:
+        """What each axis says about itself, one dict per axis, for `railc-hil probe`: called
+        open, never enabled. Here its state from one read() (SI units, flag names); backends add
+        what their devices report (identity objects, registers, card status)."""
+        if self.phase is Phase.CLOSED:
+            raise LifecycleError("identify() before open()")
+        state = self.read()
+        return [{"axis": j, "q": state.q[j], "qdot": state.qdot[j], "status": _flags(state.status[j]),
+                 "faults": _flags(state.faults[j]), "fresh": state.fresh} for j in range(self.n_axes)]
+
     def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
         """Put the axes exactly at (q, qdot) if the backend can (an emulator); False if not,
         and then the session moves there."""
@@ -159,3 +170,8 @@ class AxisGroup(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _flags(value: IntFlag) -> str:
+    """``READY|ENABLED``, or ``NONE``."""
+    return "|".join(f.name for f in type(value) if f.value and f in value) or "NONE"

@@ -1,0 +1,31 @@
+"""`railc-hil probe`: what hardware answers, without moving it, like `ros2 control
+list_hardware_interfaces`. The backend is opened (communication up, feedback readable), each
+axis asked what it is and in what state (AxisGroup.identify: CiA 402 identity and statusword,
+the DMC2610's card and I/O status, the state every backend has), and closed; it is never
+enabled, so no drive is powered and no command is written."""
+
+from __future__ import annotations
+
+from railc_hil.app.config import Config
+from railc_hil.hal.registry import create_backend
+
+
+def probe(config: Config) -> tuple[str, list[dict]]:
+    """(command mode, one dict per axis) of the configured backend."""
+    axes = create_backend(config)
+    axes.open()
+    try:
+        return axes.command_mode.value, axes.identify()
+    finally:
+        axes.close()
+
+
+def describe(backend: str, mode: str, found: list[dict]) -> str:
+    """The probe for a person: a line for the backend, then each axis's entries."""
+    lines = [f"backend {backend}: {len(found)} axes, {mode} mode; opened, read, closed (never enabled)"]
+    for entry in found:
+        rest = {k: v for k, v in entry.items() if k != "axis"}
+        lines.append(f"axis {entry['axis']}:")
+        lines += [f"  {key:<14} {value:.6g}" if isinstance(value, float) else f"  {key:<14} {value}"
+                  for key, value in rest.items()]
+    return "\n".join(lines)
