@@ -24,6 +24,7 @@ import canopen
 from canopen.profiles.p402 import State402
 
 from drivers.canopen.bus import log_bus_load, open_bus, resolve_channel
+from drivers.canopen.capture import BusCapture
 from drivers.canopen.drive import Drive
 from drivers.canopen.options import CanOptions, parse_options
 from drivers.canopen.pdo import CommandPdo, Counters, CyclicFeedback, is_sync
@@ -88,6 +89,7 @@ class Cia402Axes(AxisGroup):
         self.drives: list[Drive] = []
         self.scales: list[AxisScale] = []
         self._faults_lock = threading.Lock()
+        self.capture = BusCapture(options.capture) if options.capture is not None else None
         self._reset_faults()
 
     # -- faults and status, updated from the receive thread ------------------------------------
@@ -126,11 +128,15 @@ class Cia402Axes(AxisGroup):
     def _open(self) -> None:
         self._reset_faults()
         self.feedback = CyclicFeedback(self.n_axes, self.counters, self._on_statusword)
-        bus = open_bus(self.settings)
+        # a capture needs our own frames back in bus order (the heartbeat is the kernel's on SocketCAN)
+        bus = open_bus(self.settings if self.capture is None else {**self.settings, "receive_own_messages": True})
         network = canopen.Network(bus)
         network.NOTIFIER_CYCLE = NOTIFIER_CYCLE
         account = TrafficAccount(self.feedback)
         network.listeners.append(account)
+        if self.capture is not None:
+            log.info("capturing CAN traffic to %s", self.capture.start())
+            network.listeners.append(self.capture)
         self.network = network
         try:
             self.drives = [Drive(name, nid, self.options.eds, network, self.options.sdo_timeout,
@@ -284,6 +290,8 @@ class Cia402Axes(AxisGroup):
         if self.network is not None:
             network, self.network = self.network, None
             network.disconnect()
+        if self.capture is not None:
+            self.capture.stop()
 
     # -- cyclic --------------------------------------------------------------------------------
     def _cycle(self) -> None:
@@ -347,6 +355,15 @@ class Cia402Axes(AxisGroup):
             raise PassAborted(f"ideal reset: no feedback within {FIRST_FEEDBACK_TIMEOUT:g} s of the SYNC after it")
         return True
 
+
+    # -- capture (backend.options.capture) -----------------------------------------------------
+    def name_capture(self, run_id: int) -> None:
+        if self.capture is not None:
+            self.capture.name_after(run_id)
+
+    def mark_capture(self, text: str) -> None:
+        if self.capture is not None:
+            self.capture.mark(text)
 
     # -- inspection (railc-hil probe) -----------------------------------------------------------
     def identify(self) -> list[dict]:

@@ -52,6 +52,9 @@ class CanOptions(BaseModel):
     # pass index (0x5000) and ideal reset (0x5001) through the plant emulator's own objects;
     # never on real drives, which do not have them (the session then moves to q_d(0))
     emulator_hooks: bool = False
+    # the run's traffic, both directions, into this file through python-can's can.Logger (format by
+    # extension: .blf, .asc, .log, ...), "{run}" replaced by the run id, pass boundaries as markers
+    capture: Path | None = None
     # settings of the plant emulator on this bus (sim_backend reads them; the driver does not)
     emulator: dict[str, Any] = {}
 

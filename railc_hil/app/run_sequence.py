@@ -84,13 +84,17 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text, resumed_from=plan.resume)
         published = telemetry.session_hooks(run_id, law, reference.sample_time)
+        axes.name_capture(run_id)
         observer.started(run_id, law, reference, state is not None)
 
         def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
+            axes.mark_capture(f"pass {summary.iteration} {summary.status}")
             observer.on_pass(summary, signals)
             published.on_pass(summary, signals)
 
         def on_status(state: LoopState, iteration: int, reason: str | None) -> None:
+            if state is LoopState.RUNNING:
+                axes.mark_capture(f"pass {iteration} start")
             observer.on_status(state, iteration, reason)
             if published.on_status is not None:
                 published.on_status(state, iteration, reason)

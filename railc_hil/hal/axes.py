@@ -127,6 +127,14 @@ class AxisGroup(ABC):
         pulse-train card that would keep running at the last rate while the session learns
         brings its axes to rest. Torque drives ignore it (they hold the last torque)."""
 
+    # -- the backend's own record of its traffic (optional) ---------------------------------
+    def name_capture(self, run_id: int) -> None:
+        """Told once the run is recorded, before open(): a backend that captures its traffic to a
+        file (a CAN capture, backend.options.capture) names it after the run. Others ignore it."""
+
+    def mark_capture(self, text: str) -> None:
+        """A marker in that capture (a pass started, a pass ended). Others ignore it."""
+
     # -- inspection -------------------------------------------------------------------------
     def identify(self) -> list[dict]:
         """What each axis says about itself, one dict per axis, for `railc-hil probe`: called
