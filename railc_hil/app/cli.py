@@ -42,8 +42,13 @@ def execute(
     from railc_hil.app.run_table import TablePrinter
 
     warn_if_unstable(config, make_reference(config))
-    printer = TablePrinter(config, as_json, human, Progress.on_terminal(quiet), quiet)
-    result = execute_run(config, config_text, RunPlan(config.run.iterations, resume=resume, profile=profile), printer)
+    progress = Progress.on_terminal(quiet)
+    printer = TablePrinter(config, as_json, human, progress, quiet)
+    try:
+        result = execute_run(config, config_text, RunPlan(config.run.iterations, resume=resume, profile=profile),
+                             printer)
+    finally:
+        progress.finish()  # also when the run failed before its session took over (an error follows)
     outcome = printer.outcome
     outcome.status = result.status
     if result.reason:
