@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
-from railc_hil.app.config import Config, ConfigError, effective_toml, load_config, parse_config
+from railc_hil.app.config import Config, ConfigError, parse_config
 from railc_hil.control.enhanced import EnhancedRailc, advanced, gaussian_kernel, zero_phase
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LawState, PassRecord, Railc
 from railc_hil.control.schedule import GainSchedule
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, shipped
 
 TS = 1e-3
 
@@ -152,7 +152,7 @@ def short(text: str, passes: int) -> str:
 def test_guard_demo_recovers_where_plain_railc_aborts(tmp_path) -> None:
     """alpha = 3: without the guard the run ends with an aborted pass; with it, it goes on and
     ends far below the first pass."""
-    text = short(effective_toml(load_config(CONFIGS / "guard-demo.toml")), 8).replace("var/", f"{tmp_path}/")
+    text = short(shipped("guard-demo.toml"), 8).replace('"var/', f'"{tmp_path}/')
     guarded = parse_config(text)
     plain = with_overrides(
         parse_config(text.replace("[learning.guard]\nenabled = true", "[learning.guard]\nenabled = false"))
@@ -173,7 +173,7 @@ def scenario_config(tmp_path, **scenario: object) -> object:
     lines = "\n".join(f"{k} = {v!r}".replace("True", "true").replace("False", "false") for k, v in scenario.items())
     text = (CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", "duration = 0.3")
     text = text.replace("[plant.disturbance]", f"[plant.scenario]\n{lines}\n\n[plant.disturbance]")
-    return parse_config(text.replace("var/", f"{tmp_path}/"))
+    return parse_config(text.replace("../var/", f"{tmp_path}/"))
 
 
 def first_samples(config, passes: int = 2) -> list[np.ndarray]:
@@ -240,7 +240,7 @@ def test_guard_gives_up_after_max_recoveries_in_a_row() -> None:
 def test_guard_does_not_recover_a_trip_during_the_reset(tmp_path) -> None:
     """Rolling back the profile cannot help a reset move that trips (a jammed axis): the run
     must end aborted after the first such pass instead of re-enabling the drives again and again."""
-    text = short(effective_toml(load_config(CONFIGS / "guard-demo.toml")), 6).replace("var/", f"{tmp_path}/")
+    text = short(shipped("guard-demo.toml"), 6).replace('"var/', f'"{tmp_path}/')
     data = parse_config(text).model_dump()
     data["reset"]["mode"] = "move"
     data["safety"]["following_error_max"] = [1e-4] * 3

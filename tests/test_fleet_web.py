@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from railc_hil.telemetry import publisher as tm
-from railc_hil.web.server import WebView, parse_listen
+from railc_hil.web.listen import parse_listen
+from railc_hil.web.server import WebView
 from tests.browser import Browser, chromium_path
 from tests.fleet_rig import robot_config, router, watcher
 from tests.test_telemetry_zenoh import run_passes, wait_for

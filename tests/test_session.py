@@ -25,7 +25,7 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.store import SIGNAL_NAMES, Store
 from railc_hil.hal.axes import Phase
 from railc_hil.runtime.session import Session
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, var_beside
 from tests.test_cli import railc
 
 FULL_DURATION = "duration = 6.283185307179586"
@@ -34,7 +34,7 @@ FULL_DURATION = "duration = 6.283185307179586"
 def experiment_text(duration: float = 0.5, extra: str = "") -> str:
     """configs/sim.toml with passes of ``duration`` s, plus ``extra`` TOML (tables sim.toml lacks,
     e.g. [safety], [reset], [clock], [service], [[backend.options.faults]])."""
-    text = (CONFIGS / "sim.toml").read_text()
+    text = var_beside((CONFIGS / "sim.toml").read_text())
     assert FULL_DURATION in text, "configs/sim.toml changed its duration line"
     return text.replace(FULL_DURATION, f"duration = {duration!r}") + "\n" + extra
 
@@ -130,7 +130,7 @@ def test_cli_json_equals_in_process_run_bit_for_bit(tmp_path) -> None:
     config = with_overrides(parse_config(text), iterations=7)
     reference = make_reference(config)
     in_process = make_session(config, reference, make_law(config, reference.n_samples)).run(7)
-    assert len(from_cli) == 7
+    assert len(from_cli) == 7 and {r.pop("run_id") for r in from_cli} == {1}
     assert from_cli == [s.to_json() for s in in_process]
     assert from_cli[4]["max_abs_error"] != from_cli[0]["max_abs_error"]  # the rows differ: it learns
 

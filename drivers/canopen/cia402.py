@@ -24,8 +24,10 @@ import time
 
 import can
 import canopen
+from canopen.profiles.p402 import State402
 
 from drivers.canopen.bus import log_bus_load, open_bus, resolve_channel
+from drivers.canopen.capture import BusCapture
 from drivers.canopen.drive import Drive
 from drivers.canopen.options import CanOptions, parse_options
 from drivers.canopen.pdo import CommandPdo, Counters, CyclicFeedback, is_sync
@@ -101,6 +103,7 @@ class Cia402Axes(AxisGroup):
         self.drives: list[Drive] = []
         self.scales: list[AxisScale] = []
         self._faults_lock = threading.Lock()
+        self.capture = BusCapture(options.capture) if options.capture is not None else None
         self._reset_faults()
 
     # -- faults and status, updated from the receive thread ------------------------------------
@@ -139,11 +142,15 @@ class Cia402Axes(AxisGroup):
     def _open(self) -> None:
         self._reset_faults()
         self.feedback = CyclicFeedback(self.n_axes, self.counters, self._on_statusword)
-        bus = open_bus(self.settings)
+        # a capture needs our own frames back in bus order (the heartbeat is the kernel's on SocketCAN)
+        bus = open_bus(self.settings if self.capture is None else {**self.settings, "receive_own_messages": True})
         network = canopen.Network(bus)
         network.NOTIFIER_CYCLE = NOTIFIER_CYCLE
         account = TrafficAccount(self.feedback)
         network.listeners.append(account)
+        if self.capture is not None:
+            log.info("capturing CAN traffic to %s", self.capture.start())
+            network.listeners.append(self.capture)
         self.network = network
         try:
             self.drives = [Drive(name, nid, self.options.eds, network, self.options.sdo_timeout,
@@ -301,6 +308,8 @@ class Cia402Axes(AxisGroup):
         if self.network is not None:
             network, self.network = self.network, None
             network.disconnect()
+        if self.capture is not None:
+            self.capture.stop()
 
     # -- cyclic --------------------------------------------------------------------------------
     def _cycle(self) -> None:
@@ -355,6 +364,20 @@ class Cia402Axes(AxisGroup):
 
     def _hold(self) -> None:
         """Nothing to send: without SYNCs each drive keeps its last target torque."""
+
+
+    # -- inspection (railc-hil probe) -----------------------------------------------------------
+    def identify(self) -> list[dict]:
+        """Each drive's device type (0x1000), identity (0x1018) and CiA 402 state (0x6041), over SDO."""
+        found = super().identify()
+        for entry, drive in zip(found, self.drives):
+            vendor, product, revision, serial = (drive.read(0x1018, sub) for sub in range(1, 5))
+            word = drive.read(0x6041)
+            state = next((name for name, (mask, value) in State402.SW_MASK.items() if word & mask == value), "?")
+            entry.update(name=drive.name, node_id=drive.node.id, device_type=f"0x{drive.read(0x1000):08X}",
+                         vendor_id=f"0x{vendor:08X}", product_code=f"0x{product:08X}", revision=f"0x{revision:08X}",
+                         serial_number=f"0x{serial:08X}", statusword=f"0x{word:04X}", state=state)
+        return found
 
 
 def create(info: HardwareInfo) -> Cia402Axes:

@@ -9,9 +9,10 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.devices import device_file
 from railc_hil.hal.registry import BackendError, validated_options
 
-EDS = Path(__file__).resolve().parents[2] / "configs" / "dcs303.eds"
+EDS = device_file("dcs303.eds")
 NodeId = Annotated[int, Field(ge=1, le=127)]
 Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
@@ -26,7 +27,7 @@ class CanOptions(BaseModel):
     interface: str | None = None
     channel: str | int | None = None
     bitrate: Annotated[int, Field(gt=0)] | None = None
-    eds: Path = EDS  # relative paths are taken from the working directory
+    eds: Path = EDS  # a relative path in a config is taken from the config file's folder
     node_ids: list[NodeId] = [1, 2, 3]  # q1, q2, d3
     heartbeat_period: Seconds = 0.1  # producer time written to each drive's 0x1017
     heartbeat_timeout: Seconds = 0.3  # no heartbeat for this long: a communication fault
@@ -48,6 +49,9 @@ class CanOptions(BaseModel):
     sdo_timeout: Seconds = 0.3
     boot_timeout: Seconds = 2.0  # boot-up message after NMT reset communication
     state_timeout: Seconds = 0.5  # each CiA 402 state change and the switch to mode 10
+    # the run's traffic, both directions, into this file through python-can's can.Logger (format by
+    # extension: .blf, .asc, .log, ...), "{run}" replaced by the run id, pass boundaries as markers
+    capture: Path | None = None
     # the table of a plant emulator on this bus, tolerated and never read: the emulator and its
     # side channel (sim_backend) read it from the same file, the driver knows nothing of them
     emulator: dict[str, Any] = {}

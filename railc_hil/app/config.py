@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
 import tomllib
 import types
 import typing
@@ -380,13 +381,15 @@ class ConfigError(Exception):
 
 
 def parse_config(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
-    """A config from TOML text; ``base_dir`` is the file's folder: relative paths in it, and the
-    file named by ``extends``, are taken from there."""
+    """A config from TOML text; ``base_dir`` is the file's folder: the file named by ``extends``
+    and every relative path are taken from there (a path set in a base file from that file's
+    folder; a default path from this file's, ``anchor_paths``)."""
     data = _layers(_parse_toml(text, source), source, base_dir, ())
     try:
-        return Config.model_validate(data)
+        config = Config.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(located(problems(exc, TAGS), source, ": ")) from exc
+    return config if base_dir is None else anchor_paths(config, base_dir)
 
 
 def load_config(path: Path) -> Config:
@@ -400,7 +403,7 @@ def effective_toml(config: Config) -> str:
 
 
 # Paths a config may hold, each relative to the folder of the file that sets it.
-PATH_KEYS = (("telemetry", "zenoh_config"),)
+PATH_KEYS = (("telemetry", "zenoh_config"), ("store", "path"), ("output", "plots_dir"))
 
 
 def _read(path: Path) -> str:
@@ -453,12 +456,16 @@ def _merge(base: dict, over: dict) -> dict:
 
 def _anchor_paths(data: dict, folder: Path) -> None:
     """Relative paths set in this file are made absolute against its folder, before merging."""
+    base = Path(os.path.normpath(folder.resolve()))
     ref = data.get("reference")
     keys = [*PATH_KEYS, ("reference", "path")] if isinstance(ref, dict) and ref.get("kind") == "csv" else PATH_KEYS
     for section, key in keys:
         table = data.get(section)
-        if isinstance(table, dict) and isinstance(table.get(key), str) and not Path(table[key]).is_absolute():
-            table[key] = str(folder / table[key])
+        if isinstance(table, dict) and isinstance(table.get(key), str):
+            table[key] = str(_anchor(Path(table[key]), base))
+    backend = data.get("backend")
+    if isinstance(backend, dict) and isinstance(backend.get("options"), dict):
+        backend["options"] = _anchor_options(backend["options"], base)
 
 
 def _fill_per_joint(data: dict, n: int) -> dict:
@@ -521,3 +528,47 @@ def _uniform_default(path: tuple[str, ...]) -> float | None:
     if isinstance(default, list | tuple) and default and len(set(default)) == 1:
         return float(default[0])
     return None
+# backend.options keys that name files, at any depth of the options' tables and in lists. The
+# options belong to the backend, so they are recognised by name, here in one place:
+#   FILE_OPTIONS are always paths (a relative one is anchored like any path of the config);
+#   NAMED_OPTIONS are paths only with a folder part: a bare name is the system's to look up
+#   (``library = "DMC2610.dll"`` for the dynamic loader, ``ports = ["COM3"]``).
+FILE_OPTIONS = frozenset({"eds", "map", "capture", "control"})
+NAMED_OPTIONS = frozenset({"library", "ports"})
+
+
+def anchor_paths(config: Config, base_dir: Path) -> Config:
+    """The config with every relative path taken from ``base_dir``, the config file's folder:
+    each ``Path`` field of every section (store.path, output.plots_dir, telemetry.zenoh_config,
+    a CSV reference, defaults included) and the path options of [backend.options]. So one
+    config file means one store and one set of files, whatever folder a command is typed in."""
+    base = Path(os.path.normpath(Path(base_dir).resolve()))
+    anchored = _anchor_model(config, base)
+    options = _anchor_options(config.backend.options, base)
+    return anchored.model_copy(update={"backend": anchored.backend.model_copy(update={"options": options})})
+
+
+def _anchor(path: Path, base: Path) -> Path:
+    # normpath: "configs/../var" prints as "var"; safe because ``base`` has no symlinks left
+    return path if path.is_absolute() else Path(os.path.normpath(base / path))
+
+
+def _anchor_model(model: BaseModel, base: Path) -> Any:
+    update = {}
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        if isinstance(value, Path):
+            update[name] = _anchor(value, base)
+        elif isinstance(value, BaseModel):
+            update[name] = _anchor_model(value, base)
+    return model.model_copy(update=update)
+
+
+def _anchor_options(value: Any, base: Path, key: str = "") -> Any:
+    if isinstance(value, dict):
+        return {k: _anchor_options(v, base, k) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_anchor_options(v, base, key) for v in value]
+    if isinstance(value, str) and value and (key in FILE_OPTIONS or (key in NAMED_OPTIONS and "/" in value)):
+        return str(_anchor(Path(value), base))
+    return value

@@ -1,17 +1,56 @@
-"""The fleet commands of ``railc-hil``: watching many robots through a Zenoh router.
-See docs/fleet.md. ``railc-hil monitor --fleet`` is in railc_hil/telemetry/monitor.py."""
+"""The fleet commands of ``railc-hil``: watching many robots through a Zenoh router (docs/fleet.md).
+``railc-hil monitor --fleet`` is in railc_hil/telemetry/commands.py. The servers are imported
+when a command runs, so building the parser (and ``--help``) imports neither Zenoh nor Foxglove."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from railc_hil.app import history_server
-from railc_hil.web import foxglove
-from railc_hil.web import server as web_server
+from railc_hil.web.listen import parse_listen
+
+
+def cmd_history_server(args: argparse.Namespace) -> int:
+    from railc_hil.app.history_server import cmd_history_server as run
+
+    return run(args)
+
+
+def cmd_web(args: argparse.Namespace) -> int:
+    from railc_hil.web.server import cmd_web as run
+
+    return run(args)
+
+
+def cmd_foxglove(args: argparse.Namespace) -> int:
+    from railc_hil.web.foxglove import cmd_foxglove as run
+
+    return run(args)
+
+
+def _zenoh_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", metavar="ENDPOINT",
+                   help="Zenoh endpoint of the router (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """``history-server``, ``web`` and ``foxglove``."""
-    history_server.add_command(sub)
-    web_server.add_command(sub)
-    foxglove.add_command(sub)
+    p = sub.add_parser("history-server", help="serve a robot's stored history read-only over Zenoh (daemon stopped)")
+    p.add_argument("--config", type=Path, required=True, help="the robot's TOML config ([store], [telemetry])")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="Zenoh JSON5 config of this side (default: the config's telemetry.zenoh_config)")
+    p.set_defaults(func=cmd_history_server)
+
+    web = sub.add_parser("web", help="live web view of every arm (server-sent events from a Zenoh subscriber)")
+    web.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8080), metavar="HOST:PORT",
+                     help="where the page is served (default 127.0.0.1:8080)")
+    _zenoh_options(web)
+    web.set_defaults(func=cmd_web)
+
+    fox = sub.add_parser("foxglove", help="bridge the fleet's telemetry to Foxglove (WebSocket, well-known schemas)")
+    fox.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8765), metavar="HOST:PORT",
+                     help="where Foxglove connects (default 127.0.0.1:8765)")
+    _zenoh_options(fox)
+    fox.set_defaults(func=cmd_foxglove)

@@ -83,11 +83,3 @@ def cmd_history_server(args: argparse.Namespace) -> int:
     finally:
         session.close()
     return 0
-
-
-def add_command(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("history-server", help="serve a robot's stored history read-only over Zenoh (daemon stopped)")
-    p.add_argument("--config", type=Path, required=True, help="the robot's TOML config ([store], [telemetry])")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="Zenoh JSON5 config of this side (default: the config's telemetry.zenoh_config)")
-    p.set_defaults(func=cmd_history_server)

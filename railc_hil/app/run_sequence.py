@@ -19,6 +19,8 @@ from railc_hil.data.profile_file import check_profile_fits, read_profile
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
 from railc_hil.data.store import Store, StoredProfile
+from railc_hil.runtime.loop import SampleHook
+from railc_hil.runtime.sample_hooks import combine
 from railc_hil.runtime.session import Session
 from railc_hil.telemetry.publisher import start_telemetry
 
@@ -51,6 +53,10 @@ class RunObserver:
 
     def keepalive(self) -> None: ...
 
+    def sample_hook(self, sample_time: float) -> SampleHook | None:
+        """A hook on the loop's decimated samples (a progress bar), or None."""
+        return None
+
     def finished(self, session: Session) -> None:
         """The axes are closed; called also when the run ended in an exception."""
 
@@ -77,19 +83,27 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text, resumed_from=plan.resume)
         published = telemetry.session_hooks(run_id, law, reference.sample_time)
+        capture = axes.capture
+        if capture is not None:
+            capture.name_after(run_id)
         observer.started(run_id, law, reference, state is not None)
 
         def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
+            if capture is not None:
+                capture.mark(f"pass {summary.iteration} {summary.status}")
             observer.on_pass(summary, signals)
             published.on_pass(summary, signals)
 
         def on_status(state: LoopState, iteration: int, reason: str | None) -> None:
+            if capture is not None and state is LoopState.RUNNING:
+                capture.mark(f"pass {iteration} start")
             observer.on_status(state, iteration, reason)
             if published.on_status is not None:
                 published.on_status(state, iteration, reason)
 
+        on_sample = combine(published.on_sample, observer.sample_hook(reference.sample_time))
         session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
-                               published.on_sample, on_status, axes=axes)
+                               on_sample, on_status, axes=axes)
         session.stop_on_signals()
         try:
             with store.recording_failure(run_id):

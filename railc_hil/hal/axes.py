@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from enum import Enum, IntFlag, StrEnum
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 from railc_hil.hal.emulator import EmulatorControl
 
@@ -62,11 +62,21 @@ class Phase(Enum):
     ENABLED = "enabled"
 
 
+class TrafficCapture(Protocol):
+    """A backend's own record of its traffic in a file (a CAN capture, backend.options.capture):
+    named after the run once it is recorded, with markers at the pass boundaries."""
+
+    def name_after(self, run_id: int) -> None: ...
+
+    def mark(self, text: str) -> None: ...
+
+
 class AxisGroup(ABC):
     """n axes driven together at one rate in one command mode."""
 
     n_axes: int
     command_mode: CommandMode
+    capture: TrafficCapture | None = None  # a backend that records its traffic sets its own
 
     def __init__(self) -> None:
         self.phase = Phase.CLOSED
@@ -137,6 +147,17 @@ class AxisGroup(ABC):
         channel, railc_hil.hal.registry.emulator_control)."""
         return None
 
+    # -- inspection -------------------------------------------------------------------------
+    def identify(self) -> list[dict]:
+        """What each axis says about itself, one dict per axis, for `railc-hil probe`: called
+        open, never enabled. Here its state from one read() (SI units, flag names); backends add
+        what their devices report (identity objects, registers, card status)."""
+        if self.phase is Phase.CLOSED:
+            raise LifecycleError("identify() before open()")
+        state = self.read()
+        return [{"axis": j, "q": state.q[j], "qdot": state.qdot[j], "status": _flags(state.status[j]),
+                 "faults": _flags(state.faults[j]), "fresh": state.fresh} for j in range(self.n_axes)]
+
     # -- implemented by backends -----------------------------------------------------------
     @abstractmethod
     def _open(self) -> None: ...
@@ -167,3 +188,8 @@ class AxisGroup(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _flags(value: IntFlag) -> str:
+    """``READY|ENABLED``, or ``NONE``."""
+    return "|".join(f.name for f in type(value) if f.value and f in value) or "NONE"

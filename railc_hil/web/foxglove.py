@@ -23,7 +23,6 @@ import argparse
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import foxglove
@@ -45,7 +44,6 @@ from foxglove.messages import (
 from railc_hil.data.store import StoredProfile
 from railc_hil.telemetry.monitor import Feed, open_waiting, printable, split_key
 from railc_hil.telemetry.publisher import TelemetryError, arm_prefix, decode_profile
-from railc_hil.web.server import parse_listen
 
 NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
 PASS_SCHEMA = {
@@ -199,14 +197,3 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
     finally:
         session.close()
     return 0
-
-
-def add_command(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("foxglove", help="bridge the fleet's telemetry to Foxglove (WebSocket, well-known schemas)")
-    p.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8765), metavar="HOST:PORT",
-                   help="where Foxglove connects (default 127.0.0.1:8765)")
-    p.add_argument("--connect", metavar="ENDPOINT",
-                   help="Zenoh endpoint of the router (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
-    p.set_defaults(func=cmd_foxglove)

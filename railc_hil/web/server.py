@@ -24,7 +24,6 @@ import threading
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
-from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
 import zenoh
@@ -160,13 +159,6 @@ class Handler(BaseHTTPRequestHandler):
             hub.disconnect(page)
 
 
-def parse_listen(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:8080)")
-    return host.strip("[]"), int(port)
-
-
 def cmd_web(args: argparse.Namespace) -> int:
     session = open_waiting(args.connect, args.zenoh_config, None)
     try:
@@ -186,14 +178,3 @@ def cmd_web(args: argparse.Namespace) -> int:
     finally:
         session.close()
     return 0
-
-
-def add_command(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("web", help="live web view of every arm (server-sent events from a Zenoh subscriber)")
-    p.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8080), metavar="HOST:PORT",
-                   help="where the page is served (default 127.0.0.1:8080)")
-    p.add_argument("--connect", metavar="ENDPOINT",
-                   help="Zenoh endpoint of the router (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
-    p.set_defaults(func=cmd_web)

@@ -40,6 +40,7 @@ from pydantic import BaseModel, ConfigDict
 from pymodbus.framer.rtu import FramerRTU
 
 from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.devices import device_file
 from railc_hil.hal.registry import BackendError, validated_options
 from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.control import ControlClient, ControlServer, connect
@@ -61,7 +62,7 @@ class EmulatorOptions(BaseModel):
 
 class SlaveOptions(BaseModel):
     model_config = ConfigDict(extra="ignore")  # the driver's options (ports, retries, ...) are not ours
-    map: Path = Path("configs/dcs303-modbus.toml")
+    map: Path = device_file("dcs303-modbus.toml")
     emulator: EmulatorOptions = EmulatorOptions()
 
 
