@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction, make_law, make_reference, make_session
+from railc_hil.app.assemble import make_law, make_plant_spec, make_reference, make_session
 from railc_hil.app.config import Config, load_config
 from railc_hil.runtime.loop import SteppedClock, run_pass
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
@@ -84,16 +84,17 @@ def tick_times(config: Config, plant_type: type[Plant], passes: int) -> np.ndarr
     wide = (1e9,) * reference.n_axes  # the no-op plant never follows: keep every check passing
     limits = ActuatorLimits(wide)
     supervisor = Supervisor(SafetyLimits(tuple(-x for x in wide), wide, wide, wide, 3), limits)
-    plant = plant_type(make_arm(config), make_friction(config), make_disturbance(config))
-    axes = PlantEmulator(plant, config.timing.sample_time, config.plant.substeps)
+    plant = plant_type.from_spec(make_plant_spec(config))
+    axes = PlantEmulator(plant, config.timing.sample_time, make_plant_spec(config).substeps)
     clock = StampingClock(config.timing.sample_time)
     out = []
     with axes:
         axes.open()
         axes.enable()
         for i in range(passes):
-            axes.ideal_reset(tuple(reference.q[0]), tuple(reference.qdot[0]))
-            axes.prepare_pass(i)
+            axes.place(tuple(reference.q[0]), tuple(reference.qdot[0]))
+            axes.cycle()  # the placement's synchronisation point: no plant step
+            axes.start_pass(i)
             with gc_paused():
                 run_pass(axes, law, reference, limits, supervisor, clock)
             out.append(np.diff(clock.stamps))

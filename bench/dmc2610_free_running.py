@@ -25,7 +25,7 @@ import numpy as np
 
 from railc_hil.app.config import load_config
 from sim_backend.dmc2610.control import scratch_card_path
-from sim_backend.dmc2610.emu import build_library
+from sim_backend.dmc2610.host import build_library
 from sim_backend.dmc2610.process import PlantProcess, config_variant, run_controller
 
 ROOT = Path(__file__).resolve().parents[1]

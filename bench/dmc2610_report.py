@@ -1,13 +1,13 @@
 """Per-pass max errors of the learning laws in velocity mode on the emulated DMC2610, in SI units
 and in encoder counts, at 1 kHz and at 10 ms.
 
-    .venv/bin/python bench/dmc2610_report.py [--passes 16] [--laws railc,railc-q] [--configs dmc2610.toml,...]
+    .venv/bin/python bench/dmc2610_report.py [--passes 16] [--laws railc-q,railc] [--configs dmc2610.toml,...]
                                              [--set section.key=JSON ...]
 
 Builds the emulated library (make, into a temporary folder) and runs configs/dmc2610.toml and
 configs/dmc2610-10ms.toml in lockstep on a card served by this process (the emulator told each
 pass, so the disturbance acts from iteration 5), once with each config's own law and once with
-each of --laws on the same gains; prints max |e_j| per pass (rad, rad, m) and in counts, the
+each of --laws on the same gains, from H^0 = 0; prints max |e_j| per pass (rad, rad, m) and in counts, the
 first/last ratio, and the wall time per run (the machine is shared: time is indicative, the
 errors are deterministic). ``--set`` changes the configs first (e.g. --set gains.kp=[10,10,10]).
 """
@@ -25,7 +25,8 @@ import numpy as np
 from railc_hil.app.assemble import with_overrides
 from railc_hil.app.config import Config, load_config
 from railc_hil.data.metrics import IterationSummary
-from sim_backend.dmc2610.emu import build_library, run
+from sim_backend.dmc2610.emu import run
+from sim_backend.dmc2610.host import build_library
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -67,7 +68,7 @@ def table(title: str, summaries: list[IterationSummary], counts: np.ndarray, wal
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--passes", type=int, default=16)
-    parser.add_argument("--laws", default="railc,railc-q", help="laws run beside each config's own, comma-separated")
+    parser.add_argument("--laws", default="railc-q,railc", help="laws run beside each config's own, comma-separated")
     parser.add_argument("--configs", default="dmc2610.toml,dmc2610-10ms.toml")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=JSON")
     args = parser.parse_args()
@@ -77,8 +78,10 @@ def main() -> None:
             base = with_settings(load_config(CONFIGS / name), args.set)
             rate = f"{1 / base.timing.sample_time:g} Hz"
             laws = [base.learning.law] + [x for x in args.laws.split(",") if x and x != base.learning.law]
-            for law in laws:
+            for law in laws:  # the others from H^0 = 0, the paper's start
                 config = with_overrides(base, law=law)
+                if law != base.learning.law:
+                    config = with_settings(config, ['learning.initial="zero"'])
                 t0 = time.perf_counter()
                 summaries, card, _ = run(config, library, args.passes)
                 own = " (the config's)" if law == base.learning.law else ""

@@ -12,16 +12,16 @@ import random
 from dataclasses import replace
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
-from railc_hil.app.config import Config, ScenarioSection
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
-from railc_hil.hal.registry import BackendError
-from railc_hil.model.deicing_arm import DeicingArm
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.emulator import EmulatorControl
+from railc_hil.hal.registry import BackendError, validated_options
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator, Vector
+from railc_hil.model.plant_spec import PlantSpec, Scenario
 
 
 class Plant:
@@ -40,6 +40,10 @@ class Plant:
         self.t = 0.0
         self.q: Vector = (0.0,) * model.n
         self.qdot: Vector = (0.0,) * model.n
+
+    @classmethod
+    def from_spec(cls, spec: PlantSpec) -> Plant:
+        return cls(spec.arm, spec.friction, spec.disturbance)
 
     def set_state(self, q: Vector, qdot: Vector, t: float = 0.0) -> None:
         self.q, self.qdot, self.t = tuple(q), tuple(qdot), t
@@ -109,11 +113,11 @@ class SimOptions(BaseModel):
     faults: list[Fault] = []
 
 
-class Scenario:
+class EmulatedScenario:
     """Imperfections of the emulated measurement and reset ([plant.scenario]), seeded so a run
     is repeatable."""
 
-    def __init__(self, cfg: ScenarioSection, sample_time: float) -> None:
+    def __init__(self, cfg: Scenario, sample_time: float) -> None:
         self.cfg = cfg
         self.rng = random.Random(cfg.seed)
         self.sample_time = sample_time
@@ -146,7 +150,8 @@ class Scenario:
 
 
 class PlantEmulator(AxisGroup):
-    """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``."""
+    """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``; being the
+    emulator, it is its own EmulatorControl (``emulator``), with no wire in between."""
 
     command_mode = CommandMode.TORQUE
 
@@ -156,7 +161,7 @@ class PlantEmulator(AxisGroup):
         sample_time: float,
         substeps: int = 1,
         faults: list[Fault] | None = None,
-        scenario: Scenario | None = None,
+        scenario: EmulatedScenario | None = None,
     ) -> None:
         super().__init__()
         if substeps < 1:
@@ -177,9 +182,15 @@ class PlantEmulator(AxisGroup):
         self._tau: Vector = (0.0,) * self.n_axes
         self._zero: Vector = (0.0,) * self.n_axes
         self._ok = (AxisFault.NONE,) * self.n_axes
+        self._placed = False  # the next cycle reports the placed state without a step
         self._set_enabled(False)
 
-    def prepare_pass(self, iteration: int) -> None:
+    # -- EmulatorControl -------------------------------------------------------------------
+    @property
+    def emulator(self) -> EmulatorControl:
+        return self
+
+    def start_pass(self, iteration: int) -> None:
         """Tick 0 of pass ``iteration``: pass time restarts at zero (the disturbance repeats per
         pass), faults of this pass count samples from here."""
         d = self._base_disturbance
@@ -198,12 +209,18 @@ class PlantEmulator(AxisGroup):
         self._pending = []
         self._active = []
 
-    def ideal_reset(self, q: Vector, qdot: Vector) -> bool:
+    def place(self, q: Vector, qdot: Vector) -> bool:
         self.plant.set_state(q if self.scenario is None else self.scenario.reset_offset(q), qdot, 0.0)
+        self._placed = True
         return True
+
+    # -- AxisGroup ---------------------------------------------------------------------------
+    def _hold(self) -> None:
+        """Nothing: the plant does not move between cycles."""
 
     def _open(self) -> None:
         self._tau = (0.0,) * self.n_axes
+        self._placed = False
         self._ok = (AxisFault.NONE,) * self.n_axes
 
     def _enable(self) -> None:
@@ -255,6 +272,9 @@ class PlantEmulator(AxisGroup):
         self._tau = command
 
     def _cycle(self) -> None:
+        if self._placed:  # the synchronisation point after place(): nothing to step
+            self._placed = False
+            return
         tau = self._tau if self._enabled else self._zero
         if self._active:
             tau = list(tau)
@@ -272,17 +292,12 @@ class PlantEmulator(AxisGroup):
             self._ok = (AxisFault.DRIVE,) * self.n_axes
 
 
-def create(config: Config) -> PlantEmulator:
-    """Entry point ``sim``: the emulated de-icing arm described by the config's [plant]."""
-    try:
-        options = SimOptions.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise BackendError(f"backend.options: {exc}") from exc
-    sc = config.plant.scenario
-    arm = make_arm(config)
-    if sc.mass_scale != [1.0, 1.0, 1.0]:  # model mismatch: the plant differs from the nominal [plant.arm]
-        p = arm.params
-        arm = DeicingArm(replace(p, m1=p.m1 * sc.mass_scale[0], m2=p.m2 * sc.mass_scale[1], m3=p.m3 * sc.mass_scale[2]))
-    plant = Plant(arm, make_friction(config), make_disturbance(config))
-    scenario = Scenario(sc, config.timing.sample_time) if sc != ScenarioSection() else None
-    return PlantEmulator(plant, config.timing.sample_time, config.plant.substeps, options.faults, scenario)
+def create(info: HardwareInfo) -> PlantEmulator:
+    """Entry point ``sim``: the plant the description's PlantSpec asks for ([plant] of the config)."""
+    options = validated_options(SimOptions, info)
+    spec: PlantSpec = info.plant
+    if spec.arm.n != info.n_joints:
+        raise BackendError(f"sim backend: the plant has {spec.arm.n} joints, the description {info.n_joints}")
+    plant = Plant.from_spec(spec)
+    scenario = EmulatedScenario(spec.scenario, info.sample_time) if not spec.scenario.is_ideal else None
+    return PlantEmulator(plant, info.sample_time, spec.substeps, options.faults, scenario)

@@ -11,6 +11,7 @@ import pytest
 
 from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.options import parse_options
+from railc_hil.app.assemble import hardware_info
 from tests.test_can_support import can_config, emulated_drives, run
 
 BABBLE = 2000
@@ -60,11 +61,13 @@ def test_pdos_before_configuration_are_counted_and_the_run_goes_on() -> None:
 
 def test_wrong_dlc_unknown_ids_and_a_babbling_node_are_counted_and_survived(rig) -> None:
     config, emulator, rogue = rig
-    axes = Cia402Axes(config, parse_options(config))
+    axes = Cia402Axes(hardware_info(config), parse_options(hardware_info(config)))
     axes.open()
     try:
         axes.enable()
-        axes.ideal_reset((0.0, 1.0, 0.0), (0.0, 0.0, 0.0))
+        emulator.place((0.0, 1.0, 0.0), (0.0, 0.0, 0.0))  # the ideal reset, as the session makes it
+        axes.cycle()
+        assert axes.read().q[1] == pytest.approx(1.0, abs=1e-4)
         babbler = threading.Thread(target=lambda: [rogue.send(frame(0x050, b"\xff" * 8)) for _ in range(BABBLE)])
         fresh = []
         for k in range(300):

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, shipped
 from tests.test_can_lockstep import wire_tolerance
 from tests.test_can_support import CAN_TOML, can_config, emulated_drives, in_process, run
 
@@ -77,7 +77,7 @@ def vcan_missing_reason() -> str | None:
 
 
 def config_file(tmp_path: Path, interface: str, channel: str) -> Path:
-    text = CAN_TOML.read_text()
+    text = shipped(CAN_TOML.name)
     replacements = [
         ('interface = "virtual"', f'interface = "{interface}"'),
         ('channel = "railc-hil"', f'channel = "{channel}"'),
@@ -86,7 +86,8 @@ def config_file(tmp_path: Path, interface: str, channel: str) -> Path:
         ('path = "var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"'),
         ('plots_dir = "var/plots"', f'plots_dir = "{tmp_path / "plots"}"'),
         # lockstep: the deadline only proves liveness (a busy machine must not make a sample stale)
-        ("emulator_hooks = true", "emulator_hooks = true\nfeedback_deadline = 1.0"),
+        ("abort_connection_option = 2", "abort_connection_option = 2\nfeedback_deadline = 1.0"),
+        ('control = "var/can-emulator.sock"', f'control = "{tmp_path / "emulator.sock"}"'),
     ]
     for old, new in replacements:
         assert old in text, old

@@ -17,13 +17,15 @@ from pathlib import Path
 
 import pytest
 
+from drivers.dmc2610 import driver
 from drivers.dmc2610.api import SIGNATURES
-from drivers.dmc2610.driver import create
+from railc_hil.app.assemble import hardware_info
 from railc_hil.app.config import Config, load_config
 from railc_hil.hal.axes import AxisFault, LifecycleError
 from railc_hil.hal.registry import BackendError
-from sim_backend.dmc2610.control import ENV_PATH, connect, scratch_card_path
-from sim_backend.dmc2610.emu import SOURCE_DIR, EmulatedCard, build_library, with_library
+from sim_backend.dmc2610.control import ENV_PATH, connect
+from sim_backend.dmc2610.emu import card_for, with_library
+from sim_backend.dmc2610.host import SOURCE_DIR, build_library
 from tests.conftest import CONFIGS
 
 # From the vendor's DMC2610.h (the functions the driver or these tests use), exactly as declared
@@ -55,6 +57,11 @@ C_TYPES = {"WORD": ctypes.c_uint16, "long": ctypes.c_int32, "LONG32": ctypes.c_i
 PROTOTYPE = re.compile(r"(\w+)\s+(?:CALL\s+)?(d2610_\w+)\s*\(([^)]*)\)")
 
 
+def create_for(config):
+    """The DMC2610 factory on the config's robot description."""
+    return driver.create(hardware_info(config))
+
+
 def prototypes(text: str) -> dict[str, tuple[object, tuple[object, ...]]]:
     found = {}
     for ret, name, args in PROTOTYPE.findall(text):
@@ -74,8 +81,8 @@ def config(library) -> Config:
 
 
 @pytest.fixture
-def card(library, config) -> EmulatedCard:
-    with EmulatedCard(library, config, scratch_card_path()) as served:
+def card(library, config):
+    with card_for(config, library) as served:
         yield served
 
 
@@ -86,7 +93,7 @@ def ctl(card):
 
 @pytest.fixture
 def axes(card, config):
-    group = create(config)
+    group = create_for(config)
     yield group
     group.close()
 
@@ -216,7 +223,7 @@ def test_no_card_is_a_clear_error(axes, card, ctl) -> None:
 
 
 def test_axes_beyond_the_card_are_refused(card, config, ctl) -> None:
-    group = create(options(config, axes=[0, 1, 7]))
+    group = create_for(options(config, axes=[0, 1, 7]))
     with pytest.raises(BackendError, match=r"backend.options.axes: card axes \[7\] do not exist"):
         group.open()
     assert ctl.calls("d2610_board_close") == 1
@@ -336,7 +343,7 @@ def test_a_tick_whose_card_clock_stood_still_is_stale(axes, library, caplog) -> 
     assert not axes.read().fresh
     assert axes.stale_samples == 1
     with caplog.at_level(logging.WARNING):
-        axes.end_pass()
+        axes.hold()
     assert "1 tick(s) since the last report found the card's clock standing" in caplog.text
 
 
@@ -380,7 +387,7 @@ def test_a_pause_at_rest_drops_the_relay_and_the_next_ticks_close_it(axes, card,
         axes.read()
         axes.write((0.5, -0.5, 0.2))
         axes.cycle()
-    axes.end_pass()  # decelerate to rest
+    axes.hold()  # decelerate to rest
     before = [ctl.joint(j)[0] for j in range(3)]
     card.advance(0.3)  # the pause
     assert not ctl.relay().closed and not any(ctl.drive_on(a) for a in range(3))
@@ -395,7 +402,7 @@ def test_a_pause_at_rest_drops_the_relay_and_the_next_ticks_close_it(axes, card,
 
 def test_enable_fails_when_the_relay_does_not_close(card, config) -> None:
     """The driver reads the relay's contact on an input the relay is not wired to: it never closes."""
-    group = create(options(config, relay_input=2))
+    group = create_for(options(config, relay_input=2))
     group.open()
     with pytest.raises(BackendError, match="watchdog relay fed by output 1 did not close within 0.1 s"):
         group.enable()
@@ -417,14 +424,14 @@ def test_the_side_channel_is_found_from_the_options_only_for_the_emulator(card, 
 # -- configuration errors -----------------------------------------------------------------------
 def test_missing_library_names_the_option(config, tmp_path) -> None:
     with pytest.raises(BackendError, match="backend.options.library: cannot load"):
-        create(options(config, library=str(tmp_path / "nope.so")))
+        create_for(options(config, library=str(tmp_path / "nope.so")))
 
 
 def test_stdcall_needs_windows(config) -> None:
     if hasattr(ctypes, "WinDLL"):
         pytest.skip("Windows has WinDLL")
     with pytest.raises(BackendError, match="backend.options.calling_convention: 'stdcall'"):
-        create(options(config, calling_convention="stdcall"))
+        create_for(options(config, calling_convention="stdcall"))
 
 
 def test_a_library_without_the_functions_is_refused(config) -> None:
@@ -432,7 +439,7 @@ def test_a_library_without_the_functions_is_refused(config) -> None:
     if libm is None:
         pytest.skip("no libm to load")
     with pytest.raises(BackendError, match="has no function d2610_board_init"):
-        create(options(config, library=libm))
+        create_for(options(config, library=libm))
 
 
 @pytest.mark.parametrize(
@@ -448,4 +455,4 @@ def test_a_library_without_the_functions_is_refused(config) -> None:
 )
 def test_bad_options_name_their_path(config, change, message) -> None:
     with pytest.raises(BackendError, match=message):
-        create(options(config, **change))
+        create_for(options(config, **change))

@@ -22,7 +22,8 @@ import pytest
 
 from railc_hil.app.config import load_config
 from sim_backend.dmc2610.control import ENV_PATH, CardControl, scratch_card_path
-from sim_backend.dmc2610.emu import CardModel, build_library, run
+from sim_backend.dmc2610.emu import run
+from sim_backend.dmc2610.host import CardModel, build_library
 from sim_backend.dmc2610.process import PlantProcess, config_variant, run_controller
 from tests.conftest import CONFIGS, ROOT
 
@@ -50,9 +51,11 @@ def summaries(done: subprocess.CompletedProcess) -> list[dict]:
 
 
 def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path, library) -> None:
-    """`railc-hil run` tells the card nothing but the d2610_* calls, so the disturbance, which
-    follows the pass index of the emulator's side channel, stays off in both runs."""
-    config = experiment(tmp_path, library, timing__duration=0.4, run__iterations=3, plant__disturbance__enabled=False)
+    """The driver gives the card nothing but its d2610_* calls; the pass index reaches the card
+    through its side channel, which `railc-hil run` finds from the options (the disturbance acts
+    from pass 1 here)."""
+    config = experiment(tmp_path, library, timing__duration=0.4, run__iterations=3,
+                        plant__disturbance__start_iteration=1)
     with PlantProcess(config, scratch_card_path(), cwd=ROOT) as plant:
         done = run_controller(config, plant.card, cwd=ROOT, timeout=300)
     assert done.returncode == 0, done.stderr

@@ -15,7 +15,8 @@ import pytest
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config, load_config
 from sim_backend.dmc2610.control import CardFault, EmulatorError
-from sim_backend.dmc2610.emu import CardModel, build_library, run, with_library
+from sim_backend.dmc2610.emu import run, with_library
+from sim_backend.dmc2610.host import CardModel, build_library
 from tests.conftest import CONFIGS
 
 PASS = 0.4  # s

@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
-from railc_hil.app.config import ConfigError, parse_config
+from railc_hil.app.config import Config, ConfigError, parse_config
 from railc_hil.control.enhanced import EnhancedRailc, advanced, gaussian_kernel, zero_phase
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LawState, PassRecord, Railc
 from railc_hil.control.schedule import GainSchedule
-from railc_hil.data.metrics import IterationSummary
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, shipped
 
 TS = 1e-3
 
@@ -115,10 +115,6 @@ def test_q_cutoff_above_nyquist_is_a_config_error() -> None:
         make_law(config, 10)
 
 
-def summary(i: int, rms: list[float], status: str = "completed", reason: str | None = None) -> IterationSummary:
-    return IterationSummary(i, "railc", status, rms, rms, [0.0] * 3, [0] * 3, [1.0] * 3, [1.0] * 3, reason=reason)
-
-
 def test_guard_rolls_back_after_growth_and_halves_alpha() -> None:
     law = Railc(5, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 2.0)
     guard = DivergenceGuard(grow_passes=2, shrink=0.5, recover_aborts=True)
@@ -128,7 +124,7 @@ def test_guard_rolls_back_after_growth_and_halves_alpha() -> None:
         start = law.state
         profiles.append(start.feedforward.copy())
         law.load_state(LawState(i + 1, law.kp, law.kd, np.full((5, 3), float(i + 1))))  # "learned"
-        note = guard.after_pass(summary(i, rms), law, start)
+        note = guard.after_pass(i, rms, law, start)
     # pass 1 was best (0.5 everywhere); joint 2 grew in passes 2 and 3 although the others fell
     assert note is not None and "pass 1 ran with" in note and "alpha 2 -> 1" in note
     np.testing.assert_array_equal(law.feedforward, profiles[1])
@@ -139,12 +135,12 @@ def test_guard_recovers_learning_trips_only() -> None:
     law = Railc(5, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 1.0)
     guard = DivergenceGuard(2, 0.5, recover_aborts=True)
     guard.remember_start(law)
-    assert guard.after_abort(summary(0, [1.0] * 3, "aborted", "drive fault (q1: DRIVE)"), law) is None
-    note = guard.after_abort(summary(0, [1.0] * 3, "aborted", "following error on q2: 2.1 outside +-2"), law)
+    assert guard.after_abort("drive fault (q1: DRIVE)", law) is None
+    note = guard.after_abort("following error on q2: 2.1 outside +-2", law)
     assert note is not None and law.iteration == 1  # the aborted pass used up its index
     off = DivergenceGuard(2, 0.5, recover_aborts=False)
     off.remember_start(law)
-    assert off.after_abort(summary(1, [1.0] * 3, "aborted", "following error on q2"), law) is None
+    assert off.after_abort("following error on q2", law) is None
 
 
 def short(text: str, passes: int) -> str:
@@ -156,7 +152,7 @@ def short(text: str, passes: int) -> str:
 def test_guard_demo_recovers_where_plain_railc_aborts(tmp_path) -> None:
     """alpha = 3: without the guard the run ends with an aborted pass; with it, it goes on and
     ends far below the first pass."""
-    text = short((CONFIGS / "guard-demo.toml").read_text(), 8).replace("var/", f"{tmp_path}/")
+    text = short(shipped("guard-demo.toml"), 8).replace('"var/', f'"{tmp_path}/')
     guarded = parse_config(text)
     plain = with_overrides(
         parse_config(text.replace("[learning.guard]\nenabled = true", "[learning.guard]\nenabled = false"))
@@ -177,7 +173,7 @@ def scenario_config(tmp_path, **scenario: object) -> object:
     lines = "\n".join(f"{k} = {v!r}".replace("True", "true").replace("False", "false") for k, v in scenario.items())
     text = (CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", "duration = 0.3")
     text = text.replace("[plant.disturbance]", f"[plant.scenario]\n{lines}\n\n[plant.disturbance]")
-    return parse_config(text.replace("var/", f"{tmp_path}/"))
+    return parse_config(text.replace("../var/", f"{tmp_path}/"))
 
 
 def first_samples(config, passes: int = 2) -> list[np.ndarray]:
@@ -219,7 +215,7 @@ def test_random_disturbance_phase_changes_each_pass(tmp_path) -> None:
     fixed = make_law(config, ref.n_samples)
     a = first_samples(config, 2)
     plain = config.model_copy(update={"plant": config.plant.model_copy(
-        update={"scenario": config.plant.scenario.model_copy(update={"random_disturbance_phase": False})})})
+        update={"scenario": replace(config.plant.scenario, random_disturbance_phase=False)})})
     b = first_samples(plain, 1)
     assert law.iteration == fixed.iteration == 0
     assert not np.allclose(a[0], b[0])  # pass 0 already has a random phase
@@ -237,16 +233,18 @@ def test_guard_gives_up_after_max_recoveries_in_a_row() -> None:
     guard.remember_start(law)
     trip = "following error limit on q2: 2.1 outside +-2"
     tries = range(DivergenceGuard.MAX_RECOVERIES + 1)
-    notes = [guard.after_abort(summary(i, [1.0] * 3, "aborted", trip), law) for i in tries]
+    notes = [guard.after_abort(trip, law) for _ in tries]
     assert all(notes[:-1]) and notes[-1] is None
 
 
 def test_guard_does_not_recover_a_trip_during_the_reset(tmp_path) -> None:
     """Rolling back the profile cannot help a reset move that trips (a jammed axis): the run
     must end aborted after the first such pass instead of re-enabling the drives again and again."""
-    text = short((CONFIGS / "guard-demo.toml").read_text(), 6).replace("var/", f"{tmp_path}/")
-    text += "\n[reset]\nmode = 'move'\n\n[safety]\nfollowing_error_max = [1e-4, 1e-4, 1e-4]\n"
-    config = parse_config(text)
+    text = short(shipped("guard-demo.toml"), 6).replace('"var/', f'"{tmp_path}/')
+    data = parse_config(text).model_dump()
+    data["reset"]["mode"] = "move"
+    data["safety"]["following_error_max"] = [1e-4] * 3
+    config = Config.model_validate(data)
     ref = make_reference(config)
     session = make_session(config, ref, make_law(config, ref.n_samples))
     summaries = session.run(config.run.iterations)

@@ -21,11 +21,11 @@ from railc_hil.app.assemble import make_law, make_reference, make_session, with_
 from railc_hil.app.config import Config, parse_config
 from railc_hil.control.laws import LawState
 from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.signals import PassSignals
 from railc_hil.data.store import SIGNAL_NAMES, Store
 from railc_hil.hal.axes import Phase
-from railc_hil.runtime.loop import PassSignals
 from railc_hil.runtime.session import Session
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, var_beside
 from tests.test_cli import railc
 
 FULL_DURATION = "duration = 6.283185307179586"
@@ -34,7 +34,7 @@ FULL_DURATION = "duration = 6.283185307179586"
 def experiment_text(duration: float = 0.5, extra: str = "") -> str:
     """configs/sim.toml with passes of ``duration`` s, plus ``extra`` TOML (tables sim.toml lacks,
     e.g. [safety], [reset], [clock], [service], [[backend.options.faults]])."""
-    text = (CONFIGS / "sim.toml").read_text()
+    text = var_beside((CONFIGS / "sim.toml").read_text())
     assert FULL_DURATION in text, "configs/sim.toml changed its duration line"
     return text.replace(FULL_DURATION, f"duration = {duration!r}") + "\n" + extra
 
@@ -130,7 +130,7 @@ def test_cli_json_equals_in_process_run_bit_for_bit(tmp_path) -> None:
     config = with_overrides(parse_config(text), iterations=7)
     reference = make_reference(config)
     in_process = make_session(config, reference, make_law(config, reference.n_samples)).run(7)
-    assert len(from_cli) == 7
+    assert len(from_cli) == 7 and {r.pop("run_id") for r in from_cli} == {1}
     assert from_cli == [s.to_json() for s in in_process]
     assert from_cli[4]["max_abs_error"] != from_cli[0]["max_abs_error"]  # the rows differ: it learns
 
@@ -141,7 +141,7 @@ def test_each_pass_is_committed_before_the_next_starts(tmp_path) -> None:
     with make_rig(experiment(0.3), tmp_path) as rig:
         watcher = sqlite3.connect(f"file:{tmp_path / 'store.sqlite'}?mode=ro", uri=True)
         visible: dict[int, tuple] = {}
-        prepare = rig.emulator.prepare_pass
+        prepare = rig.emulator.start_pass
 
         def look_then_prepare(iteration: int) -> None:
             rows = lambda table: watcher.execute(  # noqa: E731
@@ -150,7 +150,7 @@ def test_each_pass_is_committed_before_the_next_starts(tmp_path) -> None:
             visible[iteration] = (rows("iterations"), rows("profiles"), {r[0] for r in signal_names})
             prepare(iteration)
 
-        rig.emulator.prepare_pass = look_then_prepare
+        rig.emulator.start_pass = look_then_prepare
         rig.run(3)
         watcher.close()
     assert visible[0] == ([], [], set())
@@ -245,7 +245,9 @@ def test_gc_is_frozen_and_disabled_during_a_pass_and_back_after(tmp_path) -> Non
 
 
 def lose_the_port_in_pass_one(rig: Rig) -> None:
-    """From 0.1 s into pass 1 on, reading the emulator raises as a driver whose port is gone would."""
+    """From 0.1 s into pass 1 on, reading the emulator raises the OSError of a port that is gone,
+    as a driver would that lets its library's exception out instead of a CommunicationLost (a
+    bug under the error contract; tests/test_emulator_control.py has the fault's own path)."""
     emulator = rig.emulator
     read = emulator._read
 
@@ -258,7 +260,7 @@ def lose_the_port_in_pass_one(rig: Rig) -> None:
 
 
 def test_backend_exception_mid_pass_still_disables_and_closes(tmp_path) -> None:
-    """A backend that raises (a port gone) must not leave the drives powered."""
+    """A backend that raises (a port gone, not even wrapped) must not leave the drives powered."""
     with make_rig(experiment(0.3), tmp_path) as rig:
         emulator = rig.emulator
         lose_the_port_in_pass_one(rig)
@@ -283,5 +285,4 @@ def test_session_refuses_a_backend_with_another_axis_count() -> None:
     session = make_session(config, reference, make_law(config, reference.n_samples))
     session.axes.n_axes = 2
     with pytest.raises(ValueError, match="backend has 2 axes, the reference 3"):
-        Session(session.axes, session.law, reference, session.limits, session.supervisor, session.clock,
-                config.reset)
+        Session(session.rig, session.law, reference)

@@ -8,10 +8,11 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from railc_hil.app.config import N_AXES, Config
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.devices import device_file
 from railc_hil.hal.registry import BackendError, validated_options
 
-EDS = Path(__file__).resolve().parents[2] / "configs" / "dcs303.eds"
+EDS = device_file("dcs303.eds")
 NodeId = Annotated[int, Field(ge=1, le=127)]
 Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
@@ -26,7 +27,7 @@ class CanOptions(BaseModel):
     interface: str | None = None
     channel: str | int | None = None
     bitrate: Annotated[int, Field(gt=0)] | None = None
-    eds: Path = EDS  # relative paths are taken from the working directory
+    eds: Path = EDS  # a relative path in a config is taken from the config file's folder
     node_ids: list[NodeId] = [1, 2, 3]  # q1, q2, d3
     heartbeat_period: Seconds = 0.1  # producer time written to each drive's 0x1017
     heartbeat_timeout: Seconds = 0.3  # no heartbeat for this long: a communication fault
@@ -48,16 +49,15 @@ class CanOptions(BaseModel):
     sdo_timeout: Seconds = 0.3
     boot_timeout: Seconds = 2.0  # boot-up message after NMT reset communication
     state_timeout: Seconds = 0.5  # each CiA 402 state change and the switch to mode 10
-    # pass index (0x5000) and ideal reset (0x5001) through the plant emulator's own objects;
-    # never on real drives, which do not have them (the session then moves to q_d(0))
-    emulator_hooks: bool = False
-    # settings of the plant emulator on this bus (sim_backend reads them; the driver does not)
+    # the run's traffic, both directions, into this file through python-can's can.Logger (format by
+    # extension: .blf, .asc, .log, ...), "{run}" replaced by the run id, pass boundaries as markers
+    capture: Path | None = None
+    # the table of a plant emulator on this bus, tolerated and never read: the emulator and its
+    # side channel (sim_backend) read it from the same file, the driver knows nothing of them
     emulator: dict[str, Any] = {}
 
     @model_validator(mode="after")
     def _check(self) -> CanOptions:
-        if len(self.node_ids) != N_AXES:
-            raise ValueError(f"node_ids: expected {N_AXES} node ids (one per axis), got {len(self.node_ids)}")
         if len(set(self.node_ids)) != len(self.node_ids):
             raise ValueError(f"node_ids: must be distinct, got {self.node_ids}")
         if self.heartbeat_timeout <= self.heartbeat_period:
@@ -81,14 +81,17 @@ class CanOptions(BaseModel):
         """0x1016.1 for the drives: the master's node id in bits 16-23, the timeout in ms below."""
         return self.master_node_id << 16 | round(self.master_heartbeat_timeout * 1000)
 
-    def deadline(self, config: Config) -> float:
+    def deadline(self, info: HardwareInfo) -> float:
         if self.feedback_deadline is not None:
             return self.feedback_deadline
-        return 0.8 * config.timing.sample_time if config.clock.kind == "realtime" else 0.1
+        return 0.8 * info.sample_time if info.free_running else 0.1
 
 
-def parse_options(config: Config) -> CanOptions:
-    options = validated_options(CanOptions, config)
+def parse_options(info: HardwareInfo) -> CanOptions:
+    options = validated_options(CanOptions, info)
+    if len(options.node_ids) != info.n_joints:
+        raise BackendError(f"backend.options.node_ids: expected {info.n_joints} node ids (one per joint), "
+                           f"got {len(options.node_ids)}")
     if not options.eds.is_file():
         raise BackendError(f"backend.options.eds: no object dictionary at {options.eds}")
     return options

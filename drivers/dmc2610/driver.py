@@ -34,15 +34,15 @@ import time
 from collections.abc import Callable
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.dmc2610.api import ALM_BIT, AXES_PER_CARD, MOVING, CallingConvention, Dmc2610Library
 from drivers.dmc2610.feedback import EncoderFeedback
 from drivers.dmc2610.motion import PulseAxis
 from drivers.dmc2610.timer import CardTimer
-from railc_hil.app.config import N_AXES, Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
-from railc_hil.hal.registry import BackendError
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.registry import BackendError, validated_options
 
 log = logging.getLogger(__name__)
 
@@ -85,11 +85,9 @@ class Dmc2610Options(BaseModel):
         wrong = []
         for name in PER_AXIS:
             value = getattr(self, name)
-            if len(value) != N_AXES:
-                wrong.append(f"{name}: expected {N_AXES} values (one per axis), got {len(value)}")
-        if len(self.axes) != N_AXES:
-            wrong.append(f"axes: expected {N_AXES} card axes (q1, q2, d3), got {len(self.axes)}")
-        elif len(set(self.axes)) != len(self.axes):
+            if len(value) != len(self.axes):
+                wrong.append(f"{name}: expected {len(self.axes)} values (one per card axis), got {len(value)}")
+        if len(set(self.axes)) != len(self.axes):
             wrong.append(f"axes: each joint needs its own card axis, got {self.axes}")
         elif self.timer_axis in self.axes:
             wrong.append(f"timer_axis: card axis {self.timer_axis} drives a joint; the timer needs a free one")
@@ -155,6 +153,7 @@ class Dmc2610Axes(AxisGroup):
                 f"dmc2610: d2610_board_init found no card ({self.lib.path}): is the DMC2610 seated and its "
                 "driver installed? (the library may say why on stderr)"
             )
+        self.cards = cards
         present = AXES_PER_CARD * cards
         missing = [a for a in axes if a >= present]
         wrong = [f"backend.options.axes: card axes {missing} do not exist"] if missing else []
@@ -218,12 +217,11 @@ class Dmc2610Axes(AxisGroup):
         finally:
             super().close()
 
-    def end_pass(self) -> None:
+    def _hold(self) -> None:
         """The pass boundary: the card would keep pulsing at the pass's last rate (qdot_d(t_f),
         2 rad/s in the paper's reference) while the session learns and commits, so decelerate
         to rest; the position-mode servos hold there until the reset move commands again."""
-        if self.phase is Phase.ENABLED:
-            self._decelerate()
+        self._decelerate()
         self._report_clamps()
         self._report_stale()
 
@@ -365,28 +363,29 @@ class Dmc2610Axes(AxisGroup):
             self._clamped_reported = self.pulse_rate_clamps
 
 
-def create(config: Config) -> Dmc2610Axes:
+    # -- inspection (railc-hil probe) -----------------------------------------------------------
+    def identify(self) -> list[dict]:
+        """The cards found, each joint's card axis, its I/O status word (``d2610_axis_io_status``) and encoder."""
+        found = super().identify()
+        for entry, axis in zip(found, self.options.axes):
+            entry.update(cards=self.cards, card_axis=axis, io_status=f"0x{self.lib.d2610_axis_io_status(axis):04X}",
+                         encoder=self.lib.d2610_get_encoder(axis), library=str(self.lib.path))
+        return found
+
+
+def create(info: HardwareInfo) -> Dmc2610Axes:
     """Entry point ``dmc2610``: the card described by ``[backend.options]``."""
-    try:
-        options = Dmc2610Options.model_validate(config.backend.options)
-    except ValidationError as exc:
-        raise BackendError("; ".join(_describe(err) for err in exc.errors())) from exc
-    _warn_if_limits_exceed_pulse_rate(config, options)
-    return Dmc2610Axes(Dmc2610Library(options.library, options.calling_convention), options,
-                       config.timing.sample_time)
+    options = validated_options(Dmc2610Options, info)
+    if len(options.axes) != info.n_joints:
+        raise BackendError(f"backend.options.axes: expected {info.n_joints} card axes (one per joint), "
+                           f"got {len(options.axes)}")
+    _warn_if_limits_exceed_pulse_rate(info, options)
+    return Dmc2610Axes(Dmc2610Library(options.library, options.calling_convention), options, info.sample_time)
 
 
-def _describe(err: dict) -> str:
-    loc = ".".join(str(p) for p in err["loc"])
-    msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
-    if loc:
-        return f"backend.options.{loc}: {msg}"
-    return "; ".join(f"backend.options.{part}" for part in msg.split("; "))  # the model check names its fields
-
-
-def _warn_if_limits_exceed_pulse_rate(config: Config, options: Dmc2610Options) -> None:
+def _warn_if_limits_exceed_pulse_rate(info: HardwareInfo, options: Dmc2610Options) -> None:
     """limits.command should bind before the pulse-rate clamp, so saturation is counted by the loop."""
-    for j, (u, k, r) in enumerate(zip(config.limits.command, options.pulses_per_unit(), options.max_pulse_rate)):
+    for j, (u, k, r) in enumerate(zip(info.command_limits, options.pulses_per_unit(), options.max_pulse_rate)):
         if u * k > r * (1 + 1e-9):
             log.warning("limits.command[%d] = %g is %.3g pulses/s, above max_pulse_rate %g: the driver clamps first",
                         j, u, u * k, r)

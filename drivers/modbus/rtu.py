@@ -8,7 +8,7 @@ map at start (drivers/modbus/timing.py), and a faster ``timing.sample_time`` is 
 
 A failed attempt (no reply, CRC error, exception reply, malformed reply) is retried, up to
 ``retries`` times and, with a real-time clock, only while one more transaction still ends within
-the tick's period; then it is a fault: ModbusFault, a PassAborted, so the session's abort path
+the tick's period; then it is CommunicationLost (an AxisError), so the session's abort path
 zeroes the command and disables the drives with the reason stored. With a stepped clock (lockstep
 against the emulator) wall time is not loop time, and only the count bounds the retries.
 
@@ -20,9 +20,13 @@ The drives' command timeout (their communication watchdog, docs/serial.md) is wr
 read back. Inside a pass the cyclic FC16 is what keeps it from expiring; between passes (learning,
 the store's commit, a daemon's wait, the collection before a pass) nothing cyclic runs, so a
 keeper thread repeats the last command write (same toggle: not a new cycle) every quarter of the
-timeout, from the end of enable(), end_pass(), prepare_pass() and ideal_reset() until the next
-transaction of the session's own thread, which stops it first. A killed process takes the keeper
-with it, and the drives power off within the timeout.
+timeout, from the end of enable() and hold() until the next transaction of the session's own
+thread, which stops it first. (After a reset by a move, the move's last write and the pass's first
+read are one garbage collection apart, milliseconds, well inside the timeout.) A killed process
+takes the keeper with it, and the drives power off within the timeout.
+
+The map describes drives only: a plant emulator's pass index and ideal reset go over its own
+side channel (sim_backend/control.py), never through these registers.
 """
 
 from __future__ import annotations
@@ -57,10 +61,11 @@ from drivers.modbus.frames import (
 from drivers.modbus.link import Link, LinkError, LinkStats
 from drivers.modbus.map import Axis, MapError, Register, RegisterMap, load_register_map
 from drivers.modbus.timing import cycle_budget, line_timing
-from railc_hil.app.config import N_AXES, Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.devices import device_file
+from railc_hil.hal.errors import CommunicationLost, DriveFault, DriveMismatch
 from railc_hil.hal.registry import BackendError, validated_options
-from railc_hil.runtime.safety import PassAborted
 
 log = logging.getLogger(__name__)
 
@@ -68,14 +73,14 @@ log = logging.getLogger(__name__)
 class ModbusOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
     ports: list[str] = Field(min_length=1)  # one serial device per line of the map, in line order
-    map: Path = Path("configs/dcs303-modbus.toml")  # relative to the working directory
+    map: Path = device_file("dcs303-modbus.toml")  # relative in a config: from the config file's folder
     reply_timeout: PositiveFloat = 0.02  # s from sending a request to its complete reply
     retries: int = Field(2, ge=0)  # further attempts after a failed one, within the cycle budget
     enforce_gaps: bool = True  # keep the 3.5-character silence before each request (off: pty lockstep)
     # s the drives wait for a command write before they power off by themselves (0: off; None:
     # default_command_timeout(), a few sample times)
     command_timeout: NonNegativeFloat | None = None
-    emulator: dict[str, Any] = {}  # settings of the plant emulator (sim_backend/modbus/slave.py checks them)
+    emulator: dict[str, Any] = {}  # a plant emulator's table: tolerated, never read (sim_backend reads it)
 
 
 MAX_COMMAND_TIMEOUT = 0xFFFF / 1000  # s: the register holds ms in 16 bits
@@ -92,10 +97,6 @@ def default_command_timeout(options: ModbusOptions, sample_time: float, realtime
     if not realtime:
         timeout += (2 * options.retries + 1) * options.reply_timeout
     return timeout
-
-
-class ModbusFault(PassAborted):
-    """A transaction failed beyond its retries, or a port failed, during cyclic operation."""
 
 
 @dataclass(frozen=True)
@@ -130,7 +131,7 @@ class ModbusAxes(AxisGroup):
         self._enable_bit, self._toggle_bit = 1 << cb.enable, 1 << cb.toggle
         self._toggle = 0
         self._budget_end = math.inf
-        self._write_failure: ModbusFault | None = None
+        self._write_failure: CommunicationLost | None = None
         self._faulted = [False] * self.n_axes
         timeout = options.command_timeout
         if timeout is None:
@@ -147,15 +148,15 @@ class ModbusAxes(AxisGroup):
                 self.links.append(Link(path, self.map.line, self.timing, self.options.enforce_gaps, self.stats))
         except LinkError as exc:
             self._close()
-            raise BackendError(f"backend.options.ports[{len(self.links)}]: {exc}") from exc
+            raise CommunicationLost(f"backend.options.ports[{len(self.links)}]: {exc}") from exc
         try:
             status = self._status_words()
-        except ModbusFault as exc:
+        except CommunicationLost as exc:
             self._close()
-            raise BackendError(f"backend: the drives do not answer: {exc}") from exc
+            raise CommunicationLost(f"backend: the drives do not answer: {exc}") from exc
         if missing := [ax.name for ax, w in zip(self.axes, status) if not w & self._ready]:
             self._close()
-            raise BackendError(f"backend: drives not ready: {', '.join(missing)}")
+            raise DriveFault(f"backend: drives not ready: {', '.join(missing)}")
         self._set_command_timeout()
 
     def _set_command_timeout(self) -> None:
@@ -166,13 +167,13 @@ class ModbusAxes(AxisGroup):
             self._exchange([self._write_job(j, "writing the command timeout", reg.address, [ms])
                             for j in range(self.n_axes)])
             back = [w[0] for w in self._exchange([self._read_job(j, reg.address, 1) for j in range(self.n_axes)])]
-        except ModbusFault as exc:
+        except CommunicationLost as exc:
             self._close()
-            raise BackendError(f"backend: setting the drives' command timeout failed: {exc}") from exc
+            raise CommunicationLost(f"backend: setting the drives' command timeout failed: {exc}") from exc
         if wrong := [f"{ax.name} reads back {w} ms" for ax, w in zip(self.axes, back) if w != ms]:
             self._close()
-            raise BackendError(f"backend: the command timeout (register {reg.address}) was written as {ms} ms, but "
-                               f"{', '.join(wrong)}")
+            raise DriveMismatch(f"backend: the command timeout (register {reg.address}) was written as {ms} ms, "
+                                f"but {', '.join(wrong)}")
 
     def _enable(self) -> None:
         """Enable every drive or none: on failure the ones that did enable are disabled again,
@@ -181,14 +182,14 @@ class ModbusAxes(AxisGroup):
         try:
             self._exchange([self._command_job(j, 0, self._enable_bit) for j in range(self.n_axes)])
             status = self._status_words()
-        except ModbusFault as exc:
+        except CommunicationLost as exc:
             self._disable()
-            raise BackendError(f"backend: enabling the drives failed: {exc}") from exc
+            raise CommunicationLost(f"backend: enabling the drives failed: {exc}") from exc
         refused = [f"{ax.name} ({self._describe_status(j, w)})" for j, (ax, w) in enumerate(zip(self.axes, status))
                    if not w & self._enabled]
         if refused:
             self._disable()
-            raise BackendError(f"backend: drives did not enable: {'; '.join(refused)}")
+            raise DriveFault(f"backend: drives did not enable: {'; '.join(refused)}")
         self._write_failure = None
         self._faulted = [False] * self.n_axes
         self._last_command = [self._command_job(j, 0, self._enable_bit) for j in range(self.n_axes)]
@@ -205,7 +206,7 @@ class ModbusAxes(AxisGroup):
         for j, ax in enumerate(self.axes):
             try:
                 self._exchange([self._command_job(j, 0, 0)])
-            except ModbusFault as exc:
+            except CommunicationLost as exc:
                 log.error("modbus: could not disable %s: %s", ax.name, exc)
 
     def _close(self) -> None:
@@ -245,7 +246,7 @@ class ModbusAxes(AxisGroup):
         self._last_command = jobs
         try:
             self._exchange(jobs)
-        except ModbusFault as exc:
+        except CommunicationLost as exc:
             self._write_failure = exc
 
     def _cycle(self) -> None:
@@ -253,42 +254,13 @@ class ModbusAxes(AxisGroup):
             failure, self._write_failure = self._write_failure, None
             raise failure
 
-    # -- emulator hooks ------------------------------------------------------------------
-    def prepare_pass(self, iteration: int) -> None:
-        """Tell an emulator the pass index (its disturbance starts at a pass, its pass time
-        restarts); a map without the emulator table is a real drive, which has no such register."""
-        emu = self.map.emulator
-        if emu is not None:
-            self._budget_end = math.inf
-            words = encode(min(iteration, 0xFFFF), emu.pass_index, self._high_first)
-            self._exchange([self._write_job(0, "writing the pass index", emu.pass_index.address, words)])
-        self._keep_between_passes()
-
-    def end_pass(self) -> None:
-        """The pass is over; until the next pass's commands the keeper holds the drives' command
-        timeout off (the session's thread is learning and storing now, not writing)."""
-        self._keep_between_passes()
-
-    def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
-        emu = self.map.emulator
-        if emu is None:
-            return False
-        self._budget_end = math.inf
-        hf = self._high_first
-        self._exchange([
-            self._write_job(j, "writing the state preset", emu.preset_position.address,
-                            encode(round(x / ax.position_scale), emu.preset_position, hf)
-                            + encode(round(xd / ax.velocity_scale), emu.preset_velocity, hf))
-            for j, (ax, x, xd) in enumerate(zip(self.axes, q, qdot))
-        ])
-        self._keep_between_passes()
-        return True
+    # -- between passes ------------------------------------------------------------------
+    def _hold(self) -> None:
+        """The pass is over; until the next commands the keeper holds the drives' command timeout
+        off (the session's thread is learning and storing now, not writing)."""
+        self._start_keeper()
 
     # -- the keeper between passes -------------------------------------------------------
-    def _keep_between_passes(self) -> None:
-        if self.phase is Phase.ENABLED:
-            self._start_keeper()
-
     def _start_keeper(self) -> None:
         if self.command_timeout_ms == 0 or self._keeper is not None or not self._last_command:
             return
@@ -309,7 +281,7 @@ class ModbusAxes(AxisGroup):
         while not self._keeper_stop.wait(period):
             try:
                 self._transact(jobs)
-            except ModbusFault as exc:  # the drives will time out; the next read reports their fault
+            except CommunicationLost as exc:  # the drives will time out; the next read reports their fault
                 log.error("modbus: repeating the command between passes failed: %s", exc)
                 return
 
@@ -342,7 +314,7 @@ class ModbusAxes(AxisGroup):
         if word & self._fault:
             try:
                 (code,) = self._exchange([self._read_job(j, self.map.registers.fault_code.address, 1)])[0]
-            except ModbusFault as exc:
+            except CommunicationLost as exc:
                 return f"{text}, fault code unreadable: {exc}"
             text += f", fault code {code} ({self.map.fault_codes.get(code, 'not in the map')})"
         return text
@@ -377,7 +349,7 @@ class ModbusAxes(AxisGroup):
                         errors[i].append(str(exc))
                         self._retry_or_fail(job, errors[i])
             except LinkError as exc:
-                raise ModbusFault(f"modbus: {exc}") from exc
+                raise CommunicationLost(f"modbus: {exc}") from exc
         return results
 
     def _count(self, exc: ReplyError) -> None:
@@ -395,45 +367,45 @@ class ModbusAxes(AxisGroup):
         ax = self.axes[job.axis]
         where = f"{ax.name} (line {ax.line} {self.options.ports[ax.line]}, slave {ax.slave})"
         if len(errors) > self.options.retries:
-            raise ModbusFault(f"modbus: {where}: {job.what} failed {len(errors)} times: {'; '.join(errors)}")
+            raise CommunicationLost(f"modbus: {where}: {job.what} failed {len(errors)} times: {'; '.join(errors)}")
         if time.monotonic() + self._transaction > self._budget_end:
-            raise ModbusFault(f"modbus: {where}: {job.what} failed ({'; '.join(errors)}) and a retry does not fit "
-                              f"in the {self.sample_time * 1e3:g} ms cycle")
+            raise CommunicationLost(f"modbus: {where}: {job.what} failed ({'; '.join(errors)}) and a retry does not "
+                                    f"fit in the {self.sample_time * 1e3:g} ms cycle")
         self.stats.retries += 1
 
 
-def _check_command_range(config: Config, regmap: RegisterMap) -> None:
+def _check_command_range(info: HardwareInfo, regmap: RegisterMap) -> None:
     """The loop clamps commands to limits.command; those must fit the command register."""
     reg: Register = regmap.registers.command
     top = 0x7FFF if reg.type == "int16" else 2**31 - 1
-    for ax, limit in zip(regmap.axes, config.limits.command):
+    for ax, limit in zip(regmap.axes, info.command_limits):
         if limit / ax.command_scale > top:
             raise BackendError(f"limits.command: {limit:g} on {ax.name} is {limit / ax.command_scale:.0f} counts at "
                                f"command_scale {ax.command_scale:g}, beyond the {reg.type} command register ({top})")
 
 
-def create(config: Config) -> ModbusAxes:
+def create(info: HardwareInfo) -> ModbusAxes:
     """Entry point ``modbus``: the axes of the register map ``backend.options.map`` on the
     serial ports ``backend.options.ports`` (one per line); nothing is opened until open()."""
-    options = validated_options(ModbusOptions, config)
+    options = validated_options(ModbusOptions, info)
     try:
         regmap = load_register_map(options.map)
     except MapError as exc:
         raise BackendError(f"backend.options.map: {exc}") from exc
-    if len(regmap.axes) != N_AXES:
+    if len(regmap.axes) != info.n_joints:
         raise BackendError(f"backend.options.map: {options.map} describes {len(regmap.axes)} axes, "
-                           f"the arm has {N_AXES}")
+                           f"the robot has {info.n_joints} joints")
     if len(options.ports) != regmap.n_lines:
         raise BackendError(f"backend.options.ports: {options.map} uses {regmap.n_lines} line(s), "
                            f"so {regmap.n_lines} port(s) are needed; got {len(options.ports)}")
-    if refusal := cycle_budget(regmap).refusal(config.timing.sample_time):
+    if refusal := cycle_budget(regmap).refusal(info.sample_time):
         raise BackendError(refusal)
-    _check_command_range(config, regmap)
-    timeout, ts = options.command_timeout, config.timing.sample_time
+    _check_command_range(info, regmap)
+    timeout, ts = options.command_timeout, info.sample_time
     if timeout is not None and timeout > MAX_COMMAND_TIMEOUT:
         raise BackendError(f"backend.options.command_timeout: {timeout:g} s is more than the 16-bit ms register "
                            f"holds ({MAX_COMMAND_TIMEOUT:g} s)")
     if timeout is not None and 0 < timeout < 2 * ts:
         raise BackendError(f"backend.options.command_timeout: {timeout * 1e3:g} ms is shorter than two cycles "
                            f"({2 * ts * 1e3:g} ms): the drives would power off in a healthy run (0 turns it off)")
-    return ModbusAxes(regmap, options, config.timing.sample_time, config.clock.kind == "realtime")
+    return ModbusAxes(regmap, options, info.sample_time, info.free_running)

@@ -7,23 +7,37 @@ from collections.abc import Callable
 
 import numpy as np
 
-from railc_hil.app.config import N_AXES, Config, ConfigError, CsvReference, SinusoidReference, StepReference
+from railc_hil.app.config import (
+    Config,
+    ConfigError,
+    CsvReference,
+    FrictionSection,
+    PlanarArmModel,
+    PlantSection,
+    SinusoidReference,
+    StepReference,
+)
 from railc_hil.control import trajectory
 from railc_hil.control.enhanced import EnhancedRailc
 from railc_hil.control.guard import DivergenceGuard
-from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LearningLaw, Railc
+from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LawState, LearningLaw, Railc
+from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, SolutionCache, cached_solve
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.data.store import Store
-from railc_hil.hal.axes import AxisGroup
-from railc_hil.hal.registry import create_backend
-from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.hal import registry
+from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.model import ArmParameters, DeicingArm, Manipulator, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.model.planar_arm import PlanarArmParameters, PlanarTwoLinkArm
+from railc_hil.model.plant_spec import PlantSpec
+from railc_hil.model.sampled import SampledArm, ServoArm
 from railc_hil.runtime.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.runtime.realtime import prepare_process
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
-from railc_hil.runtime.session import OnPass, OnStatus, Session
+from railc_hil.runtime.session import OnPass, OnStatus, Recorder, Rig, Session, SessionHooks
 
-LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive")
+LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc")
 
 
 def make_reference(config: Config) -> trajectory.Reference:
@@ -33,7 +47,7 @@ def make_reference(config: Config) -> trajectory.Reference:
     if isinstance(ref, StepReference):
         return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
     assert isinstance(ref, CsvReference)
-    return trajectory.from_csv(ref.path, ts, N_AXES)
+    return trajectory.from_csv(ref.path, ts, config.n_joints)
 
 
 def make_schedule(config: Config) -> GainSchedule:
@@ -45,9 +59,59 @@ def _tuple_or_none(values: list[float] | None) -> tuple[float, ...] | None:
     return None if values is None else tuple(values)
 
 
-def make_law(config: Config, n_samples: int) -> LearningLaw:
+def make_law(
+    config: Config, n_samples: int, cache: SolutionCache | None = None, reference: trajectory.Reference | None = None
+) -> LearningLaw:
+    """The configured law, starting from H^0 = 0 or the model's inverse dynamics. The model-based
+    parts need the reference (made from the config unless given); noilc's gains come through
+    ``cache`` (the store) when there is one, so a restart loads them instead of solving again."""
+    model_based = config.learning.law == "noilc" or config.learning.initial == "inverse-dynamics"
+    if model_based and reference is None:
+        reference = make_reference(config)
+    if reference is not None and reference.n_samples != n_samples:
+        raise ValueError(f"make_law: {n_samples} samples asked for, the reference has {reference.n_samples}")
+    law = _make_law(config, n_samples, cache, reference)
+    if config.learning.initial == "inverse-dynamics":
+        assert reference is not None
+        h0 = make_model_loop(config, reference).feedforward(reference.q, reference.qdot, reference.qddot)
+        law.load_state(LawState(0, law.kp, law.kd, h0))
+    return law
+
+
+def make_model_loop(config: Config, reference: trajectory.Reference) -> SampledArm | ServoArm:
+    """The controller's model of the sampled loop: the configured (nominal) arm and friction,
+    behind the modelled drives in velocity mode. Never the emulator's plant (mass_scale and the
+    other scenario settings are the plant's, unknown to the controller)."""
+    arm = SampledArm(make_arm(config), make_friction(config), reference.sample_time, 1)  # one RK4 step a sample
+    if config.learning.command_mode == "torque":
+        return arm
+    s = config.learning.servo
+    try:
+        return ServoArm(arm, s.bandwidth, s.damping, s.period)
+    except ValueError as exc:
+        raise ConfigError([f"learning.servo: {exc}"]) from exc
+
+
+def _make_noilc(config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference) -> NoIlc:
+    kp, kd, nc = tuple(config.gains.kp), tuple(config.gains.kd), config.learning.noilc
+    loop = make_model_loop(config, reference)
+    settings = NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu)
+    solution = cached_solve(cache, loop, reference.q, reference.qdot, reference.qddot, kp, kd, settings)
+    coulomb = CoulombCorrection(loop.coulomb, reference.qdot, nc.coulomb_width) if nc.coulomb_width > 0 else None
+    return NoIlc(n_samples, kp, kd, solution, nc.gamma, reference.sample_time, nc.velocity_cutoff, coulomb)
+
+
+def _make_law(
+    config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference | None
+) -> LearningLaw:
     kp, kd = tuple(config.gains.kp), tuple(config.gains.kd)
     lc = config.learning
+    if lc.law == "noilc":
+        assert reference is not None
+        try:
+            return _make_noilc(config, n_samples, cache, reference)
+        except ValueError as exc:
+            raise ConfigError([f"learning.noilc: {exc}"]) from exc
     if lc.law == "pd":
         return FixedPd(n_samples, kp, kd)
     if lc.law == "asl-pd":
@@ -55,7 +119,7 @@ def make_law(config: Config, n_samples: int) -> LearningLaw:
     if lc.law == "railc":
         return Railc(n_samples, kp, kd, make_schedule(config), lc.alpha)
     if lc.law.startswith("arimoto"):
-        gamma_d = tuple(lc.gamma_d) if lc.law == "arimoto-pd" else (0.0,) * N_AXES
+        gamma_d = tuple(lc.gamma_d) if lc.law == "arimoto-pd" else (0.0,) * config.n_joints
         return ArimotoIlc(n_samples, kp, kd, tuple(lc.gamma_p), gamma_d)
     q_cutoff = lc.q_cutoff if lc.law in ("railc-q", "railc-adaptive") else 0.0
     adaptive = (lc.alpha_min, lc.alpha_max, lc.alpha_grow, lc.alpha_shrink) if lc.law == "railc-adaptive" else None
@@ -72,7 +136,7 @@ def make_guard(config: Config) -> DivergenceGuard | None:
 
 
 def make_limits(config: Config) -> ActuatorLimits:
-    return ActuatorLimits(tuple(config.limits.command))
+    return ActuatorLimits(tuple(config.limits.command), [j.name for j in config.joints])
 
 
 def make_supervisor(config: Config, limits: ActuatorLimits) -> Supervisor:
@@ -105,29 +169,56 @@ def with_overrides(config: Config, iterations: int | None = None, law: str | Non
     return Config.model_validate(update)
 
 
-def make_arm(config: Config) -> DeicingArm:
-    return DeicingArm(ArmParameters(**config.plant.arm.model_dump()))
+def make_arm(config: Config) -> Manipulator:
+    """The controller's model of the arm ([model]): what the gain bound, the reset's gravity
+    compensation and model-based learning use. Never the emulator's plant."""
+    m = config.model
+    params = m.model_dump(exclude={"kind", "friction"})
+    if isinstance(m, PlanarArmModel):
+        return PlanarTwoLinkArm(PlanarArmParameters(**params))
+    return DeicingArm(ArmParameters(**params))
+
+
+def _friction(section: FrictionSection) -> ViscousCoulombFriction | None:
+    return ViscousCoulombFriction(tuple(section.viscous), tuple(section.coulomb)) if section.enabled else None
 
 
 def make_friction(config: Config) -> ViscousCoulombFriction | None:
-    f = config.plant.friction
-    return ViscousCoulombFriction(tuple(f.viscous), tuple(f.coulomb)) if f.enabled else None
+    """The model's friction ([model.friction])."""
+    return _friction(config.model.friction)
 
 
-def make_disturbance(config: Config) -> SinusoidalDisturbance | None:
-    d = config.plant.disturbance
-    return SinusoidalDisturbance(tuple(d.amplitude), d.omega, d.start_iteration) if d.enabled else None
+def make_plant_spec(config: Config) -> PlantSpec:
+    """What an emulator simulates ([plant], each part defaulting to the model's)."""
+    plant = config.plant or PlantSection()
+    d = plant.disturbance
+    disturbance = SinusoidalDisturbance(tuple(d.amplitude), d.omega, d.start_iteration) if d.enabled else None
+    friction = _friction(plant.friction) if plant.friction is not None else make_friction(config)
+    arm = make_arm(config)
+    if any(s != 1.0 for s in plant.scenario.mass_scale):  # model mismatch: the plant differs from [model]
+        arm = arm.with_masses_scaled(plant.scenario.mass_scale)
+    return PlantSpec(arm, friction, disturbance, plant.scenario, plant.substeps)
+
+
+def hardware_info(config: Config) -> HardwareInfo:
+    """The robot description a backend is created from."""
+    return HardwareInfo(config.joints, config.timing.sample_time, tuple(config.limits.command),
+                        config.clock.kind == "realtime", config.backend.options, make_plant_spec(config))
+
+
+def create_backend(config: Config) -> AxisGroup:
+    return registry.create_backend(config.backend.name, hardware_info(config))
 
 
 def linearised_loop(config: Config, reference: trajectory.Reference) -> dict:
     """Arguments of railc_hil.control.stability for this config: the arm at configurations of
-    the reference every 50 ms, the plant's viscous friction, the configured gains and Ts."""
+    the reference every 50 ms, the model's viscous friction, the configured gains and Ts."""
     step = max(1, int(round(0.05 / reference.sample_time)))
-    friction = config.plant.friction
+    friction = config.model.friction
     return {
         "model": make_arm(config),
         "configurations": reference.q[::step],
-        "viscous": np.asarray(friction.viscous if friction.enabled else [0.0] * N_AXES, float),
+        "viscous": np.asarray(friction.viscous if friction.enabled else [0.0] * config.n_joints, float),
         "kp": np.asarray(config.gains.kp, float),
         "kd": np.asarray(config.gains.kd, float),
         "sample_time": reference.sample_time,
@@ -144,6 +235,16 @@ def stable_gain_scale(config: Config, reference: trajectory.Reference) -> float:
     return gain_scale_bound(**linearised_loop(config, reference))
 
 
+def make_rig(config: Config, axes: AxisGroup | None = None) -> Rig:
+    """The backend (unless given: callers create it first, so a bad backend fails before a run is
+    recorded), with the configured limits, supervisor, clock and reset, and the side channel of a
+    plant emulator behind the backend's wire when the backend's options name one."""
+    limits = make_limits(config)
+    return Rig(axes if axes is not None else create_backend(config), limits, make_supervisor(config, limits),
+               make_clock(config), config.reset, make_arm(config).gravity,
+               registry.emulator_control(config.backend.name, hardware_info(config)))
+
+
 def make_session(
     config: Config,
     reference: trajectory.Reference,
@@ -156,13 +257,23 @@ def make_session(
     on_status: OnStatus | None = None,
     axes: AxisGroup | None = None,
 ) -> Session:
-    """Backend (unless given: callers create it first so a bad backend fails before a run is
-    recorded), limits, supervisor and clock from the config around a law and a reference;
-    ``on_sample`` and ``on_status`` are telemetry's hooks (railc_hil.telemetry.publisher.SessionHooks)."""
-    limits = make_limits(config)
-    return Session(
-        axes if axes is not None else create_backend(config), law, reference, limits,
-        make_supervisor(config, limits), make_clock(config),
-        config.reset, store, run_id, on_pass, keepalive, config.store.signal_retention,
-        reset_gravity=make_arm(config).gravity, on_sample=on_sample, guard=make_guard(config), on_status=on_status,
-    )
+    """A session of the configured rig around a law and a reference, recording into ``store``
+    under ``run_id`` when both are given; ``on_sample`` and ``on_status`` are telemetry's hooks."""
+    recorder = Recorder(store, run_id, config.store.signal_retention) if store is not None and run_id is not None \
+        else None
+    rig = make_rig(config, axes)
+    check_command_mode(config, rig.axes)
+    return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive), recorder,
+                   make_guard(config))
+
+
+def check_command_mode(config: Config, axes: AxisGroup) -> None:
+    """The model-based parts model one loop (learning.command_mode); a backend that commands
+    the other would get a profile in the wrong units."""
+    lc = config.learning
+    if lc.law != "noilc" and lc.initial != "inverse-dynamics":
+        return
+    mode = "velocity" if axes.command_mode is CommandMode.VELOCITY else "torque"
+    if mode != lc.command_mode:
+        raise ConfigError([f"learning.command_mode: {lc.command_mode!r}, but backend {config.backend.name!r} "
+                           f"commands {mode}"])

@@ -1,105 +1,29 @@
-"""The ``railc-hil`` command."""
+"""railc-hil: the RAILC hardware-in-the-loop controller of the de-icing robot's arm.
+
+Building the parser imports only the standard library: NumPy, pydantic, matplotlib and Zenoh
+are imported by the commands that use them, so `railc-hil CMD --help` answers at once
+(bench/bench_help.py measures it).
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+import os
 import sys
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
-import numpy as np
-
-from railc_hil.app.assemble import (
-    LAWS,
-    make_law,
-    make_reference,
-    make_session,
-    spectral_radius,
-    stable_gain_scale,
-    with_overrides,
-)
-from railc_hil.app.config import Config, ConfigError, load_config
-from railc_hil.control.laws import LawState, LearningLaw
-from railc_hil.control.trajectory import Reference, ReferenceError
-from railc_hil.data.export import export_run
-from railc_hil.data.metrics import IterationSummary
-from railc_hil.data.profile_file import ProfileError, check_profile_fits, read_profile
-from railc_hil.data.store import Store, StoredProfile, StoreError
-from railc_hil.hal.registry import BackendError, create_backend, emulator_server
-from railc_hil.report import plots, table1
-from railc_hil.runtime.loop import PassSignals
-from railc_hil.runtime.session import EXIT_ABORTED
-from railc_hil.telemetry import monitor
-from railc_hil.telemetry.publisher import TelemetryError, start_telemetry
+if TYPE_CHECKING:
+    from railc_hil.app.config import Config
+    from railc_hil.app.run_table import RunOutcome
+    from railc_hil.control.trajectory import Reference
+    from railc_hil.report.run_plots import PlotSpec
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
+EXIT_UNSTABLE = 1  # gain-bound: the configured gains make the sampled loop unstable
 EXIT_USAGE = 2
-
-
-class Progress:
-    """A one-line bar on a terminal; silent when stderr is a file (the daemon's journal)."""
-
-    def __init__(self, total: int, out: TextIO) -> None:
-        self.total, self.out, self.t0 = total, out, time.perf_counter()
-        self.live = out.isatty()
-
-    def update(self, done: int) -> None:
-        if self.live:
-            width = 30
-            filled = int(width * done / max(self.total, 1))
-            elapsed = time.perf_counter() - self.t0
-            bar = "#" * filled + "." * (width - filled)
-            self.out.write(f"\r[{bar}] {done}/{self.total} passes {elapsed:5.1f} s")
-            self.out.flush()
-
-    def finish(self) -> None:
-        if self.live:
-            self.out.write("\n")
-
-
-def _cells(values: list, fmt: str, width: int) -> str:
-    return " ".join(f"{x:{fmt}}" if x is not None else f"{'-':>{width}}" for x in values)
-
-
-def row(summary: IterationSummary) -> str:
-    e = _cells(summary.max_abs_error, "9.2e", 9)
-    r = _cells(summary.rms_error, "9.2e", 9)
-    tau = _cells(summary.peak_torque, "6.1f", 6)
-    sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
-    line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
-    if summary.status != "completed":
-        line += f"   ABORTED: {summary.reason}"
-    return line + (f"\n     {summary.guard}" if summary.guard else "")
-
-
-HEADER = (
-    f"{'it':>3}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'rms e1':>9} {'rms e2':>9} {'rms e3':>9}"
-    f"   {'|tau1|':>6} {'|tau2|':>6} {'|tau3|':>6}   {'sat':>4} {'':>4} {'':>4}"
-)
-
-
-@dataclass
-class RunOutcome:
-    run_id: int
-    summaries: list[IterationSummary] = field(default_factory=list)
-    first_q: np.ndarray | None = None
-    last_q: np.ndarray | None = None
-    status: str = "completed"
-
-
-def starting_state(store: Store, reference: Reference, resume: int | None, profile: Path | None) -> LawState | None:
-    """The law state to continue from: a stored run's last completed pass, or a profile file;
-    refused (ProfileError) when its shape, axis count or sample time does not fit."""
-    if resume is None and profile is None:
-        return None
-    stored: StoredProfile = store.last_completed(resume) if resume is not None else read_profile(profile)
-    source = f"run {resume}" if resume is not None else str(profile)
-    check_profile_fits(stored, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
-    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward)
+EXIT_PIPE = 128 + 13  # stdout closed early (`railc-hil runs | head`): what a shell reports for SIGPIPE
 
 
 def execute(
@@ -109,142 +33,223 @@ def execute(
     human: TextIO,
     resume: int | None = None,
     profile: Path | None = None,
+    quiet: bool = False,
 ) -> RunOutcome:
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes."""
-    reference = make_reference(config)
-    warn_if_unstable(config, reference)
-    law: LearningLaw = make_law(config, reference.n_samples)
-    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
-        state = starting_state(store, reference, resume, profile)
-        if state is not None:
-            law.load_state(state)
-        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
-        run_id = store.create_run(
-            law.name, config.backend.name, reference.n_axes, reference.sample_time, reference.n_samples,
-            config_text, resumed_from=resume,
-        )
-        outcome = RunOutcome(run_id)
-        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
-        progress = Progress(config.run.iterations - law.iteration, sys.stderr)
-        start = f", continuing at iteration {law.iteration}" if state is not None else ""
-        print(f"run {run_id}: law {config.learning.law}, backend {config.backend.name}, "
-              f"Ts {reference.sample_time * 1e3:g} ms, {reference.n_samples} samples/pass{start}", file=human)
-        print(HEADER, file=human)
+    from railc_hil.app.assemble import make_reference
+    from railc_hil.app.progress import Progress
+    from railc_hil.app.run_sequence import RunPlan, execute_run
+    from railc_hil.app.run_table import TablePrinter
 
-        def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
-            outcome.summaries.append(summary)
-            if signals is not None and summary.status == "completed":
-                if outcome.first_q is None:
-                    outcome.first_q = signals.q
-                outcome.last_q = signals.q
-            if as_json:
-                print(json.dumps(summary.to_json()), flush=True)
-            progress.update(len(outcome.summaries))
-            if progress.live:
-                human.write("\r\033[K")
-            print(row(summary), file=human, flush=True)
-            hooks.on_pass(summary, signals)
+    warn_if_unstable(config, make_reference(config))
+    progress = Progress.on_terminal(quiet)
+    printer = TablePrinter(config, as_json, human, progress, quiet)
+    try:
+        result = execute_run(config, config_text, RunPlan(config.run.iterations, resume=resume, profile=profile),
+                             printer)
+    finally:
+        progress.finish()  # also when the run failed before its session took over (an error follows)
+    outcome = printer.outcome
+    outcome.status = result.status
+    if result.reason:
+        print(f"run {result.run_id} {result.status}: {result.reason}; completed passes are stored, "
+              f"`railc-hil run --resume {result.run_id}` continues", file=human)
+    if config.output.plots and any(s.status == "completed" for s in outcome.summaries):
+        from railc_hil.app.plotting import plot_spec
 
-        session = make_session(config, reference, law, store, run_id, on_pass, on_sample=hooks.on_sample,
-                               on_status=hooks.on_status, axes=axes)
-        session.stop_on_signals()
-        with store.recording_failure(run_id):
-            session.run(config.run.iterations)
-        progress.finish()
-        outcome.status, reason = session.outcome()
-        store.set_run_status(run_id, outcome.status, reason)
-        if reason:
-            print(f"run {run_id} {outcome.status}: {reason}; completed passes are stored, "
-                  f"`railc-hil run --resume {run_id}` continues", file=human)
-    if config.output.plots and outcome.last_q is not None:
-        write_plots(config, reference, outcome, human)
+        written = write_plots(config, outcome.run_id, plot_spec(config, outcome.command_mode))
+        if not quiet:
+            print("plots: " + ", ".join(str(p) for p in written), file=human)
     return outcome
 
 
-def write_plots(config: Config, reference: Reference, outcome: RunOutcome, human: TextIO) -> None:
-    folder = config.output.plots_dir / f"run-{outcome.run_id}"
-    folder.mkdir(parents=True, exist_ok=True)
-    law = config.learning.law
-    done = [s for s in outcome.summaries if s.status == "completed"]
-    made = [
-        plots.error_trend(done, folder / "max-error.png", f"{law}: max |e_j| per iteration"),
-        plots.tracking(
-            reference,
-            {f"iteration {done[0].iteration}": outcome.first_q, f"iteration {done[-1].iteration}": outcome.last_q},
-            folder / "tracking.png",
-            f"{law}: q vs q_d, first and last pass",
-        ),
-    ]
-    print("plots: " + ", ".join(str(p) for p in made), file=human)
+def write_plots(config: Config, run_id: int, spec: PlotSpec, passes: list[int] | None = None) -> list[Path]:
+    """A stored run's figures, read back from the store (railc_hil.report.run_plots)."""
+    from railc_hil.data.store import Store
+    from railc_hil.report.run_plots import plot_run
+
+    with Store(config.store.path, read_only=True) as store:
+        return plot_run(store, run_id, config.output.plots_dir, spec, passes)
 
 
 def exit_code(outcome: RunOutcome) -> int:
-    return EXIT_ABORTED if outcome.status == "aborted" else 0
+    from railc_hil.data.states import RunStatus
+    from railc_hil.runtime.session import EXIT_ABORTED
+
+    return EXIT_ABORTED if outcome.status == RunStatus.ABORTED else 0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
-    return exit_code(execute(config, text, args.json, human, args.resume, args.profile))
+    return exit_code(execute(config, text, args.json, human, args.resume, args.profile, args.quiet))
+
+
+def law_list(text: str) -> list[str]:
+    """``--laws a,b,c``: known law names, each once, in the order given."""
+    from railc_hil.app.assemble import LAWS
+
+    laws = [w.strip() for w in text.split(",") if w.strip()]
+    unknown = [w for w in laws if w not in LAWS]
+    if unknown or not laws or len(set(laws)) != len(laws):
+        raise argparse.ArgumentTypeError(f"need distinct laws from {', '.join(LAWS)}; got {text!r}")
+    return laws
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    from railc_hil.app.assemble import with_overrides
+    from railc_hil.data.states import RunStatus
+    from railc_hil.report import table1
+
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
-    results = {}
-    for law in ("asl-pd", "railc"):
-        outcome = execute(with_overrides(config, law=law), text, args.json, human)
-        if outcome.status != "completed":
+    results, outcomes = {}, []
+    for law in args.laws:
+        outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet)
+        if outcome.status != RunStatus.COMPLETED:
             return exit_code(outcome)
         results[law] = outcome.summaries
+        outcomes.append(outcome)
     print("\nTable I, max |e_j| (paper vs ours; see docs/table1.md for why they differ)", file=human)
     print(table1.format_table(results), file=human)
+    if config.output.plots:
+        from railc_hil.app.plotting import plot_spec
+        from railc_hil.data.store import Store
+        from railc_hil.report.run_plots import plot_comparison
+
+        with Store(config.store.path, read_only=True) as store:
+            path = plot_comparison(store, [o.run_id for o in outcomes], config.output.plots_dir,
+                                   plot_spec(config, outcomes[-1].command_mode))
+        if not args.quiet:
+            print(f"plot: {path}", file=human)
     return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from railc_hil.app.config import load_config
+    from railc_hil.app.plotting import backend_command_mode, plot_spec, stored_config
+    from railc_hil.data.store import Store
+
+    config = load_config(args.config)
+    with Store(config.store.path, read_only=True) as store:
+        store.run_info(args.run)  # "no run N" before anything else
+        run_config = stored_config(store, args.run, args.config, config)
+    spec = plot_spec(run_config, backend_command_mode(run_config))
+    for path in write_plots(config, args.run, spec, args.passes):
+        print(path)
+    return 0
+
+
+def gain_check(config: Config, reference: Reference) -> tuple[float, float]:
+    """(worst spectral radius, largest stable scale) of the configured gains; radius >= 1 diverges."""
+    from railc_hil.app.assemble import spectral_radius, stable_gain_scale
+
+    return spectral_radius(config, reference), stable_gain_scale(config, reference)
+
+
+def scale_statement(config: Config, scale: float) -> str:
+    """The bound as what it is: one factor on Kp and Kd together, not a limit on each."""
+    kp = [round(k * scale, 2) for k in config.gains.kp]
+    kd = [round(k * scale, 2) for k in config.gains.kd]
+    return (f"stable while Kp and Kd are scaled together by a factor s < {scale:.3f} "
+            f"(one factor for both; at s = {scale:.3f}: Kp = {kp}, Kd = {kd})")
 
 
 def cmd_gain_bound(args: argparse.Namespace) -> int:
+    from railc_hil.app.assemble import make_reference
+
     config, _ = _load(args)
     reference = make_reference(config)
-    radius, scale = spectral_radius(config, reference), stable_gain_scale(config, reference)
-    kp, kd = config.gains.kp, config.gains.kd
+    radius, scale = gain_check(config, reference)
     verdict = "stable" if radius < 1 else "UNSTABLE"
-    print(f"Ts = {reference.sample_time * 1e3:g} ms, Kp = {kp}, Kd = {kd}")
+    print(f"Ts = {reference.sample_time * 1e3:g} ms, Kp = {config.gains.kp}, Kd = {config.gains.kd}")
     print(f"worst spectral radius along the reference: {radius:.4f} ({verdict})")
-    print(f"largest stable scale of these gains: {scale:.3f}x, i.e. Kp < {[round(k * scale, 2) for k in kp]},"
-          f" Kd < {[round(k * scale, 2) for k in kd]}")
-    return 0
+    print(scale_statement(config, scale))
+    return 0 if radius < 1 else EXIT_UNSTABLE
 
 
 def cmd_runs(args: argparse.Namespace) -> int:
+    import json
+    from dataclasses import asdict
+
+    from railc_hil.app.config import load_config
+    from railc_hil.data.store import Store
+
     config = load_config(args.config)
-    with Store(config.store.path) as store:
-        print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
-              f"{'status':<11} {'from':>4}  reason")
-        for r in store.runs():
-            print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<10} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
-                  f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  {r.reason or ''}")
+    with Store(config.store.path, read_only=True) as store:
+        runs = store.runs()
+    if args.json:
+        for r in runs:
+            info = asdict(r)
+            print(json.dumps({"run_id": info.pop("id"), **info}))
+        return 0
+    print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
+          f"{'status':<11} {'from':>4}  reason")
+    for r in runs:
+        print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<10} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
+              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  {r.reason or ''}")
     return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    from railc_hil.app.config import load_config
+    from railc_hil.app.progress import Progress
+    from railc_hil.data.export import default_output, export_run
+    from railc_hil.data.store import Store
+
     config = load_config(args.config)
-    out = args.output or Path(f"var/export/run-{args.run}" + (".npz" if args.format == "npz" else ""))
-    with Store(config.store.path) as store:
-        written = export_run(store, args.run, args.format, out)
+    progress = Progress.on_terminal(args.quiet)
+    with Store(config.store.path, read_only=True) as store:
+        try:
+            written = export_run(store, args.run, args.format, args.output or default_output(args.run, args.format),
+                                 progress)
+        finally:
+            progress.finish()
     for path in written:
         print(path)
     return 0
 
 
 def cmd_daemon(args: argparse.Namespace) -> int:
+    from railc_hil.app.assemble import make_reference
+    from railc_hil.app.config import load_config
     from railc_hil.app.daemon import run_daemon
+    from railc_hil.app.journal import prefix
 
     config = load_config(args.config)
-    return run_daemon(config, args.config.read_text())
+    radius, scale = gain_check(config, make_reference(config))
+    if radius >= 1:
+        print(f"{prefix(logging.ERROR)}error: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled "
+              f"loop unstable at Ts = {config.timing.sample_time:g} s (spectral radius {radius:.2f}); the daemon "
+              f"refuses them: {scale_statement(config, scale)}", file=sys.stderr)
+        return EXIT_USAGE
+    from railc_hil.app.config import effective_toml
+
+    return run_daemon(config, effective_toml(config))
+
+
+def cmd_probe(args: argparse.Namespace) -> int:
+    import json
+
+    from railc_hil.app.config import load_config
+    from railc_hil.app.probe import describe, probe
+
+    config = load_config(args.config)
+    mode, found = probe(config)
+    if args.json:
+        for entry in found:
+            print(json.dumps({"backend": config.backend.name, "command_mode": mode, **entry}))
+    else:
+        print(describe(config.backend.name, mode, found))
+    return 0
 
 
 def cmd_sim_plant(args: argparse.Namespace) -> int:
     """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
+    from railc_hil.app.assemble import hardware_info
+    from railc_hil.app.config import load_config
+    from railc_hil.hal.registry import emulator_server
+
     config = load_config(args.config)
     if args.can is not None:
         kind, endpoint = "can", args.can
@@ -252,65 +257,137 @@ def cmd_sim_plant(args: argparse.Namespace) -> int:
         kind, endpoint = "dmc2610", args.dmc2610
     else:
         kind, endpoint = "serial", args.serial or ""
-    return emulator_server(kind)(config, endpoint)
+    return emulator_server(kind)(hardware_info(config), endpoint)
 
 
 def warn_if_unstable(config: Config, reference: Reference) -> None:
-    radius = spectral_radius(config, reference)
+    radius, scale = gain_check(config, reference)
     if radius >= 1:
-        scale = stable_gain_scale(config, reference)
         print(f"warning: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled loop unstable "
-              f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; stable below {scale:.2f}x "
-              "these gains, docs/gain-bound.md)", file=sys.stderr)
+              f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; {scale_statement(config, scale)}; "
+              "docs/gain-bound.md)", file=sys.stderr)
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
+    from railc_hil.app.assemble import LAWS, with_overrides
+    from railc_hil.app.config import effective_toml, load_config
+
+    law = getattr(args, "law", None)
+    if law is not None and law not in LAWS:
+        args.parser.error(f"argument --law: invalid choice: {law!r} (choose from {', '.join(LAWS)})")
     config = load_config(args.config)
-    config = with_overrides(config, iterations=args.iterations, law=getattr(args, "law", None))
-    return config, args.config.read_text()
+    config = with_overrides(config, iterations=getattr(args, "iterations", None), law=law)
+    return config, effective_toml(config)
+
+
+def cmd_config_show(args: argparse.Namespace) -> int:
+    """The effective config: the file over the chain it extends, every default filled in."""
+    from railc_hil.app.config import effective_toml, load_config
+
+    sys.stdout.write(effective_toml(load_config(args.config)))
+    return 0
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
+    return value
+
+
+class _Version(argparse.Action):
+    """--version, looked up only when asked (importlib.metadata is not free)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print the installed version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> None:
+        from importlib.metadata import version
+
+        print(f"railc-hil {version('railc-hil')}")
+        parser.exit()
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="railc-hil", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    from railc_hil.app import fleet_commands, store_commands
+    from railc_hil.telemetry import commands as telemetry_commands
 
-    def with_config(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="TOML config (default: %(default)s)")
+    parser = argparse.ArgumentParser(prog="railc-hil", description=__doc__.split("\n")[0])
+    parser.add_argument("--version", action=_Version)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, help: str, func) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help, description=help)
+        p.set_defaults(func=func, parser=p)
         return p
 
-    def common(p: argparse.ArgumentParser) -> None:
+    def with_config(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, metavar="FILE",
+                       help="TOML config; its relative paths are taken from its folder (default: %(default)s)")
+        return p
+
+    def passes(p: argparse.ArgumentParser) -> None:
         with_config(p)
-        p.add_argument("--iterations", type=int, help="passes to run (overrides run.iterations)")
-        p.add_argument("--json", action="store_true", help="one JSON object per iteration on stdout")
+        p.add_argument("--iterations", type=_positive, metavar="N",
+                       help="passes to run (default: the config's run.iterations)")
+        p.add_argument("--json", action="store_true",
+                       help="one JSON object per pass on stdout, each with its run_id; the table goes to stderr")
+        p.add_argument("-q", "--quiet", action="store_true", help="no table and no progress bar")
 
-    run = sub.add_parser("run", help="run the learning loop on the configured backend")
-    common(run)
-    run.add_argument("--law", choices=LAWS, help="learning law (overrides learning.law)")
+    run = command("run", "run the learning loop on the configured backend", cmd_run)
+    passes(run)
+    run.add_argument("--law", metavar="LAW",
+                     help="learning law (default: the config's learning.law): pd, asl-pd, railc, arimoto-p, "
+                          "arimoto-pd, railc-lead, railc-q, railc-adaptive, noilc (docs/learning.md)")
     start = run.add_mutually_exclusive_group()
-    start.add_argument("--resume", type=int, metavar="RUN", help="continue from RUN's last completed pass")
+    start.add_argument("--resume", type=int, metavar="RUN",
+                       help="continue from RUN's last completed pass (default: start from zero)")
     start.add_argument("--profile", type=Path, metavar="FILE", help="start from a profile file (.npz)")
-    run.set_defaults(func=cmd_run)
 
-    compare = sub.add_parser("compare", help="run ASL-PD and RAILC and print Table I beside the paper's")
-    common(compare)
-    compare.set_defaults(func=cmd_compare)
+    compare = command("compare", "run several laws, print Table I beside the paper's, plot them together",
+                      cmd_compare)
+    passes(compare)
+    compare.add_argument("--laws", type=law_list, default=["asl-pd", "railc"], metavar="LAW,LAW,...",
+                         help="laws to run, in order (default: asl-pd,railc)")
 
-    bound = with_config(sub.add_parser("gain-bound", help="the sampled-data stability bound of the gains"))
-    bound.set_defaults(func=cmd_gain_bound, iterations=None)
+    with_config(command("gain-bound", "the sampled-data stability bound of the gains (exit 1 if unstable)",
+                        cmd_gain_bound))
 
-    runs = with_config(sub.add_parser("runs", help="list the stored runs"))
-    runs.set_defaults(func=cmd_runs)
+    config_cmd = command("config", "inspect a config", None)
+    config_sub = config_cmd.add_subparsers(dest="config_command", required=True)
+    show = with_config(config_sub.add_parser("show", help="the effective config, every default filled in"))
+    show.set_defaults(func=cmd_config_show, parser=show)
 
-    export = with_config(sub.add_parser("export", help="export a stored run to CSV files or one NPZ"))
+    runs = with_config(command("runs", "list the stored runs (reads the store, never creates it)", cmd_runs))
+    runs.add_argument("--json", action="store_true", help="one JSON object per run (with its run_id)")
+
+    export = with_config(command("export", "export a stored run (with its config) for other tools", cmd_export))
     export.add_argument("run", type=int, metavar="RUN")
-    export.add_argument("--format", choices=("csv", "npz"), default="npz")
-    export.add_argument("-o", "--output", type=Path, help="file (npz) or folder (csv)")
-    export.set_defaults(func=cmd_export)
+    export.add_argument("--format", choices=("npz", "csv", "mcap", "hdf5"), default="npz",
+                        help="npz (NumPy), csv (a folder), mcap (Foxglove, PlotJuggler), hdf5 (MATLAB) "
+                             "(default: %(default)s)")
+    export.add_argument("-o", "--output", type=Path,
+                        help="file, or folder for csv (default: run-RUN.npz / run-RUN/ / .mcap / .h5 here)")
+    export.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
-    daemon = with_config(sub.add_parser("daemon", help="the long-running service (systemd Type=notify)"))
-    daemon.set_defaults(func=cmd_daemon)
+    plot = with_config(command("plot", "redraw a stored run's plots from the store (into output.plots_dir)",
+                               cmd_plot))
+    plot.add_argument("run", type=int, metavar="RUN")
+    plot.add_argument("--passes", type=int, nargs="+", metavar="I",
+                      help="passes for q(t), |e(t)| and H(t) (default: the first and the last kept, and the first "
+                           "disturbed one)")
 
-    plant = with_config(sub.add_parser("sim-plant", help="serve the emulated plant over CAN, serial or a DMC2610"))
+    with_config(command("daemon", "the long-running service (systemd Type=notify; refuses unstable gains)",
+                        cmd_daemon))
+
+    probe = with_config(command("probe", "open the backend, read each axis's identity and state, close; never "
+                                "enables", cmd_probe))
+    probe.add_argument("--json", action="store_true", help="one JSON object per axis")
+
+    plant = with_config(command("sim-plant", "serve the emulated plant over CAN, serial or a DMC2610", cmd_sim_plant))
     wire = plant.add_mutually_exclusive_group(required=True)
     wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
     wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
@@ -319,23 +396,49 @@ def build_parser() -> argparse.ArgumentParser:
     wire.add_argument("--dmc2610", nargs="?", const="", metavar="PATH",
                       help="the emulated DMC2610 card, served at PATH (default $DMC2610_EMU_SHM, else "
                            "/dev/shm/railc-hil-dmc2610), where the emulated vendor library finds it")
-    plant.set_defaults(func=cmd_sim_plant)
-    monitor.add_commands(sub)
+    store_commands.add_commands(sub, with_config)
+    telemetry_commands.add_commands(sub)
+    fleet_commands.add_commands(sub)
     return parser
+
+
+def _error(text: str) -> None:
+    from railc_hil.app.journal import prefix
+
+    print(f"{prefix(logging.ERROR)}{text}", file=sys.stderr)
+
+
+def _stdout_closed() -> int:
+    """The reader of stdout went away: say nothing more (the interpreter's last flush included)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    return EXIT_PIPE
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    # imported once the command is known, so that --help pays for none of them
+    from railc_hil.app.config import ConfigError
+    from railc_hil.app.journal import configure_logging
+    from railc_hil.control.trajectory import TrajectoryError
+    from railc_hil.data.export import ExportError
+    from railc_hil.data.profile_file import ProfileError
+    from railc_hil.data.store import StoreError
+    from railc_hil.hal.registry import BackendError
+    from railc_hil.telemetry.publisher import TelemetryError
+
+    configure_logging(logging.WARNING)
     try:
         return args.func(args)
     except ConfigError as exc:
         for line in exc.lines:
-            print(f"config error: {line}", file=sys.stderr)
+            _error(f"config error: {line}")
         return EXIT_USAGE
-    except (ReferenceError, BackendError, StoreError, ProfileError, TelemetryError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError, ExportError) as exc:
+        _error(f"error: {exc}")
         return EXIT_USAGE
+    except BrokenPipeError:
+        return _stdout_closed()
 
 
 if __name__ == "__main__":

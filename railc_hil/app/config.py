@@ -7,11 +7,17 @@ them at once, and the CLI exits with status 2.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
+import os
 import tomllib
+import types
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import tomli_w
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -22,11 +28,14 @@ from pydantic import (
     model_validator,
 )
 
+from railc_hil.hal.description import Joint
+from railc_hil.hal.registry import located, problems
+from railc_hil.model.plant_spec import Scenario
+from railc_hil.telemetry.settings import TelemetrySection
+
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-KeyChunk = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]  # one Zenoh key chunk, no wildcards
-N_AXES = 3  # the de-icing arm; the only plant the built-in emulator models
 
 
 class Strict(BaseModel):
@@ -42,19 +51,48 @@ class TimingSection(Strict):
     duration: PositiveFloat = 2 * math.pi  # s, t_f of one pass
 
 
-class ArmSection(Strict):
+DEICING_ARM_JOINTS = (Joint("q1", "revolute"), Joint("q2", "revolute"), Joint("d3", "prismatic"))
+
+
+class FrictionSection(Strict):
+    """Viscous plus Coulomb joint friction, eq. (29)."""
+
+    enabled: bool = True
+    viscous: list[NonNegative] = [20.0, 4.0, 4.0]
+    coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
+
+
+class DeicingArmModel(Strict):
+    """The de-icing robot's R-R-P arm (railc_hil/model/deicing_arm.py); the paper's section IV values."""
+
+    kind: Literal["deicing-arm"] = "deicing-arm"
     m1: Positive = 3.0
     m2: Positive = 2.0
     m3: Positive = 2.5
     l1: Positive = 0.14
     l2: Positive = 0.32
     g: NonNegative = 9.8
+    friction: FrictionSection = FrictionSection()
 
 
-class FrictionSection(Strict):
-    enabled: bool = True
-    viscous: list[NonNegative] = [20.0, 4.0, 4.0]
-    coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
+class PlanarArmModel(Strict):
+    """A planar two-link R-R arm in the vertical plane (railc_hil/model/planar_arm.py)."""
+
+    kind: Literal["planar-2link"]
+    m1: Positive = 1.0
+    m2: Positive = 1.0
+    l1: Positive = 0.5
+    l2: Positive = 0.4
+    g: NonNegative = 9.8
+    friction: FrictionSection = FrictionSection(viscous=[2.0, 2.0], coulomb=[0.0, 0.0])
+
+
+# [model]: the nominal arm the controller uses (the gain bound, the reset's gravity compensation,
+# model-based learning). A real robot has only this; the emulator's [plant] defaults to it.
+ModelSection = Annotated[DeicingArmModel | PlanarArmModel, Field(discriminator="kind")]
+TAGS = frozenset({"deicing-arm", "planar-2link", "sinusoid", "step", "csv"})  # discriminators' tags
+DEFAULT_KINDS = {"model": "deicing-arm", "reference": "sinusoid"}
+MODEL_JOINT_KINDS = {"deicing-arm": ("revolute", "revolute", "prismatic"), "planar-2link": ("revolute", "revolute")}
 
 
 class DisturbanceSection(Strict):
@@ -64,25 +102,14 @@ class DisturbanceSection(Strict):
     start_iteration: Annotated[int, Field(ge=0)] = 5
 
 
-class ScenarioSection(Strict):
-    """What makes the emulated plant less ideal than the paper's (docs/learning.md)."""
-
-    seed: int = 0
-    position_noise: NonNegative = 0.0  # std of white noise on measured q (rad / m); qdot is then
-    velocity_from_position: bool = False  # ... measured as the difference of noisy q over Ts
-    random_disturbance_phase: bool = False  # f1 = A sin(omega t + phi), phi new each pass
-    reset_error: list[NonNegative] = [0.0, 0.0, 0.0]  # ideal reset lands uniformly within +- this
-    mass_scale: list[Positive] = [1.0, 1.0, 1.0]  # plant masses m1..m3 = scale * nominal ([plant.arm])
-
-
 class PlantSection(Strict):
-    """The plant the emulator simulates (and the nominal model the gain-bound analysis and the
-    reset's gravity compensation use)."""
+    """What an emulator simulates: the model's arm (masses scaled by ``scenario.mass_scale``), its
+    own friction (default: the model's), the external disturbance and the scenario. Emulators
+    only: a config for real drives has no [plant]."""
 
-    arm: ArmSection = ArmSection()
-    friction: FrictionSection = FrictionSection()
+    friction: FrictionSection | None = None
     disturbance: DisturbanceSection = DisturbanceSection()
-    scenario: ScenarioSection = ScenarioSection()
+    scenario: Scenario = Scenario()
     substeps: PositiveInt = 1  # RK4 steps per sample
 
 
@@ -106,7 +133,7 @@ class CsvReference(Strict):
     path: Path  # relative paths are taken from the config file's folder
 
 
-Reference = Annotated[SinusoidReference | StepReference | CsvReference, Field(discriminator="kind")]
+ReferenceSection = Annotated[SinusoidReference | StepReference | CsvReference, Field(discriminator="kind")]
 
 
 class GainsSection(Strict):
@@ -132,10 +159,36 @@ class GuardSection(Strict):
     recover_aborts: bool = True  # a following-error / limit / non-finite trip rolls back and goes on
 
 
+class NoilcSection(Strict):
+    """Norm-optimal ILC on the model's linearised sampled loop (railc_hil/control/noilc.py)."""
+
+    q: list[Positive] = [1.0, 1.0, 1.0]  # weight on z = e + lambda edot, per axis
+    r: list[Positive] = [1e-10, 1e-10, 1e-10]  # weight on the change of H per pass, per axis
+    gamma: Annotated[float, Field(gt=0, le=2)] = 1.0  # learning gain on the optimal change
+    z_lambda: NonNegative = 0.03  # s
+    mu: NonNegative = 0.0  # s, a further weight mu^2 Q on edot
+    velocity_cutoff: NonNegative = 0.0  # Hz, zero-phase low-pass on e before its derivative; 0: none
+    coulomb_width: NonNegative = 0.01  # rad/s (m/s), smoothed sign of the Coulomb correction; 0: off
+
+
+class ServoSection(Strict):
+    """The position-mode drives behind a velocity command, as the model-based parts assume them
+    (command_mode = "velocity"): PD tuned to ``bandwidth`` (rad/s) and ``damping`` on each
+    joint's own inertia at q = 0, run every ``period`` s (docs/dmc2610.md)."""
+
+    bandwidth: Positive = 100.0
+    damping: NonNegative = 0.7
+    period: Positive = 1e-3
+
+
 class LearningSection(Strict):
     law: Literal[
-        "pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive"
+        "pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc"
     ] = "railc"
+    # H^0: zero (the paper), or the controller's model's inverse dynamics along the reference
+    initial: Literal["zero", "inverse-dynamics"] = "zero"
+    # the loop the model-based parts (noilc, initial = "inverse-dynamics") model; the backend's must match
+    command_mode: Literal["torque", "velocity"] = "torque"
     alpha: Positive = 0.8
     gamma_p: list[NonNegative] = [0.0, 0.0, 0.0]  # Arimoto learning gains
     gamma_d: list[NonNegative] = [0.0, 0.0, 0.0]
@@ -146,6 +199,8 @@ class LearningSection(Strict):
     alpha_max: Positive = 1.5
     alpha_grow: Annotated[float, Field(ge=1)] = 1.1
     alpha_shrink: Annotated[float, Field(gt=0, le=1)] = 0.5
+    noilc: NoilcSection = NoilcSection()
+    servo: ServoSection = ServoSection()
     guard: GuardSection = GuardSection()
 
 
@@ -209,27 +264,14 @@ class StoreSection(Strict):
     signal_retention: Annotated[int, Field(ge=0)] | None = None  # full-rate signals of the newest N passes; None: all
 
 
-class TelemetrySection(Strict):
-    """Zenoh telemetry (railc_hil/telemetry/publisher.py, docs/telemetry.md), publish-only. ``zenoh_config``
-    (relative to this file's folder) goes to zenoh.Config.from_file as it is: TLS, user/password
-    and access control are Zenoh's own. Unset: peer mode, no multicast scouting, listening on
-    tcp/127.0.0.1:7447 only. A failure to start is a warning unless ``required``."""
-
-    enabled: bool = False
-    robot: KeyChunk = "deicer"  # key space railc/@v1/<robot>/<arm>/...
-    arm: KeyChunk = "arm"
-    zenoh_config: Path | None = None
-    sample_rate: NonNegative = 50.0  # Hz of live samples; 0: none
-    queue_size: PositiveInt = 4096  # per queue (events, samples); full: the oldest is dropped and counted
-    required: bool = False
-
-
 class OutputSection(Strict):
     plots: bool = True  # PNG plots of each run under plots_dir/run-N/
     plots_dir: Path = Path("var/plots")
 
 
 PER_AXIS = {
+    ("model", "friction", "viscous"),
+    ("model", "friction", "coulomb"),
     ("plant", "friction", "viscous"),
     ("plant", "friction", "coulomb"),
     ("plant", "disturbance", "amplitude"),
@@ -245,6 +287,8 @@ PER_AXIS = {
     ("schedule", "kd_max"),
     ("learning", "gamma_p"),
     ("learning", "gamma_d"),
+    ("learning", "noilc", "q"),
+    ("learning", "noilc", "r"),
     ("limits", "command"),
     ("safety", "position_min"),
     ("safety", "position_max"),
@@ -258,10 +302,12 @@ PER_AXIS = {
 
 
 class Config(Strict):
+    joints: tuple[Joint, ...] = DEICING_ARM_JOINTS
+    model: ModelSection = DeicingArmModel()
     run: RunSection = RunSection()
     timing: TimingSection = TimingSection()
-    plant: PlantSection = PlantSection()
-    reference: Reference = SinusoidReference()
+    plant: PlantSection | None = None
+    reference: ReferenceSection = SinusoidReference()
     gains: GainsSection = GainsSection()
     schedule: ScheduleSection = ScheduleSection()
     learning: LearningSection = LearningSection()
@@ -275,15 +321,42 @@ class Config(Strict):
     output: OutputSection = OutputSection()
     telemetry: TelemetrySection = TelemetrySection()
 
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _per_joint_defaults(cls, data: Any) -> Any:
+        """Per-joint values may be given as one number for every joint; a per-joint setting left
+        out takes its default when that default is the same on every joint (so a robot with
+        another joint count needs to state only what differs from joint to joint)."""
+        if not isinstance(data, dict):
+            return data
+        for section, kind in DEFAULT_KINDS.items():  # a table that names no kind is of the default's
+            if isinstance(data.get(section), dict) and "kind" not in data[section]:
+                data = {**data, section: {**data[section], "kind": kind}}
+        joints = data.get("joints", DEICING_ARM_JOINTS)
+        n = len(joints) if isinstance(joints, list | tuple) else len(DEICING_ARM_JOINTS)
+        return _fill_per_joint(data, n)
+
     @model_validator(mode="after")
     def _one_value_per_axis(self) -> Config:
         wrong = []
+        n = self.n_joints
+        names = [j.name for j in self.joints]
+        if len(set(names)) != n:
+            wrong.append(f"joints: names must be distinct, got {names}")
+        kinds = MODEL_JOINT_KINDS[self.model.kind]
+        if tuple(j.kind for j in self.joints) != kinds:
+            wrong.append(f"joints: model {self.model.kind!r} has joints of kinds {list(kinds)}, "
+                         f"the description {[j.kind for j in self.joints]}")
         for path in sorted(PER_AXIS):
             value: Any = self
             for part in path:
                 value = getattr(value, part, None)
-            if value is not None and len(value) != N_AXES:
-                wrong.append(f"{'.'.join(path)}: expected {N_AXES} values (one per axis), got {len(value)}")
+            if value is not None and len(value) != n:
+                wrong.append(f"{'.'.join(path)}: expected {n} values (one per joint), got {len(value)}")
         if self.timing.sample_time >= self.timing.duration:
             wrong.append("timing.sample_time: must be smaller than timing.duration")
         s = self.safety
@@ -308,37 +381,194 @@ class ConfigError(Exception):
 
 
 def parse_config(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([f"{source}: not valid TOML: {exc}"]) from exc
+    """A config from TOML text; ``base_dir`` is the file's folder: the file named by ``extends``
+    and every relative path are taken from there (a path set in a base file from that file's
+    folder; a default path from this file's, ``anchor_paths``)."""
+    data = _layers(_parse_toml(text, source), source, base_dir, ())
     try:
         config = Config.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError([line for err in exc.errors() for line in _describe(source, err)]) from exc
-    ref = config.reference
-    if isinstance(ref, CsvReference) and not ref.path.is_absolute() and base_dir is not None:
-        config = config.model_copy(update={"reference": ref.model_copy(update={"path": base_dir / ref.path})})
-    tel = config.telemetry
-    if tel.zenoh_config is not None and not tel.zenoh_config.is_absolute() and base_dir is not None:
-        moved = tel.model_copy(update={"zenoh_config": base_dir / tel.zenoh_config})
-        config = config.model_copy(update={"telemetry": moved})
-    return config
+        raise ConfigError(located(problems(exc, TAGS), source, ": ")) from exc
+    return config if base_dir is None else anchor_paths(config, base_dir)
 
 
 def load_config(path: Path) -> Config:
+    return parse_config(_read(path), str(path), path.parent)
+
+
+def effective_toml(config: Config) -> str:
+    """The config with every default filled in, as TOML (`railc-hil config show`; what a run
+    stores, so a stored run needs no other file to be understood or repeated)."""
+    return tomli_w.dumps(config.model_dump(mode="json", exclude_none=True))
+
+
+# Paths a config may hold, each relative to the folder of the file that sets it.
+PATH_KEYS = (("telemetry", "zenoh_config"), ("store", "path"), ("output", "plots_dir"))
+
+
+def _read(path: Path) -> str:
     try:
-        text = path.read_text()
+        return path.read_text()
     except OSError as exc:
         raise ConfigError([f"{path}: cannot read config: {exc.strerror}"]) from exc
-    return parse_config(text, str(path), path.parent)
 
 
-def _describe(source: str, err: Any) -> list[str]:
-    loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
-    msg = err["msg"].removeprefix("Value error, ")
-    if err["type"] == "extra_forbidden":
-        msg = "unknown key"
-    if not loc:  # a model-level check names its own paths, several per message
-        return [f"{source}: {part}" for part in msg.split("; ")]
-    return [f"{source}: {loc}: {msg}"]
+def _parse_toml(text: str, source: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([f"{source}: not valid TOML: {exc}"]) from exc
+
+
+def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]) -> dict:
+    """``data`` with its relative paths anchored at ``folder``, merged over the file it ``extends``
+    (tables merge key by key, see _merge; values and arrays, [[joints]] too, replace)."""
+    base_name = data.pop("extends", None)
+    if folder is not None:
+        _anchor_paths(data, folder)
+    if base_name is None:
+        return data
+    if not isinstance(base_name, str) or not base_name:
+        raise ConfigError([f"{source}: extends: expected the file name of a base config"])
+    if folder is None and not Path(base_name).is_absolute():
+        raise ConfigError([f"{source}: extends: {base_name!r} is relative, and this config has no folder"])
+    base_path = Path(base_name) if Path(base_name).is_absolute() else folder / base_name
+    if base_path.resolve() in seen:
+        raise ConfigError([f"{source}: extends: {base_path} extends itself (through {len(seen)} file(s))"])
+    if not base_path.is_file():
+        raise ConfigError([f"{source}: extends: no config at {base_path}"])
+    base = _layers(_parse_toml(_read(base_path), str(base_path)), str(base_path), base_path.parent,
+                   (*seen, base_path.resolve()))
+    return _merge(base, data)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """Tables merge key by key, except a table of another ``kind`` ([model], [reference]), which
+    replaces the base's: a planar arm inherits none of the de-icing arm's parameters."""
+    out = dict(base)
+    for key, value in over.items():
+        old = out.get(key)
+        same_kind = isinstance(old, dict) and isinstance(value, dict) and old.get("kind", value.get("kind")) == \
+            value.get("kind", old.get("kind"))
+        out[key] = _merge(old, value) if same_kind else value
+    return out
+
+
+def _anchor_paths(data: dict, folder: Path) -> None:
+    """Relative paths set in this file are made absolute against its folder, before merging."""
+    base = Path(os.path.normpath(folder.resolve()))
+    ref = data.get("reference")
+    keys = [*PATH_KEYS, ("reference", "path")] if isinstance(ref, dict) and ref.get("kind") == "csv" else PATH_KEYS
+    for section, key in keys:
+        table = data.get(section)
+        if isinstance(table, dict) and isinstance(table.get(key), str):
+            table[key] = str(_anchor(Path(table[key]), base))
+    backend = data.get("backend")
+    if isinstance(backend, dict) and isinstance(backend.get("options"), dict):
+        backend["options"] = _anchor_options(backend["options"], base)
+
+
+def _fill_per_joint(data: dict, n: int) -> dict:
+    """A copy of the raw config with per-joint scalars broadcast to n values and, for a robot that
+    does not have the de-icing arm's three joints, uniform per-joint defaults filled in for n
+    joints (optional sections such as [plant] are left out when the file has none)."""
+    out = copy.deepcopy(data)
+    for path in PER_AXIS:
+        parent: Any = out
+        for depth, part in enumerate(path[:-1]):
+            if not isinstance(parent, dict):
+                break
+            if part not in parent and n != len(DEICING_ARM_JOINTS) and _section_default(path[: depth + 1]):
+                parent[part] = {}  # a section left out, to be filled with defaults for n joints
+            parent = parent.get(part)
+        if not isinstance(parent, dict):
+            continue
+        key = path[-1]
+        value = parent.get(key)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            parent[key] = [float(value)] * n
+        elif key not in parent and n != len(DEICING_ARM_JOINTS) and (default := _uniform_default(path)) is not None:
+            parent[key] = [default] * n
+    return out
+
+
+def _field(path: tuple[str, ...]) -> tuple[Any, Any] | None:
+    """(type, default) of the config field at ``path``; Optional[X] is seen as X."""
+    owner: Any = Config
+    kind: Any = None
+    default: Any = None
+    for part in path:
+        if hasattr(owner, "model_fields"):
+            field = owner.model_fields.get(part)
+            if field is None:
+                return None
+            kind, default = field.annotation, field.default
+        elif dataclasses.is_dataclass(owner):
+            found = {f.name: f for f in dataclasses.fields(owner)}.get(part)
+            if found is None:
+                return None
+            kind, default = found.type, found.default
+        else:
+            return None
+        members = [t for t in typing.get_args(kind) if t is not type(None)]
+        owner = members[0] if members and typing.get_origin(kind) in (typing.Union, types.UnionType) else kind
+    return owner, default
+
+
+def _section_default(path: tuple[str, ...]) -> bool:
+    """Whether a section left out of the file is there anyway (its default is not None)."""
+    found = _field(path)
+    return found is not None and found[1] is not None
+
+
+def _uniform_default(path: tuple[str, ...]) -> float | None:
+    """The default of a per-joint field when it is the same on every joint, else None."""
+    found = _field(path)
+    default = found[1] if found is not None else None
+    if isinstance(default, list | tuple) and default and len(set(default)) == 1:
+        return float(default[0])
+    return None
+# backend.options keys that name files, at any depth of the options' tables and in lists. The
+# options belong to the backend, so they are recognised by name, here in one place:
+#   FILE_OPTIONS are always paths (a relative one is anchored like any path of the config);
+#   NAMED_OPTIONS are paths only with a folder part: a bare name is the system's to look up
+#   (``library = "DMC2610.dll"`` for the dynamic loader, ``ports = ["COM3"]``).
+FILE_OPTIONS = frozenset({"eds", "map", "capture", "control"})
+NAMED_OPTIONS = frozenset({"library", "ports"})
+
+
+def anchor_paths(config: Config, base_dir: Path) -> Config:
+    """The config with every relative path taken from ``base_dir``, the config file's folder:
+    each ``Path`` field of every section (store.path, output.plots_dir, telemetry.zenoh_config,
+    a CSV reference, defaults included) and the path options of [backend.options]. So one
+    config file means one store and one set of files, whatever folder a command is typed in."""
+    base = Path(os.path.normpath(Path(base_dir).resolve()))
+    anchored = _anchor_model(config, base)
+    options = _anchor_options(config.backend.options, base)
+    return anchored.model_copy(update={"backend": anchored.backend.model_copy(update={"options": options})})
+
+
+def _anchor(path: Path, base: Path) -> Path:
+    # normpath: "configs/../var" prints as "var"; safe because ``base`` has no symlinks left
+    return path if path.is_absolute() else Path(os.path.normpath(base / path))
+
+
+def _anchor_model(model: BaseModel, base: Path) -> Any:
+    update = {}
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        if isinstance(value, Path):
+            update[name] = _anchor(value, base)
+        elif isinstance(value, BaseModel):
+            update[name] = _anchor_model(value, base)
+    return model.model_copy(update=update)
+
+
+def _anchor_options(value: Any, base: Path, key: str = "") -> Any:
+    if isinstance(value, dict):
+        return {k: _anchor_options(v, base, k) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_anchor_options(v, base, key) for v in value]
+    if isinstance(value, str) and value and (key in FILE_OPTIONS or (key in NAMED_OPTIONS and "/" in value)):
+        return str(_anchor(Path(value), base))
+    return value

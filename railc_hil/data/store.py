@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import re
 import sqlite3
 from collections.abc import Iterator, Mapping
@@ -26,8 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.states import PassStatus, RunStatus
 
-SCHEMA_VERSION = 2
+log = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 3
 
 # Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
 SCHEMA_V1: tuple[str, ...] = (
@@ -65,8 +69,8 @@ SCHEMA_V1: tuple[str, ...] = (
 )
 SCHEMA = ";\n".join(SCHEMA_V1) + ";\n"  # the v1 DDL as one script (for tests that build v1 files)
 
-RUN_STATUSES = ("running", "completed", "aborted", "interrupted")
-ITERATION_STATUSES = ("completed", "aborted")
+RUN_STATUSES = tuple(RunStatus)
+ITERATION_STATUSES = tuple(PassStatus)
 SIGNAL_NAMES = ("q", "qdot", "q_d", "e", "tau", "H")  # the per-pass signals the session stores
 
 # MIGRATIONS[v]: the statements that take a version v-1 database to version v.
@@ -93,6 +97,19 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     sha256 TEXT NOT NULL,
     PRIMARY KEY (run_id, iteration, name),
     FOREIGN KEY (run_id, iteration) REFERENCES iterations(run_id, iteration)
+)""",
+    ),
+    3: (
+        # the learning gain (alpha, gamma) a law, or the divergence guard, left for the next pass
+        "ALTER TABLE profiles ADD COLUMN learning_gain REAL",
+        # what is expensive to compute and fixed by its inputs (the noilc Riccati gains), by
+        # content key, so a restart loads instead of recomputing
+        """CREATE TABLE cache (
+    key TEXT PRIMARY KEY,
+    kind TEXT NOT NULL,
+    created_at TEXT NOT NULL,
+    data BLOB NOT NULL,
+    sha256 TEXT NOT NULL
 )""",
     ),
 }
@@ -125,6 +142,7 @@ class StoredProfile:
     kd: tuple[float, ...]
     sample_time: float
     feedforward: np.ndarray
+    learning_gain: float | None = None  # alpha / gamma for the next pass; None: the config's
 
 
 @dataclass(frozen=True)
@@ -149,15 +167,26 @@ _RUN_COLUMNS = (
 
 
 class Store:
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, read_only: bool = False) -> None:
+        """Open (or create, with its folder) the store at ``path``. ``read_only``: what `runs`,
+        `export` and `plot` use; a missing file is a StoreError rather than a new empty store,
+        nothing is created or migrated, and SQLite itself refuses writes (mode=ro)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
+        if read_only:
+            if not path.is_file():
+                raise StoreError(f"{path}: no store here (store.path of the config; nothing has run with it yet?)")
+            self.db = sqlite3.connect(path.absolute().as_uri() + "?mode=ro", uri=True, isolation_level=None)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
         try:
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA foreign_keys=ON")
-            self._ensure_schema()
+            if read_only:
+                self._check_schema()
+            else:
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute("PRAGMA foreign_keys=ON")
+                self._ensure_schema()
         except BaseException:
             self.db.close()
             raise
@@ -215,6 +244,13 @@ class Store:
                 for statement in MIGRATIONS[target]:
                     db.execute(statement)
                 db.execute("UPDATE schema_version SET version = ?", (target,))
+
+    def _check_schema(self) -> None:
+        """A read-only store must already be at SCHEMA_VERSION: migrating is a write."""
+        version = self.schema_version()
+        if version != SCHEMA_VERSION:
+            raise StoreError(f"{self.path}: schema version {version}, this railc-hil reads {SCHEMA_VERSION}"
+                             + (" (a `railc-hil run` with this store migrates it)" if version < SCHEMA_VERSION else ""))
 
     def schema_version(self) -> int:
         return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])
@@ -335,6 +371,9 @@ class Store:
                 )
             if not (np.isfinite(ff).all() and np.isfinite(profile.kp).all() and np.isfinite(profile.kd).all()):
                 raise StoreError(f"{where}: profile or gains are not finite; refusing to store them")
+            if profile.learning_gain is not None and not (np.isfinite(profile.learning_gain)
+                                                          and profile.learning_gain > 0):
+                raise StoreError(f"{where}: learning gain {profile.learning_gain} is not a finite value > 0")
         keep = signal_retention is None or signal_retention > 0
         blobs = self._signal_blobs(where, signals) if (signals and keep) else []
 
@@ -362,7 +401,7 @@ class Store:
             if profile is not None and ff is not None:
                 db.execute(
                     "INSERT INTO profiles (run_id, iteration, kp_json, kd_json, dtype, shape_json, sample_time,"
-                    " data, sha256) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    " data, sha256, learning_gain) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     (
                         run_id,
                         profile.iteration,
@@ -373,6 +412,7 @@ class Store:
                         profile.sample_time,
                         ff.tobytes(),
                         array_checksum(ff),
+                        profile.learning_gain,
                     ),
                 )
             for name, _array, dtype, shape, data, digest in blobs:
@@ -460,8 +500,8 @@ class Store:
     def profile(self, run_id: int, iteration: int | None = None) -> StoredProfile:
         """The profile learned from ``iteration`` (default: the last one), checksum verified."""
         sql = (
-            "SELECT iteration, kp_json, kd_json, dtype, shape_json, sample_time, data, sha256 FROM profiles"
-            " WHERE run_id = ?"
+            "SELECT iteration, kp_json, kd_json, dtype, shape_json, sample_time, data, sha256, learning_gain"
+            " FROM profiles WHERE run_id = ?"
         )
         args: tuple = (run_id,)
         if iteration is not None:
@@ -471,9 +511,9 @@ class Store:
         if row is None:
             which = "any iteration" if iteration is None else f"iteration {iteration}"
             raise StoreError(f"{self.path}: run {run_id} has no stored profile for {which}")
-        it, kp, kd, dtype, shape, ts, data, digest = row
+        it, kp, kd, dtype, shape, ts, data, digest, gain = row
         array = self._decode(f"profile of run {run_id} iteration {it}", dtype, shape, data, digest)
-        return StoredProfile(run_id, it, tuple(json.loads(kp)), tuple(json.loads(kd)), ts, array)
+        return StoredProfile(run_id, it, tuple(json.loads(kp)), tuple(json.loads(kd)), ts, array, gain)
 
     def profiles(self, run_id: int) -> list[StoredProfile]:
         """Every profile of the run, oldest first, each checksum verified."""
@@ -504,3 +544,25 @@ class Store:
             current = info.resumed_from
         via = "".join(f", nor has run {r} it resumed" for r in chain[1:])
         raise StoreError(f"{self.path}: run {run_id} has no completed iteration to resume from{via}")
+
+    # -- cache -------------------------------------------------------------------------------
+
+    def cache_get(self, key: str) -> bytes | None:
+        """The bytes stored under ``key``, or None; an entry that fails its checksum is a miss
+        (logged), so it is recomputed and replaced rather than used."""
+        row = self.db.execute("SELECT data, sha256 FROM cache WHERE key = ?", (key,)).fetchone()
+        if row is None:
+            return None
+        data, digest = bytes(row[0]), row[1]
+        if hashlib.sha256(data).hexdigest() != digest:
+            log.warning("%s: cache entry %s fails its checksum; recomputing it", self.path, key[:16])
+            return None
+        return data
+
+    def cache_put(self, key: str, kind: str, data: bytes) -> None:
+        """Store ``data`` under ``key`` (replacing what was there), with its SHA-256."""
+        with self.transaction() as db:
+            db.execute(
+                "INSERT OR REPLACE INTO cache (key, kind, created_at, data, sha256) VALUES (?, ?, ?, ?, ?)",
+                (key, kind, datetime.now(UTC).isoformat(), data, hashlib.sha256(data).hexdigest()),
+            )

@@ -1,9 +1,11 @@
 """The abstract axis interface every backend implements (emulator, CAN, serial, motion card).
 
 Lifecycle, as in ros2_control: open() (communication up, feedback readable, no motion) ->
-enable() (drives powered, commands accepted) -> cyclic read() / write(u) / cycle() ->
-disable() -> close(). The base class enforces the order, so no backend can accept a command
-while disabled; backends implement the underscored hooks.
+enable() (drives powered, commands accepted) -> cyclic read() / write(u) / cycle(), and hold()
+after each pass -> disable() -> close(). The base class enforces the order, so no backend can
+accept a command while disabled; backends implement the underscored hooks. Failures in use are
+railc_hil.hal.errors.AxisError. What only an emulator can do (pass index, ideal placement,
+fault injection) is not here: railc_hil.hal.emulator.
 
 Per-tick values are plain float tuples of length n in SI units (rad, m, rad/s, m/s, N·m, N):
 the loop touches them a dozen times per tick, where NumPy (3,) arrays would cost more than the
@@ -14,7 +16,9 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from enum import Enum, IntFlag, StrEnum
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
+
+from railc_hil.hal.emulator import EmulatorControl
 
 
 class CommandMode(StrEnum):
@@ -58,11 +62,21 @@ class Phase(Enum):
     ENABLED = "enabled"
 
 
+class TrafficCapture(Protocol):
+    """A backend's own record of its traffic in a file (a CAN capture, backend.options.capture):
+    named after the run once it is recorded, with markers at the pass boundaries."""
+
+    def name_after(self, run_id: int) -> None: ...
+
+    def mark(self, text: str) -> None: ...
+
+
 class AxisGroup(ABC):
     """n axes driven together at one rate in one command mode."""
 
     n_axes: int
     command_mode: CommandMode
+    capture: TrafficCapture | None = None  # a backend that records its traffic sets its own
 
     def __init__(self) -> None:
         self.phase = Phase.CLOSED
@@ -115,22 +129,34 @@ class AxisGroup(ABC):
             raise LifecycleError("cycle() before open()")
         self._cycle()
 
-    # -- hooks for emulators ----------------------------------------------------------------
-    def prepare_pass(self, iteration: int) -> None:
-        """Told after the reset, just before tick 0 of pass ``iteration``: emulators restart their
-        pass clock and switch disturbances and injected faults on by pass index. Real hardware
-        ignores it."""
+    # -- between passes --------------------------------------------------------------------
+    def hold(self) -> None:
+        """Told when a pass has completed: no cyclic command comes now until the next reset or
+        pass (the session learns, commits, maybe waits for the schedule). The group keeps its
+        axes safe on its own meanwhile: a pulse-train card, which would go on pulsing at the
+        pass's last rate, decelerates to rest; a serial drive whose command watchdog would
+        expire has the last command repeated; a CiA 402 drive in cyclic synchronous torque keeps
+        its last target torque without SYNCs and needs nothing. Only while enabled."""
+        if self.phase is Phase.ENABLED:
+            self._hold()
 
-    def end_pass(self) -> None:
-        """Told when a pass has ended (after the abort path's disable if it was aborted):
-        emulators end that pass's injected faults, so they do not act during the next reset; a
-        pulse-train card that would keep running at the last rate while the session learns
-        brings its axes to rest. Torque drives ignore it (they hold the last torque)."""
+    @property
+    def emulator(self) -> EmulatorControl | None:
+        """The emulator's controls when this backend is the plant emulator itself; None for a
+        driver, which only talks to drives (an emulator behind its wire has its own side
+        channel, railc_hil.hal.registry.emulator_control)."""
+        return None
 
-    def ideal_reset(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
-        """Put the axes exactly at (q, qdot) if the backend can (an emulator); False if not,
-        and then the session moves there."""
-        return False
+    # -- inspection -------------------------------------------------------------------------
+    def identify(self) -> list[dict]:
+        """What each axis says about itself, one dict per axis, for `railc-hil probe`: called
+        open, never enabled. Here its state from one read() (SI units, flag names); backends add
+        what their devices report (identity objects, registers, card status)."""
+        if self.phase is Phase.CLOSED:
+            raise LifecycleError("identify() before open()")
+        state = self.read()
+        return [{"axis": j, "q": state.q[j], "qdot": state.qdot[j], "status": _flags(state.status[j]),
+                 "faults": _flags(state.faults[j]), "fresh": state.fresh} for j in range(self.n_axes)]
 
     # -- implemented by backends -----------------------------------------------------------
     @abstractmethod
@@ -154,8 +180,16 @@ class AxisGroup(ABC):
     @abstractmethod
     def _cycle(self) -> None: ...
 
+    @abstractmethod
+    def _hold(self) -> None: ...
+
     def __enter__(self) -> AxisGroup:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _flags(value: IntFlag) -> str:
+    """``READY|ENABLED``, or ``NONE``."""
+    return "|".join(f.name for f in type(value) if f.value and f in value) or "NONE"

@@ -15,11 +15,11 @@ and C follows from the Christoffel symbols, so Ddot - 2C is skew-symmetric (Prop
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from railc_hil.model.manipulator import Vector
+from railc_hil.model.manipulator import Vector, check_parameters
 
 
 @dataclass(frozen=True)
@@ -34,12 +34,7 @@ class ArmParameters:
     g: float = 9.8
 
     def __post_init__(self) -> None:
-        for name in ("m1", "m2", "m3", "l1", "l2"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"arm parameter {name} must be a positive finite number, got {value!r}")
-        if not (math.isfinite(self.g) and self.g >= 0):
-            raise ValueError(f"arm parameter g must be finite and >= 0, got {self.g!r}")
+        check_parameters(self, ("m1", "m2", "m3", "l1", "l2"))
 
 
 class DeicingArm:
@@ -55,6 +50,11 @@ class DeicingArm:
         self._g3 = p.m3 * p.g
         # constants of the scalar fast path, so ``acceleration`` does no attribute chasing
         self._fast = (p.m1 * p.l1**2 / 4, p.m2, p.m3, p.l1, p.l2, p.m3 * p.l2)
+
+    def with_masses_scaled(self, scale: Vector) -> DeicingArm:
+        """The same geometry with m_j multiplied by scale_j (a plant heavier or lighter than the model)."""
+        p = self.params
+        return DeicingArm(replace(p, m1=p.m1 * scale[0], m2=p.m2 * scale[1], m3=p.m3 * scale[2]))
 
     def _d11_and_slope(self, c2: float, s2: float) -> tuple[float, float]:
         """D11 and dD11/dq2, the two quantities every Coriolis term is built from."""
@@ -114,3 +114,20 @@ class DeicingArm:
             (m3 * b2 - d23 * b3) / det,
             (self._d22 * b3 - d23 * b2) / det,
         ]
+
+    def accelerations(self, q: np.ndarray, qdot: np.ndarray, force: np.ndarray) -> np.ndarray:
+        """``acceleration`` for a batch of states, (B, 3) arrays: the controller's sampled model
+        (railc_hil/model/sampled.py) linearises along a whole pass in one call, where a loop over
+        the scalar path would take seconds. Same formulas; tests/test_sampled.py compares them."""
+        d11_m1, m2, m3, l1, l2, m3l2 = self._fast
+        c2, s2 = np.cos(q[:, 1]), np.sin(q[:, 1])
+        r2, r3 = l1 + 0.5 * l2 * c2, l1 + l2 * c2
+        d11 = d11_m1 + m2 * r2 * r2 + m3 * r3 * r3
+        d11_q2 = -l2 * s2 * (m2 * r2 + 2.0 * m3 * r3)
+        v1, v2 = qdot[:, 0], qdot[:, 1]
+        d23 = m3l2 * c2
+        b2 = force[:, 1] + 0.5 * d11_q2 * v1 * v1 - self._g2 * c2
+        b3 = force[:, 2] + m3l2 * s2 * v2 * v2 - self._g3
+        det = self._d22 * m3 - d23 * d23
+        return np.column_stack([(force[:, 0] - d11_q2 * v1 * v2) / d11, (m3 * b2 - d23 * b3) / det,
+                                (self._d22 * b3 - d23 * b2) / det])

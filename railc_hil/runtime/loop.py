@@ -15,9 +15,11 @@ from typing import Protocol
 
 import numpy as np
 
-from railc_hil.control.laws import LearningLaw, PassRecord
+from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
+from railc_hil.data.signals import PassSignals
 from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.hal.errors import AxisError
 from railc_hil.runtime.safety import ActuatorLimits, PassAborted, Supervisor
 
 
@@ -134,37 +136,6 @@ class RealTimeClock:
         return TimingStats.of(np.asarray(self._lateness), self.overruns)
 
 
-@dataclass(frozen=True)
-class PassSignals:
-    """Full-rate signals of one pass, (N, n) arrays in SI units, row k sampled at k*Ts.
-
-    For an aborted pass the arrays hold the samples before the abort."""
-
-    q: np.ndarray
-    qdot: np.ndarray
-    q_d: np.ndarray
-    e: np.ndarray
-    edot: np.ndarray
-    command: np.ndarray  # command before limits
-    applied: np.ndarray  # what was written to the axes
-    feedforward: np.ndarray  # H of this pass
-    saturated: tuple[int, ...]  # saturated samples per axis
-    reference_feedforward: np.ndarray | None = None  # qdot_d in velocity mode, added outside the law
-
-    def record(self) -> PassRecord:
-        """What the law learns from, in the law's own terms: in velocity mode the loop adds
-        qdot_d to the law's output, so it is taken off again (ASL-PD must not learn it twice)."""
-        if self.reference_feedforward is None:
-            return PassRecord(self.e, self.edot, self.command, self.applied)
-        ff = self.reference_feedforward
-        return PassRecord(self.e, self.edot, self.command - ff, self.applied - ff)
-
-    def stored(self) -> dict[str, np.ndarray]:
-        """The signals the store keeps: q, qdot, q_d, e, tau, H."""
-        return {"q": self.q, "qdot": self.qdot, "q_d": self.q_d, "e": self.e, "tau": self.applied,
-                "H": self.feedforward}
-
-
 class PassInterrupted(Exception):
     """A pass ended early; carries the reason and the signals recorded up to then."""
 
@@ -190,10 +161,11 @@ def run_pass(
     trips there), write, cycle. In velocity mode the command is qdot_d + the law's output
     (reference adjustment: the law learns a velocity correction, in rad/s and m/s).
 
-    A safety trip raises PassInterrupted with what was recorded; the caller (the session) owns
-    the abort path. ``keepalive`` (the systemd watchdog) is called every 50 ms of loop time (it
-    rate-limits itself), so a hung loop stops kicking it. ``on_sample`` (live telemetry) sees
-    every ``on_sample.every``-th tick and must return at once (it only enqueues).
+    A safety trip or a fault of the axes (AxisError) raises PassInterrupted with what was
+    recorded; the caller (the session) owns the abort path. ``keepalive`` (the systemd watchdog)
+    is called every 50 ms of loop time (it rate-limits itself), so a hung loop stops kicking it.
+    ``on_sample`` (live telemetry) sees every ``on_sample.every``-th tick and must return at once
+    (it only enqueues).
     """
     n_samples = reference.n_samples
     q_d, qdot_d = reference.q_rows, reference.qdot_rows
@@ -229,7 +201,7 @@ def run_pass(
                 keepalive()
             if sample_every and k % sample_every == 0:
                 on_sample(k, state.t, q, v, e, applied)
-    except PassAborted as exc:
+    except (PassAborted, AxisError) as exc:
         signals = _signals(reference, law, limits, q_log, v_log, u_log, a_log, k, velocity_mode)  # 0..k-1 done
         raise PassInterrupted(str(exc), signals) from exc
     return _signals(reference, law, limits, q_log, v_log, u_log, a_log, n_samples, velocity_mode)

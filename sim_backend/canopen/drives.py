@@ -6,10 +6,14 @@ the RPDO received since the previous SYNC, and the TPDOs report the state at its
 loop reproduces the in-process emulator's read / write / step order exactly). Free running: the
 plant follows the wall clock; at each SYNC it is integrated over the time since the previous
 one with the torque latched then, and the RPDO received in between is latched now (CiA 301
-synchronous RPDO semantics, one cycle of actuation delay as on real drives). The first SYNC
-after the emulator's ideal reset (object 0x5001) reports the reset state without stepping.
-A monitor thread checks each drive's 0x1016 consumer heartbeat (loss of master): not the SYNC,
-which stops with the master.
+synchronous RPDO semantics, one cycle of actuation delay as on real drives). A monitor thread
+checks each drive's 0x1016 consumer heartbeat (loss of master): not the SYNC, which stops with
+the master.
+
+The pass index and the ideal reset are not on the bus (a real drive has no such objects): the
+emulator serves them on its own control socket (sim_backend/control.py), and the first SYNC
+after a placement reports the placed state without stepping. Emulator controls entry point
+``can``: ``control(info)``, the session's client for that socket.
 
 It imports nothing from drivers/: the two sides share the EDS and the wire.
 """
@@ -25,16 +29,30 @@ from collections.abc import Callable
 import can
 import canopen
 
-from railc_hil.app.assemble import make_arm, make_disturbance, make_friction
-from railc_hil.app.config import Config
+from railc_hil.hal.description import HardwareInfo
 from railc_hil.hal.registry import BackendError
+from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.canopen.node import EmulatedDrive, EmulatorCounters
 from sim_backend.canopen.options import FROM_BOOT, BusView, CanFault, parse_bus_view
+from sim_backend.canopen.profile import (
+    COB_ID_MASK,
+    EMCY_BASE,
+    GENERIC_ERROR_BIT,
+    HEARTBEAT_BASE,
+    INTERPOLATION_PERIOD,
+    LSS_IDS,
+    NMT_ID,
+    RPDO_COMMUNICATION,
+    SDO_REQUEST_BASE,
+    SDO_RESPONSE_BASE,
+    SYNC_ID,
+    TPDO_MAPPING,
+)
+from sim_backend.control import ControlClient, ControlServer, connect
 from sim_backend.plant import Plant
 
 log = logging.getLogger(__name__)
 
-SYNC_ID = 0x080
 MAX_CATCH_UP = 1.0  # s of plant time integrated at most in one SYNC (free running)
 NOTIFIER_CYCLE = 0.1  # s the receive thread blocks at most, hence the longest wait for it at stop
 MONITOR_CYCLE = 0.005  # s between two checks of the consumer heartbeats
@@ -52,7 +70,8 @@ class TrafficAccount(can.Listener):
 
 
 class DriveBus:
-    """The emulated drives and the plant they share; also the fault-injection control API."""
+    """The emulated drives and the plant they share; its EmulatorControl (served on the control
+    socket when the options name one) and the fault-injection API."""
 
     def __init__(self, plant: Plant, bus: can.BusABC, view: BusView, lockstep: bool, substeps: int = 1,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -63,6 +82,8 @@ class DriveBus:
         self.lock = threading.RLock()
         self.counters = EmulatorCounters()
         self.faults = list(view.emulator.faults)
+        self.control_path = view.emulator.control
+        self.control: ControlServer | None = None
         self._scheduled: list[CanFault] = []
         self._samples = 0
         self._dt: float | None = None
@@ -85,16 +106,19 @@ class DriveBus:
                 self.inject(fault)
 
     def _known_ids(self) -> set[int]:
-        known = {0x000, SYNC_ID, 0x7E4, 0x7E5}
+        known = {NMT_ID, SYNC_ID, *LSS_IDS}
         for d in self.drives:
             nid = d.node.id
-            known |= {0x080 + nid, 0x580 + nid, 0x600 + nid, 0x700 + nid}
-            od = d.node.object_dictionary
-            known |= {od[i][1].default & 0x7FF for i in range(0x1400, 0x1A00) if i in od and 1 in od[i]}
+            known |= {EMCY_BASE + nid, SDO_RESPONSE_BASE + nid, SDO_REQUEST_BASE + nid, HEARTBEAT_BASE + nid}
+            od = d.node.object_dictionary  # the PDOs' COB-IDs: the communication objects 0x1400..0x19FF
+            known |= {od[i][1].default & COB_ID_MASK for i in range(RPDO_COMMUNICATION, TPDO_MAPPING)
+                      if i in od and 1 in od[i]}
         return known
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> DriveBus:
+        if self.control_path is not None:
+            self.control = ControlServer(self.control_path, self).serve_in_thread()
         self.network.connect()
         self.network.subscribe(SYNC_ID, self._on_sync)
         for d in self.drives:
@@ -112,6 +136,9 @@ class DriveBus:
                     self.counters.master_heartbeat_lost += 1
 
     def stop(self) -> None:
+        if self.control is not None:
+            self.control.close()
+            self.control = None
         if self._monitor is not None:
             self._monitor_stop.set()
             self._monitor.join()
@@ -131,7 +158,8 @@ class DriveBus:
     def q(self, axis: int) -> tuple[float, float]:
         return self.plant.q[axis], self.plant.qdot[axis]
 
-    def prepare_pass(self, iteration: int) -> None:
+    # -- EmulatorControl (the control socket) ------------------------------------------------
+    def start_pass(self, iteration: int) -> None:
         """Pass ``iteration`` starts: pass time 0, the disturbance by pass index, its faults armed."""
         with self.lock:
             d = self._base_disturbance
@@ -140,14 +168,20 @@ class DriveBus:
             self._samples = 0
             self._scheduled = [f for f in self.faults if f.iteration == iteration and f.kind not in FROM_BOOT]
 
-    def set_axis_state(self, axis: int, sub: int, value: float) -> None:
-        """The ideal reset of one axis (0x5001.1 position, .2 velocity)."""
+    def end_pass(self) -> None:
+        """The pass's faults not yet due never come; those injected last to the end of the run
+        (a drive gone silent or in Fault stays so)."""
         with self.lock:
-            p = self.plant
-            q, qdot = list(p.q), list(p.qdot)
-            (q if sub == 1 else qdot)[axis] = value
-            p.set_state(q, qdot, 0.0)
+            self._scheduled = []
+
+    def place(self, q: tuple[float, ...], qdot: tuple[float, ...]) -> bool:
+        """The ideal reset: the plant at (q, qdot), reported by the next SYNC without a step."""
+        if len(q) != len(self.drives) or len(qdot) != len(self.drives):
+            raise ValueError(f"place: {len(self.drives)} axes, got q of {len(q)} and qdot of {len(qdot)}")
+        with self.lock:
+            self.plant.set_state(q, qdot, 0.0)
             self._hold = True
+        return True
 
     def period_changed(self) -> None:
         self._dt = None
@@ -165,7 +199,7 @@ class DriveBus:
                 d.delay_tpdo = fault.delay
             elif fault.kind == "emcy":
                 d.error_code = fault.code
-                d.node.emcy.send(fault.code, 0x01)
+                d.node.emcy.send(fault.code, GENERIC_ERROR_BIT)
             elif fault.kind == "drive-fault":
                 d.fault(fault.code)
             elif fault.kind in ("silent", "no-heartbeat"):
@@ -183,10 +217,11 @@ class DriveBus:
     def sample_time(self) -> float:
         """The drives' interpolation period 0x60C2 as the master set it (all must agree)."""
         if self._dt is None:
-            periods = {d.value(0x60C2, 1) * 10.0 ** d.value(0x60C2, 2) for d in self.drives}
-            if len(periods) != 1:
-                log.error("drives disagree on 0x60C2 (%s); using the first", sorted(periods))
-            self._dt = self.drives[0].value(0x60C2, 1) * 10.0 ** self.drives[0].value(0x60C2, 2)
+            periods = [d.value(INTERPOLATION_PERIOD, 1) * 10.0 ** d.value(INTERPOLATION_PERIOD, 2)
+                       for d in self.drives]
+            if len(set(periods)) != 1:
+                log.error("drives disagree on 0x60C2 (%s); using the first", sorted(set(periods)))
+            self._dt = periods[0]
         return self._dt
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
@@ -244,23 +279,28 @@ class DriveBus:
                 d.fault()
 
 
-def create_emulator(config: Config, bus: can.BusABC, view: BusView | None = None,
+def create_emulator(info: HardwareInfo, bus: can.BusABC, view: BusView | None = None,
                     clock: Callable[[], float] = time.monotonic) -> DriveBus:
-    """The emulated drives for ``config``'s [plant] on ``bus`` (not started)."""
-    view = view if view is not None else parse_bus_view(config)
-    scenario = getattr(config.plant, "scenario", None)
-    if scenario is not None and scenario != type(scenario)():
+    """The emulated drives for the description's plant on ``bus`` (not started)."""
+    view = view if view is not None else parse_bus_view(info)
+    spec: PlantSpec = info.plant
+    if not spec.scenario.is_ideal:
         log.warning("plant.scenario is not modelled by the CAN emulator: the wire's quantisation is its imperfection")
-    plant = Plant(make_arm(config), make_friction(config), make_disturbance(config))
-    return DriveBus(plant, bus, view, view.lockstep(config), config.plant.substeps, clock)
+    plant = Plant.from_spec(spec)
+    return DriveBus(plant, bus, view, view.lockstep(info), spec.substeps, clock)
 
 
-def serve(config: Config, endpoint: str) -> int:
+def control(info: HardwareInfo) -> ControlClient | None:
+    """Emulator controls entry point ``can``: the client of ``[backend.options.emulator] control``."""
+    return connect(parse_bus_view(info).emulator.control)
+
+
+def serve(info: HardwareInfo, endpoint: str) -> int:
     """``railc-hil sim-plant --can INTERFACE:CHANNEL``: serve until SIGTERM / SIGINT."""
     interface, sep, channel = endpoint.partition(":")
     if not (sep and interface and channel):
         raise BackendError(f"--can: expected INTERFACE:CHANNEL (e.g. socketcan:vcan0), got {endpoint!r}")
-    view = parse_bus_view(config)
+    view = parse_bus_view(info)
     kwargs = {"interface": interface, "channel": channel}
     if view.bitrate is not None:
         kwargs["bitrate"] = view.bitrate
@@ -271,11 +311,12 @@ def serve(config: Config, endpoint: str) -> int:
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
-    emulator = create_emulator(config, bus, view)
+    emulator = create_emulator(info, bus, view)
     with emulator:
         mode = "lockstep" if emulator.lockstep else "free running"
-        print(f"sim-plant: CiA 402 drives, nodes {', '.join(map(str, view.node_ids))}, on {endpoint} ({mode})",
-              flush=True)
+        control = f", control {view.emulator.control}" if view.emulator.control is not None else ""
+        print(f"sim-plant: CiA 402 drives, nodes {', '.join(map(str, view.node_ids))}, on {endpoint} "
+              f"({mode}{control})", flush=True)
         while not stop.wait(0.5):
             pass
     states = ", ".join(f"node {d.node.id} {d.machine.state.name}" for d in emulator.drives)

@@ -8,8 +8,9 @@ the watchdog relay, the arm's state, call counts, API misuse, free-running lag).
 
 ``CardControl(library, path)`` maps the card that ``railc-hil sim-plant --dmc2610`` (or an
 in-process EmulatedCard) serves at ``path``; ``connect(options)`` finds it from a backend's
-options, None for a real card. Its start_pass / end_pass / place are the session's
-EmulatorControl; ``on_status`` fits the session's status hook for a session without one.
+options, None for a real card; ``control`` is the emulator controls entry point ``dmc2610``
+(railc_hil.hal.registry.emulator_control), through which `railc-hil run` finds it. Its
+start_pass / end_pass / place are the session's EmulatorControl.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from railc_hil.hal.description import HardwareInfo
 
 ALL_AXES = 6
 LIBRARY_NAME = "libdmc2610_emu.so"
@@ -110,6 +113,11 @@ def connect(options: Mapping[str, Any]) -> CardControl | None:
         return None
 
 
+def control(info: HardwareInfo) -> CardControl | None:
+    """Emulator controls entry point ``dmc2610``: the emulated card's side channel, or None."""
+    return connect(info.options)
+
+
 class CardFault(BaseModel):
     """A fault the emulated card raises ``time`` s into pass ``iteration``: the drive's alarm
     (ALM input), or an encoder glitch of ``counts`` counts on card axis ``axis``."""
@@ -187,13 +195,6 @@ class CardControl:
         """No ideal reset: a card-driven arm is moved to the start by its servos, as on the robot."""
         return False
 
-    def on_status(self, state: str, iteration: int, reason: str | None) -> None:
-        """The session's status hook: "running" comes just before tick 0 of a pass, any other state
-        after it (or before the next reset)."""
-        if state == "running":
-            self.start_pass(iteration)
-        else:
-            self.end_pass()
 
     def schedule(self, fault: CardFault) -> None:
         if self._call("emu_schedule_fault", FAULT_KINDS[fault.kind], fault.iteration, fault.time, fault.axis,

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import selectors
 import signal
 import subprocess
@@ -24,23 +23,15 @@ READY = "sim-plant: emulated DMC2610 at"
 
 
 def config_variant(source: Path, folder: Path, changes: dict[str, object]) -> Path:
-    """A copy of the TOML file ``source`` in ``folder`` with ``changes`` ({"section.key": value},
-    values written as JSON, which TOML reads alike for numbers, strings, booleans and lists):
-    each key's line replaced in its section, or added under the section's header."""
-    text = source.read_text()
+    """A config in ``folder`` that extends ``source`` by ``changes`` ({"section.key": value},
+    values written as JSON, which TOML reads alike for numbers, strings, booleans and lists)."""
+    tables: dict[str, list[str]] = {}
     for dotted, value in changes.items():
         section, key = dotted.rsplit(".", 1)
-        header = re.search(rf"(?m)^\[{re.escape(section)}\][^\n]*\n", text)
-        if header is None:
-            raise ValueError(f"{source}: no section [{section}]")
-        end = re.search(r"(?m)^\[", text[header.end():])
-        body = text[header.end(): header.end() + end.start() if end else len(text)]
-        line = f"{key} = {json.dumps(value)}"
-        body, n = re.subn(rf"(?m)^{re.escape(key)}\s*=.*$", line, body, count=1)
-        if not n:
-            body = line + "\n" + body
-        text = text[:header.end()] + body + (text[header.end() + end.start():] if end else "")
-    path = Path(folder) / source.name
+        tables.setdefault(section, []).append(f"{key} = {json.dumps(value)}")
+    text = f"extends = {json.dumps(str(Path(source).resolve()))}\n" + "".join(
+        f"\n[{section}]\n" + "\n".join(lines) + "\n" for section, lines in tables.items())
+    path = Path(folder) / Path(source).name
     path.write_text(text)
     return path
 

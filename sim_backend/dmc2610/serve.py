@@ -19,12 +19,14 @@ import logging
 import os
 import signal
 import threading
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
-from railc_hil.app.config import Config
-from railc_hil.hal.registry import BackendError
+from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.errors import BackendError
 from sim_backend.dmc2610.control import DEFAULT_PATH, ENV_PATH, LIBRARY_NAME, EmulatorError
-from sim_backend.dmc2610.emu import CardModel, EmulatedCard, build_library
+from sim_backend.dmc2610.host import CardModel, EmulatedCard, build_library
 
 log = logging.getLogger(__name__)
 
@@ -36,9 +38,9 @@ def card_path(endpoint: str) -> Path:
     return Path(endpoint or os.environ.get(ENV_PATH) or DEFAULT_PATH)
 
 
-def emulator_library(config: Config) -> Path:
+def emulator_library(options: Mapping[str, Any]) -> Path:
     """The configured library, built from source if it is this emulator's."""
-    library = Path(config.backend.options.get("library", ""))
+    library = Path(str(options.get("library", "")))
     if library.name != LIBRARY_NAME:
         raise BackendError(f"backend.options.library: {str(library)!r} is not the emulated card ({LIBRARY_NAME})")
     try:
@@ -47,18 +49,15 @@ def emulator_library(config: Config) -> Path:
         raise BackendError(str(exc)) from exc
 
 
-def serve(config: Config, endpoint: str) -> int:
+def serve(info: HardwareInfo, endpoint: str) -> int:
     """Serve the card until SIGTERM / SIGINT."""
-    if config.backend.name != "dmc2610":
-        raise BackendError(f"backend.name: sim-plant --dmc2610 emulates the dmc2610 backend, not "
-                           f"{config.backend.name!r}")
-    library, path = emulator_library(config), card_path(endpoint)
-    lockstep = config.clock.kind == "stepped"
+    library, path = emulator_library(info.options), card_path(endpoint)
+    lockstep = not info.free_running
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        card = EmulatedCard(library, config, path, lockstep, CardModel())
+        card = EmulatedCard(library, info.plant, info.options, info.sample_time, path, lockstep, CardModel())
     except EmulatorError as exc:
         raise BackendError(str(exc)) from exc
     gc.collect()
