@@ -16,7 +16,7 @@ import railc_hil
 from drivers.canopen.options import EDS
 from drivers.modbus.map import load_register_map
 from drivers.modbus.rtu import ModbusOptions
-from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
 from railc_hil.app.config import parse_config
 from sim_backend.canopen.drives import create_emulator
 from sim_backend.dmc2610.emu import build_library
@@ -25,9 +25,10 @@ from sim_backend.modbus.slave import SlaveOptions
 SHORT = "[timing]\nduration = 0.3\n"
 
 
-def check(what: str, ok: bool) -> None:
+def check(what: str, ok: bool, why: str = "") -> None:
     print(f"wheel-check: {what}: {'ok' if ok else 'FAILED'}", flush=True)
     if not ok:
+        print(why, file=sys.stderr)
         sys.exit(1)
 
 
@@ -42,7 +43,7 @@ def main() -> int:
                           text=True)
     rows = [json.loads(line) for line in done.stdout.splitlines()]
     completed = [r["status"] for r in rows] == ["completed"] * 2
-    check("railc-hil run (sim, store, plots)", done.returncode == 0 and completed)
+    check("railc-hil run (sim, store, plots)", done.returncode == 0 and completed, done.stderr)
     listed = subprocess.run([*cli, "runs", "--config", "robot.toml"], capture_output=True)
     check("railc-hil runs", listed.returncode == 0)
 
@@ -54,10 +55,11 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as build:
         check("emulated DMC2610 built from the installed C source", build_library(Path(build)).is_file())
 
+    socket = Path(tempfile.mkdtemp()) / "emulator.sock"
     config = parse_config(SHORT + '[backend]\nname = "can"\n[backend.options]\ninterface = "virtual"\n'
-                          'channel = "wheel-check"\nemulator_hooks = true\n')
+                          f'channel = "wheel-check"\n[backend.options.emulator]\ncontrol = "{socket}"\n')
     bus = can.Bus(interface="virtual", channel="wheel-check")
-    emulator = create_emulator(config, bus).start()
+    emulator = create_emulator(hardware_info(config), bus).start()
     try:
         reference = make_reference(config)
         (summary,) = make_session(config, reference, make_law(config, reference.n_samples)).run(1)

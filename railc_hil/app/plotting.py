@@ -6,18 +6,20 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from railc_hil.app.assemble import make_arm
+from railc_hil.app.assemble import create_backend
 from railc_hil.app.config import Config, ConfigError, parse_config
 from railc_hil.data.store import Store
-from railc_hil.hal.registry import create_backend
 from railc_hil.report.run_plots import PlotSpec
 
 log = logging.getLogger(__name__)
 
 
 def plot_spec(config: Config, command_mode: str | None) -> PlotSpec:
-    d = config.plant.disturbance
-    return PlotSpec(tuple(make_arm(config).joint_kinds), command_mode, d.start_iteration if d.enabled else None)
+    """The joints' kinds (the units), the command mode and the pass an emulated plant's disturbance
+    starts at (none without a [plant]: real drives)."""
+    d = config.plant.disturbance if config.plant is not None else None
+    onset = d.start_iteration if d is not None and d.enabled else None
+    return PlotSpec(tuple(j.kind for j in config.joints), command_mode, onset)
 
 
 def backend_command_mode(config: Config) -> str | None:
