@@ -84,6 +84,9 @@ class PlantSection(Strict):
     disturbance: DisturbanceSection = DisturbanceSection()
     scenario: ScenarioSection = ScenarioSection()
     substeps: PositiveInt = 1  # RK4 steps per sample
+    # the emulator's integrator: the compiled one (sim_backend/native_plant.py), the Python
+    # reference, or auto = compiled when gcc can build it, else Python with a warning
+    integrator: Literal["auto", "python", "native"] = "auto"
 
 
 class SinusoidReference(Strict):

@@ -283,6 +283,12 @@ def create(config: Config) -> PlantEmulator:
     if sc.mass_scale != [1.0, 1.0, 1.0]:  # model mismatch: the plant differs from the nominal [plant.arm]
         p = arm.params
         arm = DeicingArm(replace(p, m1=p.m1 * sc.mass_scale[0], m2=p.m2 * sc.mass_scale[1], m3=p.m3 * sc.mass_scale[2]))
-    plant = Plant(arm, make_friction(config), make_disturbance(config))
+    from sim_backend.native_build import NativeBuildError  # here: native_plant imports this module
+    from sim_backend.native_plant import make_plant
+
+    try:
+        plant = make_plant(config.plant.integrator, arm, make_friction(config), make_disturbance(config))
+    except NativeBuildError as exc:
+        raise BackendError(f"plant.integrator = 'native': {exc}") from exc
     scenario = Scenario(sc, config.timing.sample_time) if sc != ScenarioSection() else None
     return PlantEmulator(plant, config.timing.sample_time, config.plant.substeps, options.faults, scenario)

@@ -56,6 +56,12 @@ class DeicingArm:
         # constants of the scalar fast path, so ``acceleration`` does no attribute chasing
         self._fast = (p.m1 * p.l1**2 / 4, p.m2, p.m3, p.l1, p.l2, p.m3 * p.l2)
 
+    def integration_constants(self) -> tuple[float, ...]:
+        """(m1 l1^2/4, m2, m3, l1, l2, m3 l2, D22, (m2/2 + m3) g l2, m3 g): the very floats
+        ``acceleration`` computes with, for a compiled integrator that must round as it does
+        (sim_backend/native/arm_plant.c)."""
+        return (*self._fast, self._d22, self._g2, self._g3)
+
     def _d11_and_slope(self, c2: float, s2: float) -> tuple[float, float]:
         """D11 and dD11/dq2, the two quantities every Coriolis term is built from."""
         p = self.params

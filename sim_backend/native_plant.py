@@ -1,0 +1,152 @@
+"""The compiled plant: Plant.step in C (sim_backend/native/arm_plant.c), loaded with ctypes.
+
+The Python Plant stays the reference; NativePlant is the same Plant (state, disturbance
+switching, set_state) whose ``step`` hands the arithmetic to C, which rounds exactly as the
+Python code does (tests/test_native_plant.py compares whole passes). A step costs about
+1.5 us here, most of it the ctypes call and the copies in and out, against 11-19 us in Python.
+
+``[plant] integrator`` picks it: "native" requires it, "python" never builds it, "auto" uses
+it when the library can be built and otherwise falls back to the Python plant with one warning
+per process.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import logging
+from collections.abc import Callable
+
+from railc_hil.model.deicing_arm import DeicingArm
+from railc_hil.model.disturbance import SinusoidalDisturbance
+from railc_hil.model.friction import ViscousCoulombFriction
+from railc_hil.model.manipulator import Vector
+from sim_backend import native_build
+from sim_backend.plant import Plant
+
+log = logging.getLogger(__name__)
+
+ABI = 1  # ARM_PLANT_ABI of arm_plant.c
+N = 3
+STATE_LEN = 3 * N + 1  # q, qdot, t, tau
+_D3 = ctypes.c_double * N
+
+
+class ArmPlantParams(ctypes.Structure):
+    """ArmPlantParams of arm_plant.c, field for field."""
+
+    _fields_ = [
+        *((name, ctypes.c_double) for name in ("d11_m1", "m2", "m3", "l1", "l2", "m3l2", "d22", "g2", "g3")),
+        ("viscous", _D3),
+        ("coulomb", _D3),
+        ("amplitude", _D3),
+        ("omega", ctypes.c_double),
+        ("phase", ctypes.c_double),
+        ("friction_on", ctypes.c_int),
+        ("disturbance_on", ctypes.c_int),
+    ]
+
+
+# Plain addresses, not argtypes pointers: the call is 0.2 us cheaper per step this way.
+_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_int)
+# arm_plant.c's error codes as the exceptions the Python plant raises for the same state.
+_ERRORS: dict[int, Callable[[], Exception]] = {
+    1: lambda: ValueError("math domain error"),
+    2: lambda: ZeroDivisionError("float division by zero"),
+    3: lambda: ValueError("substeps must be >= 1"),
+}
+
+
+
+@functools.cache
+def _loaded() -> ctypes.CDLL | native_build.NativeBuildError:
+    """Build and load once per process; a failure is kept too, so it is not retried per plant."""
+    try:
+        path = native_build.build("arm_plant", native_build.package_source("sim_backend", "native/arm_plant.c"))
+        lib = ctypes.CDLL(str(path))
+    except OSError as exc:
+        return native_build.NativeBuildError(f"cannot load the compiled plant: {exc}")
+    except native_build.NativeBuildError as exc:
+        return exc
+    abi, size, length = lib.arm_plant_abi(), lib.arm_plant_params_size(), lib.arm_plant_state_len()
+    if (abi, size, length) != (ABI, ctypes.sizeof(ArmPlantParams), STATE_LEN):
+        return native_build.NativeBuildError(
+            f"{path}: ABI {abi}, params {size} B, state {length} do not match this module's "
+            f"({ABI}, {ctypes.sizeof(ArmPlantParams)} B, {STATE_LEN})")
+    return lib
+
+
+def load_library() -> ctypes.CDLL:
+    """The compiled plant's library; NativeBuildError if it cannot be built or loaded here."""
+    found = _loaded()
+    if isinstance(found, native_build.NativeBuildError):
+        raise found
+    return found
+
+
+class NativePlant(Plant):
+    """Plant with ``step`` in C. Only the de-icing arm (its constants are the C code's)."""
+
+    def __init__(
+        self,
+        lib: ctypes.CDLL,
+        model: DeicingArm,
+        friction: ViscousCoulombFriction | None,
+        disturbance: SinusoidalDisturbance | None,
+    ) -> None:
+        if model.n != N:
+            raise ValueError(f"the compiled plant models {N} axes, the arm has {model.n}")
+        super().__init__(model, friction, disturbance)
+        self._params = ArmPlantParams(*model.integration_constants())
+        if friction is not None:
+            self._params.viscous, self._params.coulomb = _D3(*friction.viscous), _D3(*friction.coulomb)
+            self._params.friction_on = 1
+        self._state = (ctypes.c_double * STATE_LEN)()
+        self._call = _STEP(("arm_plant_step", lib))
+        self._addresses = (ctypes.addressof(self._params), ctypes.addressof(self._state))
+        self._acting: SinusoidalDisturbance | None = None  # the disturbance _params holds now
+
+    def _load_disturbance(self, d: SinusoidalDisturbance | None) -> None:
+        """The emulator switches the disturbance per pass (on/off, a new phase): copy it in."""
+        p = self._params
+        p.disturbance_on = int(d is not None)
+        if d is not None:
+            p.amplitude, p.omega, p.phase = _D3(*d.amplitude), d.omega, d.phase
+        self._acting = d
+
+    def step(self, tau: Vector, dt: float, substeps: int) -> None:
+        dist = self.disturbance if self.disturbance_on else None
+        if dist is not self._acting:
+            self._load_disturbance(dist)
+        s = self._state
+        s[0:STATE_LEN] = (*self.q, *self.qdot, self.t, *tau)
+        rc = self._call(*self._addresses, dt, substeps)
+        if rc:
+            raise _ERRORS[rc]()
+        out = s[0:7]
+        self.q, self.qdot, self.t = tuple(out[0:3]), tuple(out[3:6]), out[6]
+
+
+def make_plant(
+    integrator: str,
+    model: DeicingArm,
+    friction: ViscousCoulombFriction | None,
+    disturbance: SinusoidalDisturbance | None,
+) -> Plant:
+    """The plant ``[plant] integrator`` asks for: python, native (NativeBuildError if it cannot
+    be built), or auto (native if it can be built, else Python after one warning per process)."""
+    if integrator == "python":
+        return Plant(model, friction, disturbance)
+    try:
+        lib = load_library()
+    except native_build.NativeBuildError as exc:
+        if integrator == "native":
+            raise
+        _warn_once(str(exc).splitlines()[0])
+        return Plant(model, friction, disturbance)
+    return NativePlant(lib, model, friction, disturbance)
+
+
+@functools.cache
+def _warn_once(reason: str) -> None:
+    log.warning("compiled plant unavailable (%s); using the Python plant, about 10x slower", reason)
