@@ -13,7 +13,7 @@ from typing import TextIO
 
 import numpy as np
 
-from railc_hil import monitor, plots, table1
+from railc_hil import monitor, plots, sweep, table1
 from railc_hil.assemble import (
     LAWS,
     make_law,
@@ -312,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
     plant.set_defaults(func=cmd_sim_plant)
     monitor.add_commands(sub)
+    sweep.add_command(sub, DEFAULT_CONFIG)
     return parser
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from railc_hil.metrics import IterationSummary
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 # Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
 SCHEMA_V1: tuple[str, ...] = (
@@ -94,6 +94,17 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     PRIMARY KEY (run_id, iteration, name),
     FOREIGN KEY (run_id, iteration) REFERENCES iterations(run_id, iteration)
 )""",
+    ),
+    # `railc-hil sweep`: the runs of one sweep share its base config; each keeps its swept values
+    3: (
+        """CREATE TABLE sweeps (
+    id INTEGER PRIMARY KEY,
+    created_at TEXT NOT NULL,
+    config_toml TEXT NOT NULL,  -- the base configuration of every run of the sweep
+    spec_json TEXT NOT NULL  -- what was swept: the --set assignments, samples, seed, iterations
+)""",
+        "ALTER TABLE runs ADD COLUMN sweep_id INTEGER REFERENCES sweeps(id)",
+        "ALTER TABLE runs ADD COLUMN overrides_json TEXT",  # the run's values of the swept keys
     ),
 }
 
@@ -234,14 +245,19 @@ class Store:
         n_samples: int,
         config_toml: str,
         resumed_from: int | None = None,
+        sweep_id: int | None = None,
+        overrides: Mapping[str, object] | None = None,
     ) -> int:
-        """A new run, status 'running'; ``resumed_from`` is the run whose profile it continues."""
+        """A new run, status 'running'; ``resumed_from`` is the run whose profile it continues. A
+        run of sweep ``sweep_id`` is ``config_toml`` with ``overrides`` (dotted key -> value)."""
         with self.transaction() as db:
             if resumed_from is not None:
                 self._require_run(resumed_from)
+            if sweep_id is not None and db.execute("SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,)).fetchone() is None:
+                raise StoreError(f"{self.path}: no sweep {sweep_id}")
             cur = db.execute(
                 "INSERT INTO runs (created_at, law, backend, n_axes, sample_time, n_samples, config_toml,"
-                " resumed_from) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                " resumed_from, sweep_id, overrides_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     datetime.now(UTC).isoformat(),
                     law,
@@ -251,9 +267,29 @@ class Store:
                     n_samples,
                     config_toml,
                     resumed_from,
+                    sweep_id,
+                    None if overrides is None else json.dumps(dict(overrides)),
                 ),
             )
             return int(cur.lastrowid)
+
+    # -- sweeps ------------------------------------------------------------------------------
+
+    def create_sweep(self, config_toml: str, spec: Mapping[str, object]) -> int:
+        """A new sweep: its base config text and what it sweeps (JSON-able)."""
+        with self.transaction() as db:
+            cur = db.execute("INSERT INTO sweeps (created_at, config_toml, spec_json) VALUES (?, ?, ?)",
+                             (datetime.now(UTC).isoformat(), config_toml, json.dumps(dict(spec))))
+            return int(cur.lastrowid)
+
+    def sweep_runs(self, sweep_id: int) -> list[tuple[RunInfo, dict]]:
+        """The sweep's runs in the order they were recorded, each with its swept values."""
+        if self.db.execute("SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,)).fetchone() is None:
+            raise StoreError(f"{self.path}: no sweep {sweep_id}")
+        rows = self.db.execute(
+            f"SELECT {_RUN_COLUMNS}, r.overrides_json FROM runs r WHERE r.sweep_id = ? ORDER BY r.id", (sweep_id,)
+        ).fetchall()
+        return [(RunInfo(*row[:-1]), json.loads(row[-1])) for row in rows]
 
     @contextmanager
     def recording_failure(self, run_id: int) -> Iterator[None]:

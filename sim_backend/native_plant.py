@@ -134,9 +134,12 @@ def make_plant(
     disturbance: SinusoidalDisturbance | None,
 ) -> Plant:
     """The plant ``[plant] integrator`` asks for: python, native (NativeBuildError if it cannot
-    be built), or auto (native if it can be built, else Python after one warning per process)."""
-    if integrator == "python":
+    be built), or auto (native if it can be built, else Python after one warning per process).
+    The C code is the de-icing arm's: another model is always integrated in Python."""
+    if integrator == "python" or (integrator == "auto" and not isinstance(model, DeicingArm)):
         return Plant(model, friction, disturbance)
+    if not isinstance(model, DeicingArm):
+        raise native_build.NativeBuildError(f"the compiled plant models the de-icing arm, not {type(model).__name__}")
     try:
         lib = load_library()
     except native_build.NativeBuildError as exc:

@@ -1,0 +1,408 @@
+"""`railc-hil sweep`: one configuration run over many scenarios, on local processes or a Dask cluster.
+
+    railc-hil sweep --config F --set learning.alpha=0.4,0.8,1.2 \\
+        --set plant.scenario.mass_scale=[0.8,0.8,0.8],[1.2,1.2,1.2] [--iterations N] [--workers K]
+    railc-hil sweep --config F --set learning.alpha=0.4..1.2 --samples 20 [--seed S] [--scheduler tcp://H:P]
+
+``--set KEY=VALUES`` names a key of the config (dotted, as in the TOML) and its values, separated
+by commas; each value is a TOML value (numbers, [vectors], true/false) or else a bare word
+(``learning.law=railc,railc-q``). Without ``--samples`` the scenarios are the Cartesian grid of
+all value lists, the first --set varying slowest. With ``--samples M`` each scenario draws every
+key at random, seeded by ``--seed``: ``LOW..HIGH`` (numbers or vectors of one length) is a
+uniform range, integer when both ends are integers; a value list is drawn from with equal
+chances. Every scenario is validated before any runs; a bad one is one line naming the key.
+
+Scenarios run on ``--workers`` local processes (default: one per core), or on an existing Dask
+distributed cluster (``--scheduler``, the optional extra ``sweep``), whose workers need this
+package and any file the config names. A scenario is a function of its config alone (stepped
+clock, seeded scenario, deterministic plant), so its result does not depend on where it ran;
+the results come back in scenario order and are stored in that order, each as one run of the
+sweep (the sweep's base config and the run's swept values beside it, the per-pass summaries
+and profiles as a normal run has them, no full-rate signals). Then a table and a heat map of
+each joint's final error (max |e_j| of the last pass) against the swept values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import itertools
+import os
+import sys
+import tomllib
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+from pydantic import ValidationError
+
+from railc_hil.assemble import make_law, make_reference, make_session
+from railc_hil.backends import BackendError, create_backend
+from railc_hil.config import Config, ConfigError, load_config
+from railc_hil.metrics import IterationSummary
+from railc_hil.store import Store, StoredProfile
+from railc_hil.trajectory import ReferenceError
+
+EXIT_USAGE = 2
+
+
+class SweepError(Exception):
+    """A sweep that cannot run as asked; the message is one line naming what is wrong."""
+
+
+# -- what is swept -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """One ``--set KEY=VALUES``: a list of values, or a range LOW..HIGH (``values`` is None)."""
+
+    key: str
+    text: str  # as given, for messages
+    values: tuple[Any, ...] | None = None
+    low: Any = None
+    high: Any = None
+
+    @property
+    def is_range(self) -> bool:
+        return self.values is None
+
+
+def _split(text: str, separator: str) -> list[str]:
+    """``text`` split at ``separator`` outside brackets."""
+    parts, depth, start, i = [], 0, 0, 0
+    while i < len(text):
+        c = text[i]
+        depth += c == "["
+        depth -= c == "]"
+        if depth == 0 and text.startswith(separator, i):
+            parts.append(text[start:i])
+            i += len(separator)
+            start = i
+            continue
+        i += 1
+    parts.append(text[start:])
+    return [p.strip() for p in parts]
+
+
+def _value(text: str) -> Any:
+    """A TOML value, or the text itself as a bare word."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _numeric(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def parse_assignment(text: str) -> Assignment:
+    key, sep, rhs = text.partition("=")
+    key, rhs = key.strip(), rhs.strip()
+    if not sep or not key or not rhs:
+        raise SweepError(f"--set {text}: expected KEY=VALUES, e.g. learning.alpha=0.4,0.8")
+    items = _split(rhs, ",")
+    if any(not item for item in items):
+        raise SweepError(f"--set {key}: an empty value in {rhs!r}")
+    ranges = [_split(item, "..") for item in items]
+    if all(len(r) == 1 for r in ranges):
+        return Assignment(key, text, values=tuple(_value(item) for item in items))
+    if len(items) != 1 or len(ranges[0]) != 2:
+        raise SweepError(f"--set {key}: one range LOW..HIGH, or a list of values, not both")
+    low, high = (_value(x) for x in ranges[0])
+    pairs = list(zip(low, high)) if isinstance(low, list) and isinstance(high, list) else [(low, high)]
+    if isinstance(low, list) != isinstance(high, list) or (isinstance(low, list) and len(low) != len(high)):
+        raise SweepError(f"--set {key}: range ends {ranges[0][0]} and {ranges[0][1]} differ in shape")
+    if not all(_numeric(a) and _numeric(b) for a, b in pairs):
+        raise SweepError(f"--set {key}: a range needs numbers (or vectors of numbers) at both ends")
+    if any(a > b for a, b in pairs):
+        raise SweepError(f"--set {key}: range {rhs} runs downwards")
+    return Assignment(key, text, low=low, high=high)
+
+
+def _uniform(low: Any, high: Any, rng: np.random.Generator) -> Any:
+    if isinstance(low, list):
+        return [_uniform(a, b, rng) for a, b in zip(low, high)]
+    if isinstance(low, int) and isinstance(high, int):
+        return int(rng.integers(low, high, endpoint=True))
+    return float(rng.uniform(low, high))
+
+
+def scenarios(assignments: list[Assignment], samples: int | None, seed: int) -> list[dict[str, Any]]:
+    """The swept values of each scenario, in order: the grid, or ``samples`` seeded draws."""
+    if samples is None:
+        ranged = next((a for a in assignments if a.is_range), None)
+        if ranged is not None:
+            raise SweepError(f"--set {ranged.key}: a range LOW..HIGH needs --samples M")
+        keys = [a.key for a in assignments]
+        return [dict(zip(keys, combo)) for combo in itertools.product(*(a.values for a in assignments))]
+    rng = np.random.default_rng(seed)
+    return [
+        {a.key: (_uniform(a.low, a.high, rng) if a.is_range else a.values[int(rng.integers(len(a.values)))])
+         for a in assignments}
+        for _ in range(samples)
+    ]
+
+
+def _describe(err: Any) -> str:
+    loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
+    msg = err["msg"].removeprefix("Value error, ")
+    return f"{loc}: {msg}" if loc else msg.split("; ")[0]
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, list):
+        return "[" + ",".join(_format(v) for v in value) + "]"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def scenario_config(base: dict, overrides: dict[str, Any]) -> Config:
+    """The base config (a model_dump) with the swept values set; SweepError names the key of a
+    value the config refuses, or a key it does not have."""
+    data = copy.deepcopy(base)
+    for key, value in overrides.items():
+        *path, leaf = key.split(".")
+        node = data
+        for part in path:
+            node = node.get(part) if isinstance(node, dict) else None
+            if not isinstance(node, dict):
+                raise SweepError(f"--set {key}: the configuration has no table {part!r} there")
+        if leaf not in node:
+            raise SweepError(f"--set {key}: the configuration has no key {leaf!r} there")
+        if isinstance(node[leaf], dict):
+            raise SweepError(f"--set {key}: is a table; name one of its keys ({', '.join(node[leaf])})")
+        node[leaf] = value
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        shown = ", ".join(f"{k}={_format(v)}" for k, v in overrides.items())
+        raise SweepError(f"--set {shown}: {_describe(exc.errors()[0])}") from exc
+
+
+def check_runnable(config: Config, overrides: dict[str, Any]) -> None:
+    """What a worker would trip over, found before anything runs: the law's parameters, the
+    reference, the backend (the in-process emulator on a stepped clock: a sweep must not drive
+    hardware from K processes at once, nor wait real time)."""
+    shown = ", ".join(f"{k}={_format(v)}" for k, v in overrides.items())
+    if config.backend.name != "sim" or config.clock.kind != "stepped":
+        raise SweepError(f"sweep: needs backend.name = 'sim' and clock.kind = 'stepped', the config has "
+                         f"{config.backend.name!r} and {config.clock.kind!r}")
+    try:
+        make_law(config, make_reference(config).n_samples)
+        create_backend(config)
+    except ConfigError as exc:
+        raise SweepError(f"--set {shown}: {exc.lines[0]}") from exc
+    except (ReferenceError, BackendError, ValueError) as exc:
+        raise SweepError(f"--set {shown}: {exc}") from exc
+
+
+# -- running a scenario (in a worker) ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Task:
+    index: int
+    config: Config
+
+
+@dataclass(frozen=True)
+class ScenarioResult:
+    """What the store keeps of one scenario's run: each pass's summary with the profile learned
+    from it (None for an aborted pass), and the run's outcome."""
+
+    index: int
+    law: str
+    n_axes: int
+    sample_time: float
+    n_samples: int
+    passes: list[tuple[IterationSummary, StoredProfile | None]]
+    status: str
+    reason: str | None
+
+    @property
+    def final_error(self) -> list[float] | None:
+        """max |e_j| of the last pass, if it completed."""
+        last = self.passes[-1][0] if self.passes else None
+        return list(last.max_abs_error) if last is not None and last.status == "completed" else None
+
+
+def run_scenario(task: Task) -> ScenarioResult:
+    """One scenario's passes through the session and loop of `railc-hil run`, without a store
+    (the parent process stores): the profile of a completed pass is the law's state after it,
+    as the session commits it."""
+    config = task.config
+    reference = make_reference(config)
+    law = make_law(config, reference.n_samples)
+    passes: list[tuple[IterationSummary, StoredProfile | None]] = []
+
+    def on_pass(summary: IterationSummary, signals: object) -> None:
+        learned = None
+        if summary.status == "completed":
+            learned = StoredProfile(0, summary.iteration, law.kp, law.kd, reference.sample_time,
+                                    np.array(law.feedforward))
+        passes.append((summary, learned))
+
+    session = make_session(config, reference, law, on_pass=on_pass)
+    session.run(config.run.iterations)
+    status, reason = session.outcome()
+    return ScenarioResult(task.index, law.name, reference.n_axes, reference.sample_time, reference.n_samples,
+                          passes, status, reason)
+
+
+# -- executors ----------------------------------------------------------------------------------
+
+
+def run_local(tasks: list[Task], workers: int) -> Iterator[ScenarioResult]:
+    """Results in task order from ``workers`` local processes."""
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        yield from pool.map(run_scenario, tasks)
+
+
+def run_dask(tasks: list[Task], scheduler: str) -> Iterator[ScenarioResult]:
+    """Results in task order from the Dask cluster at ``scheduler``; connects at once, so an
+    unreachable scheduler fails before the sweep is recorded."""
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise SweepError("--scheduler needs Dask: pip install 'railc-hil[sweep]'") from exc
+    try:
+        client = Client(scheduler, timeout="10s")
+    except (OSError, TimeoutError) as exc:
+        raise SweepError(f"--scheduler {scheduler}: cannot connect ({exc})") from exc
+    return _gathered(client, tasks)
+
+
+def _gathered(client: Any, tasks: list[Task]) -> Iterator[ScenarioResult]:
+    with client:
+        futures = client.map(run_scenario, tasks, pure=False)
+        for future in futures:
+            yield future.result()
+            future.release()
+
+
+# -- storing and reporting ----------------------------------------------------------------------
+
+
+def record(store: Store, sweep_id: int, base_text: str, backend: str, overrides: dict[str, Any],
+           result: ScenarioResult) -> int:
+    """One scenario as a run of the sweep, committed pass by pass as `railc-hil run` commits."""
+    run_id = store.create_run(result.law, backend, result.n_axes, result.sample_time, result.n_samples, base_text,
+                              sweep_id=sweep_id, overrides=overrides)
+    for summary, learned in result.passes:
+        store.commit_iteration(run_id, summary, None if learned is None else replace(learned, run_id=run_id))
+    store.set_run_status(run_id, result.status, result.reason)
+    return run_id
+
+
+@dataclass(frozen=True)
+class Row:
+    run_id: int
+    overrides: dict[str, Any]
+    result: ScenarioResult
+
+
+def table_header(keys: list[str]) -> list[str]:
+    return ["run", *keys, "status", "passes", "final max|e1|", "final max|e2|", "final max|e3|"]
+
+
+def table_cells(row: Row) -> list[str]:
+    error = row.result.final_error
+    errors = [f"{e:.3e}" for e in error] if error is not None else ["-"] * 3
+    return [str(row.run_id), *(_format(v) for v in row.overrides.values()), row.result.status,
+            str(len(row.result.passes)), *errors]
+
+
+def print_row(cells: list[str], widths: list[int], out: TextIO) -> None:
+    print("  ".join(c.rjust(w) for c, w in zip(cells, widths)), file=out, flush=True)
+
+
+def write_csv(path: Path, keys: list[str], rows: list[Row]) -> Path:
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(table_header(keys))
+        writer.writerows(table_cells(r) for r in rows)
+    return path
+
+
+def sweep(config_path: Path, assignment_texts: list[str], iterations: int | None, samples: int | None, seed: int,
+          workers: int | None, scheduler: str | None, out: TextIO | None = None) -> tuple[int, list[Row]]:
+    """The whole sweep: scenarios, validation, execution, store, table (on ``out``, default
+    stdout), heat map."""
+    out = out or sys.stdout
+    if samples is not None and samples < 1:
+        raise SweepError(f"--samples: must be >= 1, got {samples}")
+    if workers is not None and workers < 1:
+        raise SweepError(f"--workers: must be >= 1, got {workers}")
+    base_text = config_path.read_text()
+    base = load_config(config_path)
+    if iterations is not None:
+        if iterations < 1:
+            raise SweepError(f"--iterations: must be >= 1, got {iterations}")
+        base = base.model_copy(update={"run": base.run.model_copy(update={"iterations": iterations})})
+    assignments = [parse_assignment(t) for t in assignment_texts]
+    keys = [a.key for a in assignments]
+    if len(set(keys)) != len(keys):
+        raise SweepError(f"--set {next(k for k in keys if keys.count(k) > 1)}: given twice")
+    dump = base.model_dump()
+    values = scenarios(assignments, samples, seed)
+    tasks = []
+    for index, overrides in enumerate(values):
+        config = scenario_config(dump, overrides)
+        check_runnable(config, overrides)
+        tasks.append(Task(index, config))
+    executor: Iterable[ScenarioResult] = (run_dask(tasks, scheduler) if scheduler is not None
+                                          else run_local(tasks, workers or os.cpu_count() or 1))
+    spec = {"set": assignment_texts, "samples": samples, "seed": seed, "iterations": base.run.iterations}
+    where = scheduler or f"{workers or os.cpu_count()} local processes"
+    rows: list[Row] = []
+    with Store(base.store.path) as store:
+        sweep_id = store.create_sweep(base_text, spec)
+        print(f"sweep {sweep_id}: {len(tasks)} scenario(s) of {base.run.iterations} passes on {where}; "
+              f"store {base.store.path}", file=out)
+        header = table_header(keys)
+        widths = [max(len(h), 9) for h in header]
+        print_row(header, widths, out)
+        for task, result in zip(tasks, executor):
+            run_id = record(store, sweep_id, base_text, base.backend.name, values[task.index], result)
+            rows.append(Row(run_id, values[task.index], result))
+            print_row(table_cells(rows[-1]), widths, out)
+    if base.output.plots:
+        from railc_hil.sweep_plot import final_error_map
+
+        folder = base.output.plots_dir / f"sweep-{sweep_id}"
+        folder.mkdir(parents=True, exist_ok=True)
+        grid = None if samples is not None else {a.key: list(a.values) for a in assignments}
+        made = [write_csv(folder / "sweep.csv", keys, rows),
+                final_error_map(rows, keys, grid, folder / "final-error.png",
+                                f"sweep {sweep_id}: max |e_j| of the last pass")]
+        print("table and heat map: " + ", ".join(str(p) for p in made), file=out)
+    return sweep_id, rows
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    try:
+        sweep(args.config, args.set, args.iterations, args.samples, args.seed, args.workers, args.scheduler)
+    except SweepError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    return 0
+
+
+def add_command(sub: argparse._SubParsersAction, default_config: Path) -> None:
+    """The ``sweep`` subcommand of ``railc-hil``."""
+    p = sub.add_parser("sweep", help="run the config over a grid or random samples of parameter values")
+    p.add_argument("--config", type=Path, default=default_config, help="TOML config (default: %(default)s)")
+    p.add_argument("--set", action="append", required=True, metavar="KEY=VALUES",
+                   help="a swept key: v1,v2,... (a grid axis, or choices with --samples) or LOW..HIGH (--samples)")
+    p.add_argument("--iterations", type=int, help="passes per scenario (overrides run.iterations)")
+    p.add_argument("--samples", type=int, metavar="M", help="M random scenarios instead of the grid")
+    p.add_argument("--seed", type=int, default=0, help="seed of the --samples draws (default: %(default)s)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="K", help="local processes (default: the core count)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed cluster")
+    p.set_defaults(func=cmd_sweep)
