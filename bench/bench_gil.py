@@ -1,0 +1,142 @@
+"""Where the GIL is paid: wake-up lateness of the real-time loop with the service's own threads
+beside it, against the bare loop.
+
+    .venv/bin/python bench/bench_gil.py [--seconds 20] [--priority 80] [--cpu -1] [--heartbeat-period 0.02]
+
+One 1 kHz pass of ``--seconds`` on the in-process emulator with RealTimeClock (configs/sim.toml,
+as bench/bench_realtime.py's lateness cases build it), per case:
+
+  bare          the loop alone
+  zenoh         + the Zenoh telemetry publisher (50 Hz samples, the service's default) and a live
+                subscriber in another process, on tcp/127.0.0.1, multicast scouting off
+  zenoh-1k      the same with every sample published (1 kHz)
+  can-heartbeat + the CAN master heartbeat: python-can's periodic send on the virtual bus (a
+                Python thread of this process, as on every interface but SocketCAN), to a
+                second bus on the channel that counts the beats
+  all           zenoh (50 Hz) + subscriber + heartbeat
+
+The threads start in the service's order: telemetry before the session (so its threads keep
+normal scheduling), the heartbeat after it, as the CAN driver's open() starts it from the loop
+thread (so it inherits SCHED_FIFO when the loop has it). Each case runs in a child process of its
+own (bench_realtime's reason: FIFO and threads must not leak into the next case). SCHED_FIFO is
+used when ``--priority`` > 0 and the OS allows it; the table says whether it did. Nothing is
+asserted: the machine is shared, and each row is one pass's distribution.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import can
+from bench_realtime import configured, us
+from bench_telemetry import config_for, free_port, subscriber_process
+
+from drivers.can_options import CanOptions
+from drivers.cia402 import MASTER_OPERATIONAL
+from railc_hil import telemetry as tm
+from railc_hil.assemble import make_law, make_reference, make_session
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = {  # name: (telemetry sample rate or None, heartbeat)
+    "bare": (None, False),
+    "zenoh": (50.0, False),
+    "zenoh-1k": (1000.0, False),
+    "can-heartbeat": (None, True),
+    "all": (50.0, True),
+}
+
+
+def heartbeat(stack: ExitStack, period: float) -> can.BusABC:
+    """The master heartbeat on a virtual channel of this process; returns the bus that hears it."""
+    channel = f"bench-gil-{os.getpid()}"
+    master = stack.enter_context(can.Bus(interface="virtual", channel=channel))
+    drives = stack.enter_context(can.Bus(interface="virtual", channel=channel))
+    node = CanOptions.model_fields["master_node_id"].default
+    beat = can.Message(arbitration_id=0x700 + node, data=bytes([MASTER_OPERATIONAL]), is_extended_id=False)
+    task = master.send_periodic(beat, period)
+    stack.callback(task.stop)
+    return drives
+
+
+def run_case(name: str, args: argparse.Namespace) -> dict:
+    rate, with_heartbeat = CASES[name]
+    config = configured(1000, args.seconds, args.priority, args.cpu, False, 1_000_000)
+    with tempfile.TemporaryDirectory(prefix="bench-gil-") as tmp, ExitStack() as stack:
+        telemetry = tm.TelemetryOff()
+        if rate is not None:
+            port = free_port()
+            config = config.model_copy(update={"telemetry": config_for(Path(tmp), port, sample_rate=rate).telemetry})
+            telemetry = stack.enter_context(tm.start_telemetry(config))
+            subscriber = subscriber_process(f"tcp/127.0.0.1:{port}")
+            stack.callback(subscriber.wait, 10)
+            stack.callback(subscriber.terminate)
+            if subscriber.stdout.readline().strip() != "ready":
+                raise SystemExit("the subscriber did not start")
+            while not telemetry.subscribed:
+                time.sleep(0.01)
+        reference = make_reference(config)
+        law = make_law(config, reference.n_samples)
+        hooks = telemetry.session_hooks(1, law, reference.sample_time)
+        session = make_session(config, reference, law, None, None, hooks.on_pass, on_sample=hooks.on_sample,
+                               on_status=hooks.on_status)  # applies SCHED_FIFO to this thread
+        fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
+        drives = heartbeat(stack, args.heartbeat_period) if with_heartbeat else None
+        (summary,) = session.run(1)
+        beats = 0
+        while drives is not None and drives.recv(0) is not None:
+            beats += 1
+        return {"status": summary.status, "reason": summary.reason, "fifo": fifo, "beats": beats,
+                "dropped": getattr(telemetry, "dropped", 0), **summary.timing}
+
+
+def run_child(name: str, args: argparse.Namespace) -> dict:
+    command = [sys.executable, __file__, "--case", name, "--seconds", str(args.seconds), "--priority",
+               str(args.priority), "--cpu", str(args.cpu), "--heartbeat-period", str(args.heartbeat_period)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=args.seconds * 3 + 120, cwd=ROOT)
+    if done.returncode != 0:
+        raise SystemExit(f"case {name} failed ({done.returncode}):\n{done.stderr}")
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="length of each case's pass")
+    parser.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority of the loop (0: normal)")
+    parser.add_argument("--cpu", type=int, default=-1, help="pin the loop to this CPU (-1: do not pin)")
+    parser.add_argument("--heartbeat-period", type=float, default=CanOptions.model_fields["master_heartbeat_period"]
+                        .default, help="s between master heartbeats (default: the CAN driver's, %(default)s)")
+    parser.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of %(default)s")
+    parser.add_argument("--case", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args.case, args)))
+        return
+    results = {}
+    for name in args.cases.split(","):
+        print(f"running {name} ...", file=sys.stderr, flush=True)
+        results[name] = run_child(name, args)
+    print(f"{'lateness (us), 1 kHz':<26} {'median':>9} {'p99':>9} {'p99.9':>9} {'max':>9}  {'overruns':>8}  notes")
+    base = results.get("bare")
+    for name, r in results.items():
+        notes = ("SCHED_FIFO" if r["fifo"] else "normal scheduling") + (f", {r['beats']} beats" if r["beats"] else "")
+        notes += f", {r['dropped']} dropped" if r["dropped"] else ""
+        notes += "" if r["status"] == "completed" else f", ABORTED: {r['reason']}"
+        if base is not None and r is not base:
+            notes += (f"; vs bare p99 {(r['lateness_p99'] - base['lateness_p99']) * 1e6:+.1f}, "
+                      f"p99.9 {(r['lateness_p999'] - base['lateness_p999']) * 1e6:+.1f}")
+        print(f"{name:<26} {us(r['lateness_median'])} {us(r['lateness_p99'])} {us(r['lateness_p999'])} "
+              f"{us(r['lateness_max'])}  {r['overruns']:>8}  {notes}")
+    print(f"{args.seconds:g} s per case ({results[next(iter(results))]['ticks']} ticks), {os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.2f}, cpu pin {args.cpu}, heartbeat every {args.heartbeat_period:g} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""How a sweep scales with local workers: the same sweep on 1 and on 2 processes (target: 2 workers
+at least 1.8x as fast as 1, on a machine with 2 free cores).
+
+    .venv/bin/python bench/bench_sweep.py [--scenarios 8] [--iterations 8] [--repeat 3] [--workers 1,2]
+
+The sweep is configs/sim.toml over ``--scenarios`` values of learning.alpha, each ``--iterations``
+passes, stored into a scratch store, no plots; timed from railc_hil.sweep.sweep's call to its
+return (pool start, the runs, sending the results back, the parent's store commits). Worker
+counts are interleaved per repeat so a change in the machine's load shows in the spread. The
+load average is printed beside the figures: on a shared machine other work takes cores, and a
+speed-up below the core count then says as much about the machine as about the sweep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from railc_hil.sweep import sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def scratch_config(folder: Path) -> Path:
+    text = (ROOT / "configs/sim.toml").read_text()
+    text = text.replace('path = "var/railc-hil.sqlite"', f'path = "{folder / "store.sqlite"}"')
+    text = text.replace('plots_dir = "var/plots"', f'plots_dir = "{folder / "plots"}"\nplots = false')
+    path = folder / "sim.toml"
+    path.write_text(text)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", type=int, default=8)
+    parser.add_argument("--iterations", type=int, default=8)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--workers", default="1,2", help="comma-separated worker counts (default: %(default)s)")
+    args = parser.parse_args()
+    counts = [int(x) for x in args.workers.split(",")]
+    alphas = ",".join(f"{0.4 + 0.8 * k / max(args.scenarios - 1, 1):.4f}" for k in range(args.scenarios))
+    times: dict[int, list[float]] = {k: [] for k in counts}
+    load_before = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
+        for _ in range(args.repeat):
+            for k in counts:
+                folder = Path(tmp) / f"{k}-{len(times[k])}"
+                folder.mkdir()
+                config = scratch_config(folder)
+                t0 = time.perf_counter()
+                sweep(config, [f"learning.alpha={alphas}"], args.iterations, None, 0, k, None, out=io.StringIO())
+                times[k].append(time.perf_counter() - t0)
+    robot = args.scenarios * args.iterations * 2 * 3.141592653589793
+    print(f"sweep of {args.scenarios} scenarios x {args.iterations} passes of configs/sim.toml "
+          f"({robot:.0f} s robot time), {args.repeat} repeats, {os.cpu_count()} CPUs, "
+          f"load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after")
+    base = statistics.median(times[counts[0]])
+    for k in counts:
+        median = statistics.median(times[k])
+        runs = " ".join(f"{t:.2f}" for t in times[k])
+        print(f"  {k} worker(s): median {median:6.2f} s ({robot / median:6.1f}x real time), "
+              f"speed-up vs {counts[0]}: {base / median:4.2f}x  [runs: {runs} s]")
+
+
+if __name__ == "__main__":
+    main()
