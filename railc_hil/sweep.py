@@ -149,10 +149,19 @@ def scenarios(assignments: list[Assignment], samples: int | None, seed: int) -> 
     ]
 
 
-def _describe(err: Any) -> str:
+def _refused(overrides: dict[str, Any], err: Any) -> SweepError:
+    """Pydantic's first complaint about a scenario, led by the assignment it is about (all of
+    the scenario's, when it is about none of them alone)."""
     loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
     msg = err["msg"].removeprefix("Value error, ")
-    return f"{loc}: {msg}" if loc else msg.split("; ")[0]
+    problem = f"{loc}: {msg}" if loc else msg.split("; ")[0]
+    named = problem.split(":")[0]
+    culprits = {k: v for k, v in overrides.items() if named == k or named.startswith(k + ".")} or overrides
+    return SweepError(f"--set {_shown(culprits)}: {problem}")
+
+
+def _shown(overrides: dict[str, Any]) -> str:
+    return ", ".join(f"{k}={_format(v)}" for k, v in overrides.items())
 
 
 def _format(value: Any) -> str:
@@ -180,15 +189,14 @@ def scenario_config(base: dict, overrides: dict[str, Any]) -> Config:
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
-        shown = ", ".join(f"{k}={_format(v)}" for k, v in overrides.items())
-        raise SweepError(f"--set {shown}: {_describe(exc.errors()[0])}") from exc
+        raise _refused(overrides, exc.errors()[0]) from exc
 
 
 def check_runnable(config: Config, overrides: dict[str, Any]) -> None:
     """What a worker would trip over, found before anything runs: the law's parameters, the
     reference, the backend (the in-process emulator on a stepped clock: a sweep must not drive
     hardware from K processes at once, nor wait real time)."""
-    shown = ", ".join(f"{k}={_format(v)}" for k, v in overrides.items())
+    shown = _shown(overrides)
     if config.backend.name != "sim" or config.clock.kind != "stepped":
         raise SweepError(f"sweep: needs backend.name = 'sim' and clock.kind = 'stepped', the config has "
                          f"{config.backend.name!r} and {config.clock.kind!r}")
