@@ -6,9 +6,10 @@ at least 1.8x as fast as 1, on a machine with 2 free cores).
 The sweep is configs/sim.toml over ``--scenarios`` values of learning.alpha, each ``--iterations``
 passes, stored into a scratch store, no plots; timed from railc_hil.sweep.sweep's call to its
 return (pool start, the runs, sending the results back, the parent's store commits). Worker
-counts are interleaved per repeat so a change in the machine's load shows in the spread. The
-load average is printed beside the figures: on a shared machine other work takes cores, and a
-speed-up below the core count then says as much about the machine as about the sweep.
+counts are interleaved per repeat so a change in the machine's load shows in the spread. Beside
+the wall time, the CPU time of the parent and its worker processes over the wall time says how
+many cores the sweep got: on a shared machine other work takes cores, and a speed-up below the
+worker count then says as much about the machine as about the sweep.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import io
 import os
+import resource
 import statistics
 import tempfile
 import time
@@ -35,6 +37,12 @@ def scratch_config(folder: Path) -> Path:
     return path
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and of its reaped children (the pool's workers, once it is shut down)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", type=int, default=8)
@@ -45,6 +53,7 @@ def main() -> None:
     counts = [int(x) for x in args.workers.split(",")]
     alphas = ",".join(f"{0.4 + 0.8 * k / max(args.scenarios - 1, 1):.4f}" for k in range(args.scenarios))
     times: dict[int, list[float]] = {k: [] for k in counts}
+    cores: dict[int, list[float]] = {k: [] for k in counts}
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         for _ in range(args.repeat):
@@ -52,9 +61,10 @@ def main() -> None:
                 folder = Path(tmp) / f"{k}-{len(times[k])}"
                 folder.mkdir()
                 config = scratch_config(folder)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), cpu_seconds()
                 sweep(config, [f"learning.alpha={alphas}"], args.iterations, None, 0, k, None, out=io.StringIO())
                 times[k].append(time.perf_counter() - t0)
+                cores[k].append((cpu_seconds() - c0) / times[k][-1])
     robot = args.scenarios * args.iterations * 2 * 3.141592653589793
     print(f"sweep of {args.scenarios} scenarios x {args.iterations} passes of configs/sim.toml "
           f"({robot:.0f} s robot time), {args.repeat} repeats, {os.cpu_count()} CPUs, "
@@ -64,7 +74,8 @@ def main() -> None:
         median = statistics.median(times[k])
         runs = " ".join(f"{t:.2f}" for t in times[k])
         print(f"  {k} worker(s): median {median:6.2f} s ({robot / median:6.1f}x real time), "
-              f"speed-up vs {counts[0]}: {base / median:4.2f}x  [runs: {runs} s]")
+              f"speed-up vs {counts[0]}: {base / median:4.2f}x, cores used {statistics.median(cores[k]):.2f}  "
+              f"[runs: {runs} s]")
 
 
 if __name__ == "__main__":
