@@ -4,13 +4,8 @@
         --set plant.scenario.mass_scale=[0.8,0.8,0.8],[1.2,1.2,1.2] [--iterations N] [--workers K]
     railc-hil sweep --config F --set learning.alpha=0.4..1.2 --samples 20 [--seed S] [--scheduler tcp://H:P]
 
-``--set KEY=VALUES`` names a key of the config (dotted, as in the TOML) and its values, separated
-by commas; each value is a TOML value (numbers, [vectors], true/false) or else a bare word
-(``learning.law=railc,railc-q``). Without ``--samples`` the scenarios are the Cartesian grid of
-all value lists, the first --set varying slowest. With ``--samples M`` each scenario draws every
-key at random, seeded by ``--seed``: ``LOW..HIGH`` (numbers or vectors of one length) is a
-uniform range, integer when both ends are integers; a value list is drawn from with equal
-chances. Every scenario is validated before any runs; a bad one is one line naming the key.
+``--set KEY=VALUES``, the grid and the ranges: railc_hil/sweep_spec.py. Every scenario is
+validated before any runs; a bad one is one line naming the key, exit 2.
 
 Scenarios run on ``--workers`` local processes (default: one per core), or on an existing Dask
 distributed cluster (``--scheduler``, the optional extra ``sweep``), whose workers need this
@@ -25,12 +20,9 @@ each joint's final error (max |e_j| of the last pass) against the swept values.
 from __future__ import annotations
 
 import argparse
-import copy
 import csv
-import itertools
 import os
 import sys
-import tomllib
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -38,165 +30,23 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
-from pydantic import ValidationError
 
 from railc_hil.assemble import make_law, make_reference, make_session
 from railc_hil.backends import BackendError, create_backend
 from railc_hil.config import Config, ConfigError, load_config
 from railc_hil.metrics import IterationSummary
 from railc_hil.store import Store, StoredProfile
+from railc_hil.sweep_spec import SweepError, format_value, parse_assignment, scenario_config, scenarios, shown
 from railc_hil.trajectory import ReferenceError
 
 EXIT_USAGE = 2
-
-
-class SweepError(Exception):
-    """A sweep that cannot run as asked; the message is one line naming what is wrong."""
-
-
-# -- what is swept -----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Assignment:
-    """One ``--set KEY=VALUES``: a list of values, or a range LOW..HIGH (``values`` is None)."""
-
-    key: str
-    text: str  # as given, for messages
-    values: tuple[Any, ...] | None = None
-    low: Any = None
-    high: Any = None
-
-    @property
-    def is_range(self) -> bool:
-        return self.values is None
-
-
-def _split(text: str, separator: str) -> list[str]:
-    """``text`` split at ``separator`` outside brackets."""
-    parts, depth, start, i = [], 0, 0, 0
-    while i < len(text):
-        c = text[i]
-        depth += c == "["
-        depth -= c == "]"
-        if depth == 0 and text.startswith(separator, i):
-            parts.append(text[start:i])
-            i += len(separator)
-            start = i
-            continue
-        i += 1
-    parts.append(text[start:])
-    return [p.strip() for p in parts]
-
-
-def _value(text: str) -> Any:
-    """A TOML value, or the text itself as a bare word."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def _numeric(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool)
-
-
-def parse_assignment(text: str) -> Assignment:
-    key, sep, rhs = text.partition("=")
-    key, rhs = key.strip(), rhs.strip()
-    if not sep or not key or not rhs:
-        raise SweepError(f"--set {text}: expected KEY=VALUES, e.g. learning.alpha=0.4,0.8")
-    items = _split(rhs, ",")
-    if any(not item for item in items):
-        raise SweepError(f"--set {key}: an empty value in {rhs!r}")
-    ranges = [_split(item, "..") for item in items]
-    if all(len(r) == 1 for r in ranges):
-        return Assignment(key, text, values=tuple(_value(item) for item in items))
-    if len(items) != 1 or len(ranges[0]) != 2:
-        raise SweepError(f"--set {key}: one range LOW..HIGH, or a list of values, not both")
-    low, high = (_value(x) for x in ranges[0])
-    pairs = list(zip(low, high)) if isinstance(low, list) and isinstance(high, list) else [(low, high)]
-    if isinstance(low, list) != isinstance(high, list) or (isinstance(low, list) and len(low) != len(high)):
-        raise SweepError(f"--set {key}: range ends {ranges[0][0]} and {ranges[0][1]} differ in shape")
-    if not all(_numeric(a) and _numeric(b) for a, b in pairs):
-        raise SweepError(f"--set {key}: a range needs numbers (or vectors of numbers) at both ends")
-    if any(a > b for a, b in pairs):
-        raise SweepError(f"--set {key}: range {rhs} runs downwards")
-    return Assignment(key, text, low=low, high=high)
-
-
-def _uniform(low: Any, high: Any, rng: np.random.Generator) -> Any:
-    if isinstance(low, list):
-        return [_uniform(a, b, rng) for a, b in zip(low, high)]
-    if isinstance(low, int) and isinstance(high, int):
-        return int(rng.integers(low, high, endpoint=True))
-    return float(rng.uniform(low, high))
-
-
-def scenarios(assignments: list[Assignment], samples: int | None, seed: int) -> list[dict[str, Any]]:
-    """The swept values of each scenario, in order: the grid, or ``samples`` seeded draws."""
-    if samples is None:
-        ranged = next((a for a in assignments if a.is_range), None)
-        if ranged is not None:
-            raise SweepError(f"--set {ranged.key}: a range LOW..HIGH needs --samples M")
-        keys = [a.key for a in assignments]
-        return [dict(zip(keys, combo)) for combo in itertools.product(*(a.values for a in assignments))]
-    rng = np.random.default_rng(seed)
-    return [
-        {a.key: (_uniform(a.low, a.high, rng) if a.is_range else a.values[int(rng.integers(len(a.values)))])
-         for a in assignments}
-        for _ in range(samples)
-    ]
-
-
-def _refused(overrides: dict[str, Any], err: Any) -> SweepError:
-    """Pydantic's first complaint about a scenario, led by the assignment it is about (all of
-    the scenario's, when it is about none of them alone)."""
-    loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
-    msg = err["msg"].removeprefix("Value error, ")
-    problem = f"{loc}: {msg}" if loc else msg.split("; ")[0]
-    named = problem.split(":")[0]
-    culprits = {k: v for k, v in overrides.items() if named == k or named.startswith(k + ".")} or overrides
-    return SweepError(f"--set {_shown(culprits)}: {problem}")
-
-
-def _shown(overrides: dict[str, Any]) -> str:
-    return ", ".join(f"{k}={_format(v)}" for k, v in overrides.items())
-
-
-def _format(value: Any) -> str:
-    if isinstance(value, list):
-        return "[" + ",".join(_format(v) for v in value) + "]"
-    return f"{value:g}" if isinstance(value, float) else str(value)
-
-
-def scenario_config(base: dict, overrides: dict[str, Any]) -> Config:
-    """The base config (a model_dump) with the swept values set; SweepError names the key of a
-    value the config refuses, or a key it does not have."""
-    data = copy.deepcopy(base)
-    for key, value in overrides.items():
-        *path, leaf = key.split(".")
-        node = data
-        for part in path:
-            node = node.get(part) if isinstance(node, dict) else None
-            if not isinstance(node, dict):
-                raise SweepError(f"--set {key}: the configuration has no table {part!r} there")
-        if leaf not in node:
-            raise SweepError(f"--set {key}: the configuration has no key {leaf!r} there")
-        if isinstance(node[leaf], dict):
-            raise SweepError(f"--set {key}: is a table; name one of its keys ({', '.join(node[leaf])})")
-        node[leaf] = value
-    try:
-        return Config.model_validate(data)
-    except ValidationError as exc:
-        raise _refused(overrides, exc.errors()[0]) from exc
 
 
 def check_runnable(config: Config, overrides: dict[str, Any]) -> None:
     """What a worker would trip over, found before anything runs: the law's parameters, the
     reference, the backend (the in-process emulator on a stepped clock: a sweep must not drive
     hardware from K processes at once, nor wait real time)."""
-    shown = _shown(overrides)
+    named = shown(overrides)
     if config.backend.name != "sim" or config.clock.kind != "stepped":
         raise SweepError(f"sweep: needs backend.name = 'sim' and clock.kind = 'stepped', the config has "
                          f"{config.backend.name!r} and {config.clock.kind!r}")
@@ -204,9 +54,9 @@ def check_runnable(config: Config, overrides: dict[str, Any]) -> None:
         make_law(config, make_reference(config).n_samples)
         create_backend(config)
     except ConfigError as exc:
-        raise SweepError(f"--set {shown}: {exc.lines[0]}") from exc
+        raise SweepError(f"--set {named}: {exc.lines[0]}") from exc
     except (ReferenceError, BackendError, ValueError) as exc:
-        raise SweepError(f"--set {shown}: {exc}") from exc
+        raise SweepError(f"--set {named}: {exc}") from exc
 
 
 # -- running a scenario (in a worker) ------------------------------------------------------------
@@ -321,7 +171,7 @@ def table_header(keys: list[str]) -> list[str]:
 def table_cells(row: Row) -> list[str]:
     error = row.result.final_error
     errors = [f"{e:.3e}" for e in error] if error is not None else ["-"] * 3
-    return [str(row.run_id), *(_format(v) for v in row.overrides.values()), row.result.status,
+    return [str(row.run_id), *(format_value(v) for v in row.overrides.values()), row.result.status,
             str(len(row.result.passes)), *errors]
 
 

@@ -19,7 +19,8 @@ from hypothesis import strategies as st
 
 from railc_hil import cli
 from railc_hil.store import Store
-from railc_hil.sweep import parse_assignment, scenarios, sweep
+from railc_hil.sweep import sweep
+from railc_hil.sweep_spec import parse_assignment, scenarios
 from tests.conftest import ROOT
 from tests.test_store import make_v1_file
 
