@@ -228,6 +228,12 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     return run_daemon(config, effective_toml(config))
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from railc_hil.app.sweep import cmd_sweep as run
+
+    return run(args)
+
+
 def cmd_probe(args: argparse.Namespace) -> int:
     import json
 
@@ -388,6 +394,17 @@ def build_parser() -> argparse.ArgumentParser:
     wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
                       help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
                            "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
+    sweep = with_config(command("sweep", "run the config over a grid or random samples of parameter values",
+                                cmd_sweep))
+    sweep.add_argument("--set", action="append", required=True, metavar="KEY=VALUES",
+                       help="a swept key: v1,v2,... (a grid axis, or choices with --samples) or LOW..HIGH (--samples)")
+    sweep.add_argument("--iterations", type=_positive, metavar="N", help="passes per scenario (default: the config's)")
+    sweep.add_argument("--samples", type=_positive, metavar="M", help="M random scenarios instead of the grid")
+    sweep.add_argument("--seed", type=int, default=0, help="seed of the --samples draws (default: %(default)s)")
+    where = sweep.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_positive, metavar="K", help="local processes (default: the core count)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed cluster")
+
     store_commands.add_commands(sub, with_config)
     telemetry_commands.add_commands(sub)
     fleet_commands.add_commands(sub)
