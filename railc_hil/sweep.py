@@ -23,7 +23,7 @@ import argparse
 import csv
 import os
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -42,21 +42,30 @@ from railc_hil.trajectory import ReferenceError
 EXIT_USAGE = 2
 
 
-def check_runnable(config: Config, overrides: dict[str, Any]) -> None:
-    """What a worker would trip over, found before anything runs: the law's parameters, the
-    reference, the backend (the in-process emulator on a stepped clock: a sweep must not drive
-    hardware from K processes at once, nor wait real time)."""
-    named = shown(overrides)
+def check_runnable(config: Config, overrides: dict[str, Any], checked: dict[str, int]) -> None:
+    """What a worker would trip over, found before anything runs: the reference, the law's
+    parameters, the backend (the in-process emulator on a stepped clock: a sweep must not drive
+    hardware from K processes at once, nor wait real time). Each check runs once per distinct
+    content of the config sections it reads (``checked`` remembers them): building a reference
+    and a backend per scenario would otherwise be the sweep's longest serial part."""
     if config.backend.name != "sim" or config.clock.kind != "stepped":
         raise SweepError(f"sweep: needs backend.name = 'sim' and clock.kind = 'stepped', the config has "
                          f"{config.backend.name!r} and {config.clock.kind!r}")
+
+    def once(sections: set[str], check: Callable[[], int]) -> int:
+        key = config.model_dump_json(include=sections)
+        if key not in checked:
+            checked[key] = check()
+        return checked[key]
+
     try:
-        make_law(config, make_reference(config).n_samples)
-        create_backend(config)
+        n_samples = once({"timing", "reference"}, lambda: make_reference(config).n_samples)
+        once({"timing", "gains", "schedule", "learning"}, lambda: make_law(config, n_samples).iteration)
+        once({"timing", "backend", "plant"}, lambda: create_backend(config).n_axes)
     except ConfigError as exc:
-        raise SweepError(f"--set {named}: {exc.lines[0]}") from exc
+        raise SweepError(f"--set {shown(overrides)}: {exc.lines[0]}") from exc
     except (ReferenceError, BackendError, ValueError) as exc:
-        raise SweepError(f"--set {named}: {exc}") from exc
+        raise SweepError(f"--set {shown(overrides)}: {exc}") from exc
 
 
 # -- running a scenario (in a worker) ------------------------------------------------------------
@@ -208,10 +217,10 @@ def sweep(config_path: Path, assignment_texts: list[str], iterations: int | None
         raise SweepError(f"--set {next(k for k in keys if keys.count(k) > 1)}: given twice")
     dump = base.model_dump()
     values = scenarios(assignments, samples, seed)
-    tasks = []
+    tasks, checked = [], {}
     for index, overrides in enumerate(values):
         config = scenario_config(dump, overrides)
-        check_runnable(config, overrides)
+        check_runnable(config, overrides, checked)
         tasks.append(Task(index, config))
     executor: Iterable[ScenarioResult] = (run_dask(tasks, scheduler) if scheduler is not None
                                           else run_local(tasks, workers or os.cpu_count() or 1))

@@ -73,9 +73,13 @@ def test_samples_fall_in_their_ranges_and_repeat_with_the_seed(low, span, seed, 
     ("plant.scenario.mass_scale=[1,1]", "error: --set plant.scenario.mass_scale=[1,1]: plant.scenario.mass_scale: "
                                         "expected 3 values (one per axis), got 2"),
     ("learning.alpha", "error: --set learning.alpha: expected KEY=VALUES, e.g. learning.alpha=0.4,0.8"),
+    ("learning.law=railc-q learning.q_cutoff=60,900", "error: --set learning.law=railc-q, learning.q_cutoff=900: "
+                                                      "learning: railc-q: q_cutoff must be in [0, Nyquist 500 Hz), "
+                                                      "got 900.0"),
 ])
 def test_a_bad_set_is_one_line_naming_the_key_and_exit_2(config, capsys, assignment, message):
-    assert cli.main(["sweep", "--config", str(config), "--set", assignment, "--iterations", "1"]) == 2
+    sets = [arg for a in assignment.split() for arg in ("--set", a)]
+    assert cli.main(["sweep", "--config", str(config), *sets, "--iterations", "1"]) == 2
     out, err = capsys.readouterr()
     assert err.splitlines() == [message] and out == ""
     assert not (config.parent / "store.sqlite").exists()  # refused before anything is recorded
