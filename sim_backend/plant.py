@@ -298,6 +298,12 @@ def create(info: HardwareInfo) -> PlantEmulator:
     spec: PlantSpec = info.plant
     if spec.arm.n != info.n_joints:
         raise BackendError(f"sim backend: the plant has {spec.arm.n} joints, the description {info.n_joints}")
-    plant = Plant.from_spec(spec)
+    from sim_backend.native_build import NativeBuildError  # here: native_plant imports this module
+    from sim_backend.native_plant import make_plant
+
+    try:
+        plant = make_plant(spec.integrator, spec.arm, spec.friction, spec.disturbance)
+    except NativeBuildError as exc:
+        raise BackendError(f"plant.integrator = 'native': {exc}") from exc
     scenario = EmulatedScenario(spec.scenario, info.sample_time) if not spec.scenario.is_ideal else None
     return PlantEmulator(plant, info.sample_time, spec.substeps, options.faults, scenario)
