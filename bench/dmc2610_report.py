@@ -25,8 +25,8 @@ import numpy as np
 from railc_hil.app.assemble import with_overrides
 from railc_hil.app.config import Config, load_config
 from railc_hil.data.metrics import IterationSummary
-from sim_backend.dmc2610.emu import run
 from sim_backend.dmc2610.host import build_library
+from tests.dmc2610_lockstep import run
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -215,8 +215,8 @@ def section_mismatch() -> None:
 
 
 def section_dmc2610() -> None:
-    from sim_backend.dmc2610.emu import run as card_run
     from sim_backend.dmc2610.host import build_library
+    from tests.dmc2610_lockstep import run as card_run
 
     counts = np.array([47746.48, 47746.48, 60000.0])  # counts per rad, rad, m (configs/dmc2610.toml wiring)
     with tempfile.TemporaryDirectory() as tmp:

@@ -19,7 +19,7 @@ from drivers.modbus.rtu import ModbusOptions
 from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
 from railc_hil.app.config import parse_config
 from sim_backend.canopen.drives import create_emulator
-from sim_backend.dmc2610.emu import build_library
+from sim_backend.dmc2610.host import build_library
 from sim_backend.modbus.slave import SlaveOptions
 
 SHORT = "[timing]\nduration = 0.3\n"

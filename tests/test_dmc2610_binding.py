@@ -1,6 +1,6 @@
 """The DMC2610 driver's ctypes binding against the emulated vendor library, built here with gcc.
 
-The card is served by this process (sim_backend.dmc2610.emu.EmulatedCard, lockstep: each edge
+The card is served by this process (tests.dmc2610_lockstep.EmulatedCard, lockstep: each edge
 of the driver's watchdog feed steps it one sample); the driver is the unchanged one. Expected
 values are computed in the tests from the vendor header (transcribed below) and from the
 config's wiring numbers, never taken from the driver.
@@ -24,9 +24,9 @@ from railc_hil.app.config import Config, load_config
 from railc_hil.hal.axes import AxisFault, LifecycleError
 from railc_hil.hal.registry import BackendError
 from sim_backend.dmc2610.control import ENV_PATH, connect
-from sim_backend.dmc2610.emu import card_for, with_library
 from sim_backend.dmc2610.host import SOURCE_DIR, build_library
 from tests.conftest import CONFIGS
+from tests.dmc2610_lockstep import card_for, with_library
 
 # From the vendor's DMC2610.h (the functions the driver or these tests use), exactly as declared
 # there; DMC2610_API and __stdcall dropped.

@@ -1,7 +1,7 @@
 """Learning in velocity mode on the emulated DMC2610: the 16-pass runs of the shipped configs.
 
 Full runs, not shortened: convergence over 16 passes is what is claimed. The criterion is the
-encoder's resolution: at 1 kHz, with the best law available (configs/dmc2610.toml: noilc), at
+encoder's resolution: at 1 kHz, with the law that holds it (configs/dmc2610.toml: railc-q from the model's start), at
 most 2 counts of max error on every joint by pass 15, the disturbance acting from pass 5. The
 counts per joint unit are computed here from the config's wiring numbers, not taken from the
 driver. Per-pass numbers and their discussion: docs/dmc2610.md. The torque-mode figures compared
@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from railc_hil.app.config import load_config
-from sim_backend.dmc2610.emu import run
 from sim_backend.dmc2610.host import build_library
 from tests.conftest import CONFIGS
+from tests.dmc2610_lockstep import run
 
 TORQUE_MODE_ITERATION_15 = [2.5e-4, 2.6e-4, 1.4e-3]  # rad, rad, m
 MAX_COUNTS = 2
@@ -69,11 +69,13 @@ def test_1khz_tracks_to_two_encoder_counts_by_pass_15(at_1khz) -> None:
 
 @pytest.mark.parametrize("run_name", ["at_1khz", "at_10ms"])
 def test_the_disturbance_is_learned_away(run_name, request) -> None:
-    """The disturbance arrives in pass 5 (the largest error after pass 0); by pass 15 the law has
-    taken at least half of it out again on every joint."""
-    summaries = request.getfixturevalue(run_name)["summaries"]
+    """The disturbance arrives in pass 5; by pass 15 the law has taken at least half of what it
+    added out again on every joint, or the joint is at the encoder's resolution (from the model's
+    start the error is a count or two before the disturbance and cannot halve below that)."""
+    result = request.getfixturevalue(run_name)
+    summaries, resolution = result["summaries"], MAX_COUNTS / result["counts_per_unit"]
     onset, final = np.array(summaries[5].max_abs_error), np.array(summaries[15].max_abs_error)
-    assert np.all(final <= onset / 2), (onset, final)
+    assert np.all(final <= np.maximum(onset / 2, resolution)), (onset, final, resolution)
 
 
 def test_1khz_ends_at_least_as_accurate_as_torque_mode(at_1khz) -> None:

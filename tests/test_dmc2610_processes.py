@@ -22,10 +22,10 @@ import pytest
 
 from railc_hil.app.config import load_config
 from sim_backend.dmc2610.control import ENV_PATH, CardControl, scratch_card_path
-from sim_backend.dmc2610.emu import run
 from sim_backend.dmc2610.host import CardModel, build_library
 from sim_backend.dmc2610.process import PlantProcess, config_variant, run_controller
 from tests.conftest import CONFIGS, ROOT
+from tests.dmc2610_lockstep import run
 
 RELAY_TIME = CardModel().relay_time
 PERIOD = CardModel().period

@@ -1,6 +1,6 @@
 """The loop and session on the emulated DMC2610 in lockstep: short passes, the stop and abort paths.
 
-The card is served by this process (sim_backend.dmc2610.emu.run); the session and the driver
+The card is served by this process (tests.dmc2610_lockstep.run); the session and the driver
 are the ones `railc-hil run` makes. Passes are shortened to 0.4 s (the sinusoid of
 configs/dmc2610.toml, cut): what these tests check, how a pass ends, does not depend on the pass
 length; convergence has its own file.
@@ -15,9 +15,9 @@ import pytest
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config, load_config
 from sim_backend.dmc2610.control import CardFault, EmulatorError
-from sim_backend.dmc2610.emu import run, with_library
 from sim_backend.dmc2610.host import CardModel, build_library
 from tests.conftest import CONFIGS
+from tests.dmc2610_lockstep import run, with_library
 
 PASS = 0.4  # s
 

@@ -11,12 +11,12 @@ import pytest
 
 from railc_hil.app import run_sequence
 from railc_hil.app.assemble import make_law, make_model_loop, make_reference, make_session
-from railc_hil.app.config import ConfigError, effective_toml, load_config, parse_config
+from railc_hil.app.config import ConfigError, parse_config
 from railc_hil.control import noilc
 from railc_hil.control.noilc import NoilcSettings, NoilcSolution
 from railc_hil.data.store import Store
 from railc_hil.report.table1 import PAPER
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, shipped
 
 PAPER_ROW = np.array(PAPER["railc"][15])  # the paper's RAILC errors at iteration 15
 
@@ -153,7 +153,7 @@ def test_second_construction_loads_the_gains_from_the_store(tmp_path, monkeypatc
 def test_guard_gain_is_stored_and_resumed(tmp_path) -> None:
     """alpha = 3 aborts pass 1; the guard rolls back with alpha 1.5, which the store keeps with
     the profile and a resume installs (before: the config's 3 again)."""
-    text = effective_toml(load_config(CONFIGS / "guard-demo.toml")).replace("var/", f"{tmp_path}/")
+    text = shipped("guard-demo.toml").replace('"var/', f'"{tmp_path}/')
     config = parse_config(text.replace("duration = 6.283185307179586", "duration = 1.0"))
     ref = make_reference(config)
     law = make_law(config, ref.n_samples)
@@ -212,8 +212,8 @@ def test_velocity_mode_on_the_emulated_dmc2610(tmp_path) -> None:
     """The same law on the velocity-mode loop (the card's pulse trains into position-mode
     drives, the loop adding qdot_d): from the servo model's inverse dynamics pass 0 is within a
     few encoder counts where railc's pass 0 is 20-60 counts off, and learning keeps it there."""
-    from sim_backend.dmc2610.emu import run
     from sim_backend.dmc2610.host import build_library
+    from tests.dmc2610_lockstep import run
 
     library = build_library(tmp_path / "build")
     learning = 'law = "noilc"\ninitial = "inverse-dynamics"\ncommand_mode = "velocity"'

@@ -12,8 +12,8 @@ from railc_hil.app.assemble import create_backend
 from railc_hil.app.probe import probe
 from railc_hil.hal.axes import AxisStatus
 from sim_backend.canopen.state402 import State
-from sim_backend.dmc2610.emu import card_for, with_library
 from sim_backend.dmc2610.host import build_library
+from tests.dmc2610_lockstep import card_for, with_library
 from tests.test_can_support import can_config, emulated_drives
 from tests.test_cli import railc
 from tests.test_dmc2610_binding import CONFIGS, load_config

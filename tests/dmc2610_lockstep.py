@@ -5,7 +5,7 @@ driver steps it in the driver's own call; the session, its emulator control and 
 the ones `railc-hil run` makes, so a run here equals one against `railc-hil sim-plant --dmc2610`
 in another process (tests/test_dmc2610_processes.py).
 
-    python -m sim_backend.dmc2610.emu [--config configs/dmc2610.toml] [--iterations N]
+    python -m tests.dmc2610_lockstep [--config configs/dmc2610.toml] [--iterations N]
 
 builds the library (make), runs the configured passes and prints the errors.
 """
@@ -60,7 +60,7 @@ def run(config: Config, library: Path, iterations: int | None = None, model: Car
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sim_backend.dmc2610.emu", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m tests.dmc2610_lockstep", description=__doc__.split("\n")[0])
     parser.add_argument("--config", type=Path, default=Path("configs/dmc2610.toml"))
     parser.add_argument("--iterations", type=int)
     parser.add_argument("--build-dir", type=Path, default=Path("build"))
