@@ -9,7 +9,8 @@ return (pool start, the runs, sending the results back, the parent's store commi
 counts are interleaved per repeat so a change in the machine's load shows in the spread. Beside
 the wall time, the CPU time of the parent and its worker processes over the wall time says how
 many cores the sweep got: on a shared machine other work takes cores, and a speed-up below the
-worker count then says as much about the machine as about the sweep.
+worker count then says as much about the machine as about the sweep. The fastest runs' ratio is
+the least disturbed estimate.
 """
 
 from __future__ import annotations
@@ -69,13 +70,13 @@ def main() -> None:
     print(f"sweep of {args.scenarios} scenarios x {args.iterations} passes of configs/sim.toml "
           f"({robot:.0f} s robot time), {args.repeat} repeats, {os.cpu_count()} CPUs, "
           f"load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after")
-    base = statistics.median(times[counts[0]])
+    base, fastest = statistics.median(times[counts[0]]), min(times[counts[0]])
     for k in counts:
         median = statistics.median(times[k])
         runs = " ".join(f"{t:.2f}" for t in times[k])
-        print(f"  {k} worker(s): median {median:6.2f} s ({robot / median:6.1f}x real time), "
-              f"speed-up vs {counts[0]}: {base / median:4.2f}x, cores used {statistics.median(cores[k]):.2f}  "
-              f"[runs: {runs} s]")
+        print(f"  {k} worker(s): median {median:6.2f} s ({robot / median:6.1f}x real time), speed-up vs "
+              f"{counts[0]}: median {base / median:4.2f}x, fastest runs {fastest / min(times[k]):4.2f}x; "
+              f"cores used {statistics.median(cores[k]):.2f}  [runs: {runs} s]")
 
 
 if __name__ == "__main__":
