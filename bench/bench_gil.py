@@ -1,9 +1,10 @@
 """Where the GIL is paid: wake-up lateness of the real-time loop with the service's own threads
 beside it, against the bare loop.
 
-    .venv/bin/python bench/bench_gil.py [--seconds 20] [--priority 80] [--cpu -1] [--heartbeat-period 0.02]
+    .venv/bin/python bench/bench_gil.py [--seconds 10] [--repeat 3] [--priority 80] [--cpu -1]
 
-One 1 kHz pass of ``--seconds`` on the in-process emulator with RealTimeClock (configs/sim.toml,
+``--repeat`` 1 kHz passes of ``--seconds`` each (interleaved across the cases; the table shows the
+median of each statistic) on the in-process emulator with RealTimeClock (configs/sim.toml,
 as bench/bench_realtime.py's lateness cases build it), per case:
 
   bare          the loop alone
@@ -20,7 +21,7 @@ normal scheduling), the heartbeat after it, as the CAN driver's open() starts it
 thread (so it inherits SCHED_FIFO when the loop has it). Each case runs in a child process of its
 own (bench_realtime's reason: FIFO and threads must not leak into the next case). SCHED_FIFO is
 used when ``--priority`` > 0 and the OS allows it; the table says whether it did. Nothing is
-asserted: the machine is shared, and each row is one pass's distribution.
+asserted: the machine is shared.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -106,9 +108,23 @@ def run_child(name: str, args: argparse.Namespace) -> dict:
     return json.loads(done.stdout.splitlines()[-1])
 
 
+def median_of(passes: list[dict]) -> dict:
+    """One case's passes as one row: the median of each statistic, the sums of overruns and beats."""
+    row = dict(passes[-1])
+    for key in ("lateness_median", "lateness_p99", "lateness_p999", "lateness_max"):
+        row[key] = statistics.median(p[key] for p in passes)
+    for key in ("overruns", "beats", "dropped"):
+        row[key] = sum(p[key] for p in passes)
+    row["fifo"] = all(p["fifo"] for p in passes)
+    aborted = [p for p in passes if p["status"] != "completed"]
+    row["status"], row["reason"] = (aborted[0]["status"], aborted[0]["reason"]) if aborted else ("completed", None)
+    return row
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0, help="length of each case's pass")
+    parser.add_argument("--seconds", type=float, default=10.0, help="length of each case's pass")
+    parser.add_argument("--repeat", type=int, default=3, help="passes per case, interleaved (default: %(default)s)")
     parser.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority of the loop (0: normal)")
     parser.add_argument("--cpu", type=int, default=-1, help="pin the loop to this CPU (-1: do not pin)")
     parser.add_argument("--heartbeat-period", type=float, default=CanOptions.model_fields["master_heartbeat_period"]
@@ -119,10 +135,13 @@ def main() -> None:
     if args.case:
         print(json.dumps(run_case(args.case, args)))
         return
-    results = {}
-    for name in args.cases.split(","):
-        print(f"running {name} ...", file=sys.stderr, flush=True)
-        results[name] = run_child(name, args)
+    names = args.cases.split(",")
+    runs: dict[str, list[dict]] = {name: [] for name in names}
+    for r in range(args.repeat):  # interleaved, so a burst of other load spreads over the cases
+        for name in names:
+            print(f"running {name} ({r + 1}/{args.repeat}) ...", file=sys.stderr, flush=True)
+            runs[name].append(run_child(name, args))
+    results = {name: median_of(passes) for name, passes in runs.items()}
     print(f"{'lateness (us), 1 kHz':<26} {'median':>9} {'p99':>9} {'p99.9':>9} {'max':>9}  {'overruns':>8}  notes")
     base = results.get("bare")
     for name, r in results.items():
@@ -134,8 +153,9 @@ def main() -> None:
                       f"p99.9 {(r['lateness_p999'] - base['lateness_p999']) * 1e6:+.1f}")
         print(f"{name:<26} {us(r['lateness_median'])} {us(r['lateness_p99'])} {us(r['lateness_p999'])} "
               f"{us(r['lateness_max'])}  {r['overruns']:>8}  {notes}")
-    print(f"{args.seconds:g} s per case ({results[next(iter(results))]['ticks']} ticks), {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f}, cpu pin {args.cpu}, heartbeat every {args.heartbeat_period:g} s")
+    print(f"median over {args.repeat} passes of {args.seconds:g} s per case (overruns, beats: sums), "
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}, cpu pin {args.cpu}, "
+          f"heartbeat every {args.heartbeat_period:g} s")
 
 
 if __name__ == "__main__":
