@@ -110,7 +110,8 @@ def test_adaptive_alpha_grows_while_improving_and_shrinks_when_not() -> None:
 
 
 def test_q_cutoff_above_nyquist_is_a_config_error() -> None:
-    config = parse_config("[timing]\nsample_time = 0.01\n[learning]\nlaw = 'railc-q'\nq_cutoff = 80.0\n")
+    config = parse_config("[timing]\nsample_time = 0.01\n[learning]\nlaw = 'railc-q'\ninitial = 'zero'\n"
+                          "q_cutoff = 80.0\n")
     with pytest.raises(ConfigError, match="q_cutoff"):
         make_law(config, 10)
 
@@ -119,7 +120,8 @@ def test_guard_rolls_back_after_growth_and_halves_alpha() -> None:
     law = Railc(5, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 2.0)
     guard = DivergenceGuard(grow_passes=2, shrink=0.5, recover_aborts=True)
     profiles = []
-    for i, rms in enumerate([[1.0, 1, 1], [0.5, 0.5, 0.5], [0.4, 0.6, 0.4], [0.3, 0.7, 0.3]]):
+    # joint 2 grows 2x over pass 1 (beyond the default growth threshold of 1.5x) while the others fall
+    for i, rms in enumerate([[1.0, 1, 1], [0.5, 0.5, 0.5], [0.4, 0.8, 0.4], [0.3, 1.0, 0.3]]):
         guard.remember_start(law)
         start = law.state
         profiles.append(start.feedforward.copy())

@@ -132,7 +132,7 @@ def _make_law(
 
 def make_guard(config: Config) -> DivergenceGuard | None:
     g = config.learning.guard
-    return DivergenceGuard(g.grow_passes, g.shrink, g.recover_aborts) if g.enabled else None
+    return DivergenceGuard(g.grow_passes, g.shrink, g.recover_aborts, g.growth_threshold) if g.enabled else None
 
 
 def make_limits(config: Config) -> ActuatorLimits:

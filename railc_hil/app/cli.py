@@ -143,6 +143,7 @@ def execute(
 ) -> RunOutcome:
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes."""
     warn_if_unstable(config, make_reference(config))
+    warn_if_drifting(config)
     printer = TablePrinter(config, as_json, human)
     result = execute_run(config, config_text, RunPlan(config.run.iterations, resume=resume, profile=profile), printer)
     outcome = printer.outcome
@@ -266,6 +267,18 @@ def warn_if_unstable(config: Config, reference: Reference) -> None:
         print(f"warning: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled loop unstable "
               f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; stable below {scale:.2f}x "
               "these gains, docs/gain-bound.md)", file=sys.stderr)
+
+
+# Laws that diverge slowly after about 20 passes on the paper's experiment (docs/learning.md, "Lasting by default")
+DRIFTING_LAWS = ("railc", "asl-pd")
+DRIFT_PASSES = 20
+
+
+def warn_if_drifting(config: Config) -> None:
+    law, passes = config.learning.law, config.run.iterations
+    if law in DRIFTING_LAWS and passes > DRIFT_PASSES:
+        print(f"warning: {law} is known to drift after about {DRIFT_PASSES} passes and {passes} are asked for; "
+              "noilc (the default law) lasts (docs/learning.md)", file=sys.stderr)
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:

@@ -150,10 +150,14 @@ class ScheduleSection(Strict):
 
 
 class GuardSection(Strict):
-    """The divergence guard (railc_hil/control/guard.py)."""
+    """The divergence guard (railc_hil/control/guard.py): on by default, so a robot left running
+    cannot learn its way to its limits."""
 
-    enabled: bool = False
-    grow_passes: PositiveInt = 2  # passes of growing error before rolling back
+    enabled: bool = True
+    grow_passes: PositiveInt = 3  # passes of one joint's growth beyond the threshold before rolling back
+    # a pass of growth counts when the joint's RMS error is above this factor times its RMS where
+    # the growth began (a converged law wanders by tens of percent at its floor: not divergence)
+    growth_threshold: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 1.5
     shrink: Annotated[float, Field(gt=0, lt=1)] = 0.5  # alpha factor at each roll-back
     recover_aborts: bool = True  # a following-error / limit / non-finite trip rolls back and goes on
 
@@ -181,11 +185,15 @@ class ServoSection(Strict):
 
 
 class LearningSection(Strict):
+    """The defaults are what lasts on a robot left running (docs/learning.md, "Lasting by default"):
+    norm-optimal ILC from the model's inverse dynamics with the divergence guard on. The paper's
+    RAILC (configs/sim.toml says so explicitly) drifts after about 20 passes."""
+
     law: Literal[
         "pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc"
-    ] = "railc"
+    ] = "noilc"
     # H^0: zero (the paper), or the controller's model's inverse dynamics along the reference
-    initial: Literal["zero", "inverse-dynamics"] = "zero"
+    initial: Literal["zero", "inverse-dynamics"] = "inverse-dynamics"
     # the loop the model-based parts (noilc, initial = "inverse-dynamics") model; the backend's must match
     command_mode: Literal["torque", "velocity"] = "torque"
     alpha: Positive = 0.8

@@ -1,13 +1,21 @@
 """The divergence guard: learning that makes things worse is rolled back, and learns slower.
 
 A learning gain that is too high for the plant (or a plant that changed) makes the error grow
-from pass to pass; on a robot that ends at a following-error trip or worse. The guard keeps the
-law state that gave the best pass so far (it equals the profile stored for that pass); when the
-error has grown for ``grow_passes`` passes in a row, or a pass was aborted by a learning-caused
-trip, it reinstalls that state and multiplies the learning gain by ``shrink``. What it did is
-returned as a sentence that goes into the pass's summary (store, table, telemetry). It
-recovers at most MAX_RECOVERIES aborted passes in a row, and never one that tripped during its
-reset (that is not the profile's doing).
+from pass to pass; on a robot that ends at a following-error trip or worse. A converged
+model-based law, on the other hand, sits at a floor where a joint's error wanders up and down by
+tens of percent, and an unlearned disturbance that switches on throws every law back for a few
+passes; neither is divergence, and rolling back or slowing the law there only costs accuracy.
+
+So the guard watches each joint's RMS error on its own. A joint's growth begins at the last pass
+whose RMS did not exceed the one before (its anchor); a pass of that growth counts when the RMS
+is more than ``growth_threshold`` times the anchor's, and the guard acts when some joint has
+``grow_passes`` such passes (while it keeps growing). It then reinstalls the law state the anchor
+pass ran with (the state the growth began from, which equals the profile stored for that pass;
+not the best pass ever, which may predate a disturbance) and multiplies the learning gain by
+``shrink``. A pass aborted by a learning-caused trip rolls back the same way, to the earliest
+anchor. What it did is returned as a sentence that goes into the pass's summary (store, table,
+telemetry). It recovers at most MAX_RECOVERIES aborted passes in a row, and never one that
+tripped during its reset (not the profile's doing).
 """
 
 from __future__ import annotations
@@ -24,55 +32,67 @@ from railc_hil.control.laws import LawState, LearningLaw
 LEARNING_TRIPS = ("following error", "position limit", "velocity limit", "non-finite command")
 
 
-@dataclass
-class _Best:
-    error: float
+@dataclass(frozen=True)
+class _Anchor:
+    """A pass a joint's growth is measured from: its RMS on that joint and the state it ran with."""
+
     iteration: int
+    rms: float
     state: LawState
 
 
 class DivergenceGuard:
     MAX_RECOVERIES = 3  # aborted passes in a row the guard recovers from; then the abort stands
 
-    def __init__(self, grow_passes: int, shrink: float, recover_aborts: bool) -> None:
-        if grow_passes < 1 or not 0 < shrink < 1:
-            raise ValueError("guard: grow_passes must be >= 1 and 0 < shrink < 1")
+    def __init__(self, grow_passes: int, shrink: float, recover_aborts: bool, growth_threshold: float = 1.5) -> None:
+        if grow_passes < 1 or not 0 < shrink < 1 or not growth_threshold >= 1:
+            raise ValueError("guard: grow_passes must be >= 1, 0 < shrink < 1 and growth_threshold >= 1")
         self.grow_passes, self.shrink, self.recover_aborts = grow_passes, shrink, recover_aborts
+        self.growth_threshold = growth_threshold
         self._recoveries = 0
-        self._best: _Best | None = None
+        self._fallback: tuple[int, LawState] | None = None  # before any anchor: the start, or the roll-back's
+        self._anchors: list[_Anchor] = []  # one per joint, empty until a pass completed
         self._last: np.ndarray | None = None
-        self._scale: np.ndarray | None = None
-        self._growing = 0
-
-    def _score(self, rms: np.ndarray) -> float:
-        """Worst per-axis RMS relative to the first pass seen: one number across rad and m."""
-        if self._scale is None:
-            self._scale = np.where(rms > 0, rms, 1.0)
-        return float(np.max(rms / self._scale))
+        self._growing: np.ndarray | None = None  # per joint: passes of its growth beyond the threshold
 
     def remember_start(self, law: LearningLaw) -> None:
-        """The state a pass starts from; the first one is the fallback before any pass is best."""
-        if self._best is None:
-            self._best = _Best(float("inf"), law.iteration, _copy(law.state))
+        """The state a pass starts from; the first one is the fallback before any pass completed."""
+        if self._fallback is None:
+            self._fallback = (law.iteration, _copy(law.state))
 
     def after_pass(
         self, iteration: int, rms_error: Sequence[float], law: LearningLaw, started_from: LawState
     ) -> str | None:
-        """Review a completed pass after the law learned from it; maybe roll back. Growth is
-        counted when any axis's RMS error grew, so one axis diverging cannot hide behind others
-        converging."""
+        """Review a completed pass after the law learned from it; maybe roll back. Each joint is
+        judged on its own, so one axis diverging cannot hide behind others converging."""
         self._recoveries = 0
         rms = np.asarray(rms_error, dtype=float)
-        score = self._score(rms)
-        assert self._best is not None
-        if score < self._best.error:
-            self._best = _Best(score, iteration, _copy(started_from))
-        grew = self._last is not None and bool(np.any(rms > self._last))
-        self._growing = self._growing + 1 if grew else 0
-        self._last = rms
-        if self._growing >= self.grow_passes:
-            return self._roll_back(law, f"error grew for {self._growing} passes")
-        return None
+        last, self._last = self._last, rms
+        if last is None or self._growing is None:
+            start = _copy(started_from)
+            self._anchors = [_Anchor(iteration, float(r), start) for r in rms]
+            self._growing = np.zeros(len(rms), dtype=int)
+            return None
+        grew = rms > last
+        state: LawState | None = None
+        for j in np.flatnonzero(~grew):  # no growth on j: this pass is where any later growth begins
+            state = state or _copy(started_from)
+            self._anchors[j] = _Anchor(iteration, float(rms[j]), state)
+        anchor_rms = np.array([a.rms for a in self._anchors])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(anchor_rms > 0, rms / anchor_rms, np.where(rms > 0, np.inf, 1.0))
+        # a pass counts when the joint grew and is beyond the threshold: a one-pass jump (a
+        # disturbance switching on) after a small rise counts once, and then falls back
+        counted = grew & (ratio > self.growth_threshold)
+        self._growing = np.where(counted, self._growing + 1, np.where(grew, self._growing, 0))
+        acting = np.flatnonzero(self._growing >= self.grow_passes)
+        if acting.size == 0:
+            return None
+        j = min(acting, key=lambda k: self._anchors[k].iteration)
+        anchor = self._anchors[j]
+        why = (f"rms error of axis {j + 1} grew to {ratio[j]:.3g}x pass {anchor.iteration}'s, beyond "
+               f"{self.growth_threshold:g}x for {self._growing[j]} passes")
+        return self._roll_back(law, why, anchor.iteration, anchor.state)
 
     def after_abort(self, reason: str, law: LearningLaw) -> str | None:
         """An aborted pass: roll back if the trip is one learning can cause and recovery is on."""
@@ -81,23 +101,30 @@ class DivergenceGuard:
         if self._recoveries >= self.MAX_RECOVERIES:  # rolling back has not helped: a person must look
             return None
         self._recoveries += 1
+        if self._anchors:  # where the oldest growth in progress began (else the last completed pass)
+            anchor = min(self._anchors, key=lambda a: a.iteration)
+            target = (anchor.iteration, anchor.state)
+        else:
+            assert self._fallback is not None
+            target = self._fallback
         # the aborted pass used up its iteration index: the next pass is the one after it
-        return self._roll_back(law, f"pass aborted ({reason})", next_iteration=law.iteration + 1)
+        return self._roll_back(law, f"pass aborted ({reason})", *target, next_iteration=law.iteration + 1)
 
-    def _roll_back(self, law: LearningLaw, why: str, next_iteration: int | None = None) -> str:
-        """Reinstall the best state with the learning gain shrunk (it is part of the law's state,
-        so a resumed run continues with the gain the guard reached)."""
-        assert self._best is not None
-        best = self._best
+    def _roll_back(
+        self, law: LearningLaw, why: str, source: int, state: LawState, next_iteration: int | None = None
+    ) -> str:
+        """Reinstall ``state`` (what pass ``source`` ran with) with the learning gain shrunk (it is
+        part of the law's state, so a resumed run continues with the gain the guard reached), and
+        start judging growth afresh from the next pass."""
         old = law.learning_gain
         iteration = law.iteration if next_iteration is None else next_iteration
         gain = None if old is None else old * self.shrink
-        law.load_state(LawState(iteration, best.state.kp, best.state.kd, best.state.feedforward.copy(), gain))
-        self._growing = 0
-        self._last = None
+        law.load_state(LawState(iteration, state.kp, state.kd, state.feedforward.copy(), gain))
+        self._fallback = (source, state)
+        self._anchors, self._last, self._growing = [], None, None
         if old is None:
-            return f"guard: {why}; rolled back to the profile pass {best.iteration} ran with"
-        return (f"guard: {why}; rolled back to the profile pass {best.iteration} ran with, "
+            return f"guard: {why}; rolled back to the profile pass {source} ran with"
+        return (f"guard: {why}; rolled back to the profile pass {source} ran with, "
                 f"{law.gain_name} {old:.3g} -> {law.learning_gain:.3g}")
 
 

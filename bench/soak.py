@@ -1,0 +1,184 @@
+"""The soak target of issue 17: does learning last? Every shipped config, 200 passes in simulation
+(100 for configs/scenario-noisy.toml), with the daemon's default law (the [learning] defaults:
+law, initial and the guard on, everything else the config's own) and with the config's own law
+where that is not one of the paper's (pd, asl-pd, railc). configs/sim.toml's own RAILC and
+configs/guard-demo.toml's RAILC at alpha 3 with the guard are run too and reported, not judged.
+
+    .venv/bin/python bench/soak.py                 # everything, a process pool of 2, ~10 min here
+    .venv/bin/python bench/soak.py sim.toml can.toml
+
+Target per run: mean max |e_j| of the last 20 passes <= 1.1 x that of passes 20-39 on every
+joint, no saturated sample, no aborted pass.
+
+Backends: the CAN and serial configs need their emulators in another process; here they run on
+the in-process ``sim`` backend (backend.name = "sim", backend.options dropped) with the config's
+own timing, gains, limits and law, so the wire is not soaked, the loop is. The DMC2610 configs
+are velocity-mode loops, which the torque-mode ``sim`` backend cannot run; they run on the
+emulated card itself (sim_backend/dmc2610, in process, lockstep), built here with make.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per worker
+    os.environ.setdefault(_var, "1")
+
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from railc_hil.app.assemble import make_law, make_reference, make_session  # noqa: E402
+from railc_hil.app.config import Config, LearningSection, load_config  # noqa: E402
+from railc_hil.data.metrics import IterationSummary  # noqa: E402
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SKIP = {"dcs303-modbus.toml"}  # a register map, not a config
+PAPERS_LAWS = {"pd", "asl-pd", "railc"}
+REPORTED_ONLY = {"sim.toml", "guard-demo.toml"}  # their own (paper's) law: shown, not judged
+PASSES = {"scenario-noisy.toml": 100}
+DEFAULT_PASSES = 200
+RATIO_MAX = 1.1
+WIRED = {"can", "modbus"}  # backends whose emulator runs in another process: soaked on "sim"
+
+
+@dataclass(frozen=True)
+class Job:
+    config: str  # file name under configs/
+    law: str  # "default" (the daemon's) or "own"
+    library: str | None  # the emulated DMC2610, for its configs
+
+
+@dataclass(frozen=True)
+class Result:
+    job: Job
+    label: str  # law, start, guard
+    backend: str
+    passes: int
+    early: np.ndarray  # mean max|e_j| of passes 20-39
+    late: np.ndarray  # of the last 20
+    saturated: int
+    aborted: int
+    rollbacks: int
+    seconds: float
+
+    @property
+    def ratio(self) -> np.ndarray:
+        return self.late / self.early
+
+    @property
+    def meets(self) -> bool:
+        return bool(np.all(self.ratio <= RATIO_MAX)) and self.saturated == 0 and self.aborted == 0 \
+            and self.passes == PASSES.get(self.job.config, DEFAULT_PASSES)
+
+
+def daemon_defaults(config: Config) -> Config:
+    """The config with the law, start and guard switch of [learning]'s defaults (what a robot's
+    config that names none gets); the law's own settings stay the config's."""
+    d = LearningSection()
+    data = config.model_dump()
+    data["learning"].update(law=d.law, initial=d.initial)
+    data["learning"]["guard"]["enabled"] = d.guard.enabled
+    return Config.model_validate(data)
+
+
+def soaked(config: Config) -> tuple[Config, str]:
+    """A wired backend replaced by the in-process emulated plant; the backend actually run."""
+    if config.backend.name not in WIRED:
+        return config, config.backend.name
+    data = config.model_dump()
+    data["backend"] = {"name": "sim", "options": {}}
+    return Config.model_validate(data), f"sim (for {config.backend.name})"
+
+
+def run_job(job: Job) -> Result:
+    config = load_config(CONFIGS / job.config)
+    if job.law == "default":
+        config = daemon_defaults(config)
+    config, backend = soaked(config)
+    passes = PASSES.get(job.config, DEFAULT_PASSES)
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        data = config.model_dump()
+        data["store"]["path"], data["output"]["plots"] = str(Path(tmp) / "s.sqlite"), False
+        config = Config.model_validate(data)
+        summaries = _run(config, passes, job.library)
+    lc = config.learning
+    label = f"{lc.law}, {lc.initial}, guard {'on' if lc.guard.enabled else 'off'}"
+    e = np.array([[np.nan if x is None else x for x in s.max_abs_error] for s in summaries], dtype=float)
+    done = len(summaries) == passes
+    early = e[20:40].mean(axis=0) if len(e) >= 40 else np.full(e.shape[1], np.nan)
+    late = e[-20:].mean(axis=0) if done else np.full(e.shape[1], np.nan)
+    return Result(job, label, backend, len(summaries), early, late,
+                  sum(sum(s.saturated_samples) for s in summaries), sum(s.status != "completed" for s in summaries),
+                  sum(s.guard is not None for s in summaries), time.perf_counter() - start)
+
+
+def _run(config: Config, passes: int, library: str | None) -> list[IterationSummary]:
+    if config.backend.name == "dmc2610":
+        from sim_backend.dmc2610.emu import run as card_run
+
+        assert library is not None
+        summaries, card, _ = card_run(config, Path(library), passes)
+        assert card.api_errors() == 0, card.last_error()
+        return summaries
+    reference = make_reference(config)
+    return make_session(config, reference, make_law(config, reference.n_samples, reference=reference)).run(passes)
+
+
+def jobs(names: list[str], library: str | None) -> list[Job]:
+    out = []
+    for name in names:
+        out.append(Job(name, "default", library))
+        own = load_config(CONFIGS / name).learning.law
+        if own not in PAPERS_LAWS or name in REPORTED_ONLY:
+            out.append(Job(name, "own", library))
+    return out
+
+
+def fmt(values: np.ndarray, spec: str) -> str:
+    return " ".join(f"{v:{spec}}" for v in values)
+
+
+def print_table(results: list[Result]) -> None:
+    print("| config | law (start, guard) | backend run | passes | mean max\\|e_j\\| 20-39 | last 20 | last 20 / "
+          "20-39 | sat | aborted | roll-backs | target |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        verdict = "met" if r.meets else "MISSED"
+        if r.job.law == "own" and r.job.config in REPORTED_ONLY:
+            verdict = f"({verdict}; reported)"
+        print(f"| {r.job.config} | {r.label} | {r.backend} | {r.passes} | {fmt(r.early, '.2e')} | {fmt(r.late, '.2e')} "
+              f"| {fmt(r.ratio, '.2f')} | {r.saturated} | {r.aborted} | {r.rollbacks} | {verdict} |")
+
+
+def main(argv: list[str]) -> int:
+    shipped = sorted(p.name for p in CONFIGS.glob("*.toml") if p.name not in SKIP)
+    unknown = [a for a in argv if a not in shipped]
+    if unknown:
+        print(f"unknown config {', '.join(unknown)}; choose from {', '.join(shipped)}", file=sys.stderr)
+        return 2
+    names = argv or shipped
+    with tempfile.TemporaryDirectory() as build:
+        library = None
+        if any(load_config(CONFIGS / n).backend.name == "dmc2610" for n in names):
+            from sim_backend.dmc2610.emu import build_library
+
+            library = str(build_library(Path(build)))
+        start = time.perf_counter()
+        with ProcessPoolExecutor(2) as pool:
+            results = list(pool.map(run_job, jobs(names, library)))
+    print_table(results)
+    print(f"\n{sum(r.meets for r in results if r.job.config not in REPORTED_ONLY or r.job.law == 'default')} of "
+          f"{sum(r.job.config not in REPORTED_ONLY or r.job.law == 'default' for r in results)} judged runs meet the "
+          f"target; {time.perf_counter() - start:.0f} s wall, {sum(r.seconds for r in results):.0f} s in runs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
