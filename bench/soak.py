@@ -62,6 +62,8 @@ class Result:
     passes: int
     early: np.ndarray  # mean max|e_j| of passes 20-39
     late: np.ndarray  # of the last 20
+    blocks: np.ndarray  # of each 20 passes from pass 20 on: a trend, or a wandering, or one event
+    worst: tuple[int, float]  # the pass from 40 on with the largest max|e_j| / early, and that ratio
     saturated: int
     aborted: int
     rollbacks: int
@@ -114,7 +116,10 @@ def run_job(job: Job) -> Result:
     done = len(summaries) == passes
     early = e[20:40].mean(axis=0) if len(e) >= 40 else np.full(e.shape[1], np.nan)
     late = e[-20:].mean(axis=0) if done else np.full(e.shape[1], np.nan)
-    return Result(job, label, backend, len(summaries), early, late,
+    blocks = np.array([e[k:k + 20].mean(axis=0) for k in range(20, len(e) - 19, 20)])
+    tail = e[40:] / early if len(e) > 40 else np.full((1, e.shape[1]), np.nan)
+    k = int(np.nanargmax(np.nanmax(tail, axis=1))) if np.isfinite(tail).any() else 0
+    return Result(job, label, backend, len(summaries), early, late, blocks, (40 + k, float(np.nanmax(tail[k]))),
                   sum(sum(s.saturated_samples) for s in summaries), sum(s.status != "completed" for s in summaries),
                   sum(s.guard is not None for s in summaries), time.perf_counter() - start)
 
@@ -157,6 +162,17 @@ def print_table(results: list[Result]) -> None:
               f"| {fmt(r.ratio, '.2f')} | {r.saturated} | {r.aborted} | {r.rollbacks} | {verdict} |")
 
 
+def print_misses(results: list[Result]) -> None:
+    """For each run that misses: the 20-pass means relative to passes 20-39 (a growing trend is
+    drift; ups and downs are a floor wandering) and the worst pass (one event dominates a mean)."""
+    for r in results:
+        if r.meets or len(r.blocks) == 0:
+            continue
+        rel = " | ".join(fmt(b / r.early, ".2f") for b in r.blocks)
+        print(f"  {r.job.config}, {r.label}: 20-pass means / passes 20-39: {rel}; worst pass from 40: "
+              f"{r.worst[0]} at {r.worst[1]:.3g}x")
+
+
 def main(argv: list[str]) -> int:
     shipped = sorted(p.name for p in CONFIGS.glob("*.toml") if p.name not in SKIP)
     unknown = [a for a in argv if a not in shipped]
@@ -174,6 +190,7 @@ def main(argv: list[str]) -> int:
         with ProcessPoolExecutor(2) as pool:
             results = list(pool.map(run_job, jobs(names, library)))
     print_table(results)
+    print_misses(results)
     print(f"\n{sum(r.meets for r in results if r.job.config not in REPORTED_ONLY or r.job.law == 'default')} of "
           f"{sum(r.job.config not in REPORTED_ONLY or r.job.law == 'default' for r in results)} judged runs meet the "
           f"target; {time.perf_counter() - start:.0f} s wall, {sum(r.seconds for r in results):.0f} s in runs")
