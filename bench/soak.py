@@ -14,7 +14,8 @@ Backends: the CAN and serial configs need their emulators in another process; he
 the in-process ``sim`` backend (backend.name = "sim", backend.options dropped) with the config's
 own timing, gains, limits and law, so the wire is not soaked, the loop is. The DMC2610 configs
 are velocity-mode loops, which the torque-mode ``sim`` backend cannot run; they run on the
-emulated card itself (sim_backend/dmc2610, in process, lockstep), built here with make.
+emulated card itself (tests/dmc2610_lockstep.py: the card served in this process, lockstep),
+built here with make. Written for main's layout of the DMC2610 emulator (sim_backend/dmc2610/host.py).
 """
 
 from __future__ import annotations
@@ -126,7 +127,7 @@ def run_job(job: Job) -> Result:
 
 def _run(config: Config, passes: int, library: str | None) -> list[IterationSummary]:
     if config.backend.name == "dmc2610":
-        from sim_backend.dmc2610.emu import run as card_run
+        from tests.dmc2610_lockstep import run as card_run  # the in-process card runner, beside the tests
 
         assert library is not None
         summaries, card, _ = card_run(config, Path(library), passes)
@@ -183,7 +184,7 @@ def main(argv: list[str]) -> int:
     with tempfile.TemporaryDirectory() as build:
         library = None
         if any(load_config(CONFIGS / n).backend.name == "dmc2610" for n in names):
-            from sim_backend.dmc2610.emu import build_library
+            from sim_backend.dmc2610.host import build_library
 
             library = str(build_library(Path(build)))
         start = time.perf_counter()
