@@ -4,8 +4,10 @@ law, initial and the guard on, everything else the config's own) and with the co
 where that is not one of the paper's (pd, asl-pd, railc). configs/sim.toml's own RAILC and
 configs/guard-demo.toml's RAILC at alpha 3 with the guard are run too and reported, not judged.
 
-    .venv/bin/python bench/soak.py                 # everything, a process pool of 2, ~10 min here
-    .venv/bin/python bench/soak.py sim.toml can.toml
+    .venv/bin/python -m bench.soak                 # everything, a process pool of 2, ~10 min here
+    .venv/bin/python -m bench.soak sim.toml can.toml
+
+(as a module from the checkout's root: the DMC2610 runner is imported from tests/)
 
 Target per run: mean max |e_j| of the last 20 passes <= 1.1 x that of passes 20-39 on every
 joint, no saturated sample, no aborted pass.
