@@ -1,7 +1,7 @@
 """Per-pass max errors of the learning laws in velocity mode on the emulated DMC2610, in SI units
 and in encoder counts, at 1 kHz and at 10 ms.
 
-    .venv/bin/python bench/dmc2610_report.py [--passes 16] [--laws railc-q,railc] [--configs dmc2610.toml,...]
+    .venv/bin/python -m bench.dmc2610_report [--passes 16] [--laws railc-q,railc] [--configs dmc2610.toml,...]
                                              [--set section.key=JSON ...]
 
 Builds the emulated library (make, into a temporary folder) and runs configs/dmc2610.toml and

@@ -1,7 +1,7 @@
 """The model-based learning targets (issue 17), measured; the numbers of docs/learning.md section 4:
 
-    .venv/bin/python bench/learning_targets.py                 # every section, about 8 minutes here
-    .venv/bin/python bench/learning_targets.py sim cost        # some of them
+    .venv/bin/python -m bench.learning_targets                 # every section, about 8 minutes here
+    .venv/bin/python -m bench.learning_targets sim cost        # some of them
 
 Sections (all deterministic; noilc starts from the model's inverse dynamics; "+guard": with the
 divergence guard on, which the soak needs, elsewhere off to show the law alone):
