@@ -78,7 +78,8 @@ def test_sigkill_mid_pass_then_resume_continues_bit_exact(tmp_path) -> None:
     assert integrity(db) == "ok"
     with Store(db) as store:
         (killed,) = store.runs()
-        assert killed.status == "running"  # it never got to say otherwise
+        # it never got to say so; opening the store found its process gone
+        assert killed.status == "interrupted" and f"pid {proc.pid}" in killed.reason, killed
         last = store.last_completed(killed.id)
         stored = store.summaries(killed.id)
         assert 2 <= len(stored) < passes
@@ -109,7 +110,7 @@ def test_sigkill_mid_pass_then_resume_continues_bit_exact(tmp_path) -> None:
     listed = railc("runs", "--config", str(cfg), cwd=tmp_path)
     lines = listed.stdout.splitlines()[1:]
     assert listed.returncode == 0 and len(lines) == 2
-    assert lines[0].split()[:1] == ["1"] and " running " in lines[0]
+    assert lines[0].split()[:1] == ["1"] and " interrupted " in lines[0] and "ended without closing" in lines[0]
     assert " completed " in lines[1] and lines[1].split()[7] == "1"  # resumed from run 1
 
 

@@ -55,7 +55,7 @@ def test_round_trip_is_bit_exact(tmp_path) -> None:
 def test_wal_mode_and_version(tmp_path) -> None:
     with Store(tmp_path / "s.sqlite") as store:
         assert store.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 2
+        assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 3
         assert store.integrity_check() == "ok"
 
 
@@ -151,7 +151,7 @@ def test_migration_from_v1_keeps_data(tmp_path) -> None:
     path = tmp_path / "v1.sqlite"
     v1_summary = make_v1_file(path, ff)
     with Store(path) as store:
-        assert store.schema_version() == 2
+        assert store.schema_version() == SCHEMA_VERSION
         assert store.integrity_check() == "ok"
         assert store.db.execute("PRAGMA foreign_key_check").fetchall() == []
         assert {"resumed_from", "status", "reason"} <= set(columns(store.db, "runs"))
@@ -169,8 +169,8 @@ def test_migration_from_v1_keeps_data(tmp_path) -> None:
         store.commit_iteration(1, summary(1), profile(1, 1, rng), signals(rng))
         assert set(store.signals(1, 1)) == set(SIGNAL_NAMES)
         assert new_run(store, resumed_from=1) == 2
-    with Store(path) as store:  # reopening a v2 file migrates nothing
-        assert store.schema_version() == 2 and len(store.summaries(1)) == 2
+    with Store(path) as store:  # reopening a migrated file migrates nothing
+        assert store.schema_version() == SCHEMA_VERSION and len(store.summaries(1)) == 2
 
 
 def test_fresh_and_migrated_schemas_are_identical(tmp_path) -> None:
@@ -185,7 +185,7 @@ def test_failed_migration_leaves_v1_intact(tmp_path, monkeypatch) -> None:
     make_v1_file(path, np.ones((N, NAX)))
     broken = (*store_module.MIGRATIONS[2], "ALTER TABLE no_such_table ADD COLUMN x")
     monkeypatch.setitem(store_module.MIGRATIONS, 2, broken)
-    with pytest.raises(sqlite3.OperationalError):
+    with pytest.raises(StoreError, match="no_such_table"):
         Store(path)
     raw = sqlite3.connect(path)
     assert raw.execute("SELECT version FROM schema_version").fetchone()[0] == 1
@@ -194,7 +194,7 @@ def test_failed_migration_leaves_v1_intact(tmp_path, monkeypatch) -> None:
     raw.close()
     monkeypatch.undo()
     with Store(path) as store:  # the real migration still works afterwards
-        assert store.schema_version() == 2 and store.integrity_check() == "ok"
+        assert store.schema_version() == SCHEMA_VERSION and store.integrity_check() == "ok"
 
 
 # -- iterations, signals, retention ----------------------------------------------------------

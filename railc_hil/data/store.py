@@ -25,10 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from railc_hil.data import run_owner
 from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.run_owner import Owner
 from railc_hil.data.states import PassStatus, RunStatus
+from railc_hil.data.store_identity import APPLICATION_ID, Identity, Kind, Layout, StoreRefused, identify, layout
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 # Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
 SCHEMA_V1: tuple[str, ...] = (
@@ -96,13 +99,51 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     FOREIGN KEY (run_id, iteration) REFERENCES iterations(run_id, iteration)
 )""",
     ),
+    3: (
+        "ALTER TABLE runs ADD COLUMN owner_pid INTEGER",
+        "ALTER TABLE runs ADD COLUMN owner_boot_id TEXT",
+        "ALTER TABLE runs ADD COLUMN owner_started INTEGER",
+        # which process a 'running' run of an older version had is unknown; as for version 2
+        "UPDATE runs SET status = 'interrupted', reason = 'left running before schema version 3 recorded its process'"
+        " WHERE status = 'running'",
+    ),
 }
+LEGACY_VERSIONS = (1, 2)  # versions written before the store carried APPLICATION_ID and user_version
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")  # signal names become npz keys and CSV columns
 
 
 class StoreError(RuntimeError):
     """A store that cannot be used as asked; the message names the problem."""
+
+
+def _sqlite_problem(exc: sqlite3.Error) -> str:
+    text = str(exc)
+    if "locked" in text or "busy" in text:
+        return f"busy: another process holds it locked ({text})"
+    if "readonly" in text or "unable to open" in text:
+        return f"cannot be written ({text}): the store needs its file and folder writable for its -wal and -shm files"
+    return text
+
+
+def _legacy_layouts() -> dict[int, Layout]:
+    """The tables and columns of each legacy version, built in memory from the same DDL
+    (once, at import: those versions are history and never change)."""
+    found = {}
+    db = sqlite3.connect(":memory:")
+    try:
+        for statement in SCHEMA_V1:
+            db.execute(statement)
+        for version in LEGACY_VERSIONS:
+            for statement in MIGRATIONS.get(version, ()):
+                db.execute(statement)
+            found[version] = layout(db)
+    finally:
+        db.close()
+    return found
+
+
+LEGACY_LAYOUTS = _legacy_layouts()
 
 
 def array_checksum(array: np.ndarray) -> str:
@@ -150,15 +191,31 @@ _RUN_COLUMNS = (
 
 
 class Store:
+    """A railc-hil store at ``path``; a file that is not one is refused untouched
+    (railc_hil/data/store_identity.py). Opening also closes the runs that a killed process
+    left 'running' (railc_hil/data/run_owner.py)."""
+
     def __init__(self, path: Path) -> None:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
+        try:
+            identity = identify(path, LEGACY_LAYOUTS)
+        except StoreRefused as exc:
+            raise StoreError(f"store.path: {exc}") from exc
+        try:
+            if identity.kind is Kind.NEW:
+                path.parent.mkdir(parents=True, exist_ok=True)
+            self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
+        except (OSError, sqlite3.Error) as exc:
+            raise StoreError(f"store.path: {path}: cannot open: {exc}") from exc
         try:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA foreign_keys=ON")
-            self._ensure_schema()
+            self._ensure_schema(identity)
+            self._close_stale_runs()
+        except sqlite3.Error as exc:
+            self.db.close()
+            raise StoreError(f"store.path: {path}: {_sqlite_problem(exc)}") from exc
         except BaseException:
             self.db.close()
             raise
@@ -194,16 +251,19 @@ class Store:
 
     # -- schema ------------------------------------------------------------------------------
 
-    def _ensure_schema(self) -> None:
-        """Create (as v1) or migrate to SCHEMA_VERSION, all in one transaction."""
+    def _ensure_schema(self, identity: Identity) -> None:
+        """Create (as v1) or migrate to SCHEMA_VERSION, all in one transaction, and mark the file
+        as ours. What was identified is checked again under the lock: another process may have
+        created the store in between."""
         with self.transaction() as db:
-            exists = db.execute(
-                "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
-            ).fetchone()
-            if not exists:
+            app_id = db.execute("PRAGMA application_id").fetchone()[0]
+            empty = db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0] == 0
+            if app_id == 0 and empty and identity.kind is Kind.NEW:
                 for statement in SCHEMA_V1:
                     db.execute(statement)
                 db.execute("INSERT INTO schema_version VALUES (1)")
+            elif app_id != APPLICATION_ID and identity.kind is not Kind.LEGACY:
+                raise StoreError(f"store.path: {self.path}: changed while being opened; not a railc-hil store")
             rows = db.execute("SELECT version FROM schema_version").fetchall()
             if len(rows) != 1:
                 raise StoreError(f"{self.path}: schema_version holds {len(rows)} rows, expected 1")
@@ -212,10 +272,28 @@ class Store:
                 raise StoreError(
                     f"{self.path}: schema version {version} is newer than this railc-hil ({SCHEMA_VERSION})"
                 )
+            user_version = db.execute("PRAGMA user_version").fetchone()[0]
+            if app_id == APPLICATION_ID and user_version != version:
+                raise StoreError(f"{self.path}: user_version {user_version} disagrees with schema version {version}")
             for target in range(version + 1, SCHEMA_VERSION + 1):
                 for statement in MIGRATIONS[target]:
                     db.execute(statement)
                 db.execute("UPDATE schema_version SET version = ?", (target,))
+            db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+    def _close_stale_runs(self) -> None:
+        """Runs still 'running' whose process is certainly gone become 'interrupted'."""
+        rows = self.db.execute(
+            "SELECT id, owner_pid, owner_boot_id, owner_started FROM runs WHERE status = 'running'").fetchall()
+        gone = [(run_id, pid) for run_id, pid, boot, started in rows if run_owner.is_gone(Owner(pid, boot, started))]
+        if not gone:
+            return
+        with self.transaction() as db:
+            for run_id, pid in gone:
+                db.execute("UPDATE runs SET status = 'interrupted', reason = ? WHERE id = ? AND status = 'running'",
+                           (f"its process (pid {pid}) ended without closing the run: killed, crashed or the "
+                            "machine restarted", run_id))
 
     def schema_version(self) -> int:
         return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])
@@ -240,9 +318,10 @@ class Store:
         with self.transaction() as db:
             if resumed_from is not None:
                 self._require_run(resumed_from)
+            owner = run_owner.current()
             cur = db.execute(
                 "INSERT INTO runs (created_at, law, backend, n_axes, sample_time, n_samples, config_toml,"
-                " resumed_from) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                " resumed_from, owner_pid, owner_boot_id, owner_started) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     datetime.now(UTC).isoformat(),
                     law,
@@ -252,6 +331,9 @@ class Store:
                     n_samples,
                     config_toml,
                     resumed_from,
+                    owner.pid,
+                    owner.boot_id,
+                    owner.started,
                 ),
             )
             return int(cur.lastrowid)
