@@ -6,12 +6,14 @@ ticks before and after it, not the whole 2 pi of the experiment."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
 import pytest
 
 from railc_hil.data.store import Store
+from railc_hil.hal.axes import BackendUnavailable
 from railc_hil.hal.registry import BackendError
 from sim_backend.modbus.process import SerialPlantProcess
 from tests.modbus_hil import SHORT, experiment, run, with_ports
@@ -129,18 +131,33 @@ def test_a_wrong_port_path_is_a_clear_error(tmp_path) -> None:
     regular.write_text("")
     for port, message in ((str(tmp_path / "nope"), "No such file or directory"),
                           (str(regular), "Inappropriate ioctl for device")):
-        with pytest.raises(BackendError, match=f"backend.options.ports\\[0\\]: cannot open serial port '{port}'") as e:
+        opening = f"backend.options.ports\\[0\\]: cannot open serial port '{port}'"
+        with pytest.raises(BackendUnavailable, match=opening) as e:
             run(with_ports(path, [port, port, port]), 1)
         assert message in str(e.value)
 
 
-def test_the_cli_reports_a_wrong_port_and_exits_2(tmp_path) -> None:
+def test_an_open_error_names_the_port_that_failed(tmp_path) -> None:
+    """Port 0 opens (a pseudo-terminal), port 1 does not: the error is about ports[1]."""
+    path = experiment(tmp_path, **SHORT)
+    master, slave = os.openpty()
+    try:
+        good, bad = os.ttyname(slave), str(tmp_path / "gone")
+        with pytest.raises(BackendUnavailable, match=f"backend.options.ports\\[1\\]: cannot open serial port '{bad}'"):
+            run(with_ports(path, [good, bad, bad]), 1)
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_the_cli_reports_a_wrong_port_and_exits_4(tmp_path) -> None:
     path = experiment(tmp_path, **SHORT)
     path.write_text(path.read_text().replace('"unset"', f'"{tmp_path}/nope"'))
     done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "run", "--config", str(path)], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)
-    assert done.returncode == 2
-    assert f"error: backend.options.ports[0]: cannot open serial port '{tmp_path}/nope'" in done.stderr
+    assert done.returncode == 4  # the backend cannot be reached: not bad input (railc_hil/app/exit_codes.py)
+    assert f"error: backend unavailable: backend.options.ports[0]: cannot open serial port '{tmp_path}/nope'" \
+        in done.stderr
     with Store(tmp_path / "var/railc-hil.sqlite") as store:  # no run is left 'running' by a failed open
         runs = store.runs()
     assert [r.status for r in runs] == ["aborted"]

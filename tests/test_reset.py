@@ -120,10 +120,17 @@ def test_reset_that_cannot_settle_aborts(tmp_path, extra) -> None:
 
 
 def test_trip_during_the_reset_move_aborts(tmp_path) -> None:
-    """q2 moves from 0 to q_d(0) = 1 rad through a position limit at 0.5."""
-    with make_rig(move_config("[safety]\nposition_max = [3.5, 0.5, 2.0]\n"), tmp_path) as rig:
+    """q2 moves from 0 to q_d(0) = 1 rad and cannot follow the move within 1e-4 rad."""
+    with make_rig(move_config("[safety]\nfollowing_error_max = [2.0, 1e-4, 2.0]\n"), tmp_path) as rig:
         reason = assert_reset_aborted(rig, "during reset: ")
-        assert reason.startswith("during reset: position limit on q2: 0.5")
+        assert reason.startswith("during reset: following error limit on q2")
+
+
+def test_a_reset_target_outside_the_limits_is_refused_before_moving(tmp_path) -> None:
+    """q_d(0) = 1 rad on q2 beyond a position limit at 0.5: the move does not start."""
+    with make_rig(move_config("[safety]\nposition_max = [3.5, 0.5, 2.0]\n"), tmp_path) as rig:
+        reason = assert_reset_aborted(rig, "the reset's target is 1 on axis 2, outside the position limits")
+        assert "not moving" in reason
 
 
 def test_pass_aborted_after_a_move_keeps_its_reset_error(tmp_path) -> None:

@@ -84,7 +84,8 @@ def test_trip_ends_safely_and_keeps_earlier_passes(tmp_path, name) -> None:
         assert_aborted_safely(rig, trip, pattern)
 
 
-@pytest.mark.parametrize("name", ["nan-feedback", "push-following-error", "tight-position-limit"])
+# (a reference outside the limits, as in tight-position-limit, is bad input: tests/test_hostile_inputs.py)
+@pytest.mark.parametrize("name", ["nan-feedback", "push-following-error", "push-position"])
 def test_cli_run_exits_3_with_the_reason(tmp_path, name) -> None:
     extra, trip, pattern = TRIPS[name]
     cfg = tmp_path / "c.toml"

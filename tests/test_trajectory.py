@@ -129,15 +129,18 @@ def write(path: Path, text: str) -> Path:
     return path
 
 
-def quadratic_csv(tmp_path: Path, ts: float = 0.01, n: int = 6, derivatives: bool = False) -> Path:
-    """q1 = 3 t^2, q2 = 1 - t: np.gradient with edge_order=2 differentiates these exactly."""
+def quadratic_csv(tmp_path: Path, ts: float = 0.01, n: int = 6, derivatives: bool = False,
+                  wrong: bool = False) -> Path:
+    """q1 = 3 t^2, q2 = 1 - t: np.gradient with edge_order=2 differentiates these exactly. Given
+    derivatives are the true ones marked by offsets of 1e-3 (inside the consistency tolerance),
+    or, ``wrong``, values that integrate to something else entirely."""
     header = "t,q1,q2" + (",qdot1,qdot2,qddot1,qddot2" if derivatives else "")
     lines = [header]
     for k in range(n):
         t = k * ts
         row = [t, 3 * t * t, 1 - t]
         if derivatives:
-            row += [100 + k, 200 + k, 7.0, 8.0]  # deliberately not the true derivatives
+            row += [100 + k, 200 + k, 7.0, 8.0] if wrong else [6 * t + 1e-3, -1 + 1e-3, 6 + 1e-3, 1e-3]
         lines.append(",".join(repr(float(x)) for x in row))
     return write(tmp_path / "ref.csv", "\n".join(lines) + "\n")
 
@@ -155,9 +158,14 @@ def test_from_csv_computes_missing_derivatives(tmp_path: Path) -> None:
 
 def test_from_csv_uses_given_derivatives(tmp_path: Path) -> None:
     ref = from_csv(quadratic_csv(tmp_path, derivatives=True), 0.01, 2)
-    np.testing.assert_array_equal(ref.qdot[:, 0], 100 + np.arange(6))
-    np.testing.assert_array_equal(ref.qdot[:, 1], 200 + np.arange(6))
-    np.testing.assert_array_equal(ref.qddot, np.tile([7.0, 8.0], (6, 1)))
+    t = np.arange(6) * 0.01
+    np.testing.assert_array_equal(ref.qdot[:, 0], 6 * t + 1e-3)  # as given, not computed
+    np.testing.assert_array_equal(ref.qdot[:, 1], np.full(6, -1 + 1e-3))
+    np.testing.assert_array_equal(ref.qddot, np.tile([6 + 1e-3, 1e-3], (6, 1)))
+
+
+def test_from_csv_refuses_derivatives_that_do_not_integrate_to_q(tmp_path: Path) -> None:
+    expect_error(quadratic_csv(tmp_path, derivatives=True, wrong=True), 0.01, 2, "qdot1 does not match q1")
 
 
 def test_from_csv_column_order_and_whitespace(tmp_path: Path) -> None:
@@ -226,7 +234,7 @@ def test_from_csv_empty_file(tmp_path: Path) -> None:
 
 
 def test_from_csv_header_only(tmp_path: Path) -> None:
-    expect_error(write(tmp_path / "r.csv", "t,q1\n"), 0.01, 1, "at least two data rows")
+    expect_error(write(tmp_path / "r.csv", "t,q1\n"), 0.01, 1, "at least three data rows")
 
 
 def test_reference_error_is_a_value_error() -> None:

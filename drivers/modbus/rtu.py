@@ -146,8 +146,9 @@ class ModbusAxes(AxisGroup):
             for path in self.options.ports:
                 self.links.append(Link(path, self.map.line, self.timing, self.options.enforce_gaps, self.stats))
         except LinkError as exc:
+            failed = len(self.links)  # before _close() empties the list
             self._close()
-            raise BackendError(f"backend.options.ports[{len(self.links)}]: {exc}") from exc
+            raise BackendError(f"backend.options.ports[{failed}]: {exc}") from exc
         try:
             status = self._status_words()
         except ModbusFault as exc:

@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from railc_hil.app import limits_check
 from railc_hil.app.config import N_AXES, Config, ConfigError, CsvReference, SinusoidReference, StepReference
 from railc_hil.control import trajectory
 from railc_hil.control.enhanced import EnhancedRailc
@@ -149,7 +150,7 @@ def make_rig(config: Config, axes: AxisGroup | None = None) -> Rig:
     recorded), with the configured limits, supervisor, clock and reset."""
     limits = make_limits(config)
     return Rig(axes if axes is not None else create_backend(config), limits, make_supervisor(config, limits),
-               make_clock(config), config.reset, make_arm(config).gravity)
+               make_clock(config), config.reset, make_arm(config).gravity, limits_check.max_samples(N_AXES))
 
 
 def make_session(

@@ -9,7 +9,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import NoReturn, TextIO
 
 import numpy as np
 
@@ -20,24 +20,26 @@ from railc_hil.app.assemble import (
     stable_gain_scale,
     with_overrides,
 )
-from railc_hil.app.config import Config, ConfigError, load_config
+from railc_hil.app.config import Config, ConfigError, load_config, read_config_text
+from railc_hil.app.exit_codes import ExitCode
 from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference, ReferenceError
-from railc_hil.data.export import export_run
+from railc_hil.data.export import ExportError, export_run
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import ProfileError
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import PassStatus, RunStatus
 from railc_hil.data.store import Store, StoreError
+from railc_hil.hal.axes import BackendUnavailable
 from railc_hil.hal.registry import BackendError, emulator_server
 from railc_hil.report import plots, table1
-from railc_hil.runtime.session import EXIT_ABORTED, Session
+from railc_hil.runtime.session import Session
 from railc_hil.telemetry import monitor
 from railc_hil.telemetry.publisher import TelemetryError
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
-EXIT_USAGE = 2
+BAD_INPUT = (ConfigError, ReferenceError, BackendError, StoreError, ProfileError, TelemetryError, ExportError)
 
 
 class Progress:
@@ -167,7 +169,7 @@ def write_plots(config: Config, reference: Reference, outcome: RunOutcome, human
 
 
 def exit_code(outcome: RunOutcome) -> int:
-    return EXIT_ABORTED if outcome.status == RunStatus.ABORTED else 0
+    return ExitCode.ABORTED if outcome.status == RunStatus.ABORTED else ExitCode.OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -228,7 +230,7 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     from railc_hil.app.daemon import run_daemon
 
     config = load_config(args.config)
-    return run_daemon(config, args.config.read_text())
+    return run_daemon(config, read_config_text(args.config))
 
 
 def cmd_sim_plant(args: argparse.Namespace) -> int:
@@ -250,11 +252,29 @@ def warn_if_unstable(config: Config, reference: Reference) -> None:
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
     config = load_config(args.config)
     config = with_overrides(config, iterations=args.iterations, law=getattr(args, "law", None))
-    return config, args.config.read_text()
+    return config, read_config_text(args.config)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse's errors as one line (status 2), like every other bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(ExitCode.USAGE, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def positive_int(text: str) -> int:
+    """A count or a run id: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1 or str(value) != text.strip().lstrip("+"):
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="railc-hil", description=__doc__)
+    parser = Parser(prog="railc-hil", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     def with_config(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -263,14 +283,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     def common(p: argparse.ArgumentParser) -> None:
         with_config(p)
-        p.add_argument("--iterations", type=int, help="passes to run (overrides run.iterations)")
+        p.add_argument("--iterations", type=positive_int, help="passes to run (overrides run.iterations)")
         p.add_argument("--json", action="store_true", help="one JSON object per iteration on stdout")
 
     run = sub.add_parser("run", help="run the learning loop on the configured backend")
     common(run)
     run.add_argument("--law", choices=LAWS, help="learning law (overrides learning.law)")
     start = run.add_mutually_exclusive_group()
-    start.add_argument("--resume", type=int, metavar="RUN", help="continue from RUN's last completed pass")
+    start.add_argument("--resume", type=positive_int, metavar="RUN", help="continue from RUN's last completed pass")
     start.add_argument("--profile", type=Path, metavar="FILE", help="start from a profile file (.npz)")
     run.set_defaults(func=cmd_run)
 
@@ -285,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     runs.set_defaults(func=cmd_runs)
 
     export = with_config(sub.add_parser("export", help="export a stored run to CSV files or one NPZ"))
-    export.add_argument("run", type=int, metavar="RUN")
+    export.add_argument("run", type=positive_int, metavar="RUN")
     export.add_argument("--format", choices=("csv", "npz"), default="npz")
     export.add_argument("-o", "--output", type=Path, help="file (npz) or folder (csv)")
     export.set_defaults(func=cmd_export)
@@ -305,17 +325,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    """Run a command; every expected failure is one line on stderr and a status of
+    railc_hil.app.exit_codes, never a traceback."""
     try:
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
         return args.func(args)
     except ConfigError as exc:
         for line in exc.lines:
             print(f"config error: {line}", file=sys.stderr)
-        return EXIT_USAGE
-    except (ReferenceError, BackendError, StoreError, ProfileError, TelemetryError) as exc:
+        return ExitCode.USAGE
+    except BAD_INPUT as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return ExitCode.USAGE
+    except BackendUnavailable as exc:
+        print(f"error: backend unavailable: {exc}", file=sys.stderr)
+        return ExitCode.BACKEND_UNAVAILABLE
+    except KeyboardInterrupt:
+        print("railc-hil: interrupted (Ctrl-C) during start-up; no drive was enabled", file=sys.stderr)
+        return ExitCode.INTERRUPTED
 
 
 if __name__ == "__main__":

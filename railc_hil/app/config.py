@@ -22,6 +22,8 @@ from pydantic import (
     model_validator,
 )
 
+from railc_hil.app import limits_check
+
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -294,6 +296,14 @@ class Config(Strict):
         if self.telemetry.enabled and self.telemetry.sample_rate * self.timing.sample_time > 1:
             wrong.append(f"telemetry.sample_rate: {self.telemetry.sample_rate:g} Hz is above the loop rate "
                          f"{1 / self.timing.sample_time:g} Hz")
+        r = self.reset
+        if len(r.max_velocity) == len(s.velocity_max) and any(
+            v > vmax for v, vmax in zip(r.max_velocity, s.velocity_max)
+        ):
+            wrong.append("reset.max_velocity: must not exceed safety.velocity_max on any axis (the supervisor "
+                         "would trip the reset move)")
+        if not wrong:  # sizes only of a config whose lists are whole
+            wrong += limits_check.config_problems(self, N_AXES)
         if wrong:
             raise ValueError("; ".join(wrong))
         return self
@@ -312,6 +322,8 @@ def parse_config(text: str, source: str = "<config>", base_dir: Path | None = No
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError([f"{source}: not valid TOML: {exc}"]) from exc
+    except (RecursionError, ValueError) as exc:  # arrays nested thousands deep; integers of thousands of digits
+        raise ConfigError([f"{source}: not a usable TOML file: {type(exc).__name__}: {exc}"]) from exc
     try:
         config = Config.model_validate(data)
     except ValidationError as exc:
@@ -326,12 +338,29 @@ def parse_config(text: str, source: str = "<config>", base_dir: Path | None = No
     return config
 
 
-def load_config(path: Path) -> Config:
+MAX_CONFIG_BYTES = 1 << 20  # a config is a page of TOML; this refuses /dev/zero and the like before reading
+
+
+def read_config_text(path: Path) -> str:
+    """The config file's text: a regular file of at most MAX_CONFIG_BYTES, UTF-8 (as TOML is)."""
     try:
-        text = path.read_text()
+        if not path.is_file():
+            raise ConfigError([f"{path}: cannot read config: " + ("not a regular file" if path.exists()
+                                                                   else "No such file or directory")])
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError([f"{path}: config is {path.stat().st_size} bytes, more than {MAX_CONFIG_BYTES}"])
+        data = path.read_bytes()
     except OSError as exc:
         raise ConfigError([f"{path}: cannot read config: {exc.strerror}"]) from exc
-    return parse_config(text, str(path), path.parent)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError([f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
+                           "TOML files are UTF-8"]) from exc
+
+
+def load_config(path: Path) -> Config:
+    return parse_config(read_config_text(path), str(path), path.parent)
 
 
 def _describe(source: str, err: Any) -> list[str]:

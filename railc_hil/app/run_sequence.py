@@ -12,16 +12,18 @@ from pathlib import Path
 
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config
-from railc_hil.control.laws import LawState, LearningLaw
+from railc_hil.app.start_checks import check_reference, starting_state
+from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary
-from railc_hil.data.profile_file import check_profile_fits, read_profile
+from railc_hil.data.profile_file import read_profile
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
-from railc_hil.data.store import Store, StoredProfile
+from railc_hil.data.store import Store
+from railc_hil.hal.axes import AxisGroup
 from railc_hil.hal.registry import create_backend
 from railc_hil.runtime.session import Session
-from railc_hil.telemetry.publisher import start_telemetry
+from railc_hil.telemetry.publisher import Telemetry, TelemetryOff, start_telemetry
 
 
 @dataclass(frozen=True)
@@ -56,42 +58,27 @@ class RunObserver:
         """The axes are closed; called also when the run ended in an exception."""
 
 
-def starting_state(store: Store, reference: Reference, resume: int | None, profile: Path | None) -> LawState | None:
-    """The law state to continue from: a stored run's last completed pass, or a profile file;
-    refused (ProfileError) when its shape, axis count or sample time does not fit."""
-    if resume is None and profile is None:
-        return None
-    stored: StoredProfile = store.last_completed(resume) if resume is not None else read_profile(profile)
-    source = f"run {resume}" if resume is not None else str(profile)
-    check_profile_fits(stored, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
-    return LawState(stored.iteration + 1, stored.kp, stored.kd, stored.feedforward)
-
-
 def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunObserver) -> RunResult:
+    """Everything that can be checked is checked before the store is opened or the backend made
+    (a bad reference or profile file stores nothing); a Ctrl-C before the session's own signal
+    handling leaves its run 'interrupted' and no drive enabled."""
     reference = make_reference(config)
+    check_reference(config, reference)
     law = make_law(config, reference.n_samples)
+    from_file = read_profile(plan.profile, (reference.n_samples, reference.n_axes)) if plan.profile else None
     with start_telemetry(config) as telemetry, Store(config.store.path) as store:
-        state = starting_state(store, reference, plan.resume, plan.profile)
-        if state is not None:
-            law.load_state(state)
+        start = store.last_completed(plan.resume) if plan.resume is not None else from_file
+        if start is not None:
+            source = f"run {plan.resume}" if plan.resume is not None else str(plan.profile)
+            law.load_state(starting_state(config, reference, start, source, plan.passes))
         axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text, resumed_from=plan.resume)
-        published = telemetry.session_hooks(run_id, law, reference.sample_time)
-        observer.started(run_id, law, reference, state is not None)
-
-        def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
-            observer.on_pass(summary, signals)
-            published.on_pass(summary, signals)
-
-        def on_status(state: LoopState, iteration: int, reason: str | None) -> None:
-            observer.on_status(state, iteration, reason)
-            if published.on_status is not None:
-                published.on_status(state, iteration, reason)
-
-        session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
-                               published.on_sample, on_status, axes=axes)
-        session.stop_on_signals()
+        try:
+            session = _start(config, reference, law, store, run_id, telemetry, observer, axes, start is not None)
+        except KeyboardInterrupt:
+            store.set_run_status(run_id, RunStatus.INTERRUPTED, "stopped by SIGINT during start-up, no drive enabled")
+            raise
         try:
             with store.recording_failure(run_id):
                 session.run(plan.passes, plan.period)
@@ -100,3 +87,24 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
         status, reason = session.outcome()
         store.set_run_status(run_id, status, reason)
     return RunResult(run_id, status, reason)
+
+
+def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,
+           telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup, resumed: bool) -> Session:
+    """The session of a recorded run, wired to the observer and telemetry, stopping on signals."""
+    published = telemetry.session_hooks(run_id, law, reference.sample_time)
+    observer.started(run_id, law, reference, resumed)
+
+    def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
+        observer.on_pass(summary, signals)
+        published.on_pass(summary, signals)
+
+    def on_status(state: LoopState, iteration: int, reason: str | None) -> None:
+        observer.on_status(state, iteration, reason)
+        if published.on_status is not None:
+            published.on_status(state, iteration, reason)
+
+    session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
+                           published.on_sample, on_status, axes=axes)
+    session.stop_on_signals()
+    return session

@@ -13,6 +13,7 @@ and every kind is capped per joint, because the gain a sampled loop tolerates is
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -33,12 +34,17 @@ class GainSchedule:
             return self.beta
         if self.kind == "affine":
             return self.beta + self.slope * iteration
-        return self.beta * self.ratio**iteration
+        try:
+            return self.beta * self.ratio**iteration
+        except OverflowError:  # ratio**i past the float range: capped gains stay at their caps
+            return math.inf
 
     def next_gains(self, iteration: int, kp: Gains, kd: Gains) -> tuple[Gains, Gains]:
         """Gains for pass iteration+1 from those of pass ``iteration``."""
         b = self.factor(iteration)
-        return _capped([b * k for k in kp], self.kp_max), _capped([b * k for k in kd], self.kd_max)
+        # a zero gain stays zero (inf * 0 would be NaN); the config refuses uncapped overflow
+        return _capped([b * k if k else 0.0 for k in kp], self.kp_max), _capped([b * k if k else 0.0 for k in kd],
+                                                                                self.kd_max)
 
 
 def _capped(gains: list[float], cap: Gains | None) -> Gains:

@@ -8,6 +8,7 @@ thing Python can do.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,37 +112,36 @@ def periodic_step(
     return Reference(sample_time, shape[:, None] * a, slope[:, None] * a, curve[:, None] * a)
 
 
-def from_csv(path: Path, sample_time: float, n_axes: int) -> Reference:
+def from_csv(path: Path, sample_time: float, n_axes: int, max_samples: int | None = None) -> Reference:
     """Columns ``t, q1..qn`` and optionally ``qdot1..qdotn`` and ``qddot1..qddotn`` (SI units).
 
     Missing derivatives are computed with second-order central differences (np.gradient),
     which is exact for the quadratic segments a planner typically emits and otherwise O(Ts^2).
     The grid must start at 0 and be uniform with the loop's sample time, because the learned
-    profile is indexed by sample, not interpolated.
+    profile is indexed by sample, not interpolated. Given derivatives must integrate to the
+    signal they belong to (``CONSISTENCY``). Every other column, a column named twice and a
+    partial set of derivatives are refused: otherwise a typo would silently be ignored, or the
+    last of two columns would win. ``max_samples`` bounds the file before it is read.
     """
     where = f"reference {path}"
-    try:
-        with open(path, newline="") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise ReferenceError(f"{where}: cannot read: {exc.strerror}") from exc
+    rows = _csv_rows(Path(path), where, n_axes, max_samples)
     if not rows:
         raise ReferenceError(f"{where}: file is empty")
     header = [h.strip() for h in rows[0]]
-    needed = ["t"] + [f"q{j + 1}" for j in range(n_axes)]
-    missing = [c for c in needed if c not in header]
-    if missing:
-        raise ReferenceError(f"{where}: missing columns {', '.join(missing)} (header: {', '.join(header)})")
+    _check_columns(where, header, n_axes)
     body = [(i + 2, r) for i, r in enumerate(rows[1:]) if r]
     for line, r in body:
         if len(r) != len(header):
             raise ReferenceError(f"{where}: row {line} has {len(r)} values, the header {len(header)}")
+    if max_samples is not None and len(body) > max_samples:
+        raise ReferenceError(f"{where}: {len(body)} rows, more than the {max_samples} samples a pass may have")
     try:
-        data = np.array([[float(x) for x in r] for _, r in body], dtype=float)
+        data = np.array([[float(x) for x in r] for _, r in body], dtype=float).reshape(len(body), len(header))
     except ValueError as exc:
         raise ReferenceError(f"{where}: non-numeric value ({exc})") from exc
-    if data.shape[0] < 2:
-        raise ReferenceError(f"{where}: needs at least two data rows")
+    if data.shape[0] < 3:
+        raise ReferenceError(f"{where}: needs at least three data rows (the derivatives are second-order "
+                             f"differences), has {data.shape[0]}")
     bad = np.argwhere(~np.isfinite(data))
     if bad.size:
         r, c = bad[0]
@@ -157,14 +157,79 @@ def from_csv(path: Path, sample_time: float, n_axes: int) -> Reference:
         )
     q = np.column_stack([col[f"q{j + 1}"] for j in range(n_axes)])
 
-    def derivative(prefix: str, of: np.ndarray) -> np.ndarray:
+    def derivative(prefix: str, of: np.ndarray, of_prefix: str) -> np.ndarray:
         names = [f"{prefix}{j + 1}" for j in range(n_axes)]
-        if all(n in col for n in names):
-            return np.column_stack([col[n] for n in names])
-        return np.gradient(of, sample_time, axis=0, edge_order=2)
+        if names[0] not in col:
+            return np.gradient(of, sample_time, axis=0, edge_order=2)
+        given = np.column_stack([col[n] for n in names])
+        _check_consistent(where, of_prefix, of, prefix, given, sample_time)
+        return given
 
-    qdot = derivative("qdot", q)
-    return Reference(sample_time, q, qdot, derivative("qddot", qdot))
+    qdot = derivative("qdot", q, "q")
+    return Reference(sample_time, q, qdot, derivative("qddot", qdot, "qdot"))
+
+
+CSV_BYTES_PER_SAMPLE_AXIS = 192  # bounds the file by max_samples: three values of up to 64 characters per axis
+CONSISTENCY = 0.02  # integrated, a given derivative may miss its signal by 2 % of its range (+ 1e-4 of its size)
+
+
+def _csv_rows(path: Path, where: str, n_axes: int, max_samples: int | None) -> list[list[str]]:
+    """The file's rows as text: a regular UTF-8 file (a byte-order mark is allowed) of bounded size."""
+    try:
+        if not path.is_file():
+            raise ReferenceError(f"{where}: cannot read: " + ("not a regular file" if path.exists()
+                                                              else "No such file or directory"))
+        size = path.stat().st_size
+        if max_samples is not None and size > (max_samples + 1) * (n_axes + 1) * CSV_BYTES_PER_SAMPLE_AXIS:
+            raise ReferenceError(f"{where}: {size} bytes, more than a reference of {max_samples} samples can take")
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ReferenceError(f"{where}: cannot read: {exc.strerror}") from exc
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ReferenceError(f"{where}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
+                             "a reference is a CSV file") from exc
+    try:
+        return list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:  # a NUL byte, a field larger than csv's limit
+        raise ReferenceError(f"{where}: not a usable CSV file: {exc}") from exc
+
+
+def _check_columns(where: str, header: list[str], n_axes: int) -> None:
+    axes = range(1, n_axes + 1)
+    known = ["t"] + [f"{p}{j}" for p in ("q", "qdot", "qddot") for j in axes]
+    twice = sorted({h for h in header if header.count(h) > 1})
+    if twice:
+        raise ReferenceError(f"{where}: column {', '.join(twice)} appears more than once")
+    missing = [c for c in known[: 1 + n_axes] if c not in header]
+    if missing:
+        raise ReferenceError(f"{where}: missing columns {', '.join(missing)} (header: {', '.join(header)})")
+    unknown = [h for h in header if h not in known]
+    if unknown:
+        raise ReferenceError(f"{where}: unknown column {', '.join(repr(h) for h in unknown)} "
+                             f"(known: {', '.join(known)})")
+    for prefix in ("qdot", "qddot"):
+        have = [f"{prefix}{j}" for j in axes if f"{prefix}{j}" in header]
+        if have and len(have) != n_axes:
+            raise ReferenceError(f"{where}: has {', '.join(have)} but not every {prefix}1..{prefix}{n_axes}")
+    if "qddot1" in header and "qdot1" not in header:
+        raise ReferenceError(f"{where}: qddot columns need the qdot columns too")
+
+
+def _check_consistent(where: str, name: str, x: np.ndarray, dname: str, xdot: np.ndarray, ts: float) -> None:
+    """``xdot`` integrated (trapezoid rule) must follow ``x`` within CONSISTENCY of x's range:
+    robust to jumps in xdot (a bang-bang acceleration), unlike comparing differences."""
+    integral = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum((xdot[1:] + xdot[:-1]) * ts / 2, axis=0)])
+    off = np.abs(x - x[0] - integral)
+    tolerance = CONSISTENCY * np.ptp(x, axis=0) + 1e-4 * np.maximum(1.0, np.max(np.abs(x), axis=0))
+    bad = np.flatnonzero(np.max(off, axis=0) > tolerance)
+    if bad.size:
+        j = int(bad[0])
+        k = int(np.argmax(off[:, j]))
+        raise ReferenceError(f"{where}: {dname}{j + 1} does not match {name}{j + 1}: integrated it is off by "
+                             f"{off[k, j]:.3g} at t = {k * ts:g} s (tolerance {tolerance[j]:.3g}, "
+                             f"{CONSISTENCY:.0%} of the range of {name}{j + 1})")
 
 
 def move(start: list[float], end: list[float], sample_time: float, duration: float, hold: float) -> Reference:

@@ -39,6 +39,14 @@ def export_run(store: Store, run_id: int, fmt: Literal["csv", "npz"], out: Path)
     if fmt not in FORMATS:
         raise ExportError(f"export format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     out = Path(out)
+    try:
+        return _export(store, run_id, fmt, out)
+    except OSError as exc:  # a path under a file, a read-only folder, a full disk
+        where = exc.filename or out
+        raise ExportError(f"{out}: cannot write the export: {where}: {exc.strerror or exc}") from exc
+
+
+def _export(store: Store, run_id: int, fmt: Literal["csv", "npz"], out: Path) -> list[Path]:
     with store.snapshot():
         info = store.run_info(run_id)
         summaries = store.summaries(run_id)

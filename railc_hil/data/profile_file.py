@@ -29,6 +29,7 @@ from typing import BinaryIO
 
 import numpy as np
 
+from railc_hil.data.npz_members import Member, NpzError, read_members
 from railc_hil.data.store import StoredProfile, array_checksum
 
 FORMAT = "railc-hil-profile/1"
@@ -118,54 +119,83 @@ def _starts_like_zip(path: Path) -> bool:
         return False
 
 
-def read_profile(path: Path) -> StoredProfile:
-    """Load and verify a profile file; any problem is a ProfileError naming the file."""
+MAX_AXES = 64
+MAX_ELEMENTS = 1 << 24  # feedforward values read when no shape is expected (128 MiB of float64)
+MAX_SCALAR_BYTES = 1024  # a 0-d member: the tag, a checksum, a number
+
+
+def _check_declared(where: str, members: dict[str, Member], expected: tuple[int, int] | None) -> None:
+    """Every member read is checked from its header first: present, not cut short, the shape
+    and size expected; so nothing is allocated for a file that would not be accepted."""
+    missing = [k for k in REQUIRED_KEYS if k not in members]
+    if missing:
+        raise ProfileError(f"{where}: missing {', '.join(missing)} (found {', '.join(sorted(members)) or 'nothing'})")
+    read = [members[key] for key in (*REQUIRED_KEYS, "run_id") if key in members]
+    for m in read:
+        if m.dtype.hasobject:
+            raise ProfileError(f"{where}: {m.name} holds pickled (object) data, which profile files never do")
+    ff = members["feedforward"]
+    if len(ff.shape) != 2 or ff.dtype != np.float64:
+        raise ProfileError(f"{where}: feedforward must be (samples, axes) float64, found {ff.describe()}")
+    if expected is not None and ff.shape[1] != expected[1]:
+        raise ProfileError(f"{where}: axis count does not match: expected {expected[1]} axes, found {ff.shape[1]} "
+                           f"(feedforward {ff.shape}, from its header)")
+    if expected is not None and ff.shape[0] != expected[0]:
+        raise ProfileError(f"{where}: shape does not match: expected {expected[0]} samples {expected}, found "
+                           f"{ff.shape} (from its header)")
+    if math.prod(ff.shape) > MAX_ELEMENTS or ff.shape[1] > MAX_AXES:
+        raise ProfileError(f"{where}: feedforward declares {ff.shape}, larger than any profile ({MAX_ELEMENTS} values)")
+    for key in ("kp", "kd"):
+        g = members[key]
+        if len(g.shape) != 1 or g.dtype.kind not in "iuf" or g.shape[0] > MAX_AXES:
+            raise ProfileError(f"{where}: {key} must be a 1-d numeric array of one gain per axis, found {g.describe()}")
+    for key in ("format", "sample_time", "iteration", "sha256", "run_id"):
+        m = members.get(key)
+        if m is not None and (m.shape != () or m.dtype.itemsize > MAX_SCALAR_BYTES):
+            raise ProfileError(f"{where}: {key} must be a scalar, found {m.describe()}")
+    for m in read:
+        if m.cut_short:
+            raise ProfileError(f"{where}: {m.name} is cut short: its header declares {m.describe()}, "
+                               f"{m.header_bytes + m.data_bytes} bytes, the file holds {m.stored_bytes}")
+
+
+def read_profile(path: Path, expected_shape: tuple[int, int] | None = None) -> StoredProfile:
+    """Load and verify a profile file; any problem is a ProfileError naming the file.
+
+    ``expected_shape`` (samples, axes) is compared with the declared shape before any array
+    is loaded; without it only a generous size bound applies."""
     path = Path(path)
     where = str(path)
     if not path.exists():
         raise ProfileError(f"{where}: no such file")
     if not path.is_file():
         raise ProfileError(f"{where}: not a file")
+    if not _starts_like_zip(path):
+        raise ProfileError(f"{where}: not an npz file")
     try:
-        loaded = np.load(path, allow_pickle=False)
+        members = read_members(path)
+    except NpzError as exc:
+        raise ProfileError(f"{where}: {exc}") from exc
+    except OSError as exc:
+        raise ProfileError(f"{where}: unreadable ({exc.strerror or exc})") from exc
+    _check_declared(where, members, expected_shape)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {key: npz[key] for key in (*REQUIRED_KEYS, "run_id") if key in members}
     except PermissionError as exc:
         raise ProfileError(f"{where}: unreadable ({exc.strerror})") from exc
-    except OSError as exc:
-        raise ProfileError(f"{where}: unreadable ({exc})") from exc
-    except (ValueError, EOFError, zipfile.BadZipFile) as exc:
-        # numpy treats anything that is neither zip nor .npy as a pickle, which it refuses
-        if _starts_like_zip(path):
-            raise ProfileError(f"{where}: damaged npz file (truncated or corrupt zip: {exc})") from exc
-        raise ProfileError(f"{where}: not an npz file") from exc
-    if not isinstance(loaded, np.lib.npyio.NpzFile):
-        raise ProfileError(f"{where}: not an npz file (a single .npy array)")
-    try:
-        with loaded as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except ValueError as exc:  # an object array inside: would need pickle
-        raise ProfileError(f"{where}: holds pickled (object) data, which profile files never do") from exc
-    except (OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise ProfileError(f"{where}: damaged npz file ({exc})") from exc
 
-    missing = [k for k in REQUIRED_KEYS if k not in arrays]
-    if missing:
-        raise ProfileError(f"{where}: missing {', '.join(missing)} (found {', '.join(sorted(arrays)) or 'nothing'})")
     tag = arrays["format"]
     if tag.shape != () or tag.dtype.kind != "U" or str(tag) != FORMAT:
         raise ProfileError(f"{where}: format is {tag!s}, expected {FORMAT}")
 
     ff = arrays["feedforward"]
-    if ff.ndim != 2 or ff.dtype.kind != "f" or ff.dtype.itemsize != 8:
-        raise ProfileError(f"{where}: feedforward must be (samples, axes) float64, found {ff.dtype} {ff.shape}")
     digest = _scalar(where, arrays, "sha256", "U")
     if array_checksum(ff) != str(digest):
         raise ProfileError(f"{where}: feedforward fails its checksum (sha256 mismatch); the file was altered")
-    gains = {}
-    for key in ("kp", "kd"):
-        g = arrays[key]
-        if g.ndim != 1 or g.dtype.kind not in "iuf":
-            raise ProfileError(f"{where}: {key} must be a 1-d numeric array, found {g.dtype} {g.shape}")
-        gains[key] = tuple(float(x) for x in g)
+    gains = {key: tuple(float(x) for x in arrays[key]) for key in ("kp", "kd")}
     sample_time = float(_scalar(where, arrays, "sample_time", "iuf"))
     iteration = int(_scalar(where, arrays, "iteration", "iu"))
     run_id = int(_scalar(where, arrays, "run_id", "iu")) if "run_id" in arrays else 0

@@ -48,6 +48,11 @@ class AxisState(NamedTuple):
     fresh: bool = True  # False when any axis's feedback was not renewed since the last cycle
 
 
+class BackendUnavailable(RuntimeError):
+    """open() failed: the port, bus or drives cannot be reached or brought up. Its own exit
+    status (railc_hil/app/exit_codes.py), because unlike bad input it may clear by itself."""
+
+
 class LifecycleError(RuntimeError):
     """A call out of lifecycle order (e.g. write before enable)."""
 

@@ -96,11 +96,19 @@ def move_to_start(
     sample_time: float,
     gravity: Gravity | None = None,
     keepalive: Callable[[], None] | None = None,
+    max_samples: int | None = None,
 ) -> list[float]:
-    """Move to ``target`` at rest and settle; returns the residual q - target per axis."""
+    """Move to ``target`` at rest and settle; returns the residual q - target per axis. A move
+    of more than ``max_samples`` samples (at reset.max_velocity) is refused before it is built."""
     start = list(axes.read().q)
+    _check_inside(supervisor, start, "the arm is at")
+    _check_inside(supervisor, target, "the reset's target is")
     span = np.abs(np.subtract(target, start))
     duration = max(0.05, float(np.max(15 / 8 * span / np.asarray(cfg.max_velocity))))
+    samples = (duration + max(cfg.settle_time, sample_time)) / sample_time
+    if max_samples is not None and samples > max_samples:
+        raise ResetFailed(f"the reset move would take {duration:.3g} s at reset.max_velocity, {samples:.3g} samples, "
+                          f"more than a pass may hold ({max_samples}): not moving")
     reference = move(start, target, sample_time, duration, hold=max(cfg.settle_time, sample_time))
     controller = ResetController(reference, cfg, limits.maximum, gravity)
     signals = run_pass(axes, controller, reference, limits, supervisor, clock, keepalive)
@@ -119,6 +127,17 @@ def move_to_start(
         signals = run_pass(axes, controller, hold, limits, supervisor, clock, keepalive)
         waited += hold.n_samples * sample_time
     return (np.asarray(axes.read().q) - np.asarray(target)).tolist()
+
+
+def _check_inside(supervisor: Supervisor, q: Sequence[float], what: str) -> None:
+    """A move only between points inside the [safety] position box: the straight quintic path
+    between two such points stays inside it, and its duration stays within what the config's
+    size check allowed (railc_hil/app/limits_check.py)."""
+    lim = supervisor.limits
+    for j, (x, lo, hi) in enumerate(zip(q, lim.position_min, lim.position_max)):
+        if not lo <= x <= hi:
+            raise ResetFailed(f"{what} {x:.6g} on axis {j + 1}, outside the position limits [{lo:g}, {hi:g}]: "
+                              "not moving")
 
 
 def _settled(e: np.ndarray, qdot: np.ndarray, cfg: ResetSettings) -> bool:

@@ -26,7 +26,7 @@ from railc_hil.data.metrics import IterationSummary, summarize
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, PassStatus, RunStatus
 from railc_hil.data.store import Store, StoredProfile
-from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.hal.axes import AxisGroup, BackendUnavailable, CommandMode
 from railc_hil.runtime.loop import Clock, PassInterrupted, SampleHook, run_pass
 from railc_hil.runtime.reset import Gravity, ResetSettings, move_to_start
 from railc_hil.runtime.safety import ActuatorLimits, PassAborted, Supervisor
@@ -48,6 +48,7 @@ class Rig:
     clock: Clock
     reset: ResetSettings
     reset_gravity: Gravity | None = None  # the nominal model's G(q), held during a torque-mode reset move
+    max_reset_samples: int | None = None  # a longer reset move is refused before it is built (memory budget)
 
 
 @dataclass
@@ -117,9 +118,13 @@ class Session:
         its earlier ones), each starting ``period`` s after the previous one, or until a pass
         aborts. The axes are enabled only while this runs."""
         summaries: list[IterationSummary] = []
-        self.axes.open()
         try:
-            self.axes.enable()
+            self.axes.open()
+        except Exception as exc:
+            raise BackendUnavailable(str(exc)) from exc
+        try:
+            if self.supervisor.stop_reason is None:  # a stop during start-up: never power up
+                self.axes.enable()
             started = time.monotonic()
             while (iterations is None or self.law.iteration < iterations) and self.supervisor.stop_reason is None:
                 summary = self.run_one()
@@ -217,7 +222,8 @@ class Session:
         try:
             with gc_paused():
                 return move_to_start(self.axes, list(q0), self.rig.reset, self.limits, self.supervisor,
-                                     self.clock, self.reference.sample_time, self.reset_gravity, self.keepalive)
+                                     self.clock, self.reference.sample_time, self.reset_gravity, self.keepalive,
+                                     self.rig.max_reset_samples)
         except PassInterrupted as exc:
             raise PassAborted(f"during reset: {exc.reason}") from exc
 

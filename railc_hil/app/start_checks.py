@@ -1,0 +1,84 @@
+"""What is checked before anything moves: the reference against the [safety] limits, and a
+starting profile (``run --profile FILE``, ``run --resume RUN``) against the config.
+
+The supervisor would trip a reference that leaves the position or velocity limits, but only
+once the arm is moving towards it, and a reset move would first carry the arm to a start
+outside them. A profile from elsewhere (another tool, another config, a hand-edited file)
+drives the actuators from its first sample: negative gains are positive feedback, gains past
+the sampled-data bound diverge (docs/gain-bound.md), and feed-forward past the actuator limit
+is a profile the drives cannot follow. All of these are refused with the reason, as bad input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from railc_hil.app.assemble import linearised_loop
+from railc_hil.app.config import Config
+from railc_hil.control.laws import LawState
+from railc_hil.control.stability import worst_spectral_radius
+from railc_hil.control.trajectory import Reference, ReferenceError
+from railc_hil.data.profile_file import ProfileError, check_profile_fits
+from railc_hil.data.store import StoredProfile
+
+AXIS_NAMES = ("q1", "q2", "q3")  # the CSV's column names; the README's joints 1..3
+
+
+def _name(j: int) -> str:
+    return AXIS_NAMES[j] if j < len(AXIS_NAMES) else f"q{j + 1}"
+
+
+def check_reference(config: Config, reference: Reference) -> None:
+    """q_d inside [position_min, position_max] and |qdot_d| <= velocity_max at every sample
+    (so also the reset's target q_d(0)); ReferenceError naming the first violation."""
+    s = config.safety
+    checks = (
+        (reference.q, np.asarray(s.position_min), np.asarray(s.position_max), "q_d", "position"),
+        (reference.qdot, -np.asarray(s.velocity_max), np.asarray(s.velocity_max), "qdot_d", "velocity"),
+    )
+    for values, lo, hi, what, limit in checks:
+        outside = (values < lo) | (values > hi)
+        if outside.any():
+            k, j = np.argwhere(outside)[0]
+            x = values[k, j]
+            side, bound = ("below", f"safety.{limit}_min" if limit == "position" else f"-safety.{limit}_max") \
+                if x < lo[j] else ("above", f"safety.{limit}_max")
+            edge = lo[j] if x < lo[j] else hi[j]
+            raise ReferenceError(f"reference: {what} of {_name(j)} is {x:.6g} at t = {k * reference.sample_time:g} s,"
+                                 f" {side} {bound}[{j}] = {edge:g}" + (" (the reset's target)" if k == 0 else ""))
+
+
+def check_profile(config: Config, reference: Reference, profile: StoredProfile, source: str) -> None:
+    """Shape and sample time (check_profile_fits), then gains and feed-forward against the config."""
+    check_profile_fits(profile, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
+    for name, gains in (("kp", profile.kp), ("kd", profile.kd)):
+        negative = [j for j, g in enumerate(gains) if g < 0]
+        if negative:
+            j = negative[0]
+            raise ProfileError(f"{source}: {name}[{j}] = {gains[j]:g} is negative (positive feedback)")
+    loop = linearised_loop(config, reference)
+    loop.update(kp=np.asarray(profile.kp, float), kd=np.asarray(profile.kd, float))
+    radius = worst_spectral_radius(**loop)
+    if not radius < 1:
+        raise ProfileError(f"{source}: gains Kp = {list(profile.kp)}, Kd = {list(profile.kd)} make the sampled loop "
+                           f"unstable at Ts = {reference.sample_time:g} s (spectral radius {radius:.3g} >= 1, "
+                           "docs/gain-bound.md)")
+    peak = np.max(np.abs(profile.feedforward), axis=0)
+    limit = np.asarray(config.limits.command, float)
+    over = np.flatnonzero(peak > limit)
+    if over.size:
+        j = int(over[0])
+        raise ProfileError(f"{source}: feed-forward of {_name(j)} reaches {peak[j]:.6g}, beyond limits.command[{j}] "
+                           f"= {limit[j]:g}: the actuator cannot give it")
+
+
+def starting_state(config: Config, reference: Reference, profile: StoredProfile, source: str,
+                   passes: int | None) -> LawState:
+    """The law state a checked profile continues at; refused when that pass is not below the
+    passes asked for, so that no empty 'completed' run is recorded."""
+    check_profile(config, reference, profile, source)
+    state = LawState(profile.iteration + 1, profile.kp, profile.kd, profile.feedforward)
+    if passes is not None and state.iteration >= passes:
+        raise ProfileError(f"{source}: continues at pass {state.iteration}, and only {passes} passes were asked for "
+                           f"(run.iterations or --iterations): nothing to run; ask for more than {state.iteration}")
+    return state
