@@ -6,6 +6,7 @@ ticks before and after it, not the whole 2 pi of the experiment."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -120,6 +121,13 @@ def test_what_the_retries_absorb_is_survived_and_counted(tmp_path) -> None:
     assert (stats.bad_crc, stats.exceptions, stats.no_reply, stats.retries) == (2, 2, 1, 5)
     bad_crc_frames = 2 * 8  # the two corrupted FC16 replies are discarded too
     assert stats.stray_bytes == 5 * 7 + 4 * 9 + bad_crc_frames
+    # each pass's summary carries its share, and the shares add up to the totals
+    buses = [s.bus for s in summaries]
+    assert [(b["stray_bytes"], b["retries"], b["bad_crc"], b["exceptions"], b["no_reply"]) for b in buses] == [
+        (5 * 7, 0, 0, 0, 0), (4 * 9 + bad_crc_frames, 4, 2, 2, 0), (0, 1, 0, 0, 1)]
+    assert all(b["requests"] > 0 for b in buses)
+    after_last = stats.requests - sum(b["requests"] for b in buses)  # keeper and closing disable, after the last
+    assert 0 < after_last < buses[-1]["requests"]
     # lockstep is deterministic: the absorbed faults leave every sample as in the clean run
     assert [s.max_abs_error for s in summaries] == [s.max_abs_error for s in clean]
     assert [s.rms_error for s in summaries] == [s.rms_error for s in clean]
@@ -162,3 +170,25 @@ def test_the_cli_reports_a_wrong_port_and_exits_4(tmp_path) -> None:
         runs = store.runs()
     assert [r.status for r in runs] == ["aborted"]
     assert "cannot open serial port" in runs[0].reason
+
+
+def test_recovered_faults_reach_the_json_lines_the_store_and_telemetry(tmp_path) -> None:
+    from railc_hil.telemetry.publisher import decode_json, iteration_payload
+
+    faults = [{"kind": "bad-crc", "axis": 2, "iteration": 0, "sample": 5, "count": 1}]
+    path = experiment(tmp_path, {"faults": faults}, reply_timeout=0.2, **SHORT)
+    with SerialPlantProcess(path, lines=3) as plant:
+        text = path.read_text()
+        for port in plant.paths:
+            text = text.replace('"unset"', f'"{port}"', 1)
+        path.write_text(text)
+        done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "run", "--config", str(path), "--iterations",
+                               "1", "--json"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        plant.stop()
+    assert done.returncode == 0, done.stderr
+    (line,) = [json.loads(row) for row in done.stdout.splitlines()]
+    assert (line["bus"]["bad_crc"], line["bus"]["retries"]) == (1, 1)
+    with Store(tmp_path / "var/railc-hil.sqlite") as store:
+        (summary,) = store.summaries(1)
+    assert summary.bus == line["bus"]
+    assert decode_json(iteration_payload(1, summary), "iteration")["summary"]["bus"] == line["bus"]

@@ -32,7 +32,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -253,6 +253,9 @@ class ModbusAxes(AxisGroup):
         if self._write_failure is not None:
             failure, self._write_failure = self._write_failure, None
             raise failure
+
+    def counters(self) -> dict[str, int]:
+        return asdict(self.stats)
 
     # -- emulator hooks ------------------------------------------------------------------
     def prepare_pass(self, iteration: int) -> None:

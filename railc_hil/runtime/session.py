@@ -112,6 +112,7 @@ class Session:
         self.on_status = hooks.on_status or (lambda state, iteration, reason: None)
         self.on_sample, self.keepalive = hooks.on_sample, hooks.keepalive
         self.aborted: IterationSummary | None = None
+        self._counted: dict[str, int] = {}  # bus counters when the last summary was made
 
     def run(self, iterations: int | None, period: float = 0.0) -> list[IterationSummary]:
         """Passes until the law has done ``iterations`` (None: until stopped; a resumed law counts
@@ -122,6 +123,7 @@ class Session:
             self.axes.open()
         except Exception as exc:
             raise BackendUnavailable(str(exc)) from exc
+        self._counted = self.axes.counters()
         try:
             if self.supervisor.stop_reason is None:  # a stop during start-up: never power up
                 self.axes.enable()
@@ -229,7 +231,15 @@ class Session:
 
     def _summary(self, signals: PassSignals, i: int, kp, kd, reset_error) -> IterationSummary:
         return replace(summarize(signals, i, self.law.name, kp, kd),
-                       timing=asdict(self.clock.stats()), reset_error=reset_error)
+                       timing=asdict(self.clock.stats()), reset_error=reset_error, bus=self._bus_share())
+
+    def _bus_share(self) -> dict[str, int] | None:
+        """The bus counters since the previous summary: consecutive passes' shares add up to
+        the totals, so nothing between passes (the reset, the keeper's writes) is dropped."""
+        now = self.axes.counters()
+        share = {k: v - self._counted.get(k, 0) for k, v in now.items()}
+        self._counted = now
+        return share or None
 
     def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error) -> IterationSummary:
         self.axes.disable()  # zero command, power off: before anything that could fail or block
@@ -244,7 +254,8 @@ class Session:
             # no pass samples; the clock's statistics are the reset move's if the reset failed
             timing = asdict(self.clock.stats()) if reset_error is not None else None
             summary = IterationSummary(i, self.law.name, PassStatus.ABORTED, [None] * n, [None] * n, [None] * n,
-                                       [0] * n, list(kp), list(kd), timing=timing, reset_error=reset_error)
+                                       [0] * n, list(kp), list(kd), timing=timing, reset_error=reset_error,
+                                       bus=self._bus_share())
         summary = replace(summary, status=PassStatus.ABORTED, reason=reason)
         # the guard only answers for passes that ran: a reset that trips is not the profile's doing
         if self.guard is not None and self.supervisor.stop_reason is None and reset_error is not None:
