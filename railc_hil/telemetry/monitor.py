@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import math
 import queue
+import re
 import sys
 import time
 from collections.abc import Callable
@@ -115,6 +116,84 @@ def row(iteration: int, summary: dict) -> str:
 HEADER = f"{'it':>4}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'rms e1':>9} {'rms e2':>9} {'rms e3':>9}"
 
 
+# Everything a terminal could act on: C0 and C1 controls (ESC starts every escape sequence),
+# DEL, and the Unicode marks that reorder or hide text.
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u061c\u200b-\u200f\u2028-\u202e\u2066-\u2069\ufeff]")
+MAX_TEXT = 300  # characters of any string shown
+MAX_ITEMS = 64  # elements of any list or object kept (per-axis values: a handful)
+MAX_DEPTH = 4
+MAX_COUNT = 2**53  # run ids, passes, counters: exact in a float, far beyond any real value
+
+
+class MalformedPayload(ValueError):
+    """A message that is not what docs/telemetry.md says; the monitor warns and goes on."""
+
+
+def printable(text: str) -> str:
+    """``text`` cut to MAX_TEXT characters, every control character shown as an escape."""
+    return _CONTROL.sub(lambda m: f"\\x{ord(m[0]):02x}" if ord(m[0]) < 0x100 else f"\\u{ord(m[0]):04x}",
+                        text[:MAX_TEXT])
+
+
+def _clean(value: Any, depth: int = 0) -> Any:
+    """JSON from a peer reduced to what can be shown safely: strings printable, numbers finite
+    and in range (else None), containers bounded in size and depth."""
+    if isinstance(value, bool) or value is None:
+        return value
+    if isinstance(value, int):
+        return value if -MAX_COUNT <= value <= MAX_COUNT else None
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, str):
+        return printable(value)
+    if depth >= MAX_DEPTH:
+        return None
+    if isinstance(value, list):
+        return [_clean(v, depth + 1) for v in value[:MAX_ITEMS]]
+    if isinstance(value, dict):
+        return {printable(str(k)): _clean(v, depth + 1) for k, v in list(value.items())[:MAX_ITEMS]}
+    return None
+
+
+def _need(data: dict, key: str, kind: type | tuple[type, ...], optional: bool = False) -> Any:
+    value = data.get(key)
+    if (value is None and optional) or (isinstance(value, kind) and not isinstance(value, bool)):
+        return value
+    raise MalformedPayload(f"{key} is {printable(repr(value))[:60]}")
+
+
+def sanitised(kind: str, data: Any) -> Any:
+    """The one gate between what a peer publishes and what the monitor keeps and prints: the
+    payload of an event cleaned (``_clean``) and its required fields checked, or
+    MalformedPayload. Any peer with access to the key space can publish, so anything may come."""
+    if kind == "alive":
+        return bool(data)
+    if kind == "samples":
+        run_id, iteration, records = data
+        if len(records) == 0 or not {"t", "e"} <= set(records.dtype.names or ()):
+            raise MalformedPayload("samples without records of t and e")
+        t, e = float(records["t"][-1]), [float(x) for x in records["e"][-1][:MAX_ITEMS]]
+        return _clean(run_id), _clean(iteration), (_clean(t), [_clean(x) for x in e])
+    if not isinstance(data, dict):
+        raise MalformedPayload(f"not an object but {type(data).__name__}")
+    data = _clean(data)
+    if kind == "status":
+        _need(data, "state", str)
+        _need(data, "iteration", int)
+        _need(data, "run_id", int, optional=True)
+        _need(data, "time", (int, float), optional=True)
+        return data
+    _need(data, "run_id", int)
+    summary = _need(data, "summary", dict)
+    _need(summary, "iteration", int)
+    summary["status"] = _need(summary, "status", str, optional=True) or "?"
+    for key in ("max_abs_error", "rms_error"):
+        values = _need(summary, key, list, optional=True) or []
+        if not all(isinstance(x, int | float) or x is None for x in values):
+            raise MalformedPayload(f"{key} holds more than numbers")
+    return data
+
+
 class MonitorState:
     """Applies decoded telemetry events; returns the lines worth printing for each."""
 
@@ -126,12 +205,13 @@ class MonitorState:
 
     def apply(self, event: Event) -> list[str]:
         kind, robot, arm, data = event
+        robot, arm = printable(robot), printable(arm)
         if kind == "error":
-            return [f"warning: {data}"]
+            return [f"warning: {printable(str(data))}"]
         try:
-            return self._apply(self.view(robot, arm), kind, data)
+            return self._apply(self.view(robot, arm), kind, sanitised(kind, data))
         except (KeyError, TypeError, ValueError) as exc:  # valid JSON, but not what docs/telemetry.md says
-            return [f"warning: malformed {kind} message from {robot}/{arm}: {exc!r}"]
+            return [f"warning: malformed {kind} message from {robot}/{arm}: {printable(str(exc))}"]
 
     def _apply(self, view: ArmView, kind: str, data: Any) -> list[str]:
         if kind == "alive":
@@ -142,9 +222,9 @@ class MonitorState:
             return self._status(view, data)
         if kind == "iteration":
             return self._iteration(view, data)
-        run_id, iteration, records = data  # samples
-        if len(records) and view.follow_run(run_id):
-            view.live = (iteration, float(records["t"][-1]), [float(x) for x in records["e"][-1]])
+        run_id, iteration, (t, e) = data  # samples: the newest record's t and e
+        if view.follow_run(run_id):
+            view.live = (iteration, t, e)
         return []
 
     @staticmethod
@@ -187,12 +267,13 @@ def render(state: MonitorState) -> str:
         lines = [head + (f"  drops {s['dropped']}" if s.get("dropped") else "")]
         if view.live is not None:
             it, t, e = view.live
-            lines.append(f"  live: pass {it} t = {t:7.3f} s   e = " + " ".join(f"{x:+.2e}" for x in e))
+            lines.append(f"  live: pass {it} t = {t if t is not None else math.nan:7.3f} s   e = "
+                         + " ".join(f"{x if x is not None else math.nan:+.2e}" for x in e))
         lines.append("  " + HEADER)
         shown = sorted(view.summaries)[-TABLE_ROWS:]
         lines += ["  " + row(i, view.summaries[i]) for i in shown]
         done = [view.summaries[i] for i in sorted(view.summaries) if view.summaries[i].get("status") == "completed"]
-        peaks = [max((x for x in s["max_abs_error"] if x is not None), default=0.0) for s in done]
+        peaks = [max((x for x in s.get("max_abs_error") or [] if x is not None), default=0.0) for s in done]
         if peaks:
             lines.append(f"  trend of max_j max|e_j| (log): {sparkline(peaks)}  {peaks[0]:.2e} -> {peaks[-1]:.2e}")
         lines += ["  " + a for a in view.alerts[-5:]]
@@ -220,8 +301,9 @@ def _events_from(kind: str, put: Callable[[Event], None]) -> Callable[[zenoh.Sam
                 put(("alive", robot, arm, sample.kind == zenoh.SampleKind.PUT))
             else:
                 put((kind, robot, arm, _decode(kind, sample)))
-        except TelemetryError as exc:
-            put(("error", "", "", str(exc)))
+        except Exception as exc:  # noqa: BLE001 - whatever a peer sends, this thread reports it and goes on
+            put(("error", "", "", str(exc) if isinstance(exc, TelemetryError) else f"undecodable {kind} message: "
+                 f"{type(exc).__name__}: {exc}"))
 
     return callback
 
@@ -233,18 +315,25 @@ def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     for reply in session.get(f"{base}/status", timeout=timeout):
         if reply.ok is None:
             continue
-        robot, arm, _ = split_key(str(reply.ok.key_expr))
-        status = decode_json(reply.ok.payload.to_bytes(), "status reply")
+        try:
+            robot, arm, _ = split_key(str(reply.ok.key_expr))
+            status = sanitised("status", decode_json(reply.ok.payload.to_bytes(), "status reply"))
+        except (TelemetryError, MalformedPayload) as exc:
+            events.append(("error", "", "", f"status reply: {exc}"))
+            continue
         events.append(("status", robot, arm, status))
     for _, robot, arm, status in list(events):
-        if status.get("run_id") is None:
+        if not isinstance(status, dict) or status.get("run_id") is None:
             continue
         key = f"{arm_prefix(robot, arm)}/history/run/{status['run_id']}/iteration/*"
         for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
-            if reply.ok is not None:
-                events.append(("iteration", robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
-            else:
-                events.append(("error", robot, arm, reply.err.payload.to_string()))
+            try:
+                if reply.ok is not None:
+                    events.append(("iteration", robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
+                else:
+                    events.append(("error", robot, arm, reply.err.payload.to_string()))
+            except (TelemetryError, UnicodeDecodeError) as exc:
+                events.append(("error", robot, arm, f"history reply: {exc}"))
     return events
 
 
