@@ -37,6 +37,7 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState
 from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
 from railc_hil.runtime.session import SessionHooks
+from railc_hil.telemetry.history_limits import MAX_REPLY_BYTES, LimitExceeded, ReplyBudget, bounded
 
 log = logging.getLogger(__name__)
 
@@ -249,6 +250,11 @@ def _int_parameter(parameters: zenoh.Parameters, name: str) -> int | None:
 Reply = tuple[str, bytes, zenoh.Encoding, bytes | None]
 
 
+def _reply_size(reply: Reply) -> int:
+    key, payload, _, attachment = reply
+    return len(key) + len(payload) + len(attachment or b"")
+
+
 class HistoryServer:
     """The ``history/**`` queryable: what the store holds, as keys a late joiner can ask for.
 
@@ -264,12 +270,16 @@ class HistoryServer:
 
     def __init__(self, store_path: Path, prefix: str) -> None:
         self.store_path, self.base = Path(store_path), f"{prefix}/history"
+        self.budget, self.max_reply_bytes = ReplyBudget(), MAX_REPLY_BYTES  # railc_hil/telemetry/history_limits.py
 
     def __call__(self, query: zenoh.Query) -> None:
         try:
+            self.budget.admit()
             with Store(self.store_path) as store, store.snapshot():
-                replies = list(self.replies(store, query.key_expr, query.parameters))
-        except (HistoryQueryError, StoreError, sqlite3.Error) as exc:
+                replies = bounded(self.replies(store, query.key_expr, query.parameters), _reply_size,
+                                  self.max_reply_bytes)
+            self.budget.spend(sum(map(_reply_size, replies)))
+        except (HistoryQueryError, LimitExceeded, StoreError, sqlite3.Error) as exc:
             query.reply_err(encode_json({"error": str(exc)}))
             return
         except Exception as exc:  # a bug here must not leave the querier waiting for its timeout
