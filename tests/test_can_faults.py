@@ -103,7 +103,8 @@ def test_a_bus_that_refuses_one_drives_sdo_does_not_keep_the_others_enabled(monk
         reference = make_reference(config)
 
         def on_status(state: str, iteration: int, reason: str | None) -> None:
-            refusing["on"] = refusing["on"] or state == "running"  # after open and enable
+            # from pass 1 on: after each completed pass the watched objects are read back by SDO
+            refusing["on"] = refusing["on"] or (state == "running" and iteration >= 1)
 
         session = make_session(config, reference, make_law(config, reference.n_samples), on_status=on_status)
         summaries = session.run(config.run.iterations)

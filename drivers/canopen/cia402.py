@@ -22,13 +22,14 @@ import time
 import can
 import canopen
 
+from drivers.canopen import integrity
 from drivers.canopen.bus import log_bus_load, open_bus, resolve_channel
 from drivers.canopen.drive import Drive
 from drivers.canopen.options import CanOptions, parse_options
 from drivers.canopen.pdo import CommandPdo, Counters, CyclicFeedback, is_sync
 from drivers.canopen.scale import AxisScale
 from railc_hil.app.config import Config
-from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
+from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode, Phase
 from railc_hil.hal.registry import BackendError
 from railc_hil.runtime.safety import AXES, PassAborted
 
@@ -45,6 +46,11 @@ FIRST_FEEDBACK_TIMEOUT = 1.0  # s for the TPDOs of a SYNC outside the loop (open
 NOTIFIER_CYCLE = 0.1  # s the receive thread blocks at most, hence the longest wait for it at close
 
 
+# CANopen function codes (COB-ID bits 7-10) as counter names; 0x080 is SYNC, 0x081-0x0FF EMCY
+FRAME_KINDS = ("nmt", "sync_emcy", "time", "tpdo", "rpdo", "tpdo", "rpdo", "tpdo", "rpdo", "tpdo", "rpdo",
+               "sdo_response", "sdo_request", "other", "heartbeat", "other")
+
+
 class TrafficAccount(can.Listener):
     """Every received frame is either expected (by COB-ID, with its length) or counted, so
     malformed traffic is survived and visible rather than silently mixed in."""
@@ -54,12 +60,16 @@ class TrafficAccount(can.Listener):
         self.counters = feedback.counters
         self.lengths: dict[int, int | None] = {}  # COB-ID -> expected DLC (None: any)
         self.tpdo_ids: set[int] = set()
+        self.frames = dict.fromkeys(FRAME_KINDS, 0)  # received frames by CANopen function code
 
     def expect(self, cob_id: int, dlc: int | None) -> None:
         self.lengths[cob_id] = dlc
 
     def on_message_received(self, msg: can.Message) -> None:
         cid = msg.arbitration_id
+        self.frames[FRAME_KINDS[cid >> 7 & 0xF]] += 1
+        if cid == SYNC_ID:
+            self.counters.syncs_seen += 1
         if msg.is_extended_id or msg.is_error_frame or cid not in self.lengths:
             self.counters.unknown_cob_id += 1
         elif cid in self.tpdo_ids and not self.feedback.armed:
@@ -88,6 +98,8 @@ class Cia402Axes(AxisGroup):
         self.scales: list[AxisScale] = []
         self._faults_lock = threading.Lock()
         self._reset_faults()
+        self._watched: list[integrity.Snapshot] = []
+        self._echo, self._suspect_base = False, 0
 
     # -- faults and status, updated from the receive thread ------------------------------------
     def _reset_faults(self) -> None:
@@ -130,7 +142,8 @@ class Cia402Axes(AxisGroup):
         network.NOTIFIER_CYCLE = NOTIFIER_CYCLE
         account = TrafficAccount(self.feedback)
         network.listeners.append(account)
-        self.network = network
+        self.network, self._account = network, account
+        self._echo = integrity.echoes_own_frames(self.settings)
         try:
             self.drives = [Drive(name, nid, self.options.eds, network, self.options.sdo_timeout,
                                  self.options.state_timeout) for name, nid in zip(self.names, self.options.node_ids)]
@@ -187,6 +200,7 @@ class Cia402Axes(AxisGroup):
             if needed > scale.max_permille:
                 log.warning("%s: limits.command %g needs %d x 0.1 %% of rated torque, above the drive's max torque "
                             "0x6072 = %d: the drive saturates first", d.label, limit, needed, scale.max_permille)
+        self._watched = [integrity.snapshot(d) for d in self.drives]  # compared before enable and after passes
         self._si = [s.si_per_increment for s in self.scales]
         self._commands = [CommandPdo(d.rpdo()) for d in self.drives]
         dlcs = [0] + [len(d.rpdo().data) for d in self.drives]
@@ -243,6 +257,8 @@ class Cia402Axes(AxisGroup):
         return self.feedback.wait_until(self._sync_time + max(self.deadline, FIRST_FEEDBACK_TIMEOUT))
 
     def _enable(self) -> None:
+        self._check_watched("not enabling")
+        self._suspect_base = self._suspect()
         try:
             self._reset_faults()
             for axis, d in enumerate(self.drives):
@@ -284,12 +300,44 @@ class Cia402Axes(AxisGroup):
             network, self.network = self.network, None
             network.disconnect()
 
+    # -- integrity (drivers/canopen/integrity.py) ------------------------------------------------
+    def _foreign_syncs(self) -> int:
+        c = self.counters
+        return max(0, c.syncs_seen - (c.syncs_sent if self._echo else 0))
+
+    def _suspect(self) -> int:
+        return self.counters.duplicate_pdos + self._foreign_syncs()
+
+    def _check_watched(self, then: str) -> None:
+        changed = [c for d, before in zip(self.drives, self._watched) for c in integrity.changes(d, before)]
+        if changed:
+            raise BackendError(f"CAN integrity: {'; '.join(changed)} since the drives were configured: {then}")
+
+    def bus_counters(self) -> dict[str, int]:
+        found = {k: v for k, v in vars(self.counters).items()}
+        found["foreign_syncs"] = self._foreign_syncs()
+        found["stray_sdo_responses"] = sum(d.node.sdo.stray for d in self.drives)
+        if self.network is not None:
+            found |= {f"frames_{kind}": n for kind, n in self._account.frames.items()}
+        return found
+
+    def end_pass(self) -> None:
+        """After a pass that ran (not on the abort path, which has disabled first): the watched
+        objects must be as configured, else the pass is aborted and nothing learned from it."""
+        if self.phase is Phase.ENABLED:
+            try:
+                self._check_watched("the pass is not trusted")
+            except BackendError as exc:
+                raise PassAborted(str(exc)) from exc
+        self._suspect_base = self._suspect()
+
     # -- cyclic --------------------------------------------------------------------------------
     def _cycle(self) -> None:
         self.feedback.start_cycle()
         self._sync_time = time.monotonic()
         with self._send_lock:
             self._bus_send(self._sync)
+        self.counters.syncs_sent += 1
         self._awaiting = True
 
     def _read(self) -> AxisState:
@@ -300,6 +348,11 @@ class Cia402Axes(AxisGroup):
             fresh = fb.wait_until(self._sync_time + self.deadline)
             if not fresh:
                 self.counters.stale_cycles += 1
+        if self._enabled and (suspect := self._suspect() - self._suspect_base) > self.options.suspect_frames:
+            raise PassAborted(f"CAN integrity: {suspect} suspect frames this pass (duplicate TPDOs "
+                              f"{self.counters.duplicate_pdos}, foreign SYNCs {self._foreign_syncs()} in all), more "
+                              f"than backend.options.suspect_frames = {self.options.suspect_frames}: the feedback "
+                              "can no longer be trusted")
         now = time.monotonic()
         for axis, d in enumerate(self.drives):
             if now - d.last_heartbeat > self.options.heartbeat_timeout:

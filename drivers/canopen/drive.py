@@ -21,6 +21,7 @@ from canopen.pdo.base import PdoMap
 from canopen.profiles.p402 import BaseNode402, OperationMode
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
+from drivers.canopen.integrity import check_responses
 from drivers.canopen.scale import AxisScale
 from railc_hil.hal.registry import BackendError
 
@@ -59,6 +60,7 @@ class Drive:
         self.name = name
         self.node = Node402(node_id, str(eds))
         self.label = f"{name} (node {node_id})"
+        check_responses(self.node.sdo)  # only responses that answer the request in flight (integrity.py)
         network.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout
         self.node.TIMEOUT_SWITCH_STATE_SINGLE = state_timeout

@@ -48,6 +48,9 @@ class CanOptions(BaseModel):
     sdo_timeout: Seconds = 0.3
     boot_timeout: Seconds = 2.0  # boot-up message after NMT reset communication
     state_timeout: Seconds = 0.5  # each CiA 402 state change and the switch to mode 10
+    # duplicate SYNC TPDOs and foreign SYNCs tolerated per pass; one more aborts the pass, whose
+    # feedback can then no longer be trusted (drivers/canopen/integrity.py)
+    suspect_frames: Annotated[int, Field(ge=0)] = 3
     # pass index (0x5000) and ideal reset (0x5001) through the plant emulator's own objects;
     # never on real drives, which do not have them (the session then moves to q_d(0))
     emulator_hooks: bool = False

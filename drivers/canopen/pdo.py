@@ -52,6 +52,9 @@ class Counters:
     pdo_before_configuration: int = 0  # TPDOs before the mapping was written and the nodes started
     stale_cycles: int = 0  # cycles whose TPDOs were not all in by the deadline
     emergencies: int = 0
+    duplicate_pdos: int = 0  # a second SYNC TPDO of one COB-ID in one cycle, not used (integrity.py)
+    syncs_sent: int = 0
+    syncs_seen: int = 0  # SYNC frames received: foreign ones, and ours on a bus that echoes them
 
     def summary(self) -> str:
         return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in vars(self).items())
@@ -90,6 +93,9 @@ class CyclicFeedback:
 
         def on_tpdo(can_id: int, data: bytearray, timestamp: float) -> None:
             if not self.armed or len(data) != size:  # counted by the driver's TrafficAccount
+                return
+            if counts and seen[0] == self._cycle:  # forged, replayed, or an answer to a foreign SYNC
+                self.counters.duplicate_pdos += 1
                 return
             values = unpack.unpack(data)
             for i, dest in targets:

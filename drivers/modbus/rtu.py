@@ -254,7 +254,7 @@ class ModbusAxes(AxisGroup):
             failure, self._write_failure = self._write_failure, None
             raise failure
 
-    def counters(self) -> dict[str, int]:
+    def bus_counters(self) -> dict[str, int]:
         return asdict(self.stats)
 
     # -- emulator hooks ------------------------------------------------------------------

@@ -25,7 +25,7 @@ class IterationSummary:
     timing: dict | None = None  # loop timing statistics of the pass (railc_hil.runtime.loop.TimingStats)
     reset_error: list[float] | None = None  # |q - q_d(0)| per axis when the pass started
     guard: str | None = None  # what the divergence guard did after this pass, if anything
-    bus: dict[str, int] | None = None  # the backend's bus counters over this pass (AxisGroup.counters)
+    bus: dict[str, int] | None = None  # the backend's bus counters over this pass (AxisGroup.bus_counters)
 
     def to_json(self) -> dict:
         return asdict(self)

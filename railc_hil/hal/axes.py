@@ -137,7 +137,7 @@ class AxisGroup(ABC):
         and then the session moves there."""
         return False
 
-    def counters(self) -> dict[str, int]:
+    def bus_counters(self) -> dict[str, int]:
         """What the bus did since open(), as running totals (requests, retries, CRC errors,
         stray bytes...): recovered faults leave no other trace, so the session reports each
         pass's share in its summary. {} for a backend without a bus."""

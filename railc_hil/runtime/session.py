@@ -123,7 +123,7 @@ class Session:
             self.axes.open()
         except Exception as exc:
             raise BackendUnavailable(str(exc)) from exc
-        self._counted = self.axes.counters()
+        self._counted = self.axes.bus_counters()
         try:
             if self.supervisor.stop_reason is None:  # a stop during start-up: never power up
                 self.axes.enable()
@@ -236,7 +236,7 @@ class Session:
     def _bus_share(self) -> dict[str, int] | None:
         """The bus counters since the previous summary: consecutive passes' shares add up to
         the totals, so nothing between passes (the reset, the keeper's writes) is dropped."""
-        now = self.axes.counters()
+        now = self.axes.bus_counters()
         share = {k: v - self._counted.get(k, 0) for k, v in now.items()}
         self._counted = now
         return share or None
