@@ -21,6 +21,7 @@ import resource
 import sqlite3
 import sys
 import tempfile
+import threading
 import time
 import traceback
 import tracemalloc
@@ -77,9 +78,9 @@ class Tally:
             self.broken.append(((), what))
 
     def report(self) -> bool:
-        codes = " ".join(f"{c}:{n}" for c, n in sorted(self.codes.items()))
+        codes = " ".join(f"{c}:{n}" for c, n in sorted(self.codes.items(), key=str))
         print(f"{self.name:<34} tried {self.tried:5d}  tracebacks {len(self.tracebacks)}  broken promises "
-              f"{len(self.broken)}  exit statuses {codes}  ({time.perf_counter() - self.t0:.1f} s)")
+              f"{len(self.broken)}  outcomes {codes}  ({time.perf_counter() - self.t0:.1f} s)")
         for argv, text in (self.tracebacks + self.broken)[:3]:
             print(f"    {' '.join(argv)}\n    {text.strip().splitlines()[-1]}")
         return not (self.tracebacks or self.broken)
@@ -303,6 +304,89 @@ def class_8_stale_runs(rng: random.Random, count: int) -> Tally:
     return tally
 
 
+def class_5_can_rogue(rng: random.Random, count: int) -> Tally:
+    """A third node sending random frames in the drives' COB-ID ranges during passes over the
+    virtual bus: each run ends with its passes completed or aborted with a reason."""
+    import can
+
+    from tests.test_can_support import can_config, emulated_drives, run
+    tally = Tally("5 CAN third node")
+    ids = [0x080, 0x181, 0x182, 0x183, 0x281, 0x201, 0x581, 0x582, 0x583, 0x601, 0x701, 0x000]
+    for _ in range(count):
+        config = can_config(duration=0.2, iterations=2)
+        frames = [can.Message(arbitration_id=rng.choice(ids), data=rng.randbytes(rng.choice([0, 1, 2, 4, 8])),
+                              is_extended_id=False) for _ in range(rng.randint(1, 60))]
+        with emulated_drives(config):
+            rogue = can.Bus(interface="virtual", channel=config.backend.options["channel"])
+            stop = threading.Event()
+
+            def babble(frames=frames, rogue=rogue, stop=stop) -> None:
+                for frame in frames:
+                    if stop.wait(rng.uniform(0.0, 0.01)):
+                        return
+                    rogue.send(frame)
+
+            sender = threading.Thread(target=babble)
+            sender.start()
+            tally.tried += 1
+            try:
+                summaries, _ = run(config)
+                for s in summaries:
+                    tally.codes[str(s.status)] += 1
+                    tally.promise(s.status == "completed" or bool(s.reason), "an aborted pass without a reason")
+            except Exception:  # noqa: BLE001 - what the benchmark counts
+                tally.tracebacks.append((("can",), traceback.format_exc(limit=3)))
+            finally:
+                stop.set()
+                sender.join()
+                rogue.shutdown()
+    return tally
+
+
+def class_7_monitor_payloads(rng: random.Random, count: int) -> Tally:
+    """Random JSON and mutated real messages into the monitor's state and screen."""
+    import json
+    import re
+
+    from railc_hil.data.metrics import IterationSummary
+    from railc_hil.telemetry import publisher as tm
+    from railc_hil.telemetry.monitor import MonitorState, render
+    tally = Tally("7 monitor payloads")
+    control = re.compile("[\x00-\x09\x0b-\x1f\x7f-\x9f]")
+    atoms = [None, True, 0, -1, 10**30, 1e308, "x", "\x1b[2J", "\x9b31m", [], {}, [None], "\u202e"]
+
+    def anything(depth: int = 0):
+        if depth > 2 or rng.random() < 0.5:
+            return rng.choice(atoms)
+        if rng.random() < 0.5:
+            return [anything(depth + 1) for _ in range(rng.randint(0, 4))]
+        return {rng.choice(["state", "iteration", "run_id", "summary", "reason", "max_abs_error", "time"]):
+                anything(depth + 1) for _ in range(rng.randint(0, 4))}
+
+    summary = IterationSummary(0, "railc", "completed", [0.1] * 3, [0.01] * 3, [1.0] * 3, [0] * 3, [30.0] * 3,
+                               [30.0] * 3)
+    for _ in range(count):
+        state, lines = MonitorState(), []
+        for _ in range(rng.randint(1, 6)):
+            kind = rng.choice(["status", "iteration"])
+            base = json.loads(tm.status_payload("running", 1, 0, None, 0, 0.0) if kind == "status"
+                              else tm.iteration_payload(1, summary))
+            data = anything() if rng.random() < 0.3 else base
+            if isinstance(data, dict) and data and rng.random() < 0.8:
+                target = data.get("summary") if isinstance(data.get("summary"), dict) and data["summary"] else data
+                target[rng.choice(sorted(target))] = anything()
+            tally.tried += 1
+            try:
+                lines += state.apply((kind, rng.choice(["deicer", "\x1b]0;x\x07"]), "arm", data))
+                screen = "\n".join(lines) + render(state)
+            except Exception:  # noqa: BLE001 - what the benchmark counts
+                tally.tracebacks.append((("monitor",), traceback.format_exc(limit=3)))
+                continue
+            tally.codes["shown"] += 1
+            tally.promise(not control.search(screen), "a control character reached the screen")
+    return tally
+
+
 def memory_per_sample_axis() -> str:
     """tracemalloc's peak and the resident-set growth of a two-pass session, per sample and axis."""
     def peak(duration: float) -> tuple[int, int, int]:
@@ -323,7 +407,8 @@ def memory_per_sample_axis() -> str:
 
 CLASSES: list[tuple[Callable[[random.Random, int], Tally], int]] = [
     (class_1_config_and_arguments, 60), (class_1_csv, 120), (class_2_foreign_databases, 60),
-    (class_3_profiles, 60), (class_4_references, 40), (class_8_stale_runs, 40),
+    (class_3_profiles, 60), (class_4_references, 40), (class_5_can_rogue, 12), (class_7_monitor_payloads, 600),
+    (class_8_stale_runs, 40),
 ]
 
 

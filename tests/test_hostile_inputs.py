@@ -439,3 +439,21 @@ def test_the_readme_lists_every_exit_status() -> None:
     readme = (ROOT / "README.md").read_text()
     assert exit_codes.readme_table() in readme
     assert sorted(int(c) for c in ExitCode) == [0, 1, 2, 3, 4, 130]
+
+
+def test_a_robot_that_cannot_be_reached_is_not_bad_input(tmp_path, run_cli) -> None:
+    from tests.test_telemetry_zenoh import free_port
+
+    code, lines = run_cli("fetch-profile", "--connect", f"tcp/127.0.0.1:{free_port()}", "-o", str(tmp_path / "p.npz"))
+    assert code == ExitCode.UNREACHABLE and len(lines) == 1 and "cannot open a Zenoh session" in lines[0], lines
+
+
+@pytest.mark.parametrize(("argv", "fragment"), [
+    (["fetch-profile", "-o", "p.npz", "--connect", "garbage"], "--connect garbage"),
+    (["fetch-profile", "-o", "p.npz", "--timeout", "nan"], "argument --timeout"),
+    (["monitor", "--duration", "-1"], "argument --duration"),
+    (["export", "0"], "argument RUN"),
+    (["run", "--resume", "x"], "argument --resume"),
+])
+def test_telemetry_and_other_arguments_are_one_line(run_cli, argv, fragment) -> None:
+    refused(run_cli(*argv), fragment)

@@ -36,7 +36,7 @@ from railc_hil.hal.registry import BackendError, emulator_server
 from railc_hil.report import plots, table1
 from railc_hil.runtime.session import Session
 from railc_hil.telemetry import monitor
-from railc_hil.telemetry.publisher import TelemetryError
+from railc_hil.telemetry.publisher import TelemetryError, Unreachable
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
 BAD_INPUT = (ConfigError, ReferenceError, BackendError, StoreError, ProfileError, TelemetryError, ExportError)
@@ -335,12 +335,15 @@ def main(argv: list[str] | None = None) -> int:
         for line in exc.lines:
             print(f"config error: {line}", file=sys.stderr)
         return ExitCode.USAGE
+    except Unreachable as exc:  # fetch-profile: the robot
+        print(f"error: {exc}", file=sys.stderr)
+        return ExitCode.UNREACHABLE
     except BAD_INPUT as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.USAGE
     except BackendUnavailable as exc:
         print(f"error: backend unavailable: {exc}", file=sys.stderr)
-        return ExitCode.BACKEND_UNAVAILABLE
+        return ExitCode.UNREACHABLE
     except KeyboardInterrupt:
         print("railc-hil: interrupted (Ctrl-C) during start-up; no drive was enabled", file=sys.stderr)
         return ExitCode.INTERRUPTED

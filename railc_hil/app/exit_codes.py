@@ -3,8 +3,8 @@
 A supervisor (systemd, a script, CI) acts on the status alone, so each cause that calls for a
 different reaction has its own: bad input is fixed by editing the command or the config and
 retrying is pointless (2); a drive that tripped needs a person (3, which the unit file keeps
-systemd from restarting); drives or a bus that cannot be reached may come back, so systemd
-may retry (4); an operator's Ctrl-C before the run started is not a failure of the run (130).
+systemd from restarting); drives, a bus or a robot that cannot be reached may come back, so
+systemd or a script may retry (4); an operator's Ctrl-C before the run started is not a failure of the run (130).
 README.md lists this table; tests/test_exit_codes.py keeps the two the same.
 """
 
@@ -20,7 +20,7 @@ class ExitCode(IntEnum):
     BUG = 1  # an uncaught exception: Python's own status, with its traceback
     USAGE = 2
     ABORTED = EXIT_ABORTED
-    BACKEND_UNAVAILABLE = 4
+    UNREACHABLE = 4
     INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
 
 
@@ -32,8 +32,9 @@ MEANING: dict[ExitCode, str] = {
                     "an output path; one line per problem names it; nothing was stored or moved",
     ExitCode.ABORTED: "a pass was aborted by a fault (safety trip, lost feedback, failed reset, drive error); "
                       "the run and its completed passes are stored, `run --resume RUN` continues",
-    ExitCode.BACKEND_UNAVAILABLE: "the backend could not be reached or brought up (serial port, CAN channel, "
-                                  "drives that do not answer or are not ready); the run is stored as aborted",
+    ExitCode.UNREACHABLE: "what the command connects to could not be reached: the backend (serial port, CAN "
+                          "channel, drives that do not answer or are not ready; the run is stored as aborted), or "
+                          "for fetch-profile the robot",
     ExitCode.INTERRUPTED: "Ctrl-C (SIGINT) during start-up, before the run's signal handling began; no drive "
                           "was enabled",
 }

@@ -413,6 +413,17 @@ def fetch_profile(session: zenoh.Session, robot: str, arm: str, run: int | None 
 # -- commands ---------------------------------------------------------------------------------
 
 
+def _seconds(text: str) -> float:
+    """A time span on the command line: a finite number of seconds >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, got {text!r}")
+    return value
+
+
 def _chunk(text: str) -> str:
     try:
         return TypeAdapter(KeyChunk).validate_python(text)
@@ -480,7 +491,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     zenoh_options(mon)
     mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
     mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
-    mon.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
+    mon.add_argument("--duration", type=_seconds, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
     mon.set_defaults(func=cmd_monitor)
 
     fetch = sub.add_parser("fetch-profile", help="save a learned profile from a robot's history to a file")
@@ -489,6 +500,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     fetch.add_argument("--arm", type=_chunk, default=defaults.arm, help="default: %(default)s")
     fetch.add_argument("--run", type=int, help="the run (default: the newest with a profile)")
     fetch.add_argument("--iteration", type=int, help="the pass the profile was learned from (needs --run)")
-    fetch.add_argument("--timeout", type=float, default=5.0, help="s to wait for the reply (default: %(default)s)")
+    fetch.add_argument("--timeout", type=_seconds, default=5.0, help="s to wait for the reply (default: %(default)s)")
     fetch.add_argument("-o", "--output", type=Path, required=True, metavar="FILE", help="profile file (.npz)")
     fetch.set_defaults(func=cmd_fetch_profile)

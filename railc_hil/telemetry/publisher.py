@@ -583,7 +583,10 @@ def subscriber_config(connect: str | None, zenoh_config: Path | None) -> zenoh.C
         except zenoh.ZError as exc:
             raise TelemetryError(f"{zenoh_config}: {zenoh_message(exc)}") from exc
     if connect is not None or zenoh_config is None:
-        config.insert_json5("connect/endpoints", json.dumps([connect or LOCAL_ENDPOINT]))
+        try:
+            config.insert_json5("connect/endpoints", json.dumps([connect or LOCAL_ENDPOINT]))
+        except zenoh.ZError as exc:
+            raise TelemetryError(f"--connect {connect}: {zenoh_message(exc)}") from exc
     return config
 
 
