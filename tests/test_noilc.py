@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from railc_hil.app import run_sequence
 from railc_hil.app.assemble import make_law, make_model_loop, make_reference, make_session
 from railc_hil.app.config import ConfigError, effective_toml, load_config, parse_config
+from railc_hil.app.start_checks import starting_state
 from railc_hil.control import noilc
 from railc_hil.control.noilc import NoilcSettings, NoilcSolution
 from railc_hil.data.store import Store
@@ -163,7 +163,7 @@ def test_guard_gain_is_stored_and_resumed(tmp_path) -> None:
         assert any("alpha 3 -> 1.5" in (s.guard or "") for s in summaries)
         assert store.last_completed(run_id).learning_gain == law.alpha == 1.5
         resumed = make_law(config, ref.n_samples)
-        resumed.load_state(run_sequence.starting_state(store, ref, run_id, None))
+        resumed.load_state(starting_state(config, ref, store.last_completed(run_id), f"run {run_id}", None))
     assert resumed.alpha == 1.5 and config.learning.alpha == 3
 
 

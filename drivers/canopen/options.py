@@ -49,6 +49,9 @@ class CanOptions(BaseModel):
     sdo_timeout: Seconds = 0.3
     boot_timeout: Seconds = 2.0  # boot-up message after NMT reset communication
     state_timeout: Seconds = 0.5  # each CiA 402 state change and the switch to mode 10
+    # duplicate SYNC TPDOs and foreign SYNCs tolerated per pass; one more aborts the pass, whose
+    # feedback can then no longer be trusted (drivers/canopen/integrity.py)
+    suspect_frames: Annotated[int, Field(ge=0)] = 3
     # the run's traffic, both directions, into this file through python-can's can.Logger (format by
     # extension: .blf, .asc, .log, ...), "{run}" replaced by the run id, pass boundaries as markers
     capture: Path | None = None

@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from railc_hil.app import limits_check
 from railc_hil.app.config import (
     Config,
     ConfigError,
@@ -47,7 +48,7 @@ def make_reference(config: Config) -> trajectory.Reference:
     if isinstance(ref, StepReference):
         return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
     assert isinstance(ref, CsvReference)
-    return trajectory.from_csv(ref.path, ts, config.n_joints)
+    return trajectory.from_csv(ref.path, ts, config.n_joints, limits_check.max_samples(config.n_joints))
 
 
 def make_schedule(config: Config) -> GainSchedule:
@@ -242,7 +243,8 @@ def make_rig(config: Config, axes: AxisGroup | None = None) -> Rig:
     limits = make_limits(config)
     return Rig(axes if axes is not None else create_backend(config), limits, make_supervisor(config, limits),
                make_clock(config), config.reset, make_arm(config).gravity,
-               registry.emulator_control(config.backend.name, hardware_info(config)))
+               registry.emulator_control(config.backend.name, hardware_info(config)),
+               max_reset_samples=limits_check.max_samples(config.n_joints))
 
 
 def make_session(

@@ -52,6 +52,11 @@ class AxisState(NamedTuple):
     fresh: bool = True  # False when any axis's feedback was not renewed since the last cycle
 
 
+class BackendUnavailable(RuntimeError):
+    """open() failed: the port, bus or drives cannot be reached or brought up. Its own exit
+    status (railc_hil/app/exit_codes.py), because unlike bad input it may clear by itself."""
+
+
 class LifecycleError(RuntimeError):
     """A call out of lifecycle order (e.g. write before enable)."""
 
@@ -157,6 +162,12 @@ class AxisGroup(ABC):
         state = self.read()
         return [{"axis": j, "q": state.q[j], "qdot": state.qdot[j], "status": _flags(state.status[j]),
                  "faults": _flags(state.faults[j]), "fresh": state.fresh} for j in range(self.n_axes)]
+
+    def bus_counters(self) -> dict[str, int]:
+        """What the bus did since open(), as running totals (requests, retries, CRC errors,
+        stray bytes...): recovered faults leave no other trace, so the session reports each
+        pass's share in its summary. {} for a backend without a bus."""
+        return {}
 
     # -- implemented by backends -----------------------------------------------------------
     @abstractmethod
