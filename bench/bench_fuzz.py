@@ -43,8 +43,9 @@ from railc_hil.app.exit_codes import ExitCode  # noqa: E402
 from railc_hil.data.profile_file import write_profile  # noqa: E402
 from railc_hil.data.store import Store, StoredProfile  # noqa: E402
 
-BASE = (ROOT / "configs/sim.toml").read_text().replace("duration = 6.283185307179586", "duration = 0.05") \
-    .replace('plots_dir = "var/plots"', "plots = false")
+# the shipped file keeps its store in the checkout's var/ ("../var/" from configs/); copies keep theirs beside them
+BASE = (ROOT / "configs/sim.toml").read_text().replace('"../var/', '"var/') \
+    .replace("duration = 6.283185307179586", "duration = 0.05").replace('plots_dir = "var/plots"', "plots = false")
 TS, N = 0.001, 50
 
 
@@ -309,6 +310,7 @@ def class_5_can_rogue(rng: random.Random, count: int) -> Tally:
     virtual bus: each run ends with its passes completed or aborted with a reason."""
     import can
 
+    from railc_hil.hal.axes import BackendUnavailable
     from tests.test_can_support import can_config, emulated_drives, run
     tally = Tally("5 CAN third node")
     ids = [0x080, 0x181, 0x182, 0x183, 0x281, 0x201, 0x581, 0x582, 0x583, 0x601, 0x701, 0x000]
@@ -334,6 +336,8 @@ def class_5_can_rogue(rng: random.Random, count: int) -> Tally:
                 for s in summaries:
                     tally.codes[str(s.status)] += 1
                     tally.promise(s.status == "completed" or bool(s.reason), "an aborted pass without a reason")
+            except BackendUnavailable:  # the frames spoiled an SDO exchange of open(): the CLI's exit 4
+                tally.codes["unavailable"] += 1
             except Exception:  # noqa: BLE001 - what the benchmark counts
                 tally.tracebacks.append((("can",), traceback.format_exc(limit=3)))
             finally:
