@@ -309,6 +309,7 @@ def class_5_can_rogue(rng: random.Random, count: int) -> Tally:
     virtual bus: each run ends with its passes completed or aborted with a reason."""
     import can
 
+    from railc_hil.hal.axes import BackendUnavailable
     from tests.test_can_support import can_config, emulated_drives, run
     tally = Tally("5 CAN third node")
     ids = [0x080, 0x181, 0x182, 0x183, 0x281, 0x201, 0x581, 0x582, 0x583, 0x601, 0x701, 0x000]
@@ -334,6 +335,8 @@ def class_5_can_rogue(rng: random.Random, count: int) -> Tally:
                 for s in summaries:
                     tally.codes[str(s.status)] += 1
                     tally.promise(s.status == "completed" or bool(s.reason), "an aborted pass without a reason")
+            except BackendUnavailable:  # the frames spoiled an SDO exchange of open(): the CLI's exit 4
+                tally.codes["unavailable"] += 1
             except Exception:  # noqa: BLE001 - what the benchmark counts
                 tally.tracebacks.append((("can",), traceback.format_exc(limit=3)))
             finally:

@@ -457,3 +457,12 @@ def test_a_robot_that_cannot_be_reached_is_not_bad_input(tmp_path, run_cli) -> N
 ])
 def test_telemetry_and_other_arguments_are_one_line(run_cli, argv, fragment) -> None:
     refused(run_cli(*argv), fragment)
+
+
+def test_a_csv_reference_too_large_for_a_pass_is_refused(tmp_path, run_cli, cfg_text, monkeypatch) -> None:
+    """The budget as the CLI applies it (here lowered, so that a small file is 'too large')."""
+    from railc_hil.app import limits_check
+
+    monkeypatch.setattr(limits_check, "MAX_SAMPLE_AXES", 3 * 400)
+    cfg = csv_config(tmp_path, cfg_text.replace("duration = 0.5", "duration = 0.2"), csv_text().encode())  # 500 rows
+    refused(run_cli("run", "--config", str(cfg)), "ref.csv", "more than")

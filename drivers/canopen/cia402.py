@@ -335,9 +335,9 @@ class Cia402Axes(AxisGroup):
     def _cycle(self) -> None:
         self.feedback.start_cycle()
         self._sync_time = time.monotonic()
+        self.counters.syncs_sent += 1  # before it leaves: on a bus that echoes it, the echo may come back first
         with self._send_lock:
             self._bus_send(self._sync)
-        self.counters.syncs_sent += 1
         self._awaiting = True
 
     def _read(self) -> AxisState:

@@ -34,7 +34,7 @@ def make_reference(config: Config) -> trajectory.Reference:
     if isinstance(ref, StepReference):
         return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
     assert isinstance(ref, CsvReference)
-    return trajectory.from_csv(ref.path, ts, N_AXES)
+    return trajectory.from_csv(ref.path, ts, N_AXES, limits_check.max_samples(N_AXES))
 
 
 def make_schedule(config: Config) -> GainSchedule:
