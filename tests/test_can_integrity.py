@@ -183,3 +183,43 @@ def test_the_pass_summary_carries_the_bus_counters() -> None:
 ])
 def test_which_responses_answer_which_requests(request_, response, ok) -> None:
     assert answers(request_, request_[1:4] if request_[0] >> 5 in (1, 2) else b"\x72\x60\x00", response) is ok
+
+
+def test_a_late_answer_after_a_missed_cycle_is_no_duplicate() -> None:
+    """On a loaded host a TPDO can miss its cycle and arrive in the next, before that cycle's
+    own: the own one then wins and is not counted; a third one is a duplicate again."""
+    import canopen
+
+    from drivers.canopen.options import EDS
+    from drivers.canopen.pdo import CyclicFeedback
+
+    node = canopen.RemoteNode(1, str(EDS))
+    canopen.Network().add_node(node)  # unconnected: the mapping comes from the EDS
+    node.tpdo.read(from_od=True)
+    pdo = next(p for p in node.tpdo.values() if p.enabled and p.trans_type == 1)
+    feedback = CyclicFeedback(1)
+    on_tpdo = feedback.handler(0, pdo)
+    feedback.armed = True
+
+    def frame(position: int) -> bytearray:
+        return bytearray(pdo_bytes(pdo, position))
+
+    feedback.start_cycle()
+    on_tpdo(pdo.cob_id, frame(1), 0.0)  # cycle 1 answered
+    feedback.start_cycle()  # cycle 2: its answer comes late ...
+    feedback.start_cycle()
+    on_tpdo(pdo.cob_id, frame(2), 0.0)  # ... in cycle 3, before cycle 3's own
+    on_tpdo(pdo.cob_id, frame(3), 0.0)
+    assert feedback.counters.duplicate_pdos == 0 and feedback.position[0] == 3
+    on_tpdo(pdo.cob_id, frame(99), 0.0)  # a third in one cycle
+    feedback.start_cycle()
+    on_tpdo(pdo.cob_id, frame(4), 0.0)
+    on_tpdo(pdo.cob_id, frame(98), 0.0)  # a second after a cycle that was answered
+    assert feedback.counters.duplicate_pdos == 2 and feedback.position[0] == 4
+
+
+def pdo_bytes(pdo, position: int) -> bytes:
+    from drivers.canopen.pdo import POSITION, layout
+
+    pack, indices = layout(pdo)
+    return pack.pack(*(position if index == POSITION else 0 for index in indices))

@@ -89,14 +89,21 @@ class CyclicFeedback:
         counts = is_sync(pdo)
         if counts:
             self._expected += 1
-        seen = [-1]  # the cycle this PDO was last counted in
+        # the cycle this PDO was last counted in, and whether it came in the cycle before that:
+        # after a cycle it missed, its late answer arrives in the next one, followed by that
+        # cycle's own, which is then no duplicate (and wins: it is the newer)
+        seen = [-1, False]
 
         def on_tpdo(can_id: int, data: bytearray, timestamp: float) -> None:
             if not self.armed or len(data) != size:  # counted by the driver's TrafficAccount
                 return
-            if counts and seen[0] == self._cycle:  # forged, replayed, or an answer to a foreign SYNC
-                self.counters.duplicate_pdos += 1
-                return
+            if counts and seen[0] == self._cycle:
+                if seen[1]:  # forged, replayed, or an answer to a foreign SYNC
+                    self.counters.duplicate_pdos += 1
+                    return
+                seen[1] = True  # a second one after a late one is a duplicate again
+            elif counts:
+                seen[1] = seen[0] == self._cycle - 1
             values = unpack.unpack(data)
             for i, dest in targets:
                 if dest is not None:
