@@ -219,7 +219,8 @@ def test_a_late_answer_after_a_missed_cycle_is_no_duplicate() -> None:
 
 
 def pdo_bytes(pdo, position: int) -> bytes:
-    from drivers.canopen.pdo import POSITION, layout
+    from drivers.canopen.pdo import layout
+    from drivers.canopen.profile import POSITION_ACTUAL
 
     pack, indices = layout(pdo)
-    return pack.pack(*(position if index == POSITION else 0 for index in indices))
+    return pack.pack(*(position if index == POSITION_ACTUAL else 0 for index in indices))
