@@ -12,7 +12,8 @@ from railc_hil.app.assemble import create_backend
 from railc_hil.app.probe import probe
 from railc_hil.hal.axes import AxisStatus
 from sim_backend.canopen.state402 import State
-from sim_backend.dmc2610.emu import EmulatedCard, build_library, with_library
+from sim_backend.dmc2610.host import build_library
+from tests.dmc2610_lockstep import card_for, with_library
 from tests.test_can_support import can_config, emulated_drives
 from tests.test_cli import railc
 from tests.test_dmc2610_binding import CONFIGS, load_config
@@ -74,9 +75,10 @@ def library(tmp_path_factory):
 
 def test_dmc2610_probe_reads_the_card(library) -> None:
     config = with_library(load_config(CONFIGS / "dmc2610.toml"), library)
-    EmulatedCard(library, config)  # the emulated card with its plant attached
+    card = card_for(config, library)  # the emulated card with its plant attached
     mode, found = probe(config)
     assert mode == "velocity"
     assert [(a["cards"], a["card_axis"]) for a in found] == [(1, 0), (1, 1), (1, 2)]
     assert all(int(a["io_status"], 16) & (1 << 11) == 0 for a in found)  # no alarm
     assert all(a["status"] == "READY" for a in found)
+    card.close()

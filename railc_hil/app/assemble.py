@@ -198,7 +198,7 @@ def make_plant_spec(config: Config) -> PlantSpec:
     arm = make_arm(config)
     if any(s != 1.0 for s in plant.scenario.mass_scale):  # model mismatch: the plant differs from [model]
         arm = arm.with_masses_scaled(plant.scenario.mass_scale)
-    return PlantSpec(arm, friction, disturbance, plant.scenario, plant.substeps)
+    return PlantSpec(arm, friction, disturbance, plant.scenario, plant.substeps, plant.integrator)
 
 
 def hardware_info(config: Config) -> HardwareInfo:

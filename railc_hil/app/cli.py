@@ -256,7 +256,12 @@ def cmd_sim_plant(args: argparse.Namespace) -> int:
     from railc_hil.hal.registry import emulator_server
 
     config = load_config(args.config)
-    kind, endpoint = ("can", args.can) if args.can is not None else ("serial", args.serial or "")
+    if args.can is not None:
+        kind, endpoint = "can", args.can
+    elif args.dmc2610 is not None:
+        kind, endpoint = "dmc2610", args.dmc2610
+    else:
+        kind, endpoint = "serial", args.serial or ""
     return emulator_server(kind)(hardware_info(config), endpoint)
 
 
@@ -395,12 +400,15 @@ def build_parser() -> argparse.ArgumentParser:
                                 "enables", cmd_probe))
     probe.add_argument("--json", action="store_true", help="one JSON object per axis")
 
-    plant = with_config(command("sim-plant", "serve the emulated plant over CAN or serial", cmd_sim_plant))
+    plant = with_config(command("sim-plant", "serve the emulated plant over CAN, serial or a DMC2610", cmd_sim_plant))
     wire = plant.add_mutually_exclusive_group(required=True)
     wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
     wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
                       help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
                            "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
+    wire.add_argument("--dmc2610", nargs="?", const="", metavar="PATH",
+                      help="the emulated DMC2610 card, served at PATH (default $DMC2610_EMU_SHM, else "
+                           "/dev/shm/railc-hil-dmc2610), where the emulated vendor library finds it")
     sweep = with_config(command("sweep", "run the config over a grid or random samples of parameter values",
                                 cmd_sweep))
     sweep.add_argument("--set", action="append", required=True, metavar="KEY=VALUES",

@@ -44,3 +44,4 @@ class PlantSpec:
     disturbance: SinusoidalDisturbance | None
     scenario: Scenario
     substeps: int = 1  # RK4 steps per sample
+    integrator: str = "auto"  # the emulator's: "native" (compiled), "python" (the reference) or "auto"
