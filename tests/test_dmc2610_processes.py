@@ -69,13 +69,14 @@ def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path, librar
 
 
 def test_no_card_is_a_clear_error_at_once(tmp_path, library) -> None:
-    """No emulator serves the path: exit 2 naming the problem, in the time it takes to start."""
+    """No emulator serves the path: exit 4 (unreachable, not bad input) naming the problem, in the
+    time it takes to start."""
     config = experiment(tmp_path, library)
     started = time.monotonic()
     done = run_controller(config, tmp_path / "nobody-serves-this", cwd=ROOT, timeout=60)
     elapsed = time.monotonic() - started
-    assert done.returncode == 2, done.stderr
-    assert "error: dmc2610: d2610_board_init found no card" in done.stderr
+    assert done.returncode == 4, done.stderr
+    assert "error: backend unavailable: dmc2610: d2610_board_init found no card" in done.stderr
     assert f"no card: {tmp_path / 'nobody-serves-this'}: No such file" in done.stderr  # the library says why
     assert elapsed < 30, elapsed
 
@@ -89,7 +90,7 @@ def test_a_card_left_by_a_killed_emulator_is_no_card(tmp_path, library) -> None:
     assert card.exists()
     done = run_controller(config, card, cwd=ROOT, timeout=60)
     card.unlink()
-    assert done.returncode == 2, done.stderr
+    assert done.returncode == 4, done.stderr
     assert "nothing serves" in done.stderr and "found no card" in done.stderr
 
 

@@ -417,7 +417,7 @@ class Store:
         rows = self.db.execute(
             f"SELECT {_RUN_COLUMNS}, r.overrides_json FROM runs r WHERE r.sweep_id = ? ORDER BY r.id", (sweep_id,)
         ).fetchall()
-        return [(RunInfo(*row[:-1]), json.loads(row[-1])) for row in rows]
+        return [(_run_info(row[:-1]), json.loads(row[-1])) for row in rows]
 
     @contextmanager
     def recording_failure(self, run_id: int) -> Iterator[None]:
