@@ -59,6 +59,9 @@ class Counters:
     pdo_before_configuration: int = 0  # TPDOs before the mapping was written and the nodes started
     stale_cycles: int = 0  # cycles whose TPDOs were not all in by the deadline
     emergencies: int = 0
+    duplicate_pdos: int = 0  # a second SYNC TPDO of one COB-ID in one cycle, not used (integrity.py)
+    syncs_sent: int = 0
+    syncs_seen: int = 0  # SYNC frames received: foreign ones, and ours on a bus that echoes them
 
     def summary(self) -> str:
         return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in vars(self).items())
@@ -93,11 +96,21 @@ class CyclicFeedback:
         counts = is_sync(pdo)
         if counts:
             self._expected += 1
-        seen = [-1]  # the cycle this PDO was last counted in
+        # the cycle this PDO was last counted in, and whether it came in the cycle before that:
+        # after a cycle it missed, its late answer arrives in the next one, followed by that
+        # cycle's own, which is then no duplicate (and wins: it is the newer)
+        seen = [-1, False]
 
         def on_tpdo(can_id: int, data: bytearray, timestamp: float) -> None:
             if not self.armed or len(data) != size:  # counted by the driver's TrafficAccount
                 return
+            if counts and seen[0] == self._cycle:
+                if seen[1]:  # forged, replayed, or an answer to a foreign SYNC
+                    self.counters.duplicate_pdos += 1
+                    return
+                seen[1] = True  # a second one after a late one is a duplicate again
+            elif counts:
+                seen[1] = seen[0] == self._cycle - 1
             values = unpack.unpack(data)
             for i, dest in targets:
                 if dest is not None:

@@ -36,7 +36,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -147,8 +147,9 @@ class ModbusAxes(AxisGroup):
             for path in self.options.ports:
                 self.links.append(Link(path, self.map.line, self.timing, self.options.enforce_gaps, self.stats))
         except LinkError as exc:
+            failed = len(self.links)  # before _close() empties the list
             self._close()
-            raise CommunicationLost(f"backend.options.ports[{len(self.links)}]: {exc}") from exc
+            raise CommunicationLost(f"backend.options.ports[{failed}]: {exc}") from exc
         try:
             status = self._status_words()
         except CommunicationLost as exc:
@@ -253,6 +254,9 @@ class ModbusAxes(AxisGroup):
         if self._write_failure is not None:
             failure, self._write_failure = self._write_failure, None
             raise failure
+
+    def bus_counters(self) -> dict[str, int]:
+        return asdict(self.stats)
 
     # -- between passes ------------------------------------------------------------------
     def _hold(self) -> None:

@@ -12,7 +12,9 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, NoReturn, TextIO
+
+from railc_hil.app.exit_codes import ExitCode
 
 if TYPE_CHECKING:
     from railc_hil.app.config import Config
@@ -21,9 +23,7 @@ if TYPE_CHECKING:
     from railc_hil.report.run_plots import PlotSpec
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
-EXIT_UNSTABLE = 1  # gain-bound: the configured gains make the sampled loop unstable
-EXIT_USAGE = 2
-EXIT_PIPE = 128 + 13  # stdout closed early (`railc-hil runs | head`): what a shell reports for SIGPIPE
+EXIT_UNSTABLE, EXIT_USAGE, EXIT_PIPE = ExitCode.UNSTABLE, ExitCode.USAGE, ExitCode.PIPE
 
 
 def execute(
@@ -75,9 +75,8 @@ def write_plots(config: Config, run_id: int, spec: PlotSpec, passes: list[int] |
 
 def exit_code(outcome: RunOutcome) -> int:
     from railc_hil.data.states import RunStatus
-    from railc_hil.runtime.session import EXIT_ABORTED
 
-    return EXIT_ABORTED if outcome.status == RunStatus.ABORTED else 0
+    return ExitCode.ABORTED if outcome.status == RunStatus.ABORTED else ExitCode.OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -308,6 +307,7 @@ def cmd_config_show(args: argparse.Namespace) -> int:
 
 
 def _positive(text: str) -> int:
+    """A count or a run id: a whole number >= 1."""
     try:
         value = int(text)
     except ValueError:
@@ -315,6 +315,13 @@ def _positive(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
     return value
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse's errors as one line (status 2), like every other bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(ExitCode.USAGE, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 class _Version(argparse.Action):
@@ -334,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     from railc_hil.app import fleet_commands, store_commands
     from railc_hil.telemetry import commands as telemetry_commands
 
-    parser = argparse.ArgumentParser(prog="railc-hil", description=__doc__.split("\n")[0])
+    parser = Parser(prog="railc-hil", description=__doc__.split("\n")[0])
     parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -362,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="learning law (default: the config's learning.law): pd, asl-pd, railc, arimoto-p, "
                           "arimoto-pd, railc-lead, railc-q, railc-adaptive, noilc (docs/learning.md)")
     start = run.add_mutually_exclusive_group()
-    start.add_argument("--resume", type=int, metavar="RUN",
+    start.add_argument("--resume", type=_positive, metavar="RUN",
                        help="continue from RUN's last completed pass (default: start from zero)")
     start.add_argument("--profile", type=Path, metavar="FILE", help="start from a profile file (.npz)")
 
@@ -384,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     runs.add_argument("--json", action="store_true", help="one JSON object per run (with its run_id)")
 
     export = with_config(command("export", "export a stored run (with its config) for other tools", cmd_export))
-    export.add_argument("run", type=int, metavar="RUN")
+    export.add_argument("run", type=_positive, metavar="RUN")
     export.add_argument("--format", choices=("npz", "csv", "mcap", "hdf5"), default="npz",
                         help="npz (NumPy), csv (a folder), mcap (Foxglove, PlotJuggler), hdf5 (MATLAB) "
                              "(default: %(default)s)")
@@ -394,7 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = with_config(command("plot", "redraw a stored run's plots from the store (into output.plots_dir)",
                                cmd_plot))
-    plot.add_argument("run", type=int, metavar="RUN")
+    plot.add_argument("run", type=_positive, metavar="RUN")
     plot.add_argument("--passes", type=int, nargs="+", metavar="I",
                       help="passes for q(t), |e(t)| and H(t) (default: the first and the last kept, and the first "
                            "disturbed one)")
@@ -446,29 +453,39 @@ def _stdout_closed() -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    # imported once the command is known, so that --help pays for none of them
-    from railc_hil.app.config import ConfigError
-    from railc_hil.app.journal import configure_logging
-    from railc_hil.control.trajectory import TrajectoryError
-    from railc_hil.data.export import ExportError
-    from railc_hil.data.profile_file import ProfileError
-    from railc_hil.data.store import StoreError
-    from railc_hil.hal.registry import BackendError
-    from railc_hil.telemetry.publisher import TelemetryError
-
-    configure_logging(logging.WARNING)
+    """Run a command; every expected failure is one line on stderr and a status of
+    railc_hil.app.exit_codes, never a traceback."""
     try:
-        return args.func(args)
-    except ConfigError as exc:
-        for line in exc.lines:
-            _error(f"config error: {line}")
-        return EXIT_USAGE
-    except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError, ExportError) as exc:
-        _error(f"error: {exc}")
-        return EXIT_USAGE
-    except BrokenPipeError:
-        return _stdout_closed()
+        args = build_parser().parse_args(argv)
+        # imported once the command is known, so that --help pays for none of them
+        from railc_hil.app.config import ConfigError
+        from railc_hil.app.journal import configure_logging
+        from railc_hil.control.trajectory import TrajectoryError
+        from railc_hil.data.export import ExportError
+        from railc_hil.data.profile_file import ProfileError
+        from railc_hil.data.store import StoreError
+        from railc_hil.hal.axes import BackendUnavailable
+        from railc_hil.hal.registry import BackendError
+        from railc_hil.telemetry.publisher import TelemetryError, Unreachable
+
+        configure_logging(logging.WARNING)
+        try:
+            return args.func(args)
+        except ConfigError as exc:
+            for line in exc.lines:
+                _error(f"config error: {line}")
+            return ExitCode.USAGE
+        except (BackendUnavailable, Unreachable) as exc:  # the backend at open, or fetch-profile's robot
+            _error(f"error: {'backend unavailable: ' if isinstance(exc, BackendUnavailable) else ''}{exc}")
+            return ExitCode.UNREACHABLE
+        except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError, ExportError) as exc:
+            _error(f"error: {exc}")
+            return ExitCode.USAGE
+        except BrokenPipeError:
+            return _stdout_closed()
+    except KeyboardInterrupt:  # before the run's own signal handling (which ends passes safely) began
+        print("railc-hil: interrupted (Ctrl-C) during start-up; no drive was enabled", file=sys.stderr)
+        return ExitCode.INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from pydantic import (
     model_validator,
 )
 
+from railc_hil.app import limits_check
 from railc_hil.hal.description import Joint
 from railc_hil.hal.registry import located, problems
 from railc_hil.model.plant_spec import Scenario
@@ -378,6 +379,14 @@ class Config(Strict):
         if self.telemetry.enabled and self.telemetry.sample_rate * self.timing.sample_time > 1:
             wrong.append(f"telemetry.sample_rate: {self.telemetry.sample_rate:g} Hz is above the loop rate "
                          f"{1 / self.timing.sample_time:g} Hz")
+        r = self.reset
+        if len(r.max_velocity) == len(s.velocity_max) and any(
+            v > vmax for v, vmax in zip(r.max_velocity, s.velocity_max)
+        ):
+            wrong.append("reset.max_velocity: must not exceed safety.velocity_max on any axis (the supervisor "
+                         "would trip the reset move)")
+        if not wrong:  # sizes only of a config whose lists are whole
+            wrong += limits_check.config_problems(self, n)
         if wrong:
             raise ValueError("; ".join(wrong))
         return self
@@ -404,7 +413,7 @@ def parse_config(text: str, source: str = "<config>", base_dir: Path | None = No
 
 
 def load_config(path: Path) -> Config:
-    return parse_config(_read(path), str(path), path.parent)
+    return parse_config(read_config_text(path), str(path), path.parent)
 
 
 def effective_toml(config: Config) -> str:
@@ -417,11 +426,25 @@ def effective_toml(config: Config) -> str:
 PATH_KEYS = (("telemetry", "zenoh_config"), ("store", "path"), ("output", "plots_dir"))
 
 
-def _read(path: Path) -> str:
+MAX_CONFIG_BYTES = 1 << 20  # a config is a page of TOML; this refuses /dev/zero and the like before reading
+
+
+def read_config_text(path: Path) -> str:
+    """The config file's text: a regular file of at most MAX_CONFIG_BYTES, UTF-8 (as TOML is)."""
     try:
-        return path.read_text()
+        if not path.is_file():
+            raise ConfigError([f"{path}: cannot read config: " + ("not a regular file" if path.exists()
+                                                                   else "No such file or directory")])
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError([f"{path}: config is {path.stat().st_size} bytes, more than {MAX_CONFIG_BYTES}"])
+        data = path.read_bytes()
     except OSError as exc:
         raise ConfigError([f"{path}: cannot read config: {exc.strerror}"]) from exc
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError([f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
+                           "TOML files are UTF-8"]) from exc
 
 
 def _parse_toml(text: str, source: str) -> dict:
@@ -429,6 +452,8 @@ def _parse_toml(text: str, source: str) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError([f"{source}: not valid TOML: {exc}"]) from exc
+    except (RecursionError, ValueError) as exc:  # arrays nested thousands deep; integers of thousands of digits
+        raise ConfigError([f"{source}: not a usable TOML file: {type(exc).__name__}: {exc}"]) from exc
 
 
 def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]) -> dict:
@@ -448,7 +473,7 @@ def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]
         raise ConfigError([f"{source}: extends: {base_path} extends itself (through {len(seen)} file(s))"])
     if not base_path.is_file():
         raise ConfigError([f"{source}: extends: no config at {base_path}"])
-    base = _layers(_parse_toml(_read(base_path), str(base_path)), str(base_path), base_path.parent,
+    base = _layers(_parse_toml(read_config_text(base_path), str(base_path)), str(base_path), base_path.parent,
                    (*seen, base_path.resolve()))
     return _merge(base, data)
 

@@ -20,18 +20,21 @@ import re
 import sqlite3
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
+from railc_hil.data import run_owner
 from railc_hil.data.metrics import IterationSummary
+from railc_hil.data.run_owner import Owner
 from railc_hil.data.states import PassStatus, RunStatus
+from railc_hil.data.store_identity import APPLICATION_ID, Identity, Kind, Layout, StoreRefused, identify, layout
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 # Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
 SCHEMA_V1: tuple[str, ...] = (
@@ -121,13 +124,51 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         "ALTER TABLE runs ADD COLUMN sweep_id INTEGER REFERENCES sweeps(id)",
         "ALTER TABLE runs ADD COLUMN overrides_json TEXT",  # the run's values of the swept keys
     ),
+    4: (
+        "ALTER TABLE runs ADD COLUMN owner_pid INTEGER",
+        "ALTER TABLE runs ADD COLUMN owner_boot_id TEXT",
+        "ALTER TABLE runs ADD COLUMN owner_started INTEGER",
+        # which process a 'running' run of an older version had is unknown; as for version 2
+        "UPDATE runs SET status = 'interrupted', reason = 'left running before schema version 4 recorded its process'"
+        " WHERE status = 'running'",
+    ),
 }
+LEGACY_VERSIONS = (1, 2, 3)  # versions written before the store carried APPLICATION_ID and user_version
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")  # signal names become npz keys and CSV columns
 
 
 class StoreError(RuntimeError):
     """A store that cannot be used as asked; the message names the problem."""
+
+
+def _sqlite_problem(exc: sqlite3.Error) -> str:
+    text = str(exc)
+    if "locked" in text or "busy" in text:
+        return f"busy: another process holds it locked ({text})"
+    if "readonly" in text or "unable to open" in text:
+        return f"cannot be written ({text}): the store needs its file and folder writable for its -wal and -shm files"
+    return text
+
+
+def _legacy_layouts() -> dict[int, Layout]:
+    """The tables and columns of each legacy version, built in memory from the same DDL
+    (once, at import: those versions are history and never change)."""
+    found = {}
+    db = sqlite3.connect(":memory:")
+    try:
+        for statement in SCHEMA_V1:
+            db.execute(statement)
+        for version in LEGACY_VERSIONS:
+            for statement in MIGRATIONS.get(version, ()):
+                db.execute(statement)
+            found[version] = layout(db)
+    finally:
+        db.close()
+    return found
+
+
+LEGACY_LAYOUTS = _legacy_layouts()
 
 
 def array_checksum(array: np.ndarray) -> str:
@@ -171,31 +212,59 @@ class RunInfo:
 
 _RUN_COLUMNS = (
     "r.id, r.created_at, r.law, r.backend, r.n_axes, r.sample_time, r.n_samples,"
-    " (SELECT COUNT(*) FROM iterations i WHERE i.run_id = r.id), r.status, r.reason, r.resumed_from"
+    " (SELECT COUNT(*) FROM iterations i WHERE i.run_id = r.id), r.status, r.reason, r.resumed_from,"
+    " r.owner_pid, r.owner_boot_id, r.owner_started"
 )
+STALE = "its process (pid {pid}) ended without closing the run: killed, crashed or the machine restarted"
+
+
+def _run_info(row: tuple) -> RunInfo:
+    """A run as stored, except that a 'running' run whose process is gone is shown as what it
+    is: interrupted (a read-only store cannot record that; a read-write opening has)."""
+    *fields, pid, boot, started = row
+    info = RunInfo(*fields)
+    if info.status == "running" and run_owner.is_gone(Owner(pid, boot, started)):
+        return replace(info, status="interrupted", reason=STALE.format(pid=pid))
+    return info
 
 
 class Store:
+    """A railc-hil store at ``path``; a file that is not one is refused untouched
+    (railc_hil/data/store_identity.py). A read-write opening also closes the runs that a killed
+    process left 'running' (railc_hil/data/run_owner.py); a read-only one shows them so."""
+
     def __init__(self, path: Path, read_only: bool = False) -> None:
         """Open (or create, with its folder) the store at ``path``. ``read_only``: what `runs`,
         `export` and `plot` use; a missing file is a StoreError rather than a new empty store,
         nothing is created or migrated, and SQLite itself refuses writes (mode=ro)."""
         path = Path(path)
         self.path = path
-        if read_only:
-            if not path.is_file():
-                raise StoreError(f"{path}: no store here (store.path of the config; nothing has run with it yet?)")
-            self.db = sqlite3.connect(path.absolute().as_uri() + "?mode=ro", uri=True, isolation_level=None)
-        else:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
+        try:
+            identity = identify(path, LEGACY_LAYOUTS)
+        except StoreRefused as exc:
+            raise StoreError(f"store.path: {exc}") from exc
+        if read_only and identity.kind is Kind.NEW:
+            raise StoreError(f"{path}: no store here (store.path of the config; nothing has run with it yet?)")
+        try:
+            if read_only:
+                self.db = sqlite3.connect(path.absolute().as_uri() + "?mode=ro", uri=True, isolation_level=None)
+            else:
+                if identity.kind is Kind.NEW:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
+        except (OSError, sqlite3.Error) as exc:
+            raise StoreError(f"store.path: {path}: cannot open: {exc}") from exc
         try:
             if read_only:
                 self._check_schema()
             else:
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute("PRAGMA foreign_keys=ON")
-                self._ensure_schema()
+                self._ensure_schema(identity)
+                self._close_stale_runs()
+        except sqlite3.Error as exc:
+            self.db.close()
+            raise StoreError(f"store.path: {path}: {_sqlite_problem(exc)}") from exc
         except BaseException:
             self.db.close()
             raise
@@ -231,16 +300,19 @@ class Store:
 
     # -- schema ------------------------------------------------------------------------------
 
-    def _ensure_schema(self) -> None:
-        """Create (as v1) or migrate to SCHEMA_VERSION, all in one transaction."""
+    def _ensure_schema(self, identity: Identity) -> None:
+        """Create (as v1) or migrate to SCHEMA_VERSION, all in one transaction, and mark the file
+        as ours. What was identified is checked again under the lock: another process may have
+        created the store in between."""
         with self.transaction() as db:
-            exists = db.execute(
-                "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
-            ).fetchone()
-            if not exists:
+            app_id = db.execute("PRAGMA application_id").fetchone()[0]
+            empty = db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0] == 0
+            if app_id == 0 and empty and identity.kind is Kind.NEW:
                 for statement in SCHEMA_V1:
                     db.execute(statement)
                 db.execute("INSERT INTO schema_version VALUES (1)")
+            elif app_id != APPLICATION_ID and identity.kind is not Kind.LEGACY:
+                raise StoreError(f"store.path: {self.path}: changed while being opened; not a railc-hil store")
             rows = db.execute("SELECT version FROM schema_version").fetchall()
             if len(rows) != 1:
                 raise StoreError(f"{self.path}: schema_version holds {len(rows)} rows, expected 1")
@@ -249,10 +321,27 @@ class Store:
                 raise StoreError(
                     f"{self.path}: schema version {version} is newer than this railc-hil ({SCHEMA_VERSION})"
                 )
+            user_version = db.execute("PRAGMA user_version").fetchone()[0]
+            if app_id == APPLICATION_ID and user_version != version:
+                raise StoreError(f"{self.path}: user_version {user_version} disagrees with schema version {version}")
             for target in range(version + 1, SCHEMA_VERSION + 1):
                 for statement in MIGRATIONS[target]:
                     db.execute(statement)
                 db.execute("UPDATE schema_version SET version = ?", (target,))
+            db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+    def _close_stale_runs(self) -> None:
+        """Runs still 'running' whose process is certainly gone become 'interrupted'."""
+        rows = self.db.execute(
+            "SELECT id, owner_pid, owner_boot_id, owner_started FROM runs WHERE status = 'running'").fetchall()
+        gone = [(run_id, pid) for run_id, pid, boot, started in rows if run_owner.is_gone(Owner(pid, boot, started))]
+        if not gone:
+            return
+        with self.transaction() as db:
+            for run_id, pid in gone:
+                db.execute("UPDATE runs SET status = 'interrupted', reason = ? WHERE id = ? AND status = 'running'",
+                           (STALE.format(pid=pid), run_id))
 
     def _check_schema(self) -> None:
         """A read-only store must already be at SCHEMA_VERSION: migrating is a write."""
@@ -289,9 +378,11 @@ class Store:
                 self._require_run(resumed_from)
             if sweep_id is not None and db.execute("SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,)).fetchone() is None:
                 raise StoreError(f"{self.path}: no sweep {sweep_id}")
+            owner = run_owner.current()
             cur = db.execute(
                 "INSERT INTO runs (created_at, law, backend, n_axes, sample_time, n_samples, config_toml,"
-                " resumed_from, sweep_id, overrides_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                " resumed_from, sweep_id, overrides_json, owner_pid, owner_boot_id, owner_started)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     datetime.now(UTC).isoformat(),
                     law,
@@ -303,6 +394,9 @@ class Store:
                     resumed_from,
                     sweep_id,
                     None if overrides is None else json.dumps(dict(overrides)),
+                    owner.pid,
+                    owner.boot_id,
+                    owner.started,
                 ),
             )
             return int(cur.lastrowid)
@@ -323,7 +417,7 @@ class Store:
         rows = self.db.execute(
             f"SELECT {_RUN_COLUMNS}, r.overrides_json FROM runs r WHERE r.sweep_id = ? ORDER BY r.id", (sweep_id,)
         ).fetchall()
-        return [(RunInfo(*row[:-1]), json.loads(row[-1])) for row in rows]
+        return [(_run_info(row[:-1]), json.loads(row[-1])) for row in rows]
 
     @contextmanager
     def recording_failure(self, run_id: int) -> Iterator[None]:
@@ -344,13 +438,13 @@ class Store:
 
     def runs(self) -> list[RunInfo]:
         rows = self.db.execute(f"SELECT {_RUN_COLUMNS} FROM runs r ORDER BY r.id").fetchall()
-        return [RunInfo(*row) for row in rows]
+        return [_run_info(row) for row in rows]
 
     def run_info(self, run_id: int) -> RunInfo:
         row = self.db.execute(f"SELECT {_RUN_COLUMNS} FROM runs r WHERE r.id = ?", (run_id,)).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no run {run_id}")
-        return RunInfo(*row)
+        return _run_info(row)
 
     def config_toml(self, run_id: int) -> str:
         """The configuration text the run was started with."""

@@ -32,7 +32,7 @@ from railc_hil.data.metrics import IterationSummary, summarize
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, PassStatus, RunStatus
 from railc_hil.data.store import Store, StoredProfile
-from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.hal.axes import AxisGroup, BackendUnavailable, CommandMode
 from railc_hil.hal.emulator import EmulatorControl
 from railc_hil.hal.errors import AxisError
 from railc_hil.runtime.loop import Clock, PassInterrupted, SampleHook, run_pass
@@ -57,6 +57,7 @@ class Rig:
     reset: ResetSettings
     reset_gravity: Gravity | None = None  # the nominal model's G(q), held during a torque-mode reset move
     emulator: EmulatorControl | None = None  # the side channel of an emulator behind the wire, if any
+    max_reset_samples: int | None = None  # a longer reset move is refused before it is built (memory budget)
 
 
 @dataclass
@@ -120,6 +121,7 @@ class Session:
         self.on_status = hooks.on_status or (lambda state, iteration, reason: None)
         self.on_sample, self.keepalive = hooks.on_sample, hooks.keepalive
         self.aborted: IterationSummary | None = None
+        self._counted: dict[str, int] = {}  # bus counters when the last summary was made
         self.emulator = rig.emulator  # the side channel of an emulator behind the wire; else axes.emulator
 
     @property
@@ -132,9 +134,14 @@ class Session:
         its earlier ones), each starting ``period`` s after the previous one, or until a pass
         aborts. The axes are enabled only while this runs."""
         summaries: list[IterationSummary] = []
-        self.axes.open()
         try:
-            self.axes.enable()
+            self.axes.open()
+        except Exception as exc:
+            raise BackendUnavailable(str(exc)) from exc
+        self._counted = self.axes.bus_counters()
+        try:
+            if self.supervisor.stop_reason is None:  # a stop during start-up: never power up
+                self.axes.enable()
             started = time.monotonic()
             while (iterations is None or self.law.iteration < iterations) and self.supervisor.stop_reason is None:
                 summary = self.run_one()
@@ -238,13 +245,22 @@ class Session:
         try:
             with gc_paused():
                 return move_to_start(self.axes, list(q0), self.rig.reset, self.limits, self.supervisor,
-                                     self.clock, self.reference.sample_time, self.reset_gravity, self.keepalive)
+                                     self.clock, self.reference.sample_time, self.reset_gravity, self.keepalive,
+                                     self.rig.max_reset_samples)
         except PassInterrupted as exc:
             raise PassAborted(f"during reset: {exc.reason}") from exc
 
     def _summary(self, signals: PassSignals, i: int, kp, kd, reset_error) -> IterationSummary:
         return replace(summarize(signals, i, self.law.name, kp, kd),
-                       timing=asdict(self.clock.stats()), reset_error=reset_error)
+                       timing=asdict(self.clock.stats()), reset_error=reset_error, bus=self._bus_share())
+
+    def _bus_share(self) -> dict[str, int] | None:
+        """The bus counters since the previous summary: consecutive passes' shares add up to
+        the totals, so nothing between passes (the reset, the keeper's writes) is dropped."""
+        now = self.axes.bus_counters()
+        share = {k: v - self._counted.get(k, 0) for k, v in now.items()}
+        self._counted = now
+        return share or None
 
     def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error,
                bug: Exception | None = None) -> IterationSummary:
@@ -270,7 +286,8 @@ class Session:
             # no pass samples; the clock's statistics are the reset move's if the reset failed
             timing = asdict(self.clock.stats()) if reset_error is not None else None
             summary = IterationSummary(i, self.law.name, PassStatus.ABORTED, [None] * n, [None] * n, [None] * n,
-                                       [0] * n, list(kp), list(kd), timing=timing, reset_error=reset_error)
+                                       [0] * n, list(kp), list(kd), timing=timing, reset_error=reset_error,
+                                       bus=self._bus_share())
         summary = replace(summary, status=PassStatus.ABORTED, reason=reason)
         # the guard only answers for passes that ran: a reset that trips is not the profile's doing
         if self.guard is not None and self.supervisor.stop_reason is None and reset_error is not None:

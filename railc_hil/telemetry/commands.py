@@ -5,11 +5,23 @@ Zenoh nor NumPy nor pydantic; the commands import the monitor when they run."""
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 # TelemetrySection's defaults of telemetry.robot and telemetry.arm (tests/test_cli_basics.py keeps
 # them equal), spelled out so that the help can show them without importing the config models
 DEFAULT_ROBOT, DEFAULT_ARM = "deicer", "arm"
+
+
+def _seconds(text: str) -> float:
+    """An argparse type: a time span, a finite number of seconds >= 0 (nan would wait forever)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, got {text!r}")
+    return value
 
 
 def _chunk(text: str) -> str:
@@ -49,7 +61,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     zenoh_options(mon)
     mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
     mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
-    mon.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
+    mon.add_argument("--duration", type=_seconds, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
     mon.add_argument("--fleet", action="store_true",
                      help="one line per arm (state, pass, last max|e| per joint, trend, alerts), alerts first")
     mon.set_defaults(func=cmd_monitor)
@@ -60,6 +72,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     fetch.add_argument("--arm", type=_chunk, default=DEFAULT_ARM, help="default: %(default)s")
     fetch.add_argument("--run", type=int, help="the run (default: the newest with a profile)")
     fetch.add_argument("--iteration", type=int, help="the pass the profile was learned from (needs --run)")
-    fetch.add_argument("--timeout", type=float, default=5.0, help="s to wait for the reply (default: %(default)s)")
+    fetch.add_argument("--timeout", type=_seconds, default=5.0, help="s to wait for the reply (default: %(default)s)")
     fetch.add_argument("-o", "--output", type=Path, required=True, metavar="FILE", help="profile file (.npz)")
     fetch.set_defaults(func=cmd_fetch_profile)

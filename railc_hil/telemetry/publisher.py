@@ -36,6 +36,7 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState
 from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
 from railc_hil.runtime.session import SessionHooks
+from railc_hil.telemetry.history_limits import MAX_REPLY_BYTES, LimitExceeded, ReplyBudget, bounded
 from railc_hil.telemetry.settings import TelemetryConfig, TelemetrySection
 
 log = logging.getLogger(__name__)
@@ -256,6 +257,11 @@ def _int_parameter(parameters: zenoh.Parameters, name: str) -> int | None:
 Reply = tuple[str, bytes, zenoh.Encoding, bytes | None]
 
 
+def _reply_size(reply: Reply) -> int:
+    key, payload, _, attachment = reply
+    return len(key) + len(payload) + len(attachment or b"")
+
+
 class HistoryServer:
     """A queryable on what the store holds, as keys a late joiner can ask for, under ``base``
     (``<prefix>/history``, or ``<prefix>`` itself for the per-pass keys the publisher puts):
@@ -272,15 +278,20 @@ class HistoryServer:
     read-only opener refuses it)."""
 
     def __init__(self, store_path: Path, base: str, *, latest: bool = True,
-                 open_store: Callable[[Path], Store] = Store) -> None:
+                 open_store: Callable[[Path], Store] = Store, budget: ReplyBudget | None = None) -> None:
         self.store_path, self.base, self.latest_key = Path(store_path), base, latest
         self.open_store = open_store
+        # bounded in size per query and in rate overall (railc_hil/telemetry/history_limits.py)
+        self.budget, self.max_reply_bytes = budget or ReplyBudget(), MAX_REPLY_BYTES
 
     def __call__(self, query: zenoh.Query) -> None:
         try:
+            self.budget.admit()
             with self.open_store(self.store_path) as store, store.snapshot():
-                replies = list(self.replies(store, query.key_expr, query.parameters))
-        except (HistoryQueryError, StoreError, sqlite3.Error) as exc:
+                replies = bounded(self.replies(store, query.key_expr, query.parameters), _reply_size,
+                                  self.max_reply_bytes)
+            self.budget.spend(sum(map(_reply_size, replies)))
+        except (HistoryQueryError, LimitExceeded, StoreError, sqlite3.Error) as exc:
             query.reply_err(encode_json({"error": str(exc)}))
             return
         except Exception as exc:  # a bug here must not leave the querier waiting for its timeout
@@ -346,11 +357,13 @@ class HistoryServer:
 def declare_history(session: zenoh.Session, prefix: str, store_path: Path,
                     open_store: Callable[[Path], Store] = Store) -> list[zenoh.Queryable]:
     """The two history queryables of one arm: ``<prefix>/history/**`` and ``<prefix>/run/**``
-    (the per-pass keys, as a router's storage has them). Keep the returned handles."""
-    return [session.declare_queryable(f"{prefix}/history/**", HistoryServer(store_path, f"{prefix}/history",
-                                                                            open_store=open_store)),
-            session.declare_queryable(f"{prefix}/run/**", HistoryServer(store_path, prefix, latest=False,
-                                                                       open_store=open_store))]
+    (the per-pass keys, as a router's storage has them), sharing one reply budget. Keep the
+    returned handles."""
+    budget = ReplyBudget()
+    return [session.declare_queryable(f"{prefix}/history/**", HistoryServer(
+                store_path, f"{prefix}/history", open_store=open_store, budget=budget)),
+            session.declare_queryable(f"{prefix}/run/**", HistoryServer(
+                store_path, prefix, latest=False, open_store=open_store, budget=budget))]
 
 
 # -- the publisher ---------------------------------------------------------------------------
@@ -601,7 +614,10 @@ def subscriber_config(connect: str | None, zenoh_config: Path | None) -> zenoh.C
         except zenoh.ZError as exc:
             raise TelemetryError(f"{zenoh_config}: {zenoh_message(exc)}") from exc
     if connect is not None or zenoh_config is None:
-        config.insert_json5("connect/endpoints", json.dumps([connect or LOCAL_ENDPOINT]))
+        try:
+            config.insert_json5("connect/endpoints", json.dumps([connect or LOCAL_ENDPOINT]))
+        except zenoh.ZError as exc:
+            raise TelemetryError(f"--connect {connect}: {zenoh_message(exc)}") from exc
     return config
 
 
