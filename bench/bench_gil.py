@@ -91,12 +91,15 @@ def run_case(name: str, args: argparse.Namespace) -> dict:
                                on_status=hooks.on_status)  # applies SCHED_FIFO to this thread
         fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
         drives = heartbeat(stack, args.heartbeat_period) if with_heartbeat else None
+        c0, t0, w0 = time.process_time(), time.thread_time(), time.monotonic()
         (summary,) = session.run(1)
+        # CPU of every thread but the loop's (Zenoh's Rust threads hold no GIL; Python threads do)
+        others = ((time.process_time() - c0) - (time.thread_time() - t0)) / (time.monotonic() - w0)
         beats = 0
         while drives is not None and drives.recv(0) is not None:
             beats += 1
         return {"status": summary.status, "reason": summary.reason, "fifo": fifo, "beats": beats,
-                "dropped": getattr(telemetry, "dropped", 0), **summary.timing}
+                "dropped": getattr(telemetry, "dropped", 0), "others_cpu": others, **summary.timing}
 
 
 def run_child(name: str, args: argparse.Namespace) -> dict:
@@ -111,7 +114,7 @@ def run_child(name: str, args: argparse.Namespace) -> dict:
 def median_of(passes: list[dict]) -> dict:
     """One case's passes as one row: the median of each statistic, the sums of overruns and beats."""
     row = dict(passes[-1])
-    for key in ("lateness_median", "lateness_p99", "lateness_p999", "lateness_max"):
+    for key in ("lateness_median", "lateness_p99", "lateness_p999", "lateness_max", "others_cpu"):
         row[key] = statistics.median(p[key] for p in passes)
     for key in ("overruns", "beats", "dropped"):
         row[key] = sum(p[key] for p in passes)
@@ -142,7 +145,8 @@ def main() -> None:
             print(f"running {name} ({r + 1}/{args.repeat}) ...", file=sys.stderr, flush=True)
             runs[name].append(run_child(name, args))
     results = {name: median_of(passes) for name, passes in runs.items()}
-    print(f"{'lateness (us), 1 kHz':<26} {'median':>9} {'p99':>9} {'p99.9':>9} {'max':>9}  {'overruns':>8}  notes")
+    print(f"{'lateness (us), 1 kHz':<26} {'median':>9} {'p99':>9} {'p99.9':>9} {'max':>9}  {'overruns':>8}  "
+          f"{'threads':>7}  notes")
     base = results.get("bare")
     for name, r in results.items():
         notes = ("SCHED_FIFO" if r["fifo"] else "normal scheduling") + (f", {r['beats']} beats" if r["beats"] else "")
@@ -152,7 +156,9 @@ def main() -> None:
             notes += (f"; vs bare p99 {(r['lateness_p99'] - base['lateness_p99']) * 1e6:+.1f}, "
                       f"p99.9 {(r['lateness_p999'] - base['lateness_p999']) * 1e6:+.1f}")
         print(f"{name:<26} {us(r['lateness_median'])} {us(r['lateness_p99'])} {us(r['lateness_p999'])} "
-              f"{us(r['lateness_max'])}  {r['overruns']:>8}  {notes}")
+              f"{us(r['lateness_max'])}  {r['overruns']:>8}  {r['others_cpu'] * 100:6.1f}%  {notes}")
+    print("threads: CPU time of every thread but the loop's, per second of the pass (Python threads hold the GIL "
+          "for theirs)")
     print(f"median over {args.repeat} passes of {args.seconds:g} s per case (overruns, beats: sums), "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}, cpu pin {args.cpu}, "
           f"heartbeat every {args.heartbeat_period:g} s")
