@@ -51,7 +51,9 @@ def test_rpdo_before_the_node_is_started_is_counted_and_ignored(rig) -> None:
 
 
 def test_pdos_before_configuration_are_counted_and_the_run_goes_on() -> None:
-    config = can_config(iterations=1, emulator={"faults": [{"kind": "early-pdo", "axis": 0}]})
+    # lockstep: the feedback deadline only proves liveness, so a loaded machine must not make a
+    # sample stale (the early PDOs, not the machine's speed, are what this test is about)
+    config = can_config(iterations=1, emulator={"faults": [{"kind": "early-pdo", "axis": 0}]}, feedback_deadline=1.0)
     with emulated_drives(config):
         summaries, axes = run(config)
     assert summaries[0].status == "completed"
