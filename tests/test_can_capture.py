@@ -56,7 +56,9 @@ def test_asc_markers_bracket_each_pass(tmp_path) -> None:
     sync = re.compile(r"^\s*\d+\.\d+\s+\d+\s+80\s+Tx\b", re.M)
     for i in range(PASSES):
         start, end = text.index(f"pass {i} start"), text.index(f"pass {i} completed")
-        assert start < end and len(sync.findall(text[start:end])) == samples, i
+        # our own frames reach the capture as echoes on the bus's receive thread, so the SYNC sent
+        # just before a pass (the one that reports the placed state) may be logged after its marker
+        assert start < end and samples <= len(sync.findall(text[start:end])) <= samples + 1, i
 
 
 @pytest.mark.parametrize("name", ["run-{run}.log"])

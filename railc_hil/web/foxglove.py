@@ -13,8 +13,8 @@ ws://HOST:8765). Per arm, topics are created when the arm is first seen:
 
 A pass summary has no well-known schema: it is sent as the JSON the robot publishes, with a
 JSON Schema of its fields, which Foxglove's Plot and Raw Messages panels read. Sample times are
-the pass start's wall time (the ``running`` status) plus the sample's t, so a pass plots at
-its own rate whatever the batching. Read-only: nothing reaches a robot.
+the pass start's wall time (the ``running`` status, or the first sample's arrival when the
+samples come first) plus the sample's t, so a pass plots at its own rate whatever the batching. Read-only: nothing reaches a robot.
 """
 
 from __future__ import annotations
@@ -113,7 +113,8 @@ class Bridge:
         elif kind == "iteration":
             topics.passes.log(data, log_time=time.time_ns())
         elif kind == "status" and data.get("state") == "running":
-            topics.pass_start[(data.get("run_id"), data.get("iteration"))] = float(data.get("time") or now)
+            # setdefault: samples that outran this status have anchored the pass already
+            topics.pass_start.setdefault((data.get("run_id"), data.get("iteration")), float(data.get("time") or now))
         for line in lines:
             level = LogLevel.Error if line.startswith("ALERT") else LogLevel.Info
             topics.log.log(Log(timestamp=stamp(now), level=level, message=printable(line),
@@ -121,12 +122,15 @@ class Bridge:
 
     @staticmethod
     def _samples(topics: ArmTopics, run_id: int, iteration: int, records: np.ndarray) -> None:
-        start = topics.pass_start.get((run_id, iteration))
-        arrived = time.time()
+        if len(records) == 0:
+            return
+        # status and samples travel on keys of their own: when the samples come first, the pass
+        # is anchored at the first sample's arrival, so a pass keeps its samples' own spacing
+        start = topics.pass_start.setdefault((run_id, iteration), time.time() - float(records[0]["t"]))
         n = records["q"].shape[1]
         names = [f"q{j + 1}" for j in range(n)]
         for rec in records:
-            at = start + float(rec["t"]) if start is not None else arrived
+            at = start + float(rec["t"])
             when, ns = stamp(at), int(at * 1e9)
             q, qdot, e, u = (rec[f].tolist() for f in ("q", "qdot", "e", "u"))
             topics.q.log(JointStates(timestamp=when, joints=[
