@@ -14,7 +14,8 @@ ws://HOST:8765). Per arm, topics are created when the arm is first seen:
 A pass summary has no well-known schema: it is sent as the JSON the robot publishes, with a
 JSON Schema of its fields, which Foxglove's Plot and Raw Messages panels read. Sample times are
 the pass start's wall time (the ``running`` status, or the first sample's arrival when the
-samples come first) plus the sample's t, so a pass plots at its own rate whatever the batching. Read-only: nothing reaches a robot.
+samples come first) plus the sample's t, so a pass plots at its own rate whatever the batching.
+Read-only: nothing reaches a robot.
 """
 
 from __future__ import annotations
