@@ -43,8 +43,9 @@ class CanOptions(BaseModel):
     abort_connection_option: Literal[1, 2, 3] = 2  # 0x6007: 1 fault, 2 disable voltage, 3 quick stop
     # all SYNC TPDOs must be in this long after the SYNC; unset: 0.8 of the sample time with a
     # real-time clock (SYNC leaves at the end of a tick, the TPDOs are needed at the start of the
-    # next one, and 7 frames of a 1 kHz cycle alone take up to 0.75 ms of a 1 Mbit/s bus), 0.1 s
-    # with a stepped clock (lockstep: the emulator's answer, not the bus, paces the loop)
+    # next one, and 7 frames of a 1 kHz cycle alone take up to 0.75 ms of a 1 Mbit/s bus), 0.5 s
+    # with a stepped clock (lockstep: the emulator's answer, not the bus, paces the loop, and on a
+    # loaded two-core machine a collection or the scheduler can hold it past 0.1 s)
     feedback_deadline: Seconds | None = None
     sdo_timeout: Seconds = 0.3
     boot_timeout: Seconds = 2.0  # boot-up message after NMT reset communication
@@ -87,7 +88,7 @@ class CanOptions(BaseModel):
     def deadline(self, info: HardwareInfo) -> float:
         if self.feedback_deadline is not None:
             return self.feedback_deadline
-        return 0.8 * info.sample_time if info.free_running else 0.1
+        return 0.8 * info.sample_time if info.free_running else 0.5
 
 
 def parse_options(info: HardwareInfo) -> CanOptions:
