@@ -38,21 +38,39 @@ def _expm(a: np.ndarray) -> np.ndarray:
     return total
 
 
+def zoh_discretisation(inertia: np.ndarray, viscous: np.ndarray, sample_time: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Phi, Gamma) of  D e'' = -B e' + u  under ZOH: the part of the sampled loop that does not
+    depend on the gains, so a search over gains computes it once per configuration."""
+    n = len(inertia)
+    d_inv = np.linalg.inv(inertia)
+    aug = np.zeros((3 * n, 3 * n))
+    aug[:n, n : 2 * n] = np.eye(n) * sample_time
+    aug[n : 2 * n, n : 2 * n] = -d_inv @ np.diag(viscous) * sample_time
+    aug[n : 2 * n, 2 * n :] = d_inv * sample_time
+    e = _expm(aug)
+    return e[: 2 * n, : 2 * n], e[: 2 * n, 2 * n :]
+
+
+class SampledLoops:
+    """The sampled error dynamics at each configuration, stacked: one batched eigenvalue call per
+    gain pair instead of a matrix exponential and an eigenvalue call per configuration and pair
+    (the gain bound's bisection asks for about 40 pairs; `run` checks the gains at start)."""
+
+    def __init__(self, model: Inertial, configurations: np.ndarray, viscous: np.ndarray, sample_time: float) -> None:
+        pairs = [zoh_discretisation(model.inertia(q), viscous, sample_time) for q in configurations]
+        self.phi = np.stack([p for p, _ in pairs])
+        self.gamma = np.stack([g for _, g in pairs])
+
+    def worst_radius(self, kp: np.ndarray, kd: np.ndarray) -> float:
+        """max over configurations of the spectral radius of Phi - Gamma [Kp Kd]."""
+        gains = np.hstack([np.diag(kp), np.diag(kd)])
+        return float(np.max(np.abs(np.linalg.eigvals(self.phi - self.gamma @ gains))))
+
+
 def zoh_spectral_radius(
     inertia: np.ndarray, viscous: np.ndarray, kp: np.ndarray, kd: np.ndarray, sample_time: float
 ) -> float:
-    n = len(inertia)
-    d_inv = np.linalg.inv(inertia)
-    a = np.zeros((2 * n, 2 * n))
-    a[:n, n:] = np.eye(n)
-    a[n:, n:] = -d_inv @ np.diag(viscous)
-    b = np.zeros((2 * n, n))
-    b[n:, :] = d_inv
-    aug = np.zeros((3 * n, 3 * n))
-    aug[: 2 * n, : 2 * n] = a * sample_time
-    aug[: 2 * n, 2 * n :] = b * sample_time
-    e = _expm(aug)
-    phi, gamma = e[: 2 * n, : 2 * n], e[: 2 * n, 2 * n :]
+    phi, gamma = zoh_discretisation(inertia, viscous, sample_time)
     closed = phi - gamma @ np.hstack([np.diag(kp), np.diag(kd)])
     return float(np.max(np.abs(np.linalg.eigvals(closed))))
 
@@ -65,7 +83,7 @@ def worst_spectral_radius(
     kd: np.ndarray,
     sample_time: float,
 ) -> float:
-    return max(zoh_spectral_radius(model.inertia(q), viscous, kp, kd, sample_time) for q in configurations)
+    return SampledLoops(model, configurations, viscous, sample_time).worst_radius(kp, kd)
 
 
 def gain_scale_bound(
@@ -77,9 +95,10 @@ def gain_scale_bound(
     sample_time: float,
 ) -> float:
     """The largest s such that gains (s kp, s kd) keep every configuration stable (bisection)."""
+    loops = SampledLoops(model, configurations, viscous, sample_time)
 
     def stable(s: float) -> bool:
-        return worst_spectral_radius(model, configurations, viscous, s * kp, s * kd, sample_time) < 1.0
+        return loops.worst_radius(s * kp, s * kd) < 1.0
 
     lo, hi = 0.0, 1.0
     while stable(hi):
