@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from railc_hil.data.store import Store
@@ -35,8 +36,45 @@ def test_run_json_store_and_plots(tmp_path, short_config_text) -> None:
         assert [s.max_abs_error for s in store.summaries(run.id)] == [r["max_abs_error"] for r in rows]
         assert store.profile(run.id).feedforward.shape == (500, 3)
     folder = store_folder(tmp_path / "var/plots", tmp_path / "var/railc-hil.sqlite") / f"run-{run.id}"
-    for name in ("max-error.png", "tracking.png", "error.png", "feedforward.png"):
-        assert (folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (line,) = [x for x in done.stderr.splitlines() if x.startswith("plots (drawn in the background by process ")]
+    named = [Path(p) for p in line.split(": ", 1)[1].split(", ")]
+    assert named == [folder / n for n in ("max-error.png", "tracking.png", "error.png", "feedforward.png")]
+    deadline = time.monotonic() + 60
+    while (folder / "plots.log").exists() and time.monotonic() < deadline:  # the drawing process removes it
+        time.sleep(0.1)
+    assert not (folder / "plots.log").exists(), "the background plots did not finish in 60 s"
+    for path in named:
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(folder.glob(".*.part"))  # drawn under a temporary name, renamed into place
+
+
+def test_run_wait_for_plots_has_them_on_return(tmp_path, short_config_text) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text)
+    done = railc("run", "--config", str(cfg), "--iterations", "2", "--wait-for-plots", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    (line,) = [x for x in done.stdout.splitlines() if x.startswith("plots: ")]
+    paths = [Path(p) for p in line.removeprefix("plots: ").split(", ")]
+    assert len(paths) == 4 and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
+    assert not (paths[0].parent / "plots.log").exists()
+
+
+def test_background_plots_failure_is_logged(tmp_path, short_config_text) -> None:
+    """The drawing process's error lands in plots.log beside where the figures would be."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text)
+    assert railc("run", "--config", str(cfg), "--iterations", "1", "--wait-for-plots", cwd=tmp_path).returncode == 0
+    from railc_hil.app import background_plots
+    from railc_hil.report.run_plots import PlotSpec
+
+    store = tmp_path / "var/railc-hil.sqlite"
+    pid, figures = background_plots.start(store, 1, tmp_path / "var/plots", PlotSpec(()))  # no joint: no subplot
+    log = figures.folder / "plots.log"
+    deadline = time.monotonic() + 60
+    while "ValueError" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert "Number of columns must be a positive integer" in log.read_text()
+    assert pid > 0
 
 
 def test_law_override(tmp_path, short_config_text) -> None:

@@ -3,6 +3,8 @@ an overlay for compare; redrawn from the store by `railc-hil plot`, one folder p
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from railc_hil.app.config import parse_config
@@ -110,10 +112,10 @@ def test_plot_command_redraws_from_the_store(stored, tmp_path) -> None:
 def test_a_run_with_no_kept_signals_still_plots_its_trend(tmp_path, short_config_text) -> None:
     cfg = tmp_path / "c.toml"
     cfg.write_text(short_config_text.replace("[store]", "[store]\nsignal_retention = 0"))
-    done = railc("run", "--config", str(cfg), "--iterations", "2", cwd=tmp_path)
+    done = railc("run", "--config", str(cfg), "--iterations", "2", "--wait-for-plots", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     (line,) = [x for x in done.stdout.splitlines() if x.startswith("plots: ")]
-    assert line.endswith("run-1/max-error.png")
+    assert line.endswith("run-1/max-error.png") and Path(line.removeprefix("plots: ")).read_bytes()[:8] == PNG
     with pytest.raises(StoreError, match="keeps full-rate signals of no pass"), \
             Store(tmp_path / "var" / "railc-hil.sqlite", read_only=True) as store:
         run_plots.plot_run(store, 1, tmp_path / "plots", run_plots.PlotSpec(("revolute",) * 3), [0])

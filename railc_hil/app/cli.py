@@ -34,8 +34,10 @@ def execute(
     resume: int | None = None,
     profile: Path | None = None,
     quiet: bool = False,
+    plots_in_background: bool = False,
 ) -> RunOutcome:
-    """One run of passes up to ``config.run.iterations``, stored, printed as it goes."""
+    """One run of passes up to ``config.run.iterations``, stored, printed as it goes; its plots
+    drawn here or, with ``plots_in_background``, by a process of its own (app/background_plots.py)."""
     from railc_hil.app.assemble import make_reference
     from railc_hil.app.progress import Progress
     from railc_hil.app.run_sequence import RunPlan, execute_run
@@ -58,9 +60,16 @@ def execute(
     if config.output.plots and any(s.status == "completed" for s in outcome.summaries):
         from railc_hil.app.plotting import plot_spec
 
-        written = write_plots(config, outcome.run_id, plot_spec(config, outcome.command_mode))
+        spec = plot_spec(config, outcome.command_mode)
+        if plots_in_background:
+            from railc_hil.app import background_plots
+
+            pid, figures = background_plots.start(config.store.path, outcome.run_id, config.output.plots_dir, spec)
+            written, where = figures.paths, f" (drawn in the background by process {pid})"
+        else:
+            written, where = write_plots(config, outcome.run_id, spec), ""
         if not quiet:
-            print("plots: " + ", ".join(str(p) for p in written), file=human)
+            print(f"plots{where}: " + ", ".join(str(p) for p in written), file=human)
     return outcome
 
 
@@ -82,7 +91,8 @@ def exit_code(outcome: RunOutcome) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
-    return exit_code(execute(config, text, args.json, human, args.resume, args.profile, args.quiet))
+    return exit_code(execute(config, text, args.json, human, args.resume, args.profile, args.quiet,
+                             plots_in_background=not args.wait_for_plots))
 
 
 def law_list(text: str) -> list[str]:
@@ -372,6 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
     start.add_argument("--resume", type=_positive, metavar="RUN",
                        help="continue from RUN's last completed pass (default: start from zero)")
     start.add_argument("--profile", type=Path, metavar="FILE", help="start from a profile file (.npz)")
+    run.add_argument("--wait-for-plots", action="store_true",
+                     help="draw the plots before returning (default: a process of their own draws them, "
+                          "`run` returns when the passes are stored)")
 
     compare = command("compare", "run several laws, print Table I beside the paper's, plot them together",
                       cmd_compare)

@@ -13,6 +13,7 @@ matplotlib is imported here only, with the Agg backend: files, no display (the d
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -38,12 +39,16 @@ def _figure(kinds: Sequence[str], title: str):
 
 
 def _save(fig, axes, path: Path) -> Path:
-    """One legend for the row, under it, where it hides no curve."""
+    """One legend for the row, under it, where it hides no curve. Written beside the target and
+    renamed onto it, so a reader (the figures are drawn in the background after `run`) sees the
+    old figure or the new one, never half a file."""
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, labels, loc="outside lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
-    fig.savefig(path, dpi=DPI)
+    partial = path.with_name(f".{path.name}.part")
+    fig.savefig(partial, dpi=DPI, format="png")
     plt.close(fig)
+    os.replace(partial, path)
     return path
 
 

@@ -18,7 +18,6 @@ import numpy as np
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.states import PassStatus
 from railc_hil.data.store import Store, StoreError
-from railc_hil.report import plots
 
 
 @dataclass(frozen=True)
@@ -48,50 +47,77 @@ def default_passes(summaries: Sequence[IterationSummary], kept: Sequence[int], o
     return sorted(chosen)
 
 
+@dataclass(frozen=True)
+class RunFigures:
+    """Which figures a run gets, decided from its summaries alone: `run` names them before the
+    process that draws them (app/background_plots.py) has read a signal."""
+
+    folder: Path
+    passes: tuple[int, ...]  # q, |e| and H of these
+    learned: tuple[int, ...]  # those of them that completed (an aborted pass learned nothing)
+    trend: bool  # some pass completed
+
+    @property
+    def paths(self) -> list[Path]:
+        names = (["max-error.png"] if self.trend else []) + (["tracking.png", "error.png"] if self.passes else [])
+        return [self.folder / name for name in names + (["feedforward.png"] if self.learned else [])]
+
+
+def plan_figures(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
+                 passes: Sequence[int] | None = None) -> RunFigures:
+    """Run ``run_id``'s figures: max |e| per iteration, and for ``passes`` (default:
+    ``default_passes``) q against q_d, |e(t)| and the H learned from them. A pass asked for whose
+    signals the store no longer keeps is a StoreError naming the kept ones."""
+    with store.snapshot():
+        summaries = store.summaries(run_id)
+        kept = store.signal_iterations(run_id)
+    chosen = list(passes) if passes else default_passes(summaries, kept, spec.onset)
+    if missing := [i for i in chosen if i not in kept]:
+        have = f"passes {kept[0]}..{kept[-1]}" if kept else "no pass"
+        raise StoreError(f"{store.path}: run {run_id} keeps full-rate signals of {have}, not of "
+                         f"{', '.join(map(str, missing))} (store.signal_retention)")
+    return RunFigures(store_folder(plots_dir, store.path) / f"run-{run_id}", tuple(chosen),
+                      tuple(i for i in chosen if _completed(summaries, i)),
+                      any(s.status == PassStatus.COMPLETED for s in summaries))
+
+
 def plot_run(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
              passes: Sequence[int] | None = None) -> list[Path]:
-    """Write run ``run_id``'s figures into its folder and return them: max |e| per iteration, and
-    for ``passes`` (default: ``default_passes``) q against q_d, |e(t)| and the H learned from them.
-    A pass asked for whose signals the store no longer keeps is a StoreError naming the kept ones."""
+    """Write run ``run_id``'s figures (``plan_figures``) into its folder and return them."""
+    from railc_hil.report import plots  # matplotlib: only where a figure is drawn
+
+    figures = plan_figures(store, run_id, plots_dir, spec, passes)
     with store.snapshot():
         info = store.run_info(run_id)
         summaries = store.summaries(run_id)
-        kept = store.signal_iterations(run_id)
-        chosen = list(passes) if passes else default_passes(summaries, kept, spec.onset)
-        if missing := [i for i in chosen if i not in kept]:
-            have = f"passes {kept[0]}..{kept[-1]}" if kept else "no pass"
-            raise StoreError(f"{store.path}: run {run_id} keeps full-rate signals of {have}, not of "
-                             f"{', '.join(map(str, missing))} (store.signal_retention)")
-        signals = {i: store.signals(run_id, i) for i in chosen}
-        learned = {i: store.profile(run_id, i).feedforward for i in chosen
-                   if _completed(summaries, i)}
-    folder = store_folder(plots_dir, store.path) / f"run-{run_id}"
-    folder.mkdir(parents=True, exist_ok=True)
+        signals = {i: store.signals(run_id, i) for i in figures.passes}
+        learned = {i: store.profile(run_id, i).feedforward for i in figures.learned}
+    figures.folder.mkdir(parents=True, exist_ok=True)
     title = f"run {run_id}, {info.law}"
-    made = []
-    if any(s.status == PassStatus.COMPLETED for s in summaries):
-        made.append(plots.error_trend(summaries, folder / "max-error.png", f"{title}: max |e| per iteration",
-                                      spec.kinds, spec.onset))
+    paths = iter(figures.paths)
+    if figures.trend:
+        plots.error_trend(summaries, next(paths), f"{title}: max |e| per iteration", spec.kinds, spec.onset)
     if signals:
         t = np.arange(info.n_samples) * info.sample_time
         q_d = next(iter(signals.values()))["q_d"]
         label = {i: f"pass {i}" + (" (disturbed)" if spec.onset is not None and i >= spec.onset else "")
-                 for i in chosen}
-        made.append(plots.tracking(t, q_d, {label[i]: s["q"] for i, s in signals.items()},
-                                   folder / "tracking.png", f"{title}: q against q_d", spec.kinds))
-        made.append(plots.error_in_time(t, {label[i]: s["e"] for i, s in signals.items()},
-                                        folder / "error.png", f"{title}: tracking error |e(t)|", spec.kinds))
+                 for i in figures.passes}
+        plots.tracking(t, q_d, {label[i]: s["q"] for i, s in signals.items()}, next(paths),
+                       f"{title}: q against q_d", spec.kinds)
+        plots.error_in_time(t, {label[i]: s["e"] for i, s in signals.items()}, next(paths),
+                            f"{title}: tracking error |e(t)|", spec.kinds)
         if learned:
-            made.append(plots.feedforward(t, {f"after pass {i}": h for i, h in learned.items()},
-                                          folder / "feedforward.png", f"{title}: learned feed-forward H(t)",
-                                          spec.kinds, spec.command_mode))
-    return made
+            plots.feedforward(t, {f"after pass {i}": h for i, h in learned.items()}, next(paths),
+                              f"{title}: learned feed-forward H(t)", spec.kinds, spec.command_mode)
+    return figures.paths
 
 
 def plot_comparison(store: Store, run_ids: Sequence[int], plots_dir: Path, spec: PlotSpec) -> Path:
     """One overlay of the runs' max |e| per iteration (``compare``), labelled by run and law."""
     with store.snapshot():
         results = {f"run {r}, {store.run_info(r).law}": store.summaries(r) for r in run_ids}
+    from railc_hil.report import plots
+
     folder = store_folder(plots_dir, store.path) / f"compare-{'-'.join(map(str, run_ids))}"
     folder.mkdir(parents=True, exist_ok=True)
     return plots.error_overlay(results, folder / "max-error.png", "max |e| per iteration: " + "; ".join(results),

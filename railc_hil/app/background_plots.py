@@ -1,0 +1,55 @@
+"""A run's plots drawn by a process of its own, so `railc-hil run` returns once its passes are
+stored: matplotlib's import and four figures cost several times the 16 passes of the main job.
+
+The figures are drawn from the store alone (railc_hil.report.run_plots), as `railc-hil plot`
+draws them, each written under a temporary name and renamed into place: a reader finds the old
+figure or the new one. The drawing process is in a session of its own (a Ctrl-C at the
+terminal after `run` returned does not cut it short); what it prints goes to ``plots.log`` in the
+run's folder, which it removes when it has drawn everything without a word.
+
+    python -m railc_hil.app.background_plots '{"store": ..., "run": N, "plots_dir": ..., "spec": ...}'
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+from railc_hil.data.store import Store
+from railc_hil.report.run_plots import PlotSpec, RunFigures, plan_figures, plot_run
+
+LOG_NAME = "plots.log"
+
+
+def start(store_path: Path, run_id: int, plots_dir: Path, spec: PlotSpec) -> tuple[int, RunFigures]:
+    """Start drawing run ``run_id``'s figures; (the drawing process's PID, the figures it draws)."""
+    with Store(store_path, read_only=True) as store:
+        figures = plan_figures(store, run_id, plots_dir, spec)
+    figures.folder.mkdir(parents=True, exist_ok=True)
+    log_path = figures.folder / LOG_NAME
+    job = json.dumps({"store": str(store_path), "run": run_id, "plots_dir": str(plots_dir), "spec": asdict(spec),
+                      "log": str(log_path)})
+    with open(log_path, "w") as log:
+        child = subprocess.Popen([sys.executable, "-m", __name__, job], stdin=subprocess.DEVNULL, stdout=log,
+                                 stderr=subprocess.STDOUT, start_new_session=True, close_fds=True)
+    return child.pid, figures
+
+
+def main(argv: list[str]) -> int:
+    job = json.loads(argv[0])
+    spec = job["spec"]
+    spec = PlotSpec(tuple(spec["kinds"]), spec["command_mode"], spec["onset"])
+    with Store(Path(job["store"]), read_only=True) as store:
+        plot_run(store, job["run"], Path(job["plots_dir"]), spec)
+    sys.stdout.flush()
+    log = Path(job["log"])
+    if log.exists() and log.stat().st_size == 0:
+        log.unlink()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
