@@ -3,7 +3,7 @@
 The Python Plant stays the reference; NativePlant is the same Plant (state, disturbance
 switching, set_state) whose ``step`` hands the arithmetic to C, which rounds exactly as the
 Python code does (tests/test_native_plant.py compares whole passes). A step costs about
-1.5 us here, most of it the ctypes call and the copies in and out, against 11-19 us in Python.
+0.9 us here, most of it the ctypes call, against 11-19 us in Python.
 
 ``[plant] integrator`` picks it: "native" requires it, "python" never builds it, "auto" uses
 it when the library can be built and otherwise falls back to the Python plant with one warning
@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
+import struct
 from collections.abc import Callable
 
 from railc_hil.model.deicing_arm import DeicingArm
@@ -26,9 +27,12 @@ from sim_backend.plant import Plant
 
 log = logging.getLogger(__name__)
 
-ABI = 1  # ARM_PLANT_ABI of arm_plant.c
+ABI = 2  # ARM_PLANT_ABI of arm_plant.c
 N = 3
 STATE_LEN = 3 * N + 1  # q, qdot, t, tau
+# struct formats of the state array (native doubles): all of it, the torque at its end, q qdot t
+_STATE, _TAU, _OUT = f"{STATE_LEN}d", f"{N}d", f"{2 * N + 1}d"
+_pack_into, _unpack_from = struct.pack_into, struct.unpack_from
 _D3 = ctypes.c_double * N
 
 
@@ -47,8 +51,19 @@ class ArmPlantParams(ctypes.Structure):
     ]
 
 
-# Plain addresses, not argtypes pointers: the call is 0.2 us cheaper per step this way.
-_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_int)
+
+
+class ArmPlant(ctypes.Structure):
+    """ArmPlant of arm_plant.c: the parameters, the state array, dt and substeps, so a step is a
+    call with one argument (a plain address, not an argtypes pointer: cheaper still)."""
+
+    _fields_ = [("params", ArmPlantParams), ("state", ctypes.c_double * STATE_LEN), ("dt", ctypes.c_double),
+                ("substeps", ctypes.c_int)]
+
+
+_ADVANCE = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p)
+_STATE_OFFSET = ArmPlant.state.offset
+_TAU_OFFSET = _STATE_OFFSET + (2 * N + 1) * ctypes.sizeof(ctypes.c_double)
 # arm_plant.c's error codes as the exceptions the Python plant raises for the same state.
 _ERRORS: dict[int, Callable[[], Exception]] = {
     1: lambda: ValueError("math domain error"),
@@ -63,16 +78,16 @@ def _loaded() -> ctypes.CDLL | native_build.NativeBuildError:
     """Build and load once per process; a failure is kept too, so it is not retried per plant."""
     try:
         path = native_build.build("arm_plant", native_build.package_source("sim_backend", "native/arm_plant.c"))
-        lib = ctypes.CDLL(str(path))
+        lib = ctypes.PyDLL(str(path))  # holds the GIL: a step is 0.2 us, less than releasing and retaking it
     except OSError as exc:
         return native_build.NativeBuildError(f"cannot load the compiled plant: {exc}")
     except native_build.NativeBuildError as exc:
         return exc
-    abi, size, length = lib.arm_plant_abi(), lib.arm_plant_params_size(), lib.arm_plant_state_len()
-    if (abi, size, length) != (ABI, ctypes.sizeof(ArmPlantParams), STATE_LEN):
+    abi, size, length = lib.arm_plant_abi(), lib.arm_plant_size(), lib.arm_plant_state_len()
+    if (abi, size, length) != (ABI, ctypes.sizeof(ArmPlant), STATE_LEN):
         return native_build.NativeBuildError(
-            f"{path}: ABI {abi}, params {size} B, state {length} do not match this module's "
-            f"({ABI}, {ctypes.sizeof(ArmPlantParams)} B, {STATE_LEN})")
+            f"{path}: ABI {abi}, plant {size} B, state {length} do not match this module's "
+            f"({ABI}, {ctypes.sizeof(ArmPlant)} B, {STATE_LEN})")
     return lib
 
 
@@ -97,14 +112,15 @@ class NativePlant(Plant):
         if model.n != N:
             raise ValueError(f"the compiled plant models {N} axes, the arm has {model.n}")
         super().__init__(model, friction, disturbance)
-        self._params = ArmPlantParams(*model.integration_constants())
+        self._plant = ArmPlant(ArmPlantParams(*model.integration_constants()))
+        self._params = self._plant.params  # a view into _plant
         if friction is not None:
             self._params.viscous, self._params.coulomb = _D3(*friction.viscous), _D3(*friction.coulomb)
             self._params.friction_on = 1
-        self._state = (ctypes.c_double * STATE_LEN)()
-        self._call = _STEP(("arm_plant_step", lib))
-        self._addresses = (ctypes.addressof(self._params), ctypes.addressof(self._state))
+        self._advance = functools.partial(_ADVANCE(("arm_plant_advance", lib)), ctypes.addressof(self._plant))
+        self._timing: tuple[float, int] | None = None  # (dt, substeps) in _plant
         self._acting: SinusoidalDisturbance | None = None  # the disturbance _params holds now
+        self._out_q = self._out_qdot = self._out_t = None  # what the last step left in _state
 
     def _load_disturbance(self, d: SinusoidalDisturbance | None) -> None:
         """The emulator switches the disturbance per pass (on/off, a new phase): copy it in."""
@@ -115,16 +131,26 @@ class NativePlant(Plant):
         self._acting = d
 
     def step(self, tau: Vector, dt: float, substeps: int) -> None:
+        """The state stays in the C array between steps: only the torque is copied in, unless
+        someone set q, qdot or t since the last step (set_state, a new pass's t = 0), which the
+        identity of the values read out last tells at the cost of three ``is``."""
         dist = self.disturbance if self.disturbance_on else None
         if dist is not self._acting:
             self._load_disturbance(dist)
-        s = self._state
-        s[0:STATE_LEN] = (*self.q, *self.qdot, self.t, *tau)
-        rc = self._call(*self._addresses, dt, substeps)
+        if (dt, substeps) != self._timing:
+            self._plant.dt, self._plant.substeps = self._timing = (dt, substeps)
+        s = self._plant
+        if self.q is self._out_q and self.qdot is self._out_qdot and self.t is self._out_t:
+            _pack_into(_TAU, s, _TAU_OFFSET, *tau)
+        else:
+            _pack_into(_STATE, s, _STATE_OFFSET, *self.q, *self.qdot, self.t, *tau)
+        rc = self._advance()
         if rc:
             raise _ERRORS[rc]()
-        out = s[0:7]
-        self.q, self.qdot, self.t = tuple(out[0:3]), tuple(out[3:6]), out[6]
+        x = _unpack_from(_OUT, s, _STATE_OFFSET)
+        self.q = self._out_q = x[0:3]
+        self.qdot = self._out_qdot = x[3:6]
+        self.t = self._out_t = x[6]
 
 
 def make_plant(

@@ -15,6 +15,7 @@ plant itself. ``numpy.asarray(state.q)`` gives an array where one is wanted.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from enum import Enum, IntFlag, StrEnum
 from typing import NamedTuple, Protocol
 
@@ -133,6 +134,15 @@ class AxisGroup(ABC):
         if self.phase is Phase.CLOSED:
             raise LifecycleError("cycle() before open()")
         self._cycle()
+
+    def cyclic(self) -> tuple[Callable[[], AxisState], Callable[[tuple[float, ...]], None], Callable[[], None]]:
+        """(read, write, cycle) for a whole pass, the phase checked once here rather than in each
+        of the three calls of every tick (a sixth of the simulated loop's own cost): the loop
+        is the only caller while a pass runs, and a pass leaves the enabled phase only through
+        its abort path, after the last of these calls."""
+        if self.phase is not Phase.ENABLED:
+            raise LifecycleError(f"a pass needs the enabled phase, not {self.phase.value}: enable() first")
+        return self._read, self._write, self._cycle
 
     # -- between passes --------------------------------------------------------------------
     def hold(self) -> None:

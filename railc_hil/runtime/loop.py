@@ -175,7 +175,8 @@ def run_pass(
     a_log = list(q_log)
     limits.reset_counts()
     supervisor.start_pass()
-    tick, clamp, read, write, cycle, wait = law.tick, limits.clamp, axes.read, axes.write, axes.cycle, clock.wait
+    read, write, cycle = axes.cyclic()
+    tick, clamp, wait = law.tick, limits.clamp, clock.wait
     check_feedback = supervisor.check_feedback
     kick = max(1, int(0.05 / reference.sample_time)) if keepalive is not None else 0
     velocity_mode = axes.command_mode is CommandMode.VELOCITY

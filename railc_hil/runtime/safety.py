@@ -78,6 +78,9 @@ class Supervisor:
         self.actuator = actuator
         self.names = actuator.names
         self._ranges = list(zip(limits.position_min, limits.position_max))
+        # per axis (position min, max, velocity max, following error max): one zip per tick
+        self._bounds = list(zip(limits.position_min, limits.position_max, limits.velocity_max,
+                                limits.following_error_max))
         self._healthy = (AxisFault.NONE,) * len(limits.position_min)
         self.stop_reason: str | None = None
         self._stale = 0
@@ -99,11 +102,8 @@ class Supervisor:
             self._stale += 1
             if self._stale > self.limits.stale_cycles:
                 raise PassAborted(f"stale feedback for {self._stale} cycles (limit {self.limits.stale_cycles})")
-        for x, (lo, hi) in zip(state.q, self._ranges):
-            if not lo <= x <= hi:
-                raise PassAborted(self._explain(state, e))
-        for v, vm, x, em in zip(state.qdot, self.limits.velocity_max, e, self.limits.following_error_max):
-            if not (-vm <= v <= vm and -em <= x <= em):
+        for x, v, err, (lo, hi, vm, em) in zip(state.q, state.qdot, e, self._bounds):
+            if not (lo <= x <= hi and -vm <= v <= vm and -em <= err <= em):
                 raise PassAborted(self._explain(state, e))
 
     def _explain(self, state: AxisState, e: Sequence[float]) -> str:

@@ -14,7 +14,7 @@
 
 #include <math.h>
 
-#define ARM_PLANT_ABI 1
+#define ARM_PLANT_ABI 2
 #define N 3
 
 #define EXPORT __attribute__((visibility("default")))
@@ -32,8 +32,17 @@ typedef struct {
 /* The state vector: q[3], qdot[3], t, then tau[3], the torque held over the step. */
 enum { STATE_T = 2 * N, STATE_TAU = 2 * N + 1, STATE_LEN = 3 * N + 1 };
 
+/* One plant, everything a step needs, behind one pointer: a ctypes call costs about 0.16 us
+ * with one pointer argument and 0.6 us with two pointers, a double and an int. */
+typedef struct {
+    ArmPlantParams params;
+    double state[STATE_LEN];
+    double dt;
+    int substeps;
+} ArmPlant;
+
 EXPORT int arm_plant_abi(void) { return ARM_PLANT_ABI; }
-EXPORT int arm_plant_params_size(void) { return (int)sizeof(ArmPlantParams); }
+EXPORT int arm_plant_size(void) { return (int)sizeof(ArmPlant); }
 EXPORT int arm_plant_state_len(void) { return STATE_LEN; }
 
 /* dx/dt = (qdot, DeicingArm.acceleration(q, qdot, u - friction(qdot))): Plant.step's rate(). */
@@ -82,7 +91,7 @@ static int disturbed(const ArmPlantParams *p, const double *tau, double t, doubl
 }
 
 /* Advance ``state`` by dt under its tau with ``substeps`` classical RK4 steps (Plant.step). */
-EXPORT int arm_plant_step(const ArmPlantParams *p, double *state, double dt, int substeps)
+static int step(const ArmPlantParams *p, double *state, double dt, int substeps)
 {
     if (substeps < 1)
         return ARM_PLANT_BAD_ARGS;
@@ -127,4 +136,10 @@ EXPORT int arm_plant_step(const ArmPlantParams *p, double *state, double dt, int
         state[i] = x[i];
     state[STATE_T] = t;
     return ARM_PLANT_OK;
+}
+
+/* The plant's state advanced by its dt under its tau (Plant.step). */
+EXPORT int arm_plant_advance(ArmPlant *plant)
+{
+    return step(&plant->params, plant->state, plant->dt, plant->substeps);
 }
