@@ -5,7 +5,8 @@
 Loop only: the 16 passes of configs/sim.toml in this process (make_session + Session.run, the
 stepped clock, no store, no plots), as bench/bench_sim_speed.py times them. Whole process:
 ``railc-hil run --config configs/sim.toml --iterations 16`` as a subprocess, from start to exit
-(interpreter start, imports, the passes, the store's commits, the plots), in a scratch folder
+(interpreter start, imports, the passes, the store's commits, starting the process that draws the
+plots; how long after the exit the plots are ready is printed beside), in a scratch folder
 that holds a copy of configs/ so its store and plots go there. Robot time is 16 passes of
 2 pi s; the ratio is robot time / wall time (target of issue 15: 150x for the whole process).
 Each integrator ([plant] integrator) is measured in turn, ``--repeat`` times, interleaved, so
@@ -56,15 +57,22 @@ def children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def process_seconds(folder: Path, command: list[str]) -> tuple[float, float]:
-    """Wall and CPU time of the whole command, from spawn to exit, run in ``folder``."""
+def process_seconds(folder: Path, command: list[str]) -> tuple[float, float, float]:
+    """Wall and CPU time of the whole command, from spawn to exit, run in ``folder``, and the wall
+    time from its exit until the plots it left to a background process are drawn (the next
+    repeat starts after that, so it does not share the machine with them)."""
     t0, c0 = time.perf_counter(), children_cpu()
-    done = subprocess.run(command, cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                          timeout=600)
+    done = subprocess.run(command, cwd=folder, capture_output=True, text=True, timeout=600)
     wall, cpu = time.perf_counter() - t0, children_cpu() - c0
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(command)} failed ({done.returncode}):\n{done.stderr}")
-    return wall, cpu
+    (line,) = [x for x in done.stdout.splitlines() if x.startswith("plots")]
+    log = Path(line.split(": ", 1)[1].split(", ")[0]).with_name("plots.log")  # removed when they are drawn
+    while log.exists():
+        if time.perf_counter() - t0 > 600:
+            raise SystemExit(f"the background plots are not drawn after 10 minutes: {log}")
+        time.sleep(0.005)
+    return wall, cpu, time.perf_counter() - t0 - wall
 
 
 def main() -> None:
@@ -80,6 +88,7 @@ def main() -> None:
     text = (ROOT / "configs/sim.toml").read_text()
     loop: dict[str, list[tuple[float, float]]] = {name: [] for name in integrators}  # (wall, CPU) s
     whole: dict[str, list[tuple[float, float]]] = {name: [] for name in integrators}
+    plots: dict[str, list[float]] = {name: [] for name in integrators}  # s after the command's exit
     plants: dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="bench-main-job-") as tmp:
         folders = {}
@@ -97,7 +106,9 @@ def main() -> None:
                 *seconds, plants[name] = loop_seconds(config)
                 loop[name].append(tuple(seconds))
                 command = [str(cli), "run", "--config", "configs/sim.toml", "--iterations", str(ITERATIONS)]
-                whole[name].append(process_seconds(folder, command))
+                *seconds, drawing = process_seconds(folder, command)
+                whole[name].append(tuple(seconds))
+                plots[name].append(drawing)
     assert robot is not None
     print(f"{ITERATIONS} passes of configs/sim.toml = {robot:.1f} s robot time; {args.repeat} repeats, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end")
@@ -109,8 +120,11 @@ def main() -> None:
         wr = "/".join(f"{robot / w:.0f}" for w, _ in whole[name])
         print(f"{name:<11} {plants[name]:<12} {robot / lw:6.1f}x ({lw:5.2f} s) {robot / lc:8.1f}x   "
               f"{robot / ww:6.1f}x ({ww:5.2f} s) {robot / wc:9.1f}x   {lr} | {wr}")
+    for name in integrators:
+        print(f"{name}: plots ready {statistics.median(plots[name]):.2f} s after the command's exit (median; "
+              f"drawn by a background process from the store)")
     print("robot time / wall time and / CPU time, medians of the repeats; the whole process includes interpreter "
-          "start, imports, store commits and plots")
+          "start, imports, the store's commits and starting the plots' process")
 
 
 if __name__ == "__main__":
