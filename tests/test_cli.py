@@ -99,6 +99,21 @@ def test_compare_prints_table_one(tmp_path, short_config_text) -> None:
             assert len(cells) == 2  # iterations 0 and 5 of the six run
 
 
+def test_compare_on_a_two_joint_arm_has_no_paper_rows(tmp_path) -> None:
+    """Table I's paper rows belong to the paper's three-joint arm; a planar two-link arm gets its
+    own two joints only (this crashed on an index before)."""
+    from tests.conftest import shipped
+
+    cfg = tmp_path / "planar.toml"
+    cfg.write_text(shipped("planar-2link.toml").replace("duration = 6.283185307179586", "duration = 0.5"))
+    done = railc("compare", "--config", str(cfg), "--iterations", "6", "--laws", "railc,noilc", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    rows = [line.split() for line in done.stdout.splitlines()]
+    joints = sorted({(r[0], r[2]) for r in rows if r[1:2] == ["joint"] and r[3] == "ours"})
+    assert joints == [("noilc", "1"), ("noilc", "2"), ("railc", "1"), ("railc", "2")]
+    assert not [r for r in rows if r[3:4] == ["paper"]]
+
+
 def test_config_errors_exit_2_with_one_line_each(tmp_path) -> None:
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[gains]\nkp = [1.0]\nbogus = 1\n[timing]\nsample_time = 0\n")

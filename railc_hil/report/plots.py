@@ -30,10 +30,15 @@ from railc_hil.report.units import command_unit, joint_name, position_unit  # no
 
 ROW = (11.5, 3.4)  # inches of one row of joint subplots
 DPI = 110
+# Fixed margins (figure fractions) for a row of three subplots with a log axis's labels and a
+# legend under them: matplotlib's constrained layout finds the same by drawing every figure
+# twice, 60 % of the drawing time here.
+MARGINS = {"left": 0.065, "right": 0.99, "top": 0.87, "bottom": 0.22, "wspace": 0.3}
 
 
 def _figure(kinds: Sequence[str], title: str):
-    fig, axes = plt.subplots(1, len(kinds), figsize=ROW, layout="constrained", squeeze=False)
+    fig, axes = plt.subplots(1, len(kinds), figsize=ROW, squeeze=False)
+    fig.subplots_adjust(**MARGINS)
     fig.suptitle(title)
     return fig, axes[0]
 
@@ -44,7 +49,7 @@ def _save(fig, axes, path: Path) -> Path:
     old figure or the new one, never half a file."""
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
     partial = path.with_name(f".{path.name}.part")
     fig.savefig(partial, dpi=DPI, format="png")
     plt.close(fig)

@@ -26,14 +26,16 @@ PAPER = {
 
 
 def format_table(results: dict[str, list[IterationSummary]]) -> str:
-    """Rows: law, joint, source (paper / ours); columns: the Table I iterations."""
+    """Rows: law, joint, source (paper / ours); columns: the Table I iterations. The paper's rows
+    only beside an arm of its three joints: a planar two-link arm has nothing to compare with."""
     its = [i for i in ITERATIONS if all(i < len(r) for r in results.values())]
     w = max(7, *map(len, results))
     head = f"{'law':<{w}} {'max|e_j|':<9} {'source':<6} " + " ".join(f"{'it ' + str(i):>10}" for i in its)
     lines = [head, "-" * len(head)]
     for law, summaries in results.items():
-        for j in range(3):
-            paper = PAPER.get(law)
+        n = len(summaries[0].max_abs_error) if summaries else 0
+        paper = PAPER.get(law) if n == len(PAPER["railc"][0]) else None
+        for j in range(n):
             if paper is not None:
                 cells = " ".join(f"{paper[i][j]:>10.2e}" for i in its)
                 lines.append(f"{law:<{w}} {'joint ' + str(j + 1):<9} {'paper':<6} {cells}")
