@@ -5,7 +5,7 @@ The figures are drawn from the store alone (railc_hil.report.run_plots), as `rai
 draws them, each written under a temporary name and renamed into place: a reader finds the old
 figure or the new one. The drawing process is in a session of its own (a Ctrl-C at the
 terminal after `run` returned does not cut it short); what it prints goes to ``plots.log`` in the
-run's folder, which it removes when it has drawn everything without a word.
+run's folder, which it removes when it has drawn everything without a word. It runs at nice 10.
 
     python -m railc_hil.app.background_plots '{"store": ..., "run": N, "plots_dir": ..., "spec": ...}'
 """
@@ -13,6 +13,7 @@ run's folder, which it removes when it has drawn everything without a word.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from dataclasses import asdict
@@ -22,6 +23,9 @@ from railc_hil.data.store import Store
 from railc_hil.report.run_plots import PlotSpec, RunFigures, plan_figures, plot_run
 
 LOG_NAME = "plots.log"
+# Figures are not urgent: a run or a daemon's loop started right after (another config, the next
+# test) keeps its CPU, the figures take what is left.
+NICENESS = 10
 
 
 def start(store_path: Path, run_id: int, plots_dir: Path, spec: PlotSpec) -> tuple[int, RunFigures]:
@@ -39,6 +43,7 @@ def start(store_path: Path, run_id: int, plots_dir: Path, spec: PlotSpec) -> tup
 
 
 def main(argv: list[str]) -> int:
+    os.nice(NICENESS)
     job = json.loads(argv[0])
     spec = job["spec"]
     spec = PlotSpec(tuple(spec["kinds"]), spec["command_mode"], spec["onset"])
