@@ -112,6 +112,23 @@ def test_unusable_store_paths(tmp_path, run_cli, cfg_text, store, message) -> No
     assert list((tmp_path / "a-dir").iterdir()) == []
 
 
+@pytest.mark.parametrize(("plots_dir", "message"), [
+    ("a-file/plots", "cannot be made (Not a directory)"),
+    ("a-file", "is a file, not a folder"),
+])
+def test_unusable_plots_dir_is_refused_before_the_run(tmp_path, run_cli, short_config_text, plots_dir, message) -> None:
+    """The figures come after the passes: a plots folder they cannot go to is refused before any
+    pass runs or any run is recorded, not a traceback once the run is stored."""
+    (tmp_path / "a-file").write_text("keep me")
+    cfg = write(tmp_path, "c.toml", short_config_text.replace('plots_dir = "var/plots"',
+                                                              f'plots_dir = "{tmp_path / plots_dir}"'))
+    refused(run_cli("run", "--config", str(cfg)), "output.plots_dir", message)
+    refused(run_cli("sweep", "--config", str(cfg), "--set", "learning.alpha=0.5", "--workers", "1"),
+            "output.plots_dir", message)
+    assert (tmp_path / "a-file").read_text() == "keep me"
+    assert not (tmp_path / STORE).exists()
+
+
 def read_only_mount_works(folder: Path) -> bool:
     probe = subprocess.run(["unshare", "-m", "sh", "-c", f"mount --bind -o ro {folder} {folder}"],
                            capture_output=True)

@@ -43,6 +43,10 @@ def execute(
     from railc_hil.app.run_sequence import RunPlan, execute_run
     from railc_hil.app.run_table import TablePrinter
 
+    if config.output.plots:
+        from railc_hil.app.plotting import ensure_plots_dir
+
+        ensure_plots_dir(config.output.plots_dir)
     warn_if_unstable(config, make_reference(config))
     warn_if_drifting(config)
     progress = Progress.on_terminal(quiet)
@@ -137,10 +141,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from railc_hil.app.config import load_config
-    from railc_hil.app.plotting import backend_command_mode, plot_spec, stored_config
+    from railc_hil.app.plotting import backend_command_mode, ensure_plots_dir, plot_spec, stored_config
     from railc_hil.data.store import Store
 
     config = load_config(args.config)
+    ensure_plots_dir(config.output.plots_dir)
     with Store(config.store.path, read_only=True) as store:
         store.run_info(args.run)  # "no run N" before anything else
         run_config = stored_config(store, args.run, args.config, config)

@@ -4,6 +4,7 @@ onset and the command mode, for `run`, `compare` and `plot`."""
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 
 from railc_hil.app.assemble import create_backend
@@ -20,6 +21,19 @@ def plot_spec(config: Config, command_mode: str | None) -> PlotSpec:
     d = config.plant.disturbance if config.plant is not None else None
     onset = d.start_iteration if d is not None and d.enabled else None
     return PlotSpec(tuple(j.kind for j in config.joints), command_mode, onset)
+
+
+def ensure_plots_dir(folder: Path) -> None:
+    """Before anything runs: a plots folder that cannot be made or written is a config error
+    (one line, exit 2, nothing stored), not a traceback after the passes are stored."""
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError([f"output.plots_dir = {folder}: is a file, not a folder"])
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError([f"output.plots_dir = {folder}: cannot be made ({exc.strerror})"]) from exc
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError([f"output.plots_dir = {folder}: not writable"])
 
 
 def backend_command_mode(config: Config) -> str | None:

@@ -33,6 +33,7 @@ import numpy as np
 
 from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config, ConfigError, load_config
+from railc_hil.app.plotting import ensure_plots_dir
 from railc_hil.app.sweep_spec import SweepError, format_value, parse_assignment, scenario_config, scenarios, shown
 from railc_hil.control.trajectory import TrajectoryError
 from railc_hil.data.metrics import IterationSummary
@@ -207,6 +208,8 @@ def sweep(config_path: Path, assignment_texts: list[str], iterations: int | None
         raise SweepError(f"--workers: must be >= 1, got {workers}")
     base_text = config_path.read_text()
     base = load_config(config_path)
+    if base.output.plots:
+        ensure_plots_dir(base.output.plots_dir)  # before any scenario runs
     if iterations is not None:
         if iterations < 1:
             raise SweepError(f"--iterations: must be >= 1, got {iterations}")
