@@ -41,13 +41,16 @@ def case(fault: dict, reason: str, **options) -> pytest.ParameterSet:
         case({"kind": "drive-fault", "axis": 1}, r"drive fault \(q2: DRIVE\)"),
         # its TPDOs stop with everything else; a short deadline makes that the first thing seen
         case({"kind": "silent", "axis": 0}, r"stale feedback", feedback_deadline=0.02),
+        # 15 periods of timeout: on a loaded two-core machine 0.15 s (7 periods) went by without a
+        # heartbeat from any node in a healthy pass
         case({"kind": "no-heartbeat", "axis": 2}, r"drive fault \(d3: COMMUNICATION\)", heartbeat_period=0.02,
-             heartbeat_timeout=0.15),
+             heartbeat_timeout=0.3),
     ],
 )
 def test_fault_aborts_the_pass_into_the_safe_state(fault, options, reason) -> None:
-    # no-heartbeat needs the pass to outlast the heartbeat timeout in wall time: 2 s of samples
-    duration = 2.0 if fault["kind"] == "no-heartbeat" else 0.3
+    # no-heartbeat needs the pass to outlast the heartbeat timeout in wall time: 8 s of samples take
+    # about 1.2 s here, four times the timeout, so a faster machine still sees the fault
+    duration = 8.0 if fault["kind"] == "no-heartbeat" else 0.3
     scheduled = {**fault, "iteration": FAULT_PASS, "sample": FAULT_SAMPLE}
     config = can_config(duration=duration, iterations=3, emulator={"faults": [scheduled]}, **options)
     with emulated_drives(config) as emulator:
