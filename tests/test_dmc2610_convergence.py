@@ -1,8 +1,9 @@
 """Learning in velocity mode on the emulated DMC2610: the 16-pass runs of the shipped configs.
 
 Full runs, not shortened: convergence over 16 passes is what is claimed. The criterion is the
-encoder's resolution: at 1 kHz, with the law that holds it (configs/dmc2610.toml: railc-q from the model's start), at
-most 2 counts of max error on every joint by pass 15, the disturbance acting from pass 5. The
+encoder's resolution: at 1 kHz, with the shipped law (configs/dmc2610.toml: noilc from the model's start, gamma 0.35,
+no Coulomb correction), at most 2 counts of max error on every joint by pass 15, the disturbance acting from pass 5,
+and staying there from pass 11 on. The
 counts per joint unit are computed here from the config's wiring numbers, not taken from the
 driver. Per-pass numbers and their discussion: docs/dmc2610.md. The torque-mode figures compared
 with are those of the independent check (tests/test_convergence.py: iteration 15 of RAILC at 1 kHz).
@@ -64,6 +65,14 @@ def test_sixteen_clean_passes(run_name, request) -> None:
 
 def test_1khz_tracks_to_two_encoder_counts_by_pass_15(at_1khz) -> None:
     counts = np.array(at_1khz["summaries"][15].max_abs_error) * at_1khz["counts_per_unit"]
+    assert np.all(counts <= MAX_COUNTS), counts
+
+
+def test_1khz_stays_within_two_encoder_counts_from_pass_11(at_1khz) -> None:
+    """Not one lucky pass: every pass from the sixth after the disturbance's onset on (the
+    shipped law leaves 0.65 of a new error per pass; measured 1.85 counts on q2 at pass 11, and
+    no pass above 2 in passes 11-199, docs/dmc2610.md)."""
+    counts = np.array([s.max_abs_error for s in at_1khz["summaries"][11:]]) * at_1khz["counts_per_unit"]
     assert np.all(counts <= MAX_COUNTS), counts
 
 
