@@ -12,6 +12,16 @@ configs/guard-demo.toml's RAILC at alpha 3 with the guard are run too and report
 Target per run: mean max |e_j| of the last 20 passes <= 1.1 x that of passes 20-39 on every
 joint, no saturated sample, no aborted pass.
 
+configs/scenario-noisy.toml is judged over the seeds in SEEDS (its [plant.scenario] seed replaced
+by each in turn; both means are taken over every seed's passes, and every seed's run must have no
+saturated sample and no abort). Why: its disturbance's phase is drawn anew each pass, so each
+pass's max |e_j| is a fresh draw (coefficient of variation 0.3-0.4 from pass to pass, lag-1
+autocorrelation 0, no trend: log max |e_j| changes by -0.005 +- 0.011 per 100 passes over 12
+seeds x 300 passes). The ratio of two 20-pass means of one seed then has a spread of about 0.1
+(worst joint 0.77-1.21 over seeds 1-12, 2 of 12 above 1.1), so one seed's verdict is the draw's,
+not the law's; over six seeds the pooled ratio's spread is about 0.03 and a drift of 10 % would
+still show (docs/learning.md, section 5).
+
 Backends: the CAN and serial configs need their emulators in another process; here they run on
 the in-process ``sim`` backend (backend.name = "sim", backend.options dropped) with the config's
 own timing, gains, limits and law, so the wire is not soaked, the loop is. The DMC2610 configs
@@ -45,6 +55,7 @@ SKIP = {"dcs303-modbus.toml"}  # a register map, not a config
 PAPERS_LAWS = {"pd", "asl-pd", "railc"}
 REPORTED_ONLY = {"sim.toml", "guard-demo.toml"}  # their own (paper's) law: shown, not judged
 PASSES = {"scenario-noisy.toml": 100}
+SEEDS = {"scenario-noisy.toml": (1, 2, 3, 4, 5, 6)}  # judged over several draws (module docstring)
 DEFAULT_PASSES = 200
 RATIO_MAX = 1.1
 WIRED = {"can", "modbus"}  # backends whose emulator runs in another process: soaked on "sim"
@@ -55,14 +66,29 @@ class Job:
     config: str  # file name under configs/
     law: str  # "default" (the daemon's) or "own"
     library: str | None  # the emulated DMC2610, for its configs
+    seed: int | None = None  # replaces [plant.scenario] seed (configs in SEEDS); None: the config's
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run's per-pass max |e_j| (passes, joints) and its counts."""
+
+    job: Job
+    label: str  # law, start, guard
+    backend: str
+    errors: np.ndarray
+    saturated: int
+    aborted: int
+    rollbacks: int
+    seconds: float
 
 
 @dataclass(frozen=True)
 class Result:
-    job: Job
-    label: str  # law, start, guard
+    job: Job  # its seed is the first run's
+    label: str  # law, start, guard (and the seeds)
     backend: str
-    passes: int
+    passes: int  # the fewest any run completed
     early: np.ndarray  # mean max|e_j| of passes 20-39
     late: np.ndarray  # of the last 20
     blocks: np.ndarray  # of each 20 passes from pass 20 on: a trend, or a wandering, or one event
@@ -101,7 +127,7 @@ def soaked(config: Config) -> tuple[Config, str]:
     return Config.model_validate(data), f"sim (for {config.backend.name})"
 
 
-def run_job(job: Job) -> Result:
+def run_job(job: Job) -> Run:
     config = load_config(CONFIGS / job.config)
     if job.law == "default":
         config = daemon_defaults(config)
@@ -111,20 +137,35 @@ def run_job(job: Job) -> Result:
     with tempfile.TemporaryDirectory() as tmp:
         data = config.model_dump()
         data["store"]["path"], data["output"]["plots"] = str(Path(tmp) / "s.sqlite"), False
+        if job.seed is not None:
+            data["plant"]["scenario"]["seed"] = job.seed
         config = Config.model_validate(data)
         summaries = _run(config, passes, job.library)
     lc = config.learning
     label = f"{lc.law}, {lc.initial}, guard {'on' if lc.guard.enabled else 'off'}"
     e = np.array([[np.nan if x is None else x for x in s.max_abs_error] for s in summaries], dtype=float)
-    done = len(summaries) == passes
-    early = e[20:40].mean(axis=0) if len(e) >= 40 else np.full(e.shape[1], np.nan)
-    late = e[-20:].mean(axis=0) if done else np.full(e.shape[1], np.nan)
-    blocks = np.array([e[k:k + 20].mean(axis=0) for k in range(20, len(e) - 19, 20)])
-    tail = e[40:] / early if len(e) > 40 else np.full((1, e.shape[1]), np.nan)
+    return Run(job, label, backend, e, sum(sum(s.saturated_samples) for s in summaries),
+               sum(s.status != "completed" for s in summaries), sum(s.guard is not None for s in summaries),
+               time.perf_counter() - start)
+
+
+def judged(runs: list[Run]) -> Result:
+    """The runs of one config and law (one, or one per seed) as one result: each mean is taken
+    over every run's passes, the counts are summed."""
+    first, n_joints = runs[0], runs[0].errors.shape[1]
+    passes = min(len(r.errors) for r in runs)
+    done = passes == PASSES.get(first.job.config, DEFAULT_PASSES)
+    e = np.stack([r.errors[:passes] for r in runs])  # (runs, passes, joints)
+    early = e[:, 20:40].mean(axis=(0, 1)) if passes >= 40 else np.full(n_joints, np.nan)
+    late = e[:, -20:].mean(axis=(0, 1)) if done else np.full(n_joints, np.nan)
+    blocks = np.array([e[:, k:k + 20].mean(axis=(0, 1)) for k in range(20, passes - 19, 20)])
+    tail = e[:, 40:].reshape(-1, n_joints) / early if passes > 40 else np.full((1, n_joints), np.nan)
     k = int(np.nanargmax(np.nanmax(tail, axis=1))) if np.isfinite(tail).any() else 0
-    return Result(job, label, backend, len(summaries), early, late, blocks, (40 + k, float(np.nanmax(tail[k]))),
-                  sum(sum(s.saturated_samples) for s in summaries), sum(s.status != "completed" for s in summaries),
-                  sum(s.guard is not None for s in summaries), time.perf_counter() - start)
+    seeds = [r.job.seed for r in runs if r.job.seed is not None]
+    label = first.label + (f"; seeds {seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else "")
+    return Result(first.job, label, first.backend, passes, early, late, blocks,
+                  (40 + k % max(1, passes - 40), float(np.nanmax(tail[k]))), sum(r.saturated for r in runs),
+                  sum(r.aborted for r in runs), sum(r.rollbacks for r in runs), sum(r.seconds for r in runs))
 
 
 def _run(config: Config, passes: int, library: str | None) -> list[IterationSummary]:
@@ -140,13 +181,22 @@ def _run(config: Config, passes: int, library: str | None) -> list[IterationSumm
 
 
 def jobs(names: list[str], library: str | None) -> list[Job]:
+    """One job per config, law and seed (so the pool runs a config's seeds side by side)."""
     out = []
     for name in names:
-        out.append(Job(name, "default", library))
-        own = load_config(CONFIGS / name).learning.law
-        if own not in PAPERS_LAWS or name in REPORTED_ONLY:
-            out.append(Job(name, "own", library))
+        laws = ["default"]
+        if load_config(CONFIGS / name).learning.law not in PAPERS_LAWS or name in REPORTED_ONLY:
+            laws.append("own")
+        out += [Job(name, law, library, seed) for law in laws for seed in SEEDS.get(name, (None,))]
     return out
+
+
+def grouped(runs: list[Run]) -> list[Result]:
+    """Runs grouped by config and law, in the jobs' order."""
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for r in runs:
+        groups.setdefault((r.job.config, r.job.law), []).append(r)
+    return [judged(g) for g in groups.values()]
 
 
 def fmt(values: np.ndarray, spec: str) -> str:
@@ -191,7 +241,7 @@ def main(argv: list[str]) -> int:
             library = str(build_library(Path(build)))
         start = time.perf_counter()
         with ProcessPoolExecutor(2) as pool:
-            results = list(pool.map(run_job, jobs(names, library)))
+            results = grouped(list(pool.map(run_job, jobs(names, library))))
     print_table(results)
     print_misses(results)
     print(f"\n{sum(r.meets for r in results if r.job.config not in REPORTED_ONLY or r.job.law == 'default')} of "
