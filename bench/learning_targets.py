@@ -35,7 +35,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from railc_hil.app.assemble import make_law, make_model_loop, make_reference, make_session  # noqa: E402
-from railc_hil.app.config import Config, load_config  # noqa: E402
+from railc_hil.app.config import Config, effective_toml, load_config  # noqa: E402
 from railc_hil.control.laws import LawState, PassRecord  # noqa: E402
 from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, solve  # noqa: E402
 from railc_hil.data.metrics import IterationSummary  # noqa: E402
@@ -244,8 +244,10 @@ def section_serial() -> None:
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "serial.toml"
-        options = {"ports": ["unset"] * 3, "map": str(CONFIGS / "dcs303-modbus.toml"), "enforce_gaps": False}
-        path.write_text(config_variant((CONFIGS / "serial.toml").read_text(), options))
+        options = {"ports": ["unset"] * 3, "map": str(CONFIGS / "dcs303-modbus.toml"), "enforce_gaps": False,
+                   "emulator": {"control": str(Path(tmp) / "emulator.sock")}}  # the ideal reset, as in sim
+        # its effective text: a copy in another folder cannot find the paper-10ms.toml it extends
+        path.write_text(config_variant(effective_toml(load_config(CONFIGS / "serial.toml")), options))
         for label, updates in (("railc", RAILC), ("noilc", NOILC_10MS)):
             with SerialPlantProcess(path, lines=3) as plant:
                 config = variant(path, **updates, **{"backend.options.ports": plant.paths})
