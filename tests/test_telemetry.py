@@ -214,3 +214,13 @@ def test_split_key() -> None:
     with pytest.raises(tm.TelemetryError):
         split_key("railc/r1/left/status")
 
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.json5")), ids=lambda p: p.name)
+def test_every_shipped_zenoh_config_stays_on_loopback_without_multicast(path) -> None:
+    """Started as shipped, no Zenoh config announces itself by multicast or listens on or connects
+    to anything but loopback: a network address is the operator's to put in."""
+    config = zenoh.Config.from_file(str(path))
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    endpoints = [e for key in ("listen/endpoints", "connect/endpoints") for e in json.loads(config.get_json(key))]
+    assert all(re.fullmatch(r"(tcp|tls)/127\.0\.0\.1:\d+", e) for e in endpoints), endpoints
