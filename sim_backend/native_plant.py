@@ -51,8 +51,6 @@ class ArmPlantParams(ctypes.Structure):
     ]
 
 
-
-
 class ArmPlant(ctypes.Structure):
     """ArmPlant of arm_plant.c: the parameters, the state array, dt and substeps, so a step is a
     call with one argument (a plain address, not an argtypes pointer: cheaper still)."""
@@ -120,7 +118,7 @@ class NativePlant(Plant):
         self._advance = functools.partial(_ADVANCE(("arm_plant_advance", lib)), ctypes.addressof(self._plant))
         self._timing: tuple[float, int] | None = None  # (dt, substeps) in _plant
         self._acting: SinusoidalDisturbance | None = None  # the disturbance _params holds now
-        self._out_q = self._out_qdot = self._out_t = None  # what the last step left in _state
+        self._out_q = self._out_qdot = self._out_t = None  # what the last step left in _plant.state
 
     def _load_disturbance(self, d: SinusoidalDisturbance | None) -> None:
         """The emulator switches the disturbance per pass (on/off, a new phase): copy it in."""

@@ -45,8 +45,8 @@ def start(store_path: Path, run_id: int, plots_dir: Path, spec: PlotSpec) -> tup
 def main(argv: list[str]) -> int:
     os.nice(NICENESS)
     job = json.loads(argv[0])
-    spec = job["spec"]
-    spec = PlotSpec(tuple(spec["kinds"]), spec["command_mode"], spec["onset"])
+    given = job["spec"]
+    spec = PlotSpec(tuple(given["kinds"]), given["command_mode"], given["onset"])
     with Store(Path(job["store"]), read_only=True) as store:
         plot_run(store, job["run"], Path(job["plots_dir"]), spec)
     sys.stdout.flush()

@@ -137,7 +137,7 @@ class AxisGroup(ABC):
 
     def cyclic(self) -> tuple[Callable[[], AxisState], Callable[[tuple[float, ...]], None], Callable[[], None]]:
         """(read, write, cycle) for a whole pass, the phase checked once here rather than in each
-        of the three calls of every tick (a sixth of the simulated loop's own cost): the loop
+        of the three calls of every tick (0.6 us of the simulated loop's 6 us tick here): the loop
         is the only caller while a pass runs, and a pass leaves the enabled phase only through
         its abort path, after the last of these calls."""
         if self.phase is not Phase.ENABLED:
