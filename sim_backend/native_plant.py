@@ -27,7 +27,7 @@ from sim_backend.plant import Plant
 
 log = logging.getLogger(__name__)
 
-ABI = 2  # ARM_PLANT_ABI of arm_plant.c
+ABI = 4  # ARM_PLANT_ABI of arm_plant.c
 N = 3
 STATE_LEN = 3 * N + 1  # q, qdot, t, tau
 # struct formats of the state array (native doubles): all of it, the torque at its end, q qdot t

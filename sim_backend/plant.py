@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Literal
 
@@ -22,6 +23,160 @@ from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator, Vector
 from railc_hil.model.plant_spec import PlantSpec, Scenario
+
+# Bisections that locate a velocity sign change inside an RK4 step: the crossing time to
+# h / 2**30 (1e-12 s at 1 ms), so the velocity set to zero there is off by ~1e-11 rad/s.
+CROSSING_BISECTIONS = 30
+# Crossings handled in one step before the rest of it falls back to the exact-sign stages.
+MAX_CROSSINGS = 8
+
+
+def _rk4(rate: Callable[[list[float], Vector], list[float]], x: list[float],
+         inputs: tuple[Vector, Vector, Vector], h: float) -> list[float]:
+    """One classical RK4 step of length h from x; inputs: u at the step's start, middle, end."""
+    u0, um, u1 = inputs
+    half = 0.5 * h
+    k6 = h / 6.0
+    d1 = rate(x, u0)
+    d2 = rate([a + half * b for a, b in zip(x, d1)], um)
+    d3 = rate([a + half * b for a, b in zip(x, d2)], um)
+    d4 = rate([a + h * b for a, b in zip(x, d3)], u1)
+    return [a + k6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, d1, d2, d3, d4)]
+
+
+def _held(accel: Callable[[Vector, Vector, Vector], Vector], q: Vector, v: Vector, f: list[float],
+          held: list[int]) -> list[float]:
+    """The acceleration with the joints ``held`` stuck: each one's friction is the force that keeps
+    its acceleration at zero (force is linear in acceleration, qdd = D^-1 (f - C v - G), so a unit
+    force on a held joint gives its column of D^-1, and the holding forces solve the held joints'
+    rows: a principal block of D^-1, positive definite, eliminated without pivoting)."""
+    a0 = accel(q, v, f)
+    columns = []
+    for j in held:
+        pushed = list(f)
+        pushed[j] += 1.0
+        columns.append([b - a for a, b in zip(a0, accel(q, v, pushed))])
+    k = len(held)
+    m = [[columns[c][r] for c in range(k)] + [-a0[r]] for r in held]  # [M_SS | -a0_S]
+    for i in range(k):
+        for r in range(i + 1, k):
+            ratio = m[r][i] / m[i][i]
+            m[r] = [a - ratio * b for a, b in zip(m[r], m[i])]
+    x = [0.0] * k
+    for i in range(k - 1, -1, -1):
+        x[i] = (m[i][k] - sum(m[i][c] * x[c] for c in range(i + 1, k))) / m[i][i]
+    a = list(a0)
+    for c in range(k):
+        a = [p + x[c] * g for p, g in zip(a, columns[c])]
+    for j in held:
+        a[j] = 0.0
+    return a
+
+
+class _CoulombStep:
+    """One RK4 step of the plant with viscous + Coulomb friction, across velocity reversals,
+    with stiction.
+
+    Within a segment each joint's Coulomb force has a fixed sign s_j: the sign of its velocity
+    at the segment's start, or, for a joint at rest, the direction it accelerates in with the
+    friction opposing that direction (Karnopp): +1 if it accelerates forwards against +c_j, -1 if
+    backwards against -c_j. A joint at rest that does neither sticks (s_j = 0): it is held at
+    zero velocity and acceleration by a friction force that is whatever that takes (at most c_j
+    either way, or it would have moved), until a later step's start finds the force it would need
+    above c_j and it breaks away. A real joint sticks so; without it a joint whose torque cannot
+    move it would chatter about zero at the step's scale, and the sampled state would depend on
+    that chatter (docs/model.md).
+    """
+
+    def __init__(self, n: int, accel: Callable[[Vector, Vector, Vector], Vector],
+                 friction: ViscousCoulombFriction) -> None:
+        self.n, self.accel, self.friction = n, accel, friction
+        self.viscous, self.coulomb = friction.viscous, friction.coulomb
+        self.exact = self.rate(None)
+        self.fixed: dict[tuple[float, ...], Callable[[list[float], Vector], list[float]]] = {}
+
+    def rate(self, signs: tuple[float, ...] | None) -> Callable[[list[float], Vector], list[float]]:
+        """dx/dt with the Coulomb signs fixed, 0 for a held joint (None: the exact sign of each
+        stage's velocity, no joint held)."""
+        n, accel, viscous, coulomb = self.n, self.accel, self.viscous, self.coulomb
+        if signs is None:
+
+            def exact(x: list[float], u: Vector) -> list[float]:
+                v = x[n:]
+                f = [e - b * w - (c if w > 0.0 else (-c if w < 0.0 else 0.0))
+                     for e, b, c, w in zip(u, viscous, coulomb, v)]
+                return v + accel(x[:n], v, f)
+
+            return exact
+        forces = [c if g > 0.0 else (-c if g < 0.0 else 0.0) for c, g in zip(coulomb, signs)]
+        held = [j for j, g in enumerate(signs) if g == 0.0]
+        if held:
+
+            def holding(x: list[float], u: Vector) -> list[float]:
+                v = x[n:]
+                f = [e - b * w - k for e, b, w, k in zip(u, viscous, v, forces)]
+                return v + _held(accel, x[:n], v, f, held)
+
+            return holding
+
+        def fixed(x: list[float], u: Vector) -> list[float]:
+            v = x[n:]
+            return v + accel(x[:n], v, [e - b * w - k for e, b, w, k in zip(u, viscous, v, forces)])
+
+        return fixed
+
+    def _rate(self, signs: tuple[float, ...]) -> Callable[[list[float], Vector], list[float]]:
+        return self.fixed.get(signs) or self.fixed.setdefault(signs, self.rate(signs))
+
+    def directions(self, x: list[float], u0: Vector) -> tuple[float, ...]:
+        """The Coulomb sign of each joint for the next segment, 0 for a joint that sticks.
+
+        Joints at rest are decided in turn given the others' current decision (at first: those
+        at rest held), and again until no decision changes (at most n rounds): a joint that
+        starts to move changes what its neighbours need to be held, and may tear them loose."""
+        n = self.n
+        moving = tuple([1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0) for w in x[n:]])
+        if 0.0 not in moving:
+            return moving  # every joint moving: the common case, one comprehension
+        s = list(moving)
+        for _ in range(n):
+            before = tuple(s)
+            for j in range(n):
+                if moving[j] == 0.0:
+                    s[j] = 1.0
+                    if self._rate(tuple(s))(x, u0)[n + j] > 0.0:
+                        continue
+                    s[j] = -1.0
+                    if self._rate(tuple(s))(x, u0)[n + j] < 0.0:
+                        continue
+                    s[j] = 0.0
+            if tuple(s) == before:
+                break
+        return tuple(s)
+
+    def __call__(self, x: list[float], t: float, h: float,
+                 stage_inputs: Callable[[float, float], tuple[Vector, Vector, Vector]]) -> list[float]:
+        """x after one step of length h from time t; stage_inputs(t, h): u at a step's start,
+        middle and end."""
+        n = self.n
+        for _ in range(MAX_CROSSINGS):
+            inputs = stage_inputs(t, h)
+            s = self.directions(x, inputs[0])
+            rate = self._rate(s)
+            end = _rk4(rate, x, inputs, h)
+            if not any(w * g < 0.0 for w, g in zip(end[n:], s)):
+                return end
+            lo, hi, at_lo, at_hi = 0.0, h, x, end  # a sign change in (lo, hi]
+            for _ in range(CROSSING_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                y = _rk4(rate, x, stage_inputs(t, mid), mid)
+                if any(w * g < 0.0 for w, g in zip(y[n:], s)):
+                    hi, at_hi = mid, y
+                else:
+                    lo, at_lo = mid, y
+            x = [0.0 if j >= n and at_hi[j] * s[j - n] < 0.0 else a for j, a in enumerate(at_lo)]
+            t, h = t + lo, h - lo
+        return _rk4(self.exact, x, stage_inputs(t, h), h)
 
 
 class Plant:
@@ -40,6 +195,7 @@ class Plant:
         self.t = 0.0
         self.q: Vector = (0.0,) * model.n
         self.qdot: Vector = (0.0,) * model.n
+        self._coulomb: _CoulombStep | None = None  # made on the first step with friction
 
     @classmethod
     def from_spec(cls, spec: PlantSpec) -> Plant:
@@ -55,16 +211,28 @@ class Plant:
         values rather than two over n (this function is most of the simulator's time). The
         external disturbance depends on time only, so it is taken off the input once per
         distinct stage time (three per step); friction depends on the stage velocity.
+
+        With friction, each RK4 step holds the Coulomb sign of every joint fixed (the
+        direction it moves in at the step's start), so RK4 integrates a smooth field, and a
+        velocity that changes sign inside the step ends a segment there: the crossing time
+        is located by bisection, the joint's velocity set to zero, and the rest of the step
+        integrated with the new direction. Evaluating the exact sign at the stages instead
+        lets a sample-instant velocity of +eps or -eps flip the friction of a sixth of the
+        step by 2c, a jump of the sampled state that the continuous plant does not have.
         """
         n = self.model.n
         h = dt / substeps
-        half = 0.5 * h
-        k6 = h / 6.0
         t = self.t
         x = [*self.q, *self.qdot]
-        accel = self.model.acceleration
         dist = self.disturbance if self.disturbance_on else None
         friction = self.friction
+        accel = self.model.acceleration
+
+        def stage_inputs(t: float, h: float) -> tuple[Vector, Vector, Vector]:
+            if dist is None:
+                return tau, tau, tau
+            u0, um, u1 = dist.subtract(tau, (t, t + 0.5 * h, t + h))
+            return u0, um, u1
 
         if friction is None:
 
@@ -72,24 +240,16 @@ class Plant:
                 v = x[n:]
                 return v + accel(x[:n], v, u)
 
+            for _ in range(substeps):
+                x = _rk4(rate, x, stage_inputs(t, h), h)
+                t += h
         else:
-            net = friction.subtract
-
-            def rate(x: list[float], u: Vector) -> list[float]:
-                v = x[n:]
-                return v + accel(x[:n], v, net(u, v))
-
-        for _ in range(substeps):
-            if dist is None:
-                u0 = um = u1 = tau
-            else:
-                u0, um, u1 = dist.subtract(tau, (t, t + half, t + h))
-            d1 = rate(x, u0)
-            d2 = rate([a + half * b for a, b in zip(x, d1)], um)
-            d3 = rate([a + half * b for a, b in zip(x, d2)], um)
-            d4 = rate([a + h * b for a, b in zip(x, d3)], u1)
-            x = [a + k6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, d1, d2, d3, d4)]
-            t += h
+            advance = self._coulomb
+            if advance is None or advance.friction is not friction or advance.accel != accel:
+                advance = self._coulomb = _CoulombStep(n, accel, friction)
+            for _ in range(substeps):
+                x = advance(x, t, h, stage_inputs)
+                t += h
         self.q, self.qdot, self.t = tuple(x[:n]), tuple(x[n:]), t
 
 

@@ -61,8 +61,8 @@ INDEPENDENT = {
 # relative leaves room for libm differences between machines, amplified over 100 k steps
 # through the Coulomb discontinuity, and still flags any change to the code path.
 PINNED = {
-    "railc": [2.471943e-04, 2.614812e-04, 1.358198e-03],
-    "asl-pd": [2.089386e-04, 2.263821e-04, 1.119208e-03],
+    "railc": [2.472125e-04, 2.628516e-04, 1.358075e-03],
+    "asl-pd": [2.089971e-04, 2.251134e-04, 1.119456e-03],
 }
 
 

@@ -65,18 +65,62 @@ def simulate_pass(
     f1: Callable[[float], np.ndarray] | None,
 ) -> SimPass:
     """One pass from (q_d(0), qdot_d(0)): u = Kp e + Kd edot + H, clipped, held over the sample,
-    plant D qdd + C qd + G = u - f(qd) - f1(t) integrated by one classical RK4 step."""
+    plant D qdd + C qd + G = u - f(qd) - f1(t) integrated by one classical RK4 step whose Coulomb
+    signs are those the joints move in (docs/model.md): a velocity sign change inside the step is
+    located by 30 bisections and the rest of the step runs with the new direction; a joint at rest
+    that accelerates neither way sticks (sign 0): held at zero velocity, the free joints' rows of
+    D solved with its acceleration zero (the emulator finds the holding force another way)."""
     qd, vd = np.asarray(ref.q), np.asarray(ref.qdot)
     n_samples = qd.shape[0]
     x = np.concatenate([qd[0], vd[0]])
 
-    def rhs(x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
+    def rhs(x: np.ndarray, u: np.ndarray, t: float, signs: np.ndarray | None) -> np.ndarray:
         q, v = x[:3], x[3:]
-        force = u - (B_VISC * v + C_COUL * np.sign(v))  # np.sign(0) == 0
+        force = u - (B_VISC * v + C_COUL * np.sign(v if signs is None else signs))  # np.sign(0) == 0
         if f1 is not None:
             force = force - f1(t)
-        qdd = np.linalg.solve(ARM.inertia(q), force - ARM.coriolis(q, v) @ v - ARM.gravity(q))
+        rest = force - ARM.coriolis(q, v) @ v - ARM.gravity(q)
+        free = np.ones(3, bool) if signs is None else signs != 0
+        qdd = np.zeros(3)
+        qdd[free] = np.linalg.solve(ARM.inertia(q)[np.ix_(free, free)], rest[free])
         return np.concatenate([v, qdd])
+
+    def rk4(x: np.ndarray, u: np.ndarray, t: float, h: float, signs: np.ndarray | None) -> np.ndarray:
+        k1 = rhs(x, u, t, signs)
+        k2 = rhs(x + 0.5 * h * k1, u, t + 0.5 * h, signs)
+        k3 = rhs(x + 0.5 * h * k2, u, t + 0.5 * h, signs)
+        k4 = rhs(x + h * k3, u, t + h, signs)
+        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    def directions(x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
+        signs = np.sign(x[3:])
+        for j in np.flatnonzero(signs == 0):
+            for trial in (1.0, -1.0):
+                signs[j] = trial
+                if trial * rhs(x, u, t, signs)[3 + j] > 0:
+                    break
+            else:
+                signs[j] = 0.0  # it sticks
+        return signs
+
+    def step(x: np.ndarray, u: np.ndarray, t: float, h: float) -> np.ndarray:
+        for _ in range(8):
+            signs = directions(x, u, t)
+            end = rk4(x, u, t, h, signs)
+            if not np.any(end[3:] * signs < 0):
+                return end
+            lo, hi, before, after = 0.0, h, x, end
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                y = rk4(x, u, t, mid, signs)
+                if np.any(y[3:] * signs < 0):
+                    hi, after = mid, y
+                else:
+                    lo, before = mid, y
+            x = before.copy()
+            x[3:][after[3:] * signs < 0] = 0.0
+            t, h = t + lo, h - lo
+        return rk4(x, u, t, h, None)
 
     e = np.empty((n_samples, 3))
     edot, command, applied = np.empty_like(e), np.empty_like(e), np.empty_like(e)
@@ -86,12 +130,7 @@ def simulate_pass(
         edot[k] = vd[k] - x[3:]
         command[k] = kp * e[k] + kd * edot[k] + h_ff[k]
         applied[k] = np.clip(command[k], -u_max, u_max)
-        u = applied[k]
-        k1 = rhs(x, u, t)
-        k2 = rhs(x + 0.5 * TS * k1, u, t + 0.5 * TS)
-        k3 = rhs(x + 0.5 * TS * k2, u, t + 0.5 * TS)
-        k4 = rhs(x + TS * k3, u, t + TS)
-        x = x + TS / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = step(x, applied[k], t, TS)
     return SimPass(e, edot, command, applied)
 
 

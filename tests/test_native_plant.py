@@ -74,7 +74,8 @@ def test_passes_match_the_python_plant_on_the_shipped_configs(lib, name):
 
 
 finite = st.floats(-10.0, 10.0, allow_nan=False)
-velocity = st.one_of(st.just(0.0), st.just(-0.0), finite)  # exactly 0: the Coulomb sign's third case
+# exactly 0: the Coulomb sign's third case (a joint at rest); small: a reversal inside the step
+velocity = st.one_of(st.just(0.0), st.just(-0.0), st.floats(-1e-3, 1e-3), finite)
 three = st.tuples(finite, finite, finite)
 coefficients = st.tuples(*(st.floats(0.0, 30.0),) * 3)
 

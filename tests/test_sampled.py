@@ -32,17 +32,23 @@ def test_batched_accelerations_equal_the_scalar_path() -> None:
 
 @pytest.mark.parametrize("substeps", [1, 3])
 def test_step_is_the_emulators_step(substeps: int) -> None:
-    """With the exact sign the model's sample is the plant's (same RK4, same friction), batched."""
+    """Where no joint's velocity is zero or changes sign within the sample, the model's sample
+    is the plant's (same RK4, same friction), batched. At a reversal they differ on purpose: the
+    emulator locates the crossing inside its RK4 step (docs/model.md), the model keeps the exact
+    sign at the stages (its reversals are the Coulomb correction's business)."""
     rng = np.random.default_rng(1)
-    x, tau = rng.normal(size=(20, 6)), rng.normal(size=(20, 3)) * 10
-    x[0, 3:] = 0.0  # a joint at rest: sgn(0) = 0 on both sides
+    x, tau = rng.normal(size=(40, 6)), rng.normal(size=(40, 3)) * 10
     model = SampledArm(ARM, FRICTION, 1e-3, substeps)
     got = model.step(x, tau)
     plant = Plant(ARM, FRICTION, None)
+    compared = 0
     for row, u, out in zip(x, tau, got):
         plant.set_state(row[:3], row[3:])
         plant.step(tuple(u), 1e-3, substeps)
-        np.testing.assert_allclose(out, [*plant.q, *plant.qdot], rtol=0, atol=1e-13)
+        if np.all(np.sign(row[3:]) * np.sign(plant.qdot) > 0):
+            np.testing.assert_allclose(out, [*plant.q, *plant.qdot], rtol=0, atol=1e-13)
+            compared += 1
+    assert compared >= 30, compared  # most random states do not reverse within 1 ms
 
 
 def test_extra_force_acts_as_friction_does() -> None:
