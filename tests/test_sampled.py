@@ -62,15 +62,30 @@ def test_inverse_dynamics_is_undone_by_the_forward_model() -> None:
     ref = rest_start(1e-3)
     model = SampledArm(ARM, FRICTION, 1e-3)
     tau = model.inverse_dynamics(ref.q, ref.qdot, ref.qddot)
-    net = tau - model.friction_force(ref.qdot, sign_width=0.0)
-    np.testing.assert_allclose(ARM.accelerations(ref.q, ref.qdot, net), ref.qddot, atol=1e-10)
+    net = (tau - model.friction_force(ref.qdot, sign_width=0.0))[1:]  # sample 0: the next test
+    np.testing.assert_allclose(ARM.accelerations(ref.q[1:], ref.qdot[1:], net), ref.qddot[1:], atol=1e-10)
     assert np.max(np.abs(tau[:, 2] - ARM.params.m3 * ARM.params.g)) > 1  # more than gravity: it moves
+
+
+def test_a_joint_leaving_rest_must_overcome_the_friction_that_opposes_its_acceleration() -> None:
+    """q_d = cos 2t starts at rest (qdot_d(0) = 2 cos(pi/2) = 1.2e-16, rounding) accelerating at
+    -4: the torque to start is the rigid body's plus the Coulomb force against that direction, not
+    the sign of a rounding error (which would have the stuck joint pushed the wrong way by 2c)."""
+    ref = rest_start(1e-3)
+    assert 0 < ref.qdot[0][0] < 1e-15 and ref.qddot[0][0] < 0
+    model = SampledArm(ARM, FRICTION, 1e-3)
+    tau = model.inverse_dynamics(ref.q[:1], ref.qdot[:1], ref.qddot[:1])[0]
+    rigid = ARM.inertia(ref.q[0]) @ ref.qddot[0] + ARM.coriolis(ref.q[0], ref.qdot[0]) @ ref.qdot[0] \
+        + ARM.gravity(ref.q[0])
+    np.testing.assert_allclose(tau - rigid, -np.asarray(FRICTION.coulomb), atol=1e-12)
+    resting = model.inverse_dynamics(ref.q[:1], np.zeros((1, 3)), np.zeros((1, 3)))[0]
+    np.testing.assert_allclose(resting, ARM.gravity(ref.q[0]), atol=1e-12)  # at rest, staying: gravity only
 
 
 def test_held_torque_keeps_the_model_on_the_reference_better_than_the_start_value() -> None:
     """Holding the mean of the inverse dynamics at both ends of a sample takes the ZOH's
-    half-sample lag out: one sample from the reference misses its velocity 4x less (rms; the
-    rest is the Coulomb step inside the sample at each reversal)."""
+    half-sample lag out: one sample from the reference misses its velocity 3x less (rms, 2.2e-5
+    against 7.3e-5; the rest is the Coulomb step inside the sample at each reversal)."""
     ref = rest_start(1e-3)
     model = SampledArm(ARM, FRICTION, 1e-3)
     x = np.hstack([ref.q, ref.qdot])
@@ -79,7 +94,7 @@ def test_held_torque_keeps_the_model_on_the_reference_better_than_the_start_valu
         return float(np.sqrt(np.mean((model.step(x[:-1], tau[:-1])[:, 3:] - ref.qdot[1:]) ** 2)))
 
     held = miss(model.held_torque(ref.q, ref.qdot, ref.qddot))
-    assert held < 3e-5 and held < miss(model.inverse_dynamics(ref.q, ref.qdot, ref.qddot)) / 4
+    assert held < 3e-5 and held < miss(model.inverse_dynamics(ref.q, ref.qdot, ref.qddot)) / 3
 
 
 @pytest.mark.parametrize("ts", [1e-3, 1e-2])

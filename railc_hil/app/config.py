@@ -172,7 +172,10 @@ class NoilcSection(Strict):
 
     q: list[Positive] = [1.0, 1.0, 1.0]  # weight on z = e + lambda edot, per axis
     r: list[Positive] = [1e-10, 1e-10, 1e-10]  # weight on the change of H per pass, per axis
-    gamma: Annotated[float, Field(gt=0, le=2)] = 1.0  # learning gain on the optimal change
+    # learning gain on the optimal change. Below 1 for a model that is wrong: a plant 1/0.7 times
+    # as responsive (masses at 0.7) is overcorrected at 1, and where a joint leaves rest, stuck
+    # until its torque clears the Coulomb band, that settles into a two-pass cycle (docs/learning.md)
+    gamma: Annotated[float, Field(gt=0, le=2)] = 0.8
     z_lambda: NonNegative = 0.03  # s
     mu: NonNegative = 0.0  # s, a further weight mu^2 Q on edot
     velocity_cutoff: NonNegative = 0.0  # Hz, zero-phase low-pass on e before its derivative; 0: none

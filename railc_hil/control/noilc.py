@@ -46,7 +46,7 @@ from railc_hil.control.enhanced import gaussian_kernel, zero_phase
 from railc_hil.control.laws import FIXED, LearningLaw, PassRecord
 from railc_hil.control.schedule import Gains
 
-SOLUTION_FORMAT = "railc-hil-noilc/1"  # bump when the solution's content or layout changes
+SOLUTION_FORMAT = "railc-hil-noilc/2"  # bump when the solution's content, layout or operating point changes
 
 
 class SampledLoop(Protocol):

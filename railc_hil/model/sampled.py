@@ -104,10 +104,15 @@ class SampledArm:
 
     def inverse_dynamics(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> np.ndarray:
         """H0 = D(q) qddot + C(q, qdot) qdot + G(q) + f(qdot), (N, n), with the exact sign of
-        the modelled Coulomb friction (the plant's)."""
+        the modelled Coulomb friction (the plant's), in the direction the joint moves: where the
+        reference is at rest (|qdot| below a billionth of a sample's change of it; a sinusoid at
+        phase pi/2 starts at 1e-16 rad/s) it is leaving rest the way it accelerates, and the
+        friction it has to overcome to start opposes that (a joint at rest is held by it)."""
         m = self.model
         rigid = [m.inertia(a) @ c + m.coriolis(a, b) @ b + m.gravity(a) for a, b, c in zip(q, qdot, qddot)]
-        return np.asarray(rigid, float) + self.friction_force(qdot, sign_width=0.0)
+        at_rest = np.abs(qdot) <= 1e-9 * np.abs(qddot) * self.sample_time
+        direction = np.sign(np.where(at_rest, qddot, qdot))
+        return np.asarray(rigid, float) + self._viscous * qdot + self._coulomb * direction
 
     def held_torque(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> np.ndarray:
         """The torque to hold over sample k, [k Ts, (k+1) Ts): the mean of the inverse dynamics
