@@ -47,8 +47,6 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 ROW = np.array(PAPER["railc"][15])  # the paper's RAILC errors at iteration 15
 NOILC = {"learning.law": "noilc", "learning.initial": "inverse-dynamics"}
 GUARD = {"learning.guard.enabled": True}
-# at 10 ms: lambda of one sample, and the Coulomb correction's sign as wide as a sample's velocity change
-NOILC_10MS = {**NOILC, "learning.noilc.z_lambda": 0.01, "learning.noilc.coulomb_width": 0.15}
 RAILC_Q = {"learning.law": "railc-q", "learning.alpha": 1.2}  # configs/learning.toml's choice
 RAILC_Q_10MS = {**RAILC_Q, "learning.q_cutoff": 20.0}  # below the 50 Hz Nyquist frequency
 RAILC = {"learning.law": "railc"}
@@ -182,7 +180,7 @@ def section_paper10() -> None:
     base = CONFIGS / "paper-10ms.toml"
     print(f"== 10 ms, configs/paper-10ms.toml (Kp = Kd = 10 / 4 / 6); target {fmt(ROW)} by pass 20")
     runs = {"railc": run(variant(base, **RAILC), 30), "railc-q": run(variant(base, **RAILC_Q_10MS), 30),
-            "noilc": run(variant(base, **NOILC_10MS), 40), "noilc+guard": run(variant(base, **NOILC_10MS, **GUARD), 40)}
+            "noilc": run(variant(base, **NOILC), 40), "noilc+guard": run(variant(base, **NOILC, **GUARD), 40)}
     per_pass(runs, [*range(0, 6), 8, 10, 12, 15, 18, 20, 22, 25, 29, 39])
     for label, s in runs.items():
         summary_line(label, s)
@@ -248,7 +246,7 @@ def section_serial() -> None:
                    "emulator": {"control": str(Path(tmp) / "emulator.sock")}}  # the ideal reset, as in sim
         # its effective text: a copy in another folder cannot find the paper-10ms.toml it extends
         path.write_text(config_variant(effective_toml(load_config(CONFIGS / "serial.toml")), options))
-        for label, updates in (("railc", RAILC), ("noilc", NOILC_10MS)):
+        for label, updates in (("railc", RAILC), ("noilc", NOILC)):
             with SerialPlantProcess(path, lines=3) as plant:
                 config = variant(path, **updates, **{"backend.options.ports": plant.paths})
                 runs[label] = run(config, 16)
