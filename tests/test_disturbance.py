@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from railc_hil.model import DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.model.sampled import SampledArm
 from sim_backend.plant import Plant, PlantEmulator
 
 
@@ -18,40 +20,29 @@ def test_friction_defaults_are_eq_29() -> None:
     assert tuple(f.coulomb) == (0.8, 2.0, 2.0)
 
 
+def model_friction(f: ViscousCoulombFriction, qdot: tuple[float, ...]) -> tuple[float, ...]:
+    """eq. (29) as the controller's model evaluates it (its sampled step's friction)."""
+    return tuple(SampledArm(DeicingArm(), f, 1e-3).friction_force(np.asarray([qdot], float))[0])
+
+
 def test_friction_force_hand_values() -> None:
-    f = ViscousCoulombFriction()
     # b v + c sgn(v): 20*1 + 0.8 ; 4*(-2) - 2 ; 4*0.5 + 2
-    assert f.force((1.0, -2.0, 0.5)) == pytest.approx((20.8, -10.0, 4.0))
+    assert model_friction(ViscousCoulombFriction(), (1.0, -2.0, 0.5)) == pytest.approx((20.8, -10.0, 4.0))
+    # 1*2 + 0.5 ; 2*(-1) - 0.25 ; 0
+    f = ViscousCoulombFriction((1.0, 2.0, 3.0), (0.5, 0.25, 0.125))
+    assert model_friction(f, (2.0, -1.0, 0.0)) == pytest.approx((2.5, -2.25, 0.0))
 
 
-def test_friction_sgn_of_zero_is_zero() -> None:
-    """A joint at rest feels no Coulomb force (no stiction model), for +0.0 and -0.0 alike."""
-    f = ViscousCoulombFriction()
-    assert f.force((0.0, -0.0, 0.0)) == (0.0, 0.0, 0.0)
-    assert f.subtract([1.0, -2.0, 3.0], (0.0, -0.0, 0.0)) == [1.0, -2.0, 3.0]
+def test_friction_sgn_of_zero_is_zero_in_the_model() -> None:
+    """The model's step gives a joint at rest no Coulomb force, for +0.0 and -0.0 alike (the
+    emulator holds it instead: tests/test_plant_friction.py)."""
+    assert model_friction(ViscousCoulombFriction(), (0.0, -0.0, 0.0)) == (0.0, 0.0, 0.0)
 
 
 def test_friction_tiny_velocity_gets_full_coulomb() -> None:
     """The exact sign function: no smoothing band, so 1e-12 rad/s already gives the full c."""
-    f = ViscousCoulombFriction()
-    forces = f.force((1e-12, -1e-12, 1e-12))
+    forces = model_friction(ViscousCoulombFriction(), (1e-12, -1e-12, 1e-12))
     assert forces == pytest.approx((0.8, -2.0, 2.0), abs=1e-10)
-
-
-def test_friction_subtract_hand_values() -> None:
-    f = ViscousCoulombFriction((1.0, 2.0, 3.0), (0.5, 0.25, 0.125))
-    u = [10.0, 10.0, 10.0]
-    v = (2.0, -1.0, 0.0)
-    # 10 - (1*2 + 0.5) ; 10 - (2*(-1) - 0.25) ; 10 - 0
-    assert f.subtract(u, v) == pytest.approx([7.5, 12.25, 10.0])
-
-
-def test_friction_subtract_agrees_with_force() -> None:
-    """The plant uses subtract(), the analysis uses force(): they must be the same law."""
-    f = ViscousCoulombFriction()
-    for v in [(0.3, -0.7, 1.9), (-4.0, 0.0, 2.5), (1e-9, -1e-9, 0.0)]:
-        u = [1.5, -2.5, 0.25]
-        assert f.subtract(u, v) == pytest.approx([a - b for a, b in zip(u, f.force(v))], abs=1e-14)
 
 
 def test_friction_rejects_bad_coefficients() -> None:

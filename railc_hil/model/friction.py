@@ -1,19 +1,16 @@
-"""Joint friction of eq. (29): viscous plus Coulomb, f_j = b_j qdot_j + c_j sgn(qdot_j)."""
+"""Joint friction of eq. (29): viscous plus Coulomb, f_j = b_j qdot_j + c_j sgn(qdot_j).
+
+The coefficients only: the controller's model evaluates the law in its sampled step
+(railc_hil/model/sampled.py, sgn(0) = 0 there, or a smoothed sign for its linearisation), and the
+emulator integrates it as the discontinuous ODE it is, a joint at rest held by up to c_j
+(sim_backend/plant.py, docs/model.md).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from railc_hil.model.manipulator import Vector
-
-
-def _sgn(x: float) -> float:
-    """sgn with sgn(0) = 0: a joint at rest feels no Coulomb force (no stiction model).
-
-    This is the exact sign function, as the paper writes it; no smoothing band is added, so the
-    plant keeps the discontinuity that makes friction hard to learn near velocity reversals.
-    """
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
 @dataclass(frozen=True)
@@ -28,13 +25,3 @@ class ViscousCoulombFriction:
             raise ValueError("friction: viscous and coulomb need one coefficient per joint each")
         if any(c < 0 for c in (*self.viscous, *self.coulomb)):
             raise ValueError("friction coefficients must be >= 0")
-
-    def force(self, qdot: Vector) -> Vector:
-        return tuple(b * v + c * _sgn(v) for b, c, v in zip(self.viscous, self.coulomb, qdot))
-
-    def subtract(self, u: Vector, qdot: Vector) -> list[float]:
-        """u - f(qdot) in one pass: the plant's integrator calls this at every RK4 stage."""
-        return [
-            x - b * v - (c if v > 0.0 else (-c if v < 0.0 else 0.0))
-            for x, b, c, v in zip(u, self.viscous, self.coulomb, qdot)
-        ]
