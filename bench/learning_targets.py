@@ -21,6 +21,7 @@ divergence guard on, which the soak needs, elsewhere off to show the law alone):
 
 from __future__ import annotations
 
+import itertools
 import os
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one core, before numpy loads
@@ -47,6 +48,7 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 ROW = np.array(PAPER["railc"][15])  # the paper's RAILC errors at iteration 15
 NOILC = {"learning.law": "noilc", "learning.initial": "inverse-dynamics"}
 GUARD = {"learning.guard.enabled": True}
+MISMATCH_DRAWS = 8  # mass_scale points drawn inside [0.7, 1.4]^3 besides its 8 corners
 RAILC_Q = {"learning.law": "railc-q", "learning.alpha": 1.2}  # configs/learning.toml's choice
 RAILC_Q_10MS = {**RAILC_Q, "learning.q_cutoff": 20.0}  # below the 50 Hz Nyquist frequency
 RAILC = {"learning.law": "railc"}
@@ -194,9 +196,11 @@ def section_mismatch() -> None:
           "final = mean max|e_j| of the last 5")
     nominal = errors(run(base, passes))[-5:].mean(axis=0)
     print(f"  nominal             final {fmt(nominal)}")
-    cases = [[0.7, 0.7, 0.7], [1.4, 1.4, 1.4], [0.7, 1.4, 0.7], [1.4, 0.7, 1.4], [0.7, 0.7, 1.4], [1.4, 1.4, 0.7]]
-    for scale in cases:
-        for guard in (True, False):
+    corners = [list(c) for c in itertools.product((0.7, 1.4), repeat=3)]
+    # and inside the box: "anywhere in [0.7, 1.4] per joint" is not only its corners (seeded draws)
+    inside = np.round(np.random.default_rng(17).uniform(0.7, 1.4, size=(MISMATCH_DRAWS, 3)), 3).tolist()
+    for scale, guards in [*((c, (True, False)) for c in corners), *((d, (True,)) for d in inside)]:
+        for guard in guards:
             s = run(variant(base, **{"plant.scenario.mass_scale": scale, "learning.guard.enabled": guard}), passes)
             final = errors(s)[-5:].mean(axis=0)
             print(f"  {str(scale):<18} guard {'on ' if guard else 'off'} final {fmt(final)}  / nominal "

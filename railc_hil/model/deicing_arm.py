@@ -55,6 +55,7 @@ class DeicingArm:
         """The same geometry with m_j multiplied by scale_j (a plant heavier or lighter than the model)."""
         p = self.params
         return DeicingArm(replace(p, m1=p.m1 * scale[0], m2=p.m2 * scale[1], m3=p.m3 * scale[2]))
+
     def integration_constants(self) -> tuple[float, ...]:
         """(m1 l1^2/4, m2, m3, l1, l2, m3 l2, D22, (m2/2 + m3) g l2, m3 g): the very floats
         ``acceleration`` computes with, for a compiled integrator that must round as it does
