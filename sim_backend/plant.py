@@ -27,7 +27,7 @@ from railc_hil.model.plant_spec import PlantSpec, Scenario
 # Bisections that locate a velocity sign change inside an RK4 step: the crossing time to
 # h / 2**30 (1e-12 s at 1 ms), so the velocity set to zero there is off by ~1e-11 rad/s.
 CROSSING_BISECTIONS = 30
-# Crossings handled in one step before the rest of it falls back to the exact-sign stages.
+# Reversals located in one step; the rest of the step then keeps its start's directions.
 MAX_CROSSINGS = 8
 
 
@@ -92,23 +92,19 @@ class _CoulombStep:
                  friction: ViscousCoulombFriction) -> None:
         self.n, self.accel, self.friction = n, accel, friction
         self.viscous, self.coulomb = friction.viscous, friction.coulomb
-        self.exact = self.rate(None)
-        self.fixed: dict[tuple[float, ...], Callable[[list[float], Vector], list[float]]] = {}
+        self._rates: dict[tuple[float, ...], Callable[[list[float], Vector], list[float]]] = {}
 
-    def rate(self, signs: tuple[float, ...] | None) -> Callable[[list[float], Vector], list[float]]:
-        """dx/dt with the Coulomb signs fixed, 0 for a held joint (None: the exact sign of each
-        stage's velocity, no joint held)."""
-        n, accel, viscous, coulomb = self.n, self.accel, self.viscous, self.coulomb
-        if signs is None:
+    def rate(self, signs: tuple[float, ...]) -> Callable[[list[float], Vector], list[float]]:
+        """dx/dt with the Coulomb signs fixed, 0 for a held joint; made once per sign pattern
+        (a step asks for the same few patterns again and again)."""
+        cached = self._rates.get(signs)
+        if cached is None:
+            cached = self._rates[signs] = self._make_rate(signs)
+        return cached
 
-            def exact(x: list[float], u: Vector) -> list[float]:
-                v = x[n:]
-                f = [e - b * w - (c if w > 0.0 else (-c if w < 0.0 else 0.0))
-                     for e, b, c, w in zip(u, viscous, coulomb, v)]
-                return v + accel(x[:n], v, f)
-
-            return exact
-        forces = [c if g > 0.0 else (-c if g < 0.0 else 0.0) for c, g in zip(coulomb, signs)]
+    def _make_rate(self, signs: tuple[float, ...]) -> Callable[[list[float], Vector], list[float]]:
+        n, accel, viscous = self.n, self.accel, self.viscous
+        forces = [c if g > 0.0 else (-c if g < 0.0 else 0.0) for c, g in zip(self.coulomb, signs)]
         held = [j for j, g in enumerate(signs) if g == 0.0]
         if held:
 
@@ -119,14 +115,11 @@ class _CoulombStep:
 
             return holding
 
-        def fixed(x: list[float], u: Vector) -> list[float]:
+        def moving(x: list[float], u: Vector) -> list[float]:
             v = x[n:]
             return v + accel(x[:n], v, [e - b * w - k for e, b, w, k in zip(u, viscous, v, forces)])
 
-        return fixed
-
-    def _rate(self, signs: tuple[float, ...]) -> Callable[[list[float], Vector], list[float]]:
-        return self.fixed.get(signs) or self.fixed.setdefault(signs, self.rate(signs))
+        return moving
 
     def directions(self, x: list[float], u0: Vector) -> tuple[float, ...]:
         """The Coulomb sign of each joint for the next segment, 0 for a joint that sticks.
@@ -144,10 +137,10 @@ class _CoulombStep:
             for j in range(n):
                 if moving[j] == 0.0:
                     s[j] = 1.0
-                    if self._rate(tuple(s))(x, u0)[n + j] > 0.0:
+                    if self.rate(tuple(s))(x, u0)[n + j] > 0.0:
                         continue
                     s[j] = -1.0
-                    if self._rate(tuple(s))(x, u0)[n + j] < 0.0:
+                    if self.rate(tuple(s))(x, u0)[n + j] < 0.0:
                         continue
                     s[j] = 0.0
             if tuple(s) == before:
@@ -162,7 +155,7 @@ class _CoulombStep:
         for _ in range(MAX_CROSSINGS):
             inputs = stage_inputs(t, h)
             s = self.directions(x, inputs[0])
-            rate = self._rate(s)
+            rate = self.rate(s)
             end = _rk4(rate, x, inputs, h)
             if not any(w * g < 0.0 for w, g in zip(end[n:], s)):
                 return end
@@ -176,7 +169,10 @@ class _CoulombStep:
                     lo, at_lo = mid, y
             x = [0.0 if j >= n and at_hi[j] * s[j - n] < 0.0 else a for j, a in enumerate(at_lo)]
             t, h = t + lo, h - lo
-        return _rk4(self.exact, x, stage_inputs(t, h), h)
+        # as many reversals in one step as MAX_CROSSINGS (a joint turning about zero under a
+        # torque at its band's edge): the rest of the step keeps the directions of its start
+        inputs = stage_inputs(t, h)
+        return _rk4(self.rate(self.directions(x, inputs[0])), x, inputs, h)
 
 
 class Plant:
@@ -210,15 +206,16 @@ class Plant:
         The state is one list x = q + qdot, so each RK4 stage is one comprehension over 2n
         values rather than two over n (this function is most of the simulator's time). The
         external disturbance depends on time only, so it is taken off the input once per
-        distinct stage time (three per step); friction depends on the stage velocity.
+        distinct stage time (three per step); viscous friction depends on the stage velocity.
 
         With friction, each RK4 step holds the Coulomb sign of every joint fixed (the
         direction it moves in at the step's start), so RK4 integrates a smooth field, and a
         velocity that changes sign inside the step ends a segment there: the crossing time
         is located by bisection, the joint's velocity set to zero, and the rest of the step
-        integrated with the new direction. Evaluating the exact sign at the stages instead
-        lets a sample-instant velocity of +eps or -eps flip the friction of a sixth of the
-        step by 2c, a jump of the sampled state that the continuous plant does not have.
+        integrated with the joint moving on or held (``_CoulombStep``). Evaluating the exact
+        sign at the stages instead lets a sample-instant velocity of +eps or -eps flip the
+        friction of a sixth of the step by 2c, a jump of the sampled state that the
+        continuous plant does not have, and leaves a joint the friction can hold chattering.
         """
         n = self.model.n
         h = dt / substeps
@@ -229,6 +226,7 @@ class Plant:
         accel = self.model.acceleration
 
         def stage_inputs(t: float, h: float) -> tuple[Vector, Vector, Vector]:
+            """u at a step's start, middle and end: tau less the disturbance at those times."""
             if dist is None:
                 return tau, tau, tau
             u0, um, u1 = dist.subtract(tau, (t, t + 0.5 * h, t + h))

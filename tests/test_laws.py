@@ -31,7 +31,7 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.model import DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
 from railc_hil.runtime.loop import SteppedClock, run_pass
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
-from sim_backend.plant import Plant, PlantEmulator
+from sim_backend.plant import CROSSING_BISECTIONS, MAX_CROSSINGS, Plant, PlantEmulator
 
 TS = 1e-3
 ARM = DeicingArm()
@@ -74,18 +74,18 @@ def simulate_pass(
     n_samples = qd.shape[0]
     x = np.concatenate([qd[0], vd[0]])
 
-    def rhs(x: np.ndarray, u: np.ndarray, t: float, signs: np.ndarray | None) -> np.ndarray:
+    def rhs(x: np.ndarray, u: np.ndarray, t: float, signs: np.ndarray) -> np.ndarray:
         q, v = x[:3], x[3:]
-        force = u - (B_VISC * v + C_COUL * np.sign(v if signs is None else signs))  # np.sign(0) == 0
+        force = u - (B_VISC * v + C_COUL * signs)
         if f1 is not None:
             force = force - f1(t)
         rest = force - ARM.coriolis(q, v) @ v - ARM.gravity(q)
-        free = np.ones(3, bool) if signs is None else signs != 0
+        free = signs != 0
         qdd = np.zeros(3)
         qdd[free] = np.linalg.solve(ARM.inertia(q)[np.ix_(free, free)], rest[free])
         return np.concatenate([v, qdd])
 
-    def rk4(x: np.ndarray, u: np.ndarray, t: float, h: float, signs: np.ndarray | None) -> np.ndarray:
+    def rk4(x: np.ndarray, u: np.ndarray, t: float, h: float, signs: np.ndarray) -> np.ndarray:
         k1 = rhs(x, u, t, signs)
         k2 = rhs(x + 0.5 * h * k1, u, t + 0.5 * h, signs)
         k3 = rhs(x + 0.5 * h * k2, u, t + 0.5 * h, signs)
@@ -94,23 +94,28 @@ def simulate_pass(
 
     def directions(x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
         signs = np.sign(x[3:])
-        for j in np.flatnonzero(signs == 0):
-            for trial in (1.0, -1.0):
-                signs[j] = trial
-                if trial * rhs(x, u, t, signs)[3 + j] > 0:
-                    break
-            else:
-                signs[j] = 0.0  # it sticks
+        at_rest = np.flatnonzero(signs == 0)
+        for _ in range(3):  # rounds until no decision changes: one that moves frees another
+            before = signs.copy()
+            for j in at_rest:
+                for trial in (1.0, -1.0):
+                    signs[j] = trial
+                    if trial * rhs(x, u, t, signs)[3 + j] > 0:
+                        break
+                else:
+                    signs[j] = 0.0  # it sticks
+            if np.array_equal(signs, before):
+                break
         return signs
 
     def step(x: np.ndarray, u: np.ndarray, t: float, h: float) -> np.ndarray:
-        for _ in range(8):
+        for _ in range(MAX_CROSSINGS):
             signs = directions(x, u, t)
             end = rk4(x, u, t, h, signs)
             if not np.any(end[3:] * signs < 0):
                 return end
             lo, hi, before, after = 0.0, h, x, end
-            for _ in range(30):
+            for _ in range(CROSSING_BISECTIONS):
                 mid = 0.5 * (lo + hi)
                 y = rk4(x, u, t, mid, signs)
                 if np.any(y[3:] * signs < 0):
@@ -120,7 +125,7 @@ def simulate_pass(
             x = before.copy()
             x[3:][after[3:] * signs < 0] = 0.0
             t, h = t + lo, h - lo
-        return rk4(x, u, t, h, None)
+        return rk4(x, u, t, h, directions(x, u, t))
 
     e = np.empty((n_samples, 3))
     edot, command, applied = np.empty_like(e), np.empty_like(e), np.empty_like(e)

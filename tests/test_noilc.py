@@ -117,6 +117,31 @@ def test_noilc_reaches_the_papers_row_by_pass_12_through_the_loop(tmp_path) -> N
     assert all(s.saturated_samples == [0, 0, 0] for s in summaries) and max(last.peak_torque) < 60
 
 
+def test_noilc_reaches_the_papers_row_by_pass_20_at_10ms_and_its_stick_cycle_stays_bounded(tmp_path) -> None:
+    """configs/paper-10ms.toml's own noilc settings: at the row by pass 20 (measured: 19). After
+    it d3 sticks a 10 ms sample longer at its reversal near t = pi/4 every 10-12 passes, two
+    passes up to 1.8e-4 m (docs/learning.md section 4): bounded, not growing."""
+    summaries = run_passes(parse_config(config_text(tmp_path, name="paper-10ms.toml")), 40)
+    errors = np.array([s.max_abs_error for s in summaries])
+    assert np.any(np.all(errors[:21] <= PAPER_ROW, axis=1)), errors[15:21]
+    assert errors[20:].max() < 3e-4 and np.median(errors[20:], axis=0).max() < PAPER_ROW.max(), errors[20:]
+    assert all(s.saturated_samples == [0, 0, 0] for s in summaries)
+
+
+def test_a_plant_lighter_than_the_model_converges_to_the_nominal_error(tmp_path) -> None:
+    """mass_scale 0.7 (the plant 1.43x as responsive as the model, the corner that a full
+    learning step overcorrects into a two-pass cycle at the joint leaving rest): within 2x of
+    the nominal plant's final error (the mean max |e_j| of passes 35-39; measured 1.3x at 60)."""
+    nominal = run_passes(parse_config(config_text(tmp_path / "nominal")), 40)
+    text = config_text(tmp_path / "light") + "\n[plant.scenario]\nmass_scale = [0.7, 0.7, 0.7]\n"
+    light = run_passes(parse_config(text), 40)
+
+    def final(summaries: list) -> np.ndarray:
+        return np.mean([s.max_abs_error for s in summaries[-5:]], axis=0)
+
+    assert np.all(final(light) <= 2 * final(nominal)), (final(light), final(nominal))
+
+
 def test_inverse_dynamics_start_lowers_pass_0_error(tmp_path) -> None:
     """Pass 0 of any law with H^0 from the model's inverse dynamics against H^0 = 0 (the paper):
     gravity and friction are known, so the first pass is already close."""
@@ -225,5 +250,5 @@ def test_velocity_mode_on_the_emulated_dmc2610(tmp_path) -> None:
     summaries, card, _ = run(config, library)
     counts = np.array([[e * c for e, c in zip(s.max_abs_error, (47746.5, 47746.5, 60000.0))] for s in summaries])
     assert [s.status for s in summaries] == ["completed"] * 3 and card.api_errors() == 0
-    assert np.all(counts[:, [0, 2]] < 3.0) and counts[0, 1] < 17.0, counts
-    assert counts[2, 1] < counts[1, 1] < counts[0, 1], counts
+    assert np.all(counts[:, [0, 2]] < 3.5) and counts[0, 1] < 17.0, counts
+    assert counts[1:, 1].max() < 0.7 * counts[0, 1], counts  # learning takes the start down

@@ -17,10 +17,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import assume, given, settings
+import pytest
+from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
+import sim_backend.plant
 from railc_hil.model import DeicingArm, ViscousCoulombFriction
+from railc_hil.model.manipulator import Manipulator, Vector
 from railc_hil.model.planar_arm import PlanarTwoLinkArm
 from sim_backend.plant import Plant
 
@@ -29,7 +32,8 @@ ARMS = {"deicing": (DeicingArm(), ViscousCoulombFriction()),
 BOUND = 1e-8  # on every q (rad, m) and qdot (rad/s, m/s) after one step; eps <= 1e-10
 
 
-def acceleration_at_rest(arm, friction, q, qdot, tau, j, sign):
+def acceleration_at_rest(arm: Manipulator, friction: ViscousCoulombFriction, q: Vector, qdot: list[float],
+                         tau: Vector, j: int, sign: float) -> float:
     """Joint j's acceleration with qdot_j = 0 and its Coulomb force at +c_j (sign 1) or -c_j."""
     u = [x - b * w - c * (sign if i == j else math.copysign(1.0, w))
          for i, (x, b, c, w) in enumerate(zip(tau, friction.viscous, friction.coulomb, qdot))]
@@ -43,7 +47,8 @@ def acceleration_at_rest(arm, friction, q, qdot, tau, j, sign):
     eps=st.floats(1e-14, 1e-10),
     dt=st.sampled_from([1e-3, 1e-2]),
 )
-def test_a_step_through_a_velocity_reversal_is_continuous_in_the_crossing_time(name, data, eps, dt):
+def test_a_step_through_a_velocity_reversal_is_continuous_in_the_crossing_time(name: str, data: st.DataObject,
+                                                                             eps: float, dt: float) -> None:
     arm, friction = ARMS[name]
     n = arm.n
     # |q_2| <= 1 rad keeps the de-icing arm's base inertia from vanishing (near cos q_2 = -l1/l2 the
@@ -68,7 +73,8 @@ def test_a_step_through_a_velocity_reversal_is_continuous_in_the_crossing_time(n
     assert max(abs(a - b) for a, b in zip(*ends)) <= BOUND, ends
 
 
-def holding_forces(arm, q, tau, held, sliding=None):
+def holding_forces(arm: Manipulator, q: Vector, tau: Vector, held: list[int],
+                   sliding: list[float] | None = None) -> dict[int, float]:
     """Friction forces on the ``held`` joints that keep them at rest at q under tau, the other
     joints free at zero velocity, each with its Coulomb force ``sliding`` (none if not given):
     the free rows solve for their accelerations, the held rows then give the forces."""
@@ -79,10 +85,12 @@ def holding_forces(arm, q, tau, held, sliding=None):
     qdd = np.zeros(arm.n)
     if free:
         qdd[free] = np.linalg.solve(d[np.ix_(free, free)], rest[free])
-    return {j: -(rest[j] - d[j] @ qdd) for j in held}
+    return {j: float(-(rest[j] - d[j] @ qdd)) for j in held}
 
 
-def at_rest_under(arm, q, tau, friction, dt, steps):
+def at_rest_under(arm: Manipulator, q: Vector, tau: Vector, friction: ViscousCoulombFriction, dt: float,
+                  steps: int) -> Plant:
+    """The plant after ``steps`` steps of dt under tau from rest at q."""
     plant = Plant(arm, friction, None)
     plant.set_state(q, (0.0,) * arm.n)
     for _ in range(steps):
@@ -92,7 +100,8 @@ def at_rest_under(arm, q, tau, friction, dt, steps):
 
 @settings(max_examples=150, deadline=None)
 @given(name=st.sampled_from(sorted(ARMS)), data=st.data(), dt=st.sampled_from([1e-3, 1e-2]))
-def test_a_torque_the_friction_can_hold_leaves_the_arm_exactly_at_rest(name, data, dt):
+def test_a_torque_the_friction_can_hold_leaves_the_arm_exactly_at_rest(name: str, data: st.DataObject,
+                                                                       dt: float) -> None:
     arm, friction = ARMS[name]
     q = data.draw(st.tuples(*(st.floats(-1.0, 1.0),) * arm.n), label="q")
     within = data.draw(st.tuples(*(st.floats(-0.99, 0.99),) * arm.n), label="fraction of c")
@@ -103,23 +112,40 @@ def test_a_torque_the_friction_can_hold_leaves_the_arm_exactly_at_rest(name, dat
 
 @settings(max_examples=150, deadline=None)
 @given(name=st.sampled_from(sorted(ARMS)), data=st.data())
-def test_joints_left_at_rest_are_held_by_no_more_than_their_coulomb_force(name, data):
+def test_joints_left_at_rest_are_those_their_coulomb_force_can_hold(name: str, data: st.DataObject) -> None:
     """From rest under any torque: every joint still at rest after a step is one its friction can
-    hold, the others moving as they went."""
+    hold, the others moving as they went, and every joint that moved is one it could not."""
     arm, friction = ARMS[name]
     q = data.draw(st.tuples(*(st.floats(-1.0, 1.0),) * arm.n), label="q")
     push = data.draw(st.tuples(*(st.floats(-3.0, 3.0),) * arm.n), label="torque beyond gravity, in c")
     tau = tuple(g + w * c for g, w, c in zip(arm.gravity(np.asarray(q)), push, friction.coulomb))
     plant = at_rest_under(arm, q, tau, friction, 1e-4, 1)
     held = [j for j in range(arm.n) if plant.qdot[j] == 0.0]
-    assume(len(held) < arm.n)  # all held: the first test's case
+    assume(len(held) < arm.n)  # all held: test_a_torque_the_friction_can_hold_leaves_the_arm_exactly_at_rest
+    event(f"{len(held)} of {arm.n} held")
     sliding = [c * math.copysign(1.0, v) if v != 0.0 else 0.0 for c, v in zip(friction.coulomb, plant.qdot)]
+    # the free joints moved for 1e-4 s: their velocity terms are O(1e-4) against c's O(1)
     for j, force in holding_forces(arm, q, tau, held, sliding).items():
-        # the free joints moved for 1e-4 s: their velocity terms are O(1e-4) against c's O(1)
         assert abs(force) <= friction.coulomb[j] * (1 + 1e-3) + 1e-3, (j, force, plant.qdot)
+    for j in range(arm.n):
+        if j not in held:  # would holding it too take more than its Coulomb force?
+            others = [0.0 if i == j else f for i, f in enumerate(sliding)]
+            force = holding_forces(arm, q, tau, [*held, j], others)[j]
+            assert abs(force) >= friction.coulomb[j] * (1 - 1e-3) - 1e-3, (j, force, plant.qdot)
 
 
-def test_a_joint_breaks_away_when_its_torque_leaves_the_band():
+def test_a_step_past_its_reversals_still_holds_a_joint_at_rest(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A step that has used up its MAX_CROSSINGS keeps the directions of the rest's start, held
+    joints included (the exact-sign stages it fell back to before made a held joint chatter)."""
+    monkeypatch.setattr(sim_backend.plant, "MAX_CROSSINGS", 0)
+    arm, friction = ARMS["deicing"]
+    q = (0.2, 0.4, 0.1)
+    tau = tuple(g + 0.9 * c for g, c in zip(arm.gravity(np.asarray(q)), friction.coulomb))
+    plant = at_rest_under(arm, q, tau, friction, 1e-3, 50)
+    assert plant.q == q and plant.qdot == (0.0, 0.0, 0.0)
+
+
+def test_a_joint_breaks_away_when_its_torque_leaves_the_band() -> None:
     """The elbow of the planar arm at rest under gravity plus a torque ramping through its
     Coulomb force: it starts to move in the step after the ramp passes c, not before."""
     arm, friction = ARMS["planar"]

@@ -27,8 +27,9 @@ from railc_hil.model.manipulator import Manipulator
 
 
 def smooth_sign(v: np.ndarray, width: float) -> np.ndarray:
-    """sgn(v) with sgn(0) = 0 for width 0 (as the plant has it), else tanh(v / width): a sign
-    that a finite difference can differentiate, with slope 1/width through zero."""
+    """sgn(v) with sgn(0) = 0 for width 0 (eq. (29) for a moving joint; the model does not hold a
+    joint at rest as the emulator does), else tanh(v / width): a sign that a finite difference
+    can differentiate, with slope 1/width through zero."""
     return np.sign(v) if width == 0 else np.tanh(v / width)
 
 
@@ -104,7 +105,7 @@ class SampledArm:
 
     def inverse_dynamics(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> np.ndarray:
         """H0 = D(q) qddot + C(q, qdot) qdot + G(q) + f(qdot), (N, n), with the exact sign of
-        the modelled Coulomb friction (the plant's), in the direction the joint moves: where the
+        the modelled Coulomb friction, in the direction the joint moves: where the
         reference is at rest (|qdot| below a billionth of a sample's change of it; a sinusoid at
         phase pi/2 starts at 1e-16 rad/s) it is leaving rest the way it accelerates, and the
         friction it has to overcome to start opposes that (a joint at rest is held by it)."""

@@ -1,7 +1,7 @@
 /* The de-icing arm (railc_hil/model/deicing_arm.py) with viscous + Coulomb friction
- * (model/friction.py, exact sign), the sinusoidal disturbance (model/disturbance.py, with
- * phase) and the ZOH RK4 step of sim_backend/plant.py (its Coulomb crossings located inside
- * a step and its stuck joints held, as there), in C.
+ * (eq. (29), model/friction.py's coefficients), the sinusoidal disturbance
+ * (model/disturbance.py, with phase) and the ZOH RK4 step of sim_backend/plant.py (its Coulomb
+ * crossings located inside a step and its stuck joints held, as there), in C.
  *
  * Python's Plant is the reference and this file mirrors it expression by expression, in the
  * same order of operations: built with -ffp-contract=off -fno-builtin (no fused multiply-add,
@@ -134,18 +134,19 @@ static int held_acceleration(const ArmPlantParams *p, const double *x, const dou
     return ARM_PLANT_OK;
 }
 
-/* dx/dt under u: _CoulombStep.rate(), the Coulomb signs fixed to ``sgn`` (0: a held joint;
- * NULL: the sign of this stage's velocity, no joint held). */
+/* dx/dt under u: _CoulombStep.rate(), the Coulomb signs fixed to ``sgn`` (0: a held joint);
+ * NULL only without friction (Plant.step's frictionless rate). */
 static int rate(const ArmPlantParams *p, const double *x, const double *u, const double *sgn, double *d)
 {
     const double *v = x + N;
-    const double *k = sgn ? sgn : v;
     double f[N];
     int any_held = 0;
+    if (!p->friction_on)
+        return acceleration(p, x, u, d);
     for (int j = 0; j < N; j++) {
         double c = p->coulomb[j];
-        f[j] = p->friction_on ? u[j] - p->viscous[j] * v[j] - (k[j] > 0.0 ? c : (k[j] < 0.0 ? -c : 0.0)) : u[j];
-        any_held |= sgn != NULL && sgn[j] == 0.0;
+        f[j] = u[j] - p->viscous[j] * v[j] - (sgn[j] > 0.0 ? c : (sgn[j] < 0.0 ? -c : 0.0));
+        any_held |= sgn[j] == 0.0;
     }
     return any_held ? held_acceleration(p, x, f, sgn, d) : acceleration(p, x, f, d);
 }
@@ -288,7 +289,9 @@ static int coulomb_step(const ArmPlantParams *p, const double *tau, double *x, d
         t = t + lo;
         h = h - lo;
     }
-    if ((rc = stage_inputs(p, tau, t, h, u)) || (rc = rk4(p, x, u, h, NULL, end)))
+    /* MAX_CROSSINGS reversals in one step: the rest keeps the directions of its start */
+    if ((rc = stage_inputs(p, tau, t, h, u)) || (rc = directions(p, x, u[0], s)) ||
+        (rc = rk4(p, x, u, h, s, end)))
         return rc;
     for (int i = 0; i < 2 * N; i++)
         x[i] = end[i];
