@@ -117,14 +117,14 @@ def test_noilc_reaches_the_papers_row_by_pass_12_through_the_loop(tmp_path) -> N
     assert all(s.saturated_samples == [0, 0, 0] for s in summaries) and max(last.peak_torque) < 60
 
 
-def test_noilc_reaches_the_papers_row_by_pass_20_at_10ms_and_its_stick_cycle_stays_bounded(tmp_path) -> None:
-    """configs/paper-10ms.toml's own noilc settings: at the row by pass 20 (measured: 19). After
-    it d3 sticks a 10 ms sample longer at its reversal near t = pi/4 every 10-12 passes, two
-    passes up to 1.8e-4 m (docs/learning.md section 4): bounded, not growing."""
+def test_noilc_reaches_the_papers_row_by_pass_20_at_10ms_and_holds_it(tmp_path) -> None:
+    """configs/paper-10ms.toml's own noilc settings: at the row from pass 20 on. With the
+    default r (1e-10) d3 stuck a 10 ms sample longer at its reversal near t = pi/4 from pass 24
+    on, two passes up to 1.8e-4 m every 10-12 (docs/learning.md section 4); its r = 1e-8 holds
+    the torque there out of the stick band for some 860 passes."""
     summaries = run_passes(parse_config(config_text(tmp_path, name="paper-10ms.toml")), 40)
     errors = np.array([s.max_abs_error for s in summaries])
-    assert np.any(np.all(errors[:21] <= PAPER_ROW, axis=1)), errors[15:21]
-    assert errors[20:].max() < 3e-4 and np.median(errors[20:], axis=0).max() < PAPER_ROW.max(), errors[20:]
+    assert np.all(errors[20:] <= PAPER_ROW), errors[18:]
     assert all(s.saturated_samples == [0, 0, 0] for s in summaries)
 
 
