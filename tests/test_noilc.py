@@ -200,6 +200,18 @@ def test_command_mode_must_match_the_backend(tmp_path) -> None:
         make_session(config, ref, make_law(config, ref.n_samples))
 
 
+def test_gains_that_overflow_the_riccati_recursion_are_a_config_error_and_not_cached(tmp_path) -> None:
+    """Kp = 1e300 (a hostile config): the recursion overflows; one line naming learning.noilc,
+    and nothing of NaNs put in the store's cache for a later run to load."""
+    text = config_text(tmp_path).replace("duration = 6.283185307179586", "duration = 0.5")
+    config = parse_config(text + "\n[gains]\nkp = [1e300, 1e300, 1e300]\nkd = [1.0, 1.0, 1.0]\n")
+    ref = make_reference(config)
+    store = Store(tmp_path / "cache.sqlite")
+    with pytest.raises(ConfigError, match="learning.noilc: the Riccati recursion overflowed"):
+        make_law(config, ref.n_samples, cache=store, reference=ref)
+    assert store.db.execute("SELECT COUNT(*) FROM cache").fetchone()[0] == 0
+
+
 def test_bad_noilc_settings_are_config_errors(tmp_path) -> None:
     text = config_text(tmp_path) + "\n[learning.noilc]\nvelocity_cutoff = 700.0\n"
     config = parse_config(text.replace("duration = 6.283185307179586", "duration = 0.2"))

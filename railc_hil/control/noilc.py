@@ -186,15 +186,21 @@ def riccati(a: np.ndarray, b: np.ndarray, bd: np.ndarray, settings: NoilcSetting
     r = np.diag(settings.r)
     f, k, l = np.zeros_like(a), np.zeros((n_samples, nu, nx)), np.zeros((n_samples, nu, nx))  # noqa: E741
     p = ctwc.copy()
-    for i in range(n_samples - 2, -1, -1):
-        ai, bi = a[i], b[i]
-        btp = bi.T @ p
-        m = r + btp @ bi
-        k[i] = np.linalg.solve(m, btp @ ai)
-        l[i] = np.linalg.solve(m, bi.T)
-        f[i] = ai - bi @ k[i]
-        p = ctwc + ai.T @ p @ f[i]
-        p = 0.5 * (p + p.T)
+    with np.errstate(over="ignore", invalid="ignore"):  # judged once, below
+        for i in range(n_samples - 2, -1, -1):
+            ai, bi = a[i], b[i]
+            btp = bi.T @ p
+            m = r + btp @ bi
+            k[i] = np.linalg.solve(m, btp @ ai)
+            l[i] = np.linalg.solve(m, bi.T)
+            f[i] = ai - bi @ k[i]
+            p = ctwc + ai.T @ p @ f[i]
+            p = 0.5 * (p + p.T)
+    if not (np.isfinite(k).all() and np.isfinite(l).all()):
+        # a loop linearised at absurd gains overflows; a solution of NaNs must neither run nor
+        # be cached in the store
+        raise ValueError("the Riccati recursion overflowed: the gains are far outside what the model's "
+                         "sampled loop can take (see docs/gain-bound.md)")
     return NoilcSolution(f, k, l, b @ l, ctw, a, bd)
 
 
