@@ -27,13 +27,18 @@ FIXED = GainSchedule()
 class PassRecord:
     """What a completed pass leaves for learning: (N, n) arrays, SI units.
 
-    ``command`` is the law's output before saturation, ``applied`` what reached the axes.
+    ``command`` is the law's output before saturation, ``applied`` what reached the axes;
+    ``q`` and ``qdot`` what the axes measured (None where a caller has only the errors), for
+    what learns the arm itself rather than only its error (a model re-fitted between passes,
+    a linearisation about the pass that ran).
     """
 
     e: np.ndarray
     edot: np.ndarray
     command: np.ndarray
     applied: np.ndarray
+    q: np.ndarray | None = None
+    qdot: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

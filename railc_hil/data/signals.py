@@ -32,9 +32,9 @@ class PassSignals:
         """What the law learns from, in the law's own terms: in velocity mode the loop adds
         qdot_d to the law's output, so it is taken off again (ASL-PD must not learn it twice)."""
         if self.reference_feedforward is None:
-            return PassRecord(self.e, self.edot, self.command, self.applied)
+            return PassRecord(self.e, self.edot, self.command, self.applied, self.q, self.qdot)
         ff = self.reference_feedforward
-        return PassRecord(self.e, self.edot, self.command - ff, self.applied - ff)
+        return PassRecord(self.e, self.edot, self.command - ff, self.applied - ff, self.q, self.qdot)
 
     def stored(self) -> dict[str, np.ndarray]:
         """The signals the store keeps: q, qdot, q_d, e, tau, H."""
