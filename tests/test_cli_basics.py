@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from railc_hil.app.assemble import LAWS
-from railc_hil.app.cli import EXIT_PIPE, build_parser
+from railc_hil.app.cli import EXIT_PIPE, build_parser, main
 from railc_hil.app.config import TelemetrySection
+from railc_hil.app.laws import law_specs
 from railc_hil.data.store import Store
 from railc_hil.telemetry import commands
 from tests.test_cli import railc
@@ -50,11 +50,16 @@ def test_every_option_with_a_default_shows_it() -> None:
                 assert "default" in action.help, f"{name} {action.option_strings}: {action.help}"
 
 
-def test_run_help_names_every_law() -> None:
-    (action,) = [a for a in subcommands()["run"]._actions if "--law" in a.option_strings]
-    text = action.help
-    for law in LAWS:
-        assert re.search(rf"\b{re.escape(law)}\b", text), law
+def test_an_unknown_law_is_refused_naming_every_installed_one(capsys) -> None:
+    """The laws come from their entry points (railc_hil.laws): the help names none of them, the
+    refusal of an unknown one lists what is installed."""
+    assert set(law_specs()) >= {"pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "noilc"}
+    with pytest.raises(SystemExit) as stopped:
+        main(["run", "--law", "nope"])
+    assert stopped.value.code == 2
+    message = capsys.readouterr().err
+    for law in law_specs():
+        assert re.search(rf"\b{re.escape(law)}\b", message), law
 
 
 def test_telemetry_defaults_are_the_configs() -> None:

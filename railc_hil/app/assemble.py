@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -12,33 +13,29 @@ from railc_hil.app.config import (
     Config,
     ConfigError,
     CsvReference,
-    FrictionSection,
-    PlanarArmModel,
     PlantSection,
     SinusoidReference,
     StepReference,
 )
+from railc_hil.app.config_types import FrictionSection
 from railc_hil.control import trajectory
-from railc_hil.control.enhanced import EnhancedRailc
 from railc_hil.control.guard import DivergenceGuard
-from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LawState, LearningLaw, Railc
-from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, SolutionCache, cached_solve
+from railc_hil.control.law_spec import LawContext
+from railc_hil.control.laws import LawState, LearningLaw
+from railc_hil.control.noilc import SolutionCache
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.data.store import Store
 from railc_hil.hal import registry
 from railc_hil.hal.axes import AxisGroup, CommandMode
 from railc_hil.hal.description import HardwareInfo
-from railc_hil.model import ArmParameters, DeicingArm, Manipulator, SinusoidalDisturbance, ViscousCoulombFriction
-from railc_hil.model.planar_arm import PlanarArmParameters, PlanarTwoLinkArm
+from railc_hil.model import Manipulator, SinusoidalDisturbance, ViscousCoulombFriction
 from railc_hil.model.plant_spec import PlantSpec
 from railc_hil.model.sampled import SampledArm, ServoArm
 from railc_hil.runtime.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.runtime.realtime import prepare_process
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
 from railc_hil.runtime.session import OnPass, OnStatus, Recorder, Rig, Session, SessionHooks
-
-LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc")
 
 
 def make_reference(config: Config) -> trajectory.Reference:
@@ -63,16 +60,27 @@ def _tuple_or_none(values: list[float] | None) -> tuple[float, ...] | None:
 def make_law(
     config: Config, n_samples: int, cache: SolutionCache | None = None, reference: trajectory.Reference | None = None
 ) -> LearningLaw:
-    """The configured law, starting from H^0 = 0 or the model's inverse dynamics. The model-based
-    parts need the reference (made from the config unless given); noilc's gains come through
-    ``cache`` (the store) when there is one, so a restart loads them instead of solving again."""
-    model_based = config.learning.law == "noilc" or config.learning.initial == "inverse-dynamics"
-    if model_based and reference is None:
+    """The configured law (its LawSpec, railc_hil/app/laws.py), starting from H^0 = 0 or the
+    model's inverse dynamics. The model-based parts need the reference (made from the config
+    unless given); a law's solved gains come through ``cache`` (the store) when there is one, so
+    a restart loads them instead of solving again."""
+    lc = config.learning
+    if lc.needs_model and reference is None:
         reference = make_reference(config)
     if reference is not None and reference.n_samples != n_samples:
         raise ValueError(f"make_law: {n_samples} samples asked for, the reference has {reference.n_samples}")
-    law = _make_law(config, n_samples, cache, reference)
-    if config.learning.initial == "inverse-dynamics":
+    spec = lc.spec
+    model_loop = None
+    if spec.needs_model:
+        assert reference is not None
+        model_loop = functools.partial(make_model_loop, config, reference)
+    context = LawContext(lc.settings(), n_samples, config.timing.sample_time, tuple(config.gains.kp),
+                         tuple(config.gains.kd), make_schedule(config), config.n_joints, reference, model_loop, cache)
+    try:
+        law = spec.build(context)
+    except ValueError as exc:
+        raise ConfigError([f"{spec.settings_path}: {exc}"]) from exc
+    if lc.initial == "inverse-dynamics":
         assert reference is not None
         h0 = make_model_loop(config, reference).feedforward(reference.q, reference.qdot, reference.qddot)
         law.load_state(LawState(0, law.kp, law.kd, h0))
@@ -91,44 +99,6 @@ def make_model_loop(config: Config, reference: trajectory.Reference) -> SampledA
         return ServoArm(arm, s.bandwidth, s.damping, s.period)
     except ValueError as exc:
         raise ConfigError([f"learning.servo: {exc}"]) from exc
-
-
-def _make_noilc(config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference) -> NoIlc:
-    kp, kd, nc = tuple(config.gains.kp), tuple(config.gains.kd), config.learning.noilc
-    loop = make_model_loop(config, reference)
-    settings = NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu)
-    solution = cached_solve(cache, loop, reference.q, reference.qdot, reference.qddot, kp, kd, settings)
-    coulomb = CoulombCorrection(loop.coulomb, reference.qdot, nc.coulomb_width) if nc.coulomb_width > 0 else None
-    return NoIlc(n_samples, kp, kd, solution, nc.gamma, reference.sample_time, nc.velocity_cutoff, coulomb)
-
-
-def _make_law(
-    config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference | None
-) -> LearningLaw:
-    kp, kd = tuple(config.gains.kp), tuple(config.gains.kd)
-    lc = config.learning
-    if lc.law == "noilc":
-        assert reference is not None
-        try:
-            return _make_noilc(config, n_samples, cache, reference)
-        except ValueError as exc:
-            raise ConfigError([f"learning.noilc: {exc}"]) from exc
-    if lc.law == "pd":
-        return FixedPd(n_samples, kp, kd)
-    if lc.law == "asl-pd":
-        return AslPd(n_samples, kp, kd, make_schedule(config))
-    if lc.law == "railc":
-        return Railc(n_samples, kp, kd, make_schedule(config), lc.alpha)
-    if lc.law.startswith("arimoto"):
-        gamma_d = tuple(lc.gamma_d) if lc.law == "arimoto-pd" else (0.0,) * config.n_joints
-        return ArimotoIlc(n_samples, kp, kd, tuple(lc.gamma_p), gamma_d)
-    q_cutoff = lc.q_cutoff if lc.law in ("railc-q", "railc-adaptive") else 0.0
-    adaptive = (lc.alpha_min, lc.alpha_max, lc.alpha_grow, lc.alpha_shrink) if lc.law == "railc-adaptive" else None
-    try:
-        return EnhancedRailc(lc.law, n_samples, kp, kd, make_schedule(config), lc.alpha, config.timing.sample_time,
-                             lc.lead, q_cutoff, adaptive)
-    except ValueError as exc:
-        raise ConfigError([f"learning: {exc}"]) from exc
 
 
 def make_guard(config: Config) -> DivergenceGuard | None:
@@ -171,13 +141,9 @@ def with_overrides(config: Config, iterations: int | None = None, law: str | Non
 
 
 def make_arm(config: Config) -> Manipulator:
-    """The controller's model of the arm ([model]): what the gain bound, the reset's gravity
-    compensation and model-based learning use. Never the emulator's plant."""
-    m = config.model
-    params = m.model_dump(exclude={"kind", "friction"})
-    if isinstance(m, PlanarArmModel):
-        return PlanarTwoLinkArm(PlanarArmParameters(**params))
-    return DeicingArm(ArmParameters(**params))
+    """The controller's model of the arm ([model], its ArmSpec): what the gain bound, the reset's
+    gravity compensation and model-based learning use. Never the emulator's plant."""
+    return config.model.arm()
 
 
 def _friction(section: FrictionSection) -> ViscousCoulombFriction | None:
@@ -264,18 +230,18 @@ def make_session(
     recorder = Recorder(store, run_id, config.store.signal_retention) if store is not None and run_id is not None \
         else None
     rig = make_rig(config, axes)
-    check_command_mode(config, rig.axes)
+    check_command_mode(config, reference, rig.axes)
     return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive), recorder,
                    make_guard(config))
 
 
-def check_command_mode(config: Config, axes: AxisGroup) -> None:
+def check_command_mode(config: Config, reference: trajectory.Reference, axes: AxisGroup) -> None:
     """The model-based parts model one loop (learning.command_mode); a backend that commands
     the other would get a profile in the wrong units."""
-    lc = config.learning
-    if lc.law != "noilc" and lc.initial != "inverse-dynamics":
+    if not config.learning.needs_model:
         return
-    mode = "velocity" if axes.command_mode is CommandMode.VELOCITY else "torque"
-    if mode != lc.command_mode:
-        raise ConfigError([f"learning.command_mode: {lc.command_mode!r}, but backend {config.backend.name!r} "
-                           f"commands {mode}"])
+    modelled = make_model_loop(config, reference).velocity_command
+    if modelled != (axes.command_mode is CommandMode.VELOCITY):
+        commands = axes.command_mode.value
+        raise ConfigError([f"learning.command_mode: {config.learning.command_mode!r}, but backend "
+                           f"{config.backend.name!r} commands {commands}"])

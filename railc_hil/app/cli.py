@@ -101,12 +101,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def law_list(text: str) -> list[str]:
     """``--laws a,b,c``: known law names, each once, in the order given."""
-    from railc_hil.app.assemble import LAWS
+    from railc_hil.app.laws import law_specs
 
     laws = [w.strip() for w in text.split(",") if w.strip()]
-    unknown = [w for w in laws if w not in LAWS]
+    unknown = [w for w in laws if w not in law_specs()]
     if unknown or not laws or len(set(laws)) != len(laws):
-        raise argparse.ArgumentTypeError(f"need distinct laws from {', '.join(LAWS)}; got {text!r}")
+        raise argparse.ArgumentTypeError(f"need distinct laws from {', '.join(law_specs())}; got {text!r}")
     return laws
 
 
@@ -302,12 +302,13 @@ def warn_if_drifting(config: Config) -> None:
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
-    from railc_hil.app.assemble import LAWS, with_overrides
+    from railc_hil.app.assemble import with_overrides
     from railc_hil.app.config import effective_toml, load_config
+    from railc_hil.app.laws import law_specs
 
     law = getattr(args, "law", None)
-    if law is not None and law not in LAWS:
-        args.parser.error(f"argument --law: invalid choice: {law!r} (choose from {', '.join(LAWS)})")
+    if law is not None and law not in law_specs():
+        args.parser.error(f"argument --law: invalid choice: {law!r} (choose from {', '.join(law_specs())})")
     config = load_config(args.config)
     config = with_overrides(config, iterations=getattr(args, "iterations", None), law=law)
     return config, effective_toml(config)
@@ -381,8 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = command("run", "run the learning loop on the configured backend", cmd_run)
     passes(run)
     run.add_argument("--law", metavar="LAW",
-                     help="learning law (default: the config's learning.law): pd, asl-pd, railc, arimoto-p, "
-                          "arimoto-pd, railc-lead, railc-q, railc-adaptive, noilc (docs/learning.md)")
+                     help="learning law (default: the config's learning.law): one of the installed laws, "
+                          "entry points railc_hil.laws (an unknown name is refused with their list; docs/learning.md)")
     start = run.add_mutually_exclusive_group()
     start.add_argument("--resume", type=_positive, metavar="RUN",
                        help="continue from RUN's last completed pass (default: start from zero)")

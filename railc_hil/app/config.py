@@ -20,7 +20,6 @@ from typing import Annotated, Any, Literal
 import tomli_w
 from pydantic import (
     BaseModel,
-    ConfigDict,
     Field,
     PositiveFloat,
     PositiveInt,
@@ -29,18 +28,14 @@ from pydantic import (
 )
 
 from railc_hil.app import limits_check
+from railc_hil.app.arms import DEFAULT as DEFAULT_MODEL
+from railc_hil.app.arms import SECTIONS, ModelSection
+from railc_hil.app.config_types import Finite, FrictionSection, NonNegative, Positive, Strict
+from railc_hil.app.laws import PER_JOINT_PATHS, LearningSection
 from railc_hil.hal.description import Joint
 from railc_hil.hal.registry import located, problems
 from railc_hil.model.plant_spec import Scenario
 from railc_hil.telemetry.settings import TelemetrySection
-
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class RunSection(Strict):
@@ -52,48 +47,18 @@ class TimingSection(Strict):
     duration: PositiveFloat = 2 * math.pi  # s, t_f of one pass
 
 
-DEICING_ARM_JOINTS = (Joint("q1", "revolute"), Joint("q2", "revolute"), Joint("d3", "prismatic"))
+REFERENCE_KINDS = frozenset({"sinusoid", "step", "csv"})
+TAGS = frozenset(SECTIONS) | REFERENCE_KINDS  # discriminators' tags, left out of error paths
+DEFAULT_KINDS = {"model": DEFAULT_MODEL, "reference": "sinusoid"}
 
 
-class FrictionSection(Strict):
-    """Viscous plus Coulomb joint friction, eq. (29)."""
-
-    enabled: bool = True
-    viscous: list[NonNegative] = [20.0, 4.0, 4.0]
-    coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
+def model_joints(kind: str) -> list[dict[str, str]]:
+    """The [[joints]] of a config that gives none: the model's own (names and kinds)."""
+    section = SECTIONS.get(kind, SECTIONS[DEFAULT_MODEL])
+    return [{"name": name, "kind": joint_kind} for name, joint_kind in section.spec.joints]
 
 
-class DeicingArmModel(Strict):
-    """The de-icing robot's R-R-P arm (railc_hil/model/deicing_arm.py); the paper's section IV values."""
-
-    kind: Literal["deicing-arm"] = "deicing-arm"
-    m1: Positive = 3.0
-    m2: Positive = 2.0
-    m3: Positive = 2.5
-    l1: Positive = 0.14
-    l2: Positive = 0.32
-    g: NonNegative = 9.8
-    friction: FrictionSection = FrictionSection()
-
-
-class PlanarArmModel(Strict):
-    """A planar two-link R-R arm in the vertical plane (railc_hil/model/planar_arm.py)."""
-
-    kind: Literal["planar-2link"]
-    m1: Positive = 1.0
-    m2: Positive = 1.0
-    l1: Positive = 0.5
-    l2: Positive = 0.4
-    g: NonNegative = 9.8
-    friction: FrictionSection = FrictionSection(viscous=[2.0, 2.0], coulomb=[0.0, 0.0])
-
-
-# [model]: the nominal arm the controller uses (the gain bound, the reset's gravity compensation,
-# model-based learning). A real robot has only this; the emulator's [plant] defaults to it.
-ModelSection = Annotated[DeicingArmModel | PlanarArmModel, Field(discriminator="kind")]
-TAGS = frozenset({"deicing-arm", "planar-2link", "sinusoid", "step", "csv"})  # discriminators' tags
-DEFAULT_KINDS = {"model": "deicing-arm", "reference": "sinusoid"}
-MODEL_JOINT_KINDS = {"deicing-arm": ("revolute", "revolute", "prismatic"), "planar-2link": ("revolute", "revolute")}
+DEFAULT_JOINTS = tuple(Joint(**j) for j in model_joints(DEFAULT_MODEL))
 
 
 class DisturbanceSection(Strict):
@@ -152,71 +117,6 @@ class ScheduleSection(Strict):
     ratio: Positive = 1.0
     kp_max: list[Positive] | None = None
     kd_max: list[Positive] | None = None
-
-
-class GuardSection(Strict):
-    """The divergence guard (railc_hil/control/guard.py): on by default, so a robot left running
-    cannot learn its way to its limits."""
-
-    enabled: bool = True
-    grow_passes: PositiveInt = 3  # passes of one joint's growth beyond the threshold before rolling back
-    # a pass of growth counts when the joint's RMS error is above this factor times its RMS where
-    # the growth began (a converged law wanders by tens of percent at its floor: not divergence)
-    growth_threshold: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 1.5
-    shrink: Annotated[float, Field(gt=0, lt=1)] = 0.5  # alpha factor at each roll-back
-    recover_aborts: bool = True  # a following-error / limit / non-finite trip rolls back and goes on
-
-
-class NoilcSection(Strict):
-    """Norm-optimal ILC on the model's linearised sampled loop (railc_hil/control/noilc.py)."""
-
-    q: list[Positive] = [1.0, 1.0, 1.0]  # weight on z = e + lambda edot, per axis
-    r: list[Positive] = [1e-10, 1e-10, 1e-10]  # weight on the change of H per pass, per axis
-    # learning gain on the optimal change. Below 1 for a model that is wrong: a plant 1/0.7 times
-    # as responsive (masses at 0.7) is overcorrected at 1, and where a joint leaves rest, stuck
-    # until its torque clears the Coulomb band, that settles into a two-pass cycle (docs/learning.md)
-    gamma: Annotated[float, Field(gt=0, le=2)] = 0.8
-    z_lambda: NonNegative = 0.03  # s
-    mu: NonNegative = 0.0  # s, a further weight mu^2 Q on edot
-    velocity_cutoff: NonNegative = 0.0  # Hz, zero-phase low-pass on e before its derivative; 0: none
-    coulomb_width: NonNegative = 0.01  # rad/s (m/s), smoothed sign of the Coulomb correction; 0: off
-
-
-class ServoSection(Strict):
-    """The position-mode drives behind a velocity command, as the model-based parts assume them
-    (command_mode = "velocity"): PD tuned to ``bandwidth`` (rad/s) and ``damping`` on each
-    joint's own inertia at q = 0, run every ``period`` s (docs/dmc2610.md)."""
-
-    bandwidth: Positive = 100.0
-    damping: NonNegative = 0.7
-    period: Positive = 1e-3
-
-
-class LearningSection(Strict):
-    """The defaults are what lasts on a robot left running (docs/learning.md, "Lasting by default"):
-    norm-optimal ILC from the model's inverse dynamics with the divergence guard on. The paper's
-    RAILC (configs/sim.toml says so explicitly) drifts after about 20 passes."""
-
-    law: Literal[
-        "pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc"
-    ] = "noilc"
-    # H^0: zero (the paper), or the controller's model's inverse dynamics along the reference
-    initial: Literal["zero", "inverse-dynamics"] = "inverse-dynamics"
-    # the loop the model-based parts (noilc, initial = "inverse-dynamics") model; the backend's must match
-    command_mode: Literal["torque", "velocity"] = "torque"
-    alpha: Positive = 0.8
-    gamma_p: list[NonNegative] = [0.0, 0.0, 0.0]  # Arimoto learning gains
-    gamma_d: list[NonNegative] = [0.0, 0.0, 0.0]
-    # railc-lead / railc-q / railc-adaptive (railc_hil/control/enhanced.py, docs/learning.md)
-    lead: Annotated[int, Field(ge=0)] = 5  # samples the update is advanced by
-    q_cutoff: NonNegative = 60.0  # Hz, -3 dB of the zero-phase Q-filter (railc-q, railc-adaptive)
-    alpha_min: Positive = 0.2
-    alpha_max: Positive = 1.5
-    alpha_grow: Annotated[float, Field(ge=1)] = 1.1
-    alpha_shrink: Annotated[float, Field(gt=0, le=1)] = 0.5
-    noilc: NoilcSection = NoilcSection()
-    servo: ServoSection = ServoSection()
-    guard: GuardSection = GuardSection()
 
 
 class LimitsSection(Strict):
@@ -285,6 +185,7 @@ class OutputSection(Strict):
 
 
 PER_AXIS = {
+    *PER_JOINT_PATHS,  # the laws' own per-joint settings (railc_hil/app/laws.py)
     ("model", "friction", "viscous"),
     ("model", "friction", "coulomb"),
     ("plant", "friction", "viscous"),
@@ -300,10 +201,6 @@ PER_AXIS = {
     ("gains", "kd"),
     ("schedule", "kp_max"),
     ("schedule", "kd_max"),
-    ("learning", "gamma_p"),
-    ("learning", "gamma_d"),
-    ("learning", "noilc", "q"),
-    ("learning", "noilc", "r"),
     ("limits", "command"),
     ("safety", "position_min"),
     ("safety", "position_max"),
@@ -317,8 +214,8 @@ PER_AXIS = {
 
 
 class Config(Strict):
-    joints: tuple[Joint, ...] = DEICING_ARM_JOINTS
-    model: ModelSection = DeicingArmModel()
+    joints: tuple[Joint, ...] = DEFAULT_JOINTS  # a config without [[joints]] has its model's
+    model: ModelSection = SECTIONS[DEFAULT_MODEL]()
     run: RunSection = RunSection()
     timing: TimingSection = TimingSection()
     plant: PlantSection | None = None
@@ -351,8 +248,11 @@ class Config(Strict):
         for section, kind in DEFAULT_KINDS.items():  # a table that names no kind is of the default's
             if isinstance(data.get(section), dict) and "kind" not in data[section]:
                 data = {**data, section: {**data[section], "kind": kind}}
-        joints = data.get("joints", DEICING_ARM_JOINTS)
-        n = len(joints) if isinstance(joints, list | tuple) else len(DEICING_ARM_JOINTS)
+        if "joints" not in data:
+            model = data.get("model")
+            data = {**data, "joints": model_joints(model.get("kind") if isinstance(model, dict) else DEFAULT_MODEL)}
+        joints = data["joints"]
+        n = len(joints) if isinstance(joints, list | tuple) else len(DEFAULT_JOINTS)
         return _fill_per_joint(data, n)
 
     @model_validator(mode="after")
@@ -362,7 +262,7 @@ class Config(Strict):
         names = [j.name for j in self.joints]
         if len(set(names)) != n:
             wrong.append(f"joints: names must be distinct, got {names}")
-        kinds = MODEL_JOINT_KINDS[self.model.kind]
+        kinds = self.model.spec.joint_kinds
         if tuple(j.kind for j in self.joints) != kinds:
             wrong.append(f"joints: model {self.model.kind!r} has joints of kinds {list(kinds)}, "
                          f"the description {[j.kind for j in self.joints]}")
@@ -517,7 +417,7 @@ def _fill_per_joint(data: dict, n: int) -> dict:
         for depth, part in enumerate(path[:-1]):
             if not isinstance(parent, dict):
                 break
-            if part not in parent and n != len(DEICING_ARM_JOINTS) and _section_default(path[: depth + 1]):
+            if part not in parent and n != len(DEFAULT_JOINTS) and _section_default(path[: depth + 1]):
                 parent[part] = {}  # a section left out, to be filled with defaults for n joints
             parent = parent.get(part)
         if not isinstance(parent, dict):
@@ -526,7 +426,7 @@ def _fill_per_joint(data: dict, n: int) -> dict:
         value = parent.get(key)
         if isinstance(value, int | float) and not isinstance(value, bool):
             parent[key] = [float(value)] * n
-        elif key not in parent and n != len(DEICING_ARM_JOINTS) and (default := _uniform_default(path)) is not None:
+        elif key not in parent and n != len(DEFAULT_JOINTS) and (default := _uniform_default(path)) is not None:
             parent[key] = [default] * n
     return out
 

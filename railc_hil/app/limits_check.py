@@ -30,7 +30,6 @@ BYTES_PER_SAMPLE_AXIS = 2048
 MAX_SAMPLE_AXES = MEMORY_BUDGET // BYTES_PER_SAMPLE_AXIS
 GAIN_CEILING = 1e150  # no physical gain is near it, and gain x any error the supervisor allows stays finite
 EXACT_PASSES = 10**6  # schedules are followed pass by pass up to this count, beyond it by their trend
-UNSCHEDULED = ("pd", "arimoto-p", "arimoto-pd")  # laws that keep their gains (railc_hil/app/assemble.py)
 CSV_BYTES_PER_VALUE = 64  # generous: "-0.12345678901234567e-100," is 26
 
 
@@ -84,7 +83,7 @@ def planned_passes(config: Config) -> float:
 def schedule_problems(config: Config) -> list[str]:
     """Gains that turn negative or overflow within the planned passes (caps bound the growth)."""
     s, passes = config.schedule, planned_passes(config)
-    if config.learning.law in UNSCHEDULED:
+    if not config.learning.spec.scheduled:  # a law that keeps its gains
         return []
     if s.kind == "constant":
         field, growing, factor_at = "schedule.beta", s.beta > 1, lambda i: np.full_like(i, s.beta)

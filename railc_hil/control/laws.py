@@ -55,7 +55,7 @@ class LawState:
 
 
 class LearningLaw(ABC):
-    name: ClassVar[str]
+    name: str  # its learning.law name: the class's, or the instance's where one class serves several
     gain_name: ClassVar[str | None] = None  # the attribute holding the learning gain, if the law has one
 
     def __init__(self, n_samples: int, kp: Gains, kd: Gains, schedule: GainSchedule = FIXED) -> None:
@@ -148,9 +148,9 @@ class ArimotoIlc(LearningLaw):
     Unlike RAILC the learning gains are independent of the feedback gains, which stay fixed;
     set kp = kd = 0 for the classical open-loop form."""
 
-    name = "arimoto"
-
-    def __init__(self, n_samples: int, kp: Gains, kd: Gains, gamma_p: Gains, gamma_d: Gains) -> None:
+    def __init__(self, n_samples: int, kp: Gains, kd: Gains, gamma_p: Gains, gamma_d: Gains,
+                 name: str = "arimoto-pd") -> None:
+        self.name = name  # arimoto-p is the PD type with gamma_d = 0, stored under its own name
         self.gamma_p, self.gamma_d = np.asarray(gamma_p, float), np.asarray(gamma_d, float)
         super().__init__(n_samples, kp, kd, FIXED)
 

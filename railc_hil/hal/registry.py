@@ -1,13 +1,16 @@
 """Backends are found through the entry-point group ``railc_hil.backends`` (name -> factory),
 the way python-can finds its interfaces: the core never imports a driver, and a third party
 adds one by installing a package. Plant emulators register theirs too: ``railc_hil.emulators``
-(the emulator as a process of its own) and ``railc_hil.emulator_controls`` (its side channel)."""
+(the emulator as a process of its own) and ``railc_hil.emulator_controls`` (its side channel).
+Learning laws (``railc_hil.laws``) and arm models (``railc_hil.models``) are found the same
+way, through ``installed``."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from importlib.metadata import EntryPoint, entry_points
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
@@ -97,7 +100,14 @@ def emulator_control(name: str, info: HardwareInfo) -> EmulatorControl | None:
     return factory(info)
 
 
-def _load(entry: EntryPoint) -> Callable:
+@functools.cache
+def installed(group: str) -> dict[str, Any]:
+    """Every entry of ``group``, loaded, by name (once per process: what is installed does not
+    change while it runs). A registered entry that cannot be loaded is a BackendError."""
+    return {ep.name: _load(ep) for ep in sorted(entry_points(group=group), key=lambda ep: ep.name)}
+
+
+def _load(entry: EntryPoint) -> Any:
     try:
         return entry.load()
     except ImportError as exc:

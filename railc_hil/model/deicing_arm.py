@@ -19,22 +19,24 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from railc_hil.model.manipulator import Vector, check_parameters
+from railc_hil.model.arm_spec import ArmSpec
+from railc_hil.model.friction import ViscousCoulombFriction
+from railc_hil.model.manipulator import Gravity, Length, Mass, Vector, check_parameters
 
 
 @dataclass(frozen=True)
 class ArmParameters:
     """Masses (kg), lengths (m) and gravity (m/s^2); the defaults are the paper's section IV."""
 
-    m1: float = 3.0
-    m2: float = 2.0
-    m3: float = 2.5
-    l1: float = 0.14
-    l2: float = 0.32
-    g: float = 9.8
+    m1: Mass = 3.0
+    m2: Mass = 2.0
+    m3: Mass = 2.5
+    l1: Length = 0.14
+    l2: Length = 0.32
+    g: Gravity = 9.8
 
     def __post_init__(self) -> None:
-        check_parameters(self, ("m1", "m2", "m3", "l1", "l2"))
+        check_parameters(self)
 
 
 class DeicingArm:
@@ -137,3 +139,8 @@ class DeicingArm:
         det = self._d22 * m3 - d23 * d23
         return np.column_stack([(force[:, 0] - d11_q2 * v1 * v2) / d11, (m3 * b2 - d23 * b3) / det,
                                 (self._d22 * b3 - d23 * b2) / det])
+
+
+# Entry point ``deicing-arm`` of railc_hil.models; friction: eq. (29)
+ARM = ArmSpec("deicing-arm", ArmParameters, (("q1", "revolute"), ("q2", "revolute"), ("d3", "prismatic")),
+              ViscousCoulombFriction((20.0, 4.0, 4.0), (0.8, 2.0, 2.0)), DeicingArm)

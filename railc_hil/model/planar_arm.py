@@ -19,19 +19,21 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from railc_hil.model.manipulator import Vector, check_parameters
+from railc_hil.model.arm_spec import ArmSpec
+from railc_hil.model.friction import ViscousCoulombFriction
+from railc_hil.model.manipulator import Gravity, Length, Mass, Vector, check_parameters
 
 
 @dataclass(frozen=True)
 class PlanarArmParameters:
-    m1: float = 1.0
-    m2: float = 1.0
-    l1: float = 0.5
-    l2: float = 0.4
-    g: float = 9.8
+    m1: Mass = 1.0
+    m2: Mass = 1.0
+    l1: Length = 0.5
+    l2: Length = 0.4
+    g: Gravity = 9.8
 
     def __post_init__(self) -> None:
-        check_parameters(self, ("m1", "m2", "l1", "l2"))
+        check_parameters(self)
 
 
 class PlanarTwoLinkArm:
@@ -77,3 +79,8 @@ class PlanarTwoLinkArm:
         r2 = force[1] - h * v1 * v1 - self._g2 * c12
         det = d11 * d22 - d12 * d12
         return [(d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det]
+
+
+# Entry point ``planar-2link`` of railc_hil.models
+ARM = ArmSpec("planar-2link", PlanarArmParameters, (("q1", "revolute"), ("q2", "revolute")),
+              ViscousCoulombFriction((2.0, 2.0), (0.0, 0.0)), PlanarTwoLinkArm)

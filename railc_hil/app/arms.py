@@ -1,0 +1,69 @@
+"""The installed arm models (entry points ``railc_hil.models``, railc_hil/model/arm_spec.py) and
+the config's ``[model]`` section derived from them: one table per model, its ``kind`` the
+model's name, its keys the fields of the model's parameter dataclass (defaults and bounds
+included) and ``[model.friction]`` with the model's default friction."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import operator
+import re
+import typing
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import Field, create_model
+
+from railc_hil.app.config_types import FrictionSection, NonNegative, Strict
+from railc_hil.hal.registry import installed
+from railc_hil.model.arm_spec import ArmSpec
+from railc_hil.model.manipulator import Manipulator
+
+GROUP = "railc_hil.models"
+DEFAULT = "deicing-arm"  # the [model] kind of a config that names none: the paper's robot
+
+
+def arm_specs() -> dict[str, ArmSpec]:
+    specs = installed(GROUP)
+    wrong = [name for name, spec in specs.items() if not isinstance(spec, ArmSpec) or spec.name != name]
+    if wrong:
+        raise RuntimeError(f"{GROUP}: entries {wrong} are not the ArmSpec of their name")
+    return specs
+
+
+class ArmSection(Strict):
+    """The base of each model's [model] table."""
+
+    spec: ClassVar[ArmSpec]
+    kind: str
+    friction: FrictionSection
+
+    def parameters(self) -> dict[str, float]:
+        """The arm's parameters, by the parameter dataclass's field names."""
+        return self.model_dump(exclude={"kind", "friction"})
+
+    def arm(self) -> Manipulator:
+        """The dynamics of this arm."""
+        return self.spec.arm(self.parameters())
+
+
+def _section(spec: ArmSpec) -> type[ArmSection]:
+    title = "".join(part.title() for part in re.split(r"[^A-Za-z0-9]", spec.name))  # DeicingArm
+    hints = typing.get_type_hints(spec.parameters, include_extras=True)
+    parameters: dict[str, Any] = {f.name: (Annotated[hints[f.name], Field(allow_inf_nan=False)], f.default)
+                                  for f in dataclasses.fields(spec.parameters)}
+    friction = create_model(f"{title}Friction", __base__=FrictionSection,
+                            viscous=(list[NonNegative], list(spec.friction.viscous)),
+                            coulomb=(list[NonNegative], list(spec.friction.coulomb)))
+    section = create_model(f"{title}Section", __base__=ArmSection,
+                           __doc__=f"[model] kind = {spec.name!r}: railc_hil.models entry {spec.name!r}",
+                           kind=(Literal[spec.name], spec.name), friction=(friction, friction()), **parameters)
+    section.spec = spec
+    return section
+
+
+SECTIONS = {name: _section(spec) for name, spec in arm_specs().items()}
+# [model]: the nominal arm the controller uses (the gain bound, the reset's gravity compensation,
+# model-based learning). A real robot has only this; the emulator's [plant] defaults to it.
+ModelSection = Annotated[functools.reduce(operator.or_, SECTIONS.values()), Field(discriminator="kind")] \
+    if len(SECTIONS) > 1 else next(iter(SECTIONS.values()))
