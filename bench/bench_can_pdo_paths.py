@@ -22,6 +22,7 @@ import numpy as np
 
 from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.options import parse_options
+from railc_hil.app.assemble import emulator_info, hardware_info
 from railc_hil.app.config import load_config
 from sim_backend.canopen.drives import create_emulator
 
@@ -97,8 +98,8 @@ def main() -> None:
     logging.basicConfig(level=logging.ERROR)
     config = load_config(args.config)
     bus = can.Bus(interface="virtual", channel=config.backend.options["channel"])
-    emulator = create_emulator(config, bus).start()
-    axes = Cia402Axes(config, parse_options(config))
+    emulator = create_emulator(emulator_info(config), bus).start()
+    axes = Cia402Axes(hardware_info(config), parse_options(hardware_info(config)))
     axes.open()
     ours: list[float] = []
     theirs: list[float] = []

@@ -53,9 +53,8 @@ def experiment(folder: Path, regmap: Path, line_timing: bool) -> tuple[Path, Con
     sample time raised to the map's line limit where that is slower."""
     period = cycle_budget(load_register_map(regmap)).period
     base = load_config(SERIAL)
-    options = dict(base.backend.options, map=str(regmap), enforce_gaps=line_timing, reply_timeout=0.5,
-                   emulator={"line_timing": line_timing})
-    text = config_variant(effective_toml(load_config(SERIAL)), options,
+    options = dict(base.backend.options, map=str(regmap), enforce_gaps=line_timing, reply_timeout=0.5)
+    text = config_variant(effective_toml(load_config(SERIAL)), options, dict(base.emulator, line_timing=line_timing),
                           sample_time=max(base.timing.sample_time, round(period + 1e-4, 4)))
     path = folder / f"bench-{regmap.stem}-{line_timing}.toml"
     path.write_text(text)

@@ -1,5 +1,5 @@
 """Free running on the emulated DMC2610: `railc-hil run` with the real-time clock against
-`railc-hil sim-plant --dmc2610` in another process, for about --seconds of passes.
+`railc-hil sim-plant dmc2610` in another process, for about --seconds of passes.
 
     .venv/bin/python bench/dmc2610_free_running.py [--config configs/dmc2610.toml] [--seconds 60] [--priority 0]
 

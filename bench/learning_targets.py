@@ -246,10 +246,10 @@ def section_serial() -> None:
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "serial.toml"
-        options = {"ports": ["unset"] * 3, "map": str(CONFIGS / "dcs303-modbus.toml"), "enforce_gaps": False,
-                   "emulator": {"control": str(Path(tmp) / "emulator.sock")}}  # the ideal reset, as in sim
+        options = {"ports": ["unset"] * 3, "map": str(CONFIGS / "dcs303-modbus.toml"), "enforce_gaps": False}
+        emulator = {"control": str(Path(tmp) / "emulator.sock")}  # the ideal reset, as in sim
         # its effective text: a copy in another folder cannot find the paper-10ms.toml it extends
-        path.write_text(config_variant(effective_toml(load_config(CONFIGS / "serial.toml")), options))
+        path.write_text(config_variant(effective_toml(load_config(CONFIGS / "serial.toml")), options, emulator))
         for label, updates in (("railc", RAILC), ("noilc", NOILC)):
             with SerialPlantProcess(path, lines=3) as plant:
                 config = variant(path, **updates, **{"backend.options.ports": plant.paths})

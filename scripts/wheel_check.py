@@ -16,7 +16,7 @@ import railc_hil
 from drivers.canopen.options import EDS
 from drivers.modbus.map import load_register_map
 from drivers.modbus.rtu import ModbusOptions
-from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
+from railc_hil.app.assemble import emulator_info, make_law, make_reference, make_session
 from railc_hil.app.config import parse_config
 from sim_backend.canopen.drives import create_emulator
 from sim_backend.dmc2610.host import build_library
@@ -57,9 +57,9 @@ def main() -> int:
 
     socket = Path(tempfile.mkdtemp()) / "emulator.sock"
     config = parse_config(SHORT + '[backend]\nname = "can"\n[backend.options]\ninterface = "virtual"\n'
-                          f'channel = "wheel-check"\n[backend.options.emulator]\ncontrol = "{socket}"\n')
+                          f'channel = "wheel-check"\n[emulator]\ncontrol = "{socket}"\n')
     bus = can.Bus(interface="virtual", channel="wheel-check")
-    emulator = create_emulator(hardware_info(config), bus).start()
+    emulator = create_emulator(emulator_info(config), bus).start()
     try:
         reference = make_reference(config)
         (summary,) = make_session(config, reference, make_law(config, reference.n_samples)).run(1)

@@ -6,7 +6,7 @@ driver knows nothing of the emulator, and the session reaches it directly. Why a
 the same channel serves an emulator in another process (``railc-hil sim-plant``, even in another
 network namespace, which a socket in the file system crosses) and one in this process (the CAN
 emulator on python-can's in-process bus in the tests), so there is one path to test, not two.
-Its path is the emulator's own setting, ``[backend.options.emulator] control``; unset, there is
+Its path is the emulator's own setting, ``[emulator] control``; unset, there is
 no channel and the session resets by a move, as it must on real drives.
 
 The protocol: one connection per call, so neither end keeps state between calls and an
@@ -89,14 +89,14 @@ def connect(path: Path | None) -> ControlClient | None:
 
 def _listen(path: Path) -> socket.socket:
     if len(os.fsencode(path)) > SUN_PATH:
-        raise BackendError(f"backend.options.emulator.control: {path} is longer than a Unix socket's path "
+        raise BackendError(f"emulator.control: {path} is longer than a Unix socket's path "
                            f"may be ({SUN_PATH} bytes)")
     if path.is_symlink() or path.exists():
         if not stat.S_ISSOCK(path.lstat().st_mode):
-            raise BackendError(f"backend.options.emulator.control: {path} exists and is not a socket")
+            raise BackendError(f"emulator.control: {path} exists and is not a socket")
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
             if probe.connect_ex(str(path)) == 0:
-                raise BackendError(f"backend.options.emulator.control: another emulator serves {path}")
+                raise BackendError(f"emulator.control: another emulator serves {path}")
         path.unlink()  # left by an emulator that was killed
     path.parent.mkdir(parents=True, exist_ok=True)
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -105,7 +105,7 @@ def _listen(path: Path) -> socket.socket:
         sock.listen(8)
     except OSError as exc:
         sock.close()
-        raise BackendError(f"backend.options.emulator.control: cannot listen on {path}: {exc}") from exc
+        raise BackendError(f"emulator.control: cannot listen on {path}: {exc}") from exc
     return sock
 
 

@@ -16,9 +16,9 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo
 from railc_hil.hal.emulator import EmulatorControl
-from railc_hil.hal.registry import BackendError, validated_options
+from railc_hil.hal.registry import BackendError, Emulator, validated_settings
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator, Vector
@@ -266,7 +266,9 @@ class Fault(BaseModel):
     value: float = 0.0
 
 
-class SimOptions(BaseModel):
+class SimSettings(BaseModel):
+    """``[emulator]`` of the in-process plant: the faults it injects."""
+
     model_config = ConfigDict(extra="forbid")
     faults: list[Fault] = []
 
@@ -326,7 +328,7 @@ class PlantEmulator(AxisGroup):
             raise ValueError(f"sim backend: substeps must be >= 1, got {substeps}")
         for f in faults or []:
             if f.axis >= plant.model.n:
-                raise BackendError(f"backend.options.faults: axis {f.axis} does not exist ({plant.model.n} axes)")
+                raise BackendError(f"emulator.faults: axis {f.axis} does not exist ({plant.model.n} axes)")
         self.plant = plant
         self.n_axes = plant.model.n
         self.sample_time = sample_time
@@ -450,12 +452,15 @@ class PlantEmulator(AxisGroup):
             self._ok = (AxisFault.DRIVE,) * self.n_axes
 
 
-def create(info: HardwareInfo) -> PlantEmulator:
-    """Entry point ``sim``: the plant the description's PlantSpec asks for ([plant] of the config)."""
-    options = validated_options(SimOptions, info)
-    spec: PlantSpec = info.plant
-    if spec.arm.n != info.n_joints:
-        raise BackendError(f"sim backend: the plant has {spec.arm.n} joints, the description {info.n_joints}")
+def create(info: EmulatorInfo[PlantSpec]) -> PlantEmulator:
+    """Backend ``sim``: the plant the PlantSpec asks for ([plant] of the config), faults from [emulator]."""
+    hardware, spec = info.hardware, info.plant
+    if hardware.options:
+        raise BackendError(f"backend.options: the sim backend takes none (its faults are [emulator]'s), got "
+                           f"{', '.join(hardware.options)}")
+    settings = validated_settings(SimSettings, info)
+    if spec.arm.n != hardware.n_joints:
+        raise BackendError(f"sim backend: the plant has {spec.arm.n} joints, the description {hardware.n_joints}")
     from sim_backend.native_build import NativeBuildError  # here: native_plant imports this module
     from sim_backend.native_plant import make_plant
 
@@ -463,5 +468,8 @@ def create(info: HardwareInfo) -> PlantEmulator:
         plant = make_plant(spec.integrator, spec.arm, spec.friction, spec.disturbance)
     except NativeBuildError as exc:
         raise BackendError(f"plant.integrator = 'native': {exc}") from exc
-    scenario = EmulatedScenario(spec.scenario, info.sample_time) if not spec.scenario.is_ideal else None
-    return PlantEmulator(plant, info.sample_time, spec.substeps, options.faults, scenario)
+    scenario = EmulatedScenario(spec.scenario, hardware.sample_time) if not spec.scenario.is_ideal else None
+    return PlantEmulator(plant, hardware.sample_time, spec.substeps, settings.faults, scenario)
+
+
+EMULATOR = Emulator(create=create)  # entry point ``sim`` of railc_hil.emulators: the backend is the emulator

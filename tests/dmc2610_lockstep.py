@@ -2,7 +2,7 @@
 
 The card is served by this process (sim_backend/dmc2610/host.py), and each watchdog edge of the
 driver steps it in the driver's own call; the session, its emulator control and the driver are
-the ones `railc-hil run` makes, so a run here equals one against `railc-hil sim-plant --dmc2610`
+the ones `railc-hil run` makes, so a run here equals one against `railc-hil sim-plant dmc2610`
 in another process (tests/test_dmc2610_processes.py).
 
     python -m tests.dmc2610_lockstep [--config configs/dmc2610.toml] [--iterations N]

@@ -23,11 +23,11 @@ def experiment(tmp_path: Path, emulator: dict | None = None, retries: int = 2, r
     emulator prints the real ones, ``with_ports`` puts them in."""
     emulator = {"control": str(tmp_path / "emulator.sock"), **(emulator or {})}
     options = {"ports": ["unset"] * 3, "map": str(MAP), "enforce_gaps": False, "reply_timeout": reply_timeout,
-               "retries": retries, "emulator": emulator}
+               "retries": retries}
     if command_timeout is not None:
         options["command_timeout"] = command_timeout
     path = tmp_path / "serial.toml"
-    path.write_text(config_variant(shipped(SERIAL.name), options, **timing))
+    path.write_text(config_variant(shipped(SERIAL.name), options, emulator, **timing))
     return path
 
 

@@ -18,7 +18,7 @@ import pytest
 
 from tests.test_can_support import can_config, emulated_drives, in_process, run
 
-# The wire, from configs/dcs303.eds and can.toml's [[backend.options.emulator.drives]]:
+# The wire, from configs/dcs303.eds and can.toml's [[emulator.drives]]:
 # 4000 increments per motor revolution, 100:1 gear and 2 pi rad per shaft revolution on q1, q2;
 # direct drive of a 20 mm lead screw on d3; 0.3 N·m rated torque, commands in 0.1 % of it.
 POSITION_STEP = np.array([2 * math.pi / 4e5, 2 * math.pi / 4e5, 0.02 / 4000])  # rad, rad, m

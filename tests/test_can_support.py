@@ -17,7 +17,7 @@ import pytest
 from drivers.canopen.bus import resolve_channel
 from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.options import parse_options
-from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
+from railc_hil.app.assemble import emulator_info, hardware_info, make_law, make_reference, make_session
 from railc_hil.app.cli import main
 from railc_hil.app.config import BackendSection, Config, load_config
 from railc_hil.data.metrics import IterationSummary
@@ -37,7 +37,7 @@ def can_config(duration: float = 0.3, iterations: int = 2, emulator: dict[str, A
     opts = data["backend"]["options"]
     name = f"railc-test-{uuid.uuid4().hex[:8]}"
     opts.update({"channel": name, "sdo_timeout": 0.1}, **options)
-    opts["emulator"] = {**opts["emulator"], "control": str(Path(tempfile.gettempdir()) / f"{name}.sock"),
+    data["emulator"] = {**data["emulator"], "control": str(Path(tempfile.gettempdir()) / f"{name}.sock"),
                         **(emulator or {})}
     return Config.model_validate(data)
 
@@ -46,7 +46,7 @@ def can_config(duration: float = 0.3, iterations: int = 2, emulator: dict[str, A
 def emulated_drives(config: Config) -> Iterator[DriveBus]:
     """The plant emulator on the config's virtual channel, answering from its own Notifier thread."""
     bus = can.Bus(interface="virtual", channel=config.backend.options["channel"])
-    emulator = create_emulator(hardware_info(config), bus).start()
+    emulator = create_emulator(emulator_info(config), bus).start()
     try:
         yield emulator
     finally:
@@ -61,8 +61,8 @@ def run(config: Config) -> tuple[list[IterationSummary], Any]:
 
 
 def in_process(config: Config) -> list[IterationSummary]:
-    """The same experiment on the in-process emulator (backend ``sim``)."""
-    return run(config.model_copy(update={"backend": BackendSection(name="sim")}))[0]
+    """The same experiment on the in-process emulator (backend ``sim``, whose [emulator] is its own)."""
+    return run(config.model_copy(update={"backend": BackendSection(name="sim"), "emulator": {}}))[0]
 
 
 def test_python_can_configuration_supplies_unset_channel(monkeypatch, tmp_path) -> None:
@@ -107,8 +107,13 @@ def test_bad_options_are_named(change, message) -> None:
 
 
 def test_sim_plant_names_a_malformed_endpoint(capsys) -> None:
-    assert main(["sim-plant", "--can", "vcan0", "--config", str(CAN_TOML)]) == 2
-    assert "--can: expected INTERFACE:CHANNEL (e.g. socketcan:vcan0), got 'vcan0'" in capsys.readouterr().err
+    assert main(["sim-plant", "can", "--wire", "vcan0", "--config", str(CAN_TOML)]) == 2
+    assert "--wire: expected INTERFACE:CHANNEL (e.g. socketcan:vcan0), got 'vcan0'" in capsys.readouterr().err
+
+
+def test_sim_plant_names_an_emulator_nothing_registers(capsys) -> None:
+    assert main(["sim-plant", "nope", "--config", str(CAN_TOML)]) == 2
+    assert "no plant emulator serves 'nope'; installed: can, dmc2610, modbus" in capsys.readouterr().err
 
 
 def test_no_drives_on_the_bus_times_out_naming_the_node() -> None:

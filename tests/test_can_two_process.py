@@ -1,5 +1,5 @@
 """The design card's HIL test: the daemon's code path (`railc-hil run`) and the plant emulator
-(`railc-hil sim-plant --can`) as two processes that share nothing but the CAN wire.
+(`railc-hil sim-plant can`) as two processes that share nothing but the CAN wire.
 
 Over SocketCAN vcan0 where there is one (the industrial PC, docs/can.md) or where the test, as
 root with iproute2, can create one inside a network namespace of its own; skipped with the
@@ -109,8 +109,9 @@ def two_processes(tmp_path: Path, interface: str, channel: str, prefix: list[str
     """sim-plant in one process, `run --json` in another; the emulator is stopped by SIGTERM."""
     cfg = str(config_file(tmp_path, interface, channel))
     cli = [sys.executable, "-m", "railc_hil.app.cli"]
-    emulator = subprocess.Popen([*prefix, *cli, "sim-plant", "--can", f"{interface}:{channel}", "--config", cfg],
-                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plant = ["sim-plant", "can", "--wire", f"{interface}:{channel}", "--config", cfg]
+    emulator = subprocess.Popen([*prefix, *cli, *plant], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
     try:
         ready = wait_for_line(emulator, 30)
         assert ready.startswith("sim-plant: CiA 402 drives"), (ready, emulator.poll())
@@ -194,8 +195,9 @@ def sigkill_mid_pass(tmp_path: Path, interface: str, channel: str, prefix: list[
     path.write_text(path.read_text().replace(f"duration = {DURATION}", "duration = 3.0")
                     .replace(f"iterations = {PASSES}", "iterations = 8"))
     cli = [sys.executable, "-m", "railc_hil.app.cli"]
-    emulator = subprocess.Popen([*prefix, *cli, "sim-plant", "--can", f"{interface}:{channel}", "--config", str(path)],
-                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plant = ["sim-plant", "can", "--wire", f"{interface}:{channel}", "--config", str(path)]
+    emulator = subprocess.Popen([*prefix, *cli, *plant], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
     driver = None
     try:
         ready = wait_for_line(emulator, 30)

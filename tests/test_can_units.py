@@ -17,7 +17,7 @@ from drivers.canopen.cia402 import Cia402Axes
 from drivers.canopen.drive import encode_period
 from drivers.canopen.options import EDS, parse_options
 from drivers.canopen.scale import AxisScale
-from railc_hil.app.assemble import hardware_info
+from railc_hil.app.assemble import emulator_info, hardware_info
 from sim_backend.canopen.drives import create_emulator
 from sim_backend.canopen.options import CanFault
 from sim_backend.canopen.state402 import State, StateMachine402
@@ -126,7 +126,7 @@ def test_free_running_plant_follows_the_wall_clock() -> None:
     now = [100.0]
     config = can_config(emulator={"mode": "free-running"})
     bus = can.Bus(interface="virtual", channel=config.backend.options["channel"])
-    emulator = create_emulator(hardware_info(config), bus, clock=lambda: now[0])
+    emulator = create_emulator(emulator_info(config), bus, clock=lambda: now[0])
     master = can.Bus(interface="virtual", channel=config.backend.options["channel"])
     emulator.start()
     try:

@@ -1,5 +1,5 @@
 """The emulated DMC2610 as on the robot: the card, its drives and the arm in a process of their
-own (`railc-hil sim-plant --dmc2610`), `railc-hil run` driving it through the unchanged driver,
+own (`railc-hil sim-plant dmc2610`), `railc-hil run` driving it through the unchanged driver,
 the two sharing nothing but the card's registers (a mapped file, docs/dmc2610.md).
 
 Lockstep is deterministic, so two processes must reproduce the in-process run exactly. Free

@@ -144,7 +144,7 @@ def test_a_can_driver_has_no_emulator_and_the_ideal_reset_goes_beside_the_bus() 
 
 
 def test_without_a_control_socket_the_session_moves_the_can_drives_to_the_start() -> None:
-    """What real drives get: no [backend.options.emulator] control, no ideal reset, a move."""
+    """What real drives get: no [emulator] control, no ideal reset, a move."""
     config = can_config(duration=0.2, iterations=1, emulator={"control": None}, feedback_deadline=1.0)
     with emulated_drives(config) as emulator:
         session = can_session(config)

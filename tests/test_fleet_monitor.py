@@ -74,7 +74,7 @@ def test_nothing_a_peer_sends_becomes_a_control_character() -> None:
 
 # -- in tmux, as a person would ---------------------------------------------------------------------
 
-FAULT = '[backend.options]\nfaults = [{kind = "drive-fault", iteration = 1, sample = 120, axis = 1}]\n'
+FAULT = '[emulator]\nfaults = [{kind = "drive-fault", iteration = 1, sample = 120, axis = 1}]\n'
 
 
 class Tmux:

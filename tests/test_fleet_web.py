@@ -21,7 +21,7 @@ from tests.browser import Browser, chromium_path
 from tests.fleet_rig import robot_config, router, watcher
 from tests.test_telemetry_zenoh import run_passes, wait_for
 
-FAULT = '[backend.options]\nfaults = [{kind = "drive-fault", iteration = 1, sample = 120, axis = 1}]\n'
+FAULT = '[emulator]\nfaults = [{kind = "drive-fault", iteration = 1, sample = 120, axis = 1}]\n'
 REALTIME = '[clock]\nkind = "realtime"\nmax_consecutive_overruns = 1000000\n'
 
 

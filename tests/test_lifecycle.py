@@ -9,7 +9,7 @@ import pytest
 from railc_hil.app.assemble import create_backend
 from railc_hil.app.config import Config
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisStatus, CommandMode, LifecycleError, Phase
-from railc_hil.hal.registry import BackendError, available
+from railc_hil.hal.registry import BackendError, backends
 from sim_backend.plant import Plant, PlantEmulator
 from tests.test_cli import railc
 from tests.test_session import experiment, experiment_text, fault
@@ -26,7 +26,7 @@ def axes() -> PlantEmulator:
 
 
 def test_sim_backend_comes_from_the_entry_point(axes) -> None:
-    assert "sim" in available()
+    assert {"sim", "can", "modbus", "dmc2610"} <= set(backends())
     assert axes.n_axes == 3 and axes.command_mode is CommandMode.TORQUE
     assert axes.phase is Phase.CLOSED
 
@@ -163,14 +163,18 @@ def test_disable_removes_power_even_when_the_zero_write_fails() -> None:
     assert group.phase is Phase.CLOSED
 
 
-def test_bad_backend_options_are_a_backend_error_with_the_path() -> None:
+def test_bad_emulator_settings_are_a_backend_error_with_the_path() -> None:
     config = experiment(0.3, fault("bogus", 0, 0))
-    with pytest.raises(BackendError, match=r"^backend\.options\.faults\.0\.kind: Input should be 'nan-feedback'"):
+    with pytest.raises(BackendError, match=r"^emulator\.faults\.0\.kind: Input should be 'nan-feedback'"):
         create_backend(config)
-    unknown_key = Config.model_validate({**experiment(0.3).model_dump(),
-                                         "backend": {"name": "sim", "options": {"fault": []}}})
-    with pytest.raises(BackendError, match=r"^backend\.options\.fault: unknown key$"):
+    unknown_key = Config.model_validate({**experiment(0.3).model_dump(), "emulator": {"fault": []}})
+    with pytest.raises(BackendError, match=r"^emulator\.fault: unknown key$"):
         create_backend(unknown_key)
+    options = Config.model_validate({**experiment(0.3).model_dump(),
+                                     "backend": {"name": "sim", "options": {"faults": []}}})
+    with pytest.raises(BackendError, match=r"^backend\.options: the sim backend takes none \(its faults are "
+                                           r"\[emulator\]'s\), got faults$"):
+        create_backend(options)
 
 
 def test_fault_on_a_missing_axis_is_refused_with_exit_2(tmp_path) -> None:
@@ -178,5 +182,5 @@ def test_fault_on_a_missing_axis_is_refused_with_exit_2(tmp_path) -> None:
     cfg.write_text(experiment_text(0.3, fault("push", 0, 0, axis=7)))
     done = railc("run", "--config", str(cfg), cwd=tmp_path)
     assert done.returncode == 2, done.stderr
-    assert "backend.options.faults: axis 7 does not exist" in done.stderr
+    assert "emulator.faults: axis 7 does not exist" in done.stderr
     assert "Traceback" not in done.stderr

@@ -22,7 +22,8 @@ def runs(tmp_path_factory):
         paths = plant.paths
         over_serial, session = run(with_ports(path, paths))
         report = plant.stop()
-    in_process, _ = run(with_ports(path, paths, name="sim", options={}))
+    # the in-process plant (backend sim, its own emulator: [emulator] names no control socket for it)
+    in_process, _ = run(with_ports(path, paths, name="sim", options={}).model_copy(update={"emulator": {}}))
     return over_serial, in_process, session, report, paths
 
 

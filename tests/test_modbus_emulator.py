@@ -69,7 +69,7 @@ def test_the_emulator_refuses_a_map_it_cannot_serve(tmp_path) -> None:
     regmap.write_text(MAP.read_text().replace('command_mode = "torque"', 'command_mode = "velocity"'))
     path = experiment(tmp_path)
     path.write_text(path.read_text().replace(f'map = "{MAP}"', f'map = "{regmap}"'))
-    done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "sim-plant", "--serial", "--config", str(path)],
+    done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "sim-plant", "modbus", "--config", str(path)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and done.stdout == ""
     assert "error: backend.options.map: command_mode 'velocity': the emulated drives take torque" in done.stderr

@@ -18,35 +18,65 @@ OPTIONS = """
 [backend.options]
 eds = "dev/dcs303.eds"
 map = "/abs/map.toml"
-library = "DMC2610.dll"
+library = "lib/DMC2610.dll"
 ports = ["tty/a", "/dev/ttyS0", "COM3"]
 channel = "railc-hil/x"
 
-[backend.options.emulator]
+[emulator]
+control = "../emulator.sock"
 eds = "../shared.eds"
 """
 
 
-def test_every_relative_path_is_taken_from_the_config_folder(tmp_path, monkeypatch) -> None:
+def robot_config(tmp_path: Path, monkeypatch, backend: str, text: str = OPTIONS):
+    """A config of backend ``backend`` in etc/robot/, loaded from another folder, and that folder."""
     folder = tmp_path / "etc" / "robot"
-    folder.mkdir(parents=True)
+    folder.mkdir(parents=True, exist_ok=True)
     cfg = folder / "robot.toml"
     cfg.write_text('[store]\npath = "state/s.sqlite"\n[telemetry]\nzenoh_config = "z.json5"\n'
-                   '[backend]\nname = "can"\n' + OPTIONS)
+                   f'[backend]\nname = "{backend}"\n' + text)
     elsewhere = tmp_path / "elsewhere"
-    elsewhere.mkdir()
+    elsewhere.mkdir(exist_ok=True)
     monkeypatch.chdir(elsewhere)
-    config = load_config(Path(os.path.relpath(cfg, elsewhere)))  # "../etc/robot/robot.toml"
+    return load_config(Path(os.path.relpath(cfg, elsewhere))), folder  # "../etc/robot/robot.toml"
+
+
+def test_every_relative_path_is_taken_from_the_config_folder(tmp_path, monkeypatch) -> None:
+    config, folder = robot_config(tmp_path, monkeypatch, "can")
     assert config.store.path == folder / "state" / "s.sqlite"
     assert config.output.plots_dir == folder / "var" / "plots"  # a default is the file's too
     assert config.telemetry.zenoh_config == folder / "z.json5"
     options = config.backend.options
-    assert options["eds"] == str(folder / "dev" / "dcs303.eds")
-    assert options["map"] == "/abs/map.toml"
-    assert options["library"] == "DMC2610.dll"  # a bare name is the loader's to find
-    assert options["ports"] == [str(folder / "tty" / "a"), "/dev/ttyS0", "COM3"]
+    assert options["eds"] == str(folder / "dev" / "dcs303.eds")  # the CAN backend's file options
     assert options["channel"] == "railc-hil/x"  # not a path option: left alone
-    assert options["emulator"]["eds"] == str(tmp_path / "etc" / "shared.eds")
+    assert config.emulator["control"] == str(tmp_path / "etc" / "emulator.sock")  # the CAN emulator's
+    assert config.emulator["eds"] == "../shared.eds"  # the emulator declares no such file: its own to refuse
+
+
+def test_which_options_name_files_is_each_backends_own(tmp_path, monkeypatch) -> None:
+    """The backend declares its path keys (railc_hil.hal.registry.PathKeys): the same key is a file
+    for one backend and a plain value for another, and a bare name is the system's to find."""
+    can, folder = robot_config(tmp_path, monkeypatch, "can")
+    assert can.backend.options["ports"] == ["tty/a", "/dev/ttyS0", "COM3"]  # not the CAN backend's
+    assert can.backend.options["library"] == "lib/DMC2610.dll"
+    modbus, _ = robot_config(tmp_path, monkeypatch, "modbus")
+    assert modbus.backend.options["ports"] == [str(folder / "tty" / "a"), "/dev/ttyS0", "COM3"]
+    assert modbus.backend.options["eds"] == "dev/dcs303.eds"
+    dmc, _ = robot_config(tmp_path, monkeypatch, "dmc2610", OPTIONS.replace("lib/DMC2610.dll", "DMC2610.dll"))
+    assert dmc.backend.options["library"] == "DMC2610.dll"  # a bare name is the loader's to find
+    dmc, _ = robot_config(tmp_path, monkeypatch, "dmc2610")
+    assert dmc.backend.options["library"] == str(folder / "lib" / "DMC2610.dll")
+
+
+def test_an_overlay_anchors_options_for_the_backend_its_base_names(tmp_path) -> None:
+    (tmp_path / "base").mkdir()
+    (tmp_path / "base" / "robot.toml").write_text('[backend]\nname = "modbus"\n[backend.options]\nports = ["a/b"]\n')
+    (tmp_path / "site").mkdir()
+    leaf = tmp_path / "site" / "leaf.toml"
+    leaf.write_text('extends = "../base/robot.toml"\n[backend.options]\nmap = "m.toml"\n')
+    options = load_config(leaf).backend.options
+    assert options["ports"] == [str(tmp_path / "base" / "a" / "b")]  # from the file that set it
+    assert options["map"] == str(tmp_path / "site" / "m.toml")
 
 
 def test_parsed_text_without_a_file_keeps_relative_paths() -> None:

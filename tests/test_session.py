@@ -33,7 +33,7 @@ FULL_DURATION = "duration = 6.283185307179586"
 
 def experiment_text(duration: float = 0.5, extra: str = "") -> str:
     """configs/sim.toml with passes of ``duration`` s, plus ``extra`` TOML (tables sim.toml lacks,
-    e.g. [safety], [reset], [clock], [service], [[backend.options.faults]])."""
+    e.g. [safety], [reset], [clock], [service], [[emulator.faults]])."""
     text = var_beside((CONFIGS / "sim.toml").read_text())
     assert FULL_DURATION in text, "configs/sim.toml changed its duration line"
     return text.replace(FULL_DURATION, f"duration = {duration!r}") + "\n" + extra
@@ -44,8 +44,8 @@ def experiment(duration: float = 0.5, extra: str = "") -> Config:
 
 
 def fault(kind: str, iteration: int, sample: int, axis: int = 0, value: float = 0.0) -> str:
-    """One [[backend.options.faults]] entry (sim_backend.plant.Fault)."""
-    return (f'[[backend.options.faults]]\nkind = "{kind}"\niteration = {iteration}\nsample = {sample}\n'
+    """One [[emulator.faults]] entry (sim_backend.plant.Fault)."""
+    return (f'[[emulator.faults]]\nkind = "{kind}"\niteration = {iteration}\nsample = {sample}\n'
             f"axis = {axis}\nvalue = {value!r}\n")
 
 

@@ -129,7 +129,7 @@ class Watched:
     endpoint: str
 
 
-FAULT = '[backend.options]\nfaults = [{kind = "drive-fault", iteration = 2, sample = 120, axis = 1}]\n'
+FAULT = '[emulator]\nfaults = [{kind = "drive-fault", iteration = 2, sample = 120, axis = 1}]\n'
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ error reported with its TOML path (``backend.options.<key>: ...``)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -56,9 +56,6 @@ class CanOptions(BaseModel):
     # the run's traffic, both directions, into this file through python-can's can.Logger (format by
     # extension: .blf, .asc, .log, ...), "{run}" replaced by the run id, pass boundaries as markers
     capture: Path | None = None
-    # the table of a plant emulator on this bus, tolerated and never read: the emulator and its
-    # side channel (sim_backend) read it from the same file, the driver knows nothing of them
-    emulator: dict[str, Any] = {}
 
     @model_validator(mode="after")
     def _check(self) -> CanOptions:

@@ -80,7 +80,6 @@ class ModbusOptions(BaseModel):
     # s the drives wait for a command write before they power off by themselves (0: off; None:
     # default_command_timeout(), a few sample times)
     command_timeout: NonNegativeFloat | None = None
-    emulator: dict[str, Any] = {}  # a plant emulator's table: tolerated, never read (sim_backend reads it)
 
 
 MAX_COMMAND_TIMEOUT = 0xFFFF / 1000  # s: the register holds ms in 16 bits

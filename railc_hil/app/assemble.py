@@ -28,7 +28,7 @@ from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.data.store import Store
 from railc_hil.hal import registry
 from railc_hil.hal.axes import AxisGroup, CommandMode
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo, HardwareInfo
 from railc_hil.model import Manipulator, SinusoidalDisturbance, ViscousCoulombFriction
 from railc_hil.model.plant_spec import PlantSpec
 from railc_hil.model.sampled import SampledArm, ServoArm
@@ -170,11 +170,16 @@ def make_plant_spec(config: Config) -> PlantSpec:
 def hardware_info(config: Config) -> HardwareInfo:
     """The robot description a backend is created from."""
     return HardwareInfo(config.joints, config.timing.sample_time, tuple(config.limits.command),
-                        config.clock.kind == "realtime", config.backend.options, make_plant_spec(config))
+                        config.clock.kind == "realtime", config.backend.options)
+
+
+def emulator_info(config: Config) -> EmulatorInfo[PlantSpec]:
+    """What the plant emulator of ``backend.name`` is given: that description, [plant], [emulator]."""
+    return EmulatorInfo(hardware_info(config), make_plant_spec(config), config.emulator)
 
 
 def create_backend(config: Config) -> AxisGroup:
-    return registry.create_backend(config.backend.name, hardware_info(config))
+    return registry.create_backend(config.backend.name, hardware_info(config), emulator_info(config))
 
 
 def linearised_loop(config: Config, reference: trajectory.Reference) -> dict:
@@ -209,7 +214,7 @@ def make_rig(config: Config, axes: AxisGroup | None = None) -> Rig:
     limits = make_limits(config)
     return Rig(axes if axes is not None else create_backend(config), limits, make_supervisor(config, limits),
                make_clock(config), config.reset, make_arm(config).gravity,
-               registry.emulator_control(config.backend.name, hardware_info(config)),
+               registry.emulator_control(config.backend.name, emulator_info(config)),
                max_reset_samples=limits_check.max_samples(config.n_joints))
 
 

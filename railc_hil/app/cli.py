@@ -266,19 +266,17 @@ def cmd_probe(args: argparse.Namespace) -> int:
 
 
 def cmd_sim_plant(args: argparse.Namespace) -> int:
-    """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
-    from railc_hil.app.assemble import hardware_info
+    """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT: the
+    emulator registered under that backend's name (railc_hil.emulators), with the config's
+    [backend.options] (the wire's facts), [plant] and [emulator]."""
+    from railc_hil.app.assemble import emulator_info
     from railc_hil.app.config import load_config
     from railc_hil.hal.registry import emulator_server
 
     config = load_config(args.config)
-    if args.can is not None:
-        kind, endpoint = "can", args.can
-    elif args.dmc2610 is not None:
-        kind, endpoint = "dmc2610", args.dmc2610
-    else:
-        kind, endpoint = "serial", args.serial or ""
-    return emulator_server(kind)(hardware_info(config), endpoint)
+    serve = emulator_server(args.emulator).serve
+    assert serve is not None  # emulator_server refuses an emulator that does not serve
+    return serve(emulator_info(config), args.wire)
 
 
 def warn_if_unstable(config: Config, reference: Reference) -> None:
@@ -432,15 +430,15 @@ def build_parser() -> argparse.ArgumentParser:
                                 "enables", cmd_probe))
     probe.add_argument("--json", action="store_true", help="one JSON object per axis")
 
-    plant = with_config(command("sim-plant", "serve the emulated plant over CAN, serial or a DMC2610", cmd_sim_plant))
-    wire = plant.add_mutually_exclusive_group(required=True)
-    wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
-    wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
-                      help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
-                           "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
-    wire.add_argument("--dmc2610", nargs="?", const="", metavar="PATH",
-                      help="the emulated DMC2610 card, served at PATH (default $DMC2610_EMU_SHM, else "
-                           "/dev/shm/railc-hil-dmc2610), where the emulated vendor library finds it")
+    plant = with_config(command("sim-plant", "serve the emulated plant behind a backend's wire (its own process)",
+                                cmd_sim_plant))
+    plant.add_argument("emulator", metavar="BACKEND",
+                       help="the backend whose wire the emulator serves, e.g. can, modbus, dmc2610 (the entry points "
+                            "railc_hil.emulators); it reads the config's [backend.options], [plant] and [emulator]")
+    plant.add_argument("--wire", metavar="WHERE",
+                       help="where it serves, in the emulator's terms: can INTERFACE:CHANNEL (socketcan:vcan0), "
+                            "modbus TTY[,TTY...] (default: a new pseudo-terminal per line, paths printed), dmc2610 "
+                            "the card's PATH (default $DMC2610_EMU_SHM, else /dev/shm/railc-hil-dmc2610)")
     sweep = with_config(command("sweep", "run the config over a grid or random samples of parameter values",
                                 cmd_sweep))
     sweep.add_argument("--set", action="append", required=True, metavar="KEY=VALUES",

@@ -33,7 +33,7 @@ from railc_hil.app.arms import SECTIONS, ModelSection
 from railc_hil.app.config_types import Finite, FrictionSection, NonNegative, Positive, Strict
 from railc_hil.app.laws import PER_JOINT_PATHS, LearningSection
 from railc_hil.hal.description import Joint
-from railc_hil.hal.registry import located, problems
+from railc_hil.hal.registry import PathKeys, located, path_keys, problems
 from railc_hil.model.plant_spec import Scenario
 from railc_hil.telemetry.settings import TelemetrySection
 
@@ -229,6 +229,9 @@ class Config(Strict):
     reset: ResetSection = ResetSection()
     service: ServiceSection = ServiceSection()
     backend: BackendSection = BackendSection()
+    # the settings of the plant emulator of backend.name (its control socket, mode, faults to
+    # inject), validated by the emulator; no driver sees them. A config for real drives has none.
+    emulator: dict[str, Any] = {}
     store: StoreSection = StoreSection()
     output: OutputSection = OutputSection()
     telemetry: TelemetrySection = TelemetrySection()
@@ -361,12 +364,18 @@ def _parse_toml(text: str, source: str) -> dict:
 
 def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]) -> dict:
     """``data`` with its relative paths anchored at ``folder``, merged over the file it ``extends``
-    (tables merge key by key, see _merge; values and arrays, [[joints]] too, replace)."""
+    (tables merge key by key, see _merge; values and arrays, [[joints]] too, replace). The base
+    is read first: which of the backend's options name files is the backend's to say, and this
+    file may leave the backend's name to its base."""
     base_name = data.pop("extends", None)
+    base = {} if base_name is None else _base(base_name, source, folder, seen)
     if folder is not None:
-        _anchor_paths(data, folder)
-    if base_name is None:
-        return data
+        _anchor_paths(data, folder, _backend_name(data, base))
+    return _merge(base, data)
+
+
+def _base(base_name: object, source: str, folder: Path | None, seen: tuple[Path, ...]) -> dict:
+    """The config ``extends`` names, itself layered (its paths anchored at its own folder)."""
     if not isinstance(base_name, str) or not base_name:
         raise ConfigError([f"{source}: extends: expected the file name of a base config"])
     if folder is None and not Path(base_name).is_absolute():
@@ -376,9 +385,17 @@ def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]
         raise ConfigError([f"{source}: extends: {base_path} extends itself (through {len(seen)} file(s))"])
     if not base_path.is_file():
         raise ConfigError([f"{source}: extends: no config at {base_path}"])
-    base = _layers(_parse_toml(read_config_text(base_path), str(base_path)), str(base_path), base_path.parent,
+    return _layers(_parse_toml(read_config_text(base_path), str(base_path)), str(base_path), base_path.parent,
                    (*seen, base_path.resolve()))
-    return _merge(base, data)
+
+
+def _backend_name(data: dict, base: dict) -> str:
+    """The backend a file's options are for: its own [backend] name, else its base's, else the default's."""
+    for layer in (data, base):
+        backend = layer.get("backend")
+        if isinstance(backend, dict) and isinstance(backend.get("name"), str):
+            return backend["name"]
+    return BackendSection().name
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -393,7 +410,7 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _anchor_paths(data: dict, folder: Path) -> None:
+def _anchor_paths(data: dict, folder: Path, backend_name: str) -> None:
     """Relative paths set in this file are made absolute against its folder, before merging."""
     base = Path(os.path.normpath(folder.resolve()))
     ref = data.get("reference")
@@ -402,9 +419,12 @@ def _anchor_paths(data: dict, folder: Path) -> None:
         table = data.get(section)
         if isinstance(table, dict) and isinstance(table.get(key), str):
             table[key] = str(_anchor(Path(table[key]), base))
+    options, settings = path_keys(backend_name)
     backend = data.get("backend")
     if isinstance(backend, dict) and isinstance(backend.get("options"), dict):
-        backend["options"] = _anchor_options(backend["options"], base)
+        backend["options"] = _anchor_options(backend["options"], base, options)
+    if isinstance(data.get("emulator"), dict):
+        data["emulator"] = _anchor_options(data["emulator"], base, settings)
 
 
 def _fill_per_joint(data: dict, n: int) -> dict:
@@ -467,24 +487,18 @@ def _uniform_default(path: tuple[str, ...]) -> float | None:
     if isinstance(default, list | tuple) and default and len(set(default)) == 1:
         return float(default[0])
     return None
-# backend.options keys that name files, at any depth of the options' tables and in lists. The
-# options belong to the backend, so they are recognised by name, here in one place:
-#   FILE_OPTIONS are always paths (a relative one is anchored like any path of the config);
-#   NAMED_OPTIONS are paths only with a folder part: a bare name is the system's to look up
-#   (``library = "DMC2610.dll"`` for the dynamic loader, ``ports = ["COM3"]``).
-FILE_OPTIONS = frozenset({"eds", "map", "capture", "control"})
-NAMED_OPTIONS = frozenset({"library", "ports"})
-
-
 def anchor_paths(config: Config, base_dir: Path) -> Config:
     """The config with every relative path taken from ``base_dir``, the config file's folder:
     each ``Path`` field of every section (store.path, output.plots_dir, telemetry.zenoh_config,
-    a CSV reference, defaults included) and the path options of [backend.options]. So one
+    a CSV reference, defaults included) and the keys of [backend.options] and [emulator] that
+    the backend and its emulator declare as files (railc_hil.hal.registry.PathKeys). So one
     config file means one store and one set of files, whatever folder a command is typed in."""
     base = Path(os.path.normpath(Path(base_dir).resolve()))
     anchored = _anchor_model(config, base)
-    options = _anchor_options(config.backend.options, base)
-    return anchored.model_copy(update={"backend": anchored.backend.model_copy(update={"options": options})})
+    options, settings = path_keys(config.backend.name)
+    backend = anchored.backend.model_copy(update={"options": _anchor_options(config.backend.options, base, options)})
+    return anchored.model_copy(update={"backend": backend,
+                                       "emulator": _anchor_options(config.emulator, base, settings)})
 
 
 def _anchor(path: Path, base: Path) -> Path:
@@ -503,11 +517,12 @@ def _anchor_model(model: BaseModel, base: Path) -> Any:
     return model.model_copy(update=update)
 
 
-def _anchor_options(value: Any, base: Path, key: str = "") -> Any:
+def _anchor_options(value: Any, base: Path, keys: PathKeys, key: str = "") -> Any:
+    """``value`` (a table, at any depth, and lists) with the paths ``keys`` declares anchored."""
     if isinstance(value, dict):
-        return {k: _anchor_options(v, base, k) for k, v in value.items()}
+        return {k: _anchor_options(v, base, keys, k) for k, v in value.items()}
     if isinstance(value, list):
-        return [_anchor_options(v, base, key) for v in value]
-    if isinstance(value, str) and value and (key in FILE_OPTIONS or (key in NAMED_OPTIONS and "/" in value)):
+        return [_anchor_options(v, base, keys, key) for v in value]
+    if isinstance(value, str) and value and (key in keys.files or (key in keys.named and "/" in value)):
         return str(_anchor(Path(value), base))
     return value

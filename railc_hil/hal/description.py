@@ -1,6 +1,8 @@
 """The robot description every backend is created from, as ros2_control's HardwareInfo: the joints
 (name, kind, hence units) in order, the loop's period, the command limits, whether the loop runs
-free against the wall clock, and the backend's own options (each backend validates them).
+free against the wall clock, and the backend's own options (each backend validates them). An
+emulator gets an ``EmulatorInfo``: that description, the plant it simulates and its own
+settings, which no driver sees.
 
 Nothing else in the project fixes the number of joints or their names: they come from the
 config's ``[[joints]]``."""
@@ -9,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Annotated, Any, Literal
+from typing import Annotated, Generic, Literal, TypeVar
 
 import annotated_types as at
 
@@ -41,17 +43,13 @@ class Joint:
 
 @dataclass(frozen=True)
 class HardwareInfo:
-    """What a backend factory (entry point ``railc_hil.backends``) or an emulator server
-    (``railc_hil.emulators``) is given."""
+    """What a backend (entry point ``railc_hil.backends``) is created from."""
 
     joints: tuple[Joint, ...]
     sample_time: float  # s, the loop period
     command_limits: tuple[float, ...]  # |u_j| max in the command mode's SI unit
     free_running: bool  # True: a real-time clock paces the loop; False: the loop steps lockstep emulators
-    options: Mapping[str, Any] = field(default_factory=dict)  # [backend.options], the backend validates them
-    # For emulators only: the plant to simulate (railc_hil.model.PlantSpec). hal does not import
-    # the model, and a real driver never looks at it.
-    plant: Any = None
+    options: Mapping[str, object] = field(default_factory=dict)  # [backend.options], the backend validates them
 
     @property
     def n_joints(self) -> int:
@@ -60,3 +58,18 @@ class HardwareInfo:
     @property
     def joint_names(self) -> tuple[str, ...]:
         return tuple(j.name for j in self.joints)
+
+
+Plant = TypeVar("Plant")
+
+
+@dataclass(frozen=True)
+class EmulatorInfo(Generic[Plant]):
+    """What a plant emulator (entry point ``railc_hil.emulators``) is given: the description of the
+    backend whose wire it serves (its options are the wire's facts both sides share), the plant
+    to simulate (railc_hil.model.PlantSpec: hal does not import the model) and its own
+    ``[emulator]`` table, which it validates."""
+
+    hardware: HardwareInfo
+    plant: Plant
+    settings: Mapping[str, object] = field(default_factory=dict)

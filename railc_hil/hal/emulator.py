@@ -4,7 +4,7 @@ A real drive has no pass index, no disturbance to switch, no fault to inject and
 put anywhere, so none of this is on AxisGroup. A backend that *is* the emulator (the in-process
 ``sim``) offers it as ``AxisGroup.emulator``; an emulator behind a wire (CAN, Modbus) offers it
 over a side channel of its own, never as objects or registers of the drive's protocol
-(sim_backend/control.py; found through the entry-point group ``railc_hil.emulator_controls``,
+(sim_backend/control.py; found through its ``Emulator`` entry in ``railc_hil.emulators``,
 railc_hil.hal.registry.emulator_control). The session is the only caller.
 """
 

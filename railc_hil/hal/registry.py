@@ -1,32 +1,64 @@
-"""Backends are found through the entry-point group ``railc_hil.backends`` (name -> factory),
+"""Backends are found through the entry-point group ``railc_hil.backends`` (name -> ``Backend``),
 the way python-can finds its interfaces: the core never imports a driver, and a third party
-adds one by installing a package. Plant emulators register theirs too: ``railc_hil.emulators``
-(the emulator as a process of its own) and ``railc_hil.emulator_controls`` (its side channel).
+adds one by installing a package. Plant emulators register an ``Emulator`` under
+``railc_hil.emulators``, by the name of the backend whose wire they serve: as a process of its
+own (`railc-hil sim-plant NAME`), its side channel, or the backend itself in process (``sim``).
 Learning laws (``railc_hil.laws``) and arm models (``railc_hil.models``) are found the same
-way, through ``installed``."""
+way, through ``installed``. Each declares what the core must know of it and nothing else: a
+backend which of its options name files, an emulator which of its settings do."""
 
 from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from importlib.metadata import EntryPoint, entry_points
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, EntryPoints, entry_points
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
 from railc_hil.hal.axes import AxisGroup
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo, HardwareInfo
 from railc_hil.hal.emulator import EmulatorControl
 from railc_hil.hal.errors import BackendError
 
 Options = TypeVar("Options", bound=BaseModel)
 GROUP = "railc_hil.backends"
 EMULATORS = "railc_hil.emulators"
-BackendFactory = Callable[[HardwareInfo], AxisGroup]
-EmulatorServer = Callable[[HardwareInfo, str], int]  # (description, endpoint) -> exit status; runs until stopped
-CONTROLS = "railc_hil.emulator_controls"
-# description -> the side channel of the emulator on the backend's wire, or None (the options name none)
-ControlFactory = Callable[[HardwareInfo], EmulatorControl | None]
+
+
+@dataclass(frozen=True)
+class PathKeys:
+    """Which keys of a table (at any depth, and in lists) name files, so the config anchors a
+    relative one at the folder of the file that set it: ``files`` always, ``named`` only with a
+    folder part (a bare name is the system's to look up: ``library = "DMC2610.dll"`` for the
+    dynamic loader, ``ports = ["COM3"]``)."""
+
+    files: frozenset[str] = frozenset()
+    named: frozenset[str] = frozenset()
+
+
+@dataclass(frozen=True)
+class Backend:
+    """What a backend package registers under ``railc_hil.backends``."""
+
+    create: Callable[[HardwareInfo], AxisGroup]  # the axes of [backend.options] (not opened)
+    paths: PathKeys = PathKeys()  # its [backend.options] keys that name files
+
+
+@dataclass(frozen=True)
+class Emulator:
+    """What a plant emulator registers under ``railc_hil.emulators``, by its backend's name. Each
+    part is optional: ``serve`` runs it as its own process until SIGTERM / SIGINT (``wire``: where,
+    `sim-plant NAME --wire W`, None for its own default) and returns the exit status; ``control``
+    is the client of its side channel (None when [emulator] names none: the session resets by a
+    move); ``create`` makes it the backend itself, in process."""
+
+    serve: Callable[[EmulatorInfo[Any], str | None], int] | None = None
+    control: Callable[[EmulatorInfo[Any]], EmulatorControl | None] | None = None
+    create: Callable[[EmulatorInfo[Any]], AxisGroup] | None = None
+    paths: PathKeys = PathKeys()  # its [emulator] keys that name files
+    wire: str = ""  # what --wire is for it, for help and messages
 
 
 def problems(exc: ValidationError, tags: frozenset[str] = frozenset()) -> list[tuple[str, str]]:
@@ -68,43 +100,92 @@ def validated_options(model: type[Options], info: HardwareInfo) -> Options:
         raise options_error(exc) from exc
 
 
-def available(group: str = GROUP) -> list[str]:
-    return sorted(ep.name for ep in entry_points(group=group))
+def validated_settings(model: type[Options], info: EmulatorInfo[Any]) -> Options:
+    """An emulator's ``[emulator]`` table checked against its own pydantic model."""
+    try:
+        return model.model_validate(dict(info.settings))
+    except ValidationError as exc:
+        raise options_error(exc, "emulator") from exc
 
 
-def create_backend(name: str, info: HardwareInfo) -> AxisGroup:
-    found = [ep for ep in entry_points(group=GROUP) if ep.name == name]
-    if not found:
-        raise BackendError(f"backend.name: no backend {name!r}; installed: {', '.join(available()) or 'none'}")
-    factory: BackendFactory = _load(found[0])
-    return factory(info)
+def backends() -> list[str]:
+    """Every name ``backend.name`` may take: the drivers' and the in-process emulators'."""
+    emulators = [ep.name for ep in _group(EMULATORS) if _load_named(EMULATORS, ep.name).create is not None]
+    return sorted({ep.name for ep in _group(GROUP)} | set(emulators))
 
 
-def emulator_server(kind: str) -> EmulatorServer:
-    """The plant emulator that serves a wire protocol (``can``, ``serial``) as its own process."""
-    found = [ep for ep in entry_points(group=EMULATORS) if ep.name == kind]
-    if not found:
-        raise BackendError(f"no plant emulator for {kind!r}; installed: {', '.join(available(EMULATORS)) or 'none'}")
-    return _load(found[0])
+def backend(name: str) -> Backend | None:
+    """The backend registered as ``name``; None for an in-process emulator's name (``sim``)."""
+    found = _load_named(GROUP, name)
+    if found is None and (emulator(name) is None or emulator(name).create is None):
+        raise BackendError(f"backend.name: no backend {name!r}; installed: {', '.join(backends()) or 'none'}")
+    return found
 
 
-def emulator_control(name: str, info: HardwareInfo) -> EmulatorControl | None:
-    """The controls of the plant emulator behind backend ``name``'s wire, when its options name one:
-    registered by the emulator's package under the backend's name, so neither the session nor
-    the driver knows how they are reached. None for a backend nobody registered (real hardware
-    only, or the in-process ``sim``, which is its own ``AxisGroup.emulator``)."""
-    found = [ep for ep in entry_points(group=CONTROLS) if ep.name == name]
-    if not found:
-        return None
-    factory: ControlFactory = _load(found[0])
-    return factory(info)
+def emulator(name: str) -> Emulator | None:
+    """The plant emulator registered under backend ``name``, or None (real hardware only)."""
+    return _load_named(EMULATORS, name)
+
+
+def create_backend(name: str, hardware: HardwareInfo, emulation: EmulatorInfo[Any]) -> AxisGroup:
+    """The axes of backend ``name``: a driver's from ``hardware``, an in-process emulator's from
+    ``emulation`` (the same description, the plant and [emulator])."""
+    found = backend(name)
+    if found is not None:
+        return found.create(hardware)
+    made = emulator(name)
+    assert made is not None and made.create is not None  # backend() knows the name
+    return made.create(emulation)
+
+
+def emulator_server(name: str) -> Emulator:
+    """The plant emulator that serves backend ``name``'s wire as a process of its own."""
+    found = emulator(name)
+    if found is None or found.serve is None:
+        serving = [ep.name for ep in _group(EMULATORS) if _load_named(EMULATORS, ep.name).serve is not None]
+        raise BackendError(f"sim-plant: no plant emulator serves {name!r}; installed: {', '.join(serving) or 'none'}")
+    return found
+
+
+def emulator_control(name: str, emulation: EmulatorInfo[Any]) -> EmulatorControl | None:
+    """The controls of the plant emulator behind backend ``name``'s wire, when its [emulator]
+    names its side channel: neither the session nor the driver knows how they are reached. None
+    for real hardware only, or for the in-process ``sim``, which is its own ``AxisGroup.emulator``."""
+    found = emulator(name)
+    return found.control(emulation) if found is not None and found.control is not None else None
+
+
+def path_keys(name: str) -> tuple[PathKeys, PathKeys]:
+    """(the [backend.options] keys, the [emulator] keys) of backend ``name`` that name files;
+    nothing for a name nothing is installed under (the config refuses it when it is used)."""
+    found, made = _load_named(GROUP, name), emulator(name)
+    return (found.paths if found is not None else PathKeys()), (made.paths if made is not None else PathKeys())
+
+
+@functools.cache
+def _entry_points() -> EntryPoints:
+    """Every installed entry point, read once: each look-up then selects its group (a scan of the
+    installed packages per group would cost tens of ms each)."""
+    return entry_points()
+
+
+def _group(group: str) -> list[EntryPoint]:
+    return sorted(_entry_points().select(group=group), key=lambda ep: ep.name)
+
+
+@functools.cache
+def _load_named(group: str, name: str) -> Any:
+    """The entry ``name`` of ``group``, loaded (only it: a driver's bus library is imported only
+    when that driver is used), or None."""
+    found = [ep for ep in _group(group) if ep.name == name]
+    return _load(found[-1]) if found else None
 
 
 @functools.cache
 def installed(group: str) -> dict[str, Any]:
     """Every entry of ``group``, loaded, by name (once per process: what is installed does not
     change while it runs). A registered entry that cannot be loaded is a BackendError."""
-    return {ep.name: _load(ep) for ep in sorted(entry_points(group=group), key=lambda ep: ep.name)}
+    return {ep.name: _load_named(group, ep.name) for ep in _group(group)}
 
 
 def _load(entry: EntryPoint) -> Any:

@@ -1,5 +1,6 @@
 """The plant emulator as CANopen drives: one emulated DCS303 (CiA 402) per joint on one bus,
-around one Plant. Emulator entry point ``can``: ``railc-hil sim-plant --can INTERFACE:CHANNEL``.
+around one Plant. Emulator entry point ``can`` (sim_backend/canopen/plugin.py):
+``railc-hil sim-plant can --wire INTERFACE:CHANNEL``.
 
 SYNC is the plant's clock. Lockstep: each SYNC ends one sample, integrated with the torque of
 the RPDO received since the previous SYNC, and the TPDOs report the state at its end (so a SYNC
@@ -12,8 +13,8 @@ the master.
 
 The pass index and the ideal reset are not on the bus (a real drive has no such objects): the
 emulator serves them on its own control socket (sim_backend/control.py), and the first SYNC
-after a placement reports the placed state without stepping. Emulator controls entry point
-``can``: ``control(info)``, the session's client for that socket.
+after a placement reports the placed state without stepping. ``control(info)`` is the
+session's client for that socket.
 
 It imports nothing from drivers/: the two sides share the EDS and the wire.
 """
@@ -29,11 +30,11 @@ from collections.abc import Callable
 import can
 import canopen
 
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo
 from railc_hil.hal.registry import BackendError
 from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.canopen.node import EmulatedDrive, EmulatorCounters
-from sim_backend.canopen.options import FROM_BOOT, BusView, CanFault, parse_bus_view
+from sim_backend.canopen.options import FROM_BOOT, BusView, CanFault, EmulatorOptions, parse_bus_view
 from sim_backend.canopen.profile import (
     COB_ID_MASK,
     EMCY_BASE,
@@ -71,18 +72,18 @@ class TrafficAccount(can.Listener):
 
 class DriveBus:
     """The emulated drives and the plant they share; its EmulatorControl (served on the control
-    socket when the options name one) and the fault-injection API."""
+    socket when [emulator] names one) and the fault-injection API."""
 
-    def __init__(self, plant: Plant, bus: can.BusABC, view: BusView, lockstep: bool, substeps: int = 1,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, plant: Plant, bus: can.BusABC, view: BusView, settings: EmulatorOptions, lockstep: bool,
+                 substeps: int = 1, clock: Callable[[], float] = time.monotonic) -> None:
         self.plant = plant
         self.lockstep = lockstep
         self.substeps = substeps
         self.clock = clock
         self.lock = threading.RLock()
         self.counters = EmulatorCounters()
-        self.faults = list(view.emulator.faults)
-        self.control_path = view.emulator.control
+        self.faults = list(settings.faults)
+        self.control_path = settings.control
         self.control: ControlServer | None = None
         self._scheduled: list[CanFault] = []
         self._samples = 0
@@ -91,7 +92,7 @@ class DriveBus:
         self._last_sync: float | None = None
         self._carry = 0.0
         self._base_disturbance = plant.disturbance
-        parameters = {d.node_id: d.objects() for d in view.emulator.drives}
+        parameters = {d.node_id: d.objects() for d in settings.drives}
         self._known: set[int] = set()
         self._monitor: threading.Thread | None = None
         self._monitor_stop = threading.Event()
@@ -279,42 +280,42 @@ class DriveBus:
                 d.fault()
 
 
-def create_emulator(info: HardwareInfo, bus: can.BusABC, view: BusView | None = None,
+def create_emulator(info: EmulatorInfo[PlantSpec], bus: can.BusABC,
                     clock: Callable[[], float] = time.monotonic) -> DriveBus:
     """The emulated drives for the description's plant on ``bus`` (not started)."""
-    view = view if view is not None else parse_bus_view(info)
-    spec: PlantSpec = info.plant
+    view, settings = parse_bus_view(info)
+    spec = info.plant
     if not spec.scenario.is_ideal:
         log.warning("plant.scenario is not modelled by the CAN emulator: the wire's quantisation is its imperfection")
     plant = Plant.from_spec(spec)
-    return DriveBus(plant, bus, view, view.lockstep(info), spec.substeps, clock)
+    return DriveBus(plant, bus, view, settings, settings.lockstep(info.hardware), spec.substeps, clock)
 
 
-def control(info: HardwareInfo) -> ControlClient | None:
-    """Emulator controls entry point ``can``: the client of ``[backend.options.emulator] control``."""
-    return connect(parse_bus_view(info).emulator.control)
+def control(info: EmulatorInfo[PlantSpec]) -> ControlClient | None:
+    """The client of ``[emulator] control``, None when it names none."""
+    return connect(parse_bus_view(info)[1].control)
 
 
-def serve(info: HardwareInfo, endpoint: str) -> int:
-    """``railc-hil sim-plant --can INTERFACE:CHANNEL``: serve until SIGTERM / SIGINT."""
-    interface, sep, channel = endpoint.partition(":")
+def serve(info: EmulatorInfo[PlantSpec], endpoint: str | None) -> int:
+    """``railc-hil sim-plant can --wire INTERFACE:CHANNEL``: serve until SIGTERM / SIGINT."""
+    interface, sep, channel = (endpoint or "").partition(":")
     if not (sep and interface and channel):
-        raise BackendError(f"--can: expected INTERFACE:CHANNEL (e.g. socketcan:vcan0), got {endpoint!r}")
-    view = parse_bus_view(info)
+        raise BackendError(f"--wire: expected INTERFACE:CHANNEL (e.g. socketcan:vcan0), got {endpoint!r}")
+    view, settings = parse_bus_view(info)
     kwargs = {"interface": interface, "channel": channel}
     if view.bitrate is not None:
         kwargs["bitrate"] = view.bitrate
     try:
         bus = can.Bus(**kwargs)
     except (can.CanError, OSError, ImportError, ValueError) as exc:
-        raise BackendError(f"--can: cannot open {endpoint}: {exc}") from exc
+        raise BackendError(f"--wire: cannot open {endpoint}: {exc}") from exc
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
-    emulator = create_emulator(info, bus, view)
+    emulator = create_emulator(info, bus)
     with emulator:
         mode = "lockstep" if emulator.lockstep else "free running"
-        control = f", control {view.emulator.control}" if view.emulator.control is not None else ""
+        control = f", control {settings.control}" if settings.control is not None else ""
         print(f"sim-plant: CiA 402 drives, nodes {', '.join(map(str, view.node_ids))}, on {endpoint} "
               f"({mode}{control})", flush=True)
         while not stop.wait(0.5):

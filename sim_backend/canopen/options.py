@@ -1,7 +1,7 @@
 """What the CAN plant emulator reads from the shared config: the bus wiring of
-``[backend.options]`` (node ids, EDS, bit rate) and its own ``[backend.options.emulator]``
-table: mode, each drive's commissioned parameters, the faults to inject and the path of its
-control socket (sim_backend/control.py).
+``[backend.options]`` (node ids, EDS, bit rate) and its own ``[emulator]`` table: mode, each
+drive's commissioned parameters, the faults to inject and the path of its control socket
+(sim_backend/control.py). The driver never sees the latter.
 
 Its own models, not the driver's: the two sides share the file and the wire, not code.
 """
@@ -13,9 +13,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo, HardwareInfo
 from railc_hil.hal.devices import device_file
-from railc_hil.hal.registry import BackendError, validated_options
+from railc_hil.hal.registry import BackendError, validated_options, validated_settings
 
 EDS = device_file("dcs303.eds")
 Pair = tuple[Annotated[int, Field(gt=0)], Annotated[int, Field(gt=0)]]
@@ -70,16 +70,19 @@ class DriveParameters(BaseModel):
 
 
 class EmulatorOptions(BaseModel):
-    """``mode``: lockstep (one plant sample per SYNC) or free-running (the plant follows the
-    wall clock); ``auto`` takes lockstep with a stepped clock and free-running with a real-time one.
-    ``control``: the Unix socket of the emulator's side channel (pass index, ideal reset); unset,
-    the emulator has none and the session resets by a move."""
+    """``[emulator]`` of the CAN emulator. ``mode``: lockstep (one plant sample per SYNC) or
+    free-running (the plant follows the wall clock); ``auto`` takes lockstep with a stepped clock
+    and free-running with a real-time one. ``control``: the Unix socket of the emulator's side
+    channel (pass index, ideal reset); unset, the emulator has none and the session resets by a move."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     mode: Literal["auto", "lockstep", "free-running"] = "auto"
     drives: list[DriveParameters] = []
     faults: list[CanFault] = []
     control: Path | None = None
+
+    def lockstep(self, info: HardwareInfo) -> bool:
+        return self.mode == "lockstep" or (self.mode == "auto" and not info.free_running)
 
 
 class BusView(BaseModel):
@@ -89,29 +92,24 @@ class BusView(BaseModel):
     node_ids: list[Annotated[int, Field(ge=1, le=127)]] = [1, 2, 3]
     eds: Path = EDS
     bitrate: Annotated[int, Field(gt=0)] | None = None
-    emulator: EmulatorOptions = EmulatorOptions()
 
     @model_validator(mode="after")
     def _check(self) -> BusView:
         if len(set(self.node_ids)) != len(self.node_ids):
             raise ValueError(f"node_ids: expected distinct node ids, got {self.node_ids}")
-        unknown = [d.node_id for d in self.emulator.drives if d.node_id not in self.node_ids]
-        if unknown:
-            raise ValueError(f"emulator.drives: node ids {unknown} are not in node_ids {self.node_ids}")
         return self
 
-    def lockstep(self, info: HardwareInfo) -> bool:
-        mode = self.emulator.mode
-        return mode == "lockstep" or (mode == "auto" and not info.free_running)
 
-
-def parse_bus_view(info: HardwareInfo) -> BusView:
-    view = validated_options(BusView, info)
-    if len(view.node_ids) != info.n_joints:
-        raise BackendError(f"backend.options.node_ids: expected {info.n_joints} node ids (one per joint), "
-                           f"got {view.node_ids}")
-    if bad := [f.axis for f in view.emulator.faults if f.axis >= info.n_joints]:
-        raise BackendError(f"backend.options.emulator.faults: axis {bad[0]} does not exist ({info.n_joints} joints)")
+def parse_bus_view(info: EmulatorInfo) -> tuple[BusView, EmulatorOptions]:
+    """The bus as the driver's options wire it, and the emulator's own settings, checked together."""
+    view, settings = validated_options(BusView, info.hardware), validated_settings(EmulatorOptions, info)
+    n = info.hardware.n_joints
+    if len(view.node_ids) != n:
+        raise BackendError(f"backend.options.node_ids: expected {n} node ids (one per joint), got {view.node_ids}")
+    if unknown := [d.node_id for d in settings.drives if d.node_id not in view.node_ids]:
+        raise BackendError(f"emulator.drives: node ids {unknown} are not in backend.options.node_ids {view.node_ids}")
+    if bad := [f.axis for f in settings.faults if f.axis >= n]:
+        raise BackendError(f"emulator.faults: axis {bad[0]} does not exist ({n} joints)")
     if not view.eds.is_file():
         raise BackendError(f"backend.options.eds: no object dictionary at {view.eds}")
-    return view
+    return view, settings

@@ -8,7 +8,7 @@
  *           its lock, and the lockstep handshake between the controller and the emulator
  *
  * The whole card is one struct in a file mapped MAP_SHARED (/dev/shm by default): the
- * emulator process (`railc-hil sim-plant --dmc2610`) creates it and steps the drives and the
+ * emulator process (`railc-hil sim-plant dmc2610`) creates it and steps the drives and the
  * arm; the controller's copy of the library maps it at d2610_board_init, as the vendor's DLL
  * maps the PCI card's registers. Only fixed-size data: both processes see the same bytes.
  */

@@ -6,7 +6,7 @@ driver calls: the pass (pass time restarts, the disturbance and scheduled faults
 pass index), fault injection, and what a test checks (pulse rates, SEVON levels, the drives,
 the watchdog relay, the arm's state, call counts, API misuse, free-running lag).
 
-``CardControl(library, path)`` maps the card that ``railc-hil sim-plant --dmc2610`` (or an
+``CardControl(library, path)`` maps the card that ``railc-hil sim-plant dmc2610`` (or an
 in-process EmulatedCard) serves at ``path``; ``connect(options)`` finds it from a backend's
 options, None for a real card; ``control`` is the emulator controls entry point ``dmc2610``
 (railc_hil.hal.registry.emulator_control), through which `railc-hil run` finds it. Its
@@ -26,7 +26,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo
+from railc_hil.hal.registry import validated_settings
 
 ALL_AXES = 6
 LIBRARY_NAME = "libdmc2610_emu.so"
@@ -97,7 +98,14 @@ def load(library: Path) -> ctypes.CDLL:
     return lib
 
 
-def connect(options: Mapping[str, Any]) -> CardControl | None:
+class CardSettings(BaseModel):
+    """``[emulator]`` of the emulated card: nothing yet (the card is found by its library and
+    the shared memory's path); a key there is refused, not ignored."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+def connect(options: Mapping[str, object]) -> CardControl | None:
     """The side channel of the emulated card the dmc2610 backend with these options drives: None
     when the library is not the emulator's (the vendor's DLL) or nothing serves a card. The card is
     the one this process already maps (an in-process EmulatedCard), else the one at the path the
@@ -113,9 +121,10 @@ def connect(options: Mapping[str, Any]) -> CardControl | None:
         return None
 
 
-def control(info: HardwareInfo) -> CardControl | None:
-    """Emulator controls entry point ``dmc2610``: the emulated card's side channel, or None."""
-    return connect(info.options)
+def control(info: EmulatorInfo[object]) -> CardControl | None:
+    """The emulated card's side channel, or None (the vendor's card)."""
+    validated_settings(CardSettings, info)
+    return connect(info.hardware.options)
 
 
 class CardFault(BaseModel):

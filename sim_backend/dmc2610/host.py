@@ -8,7 +8,7 @@ and watchdog relay would embody (card axes, encoder lines, quadrature, gear, tra
 revolution, the relay's feed output and monitor input), with its own model: it shares the
 config file with the driver, never the driver's code.
 
-``EmulatedCard`` serves the card from this process: ``railc-hil sim-plant --dmc2610`` runs one
+``EmulatedCard`` serves the card from this process: ``railc-hil sim-plant dmc2610`` runs one
 (sim_backend/dmc2610/serve.py), and the fast tests run one beside the controller in the same
 process (tests/dmc2610_lockstep.py), where each watchdog edge of the driver steps the card at
 once. Either way the controller drives it through the unchanged driver and its d2610_* calls.

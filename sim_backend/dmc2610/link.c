@@ -98,7 +98,7 @@ int link_enter(void) {
             if (wait_on(&card->done, deadline) == ETIMEDOUT) {
                 lost = 1;
                 fprintf(stderr, "dmc2610 emulator: the card at %s stopped answering (%g s without a step): is "
-                                "`railc-hil sim-plant --dmc2610` still running?\n", mapped_path, STEP_WAIT);
+                                "`railc-hil sim-plant dmc2610` still running?\n", mapped_path, STEP_WAIT);
                 break;
             }
         }
@@ -140,7 +140,7 @@ static int map_existing(const char *path, const char *who) {
     }
     int f = open(path, O_RDWR);
     if (f < 0) {
-        fprintf(stderr, "dmc2610 emulator: %s: no card: %s: %s (start `railc-hil sim-plant --dmc2610`, or set %s "
+        fprintf(stderr, "dmc2610 emulator: %s: no card: %s: %s (start `railc-hil sim-plant dmc2610`, or set %s "
                         "to the path it serves)\n", who, path, strerror(errno), ENV_PATH);
         return 0;
     }

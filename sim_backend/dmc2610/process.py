@@ -1,4 +1,4 @@
-"""`railc-hil sim-plant --dmc2610` as a child process, for the tests and benches that put the
+"""`railc-hil sim-plant dmc2610` as a child process, for the tests and benches that put the
 controller in another process than the card (as on the robot, where the card is hardware).
 
     path = config_variant(Path("configs/dmc2610.toml"), folder, {"clock.kind": "realtime"})
@@ -52,7 +52,7 @@ class PlantProcess:
         return {**os.environ, ENV_PATH: str(self.card)}
 
     def __enter__(self) -> PlantProcess:
-        command = [sys.executable, "-m", "railc_hil.app.cli", "sim-plant", "--dmc2610", str(self.card),
+        command = [sys.executable, "-m", "railc_hil.app.cli", "sim-plant", "dmc2610", "--wire", str(self.card),
                    "--config", str(self.config)]
         if self.priority > 0:
             command = ["chrt", "-f", str(self.priority), *command]
@@ -63,7 +63,7 @@ class PlantProcess:
             line = self.proc.stdout.readline() if sel.select(self.start_timeout) else ""
         if not line.startswith(READY):
             self.stop()
-            raise EmulatorError(f"sim-plant --dmc2610 did not start: {line!r} {self.stderr}")
+            raise EmulatorError(f"sim-plant dmc2610 did not start: {line!r} {self.stderr}")
         return self
 
     def stop(self) -> int:

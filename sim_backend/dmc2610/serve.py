@@ -1,5 +1,5 @@
-"""`railc-hil sim-plant --dmc2610 [PATH]`: the emulated DMC2610, its drives and the arm as a
-process of their own. Emulator entry point ``dmc2610``.
+"""`railc-hil sim-plant dmc2610 [--wire PATH]`: the emulated DMC2610, its drives and the arm as a
+process of their own (emulator entry point ``dmc2610``, sim_backend/dmc2610/plugin.py).
 
 It serves the card at PATH (default: $DMC2610_EMU_SHM, else /dev/shm/railc-hil-dmc2610), the file
 that the controller's copy of the emulated vendor library (``backend.options.library``) maps at
@@ -21,11 +21,12 @@ import signal
 import threading
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo
 from railc_hil.hal.errors import BackendError
-from sim_backend.dmc2610.control import DEFAULT_PATH, ENV_PATH, LIBRARY_NAME, EmulatorError
+from railc_hil.hal.registry import validated_settings
+from railc_hil.model.plant_spec import PlantSpec
+from sim_backend.dmc2610.control import DEFAULT_PATH, ENV_PATH, LIBRARY_NAME, CardSettings, EmulatorError
 from sim_backend.dmc2610.host import CardModel, EmulatedCard, build_library
 
 log = logging.getLogger(__name__)
@@ -33,12 +34,12 @@ log = logging.getLogger(__name__)
 SERVE_SLICE = 0.2  # s the card is served between two looks at the stop flag
 
 
-def card_path(endpoint: str) -> Path:
+def card_path(endpoint: str | None) -> Path:
     """Where the card is served: the command line's PATH, else the variable the library reads."""
     return Path(endpoint or os.environ.get(ENV_PATH) or DEFAULT_PATH)
 
 
-def emulator_library(options: Mapping[str, Any]) -> Path:
+def emulator_library(options: Mapping[str, object]) -> Path:
     """The configured library, built from source if it is this emulator's."""
     library = Path(str(options.get("library", "")))
     if library.name != LIBRARY_NAME:
@@ -49,15 +50,17 @@ def emulator_library(options: Mapping[str, Any]) -> Path:
         raise BackendError(str(exc)) from exc
 
 
-def serve(info: HardwareInfo, endpoint: str) -> int:
+def serve(info: EmulatorInfo[PlantSpec], endpoint: str | None) -> int:
     """Serve the card until SIGTERM / SIGINT."""
-    library, path = emulator_library(info.options), card_path(endpoint)
-    lockstep = not info.free_running
+    validated_settings(CardSettings, info)
+    hardware = info.hardware
+    library, path = emulator_library(hardware.options), card_path(endpoint)
+    lockstep = not hardware.free_running
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        card = EmulatedCard(library, info.plant, info.options, info.sample_time, path, lockstep, CardModel())
+        card = EmulatedCard(library, info.plant, hardware.options, hardware.sample_time, path, lockstep, CardModel())
     except EmulatorError as exc:
         raise BackendError(str(exc)) from exc
     gc.collect()

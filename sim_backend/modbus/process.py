@@ -1,4 +1,4 @@
-"""``railc-hil sim-plant --serial`` as a child process: start it, learn its tty paths, stop it and
+"""``railc-hil sim-plant modbus`` as a child process: start it, learn its tty paths, stop it and
 read its final report; and variants of a config file to start it with. For tests, benchmarks and
 scripts that need the serial plant running beside them; the process is the real command, so what
 they exercise is what a user runs."""
@@ -25,8 +25,8 @@ class SerialPlantProcess:
         self.proc: subprocess.Popen | None = None
 
     def __enter__(self) -> SerialPlantProcess:
-        cmd = [sys.executable, "-m", "railc_hil.app.cli", "sim-plant", "--serial", self.endpoint, "--config",
-               str(self.config)]
+        cmd = [sys.executable, "-m", "railc_hil.app.cli", "sim-plant", "modbus", "--config", str(self.config),
+               *(["--wire", self.endpoint] if self.endpoint else [])]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         watchdog = threading.Timer(self.timeout, self.proc.kill)  # a readline that never ends ends here
         watchdog.start()
@@ -34,7 +34,7 @@ class SerialPlantProcess:
             while len(self.paths) < self.lines:
                 line = self.proc.stdout.readline()
                 if not line:
-                    raise RuntimeError(f"sim-plant --serial printed {len(self.paths)} of {self.lines} tty paths, "
+                    raise RuntimeError(f"sim-plant modbus printed {len(self.paths)} of {self.lines} tty paths, "
                                        f"then exited or timed out: {self._stderr()}")
                 self.paths.append(line.strip())
         except BaseException:
@@ -52,9 +52,9 @@ class SerialPlantProcess:
             out, err = self.proc.communicate(timeout=self.timeout)
         except subprocess.TimeoutExpired:
             self._kill()
-            raise RuntimeError("sim-plant --serial did not stop on SIGTERM") from None
+            raise RuntimeError("sim-plant modbus did not stop on SIGTERM") from None
         if self.proc.returncode != 0:
-            raise RuntimeError(f"sim-plant --serial exited with {self.proc.returncode}: {err}")
+            raise RuntimeError(f"sim-plant modbus exited with {self.proc.returncode}: {err}")
         return json.loads(out.strip().splitlines()[-1])
 
     def __exit__(self, *exc: object) -> None:
@@ -72,10 +72,13 @@ class SerialPlantProcess:
         return self.proc.stderr.read().strip()
 
 
-def config_variant(text: str, options: dict, **timing: float) -> str:
+def config_variant(text: str, options: dict, emulator: dict | None = None, **timing: float) -> str:
     """``text`` (a self-contained config, e.g. `railc-hil config show` output) with its
-    [backend.options] replaced by ``options`` and the given [timing] keys set."""
+    [backend.options] replaced by ``options``, its [emulator] by ``emulator`` when given, and the
+    given [timing] keys set."""
     data = tomllib.loads(text)
     data.setdefault("backend", {})["options"] = json.loads(json.dumps(options, default=str))  # Paths as str
+    if emulator is not None:
+        data["emulator"] = json.loads(json.dumps(emulator, default=str))
     data.setdefault("timing", {}).update(timing)
     return tomli_w.dumps(data)

@@ -1,18 +1,17 @@
-"""Emulator ``serial``: the plant behind Modbus RTU slaves on pseudo-terminals, its own process.
+"""Emulator ``modbus``: the plant behind Modbus RTU slaves on pseudo-terminals, its own process.
 
-``railc-hil sim-plant --serial [TTY,...] --config F`` serves the drives of F's register map
+``railc-hil sim-plant modbus [--wire TTY,...] --config F`` serves the drives of F's register map
 (``backend.options.map``) with F's plant, one pseudo-terminal per line of the map (os.openpty;
 the driver opens the slave side by its path, a real tty), and prints each line's tty path on
 stdout, one per line, in line order. Given paths: an existing tty is served as it is (a real
 port), a path that does not exist becomes a symlink to a new pseudo-terminal (removed at exit).
 It runs until SIGTERM / SIGINT and then prints one JSON line: the drives' final state, the
-requests served and the faults injected (``backend.options.emulator.faults``,
-sim_backend/modbus/faults.py).
+requests served and the faults injected (``[emulator] faults``, sim_backend/modbus/faults.py).
 
 The pass index and the ideal reset are not registers (a real drive has none): with
-``backend.options.emulator.control`` set, the emulator answers them on its own control socket
+``[emulator] control`` set, the emulator answers them on its own control socket
 (sim_backend/control.py), served from the same select loop as the lines, so a call is ordered
-with the requests around it. Emulator controls entry point ``modbus``: ``control(info)``.
+with the requests around it. ``control(info)`` is the session's client for it.
 
 Requests are framed by length from the function code, which is how a pty delivers them (all at
 once, with no line timing). With ``emulator.line_timing`` each reply is held back until the wire
@@ -39,9 +38,9 @@ import serial
 from pydantic import BaseModel, ConfigDict
 from pymodbus.framer.rtu import FramerRTU
 
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo
 from railc_hil.hal.devices import device_file
-from railc_hil.hal.registry import BackendError, validated_options
+from railc_hil.hal.registry import BackendError, validated_options, validated_settings
 from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.control import ControlClient, ControlServer, connect
 from sim_backend.modbus.drives import DriveBank, IllegalAddress, Layout, load_layout
@@ -53,6 +52,8 @@ SPIN = 2e-4  # s before a line-timed reply is due spent busy-waiting
 
 
 class EmulatorOptions(BaseModel):
+    """``[emulator]`` of the Modbus emulator."""
+
     model_config = ConfigDict(extra="forbid")
     faults: list[Fault] = []
     line_timing: bool = False  # hold replies back by the wire time at the map's baud rate
@@ -61,9 +62,10 @@ class EmulatorOptions(BaseModel):
 
 
 class SlaveOptions(BaseModel):
+    """The key of [backend.options] the emulator shares with the driver: the register map."""
+
     model_config = ConfigDict(extra="ignore")  # the driver's options (ports, retries, ...) are not ours
     map: Path = device_file("dcs303-modbus.toml")
-    emulator: EmulatorOptions = EmulatorOptions()
 
 
 def crc(body: bytes) -> bytes:
@@ -135,10 +137,10 @@ class Port:
         self.fd = -1
 
 
-def open_ports(layout: Layout, endpoint: str) -> list[Port]:
+def open_ports(layout: Layout, endpoint: str | None) -> list[Port]:
     paths = endpoint.split(",") if endpoint else [""] * layout.n_lines
     if len(paths) != layout.n_lines:
-        raise BackendError(f"--serial: the register map has {layout.n_lines} line(s), got {len(paths)} path(s)")
+        raise BackendError(f"--wire: the register map has {layout.n_lines} line(s), got {len(paths)} path(s)")
     ports = []
     try:
         for line, path in enumerate(paths):
@@ -146,7 +148,7 @@ def open_ports(layout: Layout, endpoint: str) -> list[Port]:
     except (OSError, serial.SerialException) as exc:
         for p in ports:
             p.close()
-        raise BackendError(f"--serial: line {len(ports)}: {exc}") from exc
+        raise BackendError(f"--wire: line {len(ports)}: {exc}") from exc
     return ports
 
 
@@ -283,40 +285,41 @@ class SerialPlant:
                 "bad_requests": self.bad_requests, "injected": dict(self.plan.injected)}
 
 
-def _options(info: HardwareInfo, n_axes: int) -> SlaveOptions:
-    options = validated_options(SlaveOptions, info)
-    for f in options.emulator.faults:
+def _settings(info: EmulatorInfo[PlantSpec], n_axes: int) -> EmulatorOptions:
+    settings = validated_settings(EmulatorOptions, info)
+    for f in settings.faults:
         if f.axis >= n_axes:
-            raise BackendError(f"backend.options.emulator.faults: axis {f.axis} does not exist ({n_axes} axes)")
-    return options
+            raise BackendError(f"emulator.faults: axis {f.axis} does not exist ({n_axes} axes)")
+    return settings
 
 
-def control(info: HardwareInfo) -> ControlClient | None:
-    """Emulator controls entry point ``modbus``: the client of ``[backend.options.emulator] control``."""
-    return connect(validated_options(SlaveOptions, info).emulator.control)
+def control(info: EmulatorInfo[PlantSpec]) -> ControlClient | None:
+    """The client of ``[emulator] control``, None when it names none."""
+    return connect(validated_settings(EmulatorOptions, info).control)
 
 
-def serve(info: HardwareInfo, endpoint: str) -> int:
-    """Entry point ``serial``: serve until SIGTERM / SIGINT; exit status 0."""
-    spec: PlantSpec = info.plant
+def serve(info: EmulatorInfo[PlantSpec], endpoint: str | None) -> int:
+    """`sim-plant modbus`: serve until SIGTERM / SIGINT; exit status 0."""
+    spec = info.plant
     plant = Plant.from_spec(spec)
-    options = _options(info, plant.model.n)
+    settings = _settings(info, plant.model.n)
+    options = validated_options(SlaveOptions, info.hardware)
     layout = load_layout(options.map)
     if len(layout.axis) != plant.model.n:
         raise BackendError(f"backend.options.map: {options.map} has {len(layout.axis)} axes, the plant {plant.model.n}")
     if layout.command_mode != "torque":
         raise BackendError(f"backend.options.map: command_mode {layout.command_mode!r}: the emulated drives take "
                            "torque (the plant has no velocity loop)")
-    bank = DriveBank(layout, plant, info.sample_time, spec.substeps)
+    bank = DriveBank(layout, plant, info.hardware.sample_time, spec.substeps)
     ports = open_ports(layout, endpoint)
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_w, False)
     previous = {s: signal.signal(s, lambda *_: None) for s in (signal.SIGTERM, signal.SIGINT)}
     old_wakeup = signal.set_wakeup_fd(wake_w)
-    emulator = SerialPlant(bank, ports, options.emulator, layout)
+    emulator = SerialPlant(bank, ports, settings, layout)
     try:
-        if options.emulator.control is not None:
-            emulator.control = ControlServer(options.emulator.control, emulator)
+        if settings.control is not None:
+            emulator.control = ControlServer(settings.control, emulator)
         for p in ports:
             print(p.path, flush=True)
         emulator.run(wake_r)
