@@ -42,6 +42,7 @@ from railc_hil.app.config import parse_config  # noqa: E402
 from railc_hil.app.exit_codes import ExitCode  # noqa: E402
 from railc_hil.data.profile_file import write_profile  # noqa: E402
 from railc_hil.data.store import Store, StoredProfile  # noqa: E402
+from tests.descriptors import descriptor  # noqa: E402
 
 # the shipped file keeps its store in the checkout's var/ ("../var/" from configs/); copies keep theirs beside them
 BASE = (ROOT / "configs/sim.toml").read_text().replace('"../var/', '"var/') \
@@ -288,7 +289,7 @@ def class_8_stale_runs(rng: random.Random, count: int) -> Tally:
         with Store(tmp / "var/railc-hil.sqlite") as store:
             expected = {}
             for _ in range(count):
-                run_id = store.create_run("railc", "sim", 3, TS, N, "")
+                run_id = store.create_run(descriptor("railc", "sim", 3, TS, N), "")
                 change = rng.choice(["alive", "boot", "started", "pid"])
                 if change == "boot":
                     store.db.execute("UPDATE runs SET owner_boot_id = 'another' WHERE id = ?", (run_id,))

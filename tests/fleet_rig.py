@@ -34,13 +34,15 @@ def router(port: int | None = None, **extra: object) -> Iterator[str]:
         session.close()
 
 
-def robot_config(tmp: Path, name: str, endpoint: str, mode: str = "peer", extra: str = "", **telemetry: object):
-    """configs/sim.toml as robot ``name`` whose telemetry connects to the router at ``endpoint``
-    (listening nowhere), with its store in tmp/name/ and ``extra`` TOML appended."""
+def robot_config(tmp: Path, name: str, endpoint: str, mode: str = "peer", extra: str = "", config: str = "sim.toml",
+                 **telemetry: object):
+    """Shipped ``config`` (configs/sim.toml: the de-icing arm) as robot ``name`` whose telemetry
+    connects to the router at ``endpoint`` (listening nowhere), with its store in tmp/name/ and
+    ``extra`` TOML merged in."""
     folder = tmp / name
     folder.mkdir(parents=True, exist_ok=True)
     zfile = zenoh_file(folder / "z.json5", mode=mode, connect=[endpoint])
-    return experiment(folder, zfile, extra=extra, robot=name, **telemetry)
+    return experiment(folder, zfile, extra=extra, config=config, robot=name, **telemetry)
 
 
 @contextmanager

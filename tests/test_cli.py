@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sqlite3
 import subprocess
 import sys
 import time
@@ -29,7 +30,7 @@ def test_run_json_store_and_plots(tmp_path, short_config_text) -> None:
         assert len(r["max_abs_error"]) == len(r["rms_error"]) == len(r["peak_torque"]) == 3
         assert all(isinstance(x, int) for x in r["saturated_samples"])
     assert rows[2]["max_abs_error"][0] < rows[0]["max_abs_error"][0]  # it learns
-    assert "max|e1|" in done.stderr  # the human table went to stderr
+    assert "max|e_q1|" in done.stderr and "max|e_d3|" in done.stderr  # the human table went to stderr
     with Store(tmp_path / "var/railc-hil.sqlite") as store:
         (run,) = store.runs()
         assert run.iterations == 3 and run.law == "railc"
@@ -68,12 +69,14 @@ def test_background_plots_failure_is_logged(tmp_path, short_config_text) -> None
     from railc_hil.report.run_plots import PlotSpec
 
     store = tmp_path / "var/railc-hil.sqlite"
-    pid, figures = background_plots.start(store, 1, tmp_path / "var/plots", PlotSpec(()))  # no joint: no subplot
+    with sqlite3.connect(store) as db:  # a descriptor this railc-hil cannot read: only the drawing reads it
+        db.execute("UPDATE runs SET descriptor_json = '{\"format\": \"railc-hil-run/0\"}'")
+    pid, figures = background_plots.start(store, 1, tmp_path / "var/plots", PlotSpec())
     log = figures.folder / "plots.log"
     deadline = time.monotonic() + 60
-    while "ValueError" not in log.read_text() and time.monotonic() < deadline:
+    while "StoreError" not in log.read_text() and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert "Number of columns must be a positive integer" in log.read_text()
+    assert "run 1's descriptor cannot be read: run descriptor: format 'railc-hil-run/0'" in log.read_text()
     assert pid > 0
 
 
@@ -95,13 +98,13 @@ def test_compare_prints_table_one(tmp_path, short_config_text) -> None:
     rows = [line.split() for line in done.stdout.splitlines()]
     for law in ("asl-pd", "railc"):
         for source in ("paper", "ours"):
-            (cells,) = [r[4:] for r in rows if r[:4] == [law, "joint", "3", source]]
+            (cells,) = [r[4:] for r in rows if r[:4] == [law, "d3", "[m]", source]]
             assert len(cells) == 2  # iterations 0 and 5 of the six run
 
 
 def test_compare_on_a_two_joint_arm_has_no_paper_rows(tmp_path) -> None:
-    """Table I's paper rows belong to the paper's three-joint arm; a planar two-link arm gets its
-    own two joints only (this crashed on an index before)."""
+    """Table I's paper rows belong to the paper's arm (the run's model); a planar two-link arm gets
+    its own two joints only, by name (this crashed on an index before)."""
     from tests.conftest import shipped
 
     cfg = tmp_path / "planar.toml"
@@ -109,8 +112,8 @@ def test_compare_on_a_two_joint_arm_has_no_paper_rows(tmp_path) -> None:
     done = railc("compare", "--config", str(cfg), "--iterations", "6", "--laws", "railc,noilc", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     rows = [line.split() for line in done.stdout.splitlines()]
-    joints = sorted({(r[0], r[2]) for r in rows if r[1:2] == ["joint"] and r[3] == "ours"})
-    assert joints == [("noilc", "1"), ("noilc", "2"), ("railc", "1"), ("railc", "2")]
+    joints = sorted({(r[0], r[1]) for r in rows if r[2:4] == ["[rad]", "ours"]})
+    assert joints == [("noilc", "elbow"), ("noilc", "shoulder"), ("railc", "elbow"), ("railc", "shoulder")]
     assert not [r for r in rows if r[3:4] == ["paper"]]
 
 
@@ -140,7 +143,7 @@ def test_compare_any_laws_one_table_one_overlay(tmp_path, short_config_text) -> 
     assert done.returncode == 0, done.stderr
     rows = [line.split() for line in done.stdout.splitlines()]
     for law in ("railc", "railc-q", "noilc"):
-        (cells,) = [r[4:] for r in rows if r[:4] == [law, "joint", "3", "ours"]]
+        (cells,) = [r[4:] for r in rows if r[:4] == [law, "d3", "[m]", "ours"]]
         assert len(cells) == 2
     assert not [r for r in rows if r[:1] == ["asl-pd"]]
     (plot,) = (tmp_path / "var/plots").glob("*/compare-1-2-3/max-error.png")  # a folder per store

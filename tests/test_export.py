@@ -11,8 +11,10 @@ import pytest
 from railc_hil.data.export import ExportError, export_run
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.store import SIGNAL_NAMES, Store, StoredProfile, StoreError
+from tests.descriptors import descriptor
 
 N, NAX, TS = 30, 3, 0.001
+JOINTS = ("q1", "q2", "d3")  # tests.descriptors: three joints are the de-icing arm's
 
 
 def summary(i: int, status: str = "completed", reason: str | None = None) -> IterationSummary:
@@ -31,7 +33,7 @@ def stored(tmp_path):
     signals pruned away by retention; plus an empty run 2."""
     rng = np.random.default_rng(30)
     store = Store(tmp_path / "s.sqlite")
-    run = store.create_run("railc", "sim", NAX, TS, N, "[run]\n")
+    run = store.create_run(descriptor("railc", "sim", NAX, TS, N), "[run]\n")
     plan = [(0, "completed", N), (1, "aborted", 12), (2, "completed", N), (3, "completed", N)]
     for i, status, rows in plan:
         sig = {name: rng.normal(size=(rows, NAX)) for name in SIGNAL_NAMES}
@@ -40,7 +42,7 @@ def stored(tmp_path):
             prof = StoredProfile(run, i, (31.0 + i, 30.0, 29.5), (1.0, 2.0, 3.0), TS, rng.normal(size=(N, NAX)))
         store.commit_iteration(run, summary(i, status, "overrun" if status == "aborted" else None), prof, sig,
                                signal_retention=None if i < 3 else 3)
-    store.create_run("pd", "sim", NAX, TS, N, "")
+    store.create_run(descriptor("pd", "sim", NAX, TS, N), "")
     yield store, run
     store.close()
 
@@ -60,8 +62,8 @@ def test_csv_matches_the_store(stored, tmp_path) -> None:
     written = export_run(store, run, "csv", out)
     assert store.db.total_changes == changes and dump(store) == before  # read only
     assert store.signal_iterations(run) == [1, 2, 3]  # retention 3 dropped pass 0's signals
-    expected_files = {"config.toml", "iterations.csv", "profile_0.csv", "profile_2.csv", "profile_3.csv",
-                      "it1_signals.csv", "it2_signals.csv", "it3_signals.csv"}
+    expected_files = {"config.toml", "descriptor.json", "iterations.csv", "profile_0.csv", "profile_2.csv",
+                      "profile_3.csv", "it1_signals.csv", "it2_signals.csv", "it3_signals.csv"}
     assert {p.name for p in written} == expected_files == {p.name for p in out.iterdir()}
 
     with open(out / "iterations.csv", newline="") as f:
@@ -72,24 +74,24 @@ def test_csv_matches_the_store(stored, tmp_path) -> None:
         assert int(row["iteration"]) == s.iteration and row["status"] == s.status
         assert row["reason"] == (s.reason or "")
         for name in ("max_abs_error", "rms_error", "peak_torque", "kp", "kd"):
-            assert [float(row[f"{name}_{j}"]) for j in (1, 2, 3)] == getattr(s, name)  # bit-exact
-        assert [int(row[f"saturated_samples_{j}"]) for j in (1, 2, 3)] == s.saturated_samples
+            assert [float(row[f"{name}_{j}"]) for j in JOINTS] == getattr(s, name)  # bit-exact, by joint name
+        assert [int(row[f"saturated_samples_{j}"]) for j in JOINTS] == s.saturated_samples
         assert float(row["timing_lateness_max"]) == s.timing["lateness_max"]
         if s.reset_error is None:
-            assert row["reset_error_1"] == ""
+            assert row["reset_error_q1"] == ""
         else:
-            assert [float(row[f"reset_error_{j}"]) for j in (1, 2, 3)] == s.reset_error
+            assert [float(row[f"reset_error_{j}"]) for j in JOINTS] == s.reset_error
         if s.status == "completed":
-            assert [float(row[f"next_kp_{j}"]) for j in (1, 2, 3)] == list(store.profile(run, s.iteration).kp)
+            assert [float(row[f"next_kp_{j}"]) for j in JOINTS] == list(store.profile(run, s.iteration).kp)
         else:
-            assert row["next_kp_1"] == "" and row["reason"] == "overrun"
+            assert row["next_kp_q1"] == "" and row["reason"] == "overrun"
 
     for i in (1, 2, 3):
         with open(out / f"it{i}_signals.csv", newline="") as f:
             reader = csv.reader(f)
             header = next(reader)
             table = np.array([[float(x) for x in r] for r in reader])
-        assert header == ["t"] + [f"{name}{j}" for name in SIGNAL_NAMES for j in (1, 2, 3)]
+        assert header == ["t"] + [f"{name}_{j}" for name in SIGNAL_NAMES for j in JOINTS]
         sig = store.signals(run, i)
         assert table.shape == (12 if i == 1 else N, 1 + 3 * len(SIGNAL_NAMES))
         assert np.array_equal(table[:, 0], np.arange(table.shape[0]) * TS)
@@ -99,7 +101,7 @@ def test_csv_matches_the_store(stored, tmp_path) -> None:
     for i in (0, 2, 3):
         with open(out / f"profile_{i}.csv", newline="") as f:
             reader = csv.reader(f)
-            assert next(reader) == ["t", "H1", "H2", "H3"]
+            assert next(reader) == ["t", "H_q1", "H_q2", "H_d3"]
             table = np.array([[float(x) for x in r] for r in reader])
         assert np.array_equal(table[:, 1:], store.profile(run, i).feedforward)
 
@@ -142,7 +144,7 @@ def test_npz_into_a_folder_and_empty_run(stored, tmp_path) -> None:
     with np.load(path, allow_pickle=False) as npz:
         assert npz["iteration"].shape == (0,) and npz["max_abs_error"].shape == (0, NAX)
     written = export_run(store, 2, "csv", tmp_path / "empty")
-    assert [p.name for p in written] == ["config.toml", "iterations.csv"]
+    assert [p.name for p in written] == ["config.toml", "descriptor.json", "iterations.csv"]
     assert (tmp_path / "empty" / "iterations.csv").read_text().count("\n") == 1  # header only
 
 
@@ -161,7 +163,7 @@ def test_export_errors(stored, tmp_path) -> None:
 def test_pass_aborted_before_its_first_sample(tmp_path) -> None:
     """What the session stores when a pass aborts at once: metrics None, signals with 0 rows."""
     with Store(tmp_path / "s.sqlite") as store:
-        run = store.create_run("railc", "sim", NAX, TS, N, "")
+        run = store.create_run(descriptor("railc", "sim", NAX, TS, N), "")
         dead = IterationSummary(0, "railc", "aborted", [None] * 3, [None] * 3, [None] * 3, [0] * 3,
                                 [30.0] * 3, [1.0] * 3, reason="reset failed")
         store.commit_iteration(run, dead, None, {name: np.zeros((0, NAX)) for name in SIGNAL_NAMES})
@@ -173,5 +175,5 @@ def test_pass_aborted_before_its_first_sample(tmp_path) -> None:
         export_run(store, run, "csv", tmp_path / "c")
         with open(tmp_path / "c" / "iterations.csv", newline="") as f:
             (row,) = csv.DictReader(f)
-        assert row["max_abs_error_1"] == "" and row["reason"] == "reset failed" and row["saturated_samples_3"] == "0"
-        assert (tmp_path / "c" / "it0_signals.csv").read_text().splitlines()[0].startswith("t,q1,q2,q3,qdot1")
+        assert row["max_abs_error_q1"] == "" and row["reason"] == "reset failed" and row["saturated_samples_d3"] == "0"
+        assert (tmp_path / "c" / "it0_signals.csv").read_text().splitlines()[0].startswith("t,q_q1,q_q2,q_d3,qdot_q1")

@@ -4,6 +4,7 @@ format carries the run's config, files are readable by others, long exports repo
 from __future__ import annotations
 
 import csv
+import json
 import os
 import stat
 
@@ -52,12 +53,15 @@ def test_mcap_reads_back_with_the_mcap_reader(stored, tmp_path) -> None:  # noqa
         assert topics == {"/railc/q", "/railc/qdot", "/railc/q_d", "/railc/e", "/railc/tau", "/railc/H", "/railc/log"}
         passes = [m.metadata for m in reader.iter_metadata() if m.name == "railc-hil.pass"]
         (meta,) = [m.metadata for m in reader.iter_metadata() if m.name == "railc-hil.run"]
-        (config,) = list(reader.iter_attachments())
+        attachments = {a.name: a for a in reader.iter_attachments()}
         messages = {}
         for _schema, channel, message, decoded in reader.iter_decoded_messages():
             messages.setdefault(channel.topic, []).append((message.log_time, decoded))
     assert meta["run_id"] == str(run) and float(meta["sample_time"]) == TS
-    assert config.name == "config.toml" and config.data.decode() == CONFIG
+    assert attachments["config.toml"].data.decode() == CONFIG
+    descriptor = json.loads(attachments["descriptor.json"].data)
+    assert [j["name"] for j in descriptor["joints"]] == ["q1", "q2", "d3"] == json.loads(meta["joints"])
+    assert json.loads(meta["position_units"]) == ["rad", "rad", "m"] and meta["command_mode"] == "torque"
     assert [p["iteration"] for p in passes] == ["0", "1", "2", "3"]
     assert [p["status"] for p in passes] == ["completed", "aborted", "completed", "completed"]
     assert passes[1]["reason"] == "overrun" and passes[1]["samples"] == "12" and passes[0]["samples"] == "0"
@@ -75,7 +79,7 @@ def test_mcap_reads_back_with_the_mcap_reader(stored, tmp_path) -> None:  # noqa
             rows = got[offset: offset + len(expected)]
             values = np.array([[getattr(j, field) for j in d.joints] for _, d in rows])
             assert values.tobytes() == expected.tobytes(), (name, iteration)  # bit for bit
-            assert [d.joints[2].name for _, d in rows[:1]] == ["joint3"]
+            assert [j.name for j in rows[0][1].joints] == ["q1", "q2", "d3"]  # the run's joints, by name
             times = [t for t, _ in rows]
             assert times[0] == starts[iteration] and np.all(np.diff(times) == round(TS * 1e9))
             assert rows[0][1].timestamp.ToNanoseconds() == times[0]
@@ -100,6 +104,11 @@ def test_hdf5_reads_back_with_h5py(stored, tmp_path) -> None:  # noqa: F811
         assert sorted(h5["profiles"]) == ["it0", "it2", "it3"]  # nothing learned from the aborted pass
         assert h5["profiles/it2/feedforward"][()].tobytes() == store.profile(run, 2).feedforward.tobytes()
         assert h5["profiles/it2/kp"][()].tolist() == list(store.profile(run, 2).kp)
+        assert list(h5.attrs["joint_names"]) == ["q1", "q2", "d3"] and h5.attrs["command_mode"] == "torque"
+        assert list(h5["passes/it1/q"].attrs["columns"]) == ["q1", "q2", "d3"]
+        assert list(h5["passes/it1/q"].attrs["units"]) == ["rad", "rad", "m"]
+        assert list(h5["passes/it1/tau"].attrs["units"]) == ["N·m", "N·m", "N"]
+        assert json.loads(h5["descriptor_json"][()])["joints"][2]["kind"] == "prismatic"
 
 
 def test_every_format_has_the_config_and_mode_0644(stored, tmp_path, umask_022) -> None:  # noqa: F811

@@ -39,12 +39,16 @@ def decoder(channel: dict):
     return cls.FromString
 
 
-def test_a_websocket_client_subscribes_and_decodes_every_topic(tmp_path) -> None:
+@pytest.mark.parametrize(("arm", "joints"), [("sim.toml", ["q1", "q2", "d3"]),
+                                             ("scara-4joint.toml", ["shoulder", "elbow", "quill", "wrist"])])
+def test_a_websocket_client_subscribes_and_decodes_every_topic(tmp_path, arm, joints) -> None:
+    """Every topic of the de-icing arm and of a four-joint SCARA, each joint named as its run's
+    descriptor names it, in JointStates and in H's Grid fields."""
     with router() as endpoint, watcher(endpoint) as session:
         stop, ports = threading.Event(), []
         bridge = threading.Thread(target=serve, args=(session, "127.0.0.1", 0, stop, ports.append), daemon=True)
         bridge.start()
-        config = robot_config(tmp_path, "r1", endpoint, sample_rate=100.0)
+        config = robot_config(tmp_path, "r1", endpoint, config=arm, sample_rate=100.0)
         telemetry = tm.start_telemetry(config)
         try:
             assert wait_for(lambda: bool(ports))
@@ -100,7 +104,7 @@ def test_a_websocket_client_subscribes_and_decodes_every_topic(tmp_path) -> None
                           ("command", (("effort", "tau"),))):
         messages = got[f"/r1/arm/{topic}"]
         assert len(messages) == len(expected["q"]), topic  # every sample, nothing lost on loopback
-        assert [j.name for j in messages[0].joints] == ["q1", "q2", "q3"]
+        assert [j.name for j in messages[0].joints] == joints  # the run's joints, by name
         for attribute, signal in fields:
             values = np.array([[getattr(j, attribute) for j in m.joints] for m in messages])
             assert np.array_equal(values, expected[signal]), (topic, attribute)
@@ -109,8 +113,9 @@ def test_a_websocket_client_subscribes_and_decodes_every_topic(tmp_path) -> None
     grids = got["/r1/arm/H"]
     for grid, profile in zip(grids, profiles):
         assert grid.data == profile.feedforward.astype("<f8").tobytes()  # the profile's bytes, unchanged
-        assert grid.column_count == 500 and grid.cell_stride == 24 and abs(grid.cell_size.x - 1e-3) < 1e-15
-        assert [f.name for f in grid.fields] == ["h1", "h2", "h3"] and [f.offset for f in grid.fields] == [0, 8, 16]
+        assert grid.column_count == 500 and grid.cell_stride == 8 * len(joints) and abs(grid.cell_size.x - 1e-3) < 1e-15
+        assert [f.name for f in grid.fields] == joints
+        assert [f.offset for f in grid.fields] == [8 * j for j in range(len(joints))]
     assert [json.dumps(m, separators=(",", ":")).encode() for m in got["/r1/arm/pass"]] == [
         tm.iteration_payload(run.run_id, s) for s in run.summaries]
     logs = [m.message for m in got["/r1/arm/log"]]

@@ -18,6 +18,7 @@ import zenoh
 from railc_hil.app.history_server import ReadOnlyStore, serve
 from railc_hil.data.store import Store, StoreError
 from railc_hil.telemetry import publisher as tm
+from tests.descriptors import descriptor
 from tests.fleet_rig import robot_config, router, watcher
 from tests.test_telemetry_zenoh import Received, run_passes, wait_for
 
@@ -51,7 +52,8 @@ def fleet_run(tmp_path_factory):
         try:
             assert wait_for(lambda: telemetry.subscribed)
             run = run_passes(config, telemetry, 3)
-            assert wait_for(lambda: len([k for k, _, _ in live.messages if "/run/" in k]) == 6)
+            # run/1 (its descriptor), and per pass run/1/iteration/i and run/1/profile/i
+            assert wait_for(lambda: len([k for k, _, _ in live.messages if "/run/" in k]) == 7)
         finally:
             telemetry.close()
         yield config, run, live, endpoint, session
@@ -61,7 +63,8 @@ def test_each_pass_has_its_own_key_with_the_latest_value_bytes(fleet_run) -> Non
     _, run, live, _, _ = fleet_run
     keys = [k for k, _, _ in live.messages if "/run/" in k]
     r = run.run_id
-    assert keys == [f"{PREFIX}/run/{r}/{kind}/{i}" for i in range(3) for kind in ("iteration", "profile")]
+    assert keys == [f"{PREFIX}/run/{r}",  # the run, with its descriptor, when it starts
+                    *(f"{PREFIX}/run/{r}/{kind}/{i}" for i in range(3) for kind in ("iteration", "profile"))]
     by_key = {k: (p, a) for k, p, a in live.messages}
     latest_iterations = [p for k, p, _ in live.messages if k == f"{PREFIX}/iteration"]
     assert [by_key[f"{PREFIX}/run/{r}/iteration/{i}"][0] for i in range(3)] == latest_iterations
@@ -103,11 +106,11 @@ def test_the_read_only_store_never_creates_or_writes(tmp_path) -> None:
     assert not missing.parent.exists()
     path = tmp_path / "s.sqlite"
     with Store(path) as store:
-        store.create_run("railc", "sim", 3, 1e-3, 10, "")
+        store.create_run(descriptor("railc", "sim", 3, 1e-3, 10), "")
     with ReadOnlyStore(path) as store:
         assert [r.id for r in store.runs()] == [1]
         with pytest.raises(Exception, match="readonly"):
-            store.create_run("railc", "sim", 3, 1e-3, 10, "")
+            store.create_run(descriptor("railc", "sim", 3, 1e-3, 10), "")
     (tmp_path / "junk.sqlite").write_bytes(b"not a database at all, just bytes" * 10)
     with pytest.raises(StoreError, match="not a railc-hil store"):
         ReadOnlyStore(tmp_path / "junk.sqlite")

@@ -1,6 +1,7 @@
 """`railc-hil monitor --fleet`: one line per arm, alerts first, and nothing a peer sends reaches
-the terminal as a control character; used as a person would, in tmux, with two robots (one of
-them faulting) and an impostor publishing escape sequences through a router."""
+the terminal as a control character; used as a person would, in tmux, with two robots (a
+four-joint SCARA, and a de-icing arm that faults) and an impostor publishing escape sequences
+through a router."""
 
 from __future__ import annotations
 
@@ -11,13 +12,16 @@ import sys
 import threading
 import time
 import unicodedata
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from railc_hil.hal.description import Joint
 from railc_hil.telemetry import publisher as tm
 from railc_hil.telemetry.fleet_monitor import fleet_lines, render_fleet
 from railc_hil.telemetry.monitor import MonitorState, printable
+from tests.descriptors import descriptor
 from tests.fleet_rig import robot_config, router, watcher
 from tests.test_telemetry_zenoh import run_passes, wait_for
 
@@ -56,8 +60,23 @@ def test_one_line_per_arm_alerts_first_then_gone() -> None:
     z, m, a = lines
     assert z.split()[1:4] == ["aborted", "1", "1"] and z.endswith("1  run 1 pass 1 aborted: drive fault")
     assert m.split()[1] == "GONE(running)"
-    assert a.split()[1:7] == ["running", "1", "3", "1.00e-01", "6.67e-03", "3.33e-02"]  # the newest pass's max|e|
-    assert a.split()[7] == "█▄▁"  # 0.3, 0.15, 0.1 on a log scale
+    assert a.split()[1:5] == ["running", "1", "3", "█▄▁"]  # the trend: 0.3, 0.15, 0.1 on a log scale
+    # the newest pass's max|e| per joint, j1..jn while the run's descriptor has not come
+    assert a.split()[5:11] == ["j1", "1.00e-01", "j2", "6.67e-03", "j3", "3.33e-02"]
+
+
+def test_arms_of_other_joints_share_the_screen_each_by_its_joints_names() -> None:
+    scara = replace(descriptor(n_axes=4), joints=(Joint("shoulder"), Joint("elbow"), Joint("quill", "prismatic"),
+                                                  Joint("wrist")))
+    four = {"iteration": 0, "status": "completed", "reason": None, "max_abs_error": [0.1, 0.2, 0.003, 0.4],
+            "rms_error": [0.1] * 4}
+    state = fed(("alive", "s", "arm", True), ("status", "s", "arm", status("running", 0)),
+                ("run", "s", "arm", (1, scara)), ("iteration", "s", "arm", {"run_id": 1, "summary": four}),
+                ("alive", "d", "arm", True), ("status", "d", "arm", status("running", 0)),
+                ("run", "d", "arm", (1, descriptor())), ("iteration", "d", "arm", {"run_id": 1, "summary": summary(0)}))
+    _, d, s = fleet_lines(state)
+    assert s.split()[5:] == ["shoulder", "1.00e-01", "elbow", "2.00e-01", "quill", "3.00e-03", "wrist", "4.00e-01"]
+    assert d.split()[5:] == ["q1", "3.00e-01", "q2", "2.00e-02", "d3", "1.00e-01"]
 
 
 def test_nothing_a_peer_sends_becomes_a_control_character() -> None:
@@ -98,13 +117,13 @@ class Tmux:
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 def test_monitor_fleet_in_tmux_with_two_robots_and_an_impostor(tmp_path) -> None:
     with router() as endpoint:
-        configs = [robot_config(tmp_path, "r1", endpoint, mode="peer"),
+        configs = [robot_config(tmp_path, "r1", endpoint, mode="peer", config="scara-4joint.toml"),
                    robot_config(tmp_path, "r2", endpoint, mode="client", extra=FAULT)]
         robots = [tm.start_telemetry(c) for c in configs]
         done = tmp_path / "exit-status"
         command = (f"cd {ROOT} && {sys.executable} -m railc_hil.app.cli monitor --fleet --connect {endpoint};"
                    f" echo $? > {done}; sleep 60")
-        pane = Tmux(tmp_path, command)
+        pane = Tmux(tmp_path, command, width=200)  # four joints' errors and an alert on one line
         try:
             assert wait_for(lambda: all(t.subscribed for t in robots), 30)  # the monitor has subscribed
             threads = [threading.Thread(target=run_passes, args=(c, t, 3)) for c, t in zip(configs, robots)]
@@ -130,7 +149,9 @@ def test_monitor_fleet_in_tmux_with_two_robots_and_an_impostor(tmp_path) -> None
             assert arms[0].split()[:4] == ["r2/arm", "aborted", "1", "1"]
             assert arms[0].endswith("run 1 pass 1 aborted: drive fault (q2: DRIVE)"), arms[0]
             r1 = next(line for line in arms if line.startswith("r1/arm"))
-            assert r1.split()[1:4] == ["stopped", "1", "3"] and len(r1.split()[7]) == 3  # three passes' trend
+            assert r1.split()[1:4] == ["stopped", "1", "3"] and len(r1.split()[4]) == 3  # three passes' trend
+            assert r1.split()[5::2] == ["shoulder", "elbow", "quill", "wrist"], r1  # the four-joint arm's, by name
+            assert arms[0].split()[5::2][:3] == ["q1", "q2", "d3"], arms[0]
             assert any(line.startswith("ev\ufffd[2Jil/arm") for line in arms), screen  # shown, defused
             assert pane.tmux("display-message", "-p", "-t", "fleet", "#{pane_title}").strip() != "owned"
             pane.tmux("send-keys", "-t", "fleet", "C-c")

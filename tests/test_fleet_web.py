@@ -74,10 +74,13 @@ def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_pa
             assert "aborted" in r2_text and "pass 1 aborted: drive fault (q2: DRIVE)" in r2_text
             assert browser.eval("document.getElementById('count').textContent") == "2 arms, 1 with alerts, 0 gone"
 
-            # a pass ends: the card's pass number, its chart and the log of drawn passes change
-            before = browser.eval(f"{card('r1/arm')}.querySelector('.passes').toDataURL()")
-            where = browser.eval(f"{card('r1/arm')}.querySelector('.where').textContent")
-            browser.wait_for("window.railcDrawn.some(d => d.key === 'r1/arm' && d.iteration === 1)", 10)
+            # a pass ends: the card's pass number, its chart and the log of drawn passes change (read
+            # in one go: on a loaded machine the next pass may have ended during the screenshot)
+            before, where, newest = browser.eval(
+                f"[{card('r1/arm')}.querySelector('.passes').toDataURL(), {card('r1/arm')}.querySelector('.where')"
+                ".textContent, Math.max(...window.railcDrawn.filter(d => d.key === 'r1/arm').map(d => d.iteration))]")
+            assert newest < 3, "r1's last pass was drawn before the page was read"
+            browser.wait_for(f"window.railcDrawn.some(d => d.key === 'r1/arm' && d.iteration === {newest + 1})", 10)
             assert browser.eval(f"{card('r1/arm')}.querySelector('.passes').toDataURL()") != before
             browser.wait_for(f"{card('r1/arm')}.querySelector('.where').textContent !== {json.dumps(where)}", 5)
             r1.join(60)
@@ -134,3 +137,39 @@ def test_the_server_refuses_what_it_does_not_serve(tmp_path) -> None:
             server.server_close()
     with pytest.raises(Exception, match="is not HOST:PORT"):
         parse_listen("8080")
+
+
+def test_a_four_joint_arm_is_drawn_and_tabled_by_its_joints_names(tmp_path, chromium) -> None:
+    """A SCARA's card and history page: a series per joint, named and in its unit as its run's
+    descriptor has them, and a max and an RMS column per joint in the history table."""
+    folder = shots(tmp_path)
+    joints = ["shoulder", "elbow", "quill", "wrist"]
+    with router() as endpoint, watcher(endpoint) as session:
+        server = WebView(("127.0.0.1", 0), session)
+        serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True)
+        serving.start()
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        config = robot_config(tmp_path, "s1", endpoint, config="scara-4joint.toml")
+        robot = tm.start_telemetry(config)
+        browser = Browser(chromium)
+        try:
+            browser.open(url + "/")
+            browser.wait_for("document.getElementById('link').textContent === 'live'")
+            assert wait_for(lambda: robot.subscribed)
+            run_passes(config, robot, 2)
+            browser.wait_for("window.railcDrawn.filter(d => d.key === 's1/arm').length === 2", 20)
+            browser.wait_for(f"{card('s1/arm')}.querySelector('.state').textContent === 'stopped'", 10)
+            browser.screenshot(folder / "fleet-scara.png")
+            browser.open(url + "/arm.html?robot=s1&arm=arm")
+            browser.wait_for("document.querySelectorAll('#table tbody tr').length === 2")
+            header = browser.eval("[...document.querySelectorAll('#table thead th')].map(th => th.textContent)")
+            assert header == ["pass", "status", *(f"max |e| {j}" for j in joints), *(f"rms e {j}" for j in joints),
+                              "reason"]
+            cells = browser.eval("[...document.querySelectorAll('#table tbody tr')][1].innerText").split("\t")
+            assert cells[:2] == ["1", "completed"] and all(float(c) > 0 for c in cells[2:2 + 2 * len(joints)])
+            browser.screenshot(folder / "arm-scara.png")
+        finally:
+            browser.close()
+            robot.close()
+            server.shutdown()
+            server.server_close()

@@ -13,6 +13,7 @@ from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.store import Store
 from railc_hil.telemetry.history_limits import QUERY_COST, LimitExceeded, ReplyBudget, bounded
 from railc_hil.telemetry.publisher import HistoryServer
+from tests.descriptors import descriptor
 from tests.test_telemetry_zenoh import free_port
 
 PREFIX = "railc/@v1/deicer/arm"
@@ -49,7 +50,7 @@ def served(tmp_path):
     """A store with one run of 300 passes behind a history queryable, and a client of it."""
     path = tmp_path / "s.sqlite"
     with Store(path) as store:
-        run = store.create_run("railc", "sim", 3, 0.001, 10, "")
+        run = store.create_run(descriptor("railc", "sim", 3, 0.001, 10), "")
         for i in range(300):
             summary = IterationSummary(i, "railc", "aborted", [None] * 3, [None] * 3, [None] * 3, [0] * 3, [30.0] * 3,
                                        [30.0] * 3, reason="x" * 200)

@@ -235,7 +235,7 @@ def csv_text(rows: int = N, header: str = "t,q1,q2,q3", extra=lambda t: []) -> s
     (csv_text(header="t,q1,q2,q3,q2").replace("\n", ",0\n").replace("q2,0\n", "q2\n", 1).encode(),
      "column q2 appears more than once"),
     (csv_text(header="t,q1,q2,q3,qdot1", extra=lambda t: [2 * np.cos(2 * t)]).encode(),
-     "has qdot1 but not every qdot1..qdot3"),
+     "has qdot1 but not every one of qdot1, qdot2, qdot3"),
     (csv_text(header="t,q1,q2,q3,speed", extra=lambda t: [0.0]).encode(), "unknown column 'speed'"),
 ])
 def test_bad_csv_references(tmp_path, run_cli, cfg_text, body, message) -> None:
@@ -415,7 +415,7 @@ def test_a_cut_short_member_has_its_own_message(tmp_path, run_cli, cfg_text) -> 
 @pytest.mark.parametrize(("reference", "message"), [
     ("amplitude = [5.0, 1.0, 1.0]", "q_d of q1 is 3.5"),  # 5 sin 2t first passes 3.5 at 0.388 s
     ("omega = [2.0, 25.0, 2.0]", "qdot_d of q2 is -20.3354 at t = 0.038 s, below -safety.velocity_max[1] = -20"),
-    ("offset = [0.0, 0.0, -2.5]", "q_d of q3 is -2.5 at t = 0 s, below safety.position_min[2] = -2 (the reset's"),
+    ("offset = [0.0, 0.0, -2.5]", "q_d of d3 is -2.5 at t = 0 s, below safety.position_min[2] = -2 (the reset's"),
 ])
 def test_a_reference_outside_the_safety_limits_is_refused(tmp_path, run_cli, cfg_text, reference, message) -> None:
     key = reference.split(" =")[0]

@@ -17,6 +17,7 @@ from railc_hil.control.noilc import NoilcSettings, NoilcSolution
 from railc_hil.data.store import Store
 from railc_hil.report.table1 import PAPER
 from tests.conftest import CONFIGS, shipped
+from tests.descriptors import descriptor
 
 PAPER_ROW = np.array(PAPER["railc"][15])  # the paper's RAILC errors at iteration 15
 
@@ -183,7 +184,7 @@ def test_guard_gain_is_stored_and_resumed(tmp_path) -> None:
     ref = make_reference(config)
     law = make_law(config, ref.n_samples)
     with Store(config.store.path) as store:
-        run_id = store.create_run(law.name, "sim", 3, ref.sample_time, ref.n_samples, text)
+        run_id = store.create_run(descriptor(law.name, "sim", 3, ref.sample_time, ref.n_samples), text)
         summaries = make_session(config, ref, law, store, run_id).run(4)
         assert any("alpha 3 -> 1.5" in (s.guard or "") for s in summaries)
         assert store.last_completed(run_id).learning_gain == law.alpha == 1.5

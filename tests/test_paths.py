@@ -12,6 +12,7 @@ import pytest
 from railc_hil.app.config import load_config, parse_config
 from railc_hil.data.store import Store, StoreError
 from tests.conftest import CONFIGS
+from tests.descriptors import descriptor
 from tests.test_cli import railc
 
 OPTIONS = """
@@ -97,11 +98,11 @@ def test_read_only_store_is_never_created(tmp_path) -> None:
         Store(missing, read_only=True)
     assert not (tmp_path / "no").exists()
     with Store(tmp_path / "s.sqlite") as store:
-        store.create_run("railc", "sim", 3, 1e-3, 10, "")
+        store.create_run(descriptor("railc", "sim", 3, 1e-3, 10), "")
     with Store(tmp_path / "s.sqlite", read_only=True) as store:
         assert [r.id for r in store.runs()] == [1]
         with pytest.raises(sqlite3.OperationalError, match="readonly"):
-            store.create_run("railc", "sim", 3, 1e-3, 10, "")
+            store.create_run(descriptor("railc", "sim", 3, 1e-3, 10), "")
 
 
 def test_runs_from_another_folder_finds_the_store_and_never_makes_one(tmp_path, short_config_text) -> None:

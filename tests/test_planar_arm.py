@@ -85,7 +85,8 @@ def test_the_planar_arm_runs_through_the_same_cli_and_store(tmp_path, name) -> N
     assert [len(r["max_abs_error"]) for r in rows] == [2] * 4
     assert rows[-1]["max_abs_error"][0] < rows[0]["max_abs_error"][0] / 5  # it learns
     header = next(line for line in done.stderr.splitlines() if line.lstrip().startswith("it"))
-    assert "max|e2|" in header and "max|e3|" not in header  # the table has the robot's two joints
+    assert header.split()[1:3] == ["max|e_shoulder|", "max|e_elbow|"]  # the table has the robot's two joints
+    assert "max|e_d3|" not in header and "max|e_q3|" not in header
     with Store(store) as opened:
         (run,) = opened.runs()
         assert run.n_axes == 2 and run.iterations == 4

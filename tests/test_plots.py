@@ -11,7 +11,7 @@ from railc_hil.app.config import parse_config
 from railc_hil.app.plotting import plot_spec
 from railc_hil.data.store import Store, StoreError
 from railc_hil.report import plots, run_plots
-from railc_hil.report.units import command_unit
+from tests.descriptors import descriptor
 from tests.test_cli import railc
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -44,15 +44,16 @@ def drawn(monkeypatch):
 
 def test_units_onset_log_scales_and_h(stored, drawn, tmp_path) -> None:
     cfg, store = stored
-    spec = plot_spec(parse_config(cfg.read_text()), "torque")
-    assert spec.kinds == ("revolute", "revolute", "prismatic") and spec.onset == 5
+    spec = plot_spec(parse_config(cfg.read_text()))
+    assert spec.onset == 5
     with store:
         made = run_plots.plot_run(store, 1, tmp_path / "plots", spec)
     assert [p.name for p in made] == ["max-error.png", "tracking.png", "error.png", "feedforward.png"]
     units = ["[rad]", "[rad]", "[m]"]
     for name, (_fig, axes) in drawn.items():
-        for ax, unit in zip(axes, units if name != "feedforward.png" else ["[N·m]", "[N·m]", "[N]"]):
-            assert ax.get_ylabel().endswith(unit), (name, ax.get_ylabel())
+        for ax, joint, unit in zip(axes, ("q1", "q2", "d3"),
+                                   units if name != "feedforward.png" else ["[N·m]", "[N·m]", "[N]"]):
+            assert joint in ax.get_ylabel() and ax.get_ylabel().endswith(unit), (name, ax.get_ylabel())
             assert ax.get_xlabel() in ("iteration", "t [s]")
     trend = drawn["max-error.png"][1][0]
     assert trend.get_yscale() == "log"
@@ -68,15 +69,15 @@ def test_units_onset_log_scales_and_h(stored, drawn, tmp_path) -> None:
 
 
 def test_velocity_mode_and_unknown_mode_units() -> None:
-    assert command_unit("revolute", "velocity") == "rad/s" and command_unit("prismatic", "velocity") == "m/s"
-    assert command_unit("prismatic", None) == "N or m/s"
+    assert descriptor(command_mode="velocity").command_units == ("rad/s", "rad/s", "m/s")
+    assert descriptor(command_mode="torque").command_units == ("N·m", "N·m", "N")
+    assert descriptor(command_mode=None).command_units[2] == "N or m/s"  # not recorded: both, honestly
 
 
 def test_overlay_has_a_line_per_run(stored, drawn, tmp_path) -> None:
     cfg, store = stored
     with store:
-        path = run_plots.plot_comparison(store, [1, 2], tmp_path / "plots", plot_spec(parse_config(cfg.read_text()),
-                                                                                      "torque"))
+        path = run_plots.plot_comparison(store, [1, 2], tmp_path / "plots", plot_spec(parse_config(cfg.read_text())))
     assert path.parent.name == "compare-1-2"
     _fig, axes = drawn["max-error.png"]
     assert [line.get_label() for line in axes[0].get_lines()][:2] == ["run 1, railc", "run 2, railc"]
@@ -118,4 +119,4 @@ def test_a_run_with_no_kept_signals_still_plots_its_trend(tmp_path, short_config
     assert line.endswith("run-1/max-error.png") and Path(line.removeprefix("plots: ")).read_bytes()[:8] == PNG
     with pytest.raises(StoreError, match="keeps full-rate signals of no pass"), \
             Store(tmp_path / "var" / "railc-hil.sqlite", read_only=True) as store:
-        run_plots.plot_run(store, 1, tmp_path / "plots", run_plots.PlotSpec(("revolute",) * 3), [0])
+        run_plots.plot_run(store, 1, tmp_path / "plots", run_plots.PlotSpec(), [0])

@@ -94,12 +94,13 @@ def test_the_bar_shows_in_a_terminal_and_the_log_file_stays_plain(terminal, tmp_
     log = (tmp_path / "log.txt").read_text()
     assert CONTROL.search(log) is None, repr(log[:200])
     lines = log.splitlines()
-    assert lines[0].startswith("run 1: law railc") and lines[1].split()[:2] == ["it", "max|e1|"]
-    assert [int(line.split()[0]) for line in lines[2:10]] == list(range(8)) and len(lines) == 10
+    assert lines[0].startswith("run 1: law railc") and lines[1].startswith("errors in q1 rad, q2 rad, d3 m")
+    assert lines[2].split()[:2] == ["it", "max|e_q1|"]
+    assert [int(line.split()[0]) for line in lines[3:11]] == list(range(8)) and len(lines) == 11
 
 
 def test_quiet_prints_neither_table_nor_bar(terminal, tmp_path) -> None:
     run, cfg = terminal
     screens, last = run(f"run --config {cfg} --iterations 8 --quiet")
     assert "EXIT=0" in last
-    assert not any(BAR.search(screen) or "max|e1|" in screen for screen in screens)
+    assert not any(BAR.search(screen) or "max|e_q1|" in screen for screen in screens)

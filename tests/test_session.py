@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import json
+import signal
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +24,10 @@ from railc_hil.control.laws import LawState
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.store import SIGNAL_NAMES, Store
-from railc_hil.hal.axes import Phase
+from railc_hil.hal.axes import BackendUnavailable, Phase
 from railc_hil.runtime.session import Session
 from tests.conftest import CONFIGS, var_beside
+from tests.descriptors import descriptor
 from tests.test_cli import railc
 
 FULL_DURATION = "duration = 6.283185307179586"
@@ -107,8 +109,8 @@ def make_rig(config: Config, folder: Path) -> Rig:
     reference = make_reference(config)
     law = make_law(config, reference.n_samples)
     store = Store(folder / "store.sqlite")
-    run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
-                              reference.n_samples, "[test]\n")
+    run_id = store.create_run(descriptor(law.name, config.backend.name, reference.n_axes, reference.sample_time,
+                                         reference.n_samples), "[test]\n")
     rig = Rig(None, store, run_id)  # type: ignore[arg-type]
     rig.session = make_session(config, reference, law, store, run_id, rig.on_pass)
     return rig
@@ -242,6 +244,39 @@ def test_gc_is_frozen_and_disabled_during_a_pass_and_back_after(tmp_path) -> Non
     assert len(seen) == 2 * reference.n_samples // 50
     assert all(not enabled and frozen > 0 for enabled, frozen in seen)
     assert gc.isenabled() and gc.get_freeze_count() == frozen_before
+
+
+def test_the_signal_handlers_of_before_are_back_after_the_session(tmp_path) -> None:
+    """stop_on_signals answers SIGTERM / SIGINT with this session's stop request while it runs;
+    after it (and after a backend that cannot be opened), the process's own handlers again."""
+    config = experiment(0.3)
+    reference = make_reference(config)
+
+    def mine(signum, frame) -> None: ...
+
+    before = {s: signal.signal(s, mine) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        session = make_session(config, reference, make_law(config, reference.n_samples))
+        session.stop_on_signals()
+        during = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+        assert mine not in during.values()
+        signal.raise_signal(signal.SIGTERM)  # the session's handler: a stop request, not the process's
+        assert session.supervisor.stop_reason == "stopped by SIGTERM"
+        session.run(1)
+        assert signal.getsignal(signal.SIGTERM) is mine and signal.getsignal(signal.SIGINT) is mine
+        broken = make_session(config, reference, make_law(config, reference.n_samples))
+
+        def refuse() -> None:
+            raise OSError("no such port")
+
+        broken.axes.open = refuse
+        broken.stop_on_signals()
+        with pytest.raises(BackendUnavailable, match="no such port"):
+            broken.run(1)
+        assert signal.getsignal(signal.SIGTERM) is mine and signal.getsignal(signal.SIGINT) is mine
+    finally:
+        for signum, handler in before.items():
+            signal.signal(signum, handler)
 
 
 def lose_the_port_in_pass_one(rig: Rig) -> None:

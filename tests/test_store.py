@@ -13,6 +13,7 @@ import pytest
 from railc_hil.data import store as store_module
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.store import SCHEMA, SCHEMA_VERSION, SIGNAL_NAMES, Store, StoredProfile, StoreError
+from tests.descriptors import descriptor
 
 N, NAX = 50, 3
 
@@ -33,13 +34,13 @@ def signals(rng: np.random.Generator, rows: int = N) -> dict[str, np.ndarray]:
 
 
 def new_run(store: Store, **kw: object) -> int:
-    return store.create_run("railc", "sim", NAX, 0.001, N, "[run]\n", **kw)
+    return store.create_run(descriptor("railc", "sim", NAX, 0.001, N), "[run]\n", **kw)
 
 
 def test_round_trip_is_bit_exact(tmp_path) -> None:
     rng = np.random.default_rng(1)
     with Store(tmp_path / "s.sqlite") as store:
-        run = store.create_run("railc", "sim", 3, 0.001, 50, "[run]\n")
+        run = store.create_run(descriptor("railc", "sim", 3, 0.001, 50), "[run]\n")
         stored = [profile(run, i, rng) for i in range(3)]
         for i, p in enumerate(stored):
             store.commit_iteration(run, summary(i), p)
@@ -55,7 +56,7 @@ def test_round_trip_is_bit_exact(tmp_path) -> None:
 def test_wal_mode_and_version(tmp_path) -> None:
     with Store(tmp_path / "s.sqlite") as store:
         assert store.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 4
+        assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 5
         assert store.integrity_check() == "ok"
 
 

@@ -18,6 +18,7 @@ from railc_hil.data import run_owner
 from railc_hil.data import store as store_module
 from railc_hil.data.store import SCHEMA_V1, SCHEMA_VERSION, Store, StoreError
 from railc_hil.data.store_identity import APPLICATION_ID, MAGIC
+from tests.descriptors import descriptor
 
 
 def fingerprint(folder: Path) -> dict[str, str]:
@@ -130,14 +131,14 @@ def test_a_store_another_process_holds_locked_is_a_clear_error(tmp_path) -> None
 # -- class 8: stale runs -----------------------------------------------------------------------
 
 def new_run(store: Store) -> int:
-    return store.create_run("railc", "sim", 3, 0.001, 10, "")
+    return store.create_run(descriptor("railc", "sim", 3, 0.001, 10), "")
 
 
 def test_a_run_of_a_process_that_died_becomes_interrupted(tmp_path) -> None:
     path = tmp_path / "s.sqlite"
     Store(path).close()
-    code = ("import sys; from railc_hil.data.store import Store; s = Store(sys.argv[1]);"
-            " print(s.create_run('railc', 'sim', 3, 0.001, 10, '')); import os; os._exit(0)")  # no status set
+    code = ("import sys; from railc_hil.data.store import Store; from tests.descriptors import descriptor;"
+            " s = Store(sys.argv[1]); print(s.create_run(descriptor(), '')); import os; os._exit(0)")  # no status set
     done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True,
                           cwd=Path(__file__).resolve().parents[1])
     run_id = int(done.stdout)

@@ -9,6 +9,7 @@ from railc_hil.app.config import parse_config
 from railc_hil.app.daemon import DAEMON_SIGNAL_RETENTION, bounded_retention
 from railc_hil.data.store import SIGNAL_NAMES, Store, StoredProfile, StoreError
 from railc_hil.data.store_maintenance import file_size, prune, vacuum
+from tests.descriptors import descriptor
 from tests.test_cli import railc
 from tests.test_export import NAX, TS, summary
 
@@ -17,7 +18,7 @@ N = 2000  # samples per pass: 48 kB per signal, so sizes are visible
 
 def fill(store: Store, passes: int, aborted: tuple[int, ...] = ()) -> int:
     rng = np.random.default_rng(passes)
-    run = store.create_run("railc", "sim", NAX, TS, N, "")
+    run = store.create_run(descriptor("railc", "sim", NAX, TS, N), "")
     for i in range(passes):
         status = "aborted" if i in aborted else "completed"
         profile = None if i in aborted else StoredProfile(run, i, (30.0,) * 3, (30.0,) * 3, TS, rng.normal(size=(N, 3)))

@@ -21,7 +21,8 @@ from railc_hil.app import cli
 from railc_hil.app.sweep import sweep
 from railc_hil.app.sweep_spec import parse_assignment, scenarios
 from railc_hil.data.store import SCHEMA_VERSION, Store
-from tests.conftest import ROOT
+from tests.conftest import ROOT, shipped
+from tests.descriptors import descriptor
 from tests.test_store import make_v1_file
 
 GRID = ["learning.alpha=0.4,1.2", "plant.scenario.mass_scale=[0.8,0.8,0.8],[1.2,1.2,1.2]"]
@@ -99,9 +100,35 @@ def test_a_sweep_is_stored_tabled_and_drawn(config, capsys):
     folder = config.parent / "plots" / "sweep-1"
     with (folder / "sweep.csv").open() as f:
         table = list(csv.DictReader(f))
-    assert [float(r["final max|e1|"]) for r in table] == pytest.approx([f[0] for f in finals], rel=1e-3)
-    assert all(f"{float(r['final max|e2|']):.3e}" in out for r in table)
+    assert [float(r["final max|e| q1 [rad]"]) for r in table] == pytest.approx([f[0] for f in finals], rel=1e-3)
+    assert all(f"{float(r['final max|e| d3 [m]']):.3e}" in out for r in table)
     assert plt.imread(folder / "final-error.png").shape[:2] == (418, 1430)
+
+
+@pytest.mark.parametrize(("name", "values", "joints"), [
+    ("planar-2link.toml", "gains.kp=20,30", {"shoulder": "rad", "elbow": "rad"}),
+    ("scara-4joint.toml", "learning.alpha=0.5,0.8", {"shoulder": "rad", "elbow": "rad", "quill": "m", "wrist": "rad"}),
+])
+def test_a_sweep_of_an_arm_of_other_joints_tables_and_draws_its_own(tmp_path, name, values, joints):
+    """`railc-hil sweep --config configs/planar-2link.toml --set gains.kp=20,30 --iterations 1
+    --workers 1` as typed (it printed a third joint's column and died on an IndexError drawing
+    three panels), and a four-joint arm's: each joint's column and panel, by name and unit, exit 0."""
+    config = tmp_path / name
+    config.write_text(shipped(name))
+    done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "sweep", "--config", str(config), "--set",
+                           values, "--iterations", "1", "--workers", "1"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    columns = [f"final max|e| {joint} [{unit}]" for joint, unit in joints.items()]
+    with (tmp_path / "var/plots/sweep-1/sweep.csv").open() as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    assert reader.fieldnames == ["run", values.split("=")[0], "status", "passes", *columns]
+    assert [r["status"] for r in rows] == ["completed"] * 2
+    assert all(np.isfinite(float(r[c])) for r in rows for c in columns)
+    assert all(c in done.stdout for c in columns) and "e3" not in done.stdout
+    image = plt.imread(tmp_path / "var/plots/sweep-1/final-error.png")
+    assert abs(image.shape[1] - 1430 * max(3, len(joints)) / 3) <= 1  # a panel's width per joint, three at least
 
 
 def test_schema_3_migrates_an_old_store_and_records_sweeps(tmp_path):
@@ -111,7 +138,8 @@ def test_schema_3_migrates_an_old_store_and_records_sweeps(tmp_path):
         assert store.schema_version() == SCHEMA_VERSION and store.integrity_check() == "ok"
         assert store.run_info(1).id == 1 and store.db.execute("SELECT sweep_id FROM runs").fetchall() == [(None,)]
         sweep_id = store.create_sweep("[run]\n", {"set": ["learning.alpha=1,2"]})
-        run = store.create_run("railc", "sim", 3, 1e-3, 10, "[run]\n", sweep_id=sweep_id, overrides={"a": [1.0]})
+        run = store.create_run(descriptor("railc", "sim", 3, 1e-3, 10), "[run]\n", sweep_id=sweep_id,
+                               overrides={"a": [1.0]})
         ((info, values),) = store.sweep_runs(sweep_id)
         assert (info.id, values) == (run, {"a": [1.0]})
     with pytest.raises(sqlite3.IntegrityError), sqlite3.connect(path) as raw:

@@ -19,6 +19,7 @@ from railc_hil.data.store import StoredProfile
 from railc_hil.telemetry import publisher as tm
 from railc_hil.telemetry.monitor import MonitorState, render, sparkline, split_key
 from tests.conftest import CONFIGS
+from tests.descriptors import descriptor
 
 
 def summary(i: int, status: str = "completed", reason: str | None = None) -> IterationSummary:
@@ -65,8 +66,8 @@ def test_sample_every(rate, ts, every) -> None:
 def test_profile_message_round_trip_is_exact_and_documented() -> None:
     rng = np.random.default_rng(7)
     ff = rng.normal(size=(500, 3))
-    profile = StoredProfile(4, 9, (30.0, 31.0, 32.0), (29.0, 28.0, 27.0), 1e-3, ff)
-    payload, attachment = tm.profile_message(profile)
+    profile = StoredProfile(4, 9, (30.0, 31.0, 32.0), (29.0, 28.0, 27.0), 1e-3, ff, learning_gain=0.4)
+    payload, attachment = tm.profile_message(profile, descriptor(n_samples=500))
     assert payload == ff.astype("<f8").tobytes()  # raw C-order little-endian float64
     meta = json.loads(attachment)
     assert meta["dtype"] == "<f8" and meta["shape"] == [500, 3] and meta["order"] == "C"
@@ -74,13 +75,23 @@ def test_profile_message_round_trip_is_exact_and_documented() -> None:
     import hashlib
 
     assert meta["sha256"] == hashlib.sha256(b"<f8" + b"[500, 3]" + payload).hexdigest()
-    back = tm.decode_profile(payload, attachment)
+    back, run = tm.decode_profile(payload, attachment)
     assert back.feedforward.tobytes() == ff.tobytes()
     assert (back.run_id, back.iteration, back.kp, back.kd, back.sample_time) == (4, 9, profile.kp, profile.kd, 1e-3)
+    assert back.learning_gain == meta["learning_gain"] == 0.4  # the guard's or the law's gain travels with it
+    assert run == descriptor(n_samples=500) and [j["name"] for j in meta["descriptor"]["joints"]] == ["q1", "q2", "d3"]
+
+
+def test_a_profile_whose_descriptor_has_other_joints_is_refused() -> None:
+    payload, attachment = tm.profile_message(StoredProfile(1, 0, (1.0,) * 3, (1.0,) * 3, 1e-3, np.ones((4, 3))),
+                                             descriptor(n_axes=4))
+    with pytest.raises(tm.TelemetryError, match="3 columns, its descriptor 4 joints"):
+        tm.decode_profile(payload, attachment)
 
 
 def test_a_damaged_profile_is_refused() -> None:
-    payload, attachment = tm.profile_message(StoredProfile(1, 0, (1.0,), (1.0,), 1e-3, np.ones((4, 1))))
+    payload, attachment = tm.profile_message(StoredProfile(1, 0, (1.0,), (1.0,), 1e-3, np.ones((4, 1))),
+                                             descriptor(n_axes=1))
     flipped = bytearray(payload)
     flipped[3] ^= 0x01
     with pytest.raises(tm.TelemetryError, match="fails its checksum"):
@@ -142,7 +153,7 @@ def test_telemetry_section_defaults_off_and_validates() -> None:
 def test_disabled_telemetry_opens_nothing_and_hooks_nothing() -> None:
     telemetry = tm.start_telemetry(parse_config((CONFIGS / "sim.toml").read_text()))
     assert isinstance(telemetry, tm.TelemetryOff)
-    hooks = telemetry.session_hooks(1, None, 1e-3)
+    hooks = telemetry.session_hooks(None, None)
     assert hooks.on_sample is None and hooks.on_status is None  # the loop does not even call them
 
 

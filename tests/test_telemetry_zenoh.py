@@ -13,22 +13,26 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
 import zenoh
 
 from railc_hil.app import cli
-from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config, parse_config
+from railc_hil.app.run_descriptor import describe_run
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import read_profile
 from railc_hil.data.store import Store, StoredProfile
 from railc_hil.telemetry import publisher as tm
-from tests.conftest import CONFIGS, var_beside
+from tests.conftest import CONFIGS, shipped, var_beside
+from tests.descriptors import descriptor, run_info
 
 PREFIX = "railc/@v1/deicer/arm"
 
@@ -55,14 +59,18 @@ def block_timeout(microseconds: int) -> dict:
 
 
 def experiment(tmp_path: Path, zenoh_config: Path | None, duration: float = 0.5, extra: str = "",
-               **telemetry: object) -> Config:
-    text = (CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", f"duration = {duration}")
-    text = text.replace('path = "../var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"')
-    settings = {"enabled": True, **telemetry}
+               config: str = "sim.toml", **telemetry: object) -> Config:
+    """Shipped ``config`` (effective, so copies elsewhere need not find what it extends) with
+    telemetry on, passes of ``duration`` s, its store in ``tmp_path`` and ``extra`` TOML merged in."""
+    data = tomllib.loads(shipped(config))
+    data["timing"]["duration"] = duration
+    data["store"]["path"] = str(tmp_path / "store.sqlite")
+    data["telemetry"] = {**data["telemetry"], "enabled": True, **telemetry}
     if zenoh_config is not None:
-        settings["zenoh_config"] = str(zenoh_config)
-    lines = "\n".join(f"{k} = {json.dumps(v)}" for k, v in settings.items())
-    return parse_config(f"{text}\n{extra}\n[telemetry]\n{lines}\n", "test.toml", tmp_path)
+        data["telemetry"]["zenoh_config"] = str(zenoh_config)
+    for section, table in tomllib.loads(extra).items():
+        data[section] = {**data.get(section, {}), **table}
+    return parse_config(tomli_w.dumps(data), "test.toml", tmp_path)
 
 
 def wait_for(condition: Callable[[], bool], timeout: float = 10.0) -> bool:
@@ -100,11 +108,14 @@ class Run:
 
 
 def run_passes(config: Config, telemetry: tm.Telemetry | tm.TelemetryOff, iterations: int) -> Run:
+    """A recorded run as `railc-hil run` wires it to telemetry (its descriptor, the session's
+    hooks); ``learned`` is the law's own profile after each completed pass."""
     reference = make_reference(config)
     law = make_law(config, reference.n_samples)
     with Store(config.store.path) as store:
-        run_id = store.create_run(law.name, "sim", 3, reference.sample_time, reference.n_samples, "")
-        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
+        axes = create_backend(config)
+        run_id = store.create_run(describe_run(config, reference, law, axes.command_mode), "")
+        hooks = telemetry.session_hooks(store.run_info(run_id), law)
         learned: dict[int, bytes] = {}
 
         def on_pass(summary: IterationSummary, signals) -> None:
@@ -113,7 +124,7 @@ def run_passes(config: Config, telemetry: tm.Telemetry | tm.TelemetryOff, iterat
             hooks.on_pass(summary, signals)
 
         session = make_session(config, reference, law, store, run_id, on_pass, on_sample=hooks.on_sample,
-                               on_status=hooks.on_status)
+                               on_status=hooks.on_status, axes=axes, on_profile=hooks.on_profile)
         return Run(run_id, session.run(iterations), learned)
 
 
@@ -175,7 +186,10 @@ def test_summaries_and_profiles_arrive_byte_exact_and_in_order(watched) -> None:
         assert payload == watched.run.learned[i] == profiles[i].feedforward.tobytes()
         assert meta["shape"] == [500, 3] and meta["sample_time"] == 1e-3
         assert meta["kp"] == list(profiles[i].kp) and meta["kd"] == list(profiles[i].kd)
-        assert tm.decode_profile(payload, attachment).feedforward.tobytes() == payload
+        back, run = tm.decode_profile(payload, attachment)
+        assert back.feedforward.tobytes() == payload  # what the store keeps, the learning gain too:
+        assert (back.kp, back.kd, back.learning_gain) == (profiles[i].kp, profiles[i].kd, profiles[i].learning_gain)
+        assert run.joint_names == ("q1", "q2", "d3") and meta["learning_gain"] == profiles[i].learning_gain
 
 
 def test_status_is_published_on_each_change(watched) -> None:
@@ -226,7 +240,7 @@ def test_a_late_joiner_gets_the_history(watched) -> None:
         assert one.ok.attachment.to_bytes() == watched.live.on("profile")[0][1]
         (latest,) = get(f"{PREFIX}/history/latest/profile")
         assert str(latest.ok.key_expr) == f"{PREFIX}/history/latest/profile"
-        assert tm.decode_profile(latest.ok.payload.to_bytes(), latest.ok.attachment.to_bytes()).iteration == 1
+        assert tm.decode_profile(latest.ok.payload.to_bytes(), latest.ok.attachment.to_bytes())[0].iteration == 1
 
         (info,) = get(f"{PREFIX}/history/run/*")
         assert json.loads(info.ok.payload.to_bytes())["iterations"] == 3
@@ -366,9 +380,11 @@ def stall_publisher(telemetry: tm.Telemetry, relay: StallingRelay) -> int:
     held in Zenoh (Zenoh sometimes takes a few into buffers of its own first); the number of
     events left queued behind the one in flight."""
     relay.reading.clear()
-    hooks = telemetry.session_hooks(99, BigLaw(), 1e-3)
+    law = BigLaw()
+    hooks = telemetry.session_hooks(run_info(99, descriptor(n_samples=law.feedforward.shape[0])), law)
     for i in range(20):
         hooks.on_pass(completed(i), None)
+        hooks.on_profile(StoredProfile(99, i, law.kp, law.kd, 1e-3, law.feedforward))
         time.sleep(0.2)
         left = len(telemetry.events)
         if left:
@@ -403,9 +419,9 @@ def test_a_blocked_subscriber_changes_nothing_in_the_run(tmp_path) -> None:
         (run,) = result
         assert [s.to_json() for s in run.summaries] == [s.to_json() for s in baseline.summaries]  # timing too
         assert run.learned == baseline.learned
-        # idle, 2 x (resetting, running, summary, profile, idle), stopped: queued, none sent, none lost
+        # the run, idle, 2 x (resetting, running, summary, profile, idle), stopped: queued, none sent, none lost
         time.sleep(0.3)
-        assert len(telemetry.events) == left + 12 and telemetry.events.dropped == 0
+        assert len(telemetry.events) == left + 13 and telemetry.events.dropped == 0
         assert telemetry.samples.dropped == 2 * 2000 - 64  # the loop's samples: the newest 64 kept
 
         relay.reading.set()  # reading again: the backlog arrives, summaries and profiles complete
@@ -554,7 +570,8 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     config = cli_config(tmp_path, port, True)
-    config.write_text(config.read_text() + "[service]\npasses = 3\nperiod = 0.8\n")
+    # passes 4 s apart: `fetch-profile`, a process of its own, starts within the run on a loaded machine
+    config.write_text(config.read_text() + "[service]\npasses = 3\nperiod = 4.0\n")
 
     def railc(*args: str) -> subprocess.Popen:
         return subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", *args], cwd=tmp_path, text=True,
@@ -603,7 +620,8 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
     out = "".join(lines)
     for i in range(3):
         assert f"deicer/arm run 1: {i:4d}  " in out
-    assert out.count("deicer/arm run 1: ") == 3  # live or from history, each pass once
+    assert out.count("deicer/arm run 1: joints q1 [rad], q2 [rad], d3 [m]; law railc") == 1  # its descriptor
+    assert out.count("deicer/arm run 1: ") == 4  # and live or from history, each pass once
     assert "deicer/arm: stopped run 1 pass 3" in out and "deicer/arm: GONE" in out
 
     profile = read_profile(tmp_path / "learned.npz")
@@ -615,3 +633,43 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
                              cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert resumed.returncode == 0, resumed.stderr
     assert f"continuing at iteration {profile.iteration + 1}" in resumed.stdout
+
+
+def test_fetch_profile_then_run_profile_keeps_the_guards_reduced_gain(tmp_path, monkeypatch) -> None:
+    """The profile leaves the session once: when the divergence guard halves alpha, the profile
+    the session commits carries the halved gain, telemetry's history serves that very profile,
+    `fetch-profile` saves it and `run --profile` starts from it at the reduced gain, not at the
+    config's alpha = 3 (a profile rebuilt from the law for telemetry lost it)."""
+    monkeypatch.chdir(tmp_path)
+    port = free_port()
+    zfile = zenoh_file(tmp_path / "z.json5", listen=[f"tcp/127.0.0.1:{port}"])
+    data = tomllib.loads(shipped("guard-demo.toml"))  # with room to diverge, as test_guard's: growth trips it
+    data["timing"]["duration"] = 1.0
+    data["safety"].update(position_min=[-50.0] * 3, position_max=[50.0] * 3, following_error_max=[50.0] * 3,
+                          velocity_max=[500.0] * 3)
+    data["limits"]["command"] = [1e4] * 3
+    data["learning"]["guard"]["recover_aborts"] = False
+    data["output"]["plots"] = False
+    data["telemetry"] = {**data["telemetry"], "enabled": True, "zenoh_config": zfile.name}
+    path = tmp_path / "guard.toml"
+    path.write_text(tomli_w.dumps(data))
+    config = parse_config(path.read_text(), str(path), tmp_path)
+    telemetry = tm.start_telemetry(config)
+    try:
+        assert isinstance(telemetry, tm.Telemetry)
+        run = run_passes(config, telemetry, 4)
+        assert any("alpha 3 -> 1.5" in (s.guard or "") for s in run.summaries), [s.guard for s in run.summaries]
+        assert cli.main(["fetch-profile", "--connect", f"tcp/127.0.0.1:{port}", "-o", "learned.npz"]) == 0
+    finally:
+        telemetry.close()
+    fetched = read_profile(tmp_path / "learned.npz")
+    with Store(config.store.path) as store:
+        committed = store.profile(run.run_id, fetched.iteration)
+        assert fetched.iteration == store.last_completed(run.run_id).iteration == 3
+    assert fetched.feedforward.tobytes() == committed.feedforward.tobytes()
+    assert fetched.learning_gain == committed.learning_gain == 1.5
+    assert cli.main(["run", "--config", str(path), "--profile", "learned.npz", "--iterations", "5"]) == 0
+    with Store(config.store.path) as store:
+        (resumed,) = [r for r in store.runs() if r.id != run.run_id]
+        assert resumed.descriptor.law.learning_gain == 1.5  # the law started at the fetched gain
+        assert store.profile(resumed.id, 4).learning_gain == 1.5

@@ -52,13 +52,14 @@ def _section(spec: ArmSpec) -> type[ArmSection]:
     hints = typing.get_type_hints(spec.parameters, include_extras=True)
     parameters: dict[str, Any] = {f.name: (Annotated[hints[f.name], Field(allow_inf_nan=False)], f.default)
                                   for f in dataclasses.fields(spec.parameters)}
-    friction = create_model(f"{title}Friction", __base__=FrictionSection,
+    friction = create_model(f"{title}Friction", __base__=FrictionSection, __module__=__name__,
                             viscous=(list[NonNegative], list(spec.friction.viscous)),
                             coulomb=(list[NonNegative], list(spec.friction.coulomb)))
-    section = create_model(f"{title}Section", __base__=ArmSection,
+    section = create_model(f"{title}Section", __base__=ArmSection, __module__=__name__,
                            __doc__=f"[model] kind = {spec.name!r}: railc_hil.models entry {spec.name!r}",
                            kind=(Literal[spec.name], spec.name), friction=(friction, friction()), **parameters)
     section.spec = spec
+    globals().update({friction.__name__: friction, section.__name__: section})  # so that they pickle (sweep)
     return section
 
 

@@ -35,7 +35,7 @@ from railc_hil.model.sampled import SampledArm, ServoArm
 from railc_hil.runtime.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.runtime.realtime import prepare_process
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
-from railc_hil.runtime.session import OnPass, OnStatus, Recorder, Rig, Session, SessionHooks
+from railc_hil.runtime.session import OnPass, OnProfile, OnStatus, Recorder, Rig, Session, SessionHooks
 
 
 def make_reference(config: Config) -> trajectory.Reference:
@@ -45,7 +45,8 @@ def make_reference(config: Config) -> trajectory.Reference:
     if isinstance(ref, StepReference):
         return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
     assert isinstance(ref, CsvReference)
-    return trajectory.from_csv(ref.path, ts, config.n_joints, limits_check.max_samples(config.n_joints))
+    return trajectory.from_csv(ref.path, ts, config.n_joints, limits_check.max_samples(config.n_joints),
+                               [j.name for j in config.joints])
 
 
 def make_schedule(config: Config) -> GainSchedule:
@@ -229,14 +230,16 @@ def make_session(
     on_sample: SampleHook | None = None,
     on_status: OnStatus | None = None,
     axes: AxisGroup | None = None,
+    on_profile: OnProfile | None = None,
 ) -> Session:
     """A session of the configured rig around a law and a reference, recording into ``store``
-    under ``run_id`` when both are given; ``on_sample`` and ``on_status`` are telemetry's hooks."""
+    under ``run_id`` when both are given; ``on_sample``, ``on_status`` and ``on_profile`` are
+    telemetry's hooks."""
     recorder = Recorder(store, run_id, config.store.signal_retention) if store is not None and run_id is not None \
         else None
     rig = make_rig(config, axes)
     check_command_mode(config, reference, rig.axes)
-    return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive), recorder,
+    return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive, on_profile), recorder,
                    make_guard(config))
 
 

@@ -46,7 +46,7 @@ def main(argv: list[str]) -> int:
     os.nice(NICENESS)
     job = json.loads(argv[0])
     given = job["spec"]
-    spec = PlotSpec(tuple(given["kinds"]), given["command_mode"], given["onset"])
+    spec = PlotSpec(given["onset"])
     with Store(Path(job["store"]), read_only=True) as store:
         plot_run(store, job["run"], Path(job["plots_dir"]), spec)
     sys.stdout.flush()

@@ -64,7 +64,7 @@ def execute(
     if config.output.plots and any(s.status == "completed" for s in outcome.summaries):
         from railc_hil.app.plotting import plot_spec
 
-        spec = plot_spec(config, outcome.command_mode)
+        spec = plot_spec(config)
         if plots_in_background:
             from railc_hil.app import background_plots
 
@@ -125,7 +125,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         results[law] = outcome.summaries
         outcomes.append(outcome)
     print("\nTable I, max |e_j| (paper vs ours; see docs/table1.md for why they differ)", file=human)
-    print(table1.format_table(results), file=human)
+    print(table1.format_table(results, outcomes[-1].descriptor), file=human)
     if config.output.plots:
         from railc_hil.app.plotting import plot_spec
         from railc_hil.data.store import Store
@@ -133,7 +133,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
         with Store(config.store.path, read_only=True) as store:
             path = plot_comparison(store, [o.run_id for o in outcomes], config.output.plots_dir,
-                                   plot_spec(config, outcomes[-1].command_mode))
+                                   plot_spec(config))
         if not args.quiet:
             print(f"plot: {path}", file=human)
     return 0
@@ -141,7 +141,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from railc_hil.app.config import load_config
-    from railc_hil.app.plotting import backend_command_mode, ensure_plots_dir, plot_spec, stored_config
+    from railc_hil.app.plotting import ensure_plots_dir, plot_spec, stored_config
     from railc_hil.data.store import Store
 
     config = load_config(args.config)
@@ -149,7 +149,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     with Store(config.store.path, read_only=True) as store:
         store.run_info(args.run)  # "no run N" before anything else
         run_config = stored_config(store, args.run, args.config, config)
-    spec = plot_spec(run_config, backend_command_mode(run_config))
+    spec = plot_spec(run_config)
     for path in write_plots(config, args.run, spec, args.passes):
         print(path)
     return 0
@@ -185,7 +185,6 @@ def cmd_gain_bound(args: argparse.Namespace) -> int:
 
 def cmd_runs(args: argparse.Namespace) -> int:
     import json
-    from dataclasses import asdict
 
     from railc_hil.app.config import load_config
     from railc_hil.data.store import Store
@@ -195,14 +194,17 @@ def cmd_runs(args: argparse.Namespace) -> int:
         runs = store.runs()
     if args.json:
         for r in runs:
-            info = asdict(r)
+            info = r.to_json()
             print(json.dumps({"run_id": info.pop("id"), **info}))
         return 0
-    print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
-          f"{'status':<11} {'from':>4}  reason")
+    joints = {r.id: ",".join(r.descriptor.joint_names) for r in runs}
+    width = max([len("joints"), *map(len, joints.values())])
+    print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<14} {'backend':<8} {'Ts':>7} {'passes':>6}  "
+          f"{'status':<11} {'from':>4}  {'joints':<{width}}  reason")
     for r in runs:
-        print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<10} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
-              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  {r.reason or ''}")
+        print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<14} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
+              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  "
+              f"{joints[r.id]:<{width}}  {r.reason or ''}")
     return 0
 
 

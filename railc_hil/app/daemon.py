@@ -16,10 +16,10 @@ from railc_hil.app.journal import configure_logging
 from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
 from railc_hil.app.sd_notify import Notifier
 from railc_hil.control.laws import LearningLaw
-from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
+from railc_hil.data.store import RunInfo
 from railc_hil.runtime.session import EXIT_ABORTED, Session
 
 log = logging.getLogger("railc_hil.app.daemon")
@@ -37,10 +37,11 @@ class SystemdReporter(RunObserver):
     def __init__(self, config: Config, notifier: Notifier) -> None:
         self.config, self.notifier, self.run_id = config, notifier, 0
 
-    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
-        self.run_id = run_id
-        log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, self.config.backend.name,
-                 reference.sample_time, self.config.service.passes or "unlimited")
+    def started(self, run: RunInfo, law: LearningLaw, resumed: bool) -> None:
+        self.run_id, d = run.id, run.descriptor
+        log.info("run %d: law %s on backend %s (%s mode), joints %s, Ts %g s, %s passes", run.id, d.law.name,
+                 d.backend, d.command_mode, ", ".join(d.joint_names), d.sample_time,
+                 self.config.service.passes or "unlimited")
 
     def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
         self.notifier.status(f"run {self.run_id}: pass {summary.iteration} {summary.status}")

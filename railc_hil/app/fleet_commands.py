@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from railc_hil.telemetry.commands import zenoh_config_option, zenoh_options
 from railc_hil.web.listen import parse_listen
 
 
@@ -28,29 +29,21 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
     return run(args)
 
 
-def _zenoh_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", metavar="ENDPOINT",
-                   help="Zenoh endpoint of the router (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
-
-
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """``history-server``, ``web`` and ``foxglove``."""
     p = sub.add_parser("history-server", help="serve a robot's stored history read-only over Zenoh (daemon stopped)")
     p.add_argument("--config", type=Path, required=True, help="the robot's TOML config ([store], [telemetry])")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="Zenoh JSON5 config of this side (default: the config's telemetry.zenoh_config)")
+    zenoh_config_option(p, "default: the config's telemetry.zenoh_config")
     p.set_defaults(func=cmd_history_server)
 
     web = sub.add_parser("web", help="live web view of every arm (server-sent events from a Zenoh subscriber)")
     web.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8080), metavar="HOST:PORT",
                      help="where the page is served (default 127.0.0.1:8080)")
-    _zenoh_options(web)
+    zenoh_options(web, "router")
     web.set_defaults(func=cmd_web)
 
     fox = sub.add_parser("foxglove", help="bridge the fleet's telemetry to Foxglove (WebSocket, well-known schemas)")
     fox.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8765), metavar="HOST:PORT",
                      help="where Foxglove connects (default 127.0.0.1:8765)")
-    _zenoh_options(fox)
+    zenoh_options(fox, "router")
     fox.set_defaults(func=cmd_foxglove)

@@ -20,7 +20,7 @@ from urllib.parse import quote
 import zenoh
 
 from railc_hil.app.config import load_config
-from railc_hil.data.store import SCHEMA_VERSION, Store, StoreError
+from railc_hil.data.store import Store, StoreError
 from railc_hil.telemetry.publisher import (
     TelemetryError,
     arm_prefix,
@@ -33,7 +33,8 @@ from railc_hil.telemetry.publisher import (
 
 class ReadOnlyStore(Store):
     """A Store opened with SQLite's ``mode=ro``: reads only, never creates the file, the
-    schema or a migration. A store of another schema version is refused (say which)."""
+    schema or a migration. A store of a schema version a read-only opening cannot read as it is
+    is refused (say which; Store._check_schema)."""
 
     def __init__(self, path: Path) -> None:  # replaces Store.__init__, which creates and migrates
         self.path = Path(path)
@@ -41,14 +42,13 @@ class ReadOnlyStore(Store):
             raise StoreError(f"{self.path}: no store there (the history server never creates one)")
         self.db = sqlite3.connect(f"file:{quote(str(self.path.resolve()))}?mode=ro", uri=True, isolation_level=None)
         try:
-            version = self.schema_version()
+            self._check_schema()
         except sqlite3.Error as exc:
             self.db.close()
             raise StoreError(f"{self.path}: not a railc-hil store ({exc})") from exc
-        if version != SCHEMA_VERSION:
+        except StoreError:
             self.db.close()
-            raise StoreError(f"{self.path}: schema version {version}, this railc-hil reads {SCHEMA_VERSION} "
-                             "(run the daemon once to migrate it)")
+            raise
 
 
 def serve(session: zenoh.Session, robot: str, arm: str, store_path: Path, stop: threading.Event) -> None:

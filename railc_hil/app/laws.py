@@ -107,6 +107,6 @@ def _law_fields() -> dict[str, Any]:
     return fields
 
 
-LearningSection = create_model("LearningSection", __base__=LearningBase, __doc__=LearningBase.__doc__,
-                               **_law_fields())
+LearningSection = create_model("LearningSection", __base__=LearningBase, __module__=__name__,
+                               __doc__=LearningBase.__doc__, **_law_fields())
 PER_JOINT_PATHS = [("learning", *path) for path in per_joint_paths(LearningSection)]

@@ -30,17 +30,11 @@ BYTES_PER_SAMPLE_AXIS = 2048
 MAX_SAMPLE_AXES = MEMORY_BUDGET // BYTES_PER_SAMPLE_AXIS
 GAIN_CEILING = 1e150  # no physical gain is near it, and gain x any error the supervisor allows stays finite
 EXACT_PASSES = 10**6  # schedules are followed pass by pass up to this count, beyond it by their trend
-CSV_BYTES_PER_VALUE = 64  # generous: "-0.12345678901234567e-100," is 26
 
 
 def max_samples(n_axes: int) -> int:
     """The most samples per pass the memory budget allows for ``n_axes`` axes."""
     return MAX_SAMPLE_AXES // max(n_axes, 1)
-
-
-def max_csv_bytes(n_axes: int) -> int:
-    """The largest CSV reference read at all: max_samples rows of t and three values per axis."""
-    return max_samples(n_axes) * (1 + 3 * n_axes) * CSV_BYTES_PER_VALUE
 
 
 def size_problem(field: str, what: str, n_samples: float, n_axes: int) -> str | None:

@@ -1,5 +1,6 @@
-"""The config's side of a run's plots (railc_hil.report.run_plots): joint kinds, the disturbance
-onset and the command mode, for `run`, `compare` and `plot`."""
+"""The config's side of a run's plots (railc_hil.report.run_plots), for `run`, `compare` and
+`plot`: the disturbance onset (the joints, their units and the command mode are the run
+descriptor's, in the store)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import logging
 import os
 from pathlib import Path
 
-from railc_hil.app.assemble import create_backend
 from railc_hil.app.config import Config, ConfigError, parse_config
 from railc_hil.data.store import Store
 from railc_hil.report.run_plots import PlotSpec
@@ -15,12 +15,10 @@ from railc_hil.report.run_plots import PlotSpec
 log = logging.getLogger(__name__)
 
 
-def plot_spec(config: Config, command_mode: str | None) -> PlotSpec:
-    """The joints' kinds (the units), the command mode and the pass an emulated plant's disturbance
-    starts at (none without a [plant]: real drives)."""
+def plot_spec(config: Config) -> PlotSpec:
+    """The pass an emulated plant's disturbance starts at (none without a [plant]: real drives)."""
     d = config.plant.disturbance if config.plant is not None else None
-    onset = d.start_iteration if d is not None and d.enabled else None
-    return PlotSpec(tuple(j.kind for j in config.joints), command_mode, onset)
+    return PlotSpec(d.start_iteration if d is not None and d.enabled else None)
 
 
 def ensure_plots_dir(folder: Path) -> None:
@@ -34,16 +32,6 @@ def ensure_plots_dir(folder: Path) -> None:
         raise ConfigError([f"output.plots_dir = {folder}: cannot be made ({exc.strerror})"]) from exc
     if not os.access(folder, os.W_OK | os.X_OK):
         raise ConfigError([f"output.plots_dir = {folder}: not writable"])
-
-
-def backend_command_mode(config: Config) -> str | None:
-    """The command mode of the configured backend, which a stored run does not record: the backend
-    object is created and dropped, never opened (no bus, no port, no motion). None if it cannot be."""
-    try:
-        return create_backend(config).command_mode.value
-    except Exception as exc:  # a backend's own failure to be created: only the units of H are at stake
-        log.warning("plot: the backend cannot be created (%s); H is plotted without knowing its units", exc)
-        return None
 
 
 def stored_config(store: Store, run_id: int, config_file: Path, fallback: Config) -> Config:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config
+from railc_hil.app.run_descriptor import describe_run
 from railc_hil.app.start_checks import check_reference, starting_state
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
@@ -19,7 +20,7 @@ from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import read_profile
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
-from railc_hil.data.store import Store
+from railc_hil.data.store import RunInfo, Store
 from railc_hil.hal.axes import AxisGroup
 from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
@@ -47,7 +48,8 @@ class RunResult:
 class RunObserver:
     """What a command adds to the sequence; every method is optional."""
 
-    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None: ...
+    def started(self, run: RunInfo, law: LearningLaw, resumed: bool) -> None:
+        """The run is recorded (``run.descriptor`` says what it is); its session is about to start."""
 
     def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None: ...
 
@@ -77,10 +79,11 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
             source = f"run {plan.resume}" if plan.resume is not None else str(plan.profile)
             law.load_state(starting_state(config, reference, start, source, plan.passes))
         axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
-        run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
-                                  reference.n_samples, config_text, resumed_from=plan.resume)
+        run_id = store.create_run(describe_run(config, reference, law, axes.command_mode), config_text,
+                                  resumed_from=plan.resume)
         try:
-            session = _start(config, reference, law, store, run_id, telemetry, observer, axes, start is not None)
+            session = _start(config, reference, law, store, store.run_info(run_id), telemetry, observer, axes,
+                             start is not None)
         except KeyboardInterrupt:
             store.set_run_status(run_id, RunStatus.INTERRUPTED, "stopped by SIGINT during start-up, no drive enabled")
             raise
@@ -94,15 +97,16 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     return RunResult(run_id, status, reason)
 
 
-def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,
+def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run: RunInfo,
            telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup, resumed: bool) -> Session:
     """The session of a recorded run, wired to the observer, telemetry and the bus capture,
     stopping on signals."""
-    published = telemetry.session_hooks(run_id, law, reference.sample_time)
+    run_id = run.id
+    published = telemetry.session_hooks(run, law)
     capture = axes.capture
     if capture is not None:
         capture.name_after(run_id)
-    observer.started(run_id, law, reference, resumed)
+    observer.started(run, law, resumed)
 
     def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
         if capture is not None:
@@ -119,6 +123,6 @@ def _start(config: Config, reference: Reference, law: LearningLaw, store: Store,
 
     on_sample = combine(published.on_sample, observer.sample_hook(reference.sample_time))
     session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
-                           on_sample, on_status, axes=axes)
+                           on_sample, on_status, axes=axes, on_profile=published.on_profile)
     session.stop_on_signals()
     return session

@@ -12,21 +12,30 @@ from railc_hil.app.config import Config
 from railc_hil.app.progress import Progress
 from railc_hil.app.run_sequence import RunObserver
 from railc_hil.control.laws import LearningLaw
-from railc_hil.control.trajectory import Reference
+from railc_hil.data.descriptor import RunDescriptor
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import PassStatus, RunStatus
+from railc_hil.data.store import RunInfo
 from railc_hil.runtime.session import Session
 
 
-def _cells(values: list, fmt: str, width: int) -> str:
-    return " ".join(f"{x:{fmt}}" if x is not None else f"{'-':>{width}}" for x in values)
+def _cells(values: list, fmt: str, widths: list[int]) -> str:
+    return " ".join(f"{x:{w}{fmt}}" if x is not None else f"{'-':>{w}}" for x, w in zip(values, widths))
 
 
-def row(summary: IterationSummary) -> str:
-    e = _cells(summary.max_abs_error, "9.2e", 9)
-    r = _cells(summary.rms_error, "9.2e", 9)
-    tau = _cells(summary.peak_torque, "6.1f", 6)
+ERROR, RMS, PEAK = "max|e_{}|", "rms e_{}", "|u_{}|"  # the columns per joint, by its name
+
+
+def _widths(names: list[str], label: str, least: int) -> list[int]:
+    return [max(least, len(label.format(name))) for name in names]
+
+
+def row(summary: IterationSummary, names: list[str]) -> str:
+    """A pass: max and RMS error, peak |command| and saturated samples per joint (``header``'s columns)."""
+    e = _cells(summary.max_abs_error, ".2e", _widths(names, ERROR, 9))
+    r = _cells(summary.rms_error, ".2e", _widths(names, RMS, 9))
+    tau = _cells(summary.peak_torque, ".1f", _widths(names, PEAK, 6))
     sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
     line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
     if summary.status != PassStatus.COMPLETED:
@@ -34,14 +43,20 @@ def row(summary: IterationSummary) -> str:
     return line + (f"\n     {summary.guard}" if summary.guard else "")
 
 
-def header(n_joints: int) -> str:
-    """The table's header for n joints, aligned with ``row``."""
+def header(names: list[str]) -> str:
+    """The table's header, the joints by name, aligned with ``row``."""
 
-    def columns(label: str, width: int) -> str:
-        return " ".join(f"{label.format(j + 1):>{width}}" for j in range(n_joints))
+    def columns(label: str, least: int) -> str:
+        return " ".join(f"{label.format(n):>{w}}" for n, w in zip(names, _widths(names, label, least)))
 
-    sat = " ".join([f"{'sat':>4}", *[f"{'':>4}"] * (n_joints - 1)])
-    return f"{'it':>3}  {columns('max|e{}|', 9)}   {columns('rms e{}', 9)}   {columns('|tau{}|', 6)}   {sat}"
+    sat = " ".join([f"{'sat':>4}", *[f"{'':>4}"] * (len(names) - 1)])
+    return f"{'it':>3}  {columns(ERROR, 9)}   {columns(RMS, 9)}   {columns(PEAK, 6)}   {sat}"
+
+
+def units_line(descriptor: RunDescriptor) -> str:
+    """The table's units: each joint's error unit and the command's (what |u| is in)."""
+    errors = ", ".join(f"{n} {u}" for n, u in zip(descriptor.joint_names, descriptor.position_units))
+    return f"errors in {errors}; |u| (peak command) in {', '.join(descriptor.command_units)}; sat: samples at the limit"
 
 
 def json_line(run_id: int, summary: IterationSummary) -> str:
@@ -54,7 +69,7 @@ class RunOutcome:
     run_id: int = 0
     summaries: list[IterationSummary] = field(default_factory=list)
     status: RunStatus = RunStatus.COMPLETED
-    command_mode: str | None = None  # the backend's, once the run is over (the units of H)
+    descriptor: RunDescriptor | None = None  # the run's, once it is recorded
 
 
 class TablePrinter(RunObserver):
@@ -64,14 +79,16 @@ class TablePrinter(RunObserver):
     def __init__(self, config: Config, as_json: bool, human: TextIO, progress: Progress, quiet: bool = False) -> None:
         self.config, self.as_json, self.human, self.progress, self.quiet = config, as_json, human, progress, quiet
         self.outcome = RunOutcome()
+        self.names: list[str] = []  # the run's joints, once it started
 
-    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
-        self.outcome.run_id = run_id
-        self.progress.start(self.config.run.iterations, law.iteration, reference.n_samples)
+    def started(self, run: RunInfo, law: LearningLaw, resumed: bool) -> None:
+        d = run.descriptor
+        self.outcome.run_id, self.outcome.descriptor, self.names = run.id, d, list(d.joint_names)
+        self.progress.start(self.config.run.iterations, law.iteration, d.n_samples)
         start = f", continuing at iteration {law.iteration}" if resumed else ""
-        self._say(f"run {run_id}: law {self.config.learning.law}, backend {self.config.backend.name}, "
-                  f"Ts {reference.sample_time * 1e3:g} ms, {reference.n_samples} samples/pass{start}\n"
-                  + header(reference.n_axes))
+        self._say(f"run {run.id}: law {d.law.name}, backend {d.backend}, {d.command_mode} mode, "
+                  f"Ts {d.sample_time * 1e3:g} ms, {d.n_samples} samples/pass{start}\n{units_line(d)}\n"
+                  + header(self.names))
 
     def sample_hook(self, sample_time: float):
         return self.progress.sample_hook(sample_time)
@@ -82,11 +99,10 @@ class TablePrinter(RunObserver):
         if self.as_json:
             with self.progress.hidden():
                 print(json_line(self.outcome.run_id, summary), flush=True)
-        self._say(row(summary))
+        self._say(row(summary, self.names))
 
     def finished(self, session: Session) -> None:
         self.progress.finish()
-        self.outcome.command_mode = session.axes.command_mode.value
 
     def _say(self, text: str) -> None:
         if not self.quiet:

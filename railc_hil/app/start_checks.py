@@ -21,12 +21,6 @@ from railc_hil.control.trajectory import Reference, TrajectoryError
 from railc_hil.data.profile_file import ProfileError, check_profile_fits
 from railc_hil.data.store import StoredProfile
 
-AXIS_NAMES = ("q1", "q2", "q3")  # the CSV's column names; the README's joints 1..3
-
-
-def _name(j: int) -> str:
-    return AXIS_NAMES[j] if j < len(AXIS_NAMES) else f"q{j + 1}"
-
 
 def check_reference(config: Config, reference: Reference) -> None:
     """q_d inside [position_min, position_max] and |qdot_d| <= velocity_max at every sample
@@ -44,8 +38,9 @@ def check_reference(config: Config, reference: Reference) -> None:
             side, bound = ("below", f"safety.{limit}_min" if limit == "position" else f"-safety.{limit}_max") \
                 if x < lo[j] else ("above", f"safety.{limit}_max")
             edge = lo[j] if x < lo[j] else hi[j]
-            raise TrajectoryError(f"reference: {what} of {_name(j)} is {x:.6g} at t = {k * reference.sample_time:g} s,"
-                                 f" {side} {bound}[{j}] = {edge:g}" + (" (the reset's target)" if k == 0 else ""))
+            raise TrajectoryError(f"reference: {what} of {config.joints[j].name} is {x:.6g} at t = "
+                                 f"{k * reference.sample_time:g} s, {side} {bound}[{j}] = {edge:g}"
+                                 + (" (the reset's target)" if k == 0 else ""))
 
 
 def check_profile(config: Config, reference: Reference, profile: StoredProfile, source: str) -> None:
@@ -68,8 +63,8 @@ def check_profile(config: Config, reference: Reference, profile: StoredProfile, 
     over = np.flatnonzero(peak > limit)
     if over.size:
         j = int(over[0])
-        raise ProfileError(f"{source}: feed-forward of {_name(j)} reaches {peak[j]:.6g}, beyond limits.command[{j}] "
-                           f"= {limit[j]:g}: the actuator cannot give it")
+        raise ProfileError(f"{source}: feed-forward of {config.joints[j].name} reaches {peak[j]:.6g}, beyond "
+                           f"limits.command[{j}] = {limit[j]:g}: the actuator cannot give it")
 
 
 def starting_state(config: Config, reference: Reference, profile: StoredProfile, source: str,

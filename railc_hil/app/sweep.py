@@ -29,13 +29,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
-
 from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config, ConfigError, load_config
 from railc_hil.app.plotting import ensure_plots_dir
+from railc_hil.app.run_descriptor import describe_run
 from railc_hil.app.sweep_spec import SweepError, format_value, parse_assignment, scenario_config, scenarios, shown
 from railc_hil.control.trajectory import TrajectoryError
+from railc_hil.data.descriptor import RunDescriptor
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.store import Store, StoredProfile
 from railc_hil.hal.registry import BackendError
@@ -80,14 +80,11 @@ class Task:
 
 @dataclass(frozen=True)
 class ScenarioResult:
-    """What the store keeps of one scenario's run: each pass's summary with the profile learned
-    from it (None for an aborted pass), and the run's outcome."""
+    """What the store keeps of one scenario's run: its descriptor, each pass's summary with the
+    profile learned from it (None for an aborted pass), and the run's outcome."""
 
     index: int
-    law: str
-    n_axes: int
-    sample_time: float
-    n_samples: int
+    descriptor: RunDescriptor
     passes: list[tuple[IterationSummary, StoredProfile | None]]
     status: str
     reason: str | None
@@ -101,25 +98,24 @@ class ScenarioResult:
 
 def run_scenario(task: Task) -> ScenarioResult:
     """One scenario's passes through the session and loop of `railc-hil run`, without a store
-    (the parent process stores): the profile of a completed pass is the law's state after it,
-    as the session commits it."""
+    (the parent process stores): with each completed pass, the profile the session learned
+    from it, as it would have committed it."""
     config = task.config
     reference = make_reference(config)
     law = make_law(config, reference.n_samples)
     passes: list[tuple[IterationSummary, StoredProfile | None]] = []
 
     def on_pass(summary: IterationSummary, signals: object) -> None:
-        learned = None
-        if summary.status == "completed":
-            learned = StoredProfile(0, summary.iteration, law.kp, law.kd, reference.sample_time,
-                                    np.array(law.feedforward))
-        passes.append((summary, learned))
+        passes.append((summary, None))
 
-    session = make_session(config, reference, law, on_pass=on_pass)
+    def on_profile(profile: StoredProfile) -> None:  # after its pass's on_pass
+        passes[-1] = (passes[-1][0], profile)
+
+    session = make_session(config, reference, law, on_pass=on_pass, on_profile=on_profile)
+    descriptor = describe_run(config, reference, law, session.axes.command_mode)
     session.run(config.run.iterations)
     status, reason = session.outcome()
-    return ScenarioResult(task.index, law.name, reference.n_axes, reference.sample_time, reference.n_samples,
-                          passes, status, reason)
+    return ScenarioResult(task.index, descriptor, passes, status, reason)
 
 
 # -- executors ----------------------------------------------------------------------------------
@@ -156,11 +152,9 @@ def _gathered(client: Any, tasks: list[Task]) -> Iterator[ScenarioResult]:
 # -- storing and reporting ----------------------------------------------------------------------
 
 
-def record(store: Store, sweep_id: int, base_text: str, backend: str, overrides: dict[str, Any],
-           result: ScenarioResult) -> int:
+def record(store: Store, sweep_id: int, base_text: str, overrides: dict[str, Any], result: ScenarioResult) -> int:
     """One scenario as a run of the sweep, committed pass by pass as `railc-hil run` commits."""
-    run_id = store.create_run(result.law, backend, result.n_axes, result.sample_time, result.n_samples, base_text,
-                              sweep_id=sweep_id, overrides=overrides)
+    run_id = store.create_run(result.descriptor, base_text, sweep_id=sweep_id, overrides=overrides)
     for summary, learned in result.passes:
         store.commit_iteration(run_id, summary, None if learned is None else replace(learned, run_id=run_id))
     store.set_run_status(run_id, result.status, result.reason)
@@ -174,13 +168,15 @@ class Row:
     result: ScenarioResult
 
 
-def table_header(keys: list[str]) -> list[str]:
-    return ["run", *keys, "status", "passes", "final max|e1|", "final max|e2|", "final max|e3|"]
+def table_header(keys: list[str], descriptor: RunDescriptor) -> list[str]:
+    """The columns: the run, its swept values, its outcome, then each joint's final error by name."""
+    return ["run", *keys, "status", "passes",
+            *(f"final max|e| {n} [{u}]" for n, u in zip(descriptor.joint_names, descriptor.position_units))]
 
 
 def table_cells(row: Row) -> list[str]:
     error = row.result.final_error
-    errors = [f"{e:.3e}" for e in error] if error is not None else ["-"] * 3
+    errors = [f"{e:.3e}" for e in error] if error is not None else ["-"] * row.result.descriptor.n_joints
     return [str(row.run_id), *(format_value(v) for v in row.overrides.values()), row.result.status,
             str(len(row.result.passes)), *errors]
 
@@ -192,7 +188,7 @@ def print_row(cells: list[str], widths: list[int], out: TextIO) -> None:
 def write_csv(path: Path, keys: list[str], rows: list[Row]) -> Path:
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(table_header(keys))
+        writer.writerow(table_header(keys, rows[0].result.descriptor))
         writer.writerows(table_cells(r) for r in rows)
     return path
 
@@ -234,12 +230,14 @@ def sweep(config_path: Path, assignment_texts: list[str], iterations: int | None
         sweep_id = store.create_sweep(base_text, spec)
         print(f"sweep {sweep_id}: {len(tasks)} scenario(s) of {base.run.iterations} passes on {where}; "
               f"store {base.store.path}", file=out)
-        header = table_header(keys)
-        widths = [max(len(h), 9) for h in header]
-        print_row(header, widths, out)
+        widths: list[int] = []
         for task, result in zip(tasks, executor):
-            run_id = record(store, sweep_id, base_text, base.backend.name, values[task.index], result)
+            run_id = record(store, sweep_id, base_text, values[task.index], result)
             rows.append(Row(run_id, values[task.index], result))
+            if not widths:  # the header once the first run says what its joints are
+                header = table_header(keys, result.descriptor)
+                widths = [max(len(h), 9) for h in header]
+                print_row(header, widths, out)
             print_row(table_cells(rows[-1]), widths, out)
     if base.output.plots:
         from railc_hil.app.sweep_plot import final_error_map

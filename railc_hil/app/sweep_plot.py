@@ -25,7 +25,10 @@ from matplotlib.colors import LogNorm  # noqa: E402
 if TYPE_CHECKING:
     from railc_hil.app.sweep import Row
 
-JOINTS = ("q1 [rad]", "q2 [rad]", "d3 [m]")
+def _titles(rows: Sequence[Row]) -> list[str]:
+    """A panel title per joint, by name and unit (the scenarios of a sweep share their joints)."""
+    d = rows[0].result.descriptor
+    return [f"max |e_{n}| [{u}]" for n, u in zip(d.joint_names, d.position_units)]
 
 
 def _label(value: Any) -> str:
@@ -35,8 +38,8 @@ def _label(value: Any) -> str:
 
 
 def _errors(rows: Sequence[Row]) -> np.ndarray:
-    """(scenarios, 3) final errors, NaN where the last pass did not complete."""
-    return np.array([r.result.final_error or [np.nan] * 3 for r in rows], dtype=float)
+    """(scenarios, joints) final errors, NaN where the last pass did not complete."""
+    return np.array([r.result.final_error or [np.nan] * r.result.descriptor.n_joints for r in rows], dtype=float)
 
 
 def _norm(errors: np.ndarray) -> LogNorm:
@@ -49,7 +52,7 @@ def _grid(fig, axes, rows: Sequence[Row], keys: list[str], grid: dict[str, list]
     x_key, y_keys = keys[0], keys[1:]
     xs = grid[x_key]
     ys = list(itertools.product(*(grid[k] for k in y_keys)))  # [()] with one key
-    errors = _errors(rows)
+    errors, titles = _errors(rows), _titles(rows)
     cells = errors.T.reshape(errors.shape[1], len(xs), len(ys)).transpose(0, 2, 1)  # joint, y, x
     norm = _norm(errors)
     cmap = plt.get_cmap("viridis").with_extremes(bad="0.8")
@@ -63,7 +66,7 @@ def _grid(fig, axes, rows: Sequence[Row], keys: list[str], grid: dict[str, list]
         ax.set_xlabel(x_key)
         ax.set_yticks(range(len(ys)), [", ".join(_label(v) for v in combo) for combo in ys], fontsize=7)
         ax.set_ylabel(", ".join(y_keys))
-        ax.set_title(f"max |e{j + 1}|, {JOINTS[j]}", fontsize=9)
+        ax.set_title(titles[j], fontsize=9)
     fig.colorbar(image, ax=list(axes), shrink=0.9, label="final max |e_j|")
 
 
@@ -85,7 +88,7 @@ def _coordinates(rows: Sequence[Row], keys: list[str]) -> list[tuple[str, np.nda
 
 
 def _samples(fig, axes, rows: Sequence[Row], keys: list[str]) -> None:
-    errors = _errors(rows)
+    errors, titles = _errors(rows), _titles(rows)
     coords = _coordinates(rows, keys)
     if not coords:
         coords = [("scenario", np.arange(len(rows), dtype=float))]
@@ -93,7 +96,7 @@ def _samples(fig, axes, rows: Sequence[Row], keys: list[str]) -> None:
     for j, ax in enumerate(axes):
         ok = np.isfinite(errors[:, j])
         (x_name, x), *rest = coords
-        y_name, y = rest[0] if rest else (f"final max |e{j + 1}|", errors[:, j])
+        y_name, y = rest[0] if rest else (f"final {titles[j]}", errors[:, j])
         points = ax.scatter(x[ok], y[ok], c=errors[ok, j], norm=norm, cmap="viridis", s=36, edgecolors="k",
                             linewidths=0.3)
         if not rest:
@@ -102,7 +105,7 @@ def _samples(fig, axes, rows: Sequence[Row], keys: list[str]) -> None:
                    label="aborted")
         ax.set_xlabel(x_name)
         ax.set_ylabel(y_name)
-        ax.set_title(f"max |e{j + 1}|, {JOINTS[j]}", fontsize=9)
+        ax.set_title(titles[j], fontsize=9)
         ax.grid(True, alpha=0.3)
     fig.colorbar(points, ax=list(axes), shrink=0.9, label="final max |e_j|")
 
@@ -110,7 +113,9 @@ def _samples(fig, axes, rows: Sequence[Row], keys: list[str]) -> None:
 def final_error_map(rows: Sequence[Row], keys: list[str], grid: dict[str, list] | None, path: Path,
                     title: str) -> Path:
     """The heat map PNG at ``path``; ``grid`` holds the value lists of a grid sweep (None: sampled)."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    n = rows[0].result.descriptor.n_joints
+    fig, axes = plt.subplots(1, n, figsize=(13 * max(3, n) / 3, 3.8), constrained_layout=True, squeeze=False)
+    axes = axes[0]
     if grid is not None:
         _grid(fig, axes, rows, keys, grid)
     else:

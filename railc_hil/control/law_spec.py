@@ -35,9 +35,10 @@ Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 class Settings(BaseModel):
-    """The base of every law's settings: unknown keys refused, frozen, like the config."""
+    """The base of every law's settings: unknown keys refused, frozen, like the config. Their
+    validators are built when first used (the config's [learning] holds their fields, not them)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, defer_build=True)
 
 
 @dataclass(frozen=True)

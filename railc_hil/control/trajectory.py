@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -112,8 +113,25 @@ def periodic_step(
     return Reference(sample_time, shape[:, None] * a, slope[:, None] * a, curve[:, None] * a)
 
 
-def from_csv(path: Path, sample_time: float, n_axes: int, max_samples: int | None = None) -> Reference:
-    """Columns ``t, q1..qn`` and optionally ``qdot1..qdotn`` and ``qddot1..qddotn`` (SI units).
+def csv_columns(n_axes: int, joint_names: Sequence[str] | None = None) -> list[dict[str, list[str]]]:
+    """The column schemes a CSV reference may use, each signal's columns in joint order: by index
+    (q1..qn, qdot1.., qddot1..) and, given the joints' names, by name (<name>, <name>_dot,
+    <name>_ddot: shoulder, shoulder_dot, shoulder_ddot)."""
+    axes = range(1, n_axes + 1)
+    schemes = [{p: [f"{p}{j}" for j in axes] for p in SIGNALS}]
+    if joint_names is not None:
+        schemes.append({p: [f"{name}{suffix}" for name in joint_names] for p, suffix in zip(SIGNALS, SUFFIXES)})
+    return schemes
+
+
+SIGNALS, SUFFIXES = ("q", "qdot", "qddot"), ("", "_dot", "_ddot")
+
+
+def from_csv(path: Path, sample_time: float, n_axes: int, max_samples: int | None = None,
+             joint_names: Sequence[str] | None = None) -> Reference:
+    """Columns ``t, q1..qn`` and optionally ``qdot1..qdotn`` and ``qddot1..qddotn`` (SI units), or
+    the same by the joints' names (``t, shoulder, elbow``, ``shoulder_dot``, ``shoulder_ddot``...;
+    ``csv_columns``): a file names every joint one way, by index where both would fit.
 
     Missing derivatives are computed with second-order central differences (np.gradient),
     which is exact for the quadratic segments a planner typically emits and otherwise O(Ts^2).
@@ -128,7 +146,7 @@ def from_csv(path: Path, sample_time: float, n_axes: int, max_samples: int | Non
     if not rows:
         raise TrajectoryError(f"{where}: file is empty")
     header = [h.strip() for h in rows[0]]
-    _check_columns(where, header, n_axes)
+    columns = _check_columns(where, header, csv_columns(n_axes, joint_names))
     body = [(i + 2, r) for i, r in enumerate(rows[1:]) if r]
     for line, r in body:
         if len(r) != len(header):
@@ -155,14 +173,14 @@ def from_csv(path: Path, sample_time: float, n_axes: int, max_samples: int | Non
             f"{where}: time grid must start at 0 and step by the loop period {sample_time} s; "
             f"t[0] = {t[0]}, step {worst + 1} is {steps[worst]}"
         )
-    q = np.column_stack([col[f"q{j + 1}"] for j in range(n_axes)])
+    q = np.column_stack([col[name] for name in columns["q"]])
 
-    def derivative(prefix: str, of: np.ndarray, of_prefix: str) -> np.ndarray:
-        names = [f"{prefix}{j + 1}" for j in range(n_axes)]
+    def derivative(signal: str, of: np.ndarray, of_signal: str) -> np.ndarray:
+        names = columns[signal]
         if names[0] not in col:
             return np.gradient(of, sample_time, axis=0, edge_order=2)
         given = np.column_stack([col[n] for n in names])
-        _check_consistent(where, of_prefix, of, prefix, given, sample_time)
+        _check_consistent(where, columns[of_signal], of, names, given, sample_time)
         return given
 
     qdot = derivative("qdot", q, "q")
@@ -196,28 +214,35 @@ def _csv_rows(path: Path, where: str, n_axes: int, max_samples: int | None) -> l
         raise TrajectoryError(f"{where}: not a usable CSV file: {exc}") from exc
 
 
-def _check_columns(where: str, header: list[str], n_axes: int) -> None:
-    axes = range(1, n_axes + 1)
-    known = ["t"] + [f"{p}{j}" for p in ("q", "qdot", "qddot") for j in axes]
+def _check_columns(where: str, header: list[str], schemes: list[dict[str, list[str]]]) -> dict[str, list[str]]:
+    """The scheme of ``csv_columns`` the header names its joints by (the first that knows every
+    column), checked: t and every position, derivatives all or none."""
     twice = sorted({h for h in header if header.count(h) > 1})
     if twice:
         raise TrajectoryError(f"{where}: column {', '.join(twice)} appears more than once")
-    missing = [c for c in known[: 1 + n_axes] if c not in header]
+    known = [["t", *(c for p in SIGNALS for c in scheme[p])] for scheme in schemes]
+    fit = [sum(h in names for h in header) for names in known]
+    best = fit.index(max(fit))  # the scheme that knows the most of the header (index first)
+    columns = schemes[best]
+    missing = [c for c in ["t", *columns["q"]] if c not in header]
     if missing:
         raise TrajectoryError(f"{where}: missing columns {', '.join(missing)} (header: {', '.join(header)})")
-    unknown = [h for h in header if h not in known]
+    unknown = [h for h in header if h not in known[best]]
     if unknown:
         raise TrajectoryError(f"{where}: unknown column {', '.join(repr(h) for h in unknown)} "
-                             f"(known: {', '.join(known)})")
-    for prefix in ("qdot", "qddot"):
-        have = [f"{prefix}{j}" for j in axes if f"{prefix}{j}" in header]
-        if have and len(have) != n_axes:
-            raise TrajectoryError(f"{where}: has {', '.join(have)} but not every {prefix}1..{prefix}{n_axes}")
-    if "qddot1" in header and "qdot1" not in header:
+                             f"(known: {' or '.join(', '.join(names) for names in known)})")
+    for signal in ("qdot", "qddot"):
+        have = [c for c in columns[signal] if c in header]
+        if have and len(have) != len(columns[signal]):
+            raise TrajectoryError(f"{where}: has {', '.join(have)} but not every one of "
+                                 f"{', '.join(columns[signal])}")
+    if columns["qddot"][0] in header and columns["qdot"][0] not in header:
         raise TrajectoryError(f"{where}: qddot columns need the qdot columns too")
+    return columns
 
 
-def _check_consistent(where: str, name: str, x: np.ndarray, dname: str, xdot: np.ndarray, ts: float) -> None:
+def _check_consistent(where: str, names: list[str], x: np.ndarray, dnames: list[str], xdot: np.ndarray,
+                      ts: float) -> None:
     """``xdot`` integrated (trapezoid rule) must follow ``x`` within CONSISTENCY of x's range:
     robust to jumps in xdot (a bang-bang acceleration), unlike comparing differences."""
     integral = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum((xdot[1:] + xdot[:-1]) * ts / 2, axis=0)])
@@ -227,9 +252,9 @@ def _check_consistent(where: str, name: str, x: np.ndarray, dname: str, xdot: np
     if bad.size:
         j = int(bad[0])
         k = int(np.argmax(off[:, j]))
-        raise TrajectoryError(f"{where}: {dname}{j + 1} does not match {name}{j + 1}: integrated it is off by "
+        raise TrajectoryError(f"{where}: {dnames[j]} does not match {names[j]}: integrated it is off by "
                              f"{off[k, j]:.3g} at t = {k * ts:g} s (tolerance {tolerance[j]:.3g}, "
-                             f"{CONSISTENCY:.0%} of the range of {name}{j + 1})")
+                             f"{CONSISTENCY:.0%} of the range of {names[j]})")
 
 
 def move(start: list[float], end: list[float], sample_time: float, duration: float, hold: float) -> Reference:

@@ -1,6 +1,8 @@
 """Export one stored run for analysis outside railc-hil: CSV (a folder), NPZ (one file), MCAP
 (Foxglove, PlotJuggler: railc_hil.data.export_mcap) or HDF5 (MATLAB: railc_hil.data.export_hdf5).
-Every format carries the run's config (the TOML text it was started with).
+Every format carries the run's config (the TOML text it was started with) and its descriptor
+(railc_hil/data/descriptor.py): per-joint columns and series are named by the joints' names, in
+their units.
 
 Everything is read inside one read snapshot of the store, so an export taken while a session
 is still committing passes is consistent, and nothing in the store is written. Files are
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,13 +22,14 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from railc_hil.data.descriptor import RunDescriptor
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import atomic_write
 from railc_hil.data.store import RunInfo, Store, StoredProfile
 
 FORMATS = ("csv", "npz", "mcap", "hdf5")
 SUFFIXES = {"npz": ".npz", "mcap": ".mcap", "hdf5": ".h5", "csv": ""}
-EXPORT_FORMAT = "railc-hil-export/1"
+EXPORT_FORMAT = "railc-hil-export/2"  # 2: joints by name, the run descriptor in every format
 PER_AXIS = ("max_abs_error", "rms_error", "peak_torque", "saturated_samples", "kp", "kd")
 Format = Literal["csv", "npz", "mcap", "hdf5"]
 
@@ -56,6 +60,10 @@ class StoredRun:
     def signals(self, iteration: int) -> dict[str, np.ndarray]:
         return self.store.signals(self.info.id, iteration)
 
+    @property
+    def descriptor_json(self) -> str:
+        return json.dumps(self.info.descriptor.to_json(), indent=1)
+
 
 def default_output(run_id: int, fmt: Format) -> Path:
     """Where `railc-hil export RUN` writes without -o: here, ``run-RUN`` plus the format's suffix."""
@@ -66,8 +74,8 @@ def export_run(store: Store, run_id: int, fmt: Format, out: Path, progress: Prog
     """Write run ``run_id`` to ``out`` and return the files written.
 
     npz, mcap, hdf5: ``out`` is the file (or an existing folder, which gets ``run-{id}.<suffix>``).
-    csv: ``out`` is a folder (created) with config.toml, iterations.csv, it{i}_signals.csv and
-    profile_{i}.csv. An unknown run is the store's StoreError ("no run N"); a bad format is an
+    csv: ``out`` is a folder (created) with config.toml, descriptor.json, iterations.csv,
+    it{i}_signals.csv and profile_{i}.csv. An unknown run is the store's StoreError ("no run N"); a bad format is an
     ExportError. ``progress`` hears of each pass written.
     """
     if fmt not in FORMATS:
@@ -97,8 +105,9 @@ def _export(store: Store, run_id: int, fmt: Format, out: Path, progress: Progres
                 signals[s.iteration] = run.signals(s.iteration)
                 if progress is not None:
                     progress.pass_done(k)
-            arrays = _npz_arrays(run_id, info.n_axes, info.sample_time, summaries, run.profiles, signals)
+            arrays = _npz_arrays(run_id, info.descriptor, summaries, run.profiles, signals)
             arrays["config_toml"] = np.array(run.config_toml)
+            arrays["descriptor_json"] = np.array(run.descriptor_json)
             atomic_write(target, lambda f: np.savez_compressed(f, **arrays))
         else:
             write = _writer(fmt)
@@ -125,18 +134,20 @@ def _write_csv_folder(run: StoredRun, out: Path, progress: Progress | None) -> l
         raise ExportError(f"{out}: csv export needs a folder, this is a file")
     out.mkdir(parents=True, exist_ok=True)
     info, summaries, profiles = run.info, run.summaries, run.profiles
-    written = [out / "config.toml", out / "iterations.csv"]
+    joints = info.descriptor.joint_names
+    written = [out / "config.toml", out / "descriptor.json", out / "iterations.csv"]
     atomic_write(written[0], lambda f: f.write(run.config_toml.encode()))
-    _write_csv(written[1], *_iteration_table(info.n_axes, summaries, profiles))
+    atomic_write(written[1], lambda f: f.write(run.descriptor_json.encode()))
+    _write_csv(written[2], *_iteration_table(joints, summaries, profiles))
     for k, s in enumerate(summaries):
         signals = run.signals(s.iteration)
         if signals:
             path = out / f"it{s.iteration}_signals.csv"
-            _write_csv(path, *_signal_table(info.sample_time, signals))
+            _write_csv(path, *_signal_table(info.sample_time, joints, signals))
             written.append(path)
         if s.iteration in profiles:
             path = out / f"profile_{s.iteration}.csv"
-            _write_csv(path, *_signal_table(info.sample_time, {"H": profiles[s.iteration].feedforward}))
+            _write_csv(path, *_signal_table(info.sample_time, joints, {"H": profiles[s.iteration].feedforward}))
             written.append(path)
         if progress is not None:
             progress.pass_done(k)
@@ -162,16 +173,20 @@ def _timing_keys(summaries: Sequence[IterationSummary]) -> list[str]:
 
 def _npz_arrays(
     run_id: int,
-    n: int,
-    sample_time: float,
+    descriptor: RunDescriptor,
     summaries: Sequence[IterationSummary],
     profiles: dict[int, StoredProfile],
     signals: dict[int, dict[str, np.ndarray]],
 ) -> dict[str, np.ndarray]:
+    n = descriptor.n_joints
     arrays: dict[str, np.ndarray] = {
         "format": np.array(EXPORT_FORMAT),
         "run_id": np.array(run_id, dtype=np.int64),
-        "sample_time": np.array(float(sample_time)),
+        "sample_time": np.array(float(descriptor.sample_time)),
+        "joint_names": np.array(descriptor.joint_names, dtype=str),  # the columns of every (., n) array
+        "joint_kinds": np.array([j.kind for j in descriptor.joints], dtype=str),
+        "position_units": np.array(descriptor.position_units, dtype=str),
+        "command_units": np.array(descriptor.command_units, dtype=str),
         "iteration": np.array([s.iteration for s in summaries], dtype=np.int64),
         "status": np.array([s.status for s in summaries], dtype=str),
         "reason": np.array([s.reason or "" for s in summaries], dtype=str),
@@ -196,8 +211,9 @@ def _npz_arrays(
     return arrays
 
 
-def _cols(name: str, n: int, sep: str = "_") -> list[str]:
-    return [f"{name}{sep}{j + 1}" for j in range(n)]
+def _cols(name: str, joints: Sequence[str]) -> list[str]:
+    """The per-joint columns of ``name``, by joint: q_q1, q_q2, q_d3; max_abs_error_shoulder."""
+    return [f"{name}_{joint}" for joint in joints]
 
 
 def _cells(values: Sequence[float | None] | None, n: int) -> list[object]:
@@ -208,13 +224,14 @@ def _cells(values: Sequence[float | None] | None, n: int) -> list[object]:
 
 
 def _iteration_table(
-    n: int, summaries: Sequence[IterationSummary], profiles: dict[int, StoredProfile]
+    joints: Sequence[str], summaries: Sequence[IterationSummary], profiles: dict[int, StoredProfile]
 ) -> tuple[list[str], list[list[object]]]:
     """One row per pass; next_kp/next_kd are the gains learned for the pass after it."""
+    n = len(joints)
     timing = _timing_keys(summaries)
     header = ["iteration", "law", "status", "reason"]
     for name in (*PER_AXIS, "reset_error", "next_kp", "next_kd"):
-        header += _cols(name, n)
+        header += _cols(name, joints)
     header += [f"timing_{k}" for k in timing]
     rows = []
     for s in summaries:
@@ -228,12 +245,13 @@ def _iteration_table(
     return header, rows
 
 
-def _signal_table(sample_time: float, signals: dict[str, np.ndarray]) -> tuple[list[str], list[list[object]]]:
-    """Columns t, then name1..name_n per signal (q1, q2, ..., qdot1, ...), one row per sample."""
+def _signal_table(sample_time: float, joints: Sequence[str],
+                  signals: dict[str, np.ndarray]) -> tuple[list[str], list[list[object]]]:
+    """Columns t, then a column per signal and joint (q_q1, q_q2, ..., qdot_q1, ...), one row per sample."""
     n_rows = next(iter(signals.values())).shape[0]
     header = ["t"]
-    for name, array in signals.items():
-        header += _cols(name, array.shape[1], sep="")
+    for name in signals:
+        header += _cols(name, joints)
     t = (np.arange(n_rows) * sample_time).tolist()
     columns = [a.tolist() for a in signals.values()]
     rows = [[t[k], *(v for c in columns for v in c[k])] for k in range(n_rows)]

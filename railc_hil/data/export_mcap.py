@@ -1,7 +1,7 @@
 """A stored run as MCAP, with Foxglove's well-known protobuf schemas, for Foxglove and PlotJuggler.
 
 One topic per stored signal, each message a ``foxglove.JointStates`` at one sample (joints named
-joint1..jointN), the value in the field that matches what it is:
+as the run's descriptor names them), the value in the field that matches what it is:
 
     /railc/q     position  measured q (rad / m)        /railc/qdot  velocity  measured qdot (rad/s / m/s)
     /railc/q_d   position  the reference q_d           /railc/e     position  tracking error q_d - q
@@ -12,8 +12,9 @@ joint1..jointN), the value in the field that matches what it is:
 Foxglove's Log panel lists. The passes are laid end to end from the run's creation time, each
 ``n_samples * Ts`` long (the store keeps no wall time of a pass; the resets between them are not
 shown). Pass boundaries are MCAP metadata records ``railc-hil.pass`` (iteration, status, reason,
-start_ns, end_ns, gains, max |e|), the run's own is ``railc-hil.run``, and its config is the
-attachment ``config.toml``. Needs the ``export`` extra (mcap, foxglove-schemas-protobuf).
+start_ns, end_ns, gains, max |e|), the run's own is ``railc-hil.run`` (with its joints, their
+units and the whole descriptor as JSON), its config is the attachment ``config.toml`` and its
+descriptor the attachment ``descriptor.json``. Needs the ``export`` extra (mcap, foxglove-schemas-protobuf).
 """
 
 from __future__ import annotations
@@ -51,15 +52,21 @@ def write_mcap(f: BinaryIO, run: StoredRun, progress: Progress | None = None) ->
     t0 = int(datetime.fromisoformat(info.created_at).timestamp() * NS)
     step = round(info.sample_time * NS)
     span = info.n_samples * step
+    d = info.descriptor
     writer.add_attachment(create_time=t0, log_time=t0, name="config.toml", media_type="application/toml",
                           data=run.config_toml.encode())
+    writer.add_attachment(create_time=t0, log_time=t0, name="descriptor.json", media_type="application/json",
+                          data=run.descriptor_json.encode())
     writer.add_metadata("railc-hil.run", {
         "format": EXPORT_FORMAT, "run_id": str(info.id), "law": info.law, "backend": info.backend,
         "n_axes": str(info.n_axes), "sample_time": repr(info.sample_time), "n_samples": str(info.n_samples),
         "status": info.status, "reason": info.reason or "", "created_at": info.created_at,
         "timeline": "passes end to end from created_at, n_samples * sample_time each",
+        "joints": json.dumps(d.joint_names), "position_units": json.dumps(d.position_units),
+        "command_mode": d.command_mode or "", "command_units": json.dumps(d.command_units),
+        "descriptor": run.descriptor_json,
     })
-    names = [f"joint{j + 1}" for j in range(info.n_axes)]
+    names = list(d.joint_names)
     sequence = 0
     for k, summary in enumerate(run.summaries):
         start = t0 + k * span

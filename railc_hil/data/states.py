@@ -8,7 +8,7 @@ from enum import StrEnum
 
 
 class RunStatus(StrEnum):
-    RUNNING = "running"  # passes are being run (or the process died: see Store.mark_stale)
+    RUNNING = "running"  # passes are being run (if its process died, it is shown as interrupted: run_owner.py)
     COMPLETED = "completed"  # the requested passes are done
     INTERRUPTED = "interrupted"  # stopped on request (SIGTERM, Ctrl-C) or found dead
     ABORTED = "aborted"  # the last pass ended in a fault

@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from railc_hil.data import run_owner
+from railc_hil.data.checksum import array_checksum
+from railc_hil.data.descriptor import DescriptorError, RunDescriptor, recovered
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.run_owner import Owner
 from railc_hil.data.states import PassStatus, RunStatus
@@ -34,7 +36,8 @@ from railc_hil.data.store_identity import APPLICATION_ID, Identity, Kind, Layout
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
+READABLE_VERSIONS = (4, 5)  # what a read-only opening reads (it cannot migrate): 4 lacks only the descriptor
 
 # Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
 SCHEMA_V1: tuple[str, ...] = (
@@ -132,6 +135,11 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         "UPDATE runs SET status = 'interrupted', reason = 'left running before schema version 4 recorded its process'"
         " WHERE status = 'running'",
     ),
+    5: (
+        # the run descriptor (railc_hil/data/descriptor.py), written when the run is created; NULL
+        # for older runs, whose descriptor is recovered from their columns and stored config
+        "ALTER TABLE runs ADD COLUMN descriptor_json TEXT",
+    ),
 }
 LEGACY_VERSIONS = (1, 2, 3)  # versions written before the store carried APPLICATION_ID and user_version
 
@@ -171,14 +179,6 @@ def _legacy_layouts() -> dict[int, Layout]:
 LEGACY_LAYOUTS = _legacy_layouts()
 
 
-def array_checksum(array: np.ndarray) -> str:
-    h = hashlib.sha256()
-    h.update(array.dtype.str.encode())
-    h.update(json.dumps(list(array.shape)).encode())
-    h.update(np.ascontiguousarray(array).tobytes())
-    return h.hexdigest()
-
-
 @dataclass(frozen=True)
 class StoredProfile:
     """The profile learned from pass ``iteration`` together with the gains of the next pass.
@@ -205,27 +205,50 @@ class RunInfo:
     sample_time: float
     n_samples: int
     iterations: int
-    status: str = "running"
-    reason: str | None = None
-    resumed_from: int | None = None
+    status: str
+    reason: str | None
+    resumed_from: int | None
+    descriptor: RunDescriptor  # what the run is: its joints, units, law, model (railc_hil/data/descriptor.py)
+
+    def to_json(self) -> dict:
+        """The run as `runs --json` prints it and the history's run message carries it."""
+        return {"id": self.id, "created_at": self.created_at, "law": self.law, "backend": self.backend,
+                "n_axes": self.n_axes, "sample_time": self.sample_time, "n_samples": self.n_samples,
+                "iterations": self.iterations, "status": self.status, "reason": self.reason,
+                "resumed_from": self.resumed_from, "descriptor": self.descriptor.to_json()}
 
 
 _RUN_COLUMNS = (
     "r.id, r.created_at, r.law, r.backend, r.n_axes, r.sample_time, r.n_samples,"
     " (SELECT COUNT(*) FROM iterations i WHERE i.run_id = r.id), r.status, r.reason, r.resumed_from,"
-    " r.owner_pid, r.owner_boot_id, r.owner_started"
+    " r.owner_pid, r.owner_boot_id, r.owner_started, {descriptor},"
+    " CASE WHEN {descriptor} IS NULL THEN r.config_toml END"
 )
 STALE = "its process (pid {pid}) ended without closing the run: killed, crashed or the machine restarted"
 
 
-def _run_info(row: tuple) -> RunInfo:
+def _run_info(row: tuple, where: Path) -> RunInfo:
     """A run as stored, except that a 'running' run whose process is gone is shown as what it
-    is: interrupted (a read-only store cannot record that; a read-write opening has)."""
-    *fields, pid, boot, started = row
-    info = RunInfo(*fields)
+    is: interrupted (a read-only store cannot record that; a read-write opening has). A run from
+    before the descriptor was kept gets the one its columns and config give."""
+    *fields, pid, boot, started, descriptor_json, config_toml = row
+    if descriptor_json is not None:
+        try:
+            descriptor = RunDescriptor.from_json(json.loads(descriptor_json))
+        except (ValueError, DescriptorError) as exc:
+            raise StoreError(f"{where}: run {fields[0]}'s descriptor cannot be read: {exc}") from exc
+    else:
+        _, _, law, backend, n_axes, sample_time, n_samples = fields[:7]
+        descriptor = recovered(law, backend, n_axes, sample_time, n_samples, config_toml)
+    info = RunInfo(*fields, descriptor)
     if info.status == "running" and run_owner.is_gone(Owner(pid, boot, started)):
         return replace(info, status="interrupted", reason=STALE.format(pid=pid))
     return info
+
+
+def _columns(version: int) -> str:
+    """The runs' columns of ``_run_info`` in a store of ``version`` (4: no descriptor yet)."""
+    return _RUN_COLUMNS.format(descriptor="r.descriptor_json" if version >= 5 else "NULL")
 
 
 class Store:
@@ -261,6 +284,7 @@ class Store:
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute("PRAGMA foreign_keys=ON")
                 self._ensure_schema(identity)
+                self._columns = _columns(SCHEMA_VERSION)
                 self._close_stale_runs()
         except sqlite3.Error as exc:
             self.db.close()
@@ -344,11 +368,13 @@ class Store:
                            (STALE.format(pid=pid), run_id))
 
     def _check_schema(self) -> None:
-        """A read-only store must already be at SCHEMA_VERSION: migrating is a write."""
+        """A read-only store must be of a version this one reads as it is: migrating is a write."""
         version = self.schema_version()
-        if version != SCHEMA_VERSION:
-            raise StoreError(f"{self.path}: schema version {version}, this railc-hil reads {SCHEMA_VERSION}"
+        if version not in READABLE_VERSIONS:
+            raise StoreError(f"{self.path}: schema version {version}, this railc-hil reads "
+                             f"{', '.join(map(str, READABLE_VERSIONS))}"
                              + (" (a `railc-hil run` with this store migrates it)" if version < SCHEMA_VERSION else ""))
+        self._columns = _columns(version)
 
     def schema_version(self) -> int:
         return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])
@@ -361,18 +387,16 @@ class Store:
 
     def create_run(
         self,
-        law: str,
-        backend: str,
-        n_axes: int,
-        sample_time: float,
-        n_samples: int,
+        descriptor: RunDescriptor,
         config_toml: str,
         resumed_from: int | None = None,
         sweep_id: int | None = None,
         overrides: Mapping[str, object] | None = None,
     ) -> int:
-        """A new run, status 'running'; ``resumed_from`` is the run whose profile it continues. A
-        run of sweep ``sweep_id`` is ``config_toml`` with ``overrides`` (dotted key -> value)."""
+        """A new run of ``descriptor`` (what the run is), status 'running'; ``resumed_from`` is
+        the run whose profile it continues. A run of sweep ``sweep_id`` is ``config_toml`` with
+        ``overrides`` (dotted key -> value)."""
+        descriptor.check()
         with self.transaction() as db:
             if resumed_from is not None:
                 self._require_run(resumed_from)
@@ -381,15 +405,15 @@ class Store:
             owner = run_owner.current()
             cur = db.execute(
                 "INSERT INTO runs (created_at, law, backend, n_axes, sample_time, n_samples, config_toml,"
-                " resumed_from, sweep_id, overrides_json, owner_pid, owner_boot_id, owner_started)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                " resumed_from, sweep_id, overrides_json, owner_pid, owner_boot_id, owner_started, descriptor_json)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     datetime.now(UTC).isoformat(),
-                    law,
-                    backend,
-                    n_axes,
-                    sample_time,
-                    n_samples,
+                    descriptor.law.name,
+                    descriptor.backend,
+                    descriptor.n_joints,
+                    descriptor.sample_time,
+                    descriptor.n_samples,
                     config_toml,
                     resumed_from,
                     sweep_id,
@@ -397,6 +421,7 @@ class Store:
                     owner.pid,
                     owner.boot_id,
                     owner.started,
+                    json.dumps(descriptor.to_json()),
                 ),
             )
             return int(cur.lastrowid)
@@ -415,9 +440,9 @@ class Store:
         if self.db.execute("SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,)).fetchone() is None:
             raise StoreError(f"{self.path}: no sweep {sweep_id}")
         rows = self.db.execute(
-            f"SELECT {_RUN_COLUMNS}, r.overrides_json FROM runs r WHERE r.sweep_id = ? ORDER BY r.id", (sweep_id,)
+            f"SELECT {self._columns}, r.overrides_json FROM runs r WHERE r.sweep_id = ? ORDER BY r.id", (sweep_id,)
         ).fetchall()
-        return [(_run_info(row[:-1]), json.loads(row[-1])) for row in rows]
+        return [(_run_info(row[:-1], self.path), json.loads(row[-1])) for row in rows]
 
     @contextmanager
     def recording_failure(self, run_id: int) -> Iterator[None]:
@@ -437,14 +462,14 @@ class Store:
             db.execute("UPDATE runs SET status = ?, reason = ? WHERE id = ?", (status, reason, run_id))
 
     def runs(self) -> list[RunInfo]:
-        rows = self.db.execute(f"SELECT {_RUN_COLUMNS} FROM runs r ORDER BY r.id").fetchall()
-        return [_run_info(row) for row in rows]
+        rows = self.db.execute(f"SELECT {self._columns} FROM runs r ORDER BY r.id").fetchall()
+        return [_run_info(row, self.path) for row in rows]
 
     def run_info(self, run_id: int) -> RunInfo:
-        row = self.db.execute(f"SELECT {_RUN_COLUMNS} FROM runs r WHERE r.id = ?", (run_id,)).fetchone()
+        row = self.db.execute(f"SELECT {self._columns} FROM runs r WHERE r.id = ?", (run_id,)).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no run {run_id}")
-        return _run_info(row)
+        return _run_info(row, self.path)
 
     def config_toml(self, run_id: int) -> str:
         """The configuration text the run was started with."""

@@ -9,7 +9,7 @@ to WAL and add our tables, so it is identified first, from what can be read with
 - for a file without an application_id, its tables through a read-only connection.
 
 A railc-hil store carries ``APPLICATION_ID`` and user_version = its schema version. Stores made
-before that (schema versions 1 and 2, application_id 0) are recognised by having exactly our
+before that (schema versions 1 to 3, application_id 0) are recognised by having exactly our
 tables with exactly our columns and a schema_version row that agrees; they are migrated. Anything
 else is refused with a StoreError that says what the file is, and is left untouched.
 """

@@ -1,4 +1,5 @@
-"""PNG figures of a run, one subplot per joint, units on every axis (railc_hil.report.units).
+"""PNG figures of a run, one subplot per joint, each named and in its units as the run's
+descriptor has them (railc_hil/data/descriptor.py).
 
 - ``error_trend``: max |e_j| per iteration on a log axis (the paper's Figs. 5 and 7), the
   disturbance onset marked, aborted passes as crosses;
@@ -24,20 +25,21 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from railc_hil.data.descriptor import RunDescriptor  # noqa: E402
 from railc_hil.data.metrics import IterationSummary  # noqa: E402
 from railc_hil.data.states import PassStatus  # noqa: E402
-from railc_hil.report.units import command_unit, joint_name, position_unit  # noqa: E402
 
-ROW = (11.5, 3.4)  # inches of one row of joint subplots
+SUBPLOT = (3.83, 3.4)  # inches of one joint's subplot; a row has three at least
 DPI = 110
 # Fixed margins (figure fractions) for a row of three subplots with a log axis's labels and a
 # legend under them: matplotlib's constrained layout finds the same by drawing every figure
-# twice, 60 % of the drawing time here.
+# twice, 60 % of the drawing time here. A wider row (more joints) keeps them.
 MARGINS = {"left": 0.065, "right": 0.99, "top": 0.87, "bottom": 0.22, "wspace": 0.3}
 
 
-def _figure(kinds: Sequence[str], title: str):
-    fig, axes = plt.subplots(1, len(kinds), figsize=ROW, squeeze=False)
+def _figure(run: RunDescriptor, title: str):
+    width, height = SUBPLOT
+    fig, axes = plt.subplots(1, run.n_joints, figsize=(width * max(3, run.n_joints), height), squeeze=False)
     fig.subplots_adjust(**MARGINS)
     fig.suptitle(title)
     return fig, axes[0]
@@ -71,33 +73,33 @@ def _trend(ax, summaries: Sequence[IterationSummary], j: int, label: str | None,
                     label="aborted" if label is None else f"{label}: aborted")
 
 
-def _iteration_axes(ax, kinds: Sequence[str], j: int, onset: int | None) -> None:
+def _iteration_axes(ax, run: RunDescriptor, j: int, onset: int | None) -> None:
     if onset is not None:
         ax.axvline(onset, color="grey", ls=":", lw=1.2, label=f"disturbance from pass {onset}")
     ax.set_xlabel("iteration")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_ylabel(f"max |e_{joint_name(kinds, j)}| [{position_unit(kinds[j])}]")
+    ax.set_ylabel(f"max |e_{run.joint_names[j]}| [{run.position_units[j]}]")
     ax.grid(True, which="both", alpha=0.3)
 
 
-def error_trend(summaries: Sequence[IterationSummary], path: Path, title: str, kinds: Sequence[str],
+def error_trend(summaries: Sequence[IterationSummary], path: Path, title: str, run: RunDescriptor,
                 onset: int | None = None) -> Path:
     """Max |e_j| per iteration; ``onset``: the pass the plant's disturbance switches on at."""
-    fig, axes = _figure(kinds, title)
+    fig, axes = _figure(run, title)
     for j, ax in enumerate(axes):
         _trend(ax, summaries, j, None)
-        _iteration_axes(ax, kinds, j, onset)
+        _iteration_axes(ax, run, j, onset)
     return _save(fig, axes, path)
 
 
-def error_overlay(results: Mapping[str, Sequence[IterationSummary]], path: Path, title: str, kinds: Sequence[str],
+def error_overlay(results: Mapping[str, Sequence[IterationSummary]], path: Path, title: str, run: RunDescriptor,
                   onset: int | None = None) -> Path:
     """Several runs' max |e_j| per iteration, one line each, on one figure (``compare``)."""
-    fig, axes = _figure(kinds, title)
+    fig, axes = _figure(run, title)
     for j, ax in enumerate(axes):
         for label, summaries in results.items():
             _trend(ax, summaries, j, label)
-        _iteration_axes(ax, kinds, j, onset)
+        _iteration_axes(ax, run, j, onset)
     return _save(fig, axes, path)
 
 
@@ -108,39 +110,39 @@ def _time_axes(ax, ylabel: str) -> None:
 
 
 def tracking(t: np.ndarray, q_d: np.ndarray, passes: Mapping[str, np.ndarray], path: Path, title: str,
-             kinds: Sequence[str]) -> Path:
+             run: RunDescriptor) -> Path:
     """q_j(t) of each pass in ``passes`` (label -> (N, n)) against q_d(t)."""
-    fig, axes = _figure(kinds, title)
+    fig, axes = _figure(run, title)
     colours = _colours(len(passes))
     for j, ax in enumerate(axes):
         ax.plot(t, q_d[:, j], "k-", lw=1.6, label="q_d")
         for colour, (label, q) in zip(colours, passes.items()):
             ax.plot(t[: len(q)], q[:, j], "--", lw=1.0, color=colour, label=label)
-        _time_axes(ax, f"{joint_name(kinds, j)} [{position_unit(kinds[j])}]")
+        _time_axes(ax, f"{run.joint_names[j]} [{run.position_units[j]}]")
     return _save(fig, axes, path)
 
 
 def error_in_time(t: np.ndarray, passes: Mapping[str, np.ndarray], path: Path, title: str,
-                  kinds: Sequence[str]) -> Path:
+                  run: RunDescriptor) -> Path:
     """|e_j(t)| of each pass in ``passes`` (label -> (N, n)) on a log axis."""
-    fig, axes = _figure(kinds, title)
+    fig, axes = _figure(run, title)
     colours = _colours(len(passes))
     for j, ax in enumerate(axes):
         for colour, (label, e) in zip(colours, passes.items()):
             ax.plot(t[: len(e)], np.abs(e[:, j]), lw=0.9, color=colour, label=label)
         ax.set_yscale("log", nonpositive="mask")  # an ideal reset starts at e = 0 exactly
-        _time_axes(ax, f"|e_{joint_name(kinds, j)}| [{position_unit(kinds[j])}]")
+        _time_axes(ax, f"|e_{run.joint_names[j]}| [{run.position_units[j]}]")
     return _save(fig, axes, path)
 
 
-def feedforward(t: np.ndarray, profiles: Mapping[str, np.ndarray], path: Path, title: str, kinds: Sequence[str],
-                command_mode: str | None) -> Path:
-    """The learned H_j(t) (label -> (N, n)), in the command's units."""
-    fig, axes = _figure(kinds, title)
+def feedforward(t: np.ndarray, profiles: Mapping[str, np.ndarray], path: Path, title: str,
+                run: RunDescriptor) -> Path:
+    """The learned H_j(t) (label -> (N, n)), in the command's units (the run's command mode)."""
+    fig, axes = _figure(run, title)
     colours = _colours(len(profiles))
     for j, ax in enumerate(axes):
         for colour, (label, h) in zip(colours, profiles.items()):
             ax.plot(t[: len(h)], h[:, j], lw=1.0, color=colour, label=label)
         ax.axhline(0.0, color="k", lw=0.5)
-        _time_axes(ax, f"H_{joint_name(kinds, j)} [{command_unit(kinds[j], command_mode)}]")
+        _time_axes(ax, f"H_{run.joint_names[j]} [{run.command_units[j]}]")
     return _save(fig, axes, path)

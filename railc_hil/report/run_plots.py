@@ -22,11 +22,9 @@ from railc_hil.data.store import Store, StoreError
 
 @dataclass(frozen=True)
 class PlotSpec:
-    """What the figures need beyond the store: the joints' kinds (for units), the command mode
-    (the units of H; None: not known), the pass the plant's disturbance starts at (None: none)."""
+    """What the figures need beyond the store (whose run descriptor names the joints, their
+    units and the command mode): the pass the plant's disturbance starts at (None: none)."""
 
-    kinds: tuple[str, ...]
-    command_mode: str | None = None
     onset: int | None = None
 
 
@@ -95,33 +93,36 @@ def plot_run(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
     figures.folder.mkdir(parents=True, exist_ok=True)
     title = f"run {run_id}, {info.law}"
     paths = iter(figures.paths)
+    run = info.descriptor
     if figures.trend:
-        plots.error_trend(summaries, next(paths), f"{title}: max |e| per iteration", spec.kinds, spec.onset)
+        plots.error_trend(summaries, next(paths), f"{title}: max |e| per iteration", run, spec.onset)
     if signals:
         t = np.arange(info.n_samples) * info.sample_time
         q_d = next(iter(signals.values()))["q_d"]
         label = {i: f"pass {i}" + (" (disturbed)" if spec.onset is not None and i >= spec.onset else "")
                  for i in figures.passes}
         plots.tracking(t, q_d, {label[i]: s["q"] for i, s in signals.items()}, next(paths),
-                       f"{title}: q against q_d", spec.kinds)
+                       f"{title}: q against q_d", run)
         plots.error_in_time(t, {label[i]: s["e"] for i, s in signals.items()}, next(paths),
-                            f"{title}: tracking error |e(t)|", spec.kinds)
+                            f"{title}: tracking error |e(t)|", run)
         if learned:
             plots.feedforward(t, {f"after pass {i}": h for i, h in learned.items()}, next(paths),
-                              f"{title}: learned feed-forward H(t)", spec.kinds, spec.command_mode)
+                              f"{title}: learned feed-forward H(t)", run)
     return figures.paths
 
 
 def plot_comparison(store: Store, run_ids: Sequence[int], plots_dir: Path, spec: PlotSpec) -> Path:
-    """One overlay of the runs' max |e| per iteration (``compare``), labelled by run and law."""
+    """One overlay of the runs' max |e| per iteration (``compare``), labelled by run and law; the
+    joints as the first run's descriptor names them (the runs of one compare share a config)."""
     with store.snapshot():
-        results = {f"run {r}, {store.run_info(r).law}": store.summaries(r) for r in run_ids}
+        infos = [store.run_info(r) for r in run_ids]
+        results = {f"run {i.id}, {i.law}": store.summaries(i.id) for i in infos}
     from railc_hil.report import plots
 
     folder = store_folder(plots_dir, store.path) / f"compare-{'-'.join(map(str, run_ids))}"
     folder.mkdir(parents=True, exist_ok=True)
     return plots.error_overlay(results, folder / "max-error.png", "max |e| per iteration: " + "; ".join(results),
-                               spec.kinds, spec.onset)
+                               infos[0].descriptor, spec.onset)
 
 
 def _completed(summaries: Sequence[IterationSummary], iteration: int) -> bool:

@@ -6,9 +6,11 @@ consistent model does not reproduce them from the stated gains.
 
 from __future__ import annotations
 
+from railc_hil.data.descriptor import RunDescriptor
 from railc_hil.data.metrics import IterationSummary
 
 ITERATIONS = (0, 5, 10, 15)
+PAPERS_ARM = "deicing-arm"  # the model the printed figures are of
 PAPER = {
     "asl-pd": {
         0: (0.0316, 0.0437, 0.1661),
@@ -25,20 +27,22 @@ PAPER = {
 }
 
 
-def format_table(results: dict[str, list[IterationSummary]]) -> str:
-    """Rows: law, joint, source (paper / ours); columns: the Table I iterations. The paper's rows
-    only beside an arm of its three joints: a planar two-link arm has nothing to compare with."""
+def format_table(results: dict[str, list[IterationSummary]], run: RunDescriptor) -> str:
+    """Rows: law, joint (by name, in its unit), source (paper / ours); columns: the Table I
+    iterations. The paper's rows only beside its own arm (``run``'s model): another arm has
+    nothing to compare with."""
     its = [i for i in ITERATIONS if all(i < len(r) for r in results.values())]
     w = max(7, *map(len, results))
-    head = f"{'law':<{w}} {'max|e_j|':<9} {'source':<6} " + " ".join(f"{'it ' + str(i):>10}" for i in its)
+    joints = [f"{n} [{u}]" for n, u in zip(run.joint_names, run.position_units)]
+    jw = max(9, *map(len, joints))
+    head = f"{'law':<{w}} {'max|e_j|':<{jw}} {'source':<6} " + " ".join(f"{'it ' + str(i):>10}" for i in its)
     lines = [head, "-" * len(head)]
     for law, summaries in results.items():
-        n = len(summaries[0].max_abs_error) if summaries else 0
-        paper = PAPER.get(law) if n == len(PAPER["railc"][0]) else None
-        for j in range(n):
+        paper = PAPER.get(law) if run.model.name == PAPERS_ARM else None
+        for j, joint in enumerate(joints):
             if paper is not None:
                 cells = " ".join(f"{paper[i][j]:>10.2e}" for i in its)
-                lines.append(f"{law:<{w}} {'joint ' + str(j + 1):<9} {'paper':<6} {cells}")
+                lines.append(f"{law:<{w}} {joint:<{jw}} {'paper':<6} {cells}")
             cells = " ".join(f"{summaries[i].max_abs_error[j]:>10.2e}" for i in its)
-            lines.append(f"{law:<{w}} {'joint ' + str(j + 1):<9} {'ours':<6} {cells}")
+            lines.append(f"{law:<{w}} {joint:<{jw}} {'ours':<6} {cells}")
     return "\n".join(lines)

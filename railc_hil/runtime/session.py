@@ -24,6 +24,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
+from typing import Any
 
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LearningLaw
@@ -44,6 +45,7 @@ log = logging.getLogger(__name__)
 EXIT_ABORTED = 3  # process status after a fault-aborted pass; the unit file has RestartPreventExitStatus=3
 OnPass = Callable[[IterationSummary, PassSignals | None], None]
 OnStatus = Callable[[LoopState, int, str | None], None]  # (state, iteration, reason) on each change
+OnProfile = Callable[[StoredProfile], None]
 
 
 @dataclass
@@ -63,12 +65,15 @@ class Rig:
 @dataclass
 class SessionHooks:
     """Who hears about the session: each pass's summary and signals, each state change, decimated
-    live samples from inside the loop, and a keep-alive (systemd's watchdog) called while it runs."""
+    live samples from inside the loop, a keep-alive (systemd's watchdog) called while it runs, and
+    the profile learned from each completed pass, the very one the session commits (after its
+    ``on_pass``), so what leaves the session is what the store keeps."""
 
     on_pass: OnPass | None = None
     on_status: OnStatus | None = None
     on_sample: SampleHook | None = None
     keepalive: Callable[[], None] | None = None
+    on_profile: OnProfile | None = None
 
 
 @dataclass
@@ -119,10 +124,11 @@ class Session:
         self.reset_gravity = rig.reset_gravity if rig.axes.command_mode is CommandMode.TORQUE else None
         self.on_pass = hooks.on_pass or (lambda summary, signals: None)
         self.on_status = hooks.on_status or (lambda state, iteration, reason: None)
-        self.on_sample, self.keepalive = hooks.on_sample, hooks.keepalive
+        self.on_sample, self.keepalive, self.on_profile = hooks.on_sample, hooks.keepalive, hooks.on_profile
         self.aborted: IterationSummary | None = None
         self._counted: dict[str, int] = {}  # bus counters when the last summary was made
         self.emulator = rig.emulator  # the side channel of an emulator behind the wire; else axes.emulator
+        self._handlers_before: dict[int, Any] = {}  # the signal handlers stop_on_signals replaced
 
     @property
     def control(self) -> EmulatorControl | None:
@@ -137,6 +143,7 @@ class Session:
         try:
             self.axes.open()
         except Exception as exc:
+            self._restore_signals()
             raise BackendUnavailable(str(exc)) from exc
         self._counted = self.axes.bus_counters()
         try:
@@ -156,19 +163,26 @@ class Session:
             self.axes.close()
             log.info("axes disabled and closed")
             gc.unfreeze()
+            self._restore_signals()
             state, reason = self.outcome()
             self.on_status(LoopState.ABORTED if state is RunStatus.ABORTED else LoopState.STOPPED,
                            self.law.iteration, reason)
         return summaries
 
     def stop_on_signals(self) -> None:
-        """SIGTERM / SIGINT end the pass in flight through the abort path, at the next tick."""
+        """SIGTERM / SIGINT end the pass in flight through the abort path, at the next tick, until
+        ``run`` returns: then the handlers of before are back (a second session, or the process's
+        own Ctrl-C, are not left answered by this one's supervisor)."""
 
         def handler(signum: int, frame: object) -> None:
             self.supervisor.request_stop(f"stopped by {signal.Signals(signum).name}")
 
-        signal.signal(signal.SIGTERM, handler)
-        signal.signal(signal.SIGINT, handler)
+        self._handlers_before = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+
+    def _restore_signals(self) -> None:
+        for signum, before in self._handlers_before.items():
+            signal.signal(signum, before)
+        self._handlers_before = {}
 
     def outcome(self) -> tuple[RunStatus, str | None]:
         """(status, reason) of the run: completed, interrupted (a stop request) or aborted."""
@@ -223,13 +237,15 @@ class Session:
             if note is not None:
                 log.warning("pass %d: %s", i, note)
                 summary = replace(summary, guard=note)
+        learned = StoredProfile(self.recorder.run_id if self.recorder is not None else 0, i, law.kp, law.kd,
+                                self.reference.sample_time, law.feedforward, law.learning_gain)
         if self.recorder is not None:
-            learned = StoredProfile(self.recorder.run_id, i, law.kp, law.kd, self.reference.sample_time,
-                                    law.feedforward, law.learning_gain)
             self.recorder.commit(summary, learned, signals)
         self.aborted = None  # the run's outcome is its last pass's
         log.info("pass %d %s: max|e| %s", i, summary.status, " ".join(f"{x:.3g}" for x in summary.max_abs_error))
         self.on_pass(summary, signals)
+        if self.on_profile is not None:
+            self.on_profile(learned)
         return summary
 
     def _reset(self) -> list[float]:

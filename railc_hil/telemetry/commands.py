@@ -48,17 +48,23 @@ def cmd_fetch_profile(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def zenoh_config_option(p: argparse.ArgumentParser, rest: str = "--connect replaces its endpoints") -> None:
+    """``--zenoh-config FILE``, as every command that opens a Zenoh session takes it."""
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help=f"Zenoh JSON5 config of this side (TLS, user/password); {rest}")
+
+
+def zenoh_options(p: argparse.ArgumentParser, peer: str) -> None:
+    """``--connect ENDPOINT`` (the robot's or the router's) and ``--zenoh-config FILE``."""
+    p.add_argument("--connect", metavar="ENDPOINT",
+                   help=f"Zenoh endpoint of the {peer} (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
+    zenoh_config_option(p)
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """The ``monitor`` and ``fetch-profile`` subcommands of ``railc-hil``."""
-
-    def zenoh_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--connect", metavar="ENDPOINT",
-                       help="Zenoh endpoint of the robot (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
-        p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                       help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
-
     mon = sub.add_parser("monitor", help="live view of arms' telemetry over Zenoh (history first)")
-    zenoh_options(mon)
+    zenoh_options(mon, "robot")
     mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
     mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
     mon.add_argument("--duration", type=_seconds, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
@@ -67,7 +73,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     mon.set_defaults(func=cmd_monitor)
 
     fetch = sub.add_parser("fetch-profile", help="save a learned profile from a robot's history to a file")
-    zenoh_options(fetch)
+    zenoh_options(fetch, "robot")
     fetch.add_argument("--robot", type=_chunk, default=DEFAULT_ROBOT, help="default: %(default)s")
     fetch.add_argument("--arm", type=_chunk, default=DEFAULT_ARM, help="default: %(default)s")
     fetch.add_argument("--run", type=int, help="the run (default: the newest with a profile)")

@@ -2,14 +2,15 @@
 screen (the per-arm view takes about 23 lines each). Arms with alerts come first, then arms
 whose telemetry is gone, then the rest by name; lines are cut to the terminal's width.
 
-    ARM     STATE            RUN  PASS    max|e1|   max|e2|   max|e3|  TREND       ALERTS
-    r2/arm  aborted            1     1   4.76e-02  4.12e-03  3.85e-02  ▁           1  run 1 pass 1 aborted: drive …
-    r3/arm  GONE(running)      1     5   2.10e-02  2.02e-03  9.61e-03  █▆▄▃▂
-    r1/arm  stopped            1     3   6.50e-02  5.78e-03  3.48e-02  █▄▁
+    ARM       STATE            RUN  PASS  TREND       max|e_j| OF THE NEWEST PASS                  ALERTS
+    r2/arm    aborted            1     1  ▁           q1 4.76e-02  q2 4.12e-03  d3 3.85e-02       1  run 1 pass 1 …
+    r3/arm    GONE(running)      1     5  █▆▄▃▂       q1 2.10e-02  q2 2.02e-03  d3 9.61e-03
+    r4/scara  stopped            2     3  █▄▁         shoulder 6.50e-02  elbow 5.78e-03  quill 3.48e-02  wrist …
 
 STATE is the last status, or GONE once the arm's ``alive`` token is withdrawn (its last state
-in brackets); max|e_j| is of the newest pass; TREND is max_j max|e_j| of the last completed
-passes on a log scale. Every string in it was made printable when its event was applied.
+in brackets); TREND is max_j max|e_j| of the last completed passes on a log scale; then each
+joint's max|e_j| of the newest pass, named as the run's descriptor names it (arms of different
+joint counts share the screen). Every string in it was made printable when its event was applied.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from railc_hil.telemetry.monitor import ArmView, MonitorState, sparkline
 TREND_PASSES = 10
 NAME_WIDTH = 24
 STATE_WIDTH = 15  # GONE(resetting)
+ERRORS = "max|e_j| OF THE NEWEST PASS"
 
 
 def _state(view: ArmView) -> str:
@@ -33,9 +35,9 @@ def _state(view: ArmView) -> str:
 
 def _errors(view: ArmView) -> str:
     newest = view.summaries[max(view.summaries)] if view.summaries else {}
-    values = (newest.get("max_abs_error") or [])[:3]
-    cells = [f"{x:9.2e}" if isinstance(x, int | float) else f"{'-':>9}" for x in values]
-    return " ".join(cells + [f"{'-':>9}"] * (3 - len(cells)))
+    values = newest.get("max_abs_error") or []
+    names = view.joint_names(len(values))
+    return "  ".join(f"{name} {x:.2e}" if isinstance(x, int | float) else f"{name} -" for name, x in zip(names, values))
 
 
 def _trend(view: ArmView) -> str:
@@ -58,13 +60,15 @@ def fleet_lines(state: MonitorState) -> list[str]:
     """The header and one line per arm."""
     views = sorted(state.views.values(), key=order)
     width = min(NAME_WIDTH, max([len("ARM")] + [len(v.name) for v in views]))
-    errors = " ".join(f"{f'max|e{j}|':>9}" for j in (1, 2, 3))
-    lines = [f"{'ARM':<{width}}  {'STATE':<{STATE_WIDTH}} {'RUN':>4} {'PASS':>5}  {errors}  "
-             f"{'TREND':<{TREND_PASSES}}  ALERTS"]
+    errors = {v.name: _errors(v) for v in views}
+    errors_width = max([len(ERRORS)] + [len(e) for e in errors.values()])
+    lines = [f"{'ARM':<{width}}  {'STATE':<{STATE_WIDTH}} {'RUN':>4} {'PASS':>5}  {'TREND':<{TREND_PASSES}}  "
+             f"{ERRORS:<{errors_width}}  ALERTS"]
     for v in views:
         run = "-" if v.run_id is None else v.run_id
         head = f"{v.name[:width]:<{width}}  {_state(v)[:STATE_WIDTH]:<{STATE_WIDTH}} {run:>4}"
-        tail = f"{(v.status or {}).get('iteration', '-'):>5}  {_errors(v)}  {_trend(v):<{TREND_PASSES}}  {_alerts(v)}"
+        tail = (f"{(v.status or {}).get('iteration', '-'):>5}  {_trend(v):<{TREND_PASSES}}  "
+                f"{errors[v.name]:<{errors_width}}  {_alerts(v)}")
         lines.append(f"{head} {tail}".rstrip())
     return lines
 

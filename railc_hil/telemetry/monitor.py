@@ -15,6 +15,7 @@ terminal or clear it. The web view and the Foxglove bridge share ``Feed`` and ``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import queue
 import sys
@@ -27,6 +28,7 @@ from typing import Any, TextIO
 
 import zenoh
 
+from railc_hil.data.descriptor import RunDescriptor
 from railc_hil.data.profile_file import write_profile
 from railc_hil.data.store import StoredProfile
 from railc_hil.telemetry.publisher import (
@@ -36,6 +38,7 @@ from railc_hil.telemetry.publisher import (
     arm_prefix,
     decode_json,
     decode_profile,
+    decode_run,
     decode_samples,
     open_subscriber,
     subscriber_config,
@@ -82,9 +85,19 @@ def sparkline(values: list[float]) -> str:
     return "".join(SPARKS[round((math.log10(v) - lo) / span * (len(SPARKS) - 1))] if v > 0 else " " for v in values)
 
 
-def _cells(values: list | None, width: int = 9) -> str:
-    values = values or []
-    return " ".join(f"{x:{width}.2e}" if isinstance(x, int | float) else f"{'-':>{width}}" for x in values)
+def _cells(values: list | None, widths: list[int]) -> str:
+    values = (values or [])[:len(widths)]
+    values = values + [None] * (len(widths) - len(values))
+    return " ".join(f"{x:{w}.2e}" if isinstance(x, int | float) else f"{'-':>{w}}" for x, w in zip(values, widths))
+
+
+def generic_joints(n: int) -> list[str]:
+    """Names for the joints of a run whose descriptor has not come (yet): j1..jn."""
+    return [f"j{j + 1}" for j in range(n)]
+
+
+def _widths(names: list[str], label: str) -> list[int]:
+    return [max(9, len(label.format(name))) for name in names]
 
 
 @dataclass
@@ -101,10 +114,18 @@ class ArmView:
     alerted: set[tuple[int, int]] = field(default_factory=set)
     live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
     last_alert: str | None = None  # the newest alert without the arm's name
+    descriptor: RunDescriptor | None = None  # the current run's (its run/<r> message), once known
 
     @property
     def name(self) -> str:
         return f"{self.robot}/{self.arm}"
+
+    def joint_names(self, n: int | None = None) -> list[str]:
+        """The current run's joint names, from its descriptor; until that is known, j1..jn for
+        the n values a message carried."""
+        if self.descriptor is not None:
+            return list(self.descriptor.joint_names)
+        return generic_joints(n or 0)
 
     def follow_run(self, run_id: int | None) -> bool:
         """Whether data of ``run_id`` belongs on screen: of the current run, or of a newer one,
@@ -114,7 +135,7 @@ class ArmView:
         if self.run_id is not None and run_id < self.run_id:
             return False
         if run_id != self.run_id:
-            self.run_id, self.summaries, self.live = run_id, {}, None
+            self.run_id, self.summaries, self.live, self.descriptor = run_id, {}, None, None
         return True
 
     def alert(self, iteration: int, reason: str | None) -> list[str]:
@@ -128,13 +149,30 @@ class ArmView:
         return [line]
 
 
-def row(iteration: int, summary: dict) -> str:
+MAX_LABEL, RMS_LABEL = "max|e_{}|", "rms e_{}"
+
+
+def row(iteration: int, summary: dict, names: list[str]) -> str:
+    """A pass's max and RMS error per joint, in the columns of ``header(names)``."""
     status = summary.get("status", "?")
     tail = "" if status == "completed" else f"  {status.upper()}: {summary.get('reason')}"
-    return f"{iteration:4d}  {_cells(summary.get('max_abs_error'))}   {_cells(summary.get('rms_error'))}{tail}"
+    return (f"{iteration:4d}  {_cells(summary.get('max_abs_error'), _widths(names, MAX_LABEL))}   "
+            f"{_cells(summary.get('rms_error'), _widths(names, RMS_LABEL))}{tail}")
 
 
-HEADER = f"{'it':>4}  {'max|e1|':>9} {'max|e2|':>9} {'max|e3|':>9}   {'rms e1':>9} {'rms e2':>9} {'rms e3':>9}"
+def header(names: list[str]) -> str:
+    """The table's header, a max and an RMS column per joint, by name."""
+    def labels(label: str) -> str:
+        return " ".join(f"{label.format(n):>{w}}" for n, w in zip(names, _widths(names, label)))
+
+    return f"{'it':>4}  {labels(MAX_LABEL)}   {labels(RMS_LABEL)}"
+
+
+def joints_line(descriptor: RunDescriptor) -> str:
+    """The joints with their units, and what the law commands: the table's units."""
+    joints = ", ".join(f"{n} [{u}]" for n, u in zip(descriptor.joint_names, descriptor.position_units))
+    return (f"joints {joints}; law {descriptor.law.name}, {descriptor.command_mode or 'unknown'} mode "
+            f"({', '.join(descriptor.command_units)}), backend {descriptor.backend}, Ts {descriptor.sample_time:g} s")
 
 
 MAX_TEXT = 300  # characters of any string shown
@@ -180,6 +218,9 @@ def sanitised(kind: str, data: Any) -> Any:
     MalformedPayload. Any peer with access to the key space can publish, so anything may come."""
     if kind == "alive":
         return bool(data)
+    if kind == "run":
+        run_id, descriptor = data
+        return _clean(run_id), printable_descriptor(descriptor)
     if kind == "samples":
         run_id, iteration, records = data
         if len(records) == 0 or not {"t", "e"} <= set(records.dtype.names or ()):
@@ -204,6 +245,13 @@ def sanitised(kind: str, data: Any) -> Any:
         if not all(isinstance(x, int | float) or x is None for x in values):
             raise MalformedPayload(f"{key} holds more than numbers")
     return data
+
+
+def printable_descriptor(descriptor: RunDescriptor) -> RunDescriptor:
+    """A peer's descriptor with the names the monitor shows made printable."""
+    joints = tuple(dataclasses.replace(j, name=printable(j.name)) for j in descriptor.joints)
+    law = dataclasses.replace(descriptor.law, name=printable(descriptor.law.name[:MAX_TEXT]))
+    return dataclasses.replace(descriptor, joints=joints, law=law, backend=printable(descriptor.backend[:MAX_TEXT]))
 
 
 class MonitorState:
@@ -234,6 +282,8 @@ class MonitorState:
             return self._status(view, data)
         if kind == "iteration":
             return self._iteration(view, data)
+        if kind == "run":
+            return self._run(view, *data)
         run_id, iteration, (t, e) = data  # samples: the newest record's t and e
         if view.follow_run(run_id):
             view.live = (iteration, t, e)
@@ -255,13 +305,22 @@ class MonitorState:
         return lines
 
     @staticmethod
+    def _run(view: ArmView, run_id: int, descriptor: RunDescriptor) -> list[str]:
+        """A run's descriptor (live when it starts, or from history): the current run's names its joints."""
+        if not view.follow_run(run_id) or view.descriptor is not None:
+            return []
+        view.descriptor = descriptor
+        return [f"{view.name} run {run_id}: {joints_line(descriptor)}"]
+
+    @staticmethod
     def _iteration(view: ArmView, message: dict) -> list[str]:
         summary = message["summary"]
         i = int(summary["iteration"])
         if not view.follow_run(message["run_id"]) or i in view.summaries:
             return []
         view.summaries[i] = summary
-        lines = [f"{view.name} run {view.run_id}: {row(i, summary)}"]
+        names = view.joint_names(len(summary.get("max_abs_error") or []))
+        lines = [f"{view.name} run {view.run_id}: {row(i, summary, names)}"]
         if summary.get("status") == "aborted":
             lines += view.alert(i, summary.get("reason"))
         return lines
@@ -277,13 +336,17 @@ def render(state: MonitorState) -> str:
         alive = {True: "alive", False: "GONE", None: "?"}[view.alive]
         head = f"{view.name}  [{alive}]  {s.get('state', '?')}  run {view.run_id}  pass {s.get('iteration', '?')}"
         lines = [head + (f"  drops {s['dropped']}" if s.get("dropped") else "")]
+        shown = sorted(view.summaries)[-TABLE_ROWS:]
+        widest = max((len(view.summaries[i].get("max_abs_error") or []) for i in shown), default=0)
+        names = view.joint_names(len(view.live[2]) if view.live is not None else widest)
+        if view.descriptor is not None:
+            lines.append("  " + joints_line(view.descriptor))
         if view.live is not None:
             it, t, e = view.live
             lines.append(f"  live: pass {it} t = {t if t is not None else math.nan:7.3f} s   e = "
-                         + " ".join(f"{x if x is not None else math.nan:+.2e}" for x in e))
-        lines.append("  " + HEADER)
-        shown = sorted(view.summaries)[-TABLE_ROWS:]
-        lines += ["  " + row(i, view.summaries[i]) for i in shown]
+                         + " ".join(f"{n} {x if x is not None else math.nan:+.2e}" for n, x in zip(names, e)))
+        lines.append("  " + header(names))
+        lines += ["  " + row(i, view.summaries[i], names) for i in shown]
         done = [view.summaries[i] for i in sorted(view.summaries) if view.summaries[i].get("status") == "completed"]
         peaks = [max((x for x in s.get("max_abs_error") or [] if x is not None), default=0.0) for s in done]
         if peaks:
@@ -300,6 +363,8 @@ def _decode(kind: str, sample: zenoh.Sample) -> Any:
     payload = sample.payload.to_bytes()
     if kind == "samples":
         return decode_samples(payload)
+    if kind == "run":
+        return decode_run(payload)
     return decode_json(payload, f"{kind} message on {sample.key_expr}")
 
 
@@ -320,11 +385,25 @@ def _events_from(kind: str, put: Callable[[Event], None]) -> Callable[[zenoh.Sam
     return callback
 
 
+def run_events(session: zenoh.Session, robot: str, arm: str, run_id: int, timeout: float) -> list[Event]:
+    """Run ``run_id``'s ``run`` message (its descriptor) from whoever answers ``run/<r>``."""
+    events: list[Event] = []
+    for reply in session.get(f"{arm_prefix(robot, arm)}/run/{run_id}", timeout=timeout):
+        try:
+            if reply.ok is not None:
+                events.append(("run", robot, arm, decode_run(reply.ok.payload.to_bytes())))
+            else:
+                events.append(("error", robot, arm, reply.err.payload.to_string()))
+        except (TelemetryError, UnicodeDecodeError) as exc:
+            events.append(("error", robot, arm, f"run reply: {exc}"))
+    return events
+
+
 def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     """The current status of each arm under ``base`` (wildcards allowed) and its current run's
-    summaries so far, from whoever answers: the arm's own queryables, its history server, or a
-    router's storage (which may also hold the last status of a robot that is off). Replies of
-    the same pass from several of them are dropped by MonitorState as duplicates."""
+    descriptor and summaries so far, from whoever answers: the arm's own queryables, its history
+    server, or a router's storage (which may also hold the last status of a robot that is off).
+    Replies of the same pass from several of them are dropped by MonitorState as duplicates."""
     events: list[Event] = []
     for reply in session.get(f"{base}/status", timeout=timeout):
         if reply.ok is None:
@@ -339,6 +418,7 @@ def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     for _, robot, arm, status in list(events):
         if not isinstance(status, dict) or status.get("run_id") is None:
             continue
+        events += run_events(session, robot, arm, status["run_id"], timeout)
         key = f"{arm_prefix(robot, arm)}/run/{status['run_id']}/iteration/*"
         for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
             try:
@@ -355,9 +435,10 @@ class Feed:
     """Arms' telemetry under ``robot``/``arm`` (wildcards allowed) as decoded events applied to
     ``state``: subscribed first, then caught up from history once at start (arms that are off
     but stored somewhere) and again whenever an arm's ``alive`` token appears (a robot that
-    starts or restarts later), so nothing between history and live data is lost. Zenoh's
-    threads only enqueue; ``next`` (or ``take``, ``apply``, ``catch_up``) applies in the caller's
-    thread. ``close`` undeclares."""
+    starts or restarts later), so nothing between history and live data is lost. A run is named
+    by its ``run/<r>`` message, live when it starts; an arm whose current run came without one
+    (a monitor that joined later) asks for it. Zenoh's threads only enqueue; ``next`` (or
+    ``take``, ``apply``, ``catch_up``) applies in the caller's thread. ``close`` undeclares."""
 
     def __init__(self, session: zenoh.Session, robot: str = "*", arm: str = "*", timeout: float = 3.0,
                  samples: bool = True) -> None:
@@ -365,8 +446,11 @@ class Feed:
         self.state = MonitorState()
         self.inbox: queue.Queue[Event] = queue.Queue()
         self._came_up: list[tuple[str, str]] = []
-        kinds = ("status", "iteration", "samples") if samples else ("status", "iteration")
-        self._subscribers = [session.declare_subscriber(f"{self.base}/{kind}", _events_from(kind, self.inbox.put))
+        self._undescribed: list[tuple[str, str, int]] = []  # runs to ask the descriptor of
+        self._asked: set[tuple[str, str, int]] = set()
+        kinds = ("status", "iteration", "run/*", "samples") if samples else ("status", "iteration", "run/*")
+        self._subscribers = [session.declare_subscriber(f"{self.base}/{kind}",
+                                                        _events_from(kind.removesuffix("/*"), self.inbox.put))
                              for kind in kinds]
         self._subscribers.append(session.liveliness().declare_subscriber(
             f"{self.base}/alive", _events_from("alive", self.inbox.put), history=True))
@@ -394,14 +478,24 @@ class Feed:
         kind, robot_name, arm_name, data = event
         if kind == "alive" and data and self.state.view(robot_name, arm_name).alive is not True:
             self._came_up.append((robot_name, arm_name))
-        return self.state.apply(event)
+        lines = self.state.apply(event)
+        view = self.state.views.get((printable(robot_name), printable(arm_name)))
+        if view is not None and view.run_id is not None and view.descriptor is None:
+            wanted = (robot_name, arm_name, view.run_id)
+            if wanted not in self._asked:
+                self._asked.add(wanted)
+                self._undescribed.append(wanted)
+        return lines
 
     def catch_up(self) -> None:
-        """Ask the history of the arms that came up (it blocks up to ``timeout``: call it
-        outside any lock a reader of ``state`` takes)."""
+        """Ask the history of the arms that came up, and the descriptor of runs seen without one
+        (it blocks up to ``timeout``: call it outside any lock a reader of ``state`` takes)."""
         while self._came_up:
             robot_name, arm_name = self._came_up.pop()
             for past in history(self.session, arm_prefix(robot_name, arm_name), self.timeout):
+                self.inbox.put(past)
+        while self._undescribed:
+            for past in run_events(self.session, *self._undescribed.pop(), self.timeout):
                 self.inbox.put(past)
 
     def close(self) -> None:
@@ -447,7 +541,7 @@ def monitor(session: zenoh.Session, robot: str, arm: str, out: TextIO, duration:
 def fetch_profile(session: zenoh.Session, robot: str, arm: str, run: int | None = None,
                   iteration: int | None = None, timeout: float = 5.0) -> StoredProfile:
     """A stored profile from the arm's history queryable: the newest, a run's newest, or one
-    pass's; its checksum verified."""
+    pass's, as the session committed it (the learning gain included); its checksum verified."""
     base = f"{arm_prefix(robot, arm)}/history"
     if iteration is not None:
         if run is None:
@@ -459,7 +553,9 @@ def fetch_profile(session: zenoh.Session, robot: str, arm: str, run: int | None 
     for reply in session.get(selector, timeout=timeout):
         if reply.ok is not None:
             attachment = reply.ok.attachment
-            return decode_profile(reply.ok.payload.to_bytes(), None if attachment is None else attachment.to_bytes())
+            profile, _ = decode_profile(reply.ok.payload.to_bytes(),
+                                        None if attachment is None else attachment.to_bytes())
+            return profile
         try:
             errors.append(str(decode_json(reply.err.payload.to_bytes(), "error reply")["error"]))
         except (TelemetryError, KeyError, TypeError):

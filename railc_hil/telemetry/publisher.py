@@ -22,7 +22,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -30,11 +29,13 @@ import numpy as np
 import zenoh
 
 from railc_hil.control.laws import LearningLaw
+from railc_hil.data.checksum import array_checksum
+from railc_hil.data.descriptor import DescriptorError, RunDescriptor
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import FORMAT as PROFILE_FORMAT
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState
-from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
+from railc_hil.data.store import RunInfo, Store, StoredProfile, StoreError
 from railc_hil.runtime.session import SessionHooks
 from railc_hil.telemetry.history_limits import MAX_REPLY_BYTES, LimitExceeded, ReplyBudget, bounded
 from railc_hil.telemetry.settings import TelemetryConfig, TelemetrySection
@@ -105,6 +106,21 @@ def decode_json(payload: bytes, what: str) -> Any:
         raise TelemetryError(f"{what}: not JSON ({exc})") from exc
 
 
+def run_payload(run: RunInfo) -> bytes:
+    """The ``run/<r>`` message, identical live (when the run starts) and from history: the run's
+    info with its descriptor (its joints and their units, the law, the model)."""
+    return encode_json(run.to_json())
+
+
+def decode_run(payload: bytes) -> tuple[int, RunDescriptor]:
+    """(run id, descriptor) of a ``run/<r>`` message; TelemetryError if it is not one."""
+    data = decode_json(payload, "run message")
+    try:
+        return int(data["id"]), RunDescriptor.from_json(data["descriptor"])
+    except (KeyError, TypeError, ValueError, DescriptorError) as exc:
+        raise TelemetryError(f"run message is malformed: {exc}") from exc
+
+
 def iteration_payload(run_id: int, summary: IterationSummary) -> bytes:
     """The ``iteration`` message, identical live and from history: {"run_id", "summary"}."""
     return encode_json({"run_id": run_id, "summary": summary.to_json()})
@@ -116,9 +132,10 @@ def status_payload(state: str, run_id: int | None, iteration: int, reason: str |
                         "dropped": dropped, "time": wall_time})
 
 
-def profile_message(profile: StoredProfile) -> tuple[bytes, bytes]:
+def profile_message(profile: StoredProfile, descriptor: RunDescriptor) -> tuple[bytes, bytes]:
     """(payload, attachment): the raw little-endian float64 bytes of H in C order, and JSON
-    metadata with what a reader needs to rebuild and verify it."""
+    metadata with what a reader needs to rebuild and verify it, the learning gain the next pass
+    starts with and the run's descriptor (H's columns are its joints, in the command's units)."""
     ff = np.ascontiguousarray(profile.feedforward, dtype="<f8")
     meta = {
         "format": PROFILE_FORMAT,
@@ -130,13 +147,16 @@ def profile_message(profile: StoredProfile) -> tuple[bytes, bytes]:
         "sample_time": profile.sample_time,
         "kp": [float(x) for x in profile.kp],
         "kd": [float(x) for x in profile.kd],
+        "learning_gain": profile.learning_gain,
         "sha256": array_checksum(ff),
+        "descriptor": descriptor.to_json(),
     }
     return ff.tobytes(), encode_json(meta)
 
 
-def decode_profile(payload: bytes, attachment: bytes | None) -> StoredProfile:
-    """The profile of a ``profile`` message or history reply, its checksum verified."""
+def decode_profile(payload: bytes, attachment: bytes | None) -> tuple[StoredProfile, RunDescriptor | None]:
+    """The profile of a ``profile`` message or history reply, its checksum verified, with its
+    run's descriptor (None from a publisher that sends none)."""
     if attachment is None:
         raise TelemetryError("profile message has no attachment (its dtype, shape and checksum)")
     meta = decode_json(attachment, "profile attachment")
@@ -145,14 +165,19 @@ def decode_profile(payload: bytes, attachment: bytes | None) -> StoredProfile:
             raise TelemetryError(f"profile format is {meta['format']!r}, expected {PROFILE_FORMAT!r}")
         dtype, shape = np.dtype(meta["dtype"]), tuple(int(x) for x in meta["shape"])
         array = np.frombuffer(payload, dtype=dtype).reshape(shape)
+        gain = meta.get("learning_gain")
         profile = StoredProfile(int(meta["run_id"]), int(meta["iteration"]), tuple(meta["kp"]), tuple(meta["kd"]),
-                                float(meta["sample_time"]), array.copy())
+                                float(meta["sample_time"]), array.copy(), None if gain is None else float(gain))
         expected = meta["sha256"]
-    except (KeyError, TypeError, ValueError) as exc:
+        descriptor = RunDescriptor.from_json(meta["descriptor"]) if meta.get("descriptor") is not None else None
+    except (KeyError, TypeError, ValueError, DescriptorError) as exc:
         raise TelemetryError(f"profile message is malformed: {exc!r}") from exc
     if array_checksum(profile.feedforward) != expected:
         raise TelemetryError(f"profile of run {profile.run_id} iteration {profile.iteration} fails its checksum")
-    return profile
+    if descriptor is not None and descriptor.n_joints != array.shape[1]:
+        raise TelemetryError(f"profile of run {profile.run_id}: {array.shape[1]} columns, its descriptor "
+                             f"{descriptor.n_joints} joints")
+    return profile, descriptor
 
 
 def samples_dtype(n_axes: int) -> np.dtype:
@@ -310,10 +335,12 @@ class HistoryServer:
             return (lo is None or i >= lo) and (hi is None or i <= hi)
 
         profiles: list[tuple[str, int, int]] = []
+        descriptors = {}
         for run in store.runs():
+            descriptors[run.id] = run.descriptor
             run_key = f"{self.base}/run/{run.id}"
             if wanted.intersects(run_key):
-                yield run_key, encode_json(asdict(run)), JSON, None
+                yield run_key, run_payload(run), JSON, None
             want_iterations = wanted.intersects(f"{run_key}/iteration/*")
             want_profiles = wanted.intersects(f"{run_key}/profile/*")
             if not (want_iterations or want_profiles):
@@ -334,12 +361,12 @@ class HistoryServer:
                 " history/latest/profile"
             )
         for key, run_id, i in profiles:
-            payload, attachment = profile_message(store.profile(run_id, i))
+            payload, attachment = profile_message(store.profile(run_id, i), descriptors[run_id])
             yield key, payload, PROFILE_ENCODING, attachment
         latest = f"{self.base}/latest/profile"
         if self.latest_key and wanted.intersects(latest):
             profile = self.latest(store, _int_parameter(parameters, "run"))
-            payload, attachment = profile_message(profile)
+            payload, attachment = profile_message(profile, store.run_info(profile.run_id).descriptor)
             yield latest, payload, PROFILE_ENCODING, attachment
 
     @staticmethod
@@ -413,10 +440,12 @@ class Telemetry:
 
     # -- producer side: the session thread ------------------------------------------------------
 
-    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
-        """Hooks for one run: a status on each change, the summary (and, for a completed pass,
-        the profile the law just learned) after each pass, live samples at telemetry.sample_rate."""
-        every = sample_every(self.section.sample_rate, sample_time)
+    def session_hooks(self, run: RunInfo, law: LearningLaw) -> SessionHooks:
+        """Hooks for one run, which is announced first (``run/<r>``, with its descriptor): a status
+        on each change, the summary after each pass and the profile the session committed after a
+        completed one, live samples at telemetry.sample_rate."""
+        run_id, descriptor = run.id, run.descriptor
+        every = sample_every(self.section.sample_rate, descriptor.sample_time)
         tap = SampleTap(self.samples, every, run_id) if every else None
 
         def on_status(state: str, iteration: int, reason: str | None) -> None:
@@ -426,13 +455,13 @@ class Telemetry:
 
         def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
             self._event(("iteration", run_id, summary))
-            if summary.status == "completed":  # law.feedforward is replaced each pass, copy anyway
-                profile = StoredProfile(run_id, summary.iteration, tuple(law.kp), tuple(law.kd), sample_time,
-                                        np.array(law.feedforward, dtype=np.float64))
-                self._event(("profile", profile))
 
+        def on_profile(profile: StoredProfile) -> None:
+            self._event(("profile", profile, descriptor))
+
+        self._event(("run", run))
         on_status("idle", law.iteration, None)
-        return SessionHooks(on_pass=on_pass, on_status=on_status, on_sample=tap)
+        return SessionHooks(on_pass=on_pass, on_status=on_status, on_sample=tap, on_profile=on_profile)
 
     def status(self, state: str, run_id: int | None, iteration: int, reason: str | None = None) -> None:
         """Publish the session state if it changed."""
@@ -477,6 +506,10 @@ class Telemetry:
             _, state, run_id, iteration, reason, wall_time = item
             self._status_bytes = status_payload(state, run_id, iteration, reason, self.dropped, wall_time)
             self._publishers["status"].put(self._status_bytes)
+        elif kind == "run":
+            run = item[1]
+            self.session.put(f"{self.prefix}/run/{run.id}", run_payload(run), encoding=JSON,
+                             congestion_control=zenoh.CongestionControl.BLOCK)
         elif kind == "iteration":
             run_id, summary = item[1:]
             payload = iteration_payload(run_id, summary)
@@ -484,8 +517,8 @@ class Telemetry:
             self.session.put(pass_key(self.prefix, "iteration", run_id, summary.iteration), payload, encoding=JSON,
                              congestion_control=zenoh.CongestionControl.BLOCK)
         else:
-            profile = item[1]
-            payload, attachment = profile_message(profile)
+            profile, descriptor = item[1:]
+            payload, attachment = profile_message(profile, descriptor)
             self._publishers["profile"].put(payload, attachment=attachment)
             self.session.put(pass_key(self.prefix, "profile", profile.run_id, profile.iteration), payload,
                              encoding=PROFILE_ENCODING, attachment=attachment,
@@ -544,7 +577,7 @@ class TelemetryOff:
 
     dropped = 0
 
-    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
+    def session_hooks(self, run: RunInfo, law: LearningLaw) -> SessionHooks:
         return NO_HOOKS
 
     def close(self) -> None:

@@ -2,19 +2,22 @@
 protocol with the foxglove-sdk package, so Foxglove opens it live (Open connection ->
 ws://HOST:8765). Per arm, topics are created when the arm is first seen:
 
-    /<robot>/<arm>/q        foxglove.JointStates   q1..qn: position q (rad, m), velocity qdot
-    /<robot>/<arm>/e        foxglove.JointStates   q1..qn: position e = q_d - q (rad, m)
-    /<robot>/<arm>/command  foxglove.JointStates   q1..qn: effort u, the command after limits (N·m, N)
+    /<robot>/<arm>/q        foxglove.JointStates   per joint: position q (rad, m), velocity qdot
+    /<robot>/<arm>/e        foxglove.JointStates   per joint: position e = q_d - q (rad, m)
+    /<robot>/<arm>/command  foxglove.JointStates   per joint: effort u, the command after limits (N·m, N;
+                                                   rad/s, m/s in velocity mode)
     /<robot>/<arm>/H        foxglove.Grid          the learned feed-forward: one row, a cell per
-                                                   sample (cell_size.x = Ts), fields h1..hn float64;
+                                                   sample (cell_size.x = Ts), a float64 field per joint;
                                                    data is the profile's raw bytes, unchanged
     /<robot>/<arm>/pass     JSON (JSON Schema)     each pass summary, the Zenoh iteration message
     /<robot>/<arm>/log      foxglove.Log           state changes and alerts (aborted passes)
 
-A pass summary has no well-known schema: it is sent as the JSON the robot publishes, with a
-JSON Schema of its fields, which Foxglove's Plot and Raw Messages panels read. Sample times are
-the pass start's wall time (the ``running`` status, or the first sample's arrival when the
-samples come first) plus the sample's t, so a pass plots at its own rate whatever the batching.
+Joints are named as the run's descriptor names them (its ``run/<r>`` message, or the profile's
+attachment); j1..jn until it came. A pass summary has no well-known schema: it is sent as the
+JSON the robot publishes, with a JSON Schema of its fields, which Foxglove's Plot and Raw
+Messages panels read. Sample times are the pass start's wall time (the ``running`` status, or
+the first sample's arrival when the samples come first) plus the sample's t, so a pass plots at
+its own rate whatever the batching.
 Read-only: nothing reaches a robot.
 """
 
@@ -43,7 +46,7 @@ from foxglove.messages import (
 )
 
 from railc_hil.data.store import StoredProfile
-from railc_hil.telemetry.monitor import Feed, open_waiting, printable, split_key
+from railc_hil.telemetry.monitor import Feed, generic_joints, open_waiting, printable, split_key
 from railc_hil.telemetry.publisher import TelemetryError, arm_prefix, decode_profile
 
 NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
@@ -110,7 +113,9 @@ class Bridge:
         topics = self.topics(robot, arm)
         now = time.time()
         if kind == "samples":
-            self._samples(topics, *data)
+            view = self.feed.state.views.get((printable(robot), printable(arm)))
+            names = view.joint_names(data[2]["q"].shape[1]) if view is not None and len(data[2]) else []
+            self._samples(topics, *data, names)
         elif kind == "iteration":
             topics.passes.log(data, log_time=time.time_ns())
         elif kind == "status" and data.get("state") == "running":
@@ -122,14 +127,13 @@ class Bridge:
                                name=f"railc-hil/{printable(robot)}/{printable(arm)}"), log_time=int(now * 1e9))
 
     @staticmethod
-    def _samples(topics: ArmTopics, run_id: int, iteration: int, records: np.ndarray) -> None:
+    def _samples(topics: ArmTopics, run_id: int, iteration: int, records: np.ndarray, names: list[str]) -> None:
         if len(records) == 0:
             return
         # status and samples travel on keys of their own: when the samples come first, the pass
         # is anchored at the first sample's arrival, so a pass keeps its samples' own spacing
         start = topics.pass_start.setdefault((run_id, iteration), time.time() - float(records[0]["t"]))
         n = records["q"].shape[1]
-        names = [f"q{j + 1}" for j in range(n)]
         for rec in records:
             at = start + float(rec["t"])
             when, ns = stamp(at), int(at * 1e9)
@@ -146,10 +150,12 @@ class Bridge:
         try:
             robot, arm, _ = split_key(str(sample.key_expr))
             attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
-            profile = decode_profile(sample.payload.to_bytes(), attachment)
+            profile, descriptor = decode_profile(sample.payload.to_bytes(), attachment)
         except TelemetryError:
             return  # a malformed or unverifiable profile is not shown
-        self.topics(robot, arm).H.log(profile_grid(profile, f"{printable(robot)}/{printable(arm)}"),
+        n = profile.feedforward.shape[1]
+        names = [printable(name) for name in descriptor.joint_names] if descriptor is not None else generic_joints(n)
+        self.topics(robot, arm).H.log(profile_grid(profile, f"{printable(robot)}/{printable(arm)}", names),
                                       log_time=time.time_ns())
 
     def close(self) -> None:
@@ -158,11 +164,12 @@ class Bridge:
         self.feed.close()
 
 
-def profile_grid(profile: StoredProfile, frame: str) -> Grid:
-    """H (samples x axes, float64) as a one-row Grid, bytes unchanged: cell k is t = k·Ts."""
+def profile_grid(profile: StoredProfile, frame: str, names: list[str]) -> Grid:
+    """H (samples x axes, float64) as a one-row Grid, bytes unchanged: cell k is t = k·Ts, a
+    field per joint named ``names[j]``."""
     h = np.ascontiguousarray(profile.feedforward, dtype="<f8")
     n_samples, n_axes = h.shape
-    fields = [PackedElementField(name=f"h{j + 1}", offset=8 * j, type=PackedElementFieldNumericType.Float64)
+    fields = [PackedElementField(name=names[j], offset=8 * j, type=PackedElementFieldNumericType.Float64)
               for j in range(n_axes)]
     return Grid(timestamp=stamp(time.time()), frame_id=frame, column_count=n_samples,
                 cell_size=Vector2(x=profile.sample_time, y=1.0), row_stride=8 * n_axes * n_samples,

@@ -11,9 +11,10 @@ Messages (``type``):
   arm       {"arm": head}                           state, pass, alive or alerts changed
   pass      {"key", "run", "pass": {...}}           a pass summary (live or from history)
   samples   {"key", "run", "iteration", "t", "e"}   live samples of the running pass
-where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "alerts"}
-and an arm in a snapshot adds "passes" (the current run's) and "trace" (the running pass's
-e(t) so far). All strings were made printable by MonitorState.
+where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "alerts",
+"joints"}, "joints" the current run's joints as its descriptor has them ([{"name", "kind",
+"units"}], null until its run message came), and an arm in a snapshot adds "passes" (the current
+run's) and "trace" (the running pass's e(t) so far). All strings were made printable by MonitorState.
 """
 
 from __future__ import annotations
@@ -43,9 +44,10 @@ def pass_json(summary: dict) -> dict:
 
 def head_json(view: ArmView) -> dict:
     s = view.status or {}
+    joints = view.descriptor.to_json()["joints"] if view.descriptor is not None else None
     return {"key": view.name, "robot": view.robot, "arm": view.arm, "alive": view.alive, "state": s.get("state"),
             "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"),
-            "alerts": view.alerts[-5:], "alert_count": len(view.alerts)}
+            "alerts": view.alerts[-5:], "alert_count": len(view.alerts), "joints": joints}
 
 
 class Page:

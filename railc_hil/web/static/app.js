@@ -107,26 +107,26 @@ function renderCard(a) {
     li.textContent = text;
     return li;
   }));
-  drawPasses(card.querySelector(".passes"), [...a.passes.values()].sort((p, q) => p.iteration - q.iteration));
-  drawTrace(card.querySelector(".trace"), a.trace);
+  drawPasses(card.querySelector(".passes"), [...a.passes.values()].sort((p, q) => p.iteration - q.iteration), h.joints);
+  drawTrace(card.querySelector(".trace"), a.trace, h.joints);
 }
 
-function drawPasses(canvas, passes) {
+function drawPasses(canvas, passes, joints) {
   const x = passes.map((p) => p.iteration);
+  const n = Math.max(0, ...passes.map((p) => (p.max ? p.max.length : 0)));
   railcChart(canvas, {
-    log: true, points: true, integerX: true, xLabel: "pass", yLabel: "max |e_j| (rad, m)",
-    series: [0, 1, 2].map((j) => ({label: `e${j + 1}`, color: JOINT_COLORS[j], x,
-                                    y: passes.map((p) => (p.max ? p.max[j] : null))})),
+    log: true, points: true, integerX: true, xLabel: "pass", yLabel: `max |e_j| (${positionUnits(joints)})`,
+    series: jointSeries(joints, n, x, (j) => passes.map((p) => (p.max ? p.max[j] : null))),
   });
 }
 
-function drawTrace(canvas, trace) {
+function drawTrace(canvas, trace, joints) {
   const t = trace ? trace.t : [];
+  const n = trace && trace.e.length ? trace.e[0].length : 0;
   railcChart(canvas, {
     xLabel: "t (s)", yLabel: trace ? `e(t), pass ${trace.iteration} (live)` : "e(t) (live)",
     empty: "no live samples yet",
-    series: [0, 1, 2].map((j) => ({label: `e${j + 1}`, color: JOINT_COLORS[j], x: t,
-                                    y: trace ? trace.e.map((e) => e[j]) : []})),
+    series: jointSeries(joints, n, t, (j) => (trace ? trace.e.map((e) => e[j]) : [])),
   });
 }
 

@@ -4,7 +4,8 @@
 
 const params = new URLSearchParams(location.search);
 const robot = params.get("robot"), armName = params.get("arm"), key = `${robot}/${armName}`;
-let head = null, shownRun = null, passes = new Map(), trace = null;
+let head = null, shownRun = null, shownJoints = null, passes = new Map(), trace = null;
+let runs = [];
 
 function text(id, value) { document.getElementById(id).textContent = value; }
 
@@ -14,8 +15,17 @@ async function getJSON(url) {
   return reply.json();
 }
 
+function headerRow(names) {
+  const tr = document.createElement("tr");
+  for (const label of ["pass", "status", ...names.map((n) => `max |e| ${n}`), ...names.map((n) => `rms e ${n}`),
+                       "reason"]) {
+    const th = document.createElement("th"); th.textContent = label; tr.append(th);
+  }
+  return tr;
+}
+
 async function loadRuns() {
-  const runs = await getJSON(`/api/runs?robot=${encodeURIComponent(robot)}&arm=${encodeURIComponent(armName)}`);
+  runs = await getJSON(`/api/runs?robot=${encodeURIComponent(robot)}&arm=${encodeURIComponent(armName)}`);
   const select = document.getElementById("runs");
   select.replaceChildren(...runs.map((r) => {
     const option = document.createElement("option");
@@ -30,6 +40,8 @@ async function loadRuns() {
 
 async function loadRun(run) {
   shownRun = run;
+  const info = runs.find((r) => r.id === run);
+  shownJoints = info && info.descriptor ? info.descriptor.joints : null;
   passes = new Map();
   const list = await getJSON(`/api/run?robot=${encodeURIComponent(robot)}&arm=${encodeURIComponent(armName)}&run=${run}`);
   for (const p of list) passes.set(p.iteration, p);
@@ -39,15 +51,21 @@ async function loadRun(run) {
 function draw() {
   const sorted = [...passes.values()].sort((p, q) => p.iteration - q.iteration);
   const x = sorted.map((p) => p.iteration);
+  const joints = shownJoints;
+  const n = Math.max(0, ...sorted.map((p) => p.max.length));
   railcChart(document.getElementById("passes"), {
-    log: true, points: true, integerX: true, xLabel: "pass", yLabel: `max |e_j| per pass, run ${shownRun ?? "-"}`,
-    series: [0, 1, 2].map((j) => ({label: `e${j + 1}`, color: JOINT_COLORS[j], x, y: sorted.map((p) => p.max[j])})),
+    log: true, points: true, integerX: true, xLabel: "pass",
+    yLabel: `max |e_j| per pass (${positionUnits(joints)}), run ${shownRun ?? "-"}`,
+    series: jointSeries(joints, n, x, (j) => sorted.map((p) => p.max[j])),
   });
+  const live = head && head.run === shownRun ? head.joints : null;
   railcChart(document.getElementById("trace"), {
     xLabel: "t (s)", yLabel: trace ? `e(t), pass ${trace.iteration} (live)` : "e(t) (live)", empty: "no live samples",
-    series: [0, 1, 2].map((j) => ({label: `e${j + 1}`, color: JOINT_COLORS[j], x: trace ? trace.t : [],
-                                    y: trace ? trace.e.map((e) => e[j]) : []})),
+    series: jointSeries(live, trace && trace.e.length ? trace.e[0].length : 0, trace ? trace.t : [],
+                        (j) => (trace ? trace.e.map((e) => e[j]) : [])),
   });
+  const names = joints ? joints.map((j) => j.name) : Array.from({length: n}, (_, j) => `j${j + 1}`);
+  document.querySelector("#table thead").replaceChildren(headerRow(names));
   const cell = (v) => { const td = document.createElement("td"); td.textContent = v; return td; };
   const num = (v) => (v === null || v === undefined ? "-" : v.toExponential(2));
   document.querySelector("#table tbody").replaceChildren(...sorted.map((p) => {

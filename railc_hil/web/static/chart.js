@@ -26,7 +26,10 @@ function railcChart(canvas, opts) {
       y0 = Math.min(y0, ty(s.y[k])); y1 = Math.max(y1, ty(s.y[k]));
     }
   }
-  const left = 52, right = 8, top = 30, bottom = 26;
+  const left = 52, right = 8, bottom = 26;
+  const labelRight = opts.yLabel ? 16 + g.measureText(opts.yLabel).width : 0;
+  const legend = legendRows(g, opts.series, width - right, labelRight);
+  const top = 30 + 14 * (legend.length - 1);  // a legend of more rows than one starts the plot lower
   const w = width - left - right, h = height - top - bottom;
   g.strokeStyle = "#999"; g.fillStyle = "#444";
   g.strokeRect(left, top, w, h);
@@ -59,7 +62,7 @@ function railcChart(canvas, opts) {
   const xStep = opts.integerX ? Math.max(1, niceStep((x1 - x0) / 6)) : niceStep((x1 - x0) / 6);
   for (let k = Math.ceil(x0 / xStep); k * xStep <= x1 + 1e-9; k++) g.fillText(formatNumber(k * xStep), px(k * xStep), top + h + 4);
   if (opts.xLabel) { g.textAlign = "right"; g.fillText(opts.xLabel, left + w, top + h + 14); }
-  if (opts.yLabel) { g.textAlign = "left"; g.textBaseline = "bottom"; g.fillText(opts.yLabel, 4, top - 9); }
+  if (opts.yLabel) { g.textAlign = "left"; g.textBaseline = "bottom"; g.fillText(opts.yLabel, 4, 21); }
   // the series, then a legend
   for (const s of opts.series) {
     g.strokeStyle = s.color; g.fillStyle = s.color; g.lineWidth = 1.5;
@@ -79,12 +82,28 @@ function railcChart(canvas, opts) {
     }
   }
   g.textAlign = "left"; g.textBaseline = "middle"; g.lineWidth = 1;
-  let lx = left + w - 8;
-  for (const s of [...opts.series].reverse()) {
-    lx -= g.measureText(s.label).width + 22;
-    g.fillStyle = s.color; g.fillRect(lx, top - 16, 10, 3);
-    g.fillStyle = "#333"; g.fillText(s.label, lx + 13, top - 14);
+  legend.forEach((row, r) => {
+    for (const {s, x} of row) {
+      g.fillStyle = s.color; g.fillRect(x, 14 + 14 * r, 10, 3);
+      g.fillStyle = "#333"; g.fillText(s.label, x + 13, 16 + 14 * r);
+    }
+  });
+}
+
+// The legend's entries ({s, x}) in rows, right-aligned at ``right``: the first row right of the
+// y label (which ends at ``labelRight``), the entries that do not fit there in rows below it (an
+// arm of many joints on a narrow chart).
+function legendRows(g, series, right, labelRight) {
+  const rows = [[]];
+  let x = right - 8;
+  for (const s of [...series].reverse()) {
+    const width = g.measureText(s.label).width + 22;
+    const row = rows[rows.length - 1];
+    if (row.length && x - width < (rows.length === 1 ? labelRight : 4)) { rows.push([]); x = right - 8; }
+    x -= width;
+    rows[rows.length - 1].push({s, x});
   }
+  return rows;
 }
 
 function niceStep(raw) {
@@ -100,4 +119,19 @@ function formatNumber(v) {
   return a >= 1e4 || a < 1e-2 ? v.toExponential(0) : String(Math.round(v * 1000) / 1000);
 }
 
-const JOINT_COLORS = ["#1f77b4", "#d62728", "#2ca02c"];
+const JOINT_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf"];
+
+// One series per joint of an arm, named and coloured: ``joints`` from the run's descriptor
+// ([{name, units: {position}}], null until it came), else j1..jn for the n values there are.
+function jointSeries(joints, n, x, value) {
+  const count = joints ? joints.length : n;
+  return Array.from({length: count}, (_, j) => ({
+    label: joints ? `${joints[j].name} (${joints[j].units.position})` : `j${j + 1}`,
+    color: JOINT_COLORS[j % JOINT_COLORS.length], x, y: value(j),
+  }));
+}
+
+// The unit of the joints' positions for an axis label: "rad, m" for mixed kinds.
+function positionUnits(joints) {
+  return joints ? [...new Set(joints.map((j) => j.units.position))].join(", ") : "SI";
+}
