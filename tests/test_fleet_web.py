@@ -10,6 +10,8 @@ import os
 import threading
 import time
 import urllib.request
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -39,17 +41,40 @@ def shots(tmp_path: Path) -> Path:
     return folder
 
 
+@contextmanager
+def served(session) -> Iterator[str]:
+    """The web view on a free loopback port, asking ``session``; its URL, served until the block ends."""
+    server = WebView(("127.0.0.1", 0), session)
+    serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True)
+    serving.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
 def card(key: str) -> str:
     return f"document.querySelector('.card[data-key=\"{key}\"]')"
 
 
+def settle(browser: Browser, key: str, passes: int, shot: Path) -> None:
+    """Until the card of ``key`` has drawn ``passes`` passes and says stopped; then a screenshot."""
+    browser.wait_for(f"window.railcDrawn.filter(d => d.key === '{key}').length === {passes}", 20)
+    browser.wait_for(f"{card(key)}.querySelector('.state').textContent === 'stopped'", 10)
+    browser.screenshot(shot)
+
+
+def history_rows(browser: Browser, url: str, robot: str, passes: int) -> list[str]:
+    """The text of each row of the history table on ``robot``'s arm page, once it has ``passes``."""
+    browser.open(url + f"/arm.html?robot={robot}&arm=arm")
+    browser.wait_for(f"document.querySelectorAll('#table tbody tr').length === {passes}")
+    return browser.eval("[...document.querySelectorAll('#table tbody tr')].map(r => r.innerText)")
+
+
 def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_path, chromium) -> None:
     folder = shots(tmp_path)
-    with router() as endpoint, watcher(endpoint) as session:
-        server = WebView(("127.0.0.1", 0), session)
-        serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True)
-        serving.start()
-        url = f"http://127.0.0.1:{server.server_address[1]}"
+    with router() as endpoint, watcher(endpoint) as session, served(session) as url:
         configs = [robot_config(tmp_path, "r1", endpoint, extra=REALTIME, duration=1.5),
                    robot_config(tmp_path, "r2", endpoint, mode="client", extra=FAULT)]
         robots = [tm.start_telemetry(c) for c in configs]
@@ -84,14 +109,10 @@ def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_pa
             assert browser.eval(f"{card('r1/arm')}.querySelector('.passes').toDataURL()") != before
             browser.wait_for(f"{card('r1/arm')}.querySelector('.where').textContent !== {json.dumps(where)}", 5)
             r1.join(60)
-            browser.wait_for("window.railcDrawn.filter(d => d.key === 'r1/arm').length === 4", 10)
-            browser.wait_for(f"{card('r1/arm')}.querySelector('.state').textContent === 'stopped'", 10)
-            browser.screenshot(folder / "fleet-after.png")
+            settle(browser, "r1/arm", 4, folder / "fleet-after.png")
 
             # the arm's page: its history from the store, one row per pass
-            browser.open(url + "/arm.html?robot=r2&arm=arm")
-            browser.wait_for("document.querySelectorAll('#table tbody tr').length === 2")
-            rows = browser.eval("[...document.querySelectorAll('#table tbody tr')].map(r => r.innerText)")
+            rows = history_rows(browser, url, "r2", 2)
             assert rows[0].split("\t")[:2] == ["0", "completed"] and rows[1].split("\t")[:2] == ["1", "aborted"]
             assert "drive fault" in rows[1]
             browser.wait_for("document.getElementById('runs').options.length === 1")
@@ -112,29 +133,19 @@ def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_pa
             browser.close()
             for t in robots:
                 t.close()
-            server.shutdown()
-            server.server_close()
 
 
 def test_the_server_refuses_what_it_does_not_serve(tmp_path) -> None:
-    with router() as endpoint, watcher(endpoint) as session:
-        server = WebView(("127.0.0.1", 0), session)
-        serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True)
-        serving.start()
-        url = f"http://127.0.0.1:{server.server_address[1]}"
-        try:
-            with urllib.request.urlopen(url + "/static/chart.js") as reply:
-                assert reply.headers["Content-Type"].startswith("text/javascript")
-                assert "default-src 'self'" in reply.headers["Content-Security-Policy"]
-                assert b"function railcChart" in reply.read()
-            for path, code in (("/static/../server.py", 404), ("/api/runs?robot=*&arm=arm", 400),
-                               ("/api/run?robot=r1&arm=arm&run=x", 400)):
-                with pytest.raises(urllib.error.HTTPError) as error:
-                    urllib.request.urlopen(url + path)
-                assert error.value.code == code, path
-        finally:
-            server.shutdown()
-            server.server_close()
+    with router() as endpoint, watcher(endpoint) as session, served(session) as url:
+        with urllib.request.urlopen(url + "/static/chart.js") as reply:
+            assert reply.headers["Content-Type"].startswith("text/javascript")
+            assert "default-src 'self'" in reply.headers["Content-Security-Policy"]
+            assert b"function railcChart" in reply.read()
+        for path, code in (("/static/../server.py", 404), ("/api/runs?robot=*&arm=arm", 400),
+                           ("/api/run?robot=r1&arm=arm&run=x", 400)):
+            with pytest.raises(urllib.error.HTTPError) as error:
+                urllib.request.urlopen(url + path)
+            assert error.value.code == code, path
     with pytest.raises(Exception, match="is not HOST:PORT"):
         parse_listen("8080")
 
@@ -144,11 +155,7 @@ def test_a_four_joint_arm_is_drawn_and_tabled_by_its_joints_names(tmp_path, chro
     descriptor has them, and a max and an RMS column per joint in the history table."""
     folder = shots(tmp_path)
     joints = ["shoulder", "elbow", "quill", "wrist"]
-    with router() as endpoint, watcher(endpoint) as session:
-        server = WebView(("127.0.0.1", 0), session)
-        serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True)
-        serving.start()
-        url = f"http://127.0.0.1:{server.server_address[1]}"
+    with router() as endpoint, watcher(endpoint) as session, served(session) as url:
         config = robot_config(tmp_path, "s1", endpoint, config="scara-4joint.toml")
         robot = tm.start_telemetry(config)
         browser = Browser(chromium)
@@ -157,19 +164,13 @@ def test_a_four_joint_arm_is_drawn_and_tabled_by_its_joints_names(tmp_path, chro
             browser.wait_for("document.getElementById('link').textContent === 'live'")
             assert wait_for(lambda: robot.subscribed)
             run_passes(config, robot, 2)
-            browser.wait_for("window.railcDrawn.filter(d => d.key === 's1/arm').length === 2", 20)
-            browser.wait_for(f"{card('s1/arm')}.querySelector('.state').textContent === 'stopped'", 10)
-            browser.screenshot(folder / "fleet-scara.png")
-            browser.open(url + "/arm.html?robot=s1&arm=arm")
-            browser.wait_for("document.querySelectorAll('#table tbody tr').length === 2")
+            settle(browser, "s1/arm", 2, folder / "fleet-scara.png")
+            cells = history_rows(browser, url, "s1", 2)[1].split("\t")
             header = browser.eval("[...document.querySelectorAll('#table thead th')].map(th => th.textContent)")
             assert header == ["pass", "status", *(f"max |e| {j}" for j in joints), *(f"rms e {j}" for j in joints),
                               "reason"]
-            cells = browser.eval("[...document.querySelectorAll('#table tbody tr')][1].innerText").split("\t")
             assert cells[:2] == ["1", "completed"] and all(float(c) > 0 for c in cells[2:2 + 2 * len(joints)])
             browser.screenshot(folder / "arm-scara.png")
         finally:
             browser.close()
             robot.close()
-            server.shutdown()
-            server.server_close()

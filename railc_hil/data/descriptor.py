@@ -30,7 +30,7 @@ import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from railc_hil.data.checksum import array_checksum
-from railc_hil.hal.description import Joint
+from railc_hil.hal.description import Joint, Jointed
 
 FORMAT = "railc-hil-run/1"
 COMMAND_MODES = ("torque", "velocity")
@@ -63,7 +63,7 @@ class ReferenceInfo:
 
 
 @dataclass(frozen=True)
-class RunDescriptor:
+class RunDescriptor(Jointed):
     joints: tuple[Joint, ...]
     command_mode: str | None
     sample_time: float
@@ -72,14 +72,6 @@ class RunDescriptor:
     law: LawInfo
     model: ModelInfo
     reference: ReferenceInfo
-
-    @property
-    def n_joints(self) -> int:
-        return len(self.joints)
-
-    @property
-    def joint_names(self) -> tuple[str, ...]:
-        return tuple(j.name for j in self.joints)
 
     @property
     def position_units(self) -> tuple[str, ...]:

@@ -41,15 +41,11 @@ class Joint:
         return _UNITS[self.kind][2]
 
 
-@dataclass(frozen=True)
-class HardwareInfo:
-    """What a backend (entry point ``railc_hil.backends``) is created from."""
+class Jointed:
+    """What a description of the joints answers from its ``joints`` (a tuple of Joint, in axis
+    order): the robot description here, the run descriptor (railc_hil/data/descriptor.py)."""
 
-    joints: tuple[Joint, ...]
-    sample_time: float  # s, the loop period
-    command_limits: tuple[float, ...]  # |u_j| max in the command mode's SI unit
-    free_running: bool  # True: a real-time clock paces the loop; False: the loop steps lockstep emulators
-    options: Mapping[str, object] = field(default_factory=dict)  # [backend.options], the backend validates them
+    joints: tuple[Joint, ...]  # each dataclass that is one declares it as its field
 
     @property
     def n_joints(self) -> int:
@@ -58,6 +54,17 @@ class HardwareInfo:
     @property
     def joint_names(self) -> tuple[str, ...]:
         return tuple(j.name for j in self.joints)
+
+
+@dataclass(frozen=True)
+class HardwareInfo(Jointed):
+    """What a backend (entry point ``railc_hil.backends``) is created from."""
+
+    joints: tuple[Joint, ...]
+    sample_time: float  # s, the loop period
+    command_limits: tuple[float, ...]  # |u_j| max in the command mode's SI unit
+    free_running: bool  # True: a real-time clock paces the loop; False: the loop steps lockstep emulators
+    options: Mapping[str, object] = field(default_factory=dict)  # [backend.options], the backend validates them
 
 
 Plant = TypeVar("Plant")
