@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 from railc_hil.app.assemble import make_law, make_model_loop, make_reference, make_session  # noqa: E402
 from railc_hil.app.config import Config, effective_toml, load_config  # noqa: E402
 from railc_hil.control.laws import LawState, PassRecord  # noqa: E402
-from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, solve  # noqa: E402
+from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, Problem  # noqa: E402
 from railc_hil.data.metrics import IterationSummary  # noqa: E402
 from railc_hil.data.store import Store  # noqa: E402
 from railc_hil.model.sampled import SampledArm  # noqa: E402
@@ -151,8 +151,8 @@ def noilc_by_hand(config: Config, sign_width: float, coulomb_width: float) -> No
     nc = config.learning.noilc
     arm = make_model_loop(config, ref)
     loop = SampledArm(arm.model, arm.friction, arm.sample_time, arm.substeps, sign_width)
-    solution = solve(loop, ref.q, ref.qdot, ref.qddot, config.gains.kp, config.gains.kd,
-                     NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu))
+    solution = Problem(loop, ref.q, ref.qdot, ref.qddot, config.gains.kp, config.gains.kd,
+                       NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu)).solve()
     coulomb = CoulombCorrection(loop.coulomb, ref.qdot, coulomb_width) if coulomb_width > 0 else None
     law = NoIlc(ref.n_samples, tuple(config.gains.kp), tuple(config.gains.kd), solution, nc.gamma, ref.sample_time,
                 nc.velocity_cutoff, coulomb)

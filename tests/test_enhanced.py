@@ -122,7 +122,6 @@ def test_guard_rolls_back_after_growth_and_halves_alpha() -> None:
     profiles = []
     # joint 2 grows 2x over pass 1 (beyond the default growth threshold of 1.5x) while the others fall
     for i, rms in enumerate([[1.0, 1, 1], [0.5, 0.5, 0.5], [0.4, 0.8, 0.4], [0.3, 1.0, 0.3]]):
-        guard.remember_start(law)
         start = law.state
         profiles.append(start.feedforward.copy())
         law.load_state(LawState(i + 1, law.kp, law.kd, np.full((5, 3), float(i + 1))))  # "learned"
@@ -135,14 +134,13 @@ def test_guard_rolls_back_after_growth_and_halves_alpha() -> None:
 
 def test_guard_recovers_learning_trips_only() -> None:
     law = Railc(5, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 1.0)
+    law.load_state(LawState(0, law.kp, law.kd, np.ones((5, 3))))
     guard = DivergenceGuard(2, 0.5, recover_aborts=True)
-    guard.remember_start(law)
-    assert guard.after_abort("drive fault (q1: DRIVE)", law) is None
-    note = guard.after_abort("following error on q2: 2.1 outside +-2", law)
-    assert note is not None and law.iteration == 1  # the aborted pass used up its index
+    assert guard.after_abort("drive fault (q1: DRIVE)", law, law.state) is None
+    recovery = guard.after_abort("following error on q2: 2.1 outside +-2", law, law.state)
+    assert recovery is not None and recovery.goes_on and law.iteration == 1  # the aborted pass used up its index
     off = DivergenceGuard(2, 0.5, recover_aborts=False)
-    off.remember_start(law)
-    assert off.after_abort("following error on q2", law) is None
+    assert off.after_abort("following error on q2", law, law.state) is None
 
 
 def short(text: str, passes: int) -> str:
@@ -227,16 +225,6 @@ def test_mass_scale_changes_the_plant_only(tmp_path) -> None:
     nominal = first_samples(scenario_config(tmp_path), 1)[0]
     heavier = first_samples(scenario_config(tmp_path, mass_scale=[1.2, 0.8, 1.2]), 1)[0]
     assert np.max(np.abs(heavier - nominal)) > 1e-3
-
-
-def test_guard_gives_up_after_max_recoveries_in_a_row() -> None:
-    law = Railc(5, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 1.0)
-    guard = DivergenceGuard(2, 0.5, recover_aborts=True)
-    guard.remember_start(law)
-    trip = "following error limit on q2: 2.1 outside +-2"
-    tries = range(DivergenceGuard.MAX_RECOVERIES + 1)
-    notes = [guard.after_abort(trip, law) for _ in tries]
-    assert all(notes[:-1]) and notes[-1] is None
 
 
 def test_guard_does_not_recover_a_trip_during_the_reset(tmp_path) -> None:

@@ -24,7 +24,6 @@ class Drive:
         self.started: list[np.ndarray] = []  # the profile each pass ran with
 
     def completed(self, rms: list[float]) -> str | None:
-        self.guard.remember_start(self.law)
         start = self.law.state
         self.started.append(start.feedforward.copy())
         i = self.law.iteration
@@ -80,12 +79,62 @@ def test_slow_steady_growth_is_caught_once_it_passes_the_threshold() -> None:
 def test_an_abort_rolls_back_to_the_oldest_growth_in_progress() -> None:
     drive = Drive(DivergenceGuard(2, 0.5, True))
     assert drive.run([[1.0, 1, 1], [0.5, 0.5, 0.5], [0.4, 0.6, 0.4]]) == []  # joint 2 grows from pass 1
-    note = drive.guard.after_abort("following error on q2: 2.1 outside +-2", drive.law)
-    assert note is not None and "pass 1 ran with" in note
+    recovery = drive.guard.after_abort("following error on q2: 2.1 outside +-2", drive.law, drive.law.state)
+    assert recovery is not None and recovery.goes_on and "pass 1 ran with" in recovery.note
     np.testing.assert_array_equal(drive.law.feedforward, drive.started[1])
     quiet = Drive(DivergenceGuard(2, 0.5, True))
     quiet.run([[1.0, 1, 1], [0.5, 0.5, 0.5]])  # no growth: back to the last completed pass
-    assert "pass 1 ran with" in (quiet.guard.after_abort("position limit on d3", quiet.law) or "")
+    recovery = quiet.guard.after_abort("position limit on d3", quiet.law, quiet.law.state)
+    assert recovery is not None and "pass 1 ran with" in recovery.note
+
+
+def test_an_abort_is_never_replayed() -> None:
+    """Each aborted pass is followed by a state that differs from the one that aborted: the last
+    completed pass's profile (gain shrunk), then the feedback alone, then the end of the run."""
+    drive = Drive(DivergenceGuard(2, 0.5, True))
+    drive.run([[1.0, 1, 1], [0.5, 0.5, 0.5]])  # passes 0 and 1 completed; the law now holds pass 1's learning
+    tried = []
+    for _ in range(4):
+        ran = drive.law.state
+        recovery = drive.guard.after_abort("following error on q2: 2.1 outside +-2", drive.law, ran)
+        assert recovery is not None
+        tried.append((recovery.goes_on, ran.feedforward.copy(), drive.law.feedforward.copy()))
+        if not recovery.goes_on:
+            assert "run ends" in recovery.note and "feedback alone" in recovery.note
+            break
+    assert [t[0] for t in tried] == [True, True, False]
+    for _, ran, installed in tried[:2]:
+        assert not np.array_equal(ran, installed)  # never the state that just aborted
+    np.testing.assert_array_equal(tried[0][2], drive.started[1])  # the last completed pass's profile
+    assert not tried[1][2].any()  # then the feedback alone
+    assert drive.law.alpha == 0.5  # shrunk at each of the two roll-backs
+
+
+def test_an_abort_of_the_first_pass_runs_the_feedback_alone() -> None:
+    """Nothing completed yet: the state that aborted is not run again; the feedback alone is."""
+    guard = DivergenceGuard(2, 0.5, True)
+    law = Railc(4, (1.0,) * 3, (1.0,) * 3, GainSchedule(), 2.0)
+    law.load_state(LawState(0, law.kp, law.kd, np.ones((4, 3)), 2.0))  # an inverse-dynamics start, say
+    recovery = guard.after_abort("velocity limit on q1", law, law.state)
+    assert recovery is not None and recovery.goes_on and "feedback alone" in recovery.note
+    assert not law.feedforward.any() and law.iteration == 1
+    again = guard.after_abort("velocity limit on q1", law, law.state)
+    assert again is not None and not again.goes_on
+
+
+def test_a_disturbance_after_a_rise_at_the_floor_is_not_divergence() -> None:
+    """Two passes of floor wander beyond 1.5x (numerical floors do that), then a disturbance's
+    1e6x jump: the jump restarts the count, and the next pass, which learning brings down, ends it."""
+    passes = [[1e-5, 1e-5, 1e-5], [1e-8, 1e-8, 1e-8], [1e-8, 1e-8, 1.6e-8], [1e-8, 1e-8, 2.6e-8],
+              [3e-2, 3e-2, 2e-2], [5e-3, 5e-3, 3e-3], [1e-3, 1e-3, 5e-4]]
+    assert Drive(DivergenceGuard(3, 0.5, True)).run(passes) == []
+
+
+def test_growth_in_jumps_is_still_caught() -> None:
+    """Learning that runs away by 20x a pass: the first jump starts the count, the next ones add."""
+    passes = [[1.0, 1, 1], [0.1, 0.1, 0.1], [0.1, 2.0, 0.1], [0.1, 40.0, 0.1], [0.1, 800.0, 0.1]]
+    notes = Drive(DivergenceGuard(3, 0.5, True)).run(passes)
+    assert [i for i, _ in notes] == [4] and "axis 2" in notes[0][1]
 
 
 def test_a_bad_threshold_is_refused() -> None:

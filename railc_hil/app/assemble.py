@@ -22,7 +22,7 @@ from railc_hil.control import trajectory
 from railc_hil.control.enhanced import EnhancedRailc
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LawState, LearningLaw, Railc
-from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, SolutionCache, cached_solve
+from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, Problem, SolutionCache, cached_solve
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.data.store import Store
@@ -97,9 +97,11 @@ def _make_noilc(config: Config, n_samples: int, cache: SolutionCache | None, ref
     kp, kd, nc = tuple(config.gains.kp), tuple(config.gains.kd), config.learning.noilc
     loop = make_model_loop(config, reference)
     settings = NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu)
-    solution = cached_solve(cache, loop, reference.q, reference.qdot, reference.qddot, kp, kd, settings)
+    problem = Problem(loop, reference.q, reference.qdot, reference.qddot, kp, kd, settings)
+    solution = cached_solve(cache, problem)
     coulomb = CoulombCorrection(loop.coulomb, reference.qdot, nc.coulomb_width) if nc.coulomb_width > 0 else None
-    return NoIlc(n_samples, kp, kd, solution, nc.gamma, reference.sample_time, nc.velocity_cutoff, coulomb)
+    return NoIlc(n_samples, kp, kd, solution, nc.gamma, reference.sample_time, nc.velocity_cutoff, coulomb,
+                 problem, cache, tuple(nc.rest_velocity))
 
 
 def _make_law(

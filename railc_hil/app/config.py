@@ -180,6 +180,11 @@ class NoilcSection(Strict):
     mu: NonNegative = 0.0  # s, a further weight mu^2 Q on edot
     velocity_cutoff: NonNegative = 0.0  # Hz, zero-phase low-pass on e before its derivative; 0: none
     coulomb_width: NonNegative = 0.01  # rad/s (m/s), smoothed sign of the Coulomb correction; 0: off
+    # rad/s (m/s): a joint the reference holds still that moved slower than this over a sample of
+    # the pass counts as held by its friction there (the linearisation gives it no gain); faster,
+    # something pushed it (a disturbance) and the update must push back. Above the encoders'
+    # noise over one sample (noise std / Ts times a few), else a held joint looks pushed.
+    rest_velocity: list[Positive] = [1e-4, 1e-4, 1e-4]
 
 
 class ServoSection(Strict):
@@ -304,6 +309,7 @@ PER_AXIS = {
     ("learning", "gamma_d"),
     ("learning", "noilc", "q"),
     ("learning", "noilc", "r"),
+    ("learning", "noilc", "rest_velocity"),
     ("limits", "command"),
     ("safety", "position_min"),
     ("safety", "position_max"),

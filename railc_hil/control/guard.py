@@ -12,10 +12,17 @@ is more than ``growth_threshold`` times the anchor's, and the guard acts when so
 ``grow_passes`` such passes (while it keeps growing). It then reinstalls the law state the anchor
 pass ran with (the state the growth began from, which equals the profile stored for that pass;
 not the best pass ever, which may predate a disturbance) and multiplies the learning gain by
-``shrink``. A pass aborted by a learning-caused trip rolls back the same way, to the earliest
-anchor. What it did is returned as a sentence that goes into the pass's summary (store, table,
-telemetry). It recovers at most MAX_RECOVERIES aborted passes in a row, and never one that
-tripped during its reset (not the profile's doing).
+``shrink``. A pass whose error jumps by more than JUMP times the previous one's, after a pass
+that did not, is an outside change (a disturbance switching on), not learning running away: its
+count starts again at one, and the next pass shows whether learning takes it down.
+
+A pass aborted by a learning-caused trip is never run again as it was: the guard installs a
+state safer than the one that aborted, the oldest growth's anchor or else the last completed
+pass's profile (both ran to the end), with the learning gain shrunk; if no completed state is
+left to go back to, or that one aborts too, the feedback alone (zero feed-forward); if that
+aborts as well, the run ends with the reason. What it did is returned as a sentence that goes
+into the pass's summary (store, table, telemetry). A trip during the reset is never recovered
+(not the profile's doing).
 """
 
 from __future__ import annotations
@@ -32,6 +39,18 @@ from railc_hil.control.laws import LawState, LearningLaw
 LEARNING_TRIPS = ("following error", "position limit", "velocity limit", "non-finite command")
 
 
+JUMP = 10.0  # a one-pass rise beyond this factor, after a pass that did not rise so, is an outside change
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What the guard did about an aborted pass: the sentence for its summary, and whether the
+    run goes on (a safer state is installed) or ends here."""
+
+    note: str
+    goes_on: bool
+
+
 @dataclass(frozen=True)
 class _Anchor:
     """A pass a joint's growth is measured from: its RMS on that joint and the state it ran with."""
@@ -42,30 +61,23 @@ class _Anchor:
 
 
 class DivergenceGuard:
-    MAX_RECOVERIES = 3  # aborted passes in a row the guard recovers from; then the abort stands
-
     def __init__(self, grow_passes: int, shrink: float, recover_aborts: bool, growth_threshold: float = 1.5) -> None:
         if grow_passes < 1 or not 0 < shrink < 1 or not growth_threshold >= 1:
             raise ValueError("guard: grow_passes must be >= 1, 0 < shrink < 1 and growth_threshold >= 1")
         self.grow_passes, self.shrink, self.recover_aborts = grow_passes, shrink, recover_aborts
         self.growth_threshold = growth_threshold
-        self._recoveries = 0
-        self._fallback: tuple[int, LawState] | None = None  # before any anchor: the start, or the roll-back's
+        self._completed: tuple[int, LawState] | None = None  # the last completed pass and the state it ran with
+        self._jumped: np.ndarray | None = None  # per joint: the last pass jumped beyond JUMP
         self._anchors: list[_Anchor] = []  # one per joint, empty until a pass completed
         self._last: np.ndarray | None = None
         self._growing: np.ndarray | None = None  # per joint: passes of its growth beyond the threshold
-
-    def remember_start(self, law: LearningLaw) -> None:
-        """The state a pass starts from; the first one is the fallback before any pass completed."""
-        if self._fallback is None:
-            self._fallback = (law.iteration, _copy(law.state))
 
     def after_pass(
         self, iteration: int, rms_error: Sequence[float], law: LearningLaw, started_from: LawState
     ) -> str | None:
         """Review a completed pass after the law learned from it; maybe roll back. Each joint is
         judged on its own, so one axis diverging cannot hide behind others converging."""
-        self._recoveries = 0
+        self._completed = (iteration, _copy(started_from))
         rms = np.asarray(rms_error, dtype=float)
         last, self._last = self._last, rms
         if last is None or self._growing is None:
@@ -84,7 +96,12 @@ class DivergenceGuard:
         # a pass counts when the joint grew and is beyond the threshold: a one-pass jump (a
         # disturbance switching on) after a small rise counts once, and then falls back
         counted = grew & (ratio > self.growth_threshold)
-        self._growing = np.where(counted, self._growing + 1, np.where(grew, self._growing, 0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            jumped = rms > JUMP * last
+        fresh = jumped & ~(self._jumped if self._jumped is not None else np.zeros_like(jumped))
+        self._jumped = jumped
+        counts = np.where(fresh, 1, self._growing + 1)  # an outside change starts the count afresh
+        self._growing = np.where(counted, counts, np.where(grew, self._growing, 0))
         acting = np.flatnonzero(self._growing >= self.grow_passes)
         if acting.size == 0:
             return None
@@ -94,39 +111,55 @@ class DivergenceGuard:
                f"{self.growth_threshold:g}x for {self._growing[j]} passes")
         return self._roll_back(law, why, anchor.iteration, anchor.state)
 
-    def after_abort(self, reason: str, law: LearningLaw) -> str | None:
-        """An aborted pass: roll back if the trip is one learning can cause and recovery is on."""
+    def after_abort(self, reason: str, law: LearningLaw, ran: LawState) -> Recovery | None:
+        """An aborted pass that ran with ``ran``: if the trip is one learning can cause and
+        recovery is on, install a state safer than ``ran`` (never ``ran`` itself) or end the run."""
         if not self.recover_aborts or not any(t in reason for t in LEARNING_TRIPS):
             return None
-        if self._recoveries >= self.MAX_RECOVERIES:  # rolling back has not helped: a person must look
-            return None
-        self._recoveries += 1
-        if self._anchors:  # where the oldest growth in progress began (else the last completed pass)
+        why = f"pass aborted ({reason})"
+        next_iteration = law.iteration + 1  # the aborted pass used up its iteration index
+        for source, state in self._completed_states():
+            if not _same(state, ran):
+                return Recovery(self._roll_back(law, why, source, state, next_iteration), True)
+        if np.any(ran.feedforward != 0):
+            alone = LawState(ran.iteration, ran.kp, ran.kd, np.zeros_like(ran.feedforward), ran.learning_gain)
+            note = self._roll_back(law, why, None, alone, next_iteration)
+            self._completed = None  # nothing completed is left to go back to: next time, the end
+            return Recovery(note, True)
+        return Recovery(f"guard: {why} with the feedback alone (no feed-forward); nothing safer is left to run, "
+                        "so the run ends: the gains do not hold this arm (railc-hil gain-bound)", False)
+
+    def _completed_states(self) -> list[tuple[int, LawState]]:
+        """States that ran to the end, safest first: the oldest growth's anchor, the last pass."""
+        states = []
+        if self._anchors:
             anchor = min(self._anchors, key=lambda a: a.iteration)
-            target = (anchor.iteration, anchor.state)
-        else:
-            assert self._fallback is not None
-            target = self._fallback
-        # the aborted pass used up its iteration index: the next pass is the one after it
-        return self._roll_back(law, f"pass aborted ({reason})", *target, next_iteration=law.iteration + 1)
+            states.append((anchor.iteration, anchor.state))
+        if self._completed is not None:
+            states.append(self._completed)
+        return states
 
     def _roll_back(
-        self, law: LearningLaw, why: str, source: int, state: LawState, next_iteration: int | None = None
+        self, law: LearningLaw, why: str, source: int | None, state: LawState, next_iteration: int | None = None
     ) -> str:
-        """Reinstall ``state`` (what pass ``source`` ran with) with the learning gain shrunk (it is
-        part of the law's state, so a resumed run continues with the gain the guard reached), and
-        start judging growth afresh from the next pass."""
+        """Reinstall ``state`` (what pass ``source`` ran with; None: the feedback alone) with the
+        learning gain shrunk (it is part of the law's state, so a resumed run continues with the
+        gain the guard reached), and start judging growth afresh from the next pass."""
         old = law.learning_gain
         iteration = law.iteration if next_iteration is None else next_iteration
         gain = None if old is None else old * self.shrink
         law.load_state(LawState(iteration, state.kp, state.kd, state.feedforward.copy(), gain))
-        self._fallback = (source, state)
-        self._anchors, self._last, self._growing = [], None, None
+        self._anchors, self._last, self._growing, self._jumped = [], None, None, None
+        what = "the feedback alone (zero feed-forward)" if source is None else f"the profile pass {source} ran with"
         if old is None:
-            return f"guard: {why}; rolled back to the profile pass {source} ran with"
-        return (f"guard: {why}; rolled back to the profile pass {source} ran with, "
-                f"{law.gain_name} {old:.3g} -> {law.learning_gain:.3g}")
+            return f"guard: {why}; rolled back to {what}"
+        return f"guard: {why}; rolled back to {what}, {law.gain_name} {old:.3g} -> {law.learning_gain:.3g}"
 
 
 def _copy(state: LawState) -> LawState:
     return LawState(state.iteration, state.kp, state.kd, state.feedforward.copy(), state.learning_gain)
+
+
+def _same(a: LawState, b: LawState) -> bool:
+    """Whether two states would run the same pass (profile and gains)."""
+    return tuple(a.kp) == tuple(b.kp) and tuple(a.kd) == tuple(b.kd) and np.array_equal(a.feedforward, b.feedforward)

@@ -41,6 +41,12 @@ class PassRecord:
     qdot: np.ndarray | None = None
 
 
+class LearningFailed(ValueError):
+    """A learning update that could not be made (it overflowed, its solve failed, it is not
+    finite): the law's failure, never bad input. The pass it learned from ran and is kept.
+    (A ValueError, so building a law whose first solve fails is a config error as before.)"""
+
+
 @dataclass(frozen=True)
 class LawState:
     """Everything a law needs to continue: the next pass's index, gains and profile, and its
@@ -94,9 +100,18 @@ class LearningLaw(ABC):
         return np.asarray(self.kp) * record.e + np.asarray(self.kd) * record.edot
 
     def end_pass(self, record: PassRecord) -> None:
-        """Learn from a completed pass; never call this for an aborted one."""
-        profile = self._next_profile(record)
+        """Learn from a completed pass; never call this for an aborted one. An update that is
+        not finite raises LearningFailed and leaves the law as it was."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            try:
+                profile = self._next_profile(record)
+            except LearningFailed:
+                raise
+            except (ArithmeticError, np.linalg.LinAlgError) as exc:
+                raise LearningFailed(f"{self.name}: {exc}") from exc
         kp, kd = self.schedule.next_gains(self.iteration, self.kp, self.kd)
+        if not (np.isfinite(profile).all() and np.isfinite(kp).all() and np.isfinite(kd).all()):
+            raise LearningFailed(f"{self.name}: the update is not finite")
         self.load_state(LawState(self.iteration + 1, kp, kd, profile, self.learning_gain))
 
     @abstractmethod

@@ -37,16 +37,16 @@ import hashlib
 import io
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
 from railc_hil.control.enhanced import gaussian_kernel, zero_phase
-from railc_hil.control.laws import FIXED, LearningLaw, PassRecord
+from railc_hil.control.laws import FIXED, LearningFailed, LearningLaw, PassRecord
 from railc_hil.control.schedule import Gains
 
-SOLUTION_FORMAT = "railc-hil-noilc/2"  # bump when the solution's content, layout or operating point changes
+SOLUTION_FORMAT = "railc-hil-noilc/3"  # bump when the solution's content, layout or operating point changes
 
 
 class SampledLoop(Protocol):
@@ -57,9 +57,20 @@ class SampledLoop(Protocol):
     sample_time: float
     velocity_command: bool  # the loop adds qdot_d to the law's output
 
-    def step(self, x: np.ndarray, w: np.ndarray, force: np.ndarray | None = None) -> np.ndarray:
+    def step(self, x: np.ndarray, w: np.ndarray, force: np.ndarray | None = None, regime: Any = None) -> np.ndarray:
         """(B, n_state) states, (B, n_axes) held inputs and extra joint forces that act as
-        friction does -> the states one sample later."""
+        friction does -> the states one sample later; in a fixed friction ``regime`` (one of
+        ``regime``'s, rows as the batch's) the model is smooth in x and w."""
+        ...
+
+    def regime(self, x: np.ndarray, w: np.ndarray, next_velocity: np.ndarray, still: np.ndarray | None = None) -> Any:
+        """The friction regime of samples (x_k, w_k) whose velocity at the sample's end is
+        ``next_velocity``: which way friction acts and which joints it holds, where ``still``
+        allows (it has ``repeat(times)`` and ``rows(start, stop)``)."""
+        ...
+
+    def velocities(self, x: np.ndarray) -> np.ndarray:
+        """The joint velocities (B, n_axes) of states (B, n_state)."""
         ...
 
     def operating_point(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,22 +153,36 @@ class NoilcSolution:
 # -- linearisation and Riccati --------------------------------------------------------------------
 
 
-def linearise(loop: SampledLoop, x_op: np.ndarray, w_op: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+LINEARISE_BLOCK = 2048  # samples linearised per batched call: bounds the probes' memory at any pass length
+
+
+def linearise(
+    loop: SampledLoop, x_op: np.ndarray, w_op: np.ndarray, still: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A_k = df/dx, B_k = df/dw and Bd_k = df/d(joint force) of one loop sample at
-    (x_op[k], w_op[k]) for every k, by central differences in one batched call. Steps: 1e-6 on
-    states; 1e-4 of the input's size (at least 1e-4) on inputs and forces, large enough that
-    their tiny position response stays clear of rounding."""
+    (x_op[k], w_op[k]) for every k, by central differences, in the friction regime of the
+    operating point (each stage's Coulomb sign held, joints at rest in their band held): a
+    sign is never differentiated across zero. Steps: 1e-6 on states; 1e-4 of the input's size
+    (at least 1e-4) on inputs and forces, large enough that their tiny position response
+    stays clear of rounding. Batched in blocks of LINEARISE_BLOCK samples. ``still`` (N, n):
+    where a joint may be held (a measured pass's stillness); None: wherever the model holds it."""
     n_samples, nx = x_op.shape
     nu = w_op.shape[1]
+    velocity = loop.velocities(x_op)
+    regime = loop.regime(x_op, w_op, np.vstack([velocity[1:], velocity[-1:]]), still)
     n_probe = nx + 2 * nu  # probe j moves one entry of (x, w, force)
     steps = np.concatenate([np.full(nx, 1e-6), np.full(2 * nu, 1e-4 * max(1.0, float(np.max(np.abs(w_op)))))])
     moves = np.diag(steps)
     moves = np.concatenate([moves, -moves])  # (2 n_probe, nx + 2 nu): every probe up, then down
-    x = (x_op[:, None, :] + moves[None, :, :nx]).reshape(-1, nx)
-    w = (w_op[:, None, :] + moves[None, :, nx : nx + nu]).reshape(-1, nu)
-    force = np.tile(moves[:, nx + nu :], (n_samples, 1))
-    out = loop.step(x, w, force).reshape(n_samples, 2 * n_probe, nx)
-    jac = ((out[:, :n_probe] - out[:, n_probe:]) / (2 * steps[None, :, None])).transpose(0, 2, 1)  # (N, nx, probe)
+    jac = np.empty((n_samples, nx, n_probe))
+    for start in range(0, n_samples, LINEARISE_BLOCK):
+        stop = min(start + LINEARISE_BLOCK, n_samples)
+        x = (x_op[start:stop, None, :] + moves[None, :, :nx]).reshape(-1, nx)
+        w = (w_op[start:stop, None, :] + moves[None, :, nx : nx + nu]).reshape(-1, nu)
+        force = np.tile(moves[:, nx + nu :], (stop - start, 1))
+        out = loop.step(x, w, force, regime.rows(start, stop).repeat(2 * n_probe))
+        out = out.reshape(stop - start, 2 * n_probe, nx)
+        jac[start:stop] = ((out[:, :n_probe] - out[:, n_probe:]) / (2 * steps[None, :, None])).transpose(0, 2, 1)
     return jac[:, :, :nx], jac[:, :, nx : nx + nu], jac[:, :, nx + nu :]
 
 
@@ -199,49 +224,58 @@ def riccati(a: np.ndarray, b: np.ndarray, bd: np.ndarray, settings: NoilcSetting
     if not (np.isfinite(k).all() and np.isfinite(l).all()):
         # a loop linearised at absurd gains overflows; a solution of NaNs must neither run nor
         # be cached in the store
-        raise ValueError("the Riccati recursion overflowed: the gains are far outside what the model's "
-                         "sampled loop can take (see docs/gain-bound.md)")
+        raise LearningFailed("the Riccati recursion overflowed: the gains are far outside what the model's "
+                             "sampled loop can take (see docs/gain-bound.md)")
     return NoilcSolution(f, k, l, b @ l, ctw, a, bd)
 
 
-def solve(
-    loop: SampledLoop, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray, kp: Gains, kd: Gains,
-    settings: NoilcSettings,
-) -> NoilcSolution:
-    """Linearise the closed loop along the reference (q, qdot, qddot) and solve the Riccati recursion."""
-    x_op, w_op = loop.operating_point(q, qdot, qddot)
-    a, b, bd = linearise(loop, x_op, w_op)
-    return riccati(closed_loop(a, b, kp, kd), b, bd, settings)
+@dataclass(frozen=True)
+class Problem:
+    """What a solution is solved from: the model's sampled loop, the reference it is
+    linearised along (N, n arrays), the PD gains and the weights."""
+
+    loop: SampledLoop
+    q: np.ndarray
+    qdot: np.ndarray
+    qddot: np.ndarray
+    kp: Gains
+    kd: Gains
+    settings: NoilcSettings
+
+    def solve(self, still: np.ndarray | None = None) -> NoilcSolution:
+        """Linearise the closed loop along the reference (joints held only where ``still``
+        allows, if given) and solve the Riccati recursion."""
+        x_op, w_op = self.loop.operating_point(self.q, self.qdot, self.qddot)
+        a, b, bd = linearise(self.loop, x_op, w_op, still)
+        return riccati(closed_loop(a, b, self.kp, self.kd), b, bd, self.settings)
+
+    def key(self, still: np.ndarray | None = None) -> str:
+        """SHA-256 of everything the solution depends on: a changed model, reference, gain, Ts,
+        weight or stillness gives a new key, so a cached solution can never be used for another
+        loop."""
+        h = hashlib.sha256()
+        s = self.settings
+        what = {"format": SOLUTION_FORMAT, "loop": self.loop.identity(), "kp": list(map(float, self.kp)),
+                "kd": list(map(float, self.kd)), "q": list(s.q), "r": list(s.r), "z_lambda": s.z_lambda, "mu": s.mu,
+                "still": None if still is None else list(still.shape)}
+        h.update(json.dumps(what, sort_keys=True).encode())
+        for array in (self.q, self.qdot, self.qddot):
+            h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+        if still is not None:
+            h.update(np.packbits(still).tobytes())
+        return h.hexdigest()
 
 
-def solution_key(
-    loop: SampledLoop, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray, kp: Gains, kd: Gains,
-    settings: NoilcSettings,
-) -> str:
-    """SHA-256 of everything the solution depends on: a changed model, reference, gain, Ts or
-    weight gives a new key, so a cached solution can never be used for another loop."""
-    h = hashlib.sha256()
-    what = {"format": SOLUTION_FORMAT, "loop": loop.identity(), "kp": list(map(float, kp)),
-            "kd": list(map(float, kd)), "q": list(settings.q), "r": list(settings.r), "z_lambda": settings.z_lambda,
-            "mu": settings.mu}
-    h.update(json.dumps(what, sort_keys=True).encode())
-    for array in (q, qdot, qddot):
-        h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
-    return h.hexdigest()
-
-
-def cached_solve(
-    cache: SolutionCache | None, loop: SampledLoop, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
-    kp: Gains, kd: Gains, settings: NoilcSettings,
-) -> NoilcSolution:
-    """``solve``, through ``cache`` when there is one: loaded if its key is there, else solved and put."""
+def cached_solve(cache: SolutionCache | None, problem: Problem, still: np.ndarray | None = None) -> NoilcSolution:
+    """``problem.solve``, through ``cache`` when there is one: loaded if its key is there, else
+    solved and put."""
     if cache is None:
-        return solve(loop, q, qdot, qddot, kp, kd, settings)
-    key = solution_key(loop, q, qdot, qddot, kp, kd, settings)
+        return problem.solve(still)
+    key = problem.key(still)
     data = cache.cache_get(key)
     if data is not None:
         return NoilcSolution.from_bytes(data)
-    solution = solve(loop, q, qdot, qddot, kp, kd, settings)
+    solution = problem.solve(still)
     cache.cache_put(key, "noilc", solution.to_bytes())
     return solution
 
@@ -293,20 +327,50 @@ def optimal_change(solution: NoilcSolution, y: np.ndarray) -> np.ndarray:
 class CoulombCorrection:
     """The Coulomb friction the model expects, for the correction of ``corrected``: its
     coefficients (N·m or N per axis), the reference velocity (N, n) and the width (rad/s or
-    m/s) of the smoothed sign it is evaluated with."""
+    m/s) of the smoothed sign it is evaluated with.
+
+    Only about the reference's reversals and where it rests: at a reversal that comes a little
+    early or late in a pass a 2c friction step moves, which the next pass does not repeat; a
+    joint the reference holds still that something pushed met a friction the next, learned
+    pass will not have. Where the reference leaves or reaches rest it does not reverse, a
+    joint's friction is c as soon as it moves, and the smoothed sign's slope c / width at slow
+    speeds would read every small velocity difference of a joint starting off as a large
+    friction change (measured: on a rest-to-rest task it made the learning grow from 1e-6 to
+    5e-5 in three passes)."""
 
     coulomb: tuple[float, ...]
     reference_velocity: np.ndarray
     width: float
+    reversals: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.width > 0:
             raise ValueError(f"noilc: coulomb_width must be > 0, got {self.width}")
+        near = reversal_neighbourhoods(self.reference_velocity, 3 * self.width)
+        object.__setattr__(self, "reversals", near | reference_at_rest(self.reference_velocity))
 
     def change(self, velocity: np.ndarray) -> np.ndarray:
-        """Friction at the pass's velocity less friction at the reference's, (N, n)."""
+        """Friction at the pass's velocity less friction at the reference's, (N, n), about the
+        reference's reversals and rests (zero elsewhere)."""
         c, w = np.asarray(self.coulomb), self.width
-        return c * (np.tanh(velocity / w) - np.tanh(self.reference_velocity / w))
+        return np.where(self.reversals, c * (np.tanh(velocity / w) - np.tanh(self.reference_velocity / w)), 0.0)
+
+
+def reversal_neighbourhoods(velocity: np.ndarray, slow: float) -> np.ndarray:
+    """(N, n): the samples slower than ``slow`` around each place the velocity changes sign
+    from one sample to the next without resting in between."""
+    crossing = velocity[:-1] * velocity[1:] < 0
+    near = np.zeros(velocity.shape, dtype=bool)
+    slow_samples = np.abs(velocity) < slow
+    for j in range(velocity.shape[1]):
+        for k in np.flatnonzero(crossing[:, j]):
+            lo, hi = k, k + 1
+            while lo > 0 and slow_samples[lo - 1, j]:
+                lo -= 1
+            while hi < len(velocity) - 1 and slow_samples[hi + 1, j]:
+                hi += 1
+            near[lo : hi + 1, j] = True
+    return near
 
 
 def response(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -324,15 +388,40 @@ def corrected(solution: NoilcSolution, y: np.ndarray, friction_change: np.ndarra
     return y + x[:, : y.shape[1]]
 
 
+RESOLVE_SHARE = 0.01  # of the held samples that must change before the loop is linearised again
+
+
+def reference_at_rest(qdot: np.ndarray) -> np.ndarray:
+    """(N, n): samples over which the reference holds a joint still (at rest at both ends),
+    the only places a joint may be held by its friction in the linearisation."""
+    scale = np.max(np.abs(qdot), axis=0)
+    rest = np.abs(qdot) <= 1e-9 * scale
+    return rest & np.vstack([rest[1:], rest[-1:]])
+
+
+def measured_still(q: np.ndarray, band: np.ndarray) -> np.ndarray:
+    """(N, n): samples over which a measured joint did not move by more than ``band`` (per axis;
+    0: not at all, as a held joint of the emulator or a quantised encoder that reads one count)."""
+    moved = np.abs(np.diff(q, axis=0)) > band
+    return ~np.vstack([moved, moved[-1:]])
+
+
 class NoIlc(LearningLaw):
-    """Norm-optimal ILC with a learning gain gamma (module docstring); the gains stay constant."""
+    """Norm-optimal ILC with a learning gain gamma (module docstring); the gains stay constant.
+
+    Given the ``problem`` it was solved from (and the store's ``cache``), it re-linearises
+    where the pass that ran disagrees with the model about which joints were held: the
+    reference holds a joint still over a dwell, and the linearisation holds it there (no gain
+    to its torque), unless the measured pass shows it moving (a disturbance pushed it out of
+    its friction band), where the update must be able to push back."""
 
     name = "noilc"
     gain_name = "gamma"
 
     def __init__(
         self, n_samples: int, kp: Gains, kd: Gains, solution: NoilcSolution, gamma: float, sample_time: float,
-        velocity_cutoff: float, coulomb: CoulombCorrection | None = None,
+        velocity_cutoff: float, coulomb: CoulombCorrection | None = None, problem: Problem | None = None,
+        cache: SolutionCache | None = None, rest_velocity: Gains | None = None,
     ) -> None:
         if solution.n_samples != n_samples:
             raise ValueError(f"noilc: solution has {solution.n_samples} samples, the pass {n_samples}")
@@ -343,9 +432,31 @@ class NoIlc(LearningLaw):
                              f"got {velocity_cutoff}")
         self.solution, self.gamma, self.sample_time, self.coulomb = solution, gamma, sample_time, coulomb
         self.kernel = gaussian_kernel(velocity_cutoff, sample_time) if velocity_cutoff > 0 else None
+        self.problem, self.cache = problem, cache
+        self.rest = None if problem is None else reference_at_rest(problem.qdot)
+        # a joint that moved less than this over a sample counts as held there
+        slow = np.full(len(kp), 1e-4) if rest_velocity is None else np.asarray(rest_velocity, float)
+        self.band = slow * sample_time
+        self.still: np.ndarray | None = None  # the stillness the solution was linearised with (None: the model's)
+        self.relinearised = 0  # passes after which the solution was solved again
         super().__init__(n_samples, kp, kd, FIXED)
 
+    def _follow_the_pass(self, record: PassRecord) -> None:
+        """Re-solve when the joints the pass held differ from those the solution holds (by more
+        than RESOLVE_SHARE of the held samples: a sample more or less of a long dwell changes
+        nothing the update needs)."""
+        if self.problem is None or record.q is None or self.rest is None:
+            return
+        still = measured_still(record.q, self.band) & self.rest
+        current = self.rest if self.still is None else self.still
+        if (still != current).sum() <= RESOLVE_SHARE * max(current.sum(), still.sum()):
+            return
+        self.solution = cached_solve(self.cache, self.problem, still)
+        self.still = still
+        self.relinearised += 1
+
     def _next_profile(self, record: PassRecord) -> np.ndarray:
+        self._follow_the_pass(record)
         e = record.e if self.kernel is None else zero_phase(record.e, self.kernel)
         edot = np.gradient(e, self.sample_time, axis=0)
         y = np.hstack([e, edot])

@@ -13,11 +13,19 @@ along a reference (the feed-forward a perfect model would need). Two loops exist
 It is the controller's model, built from the configured nominal arm and friction, never the
 emulator's plant: a real robot has only its model. Friction's Coulomb term may be smoothed
 (``sign_width``) for the linearisation, where the exact sign has no useful derivative.
+
+For the linearisation the step can also run in a fixed ``FrictionRegime``: the Coulomb sign at
+every RK4 stage taken from an operating point and held there, and joints that the operating
+point has at rest inside their friction band held (zero velocity, no gain to their torque). A
+sign is then never differentiated across zero: the exact sign's finite difference at a joint
+at rest is c / step, which made every dwell of a rest-to-rest task a loop of spectral radius
+in the thousands (docs/learning.md, "Joints at rest").
 """
 
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,6 +39,33 @@ def smooth_sign(v: np.ndarray, width: float) -> np.ndarray:
     joint at rest as the emulator does), else tanh(v / width): a sign that a finite difference
     can differentiate, with slope 1/width through zero."""
     return np.sign(v) if width == 0 else np.tanh(v / width)
+
+
+@dataclass(frozen=True)
+class FrictionRegime:
+    """How friction acts in one sample of each row of a batch, fixed for a linearisation.
+
+    ``signs`` (stages, B, n): the Coulomb sign at each RK4 stage evaluation of the step (a
+    stage's own velocity sign at the operating point; a joint leaving rest takes the way it
+    moves by the sample's end). ``held`` (B, n): joints at rest that their friction holds over
+    the whole sample: their velocity is zero, their acceleration is zero, and the torque on
+    them only changes the force the friction holds them with."""
+
+    signs: np.ndarray
+    held: np.ndarray
+
+    def repeat(self, times: int) -> FrictionRegime:
+        """Each row ``times`` times in a row (the probes of one sample share its regime)."""
+        return FrictionRegime(np.repeat(self.signs, times, axis=1), np.repeat(self.held, times, axis=0))
+
+    def rows(self, start: int, stop: int) -> FrictionRegime:
+        return FrictionRegime(self.signs[:, start:stop], self.held[start:stop])
+
+
+def at_rest(v: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Velocities that are zero for the model's purposes: within a billionth of the joint's
+    velocity scale (a reference's exact zeros, a sinusoid's 1e-16 at phase pi/2)."""
+    return np.abs(v) <= 1e-9 * scale
 
 
 def _describe_model(model: Manipulator) -> dict[str, Any]:
@@ -72,36 +107,134 @@ class SampledArm:
         width = self.sign_width if sign_width is None else sign_width
         return self._viscous * qdot + self._coulomb * smooth_sign(qdot, width)
 
-    def _accelerations(self, q: np.ndarray, qdot: np.ndarray, force: np.ndarray) -> np.ndarray:
+    def _free_accelerations(self, q: np.ndarray, qdot: np.ndarray, force: np.ndarray) -> np.ndarray:
         batch = getattr(self.model, "accelerations", None)
         if batch is not None:
             return batch(q, qdot, force)
         return np.array([self.model.acceleration(a, b, c) for a, b, c in zip(q, qdot, force)], dtype=float)
 
-    def _rate(self, x: np.ndarray, net: np.ndarray) -> np.ndarray:
+    def holding(
+        self, q: np.ndarray, qdot: np.ndarray, force: np.ndarray, held: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Accelerations with the ``held`` joints kept still, and the force that keeps them so.
+
+        A held joint's friction takes whatever force keeps its acceleration zero. Acceleration
+        is affine in force (qddot = D^-1 (force - C qdot - G)), so D^-1's columns are the
+        changes a unit force makes, and the holding forces solve (D^-1)_SS lambda_S = -a_S on
+        the held set S; the free joints then move under the held ones' reaction."""
+        free = self._free_accelerations(q, qdot, force)
+        holding = np.zeros_like(free)
+        rows = np.flatnonzero(held.any(axis=1))
+        if rows.size == 0:
+            return free, holding
+        q, qdot, force, mask, base = q[rows], qdot[rows], force[rows], held[rows], free[rows]
+        n = self.n_axes
+        columns = np.stack([self._free_accelerations(q, qdot, force + np.eye(n)[j]) - base for j in range(n)], axis=2)
+        both = mask[:, :, None] & mask[:, None, :]
+        system = np.where(both, columns, np.eye(n)[None])
+        lam = np.linalg.solve(system, np.where(mask, -base, 0.0)[:, :, None])[:, :, 0]
+        accel = base + np.einsum("bij,bj->bi", columns, lam)
+        free[rows] = np.where(mask, 0.0, accel)
+        holding[rows] = lam
+        return free, holding
+
+    def _rate(self, x: np.ndarray, net: np.ndarray, signs: np.ndarray | None, held: np.ndarray | None) -> np.ndarray:
         n = self.n_axes
         q, v = x[:, :n], x[:, n:]
-        return np.hstack([v, self._accelerations(q, v, net - self.friction_force(v))])
+        coulomb = self.friction_force(v) - self._viscous * v if signs is None else self._coulomb * signs
+        friction = self._viscous * v + coulomb
+        if held is None or not held.any():
+            return np.hstack([v, self._free_accelerations(q, v, net - friction)])
+        return np.hstack([v, self.holding(q, v, net - friction, held)[0]])
 
-    def integrate(self, x: np.ndarray, tau: np.ndarray, dt: float, force: np.ndarray | None = None) -> np.ndarray:
+    def integrate(
+        self, x: np.ndarray, tau: np.ndarray, dt: float, force: np.ndarray | None = None,
+        signs: np.ndarray | None = None, held: np.ndarray | None = None, stage_velocities: list | None = None,
+    ) -> np.ndarray:
         """(q, qdot) after dt under torque tau held, classical RK4 in ``substeps`` steps;
-        ``force`` is an extra joint force held against the motion, as friction acts."""
+        ``force`` is an extra joint force held against the motion, as friction acts. ``signs``
+        (one row of Coulomb signs per stage, consumed in order) replaces the sign of the
+        velocity; ``held`` joints start and stay at zero velocity; ``stage_velocities``
+        collects each stage's velocities (how a regime is taken from an operating point)."""
         net = tau if force is None else tau - force
         h = dt / self.substeps
+        n = self.n_axes
+        if held is not None and held.any():
+            x = x.copy()
+            x[:, n:][held] = 0.0
+        stage_signs = iter(signs) if signs is not None else None
+
+        def rate(state: np.ndarray) -> np.ndarray:
+            if stage_velocities is not None:
+                stage_velocities.append(state[:, n:])
+            return self._rate(state, net, None if stage_signs is None else next(stage_signs), held)
+
         for _ in range(self.substeps):
-            d1 = self._rate(x, net)
-            d2 = self._rate(x + 0.5 * h * d1, net)
-            d3 = self._rate(x + 0.5 * h * d2, net)
-            d4 = self._rate(x + h * d3, net)
+            d1 = rate(x)
+            d2 = rate(x + 0.5 * h * d1)
+            d3 = rate(x + 0.5 * h * d2)
+            d4 = rate(x + h * d3)
             x = x + (h / 6.0) * (d1 + 2.0 * (d2 + d3) + d4)
         return x
 
-    def step(self, x: np.ndarray, w: np.ndarray, force: np.ndarray | None = None) -> np.ndarray:
+    @property
+    def stages(self) -> int:
+        """RK4 stage evaluations in one sample (the first axis of a regime's signs)."""
+        return 4 * self.substeps
+
+    def step(
+        self, x: np.ndarray, w: np.ndarray, force: np.ndarray | None = None, regime: FrictionRegime | None = None
+    ) -> np.ndarray:
         """The state one sample later under the held input w (the torque) and an extra joint
-        force (a friction the model did not expect), batched."""
-        return self.integrate(np.asarray(x, float), np.asarray(w, float), self.sample_time, force)
+        force (a friction the model did not expect), batched; in a fixed friction ``regime``
+        for a linearisation."""
+        if regime is None:
+            return self.integrate(np.asarray(x, float), np.asarray(w, float), self.sample_time, force)
+        return self.integrate(np.asarray(x, float), np.asarray(w, float), self.sample_time, force, regime.signs,
+                              regime.held)
+
+    def regime(
+        self, x: np.ndarray, w: np.ndarray, next_velocity: np.ndarray, still: np.ndarray | None = None
+    ) -> FrictionRegime:
+        """The friction regime of each sample of an operating point: state x_k (B, 2n) under
+        the held input w_k, its velocity at the sample's end ``next_velocity`` (B, n). Held: the
+        joints the model holds there (at rest inside their band), or, given ``still`` (B, n),
+        the joints a measured pass showed still (its friction held them, wherever that was)."""
+        n = self.n_axes
+        v = x[:, n : 2 * n]
+        held = self.held(x[:, :n], v, w, next_velocity)
+        if still is not None:
+            held &= still
+        seen: list[np.ndarray] = []
+        self.integrate(x, w, self.sample_time, held=held, stage_velocities=seen)
+        return FrictionRegime(self.stage_signs(seen, next_velocity, held), held)
+
+    def held(self, q: np.ndarray, v: np.ndarray, w: np.ndarray, next_velocity: np.ndarray) -> np.ndarray:
+        """Joints at rest at both ends of the sample whose holding force is inside the Coulomb
+        band |f| <= c (a joint without Coulomb friction is never held: nothing holds it)."""
+        scale = np.maximum(np.max(np.abs(v), axis=0), np.max(np.abs(next_velocity), axis=0))
+        still = at_rest(v, scale) & at_rest(next_velocity, scale) & (self._coulomb > 0)
+        if not still.any():
+            return still
+        zero = np.where(still, 0.0, v)
+        _, lam = self.holding(q, zero, w - self.friction_force(zero, 0.0), still)
+        return still & (np.abs(lam) <= self._coulomb)
+
+    def stage_signs(self, seen: list[np.ndarray], next_velocity: np.ndarray, held: np.ndarray) -> np.ndarray:
+        """Each stage's own velocity sign; a stage at rest takes the way the joint moves by the
+        sample's end (it leaves rest that way); held joints have none (their force is the hold)."""
+        stages = np.stack(seen)
+        scale = np.max(np.abs(stages), axis=(0, 1))
+        signs = np.where(at_rest(stages, scale), np.sign(next_velocity)[None], np.sign(stages))
+        return np.where(held[None], 0.0, signs)
 
     # -- along a reference -------------------------------------------------------------------
+
+    def _rigid(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> np.ndarray:
+        """D(q) qddot + C(q, qdot) qdot + G(q) + viscous friction, (N, n): all but the Coulomb term."""
+        m = self.model
+        rigid = [m.inertia(a) @ c + m.coriolis(a, b) @ b + m.gravity(a) for a, b, c in zip(q, qdot, qddot)]
+        return np.asarray(rigid, float) + self._viscous * qdot
 
     def inverse_dynamics(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> np.ndarray:
         """H0 = D(q) qddot + C(q, qdot) qdot + G(q) + f(qdot), (N, n), with the exact sign of
@@ -109,22 +242,34 @@ class SampledArm:
         reference is at rest (|qdot| below a billionth of a sample's change of it; a sinusoid at
         phase pi/2 starts at 1e-16 rad/s) it is leaving rest the way it accelerates, and the
         friction it has to overcome to start opposes that (a joint at rest is held by it)."""
-        m = self.model
-        rigid = [m.inertia(a) @ c + m.coriolis(a, b) @ b + m.gravity(a) for a, b, c in zip(q, qdot, qddot)]
-        at_rest = np.abs(qdot) <= 1e-9 * np.abs(qddot) * self.sample_time
-        direction = np.sign(np.where(at_rest, qddot, qdot))
-        return np.asarray(rigid, float) + self._viscous * qdot + self._coulomb * direction
+        rest = np.abs(qdot) <= 1e-9 * np.abs(qddot) * self.sample_time
+        direction = np.sign(np.where(rest, qddot, qdot))
+        return self._rigid(q, qdot, qddot) + self._coulomb * direction
 
     def held_torque(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> np.ndarray:
-        """The torque to hold over sample k, [k Ts, (k+1) Ts): the mean of the inverse dynamics
-        at its two ends (the ZOH's half-sample lag taken out; at a velocity reversal it holds half
-        the Coulomb step). The last sample extrapolates its own value."""
-        tau = self.inverse_dynamics(q, qdot, qddot)
-        return 0.5 * (tau + np.vstack([tau[1:], tau[-1:]]))
+        """The torque to hold over sample k, [k Ts, (k+1) Ts): the mean of the rigid body's and
+        the viscous torque at its two ends (the ZOH's half-sample lag taken out), plus the
+        Coulomb force the joint meets during the sample: all of it where it moves one way
+        throughout, also while it leaves or arrives at rest (half of it there would leave a
+        joint that must start stuck in its band for a sample), none over a reversal, whose two
+        halves cancel, nor where it rests (its friction holds it). The last sample extrapolates
+        its own value."""
+        rigid = self._rigid(q, qdot, qddot)
+        rigid = 0.5 * (rigid + np.vstack([rigid[1:], rigid[-1:]]))
+        scale = np.max(np.abs(qdot), axis=0)
+        moving = ~at_rest(qdot, scale)
+        here = np.where(moving, np.sign(qdot), 0.0)
+        there = np.vstack([here[1:], here[-1:]])
+        both = moving & np.vstack([moving[1:], moving[-1:]])
+        return rigid + self._coulomb * np.where(both, 0.5 * (here + there), here + there)
 
     def operating_point(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """State and held input that keep the model on the reference: x* (N, 2n), w* (N, n)."""
         return np.hstack([q, qdot]), self.held_torque(q, qdot, qddot)
+
+    def velocities(self, x: np.ndarray) -> np.ndarray:
+        """The joint velocities of states (B, 2n)."""
+        return x[:, self.n_axes : 2 * self.n_axes]
 
     def feedforward(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> np.ndarray:
         """The model-based first profile H^0: the held torque of the inverse dynamics."""
@@ -173,15 +318,51 @@ class ServoArm:
         own = np.diag(arm.model.inertia(np.zeros(arm.n_axes)))
         self.kp, self.kd = bandwidth**2 * own, 2 * damping * bandwidth * own
 
-    def step(self, x: np.ndarray, w: np.ndarray, force: np.ndarray | None = None) -> np.ndarray:
+    def step(
+        self, x: np.ndarray, w: np.ndarray, force: np.ndarray | None = None, regime: FrictionRegime | None = None
+    ) -> np.ndarray:
+        if regime is None:
+            return self._periods(x, w, force)
+        return self._periods(x, w, force, regime.signs, regime.held)
+
+    def _periods(
+        self, x: np.ndarray, w: np.ndarray, force: np.ndarray | None, signs: np.ndarray | None = None,
+        held: np.ndarray | None = None, stage_velocities: list | None = None,
+    ) -> np.ndarray:
+        """One sample: the drive periods, each advancing the reference and integrating the arm
+        (its stages' signs and held joints as ``SampledArm.integrate`` takes them)."""
         n, h = self.n_axes, self.sample_time / self.periods
         x, w = np.asarray(x, float), np.asarray(w, float)
         qv, ref = x[:, : 2 * n], x[:, 2 * n :]
-        for _ in range(self.periods):
+        stages = self.arm.stages
+        for period in range(self.periods):
             ref = ref + w * h
             tau = self.kp * (ref - qv[:, :n]) + self.kd * (w - qv[:, n:])
-            qv = self.arm.integrate(qv, tau, h, force)
+            part = None if signs is None else signs[period * stages : (period + 1) * stages]
+            qv = self.arm.integrate(qv, tau, h, force, part, held, stage_velocities)
         return np.hstack([qv, ref])
+
+    @property
+    def stages(self) -> int:
+        return self.periods * self.arm.stages
+
+    def regime(
+        self, x: np.ndarray, w: np.ndarray, next_velocity: np.ndarray, still: np.ndarray | None = None
+    ) -> FrictionRegime:
+        """As the arm's (``SampledArm.regime``), over the drive periods of a sample; the model
+        holds a joint when the drive's first-period torque is inside its band."""
+        n = self.n_axes
+        q, v, ref = x[:, :n], x[:, n : 2 * n], x[:, 2 * n :]
+        tau = self.kp * (ref + w * self.sample_time / self.periods - q) + self.kd * (w - v)
+        held = self.arm.held(q, v, tau, next_velocity)
+        if still is not None:
+            held &= still
+        seen: list[np.ndarray] = []
+        self._periods(x, w, None, held=held, stage_velocities=seen)
+        return FrictionRegime(self.arm.stage_signs(seen, next_velocity, held), held)
+
+    def velocities(self, x: np.ndarray) -> np.ndarray:
+        return x[:, self.n_axes : 2 * self.n_axes]
 
     def operating_point(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The held command w*_k that makes the drives' mean torque over sample k the arm's held

@@ -6,9 +6,15 @@ before pass i+1 starts, so a crash never leaves a profile without the pass that 
 
 Abort (a safety trip, lost feedback, a signal, a failed reset, an AxisError of the backend):
 zero command and disable first, then store the pass as aborted with its reason and what it
-recorded; nothing is learned from it, and earlier passes are untouched. The run then ends. Any
-other exception is a bug, not a fault of the plant: it takes the same abort path, disabling
-first, and is logged with its traceback.
+recorded; nothing is learned from it, and earlier passes are untouched. The run then ends,
+unless the divergence guard installs a safer state for a trip learning can cause. Any other
+exception is a bug, not a fault of the plant: it takes the same abort path, disabling first,
+and is logged with its traceback.
+
+A learning update that fails (LearningFailed: it overflowed or is not finite) is the law's
+failure, not the pass's: the pass ran and is stored as completed, the next pass runs the
+profile this one ran with (learning gain halved), and the summary says why; a second failure
+in a row ends the run as aborted (exit 3), its passes kept.
 
 The pass index, the injected faults and the ideal reset are an emulator's (EmulatorControl:
 the backend's own ``axes.emulator``, or the side channel of the emulator behind a driver's
@@ -26,7 +32,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 
 from railc_hil.control.guard import DivergenceGuard
-from railc_hil.control.laws import LearningLaw
+from railc_hil.control.laws import LawState, LearningFailed, LearningLaw
 from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary, summarize
 from railc_hil.data.signals import PassSignals
@@ -121,6 +127,9 @@ class Session:
         self.on_status = hooks.on_status or (lambda state, iteration, reason: None)
         self.on_sample, self.keepalive = hooks.on_sample, hooks.keepalive
         self.aborted: IterationSummary | None = None
+        self.ended: str | None = None  # why the run ends after a completed pass (learning failed again)
+        self._resumes = False  # the guard installed a safer state after the last abort: go on
+        self._failed_updates = 0  # learning updates in a row that failed
         self._counted: dict[str, int] = {}  # bus counters when the last summary was made
         self.emulator = rig.emulator  # the side channel of an emulator behind the wire; else axes.emulator
 
@@ -146,10 +155,12 @@ class Session:
             while (iterations is None or self.law.iteration < iterations) and self.supervisor.stop_reason is None:
                 summary = self.run_one()
                 summaries.append(summary)
+                if self.ended is not None:
+                    break
                 if summary.status != PassStatus.COMPLETED:
-                    if summary.guard is None:
+                    if not self._resumes:
                         break
-                    self.axes.enable()  # the guard rolled back: power up again and go on
+                    self.axes.enable()  # the guard installed a safer state: power up again and go on
                 self.on_status(LoopState.IDLE, self.law.iteration, None)
                 started = self._wait_for_next(started, period)
         finally:
@@ -173,6 +184,8 @@ class Session:
     def outcome(self) -> tuple[RunStatus, str | None]:
         """(status, reason) of the run: completed, interrupted (a stop request) or aborted."""
         stop = self.supervisor.stop_reason
+        if self.ended is not None:
+            return RunStatus.ABORTED, self.ended
         if self.aborted is None:  # a stop between passes interrupts
             return (RunStatus.COMPLETED, None) if stop is None else (RunStatus.INTERRUPTED, stop)
         return (RunStatus.INTERRUPTED if stop is not None else RunStatus.ABORTED), self.aborted.reason
@@ -190,8 +203,6 @@ class Session:
         law = self.law
         i, kp, kd = law.iteration, law.kp, law.kd
         started = law.state  # end_pass installs new arrays, so this stays as it is
-        if self.guard is not None:
-            self.guard.remember_start(law)
         reset_error = None
         control = self.control
         try:
@@ -209,20 +220,20 @@ class Session:
             if control is not None:
                 control.end_pass()
         except PassInterrupted as exc:  # a trip or an AxisError inside the loop: with what it recorded
-            return self._abort(i, kp, kd, exc.reason, exc.signals if reset_error is not None else None,
+            return self._abort(started, exc.reason, exc.signals if reset_error is not None else None,
                                reset_error)
         except (PassAborted, AxisError) as exc:
-            return self._abort(i, kp, kd, str(exc), None, reset_error)
+            return self._abort(started, str(exc), None, reset_error)
         except Exception as exc:  # not a fault of the plant or its wiring: a bug (ours or a driver's)
-            return self._abort(i, kp, kd, f"bug: {type(exc).__name__}: {exc} (traceback in the log)", None,
+            return self._abort(started, f"bug: {type(exc).__name__}: {exc} (traceback in the log)", None,
                                reset_error, bug=exc)
         summary = self._summary(signals, i, kp, kd, reset_error)
-        law.end_pass(signals.record())
-        if self.guard is not None:
+        note = self._learn(signals, started)
+        if note is None and self.guard is not None:
             note = self.guard.after_pass(i, summary.rms_error, law, started)
-            if note is not None:
-                log.warning("pass %d: %s", i, note)
-                summary = replace(summary, guard=note)
+        if note is not None:
+            log.warning("pass %d: %s", i, note)
+            summary = replace(summary, guard=note)
         if self.recorder is not None:
             learned = StoredProfile(self.recorder.run_id, i, law.kp, law.kd, self.reference.sample_time,
                                     law.feedforward, law.learning_gain)
@@ -231,6 +242,23 @@ class Session:
         log.info("pass %d %s: max|e| %s", i, summary.status, " ".join(f"{x:.3g}" for x in summary.max_abs_error))
         self.on_pass(summary, signals)
         return summary
+
+    def _learn(self, signals: PassSignals, started: LawState) -> str | None:
+        """The law learns from the completed pass; a failed update keeps the profile the pass
+        ran with (learning gain halved) and says so, and a second failure in a row ends the run."""
+        try:
+            self.law.end_pass(signals.record())
+        except LearningFailed as exc:
+            self._failed_updates += 1
+            gain = started.learning_gain if started.learning_gain is None else 0.5 * started.learning_gain
+            self.law.load_state(LawState(started.iteration + 1, started.kp, started.kd, started.feedforward, gain))
+            if self._failed_updates >= 2:
+                self.ended = f"learning failed in {self._failed_updates} passes in a row ({exc})"
+                return f"learning update failed ({exc}); the run ends with this pass"
+            what = "" if gain is None else f", {self.law.gain_name} {started.learning_gain:.3g} -> {gain:.3g}"
+            return f"learning update failed ({exc}); the next pass runs this pass's profile again{what}"
+        self._failed_updates = 0
+        return None
 
     def _reset(self) -> list[float]:
         """Assumption 2 where the backend can honour it (ideal), else a move to q_d(0) at rest."""
@@ -262,8 +290,9 @@ class Session:
         self._counted = now
         return share or None
 
-    def _abort(self, i: int, kp, kd, reason: str, signals: PassSignals | None, reset_error,
+    def _abort(self, started: LawState, reason: str, signals: PassSignals | None, reset_error,
                bug: Exception | None = None) -> IterationSummary:
+        i, kp, kd = started.iteration, started.kp, started.kd
         try:
             self.axes.disable()  # zero command, power off: before anything that could fail or block
         except Exception:
@@ -290,11 +319,13 @@ class Session:
                                        bus=self._bus_share())
         summary = replace(summary, status=PassStatus.ABORTED, reason=reason)
         # the guard only answers for passes that ran: a reset that trips is not the profile's doing
+        self._resumes = False
         if self.guard is not None and self.supervisor.stop_reason is None and reset_error is not None:
-            note = self.guard.after_abort(reason, self.law)
-            if note is not None:
-                log.warning("pass %d: %s", i, note)
-                summary = replace(summary, guard=note)
+            recovery = self.guard.after_abort(reason, self.law, started)
+            if recovery is not None:
+                log.warning("pass %d: %s", i, recovery.note)
+                summary = replace(summary, guard=recovery.note)
+                self._resumes = recovery.goes_on
         if self.recorder is not None:
             self.recorder.commit(summary, None, signals)
         self.aborted = summary
