@@ -30,3 +30,14 @@ def short_config_text() -> str:
     """The default experiment shortened to 0.5 s per pass, so CLI tests run in a second."""
     text = var_beside((CONFIGS / "sim.toml").read_text())
     return text.replace("duration = 6.283185307179586", "duration = 0.5")
+
+
+def with_papers_law(config, law: str = "railc"):
+    """The config with the paper's learning: ``law`` from H^0 = 0, no divergence guard (the
+    shipped configs for drives ship noilc; tests of the paper's experiment through them say so)."""
+    from railc_hil.app.config import Config
+
+    data = config.model_dump()
+    data["learning"].update(law=law, initial="zero")
+    data["learning"]["guard"]["enabled"] = False
+    return Config.model_validate(data)

@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pytest
 
+from tests.conftest import with_papers_law
 from tests.test_can_support import can_config, emulated_drives, in_process, run
 
 # The wire, from configs/dcs303.eds and can.toml's [[backend.options.emulator.drives]]:
@@ -46,7 +47,8 @@ def wire_tolerance(config) -> np.ndarray:
 @pytest.fixture(scope="module")
 def runs():
     # lockstep: the deadline only proves liveness; 1 s keeps a busy machine from making a sample stale
-    config = can_config(duration=1.0, iterations=16, feedback_deadline=1.0)
+    # the paper's RAILC from H^0 = 0 (can.toml ships noilc): the tolerance is derived for its update
+    config = with_papers_law(can_config(duration=1.0, iterations=16, feedback_deadline=1.0))
     reference = in_process(config)
     with emulated_drives(config) as emulator:
         over_can, axes = run(config)

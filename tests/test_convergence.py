@@ -8,7 +8,7 @@ import pytest
 from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
 from railc_hil.app.config import Config, load_config
 from railc_hil.data.metrics import IterationSummary
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, with_papers_law
 
 
 def run(config: Config) -> list[IterationSummary]:
@@ -24,8 +24,8 @@ def default_runs() -> dict[str, list[IterationSummary]]:
 
 @pytest.fixture(scope="module")
 def paper_10ms_runs() -> dict[str, list[IterationSummary]]:
-    config = load_config(CONFIGS / "paper-10ms.toml")
-    return {law: run(with_overrides(config, law=law)) for law in ("railc", "asl-pd")}
+    config = load_config(CONFIGS / "paper-10ms.toml")  # it ships noilc: the paper's laws from zero here
+    return {law: run(with_papers_law(config, law)) for law in ("railc", "asl-pd")}
 
 
 def reduction(summaries: list[IterationSummary]) -> np.ndarray:

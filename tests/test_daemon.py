@@ -168,6 +168,7 @@ def test_counted_passes_on_a_period_then_exit_0(start_daemon) -> None:
         assert run.status == "completed" and run.reason is None
         assert [s.status for s in store.summaries(run.id)] == ["completed", "completed"]
     assert "INFO railc_hil.app.daemon: run 1 completed" in daemon.log.read_text()
+    assert "drift" not in daemon.log.read_text()  # two passes of RAILC are within what it lasts
 
 
 def test_sigterm_while_waiting_for_the_next_pass(start_daemon) -> None:
@@ -185,4 +186,8 @@ def test_sigterm_while_waiting_for_the_next_pass(start_daemon) -> None:
         (run,) = store.runs()
         assert [s.status for s in store.summaries(run.id)] == ["completed"]  # nothing was in flight
         assert [p.iteration for p in store.profiles(run.id)] == [0]
-    assert "axes disabled and closed" in daemon.log.read_text()
+    log = daemon.log.read_text()
+    assert "axes disabled and closed" in log
+    # sim.toml's RAILC until stopped: the journal gets the drift warning at start, before pass 0
+    warning = "WARNING railc_hil.app.daemon: railc is known to drift after about 20 passes and passes until stopped"
+    assert warning in log and log.index(warning) < log.index("pass 0 completed")

@@ -73,12 +73,14 @@ def test_card_faults_abort_with_pulses_stopped_and_servos_off(library, fault, re
 
 def test_supervisor_trip_aborts_the_same_way(library) -> None:
     """q1 follows cos 2t, whose speed passes 1 rad/s at 0.26 s (the reset moves at 0.5 rad/s at
-    most): a safety trip mid-pass, not a card fault."""
+    most): a safety trip mid-pass, not a card fault. The shipped guard then runs the feedback
+    alone once (never the profile that tripped); the reference itself is too fast, so that trips
+    too and the run ends."""
     summaries, card, _ = run(short_config(velocity_max=[1.0, 6.0, 6.0]), library, iterations=2)
-    assert [s.status for s in summaries] == ["aborted"]
-    assert "velocity limit on q1" in summaries[0].reason
-    assert not summaries[0].reason.startswith("during reset")
-    assert card.control.calls("d2610_emg_stop") == 1
+    assert [s.status for s in summaries] == ["aborted", "aborted"]
+    assert all("velocity limit on q1" in s.reason and not s.reason.startswith("during reset") for s in summaries)
+    assert "feedback alone" in summaries[0].guard and "the run ends" in summaries[1].guard
+    assert card.control.calls("d2610_emg_stop") == 2
     assert_safe(card)
 
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from sim_backend.modbus.process import SerialPlantProcess
+from tests.conftest import with_papers_law
 from tests.modbus_hil import experiment, run, with_ports
 
 
@@ -20,9 +21,9 @@ def runs(tmp_path_factory):
     path = experiment(tmp_path_factory.mktemp("converge"))
     with SerialPlantProcess(path, lines=3) as plant:
         paths = plant.paths
-        over_serial, session = run(with_ports(path, paths))
+        over_serial, session = run(with_papers_law(with_ports(path, paths)))  # serial.toml ships noilc
         report = plant.stop()
-    in_process, _ = run(with_ports(path, paths, name="sim", options={}))
+    in_process, _ = run(with_papers_law(with_ports(path, paths, name="sim", options={})))
     return over_serial, in_process, session, report, paths
 
 

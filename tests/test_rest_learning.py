@@ -97,3 +97,11 @@ def test_a_failed_update_keeps_the_pass_and_ends_with_exit_3(tmp_path, monkeypat
         kept = [store.profile(run.id, i) for i in (0, 1)]  # what passes 1 and 2 were to run
         assert all(np.array_equal(p.feedforward, np.zeros_like(p.feedforward)) for p in kept)  # pass 0's, kept
         assert kept[0].learning_gain == 0.5e308
+
+
+@pytest.mark.parametrize("name", ["can.toml", "serial.toml", "dmc2610.toml", "dmc2610-10ms.toml", "paper-10ms.toml"])
+def test_configs_for_drives_ship_the_law_that_lasts(name: str) -> None:
+    """A robot config that extends one of these and names no law inherits noilc from the
+    model's start with the guard on, never the paper's drifting RAILC from zero."""
+    learning = parse_config(f'extends = "{CONFIGS / name}"\n').learning
+    assert (learning.law, learning.initial, learning.guard.enabled) == ("noilc", "inverse-dynamics", True)

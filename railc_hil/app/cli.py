@@ -289,16 +289,12 @@ def warn_if_unstable(config: Config, reference: Reference) -> None:
               "docs/gain-bound.md)", file=sys.stderr)
 
 
-# Laws that diverge slowly after about 20 passes on the paper's experiment (docs/learning.md, "Lasting by default")
-DRIFTING_LAWS = ("railc", "asl-pd")
-DRIFT_PASSES = 20
-
-
 def warn_if_drifting(config: Config) -> None:
-    law, passes = config.learning.law, config.run.iterations
-    if law in DRIFTING_LAWS and passes > DRIFT_PASSES:
-        print(f"warning: {law} is known to drift after about {DRIFT_PASSES} passes and {passes} are asked for; "
-              "noilc (the default law) lasts (docs/learning.md)", file=sys.stderr)
+    from railc_hil.app.start_checks import drift_warning
+
+    warning = drift_warning(config.learning.law, config.run.iterations)
+    if warning is not None:
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:

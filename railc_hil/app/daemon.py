@@ -15,6 +15,7 @@ from railc_hil.app.config import Config
 from railc_hil.app.journal import configure_logging
 from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
 from railc_hil.app.sd_notify import Notifier
+from railc_hil.app.start_checks import drift_warning
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary
@@ -65,6 +66,9 @@ def run_daemon(config: Config, config_text: str) -> int:
     log.info("store %s: full-rate signals of each run's newest %d passes are kept (store.signal_retention)",
              config.store.path, config.store.signal_retention)
     plan = RunPlan(config.service.passes or None, config.service.period)
+    warning = drift_warning(config.learning.law, plan.passes)
+    if warning is not None:
+        log.warning("%s", warning)
     result = execute_run(config, config_text, plan, SystemdReporter(config, Notifier.from_env()))
     level = logging.ERROR if result.status == RunStatus.ABORTED else logging.INFO
     log.log(level, "run %d %s%s", result.run_id, result.status, f": {result.reason}" if result.reason else "")

@@ -82,3 +82,18 @@ def starting_state(config: Config, reference: Reference, profile: StoredProfile,
         raise ProfileError(f"{source}: continues at pass {state.iteration}, and only {passes} passes were asked for "
                            f"(run.iterations or --iterations): nothing to run; ask for more than {state.iteration}")
     return state
+
+
+# Laws that diverge slowly after about 20 passes on the paper's experiment (docs/learning.md, "Lasting by default")
+DRIFTING_LAWS = ("railc", "asl-pd")
+DRIFT_PASSES = 20
+
+
+def drift_warning(law: str, passes: int | None) -> str | None:
+    """What to tell an operator who asks a law known to drift for more passes than it lasts
+    (``passes`` None: until stopped, as a daemon may), or None."""
+    if law not in DRIFTING_LAWS or (passes is not None and passes <= DRIFT_PASSES):
+        return None
+    asked = "passes until stopped are" if passes is None else f"{passes} passes are"
+    return (f"{law} is known to drift after about {DRIFT_PASSES} passes and {asked} asked for; noilc "
+            "(the default law) lasts (docs/learning.md)")

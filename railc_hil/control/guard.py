@@ -127,7 +127,7 @@ class DivergenceGuard:
             self._completed = None  # nothing completed is left to go back to: next time, the end
             return Recovery(note, True)
         return Recovery(f"guard: {why} with the feedback alone (no feed-forward); nothing safer is left to run, "
-                        "so the run ends: the gains do not hold this arm (railc-hil gain-bound)", False)
+                        "so the run ends (a trip of the feedback alone: the gains, the limits or the reference)", False)
 
     def _completed_states(self) -> list[tuple[int, LawState]]:
         """States that ran to the end, safest first: the oldest growth's anchor, the last pass."""
