@@ -169,6 +169,27 @@ def test_a_sample_time_that_would_need_terabytes_is_refused_before_allocating(tm
     assert not (tmp_path / "var").exists()
 
 
+def test_a_noilc_pass_is_refused_where_its_solution_would_not_fit(tmp_path, run_cli, cfg_text) -> None:
+    """300 s at 1 kHz fits the loop's own budget (349 525 samples of 3 axes) but not with
+    noilc's linearisation and solution beside it (245 820): refused before anything is solved,
+    naming what was counted; RAILC may run it."""
+    long = cfg_text.replace("duration = 0.5", "duration = 300.0")
+    assert 'law = "railc"' in long
+    noilc = write(tmp_path, "n.toml", long.replace('law = "railc"', 'law = "noilc"'))
+    tracemalloc.start()
+    try:
+        code, lines = run_cli("run", "--config", str(noilc))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert code == ExitCode.USAGE and "timing.sample_time" in lines[0] and "noilc's solution" in lines[0], lines
+    assert "245820 samples" in lines[0] and peak < 50 * 2**20
+    assert not (tmp_path / "var").exists()
+    from railc_hil.app.config import parse_config
+
+    assert parse_config(long).learning.law == "railc"  # the same pass with the paper's law is within budget
+
+
 def test_a_reset_so_slow_its_move_would_not_fit_in_memory(tmp_path, run_cli, cfg_text) -> None:
     """How long a move is depends on where the arm is, so it is refused when that is known:
     the pass aborts (exit 3) before the move is built, and nothing moved."""

@@ -48,7 +48,8 @@ def make_reference(config: Config) -> trajectory.Reference:
     if isinstance(ref, StepReference):
         return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
     assert isinstance(ref, CsvReference)
-    return trajectory.from_csv(ref.path, ts, config.n_joints, limits_check.max_samples(config.n_joints))
+    return trajectory.from_csv(ref.path, ts, config.n_joints,
+                               limits_check.max_samples(config.n_joints, limits_check.law_bytes(config)))
 
 
 def make_schedule(config: Config) -> GainSchedule:

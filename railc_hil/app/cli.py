@@ -497,6 +497,10 @@ def main(argv: list[str] | None = None) -> int:
             return ExitCode.USAGE
         except BrokenPipeError:
             return _stdout_closed()
+        except MemoryError:  # below the budget railc_hil/app/limits_check.py allows: the process's own limit
+            _error("error: out of memory: this process may use less than the 2 GiB a pass is allowed (ulimit -v?); "
+                   "no drive is left enabled; shorten timing.duration or raise the limit")
+            return ExitCode.USAGE
     except KeyboardInterrupt:  # before the run's own signal handling (which ends passes safely) began
         print("railc-hil: interrupted (Ctrl-C) during start-up; no drive was enabled", file=sys.stderr)
         return ExitCode.INTERRUPTED

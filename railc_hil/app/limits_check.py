@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from railc_hil.control.noilc import working_bytes
+
 if TYPE_CHECKING:  # the config module calls in here from its validator
     from railc_hil.app.config import Config
 
@@ -34,9 +36,20 @@ UNSCHEDULED = ("pd", "arimoto-p", "arimoto-pd")  # laws that keep their gains (r
 CSV_BYTES_PER_VALUE = 64  # generous: "-0.12345678901234567e-100," is 26
 
 
-def max_samples(n_axes: int) -> int:
-    """The most samples per pass the memory budget allows for ``n_axes`` axes."""
-    return MAX_SAMPLE_AXES // max(n_axes, 1)
+def max_samples(n_axes: int, law_bytes: int = 0) -> int:
+    """The most samples per pass the memory budget allows for ``n_axes`` axes and a law that
+    holds ``law_bytes`` a sample of its own (noilc's solution)."""
+    return MEMORY_BUDGET // (max(n_axes, 1) * BYTES_PER_SAMPLE_AXIS + law_bytes)
+
+
+def law_bytes(config: Config) -> int:
+    """Bytes a sample the configured law holds beyond the loop's own: noilc's linearisation and
+    Riccati solution, whose state is (q, qdot) in torque mode and (q, qdot, drive reference)
+    behind velocity-mode drives."""
+    if config.learning.law != "noilc":
+        return 0
+    n = config.n_joints
+    return working_bytes((2 if config.learning.command_mode == "torque" else 3) * n, n)
 
 
 def max_csv_bytes(n_axes: int) -> int:
@@ -44,13 +57,15 @@ def max_csv_bytes(n_axes: int) -> int:
     return max_samples(n_axes) * (1 + 3 * n_axes) * CSV_BYTES_PER_VALUE
 
 
-def size_problem(field: str, what: str, n_samples: float, n_axes: int) -> str | None:
-    """A line naming ``field`` if ``n_samples`` samples of ``n_axes`` axes exceed the budget."""
-    if n_samples <= max_samples(n_axes):
+def size_problem(field: str, what: str, n_samples: float, n_axes: int, law: int = 0) -> str | None:
+    """A line naming ``field`` if ``n_samples`` samples of ``n_axes`` axes (and a law holding
+    ``law`` bytes a sample) exceed the budget."""
+    if n_samples <= max_samples(n_axes, law):
         return None
-    need = n_samples * n_axes * BYTES_PER_SAMPLE_AXIS
-    return (f"{field}: {what} makes {n_samples:.3g} samples per pass x {n_axes} axes, about {_bytes(need)}, above "
-            f"the memory budget of {_bytes(MEMORY_BUDGET)} ({max_samples(n_axes)} samples, "
+    need = n_samples * (n_axes * BYTES_PER_SAMPLE_AXIS + law)
+    with_law = f", noilc's solution included ({law} B a sample)" if law else ""
+    return (f"{field}: {what} makes {n_samples:.3g} samples per pass x {n_axes} axes, about {_bytes(need)}{with_law}, "
+            f"above the memory budget of {_bytes(MEMORY_BUDGET)} ({max_samples(n_axes, law)} samples, "
             "railc_hil/app/limits_check.py)")
 
 
@@ -65,7 +80,7 @@ def config_problems(config: Config, n_axes: int) -> list[str]:
     """Every size or growth problem of a config, one line each; [] if none."""
     ts, tf = config.timing.sample_time, config.timing.duration
     problems = [size_problem("timing.sample_time", f"timing.duration {tf:g} s / timing.sample_time {ts:g} s",
-                             tf / ts, n_axes)]
+                             tf / ts, n_axes, law_bytes(config))]
     problems.append(size_problem("reset.settle_time", f"reset.settle_time {config.reset.settle_time:g} s",
                                  config.reset.settle_time / ts, n_axes))
     # a reset move's length depends on where the arm is: refused when it is known (railc_hil/runtime/reset.py)

@@ -109,6 +109,8 @@ class LearningLaw(ABC):
                 raise
             except (ArithmeticError, np.linalg.LinAlgError) as exc:
                 raise LearningFailed(f"{self.name}: {exc}") from exc
+            except MemoryError as exc:
+                raise LearningFailed(f"{self.name}: the update ran out of memory") from exc
         kp, kd = self.schedule.next_gains(self.iteration, self.kp, self.kd)
         if not (np.isfinite(profile).all() and np.isfinite(kp).all() and np.isfinite(kd).all()):
             raise LearningFailed(f"{self.name}: the update is not finite")

@@ -183,7 +183,8 @@ def linearise(
         out = loop.step(x, w, force, regime.rows(start, stop).repeat(2 * n_probe))
         out = out.reshape(stop - start, 2 * n_probe, nx)
         jac[start:stop] = ((out[:, :n_probe] - out[:, n_probe:]) / (2 * steps[None, :, None])).transpose(0, 2, 1)
-    return jac[:, :, :nx], jac[:, :, nx : nx + nu], jac[:, :, nx + nu :]
+    # copies, so the solution that keeps b and bd does not keep the whole Jacobian alive
+    return jac[:, :, :nx].copy(), jac[:, :, nx : nx + nu].copy(), jac[:, :, nx + nu :].copy()
 
 
 def closed_loop(a: np.ndarray, b: np.ndarray, kp: Gains, kd: Gains) -> np.ndarray:
@@ -266,10 +267,23 @@ class Problem:
         return h.hexdigest()
 
 
+def working_bytes(n_state: int, n_axes: int) -> int:
+    """Bytes per sample the law holds at its peak: the solution (f, a, B L of n_state^2 floats,
+    K, L, Bd of n_state n_axes) once more for what building and updating it take beside it
+    (the Jacobian, the recurrences' transition products). Measured: 1.65 KB a sample more than
+    RAILC's run at N = 150 000 in torque mode (peak resident memory of `railc-hil run`), where
+    this declares 2.6 KB; railc_hil/app/limits_check.py counts it against the pass's budget."""
+    return 2 * 8 * (3 * n_state * n_state + 3 * n_state * n_axes)
+
+
+CACHED_SAMPLES = 100_000  # solutions of longer passes are solved at each start instead: their bytes would
+# double the law's memory at its peak (a solution is about 1.3 KB a sample in torque mode)
+
+
 def cached_solve(cache: SolutionCache | None, problem: Problem, still: np.ndarray | None = None) -> NoilcSolution:
-    """``problem.solve``, through ``cache`` when there is one: loaded if its key is there, else
-    solved and put."""
-    if cache is None:
+    """``problem.solve``, through ``cache`` when there is one (and the pass is at most
+    CACHED_SAMPLES long): loaded if its key is there, else solved and put."""
+    if cache is None or len(problem.q) > CACHED_SAMPLES:
         return problem.solve(still)
     key = problem.key(still)
     data = cache.cache_get(key)
