@@ -504,6 +504,6 @@ def test_a_csv_reference_too_large_for_a_pass_is_refused(tmp_path, run_cli, cfg_
     """The budget as the CLI applies it (here lowered, so that a small file is 'too large')."""
     from railc_hil.app import limits_check
 
-    monkeypatch.setattr(limits_check, "MAX_SAMPLE_AXES", 3 * 400)
+    monkeypatch.setattr(limits_check, "MEMORY_BUDGET", 3 * 400 * limits_check.BYTES_PER_SAMPLE_AXIS)
     cfg = csv_config(tmp_path, cfg_text.replace("duration = 0.5", "duration = 0.2"), csv_text().encode())  # 500 rows
     refused(run_cli("run", "--config", str(cfg)), "ref.csv", "more than")

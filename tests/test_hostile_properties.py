@@ -99,7 +99,7 @@ def test_any_config_is_accepted_within_budget_or_refused_as_config_error(section
         event("refused as a reference")
         return
     event("accepted")
-    assert reference.n_samples * reference.n_axes <= limits_check.MAX_SAMPLE_AXES
+    assert reference.n_samples <= limits_check.max_samples(reference.n_axes, limits_check.law_bytes(config))
     with contextlib.suppress(ConfigError):  # a lead longer than the pass, say
         make_law(config, reference.n_samples)
 

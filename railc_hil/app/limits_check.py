@@ -29,7 +29,6 @@ if TYPE_CHECKING:  # the config module calls in here from its validator
 
 MEMORY_BUDGET = 2 * 2**30  # bytes a pass may need
 BYTES_PER_SAMPLE_AXIS = 2048
-MAX_SAMPLE_AXES = MEMORY_BUDGET // BYTES_PER_SAMPLE_AXIS
 GAIN_CEILING = 1e150  # no physical gain is near it, and gain x any error the supervisor allows stays finite
 EXACT_PASSES = 10**6  # schedules are followed pass by pass up to this count, beyond it by their trend
 UNSCHEDULED = ("pd", "arimoto-p", "arimoto-pd")  # laws that keep their gains (railc_hil/app/assemble.py)
