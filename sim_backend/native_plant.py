@@ -19,7 +19,7 @@ import struct
 from collections.abc import Callable
 
 from railc_hil.model.deicing_arm import DeicingArm
-from railc_hil.model.disturbance import SinusoidalDisturbance
+from railc_hil.model.disturbance import MAX_TERMS, Disturbance, Sinusoid
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Vector
 from sim_backend import native_build
@@ -27,13 +27,15 @@ from sim_backend.plant import Plant
 
 log = logging.getLogger(__name__)
 
-ABI = 4  # ARM_PLANT_ABI of arm_plant.c
+ABI = 5  # ARM_PLANT_ABI of arm_plant.c
 N = 3
 STATE_LEN = 3 * N + 1  # q, qdot, t, tau
 # struct formats of the state array (native doubles): all of it, the torque at its end, q qdot t
 _STATE, _TAU, _OUT = f"{STATE_LEN}d", f"{N}d", f"{2 * N + 1}d"
 _pack_into, _unpack_from = struct.pack_into, struct.unpack_from
 _D3 = ctypes.c_double * N
+_TERMS_D3 = _D3 * MAX_TERMS
+TERM_SINUSOID, TERM_STEP = 0, 1  # the term kinds of arm_plant.c
 
 
 class ArmPlantParams(ctypes.Structure):
@@ -43,11 +45,13 @@ class ArmPlantParams(ctypes.Structure):
         *((name, ctypes.c_double) for name in ("d11_m1", "m2", "m3", "l1", "l2", "m3l2", "d22", "g2", "g3")),
         ("viscous", _D3),
         ("coulomb", _D3),
-        ("amplitude", _D3),
-        ("omega", ctypes.c_double),
-        ("phase", ctypes.c_double),
+        ("amplitude", _TERMS_D3),
+        ("omega", _TERMS_D3),
+        ("phase", _TERMS_D3),
+        ("time", ctypes.c_double * MAX_TERMS),
+        ("kind", ctypes.c_int * MAX_TERMS),
+        ("n_terms", ctypes.c_int),
         ("friction_on", ctypes.c_int),
-        ("disturbance_on", ctypes.c_int),
     ]
 
 
@@ -81,11 +85,12 @@ def _loaded() -> ctypes.CDLL | native_build.NativeBuildError:
         return native_build.NativeBuildError(f"cannot load the compiled plant: {exc}")
     except native_build.NativeBuildError as exc:
         return exc
-    abi, size, length = lib.arm_plant_abi(), lib.arm_plant_size(), lib.arm_plant_state_len()
-    if (abi, size, length) != (ABI, ctypes.sizeof(ArmPlant), STATE_LEN):
+    found = lib.arm_plant_abi(), lib.arm_plant_size(), lib.arm_plant_state_len(), lib.arm_plant_max_terms()
+    expected = ABI, ctypes.sizeof(ArmPlant), STATE_LEN, MAX_TERMS
+    if found != expected:
         return native_build.NativeBuildError(
-            f"{path}: ABI {abi}, plant {size} B, state {length} do not match this module's "
-            f"({ABI}, {ctypes.sizeof(ArmPlant)} B, {STATE_LEN})")
+            f"{path}: ABI {found[0]}, plant {found[1]} B, state {found[2]}, {found[3]} disturbance terms do not "
+            f"match this module's ({expected[0]}, {expected[1]} B, {expected[2]}, {expected[3]})")
     return lib
 
 
@@ -105,7 +110,7 @@ class NativePlant(Plant):
         lib: ctypes.CDLL,
         model: DeicingArm,
         friction: ViscousCoulombFriction | None,
-        disturbance: SinusoidalDisturbance | None,
+        disturbance: Disturbance | None,
     ) -> None:
         if model.n != N:
             raise ValueError(f"the compiled plant models {N} axes, the arm has {model.n}")
@@ -117,24 +122,29 @@ class NativePlant(Plant):
             self._params.friction_on = 1
         self._advance = functools.partial(_ADVANCE(("arm_plant_advance", lib)), ctypes.addressof(self._plant))
         self._timing: tuple[float, int] | None = None  # (dt, substeps) in _plant
-        self._acting: SinusoidalDisturbance | None = None  # the disturbance _params holds now
+        self._loaded_terms: Disturbance | None = None  # the terms _params holds now
         self._out_q = self._out_qdot = self._out_t = None  # what the last step left in _plant.state
 
-    def _load_disturbance(self, d: SinusoidalDisturbance | None) -> None:
-        """The emulator switches the disturbance per pass (on/off, a new phase): copy it in."""
+    def _load_disturbance(self, d: Disturbance | None) -> None:
+        """The emulator switches the disturbance's terms per pass (on, off, a new phase): copy
+        the acting ones in, in their order."""
         p = self._params
-        p.disturbance_on = int(d is not None)
-        if d is not None:
-            p.amplitude, p.omega, p.phase = _D3(*d.amplitude), d.omega, d.phase
-        self._acting = d
+        terms = d.terms if d is not None else ()
+        for k, term in enumerate(terms):
+            p.amplitude[k] = _D3(*term.amplitude)
+            if isinstance(term, Sinusoid):
+                p.kind[k], p.omega[k], p.phase[k] = TERM_SINUSOID, _D3(*term.omega), _D3(*term.phase)
+            else:
+                p.kind[k], p.time[k] = TERM_STEP, term.time
+        p.n_terms = len(terms)
+        self._loaded_terms = d
 
     def step(self, tau: Vector, dt: float, substeps: int) -> None:
         """The state stays in the C array between steps: only the torque is copied in, unless
         someone set q, qdot or t since the last step (set_state, a new pass's t = 0), which the
         identity of the values read out last tells at the cost of three ``is``."""
-        dist = self.disturbance if self.disturbance_on else None
-        if dist is not self._acting:
-            self._load_disturbance(dist)
+        if self.acting is not self._loaded_terms:
+            self._load_disturbance(self.acting)
         if (dt, substeps) != self._timing:
             self._plant.dt, self._plant.substeps = self._timing = (dt, substeps)
         s = self._plant
@@ -155,7 +165,7 @@ def make_plant(
     integrator: str,
     model: DeicingArm,
     friction: ViscousCoulombFriction | None,
-    disturbance: SinusoidalDisturbance | None,
+    disturbance: Disturbance | None,
 ) -> Plant:
     """The plant ``[plant] integrator`` asks for: python, native (NativeBuildError if it cannot
     be built), or auto (native if it can be built, else Python after one warning per process).

@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -19,7 +18,7 @@ from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, Comm
 from railc_hil.hal.description import HardwareInfo
 from railc_hil.hal.emulator import EmulatorControl
 from railc_hil.hal.registry import BackendError, validated_options
-from railc_hil.model.disturbance import SinusoidalDisturbance
+from railc_hil.model.disturbance import Disturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator, Vector
 from railc_hil.model.plant_spec import PlantSpec, Scenario
@@ -176,18 +175,22 @@ class _CoulombStep:
 
 
 class Plant:
-    """State (q, qdot) of a manipulator with friction and disturbance, stepped under ZOH input."""
+    """State (q, qdot) of a manipulator with friction and disturbance, stepped under ZOH input.
+
+    ``disturbance`` is all of it; ``acting`` the terms that act now (``act_in_pass``), None
+    between passes and in a pass none of whose terms is switched on."""
 
     def __init__(
         self,
         model: Manipulator,
         friction: ViscousCoulombFriction | None,
-        disturbance: SinusoidalDisturbance | None,
+        disturbance: Disturbance | None,
     ) -> None:
         self.model = model
         self.friction = friction
         self.disturbance = disturbance
-        self.disturbance_on = False
+        self.acting: Disturbance | None = None
+        self._acting_for: tuple[Disturbance | None, int | None] = (None, None)  # what ``acting`` was made from
         self.t = 0.0
         self.q: Vector = (0.0,) * model.n
         self.qdot: Vector = (0.0,) * model.n
@@ -199,6 +202,15 @@ class Plant:
 
     def set_state(self, q: Vector, qdot: Vector, t: float = 0.0) -> None:
         self.q, self.qdot, self.t = tuple(q), tuple(qdot), t
+
+    def act_in_pass(self, iteration: int | None) -> None:
+        """From now on the disturbance's terms of pass ``iteration`` act (None: between passes,
+        none). Cheap when nothing changed: the card emulator asks at every step."""
+        d = self.disturbance
+        if self._acting_for[0] is d and self._acting_for[1] == iteration:
+            return
+        self.acting = d.in_pass(iteration) if d is not None and iteration is not None else None
+        self._acting_for = (d, iteration)
 
     def step(self, tau: Vector, dt: float, substeps: int) -> None:
         """Advance by dt with input tau held constant (classical RK4, ``substeps`` steps).
@@ -221,7 +233,7 @@ class Plant:
         h = dt / substeps
         t = self.t
         x = [*self.q, *self.qdot]
-        dist = self.disturbance if self.disturbance_on else None
+        dist = self.acting
         friction = self.friction
         accel = self.model.acceleration
 
@@ -352,11 +364,11 @@ class PlantEmulator(AxisGroup):
         """Tick 0 of pass ``iteration``: pass time restarts at zero (the disturbance repeats per
         pass), faults of this pass count samples from here."""
         d = self._base_disturbance
-        self.plant.disturbance_on = d is not None and d.active(iteration)
         if self.scenario is not None:
             self.scenario.start_pass()
             if d is not None:
-                self.plant.disturbance = replace(d, phase=self.scenario.disturbance_phase())
+                self.plant.disturbance = d.shifted([self.scenario.disturbance_phase() for _ in range(d.sinusoids)])
+        self.plant.act_in_pass(iteration)
         self.plant.t = 0.0
         self._samples = 0
         self._pending = [f for f in self.faults if f.iteration == iteration]

@@ -28,7 +28,7 @@ from railc_hil.control import (
 )
 from railc_hil.control.trajectory import Reference, sinusoid
 from railc_hil.data.signals import PassSignals
-from railc_hil.model import DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.model import DeicingArm, Disturbance, Sinusoid, ViscousCoulombFriction
 from railc_hil.runtime.loop import SteppedClock, run_pass
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
 from sim_backend.plant import CROSSING_BISECTIONS, MAX_CROSSINGS, Plant, PlantEmulator
@@ -179,7 +179,7 @@ def real_run(
     u_max: tuple[float, ...] = NO_LIMIT,
     disturbance_from: int | None = None,
 ) -> list[tuple[PassSignals, np.ndarray, tuple[float, ...], tuple[float, ...]]]:
-    dist = SinusoidalDisturbance(start_iteration=disturbance_from) if disturbance_from is not None else None
+    dist = Disturbance((Sinusoid(start_iteration=disturbance_from),)) if disturbance_from is not None else None
     emu = PlantEmulator(Plant(DeicingArm(), ViscousCoulombFriction(), dist), TS, substeps=1)
     limits = ActuatorLimits(u_max)
     out = []

@@ -21,7 +21,8 @@ from hypothesis import strategies as st
 
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config, load_config
-from railc_hil.model import ArmParameters, DeicingArm, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.model import ArmParameters, DeicingArm, Disturbance, Sinusoid, Step, ViscousCoulombFriction
+from railc_hil.model.disturbance import MAX_TERMS
 from sim_backend import native_build
 from sim_backend.native_plant import NativePlant, load_library
 from sim_backend.plant import Plant
@@ -40,10 +41,12 @@ def lib(tmp_path_factory):
         del os.environ[native_build.CACHE_ENV]
 
 
-def passes(name: str, integrator: str, iterations: int) -> tuple[type, list]:
+def passes(name: str, integrator: str, iterations: int, **sections: dict) -> tuple[type, list]:
     """(plant class, [(summary, signals)]) of ``iterations`` passes of a shipped config through
-    the real session and loop, with the given integrator."""
+    the real session and loop, with the given integrator (and config sections updated)."""
     data = load_config(CONFIGS / name).model_dump()
+    for section, update in sections.items():
+        data[section].update(update)
     data["plant"]["integrator"] = integrator
     config = Config.model_validate(data)
     reference = make_reference(config)
@@ -54,14 +57,8 @@ def passes(name: str, integrator: str, iterations: int) -> tuple[type, list]:
     return type(session.axes.plant), seen
 
 
-@pytest.mark.parametrize("name", SHIPPED)
-def test_passes_match_the_python_plant_on_the_shipped_configs(lib, name):
-    # 7 passes: the disturbance starts at the fifth; guard-demo aborts and rolls back in between
-    python_plant, reference = passes(name, "python", 7)
-    native_plant, native = passes(name, "native", 7)
-    assert (python_plant, native_plant) == (Plant, NativePlant)
+def assert_same_passes(reference: list, native: list, name: str) -> None:
     assert [s.status for s, _ in native] == [s.status for s, _ in reference]
-    assert len(reference) >= 7
     for (expected, want), (got, have) in zip(reference, native):
         assert got.reason == expected.reason
         np.testing.assert_allclose(got.max_abs_error, expected.max_abs_error, rtol=RTOL, atol=0)
@@ -73,11 +70,48 @@ def test_passes_match_the_python_plant_on_the_shipped_configs(lib, name):
                                        err_msg=f"{name} pass {expected.iteration} {signal}")
 
 
+@pytest.mark.parametrize("name", SHIPPED)
+def test_passes_match_the_python_plant_on_the_shipped_configs(lib, name):
+    # 7 passes: the disturbance starts at the fifth; guard-demo aborts and rolls back in between
+    python_plant, reference = passes(name, "python", 7)
+    native_plant, native = passes(name, "native", 7)
+    assert (python_plant, native_plant) == (Plant, NativePlant)
+    assert len(reference) >= 7
+    assert_same_passes(reference, native, name)
+
+
+TERMS = {"amplitude": [5.0, 0.0, 2.0], "omega": [5.0, 5.0, 9.0], "phase": [0.0, 0.0, 1.0], "start_iteration": 0,
+         "terms": [
+             {"kind": "sinusoid", "amplitude": [1.0, 3.0, 0.5], "omega": [2.0, 11.0, 0.5], "phase": [0.3, 0.0, 2.0],
+              "start_iteration": 1, "stop_iteration": 3},
+             {"kind": "step", "amplitude": [4.0, -6.0, 8.0], "time": 0.3337, "start_iteration": 1},
+             {"kind": "step", "amplitude": [0.0, 6.0, 0.0], "time": 0.6, "start_iteration": 2, "stop_iteration": 3},
+         ]}
+
+
+@pytest.mark.parametrize("name", ["sim.toml", "scenario-noisy.toml"])
+def test_passes_match_with_several_sinusoids_and_steps_switching(lib, name):
+    """Terms switching on and off over four 1 s passes, steps between samples, the scenario's
+    random phase shifting two sinusoids per pass: the two plants still agree."""
+    sections = {"plant": {"disturbance": TERMS}, "timing": {"duration": 1.0},
+                "learning": {"law": "railc", "initial": "zero"}}
+    _, reference = passes(name, "python", 4, **sections)
+    _, native = passes(name, "native", 4, **sections)
+    assert len(reference) == 4
+    assert_same_passes(reference, native, name)
+
+
 finite = st.floats(-10.0, 10.0, allow_nan=False)
 # exactly 0: the Coulomb sign's third case (a joint at rest); small: a reversal inside the step
 velocity = st.one_of(st.just(0.0), st.just(-0.0), st.floats(-1e-3, 1e-3), finite)
 three = st.tuples(finite, finite, finite)
 coefficients = st.tuples(*(st.floats(0.0, 30.0),) * 3)
+per_joint = st.tuples(*(st.floats(0.0, 20.0),) * 3)
+phases = st.tuples(*(st.floats(0.0, 2 * math.pi),) * 3)
+# sums of sinusoids (per-joint omega and phase) and steps, some switching on inside the step
+terms = st.one_of(st.builds(Sinusoid, amplitude=three, omega=per_joint, phase=phases),
+                  st.builds(Step, amplitude=three, time=st.one_of(st.floats(0.0, 10.0), st.just(0.0))))
+disturbances = st.one_of(st.none(), st.builds(Disturbance, st.lists(terms, min_size=1, max_size=MAX_TERMS).map(tuple)))
 
 
 @settings(max_examples=300, deadline=None)
@@ -85,7 +119,7 @@ coefficients = st.tuples(*(st.floats(0.0, 30.0),) * 3)
     masses=st.tuples(*(st.floats(0.1, 10.0),) * 3),
     lengths=st.tuples(st.floats(0.05, 1.0), st.floats(0.05, 1.0)),
     friction=st.one_of(st.none(), st.tuples(coefficients, coefficients)),
-    disturbance=st.one_of(st.none(), st.tuples(three, st.floats(0.0, 20.0), st.floats(0.0, 2 * math.pi))),
+    disturbance=disturbances,
     q=three,
     qdot=st.tuples(velocity, velocity, velocity),
     tau=st.tuples(*(st.floats(-100.0, 100.0),) * 3),
@@ -96,12 +130,11 @@ coefficients = st.tuples(*(st.floats(0.0, 30.0),) * 3)
 def test_one_step_equals_the_python_step(lib, masses, lengths, friction, disturbance, q, qdot, tau, t, dt, substeps):
     arm = DeicingArm(ArmParameters(*masses, *lengths))
     f = ViscousCoulombFriction(*friction) if friction is not None else None
-    d = SinusoidalDisturbance(disturbance[0], disturbance[1], 0, disturbance[2]) if disturbance is not None else None
-    expected, got = Plant(arm, f, d), NativePlant(lib, arm, f, d)
+    expected, got = Plant(arm, f, disturbance), NativePlant(lib, arm, f, disturbance)
     raised = []
     for plant in (expected, got):
         plant.set_state(q, qdot, t)
-        plant.disturbance_on = d is not None
+        plant.act_in_pass(0)
         try:  # a stiff draw (light links, strong friction, long dt) blows up: then both must
             plant.step(tau, dt, substeps)
             plant.step(tau, dt, substeps)  # a second step from the first one's state
@@ -114,14 +147,19 @@ def test_one_step_equals_the_python_step(lib, masses, lengths, friction, disturb
 
 
 def test_disturbance_switches_and_phase_changes_are_followed(lib):
-    arm, d = DeicingArm(), SinusoidalDisturbance(phase=0.3)
-    expected, got = Plant(arm, None, d), NativePlant(lib, arm, None, d)
-    for on, phase in ((False, 0.3), (True, 0.3), (True, 2.0), (False, 2.0), (True, 5.0)):
+    arm = DeicingArm()
+    sine, step = Sinusoid(start_iteration=1, phase=(0.3,) * 3), Step(amplitude=(3.0, -2.0, 1.0), time=0.005,
+                                                                     start_iteration=2, stop_iteration=4)
+    expected, got = Plant(arm, None, None), NativePlant(lib, arm, None, None)
+    for iteration, phase in ((0, 0.3), (1, 0.3), (2, 2.0), (3, 2.0), (4, 5.0), (None, 5.0), (2, 1.0)):
         for plant in (expected, got):
-            plant.disturbance_on = on
-            plant.disturbance = SinusoidalDisturbance(phase=phase)
-            plant.step((1.0, 2.0, 3.0), 0.01, 2)
+            plant.disturbance = Disturbance((sine, step)).shifted([phase])
+            plant.act_in_pass(iteration)
+            plant.t = 0.0
+            for _ in range(3):
+                plant.step((1.0, 2.0, 3.0), 0.002, 2)  # the step switches on in the third
         assert got.q == expected.q and got.qdot == expected.qdot
+    assert expected.acting is not None and len(expected.acting.terms) == 2  # the last pass had both
 
 
 def test_a_blown_up_state_raises_what_the_python_plant_raises(lib):

@@ -12,10 +12,13 @@ from railc_hil.app.config import (
     Config,
     ConfigError,
     CsvReference,
+    DisturbanceSection,
     FrictionSection,
     PlanarArmModel,
     PlantSection,
+    PointToPointReference,
     SinusoidReference,
+    SinusoidTerm,
     StepReference,
 )
 from railc_hil.control import trajectory
@@ -29,7 +32,8 @@ from railc_hil.data.store import Store
 from railc_hil.hal import registry
 from railc_hil.hal.axes import AxisGroup, CommandMode
 from railc_hil.hal.description import HardwareInfo
-from railc_hil.model import ArmParameters, DeicingArm, Manipulator, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.model import ArmParameters, DeicingArm, Manipulator, ViscousCoulombFriction
+from railc_hil.model.disturbance import Disturbance, Sinusoid, Step, Term
 from railc_hil.model.planar_arm import PlanarArmParameters, PlanarTwoLinkArm
 from railc_hil.model.plant_spec import PlantSpec
 from railc_hil.model.sampled import SampledArm, ServoArm
@@ -47,6 +51,10 @@ def make_reference(config: Config) -> trajectory.Reference:
         return trajectory.sinusoid(ts, tf, ref.amplitude, ref.omega, ref.phase, ref.offset)
     if isinstance(ref, StepReference):
         return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
+    if isinstance(ref, PointToPointReference):
+        w = ref.waypoints
+        return trajectory.point_to_point(ts, tf, ref.start, [p.position for p in w], [p.move for p in w],
+                                         [p.dwell for p in w], ref.profile)
     assert isinstance(ref, CsvReference)
     return trajectory.from_csv(ref.path, ts, config.n_joints, limits_check.max_samples(config.n_joints))
 
@@ -192,13 +200,45 @@ def make_friction(config: Config) -> ViscousCoulombFriction | None:
 def make_plant_spec(config: Config) -> PlantSpec:
     """What an emulator simulates ([plant], each part defaulting to the model's)."""
     plant = config.plant or PlantSection()
-    d = plant.disturbance
-    disturbance = SinusoidalDisturbance(tuple(d.amplitude), d.omega, d.start_iteration) if d.enabled else None
+    disturbance = make_disturbance(plant.disturbance)
     friction = _friction(plant.friction) if plant.friction is not None else make_friction(config)
     arm = make_arm(config)
     if any(s != 1.0 for s in plant.scenario.mass_scale):  # model mismatch: the plant differs from [model]
         arm = arm.with_masses_scaled(plant.scenario.mass_scale)
     return PlantSpec(arm, friction, disturbance, plant.scenario, plant.substeps, plant.integrator)
+
+
+def make_disturbance(section: DisturbanceSection) -> Disturbance | None:
+    """The plant's disturbance ([plant.disturbance]): the table's own sinusoid, then its terms in
+    their order, each left out where its amplitude is zero on every joint; None when none is left."""
+    if not section.enabled:
+        return None
+    terms: list[Term] = []
+    for t in (section, *section.terms):
+        if not any(t.amplitude):
+            continue
+        if isinstance(t, DisturbanceSection | SinusoidTerm):
+            terms.append(Sinusoid(t.start_iteration, t.stop_iteration, tuple(t.amplitude), tuple(t.omega),
+                                  tuple(t.phase)))
+        else:
+            terms.append(Step(t.start_iteration, t.stop_iteration, tuple(t.amplitude), t.time))
+    return Disturbance(tuple(terms)) if terms else None
+
+
+def describe_disturbance(config: Config) -> list[str]:
+    """The emulated plant's disturbance as it acts, for `config show` (nothing for a config with no
+    [plant]: real drives): a heading, then one line per term."""
+    if config.plant is None:
+        return []
+    d = make_disturbance(config.plant.disturbance)
+    if d is None:
+        return ["[plant.disturbance] as it acts on the emulated plant: none"]
+    units = " / ".join(dict.fromkeys("N·m" if j.kind == "revolute" else "N" for j in config.joints))
+    phase = "; each sinusoid's phase shifted by a random angle drawn anew each pass (plant.scenario)" \
+        if config.plant.scenario.random_disturbance_phase else ""
+    heading = f"[plant.disturbance] as it acts on the emulated plant, the sum of ({units}, t in s into the pass" \
+        f"{phase}):"
+    return [heading, *(f"  {line}" for line in d.describe([j.name for j in config.joints]))]
 
 
 def hardware_info(config: Config) -> HardwareInfo:

@@ -315,9 +315,12 @@ def _load(args: argparse.Namespace) -> tuple[Config, str]:
 
 def cmd_config_show(args: argparse.Namespace) -> int:
     """The effective config: the file over the chain it extends, every default filled in."""
+    from railc_hil.app.assemble import describe_disturbance
     from railc_hil.app.config import effective_toml, load_config
 
-    sys.stdout.write(effective_toml(load_config(args.config)))
+    config = load_config(args.config)
+    sys.stdout.write(effective_toml(config))
+    sys.stdout.writelines(f"# {line}\n" for line in describe_disturbance(config))
     return 0
 
 

@@ -15,7 +15,7 @@ import tomllib
 import types
 import typing
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import tomli_w
 from pydantic import (
@@ -28,7 +28,7 @@ from pydantic import (
     model_validator,
 )
 
-from railc_hil.app import limits_check
+from railc_hil.app import limits_check, task_check
 from railc_hil.hal.description import Joint
 from railc_hil.hal.registry import located, problems
 from railc_hil.model.plant_spec import Scenario
@@ -91,16 +91,62 @@ class PlanarArmModel(Strict):
 # [model]: the nominal arm the controller uses (the gain bound, the reset's gravity compensation,
 # model-based learning). A real robot has only this; the emulator's [plant] defaults to it.
 ModelSection = Annotated[DeicingArmModel | PlanarArmModel, Field(discriminator="kind")]
-TAGS = frozenset({"deicing-arm", "planar-2link", "sinusoid", "step", "csv"})  # discriminators' tags
+TAGS = frozenset({"deicing-arm", "planar-2link", "sinusoid", "step", "csv", "point-to-point"})  # discriminators' tags
 DEFAULT_KINDS = {"model": "deicing-arm", "reference": "sinusoid"}
 MODEL_JOINT_KINDS = {"deicing-arm": ("revolute", "revolute", "prismatic"), "planar-2link": ("revolute", "revolute")}
 
 
-class DisturbanceSection(Strict):
-    enabled: bool = True
-    amplitude: list[Finite] = [5.0, 5.0, 5.0]
-    omega: Finite = 5.0
-    start_iteration: Annotated[int, Field(ge=0)] = 5
+Iteration = Annotated[int, Field(ge=0)]
+
+
+class Switched(Strict):
+    """The passes a disturbance term acts in: from ``start_iteration`` on, and before
+    ``stop_iteration`` when one is given."""
+
+    start_iteration: Iteration = 0
+    stop_iteration: Iteration | None = None
+
+    @model_validator(mode="after")
+    def _stops_after_it_starts(self) -> Switched:
+        if self.stop_iteration is not None and self.stop_iteration <= self.start_iteration:
+            raise ValueError(f"stop_iteration = {self.stop_iteration} must be after start_iteration = "
+                             f"{self.start_iteration} (it is the first pass the term is off again)")
+        return self
+
+
+class SinusoidTerm(Switched):
+    """amplitude_j sin(omega_j t + phase_j), t the time in the pass."""
+
+    PER_JOINT: ClassVar = ("amplitude", "omega", "phase")
+    kind: Literal["sinusoid"]
+    amplitude: list[Finite]  # N·m / N
+    omega: list[Finite]  # rad/s
+    phase: list[Finite] = [0.0, 0.0, 0.0]  # rad
+
+
+class StepTerm(Switched):
+    """amplitude_j from ``time`` s into the pass on (N·m / N), zero before it."""
+
+    PER_JOINT: ClassVar = ("amplitude",)
+    kind: Literal["step"]
+    amplitude: list[Finite]
+    time: NonNegative = 0.0
+
+
+DisturbanceTerm = Annotated[SinusoidTerm | StepTerm, Field(discriminator="kind")]
+
+
+class DisturbanceSection(Switched):
+    """The external force on the plant's joints, a sum of terms: the sinusoid of this table (the
+    paper's eq. (28), 5 sin 5t on every joint from the fifth pass) and the ``terms`` after it.
+    ``railc-hil config show`` prints them as they act."""
+
+    enabled: bool = True  # false: no disturbance at all, terms included
+    amplitude: list[Finite] = [5.0, 5.0, 5.0]  # N·m / N; zero on every joint: this sinusoid is left out
+    omega: list[Finite] = [5.0, 5.0, 5.0]  # rad/s
+    phase: list[Finite] = [0.0, 0.0, 0.0]  # rad
+    start_iteration: Iteration = 5
+    terms: list[DisturbanceTerm] = []
 
 
 class PlantSection(Strict):
@@ -137,7 +183,30 @@ class CsvReference(Strict):
     path: Path  # relative paths are taken from the config file's folder
 
 
-ReferenceSection = Annotated[SinusoidReference | StepReference | CsvReference, Field(discriminator="kind")]
+class Waypoint(Strict):
+    """Where each joint goes next (``position``, rad / m), in how long from the previous waypoint
+    (``move``, s; the first from ``start``), and how long it rests there (``dwell``, s)."""
+
+    PER_JOINT: ClassVar = ("position", "move", "dwell")
+    position: list[Finite]
+    move: list[Finite]  # each at least a sample (railc_hil/app/task_check.py: one line per waypoint)
+    dwell: list[Finite] = [0.0, 0.0, 0.0]  # each >= 0 (ditto)
+
+
+class PointToPointReference(Strict):
+    """A task of waypoints, at rest at both ends of the pass (railc_hil/control/trajectory.py,
+    point_to_point): ``quintic`` stops at every waypoint, ``minimum-jerk`` goes through those
+    without a dwell. The moves and dwells must end by the pass's last sample (timing.duration);
+    each joint holds its last waypoint to the end of the pass."""
+
+    kind: Literal["point-to-point"]
+    profile: Literal["quintic", "minimum-jerk"] = "quintic"
+    start: list[Finite]  # rad / m, where every pass starts, at rest
+    waypoints: Annotated[list[Waypoint], Field(min_length=1)]
+
+
+ReferenceSection = Annotated[SinusoidReference | StepReference | CsvReference | PointToPointReference,
+                             Field(discriminator="kind")]
 
 
 class GainsSection(Strict):
@@ -290,12 +359,15 @@ PER_AXIS = {
     ("plant", "friction", "viscous"),
     ("plant", "friction", "coulomb"),
     ("plant", "disturbance", "amplitude"),
+    ("plant", "disturbance", "omega"),
+    ("plant", "disturbance", "phase"),
     ("plant", "scenario", "reset_error"),
     ("plant", "scenario", "mass_scale"),
     ("reference", "amplitude"),
     ("reference", "omega"),
     ("reference", "phase"),
     ("reference", "offset"),
+    ("reference", "start"),
     ("gains", "kp"),
     ("gains", "kd"),
     ("schedule", "kp_max"),
@@ -313,6 +385,13 @@ PER_AXIS = {
     ("reset", "kd"),
     ("reset", "ki"),
     ("reset", "max_velocity"),
+}
+
+# Lists of tables whose tables have per-joint fields (each model's PER_JOINT): the list's path and
+# the models its tables may be (by ``kind`` when there are several).
+PER_AXIS_ITEMS: dict[tuple[str, ...], tuple[type[BaseModel], ...]] = {
+    ("reference", "waypoints"): (Waypoint,),
+    ("plant", "disturbance", "terms"): (SinusoidTerm, StepTerm),
 }
 
 
@@ -372,6 +451,9 @@ class Config(Strict):
                 value = getattr(value, part, None)
             if value is not None and len(value) != n:
                 wrong.append(f"{'.'.join(path)}: expected {n} values (one per joint), got {len(value)}")
+        for path, item, name, value in _item_fields(self):
+            if len(value) != n:
+                wrong.append(f"{'.'.join(path)}.{item}.{name}: expected {n} values (one per joint), got {len(value)}")
         if self.timing.sample_time >= self.timing.duration:
             wrong.append("timing.sample_time: must be smaller than timing.duration")
         s = self.safety
@@ -388,8 +470,9 @@ class Config(Strict):
         ):
             wrong.append("reset.max_velocity: must not exceed safety.velocity_max on any axis (the supervisor "
                          "would trip the reset move)")
-        if not wrong:  # sizes only of a config whose lists are whole
+        if not wrong:  # sizes and the task only of a config whose lists are whole
             wrong += limits_check.config_problems(self, n)
+            wrong += task_check.config_problems(self)
         if wrong:
             raise ValueError("; ".join(wrong))
         return self
@@ -517,7 +600,7 @@ def _fill_per_joint(data: dict, n: int) -> dict:
         for depth, part in enumerate(path[:-1]):
             if not isinstance(parent, dict):
                 break
-            if part not in parent and n != len(DEICING_ARM_JOINTS) and _section_default(path[: depth + 1]):
+            if part not in parent and n != len(DEICING_ARM_JOINTS) and _section_default(path[: depth + 1], out):
                 parent[part] = {}  # a section left out, to be filled with defaults for n joints
             parent = parent.get(part)
         if not isinstance(parent, dict):
@@ -526,16 +609,62 @@ def _fill_per_joint(data: dict, n: int) -> dict:
         value = parent.get(key)
         if isinstance(value, int | float) and not isinstance(value, bool):
             parent[key] = [float(value)] * n
-        elif key not in parent and n != len(DEICING_ARM_JOINTS) and (default := _uniform_default(path)) is not None:
+        elif key not in parent and n != len(DEICING_ARM_JOINTS) and (default := _uniform_default(path, out)) \
+                is not None:
             parent[key] = [default] * n
+    _fill_items(out, n)
     return out
 
 
-def _field(path: tuple[str, ...]) -> tuple[Any, Any] | None:
-    """(type, default) of the config field at ``path``; Optional[X] is seen as X."""
+def _fill_items(data: dict, n: int) -> None:
+    """In the tables of the PER_AXIS_ITEMS lists, in place: per-joint scalars broadcast to n values
+    and per-joint fields left out given their default when it is the same on every joint."""
+    for path, models in PER_AXIS_ITEMS.items():
+        items: Any = data
+        for part in path:
+            items = items.get(part) if isinstance(items, dict) else None
+        for item in items if isinstance(items, list) else ():
+            model = _model_of(models, item) if isinstance(item, dict) else None
+            if model is None:
+                continue
+            for key in model.PER_JOINT:
+                value = item.get(key)
+                default = model.model_fields[key].default
+                if isinstance(value, int | float) and not isinstance(value, bool):
+                    item[key] = [float(value)] * n
+                elif key not in item and isinstance(default, list) and len(set(default)) == 1:
+                    item[key] = [float(default[0])] * n
+
+
+def _model_of(models: tuple[Any, ...], table: Any) -> Any:
+    """The model of a table that may be one of several: the only one, or the one its ``kind``
+    names (the first when the table is not there; None when it names none: validation then says
+    what is wrong)."""
+    if len(models) == 1 or not isinstance(table, dict):
+        return models[0]
+    return next((m for m in models if hasattr(m, "model_fields") and "kind" in m.model_fields
+                 and table.get("kind") in typing.get_args(m.model_fields["kind"].annotation)), None)
+
+
+def _item_fields(config: Config) -> list[tuple[tuple[str, ...], int, str, list[float]]]:
+    """(list path, index, field, value) of every per-joint field in the PER_AXIS_ITEMS lists."""
+    out = []
+    for path in PER_AXIS_ITEMS:
+        items: Any = config
+        for part in path:
+            items = getattr(items, part, None)
+        for index, item in enumerate(items or ()):
+            out += [(path, index, name, getattr(item, name)) for name in item.PER_JOINT]
+    return out
+
+
+def _field(path: tuple[str, ...], data: Any = None) -> tuple[Any, Any] | None:
+    """(type, default) of the config field at ``path``; Optional[X] is seen as X, and a union of
+    tables ([model], [reference]) as the member the raw ``data``'s table names by its kind."""
     owner: Any = Config
     kind: Any = None
     default: Any = None
+    table = data
     for part in path:
         if hasattr(owner, "model_fields"):
             field = owner.model_fields.get(part)
@@ -549,20 +678,22 @@ def _field(path: tuple[str, ...]) -> tuple[Any, Any] | None:
             kind, default = found.type, found.default
         else:
             return None
-        members = [t for t in typing.get_args(kind) if t is not type(None)]
-        owner = members[0] if members and typing.get_origin(kind) in (typing.Union, types.UnionType) else kind
+        table = table.get(part) if isinstance(table, dict) else None
+        members = tuple(t for t in typing.get_args(kind) if t is not type(None))
+        owner = _model_of(members, table) if members and typing.get_origin(kind) in (typing.Union, types.UnionType) \
+            else kind
     return owner, default
 
 
-def _section_default(path: tuple[str, ...]) -> bool:
+def _section_default(path: tuple[str, ...], data: Any) -> bool:
     """Whether a section left out of the file is there anyway (its default is not None)."""
-    found = _field(path)
+    found = _field(path, data)
     return found is not None and found[1] is not None
 
 
-def _uniform_default(path: tuple[str, ...]) -> float | None:
+def _uniform_default(path: tuple[str, ...], data: Any) -> float | None:
     """The default of a per-joint field when it is the same on every joint, else None."""
-    found = _field(path)
+    found = _field(path, data)
     default = found[1] if found is not None else None
     if isinstance(default, list | tuple) and default and len(set(default)) == 1:
         return float(default[0])

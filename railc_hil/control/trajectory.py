@@ -245,3 +245,181 @@ def move(start: list[float], end: list[float], sample_time: float, duration: flo
     return Reference(
         sample_time, a + p[:, None] * span, dp[:, None] * span / t_move, ddp[:, None] * span / t_move**2
     )
+
+
+# ------------------------------------------------------------------------------ point to point
+PROFILES = ("quintic", "minimum-jerk")
+GRID_TOLERANCE = 1e-9  # a time within this many sample times of a sample is taken as that sample
+
+
+def sample_count(sample_time: float, duration: float) -> int:
+    """Samples of one pass, as ``sample_grid`` makes them."""
+    return int(math.floor(duration / sample_time + GRID_TOLERANCE))
+
+
+def first_sample_at(time: float, sample_time: float) -> int:
+    """Index of the first sample at or after ``time`` (a sample within GRID_TOLERANCE of it counts)."""
+    return int(math.ceil(time / sample_time - GRID_TOLERANCE))
+
+
+def task_ends(moves: np.ndarray, dwells: np.ndarray) -> np.ndarray:
+    """Per joint, when its last dwell ends: the moves and dwells summed in their order, (K, n) -> (n,)."""
+    end = np.zeros(moves.shape[1])
+    for move_k, dwell_k in zip(moves, dwells):
+        end = end + move_k + dwell_k
+    return end
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """One stretch of one joint's motion from sample ``first`` on: a polynomial in s = (t - t0) / T
+    (``coefficients`` low order first), or a hold at ``coefficients[0]`` when T is 0."""
+
+    first: int
+    t0: float
+    duration: float
+    coefficients: np.ndarray
+
+
+def _quintic(p0: float, v0: float, a0: float, p1: float, v1: float, a1: float, duration: float) -> np.ndarray:
+    """Coefficients in s in [0, 1] of the quintic with position, velocity and acceleration (per
+    second) p0, v0, a0 at s = 0 and p1, v1, a1 at s = 1, over ``duration`` s. From rest to rest it
+    is p0 + (p1 - p0)(10 s^3 - 15 s^4 + 6 s^5)."""
+    big_v0, big_a0, big_v1, big_a1 = v0 * duration, a0 * duration**2, v1 * duration, a1 * duration**2
+    d0 = p1 - p0 - big_v0 - big_a0 / 2
+    d1 = big_v1 - big_v0 - big_a0
+    d2 = big_a1 - big_a0
+    return np.array([p0, big_v0, big_a0 / 2,
+                     10 * d0 - 4 * d1 + d2 / 2, -15 * d0 + 7 * d1 - d2, 6 * d0 - 3 * d1 + d2 / 2])
+
+
+def _derivative(c: np.ndarray) -> np.ndarray:
+    return c[1:] * np.arange(1, len(c))
+
+
+def _at_one(c: np.ndarray, order: int) -> float:
+    for _ in range(order):
+        c = _derivative(c)
+    return float(np.sum(c))
+
+
+def _at_zero(c: np.ndarray, order: int) -> float:
+    return float(c[order] * math.factorial(order))
+
+
+def _through(positions: np.ndarray, durations: np.ndarray) -> list[np.ndarray]:
+    """The minimum-jerk motion through ``positions`` (m + 1 of them, at rest at the first and the
+    last) with the segment ``durations`` (m): quintic segments, C4 at the via points (the
+    Euler-Lagrange conditions of the integral of jerk squared with free velocity and acceleration
+    there), found as the via points' velocities and accelerations that make jerk and snap
+    continuous. One segment: the rest-to-rest quintic."""
+    m = len(durations)
+
+    def segments(z: np.ndarray) -> list[np.ndarray]:
+        v = np.concatenate([[0.0], z[0::2], [0.0]])
+        a = np.concatenate([[0.0], z[1::2], [0.0]])
+        return [_quintic(positions[i], v[i], a[i], positions[i + 1], v[i + 1], a[i + 1], durations[i])
+                for i in range(m)]
+
+    def mismatch(z: np.ndarray) -> np.ndarray:
+        """Jerk and snap (per second) at the end of each segment less at the start of the next."""
+        c = segments(z)
+        out = []
+        for i in range(m - 1):
+            for order in (3, 4):
+                out.append(_at_one(c[i], order) / durations[i] ** order
+                           - _at_zero(c[i + 1], order) / durations[i + 1] ** order)
+        return np.asarray(out)
+
+    unknowns = 2 * (m - 1)
+    if unknowns == 0:
+        return segments(np.zeros(0))
+    offset = mismatch(np.zeros(unknowns))
+    matrix = np.column_stack([mismatch(unit) - offset for unit in np.eye(unknowns)])  # mismatch is affine
+    return segments(np.linalg.solve(matrix, -offset))
+
+
+def _joint_pieces(start: float, positions: np.ndarray, moves: np.ndarray, dwells: np.ndarray, profile: str,
+                  sample_time: float) -> list[_Piece]:
+    """One joint's motion as pieces: moves through the waypoints, a stop wherever it dwells (with
+    ``quintic`` at every waypoint), a hold through each dwell and after the last waypoint."""
+    pieces: list[_Piece] = []
+    t = 0.0
+    group = [start]  # positions of the moves since the last stop
+    durations: list[float] = []
+    group_t0 = 0.0
+    last = len(positions) - 1
+    for k, (p, move, dwell) in enumerate(zip(positions, moves, dwells)):
+        group.append(float(p))
+        durations.append(float(move))
+        t = t + move
+        if profile == "minimum-jerk" and dwell == 0.0 and k != last:
+            continue  # a via point: the motion goes on through it
+        t_seg = group_t0
+        for c, duration in zip(_through(np.asarray(group), np.asarray(durations)), durations):
+            pieces.append(_Piece(first_sample_at(t_seg, sample_time), t_seg, duration, c))
+            t_seg = t_seg + duration
+        pieces.append(_Piece(first_sample_at(t, sample_time), t, 0.0, np.array([float(p)])))
+        t = t + dwell
+        group, durations, group_t0 = [float(p)], [], t
+    return pieces
+
+
+def _evaluate(pieces: list[_Piece], times: np.ndarray) -> tuple[np.ndarray, ...]:
+    """q, qdot, qddot of one joint on the grid: each sample from its piece's polynomial (a later
+    piece starting at the same sample wins), holds exactly at their position and at rest."""
+    q, qd, qdd = (np.zeros(len(times)) for _ in range(3))
+    firsts = np.array([p.first for p in pieces])
+    which = np.searchsorted(firsts, np.arange(len(times)), side="right") - 1
+    for index in np.unique(which):
+        piece, at = pieces[index], which == index
+        if piece.duration == 0.0:
+            q[at] = piece.coefficients[0]
+            continue
+        s = np.clip((times[at] - piece.t0) / piece.duration, 0.0, 1.0)
+        c = piece.coefficients
+        q[at] = np.polynomial.polynomial.polyval(s, c)
+        qd[at] = np.polynomial.polynomial.polyval(s, _derivative(c)) / piece.duration
+        qdd[at] = np.polynomial.polynomial.polyval(s, _derivative(_derivative(c))) / piece.duration**2
+    return q, qd, qdd
+
+
+def point_to_point(
+    sample_time: float,
+    duration: float,
+    start: list[float],
+    positions: list[list[float]],
+    moves: list[list[float]],
+    dwells: list[list[float]],
+    profile: str = "quintic",
+) -> Reference:
+    """A task of waypoints: each joint starts at ``start`` at rest, moves to waypoint k's position
+    in ``moves[k]`` s and dwells there ``dwells[k]`` s, each joint on its own times (the same
+    times on every joint move them together), and holds its last waypoint to the end of the pass.
+
+    ``quintic``: every waypoint is reached at rest, each move the rest-to-rest quintic
+    10s^3 - 15s^4 + 6s^5, which is also the minimum-jerk rest-to-rest move. ``minimum-jerk``:
+    the minimum-jerk motion through the waypoints, stopping only where a joint dwells and at the
+    last one; where every waypoint has a dwell it is the same motion as ``quintic``. Either way
+    each joint is at rest (velocity and acceleration exactly zero) at the pass's first sample,
+    through every dwell and from its last waypoint on, and the pass must end after that."""
+    if profile not in PROFILES:
+        raise TrajectoryError(f"reference: profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+    times = sample_grid(sample_time, duration)
+    p, mv, dw = (np.asarray(x, dtype=float) for x in (positions, moves, dwells))
+    n = len(start)
+    if p.ndim != 2 or p.shape[0] < 1 or not (p.shape == mv.shape == dw.shape) or p.shape[1] != n:
+        raise TrajectoryError(f"reference: waypoints need a position, move and dwell per joint ({n}) each")
+    if not np.all(np.isfinite(p)) or not np.all(np.isfinite(mv)) or not np.all(np.isfinite(dw)):
+        raise TrajectoryError("reference: waypoints must be finite")
+    if np.any(mv < sample_time) or np.any(dw < 0):
+        raise TrajectoryError(f"reference: every move must take at least a sample ({sample_time} s), every dwell >= 0")
+    ends = task_ends(mv, dw)
+    last = len(times) - 1
+    if first_sample_at(float(np.max(ends)), sample_time) > last:
+        raise TrajectoryError(f"reference: the waypoints take {np.max(ends):g} s, the pass's last sample is at "
+                              f"{last * sample_time:g} s")
+    columns = [_evaluate(_joint_pieces(float(start[j]), p[:, j], mv[:, j], dw[:, j], profile, sample_time), times)
+               for j in range(n)]
+    q, qd, qdd = (np.column_stack([c[i] for c in columns]) for i in range(3))
+    return Reference(sample_time, q, qd, qdd)

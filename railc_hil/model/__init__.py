@@ -2,14 +2,16 @@
 disturbances (friction, external force) that act on it."""
 
 from railc_hil.model.deicing_arm import ArmParameters, DeicingArm
-from railc_hil.model.disturbance import SinusoidalDisturbance
+from railc_hil.model.disturbance import Disturbance, Sinusoid, Step
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator
 
 __all__ = [
     "ArmParameters",
     "DeicingArm",
+    "Disturbance",
     "Manipulator",
-    "SinusoidalDisturbance",
+    "Sinusoid",
+    "Step",
     "ViscousCoulombFriction",
 ]

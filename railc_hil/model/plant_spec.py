@@ -9,7 +9,7 @@ from typing import Annotated
 
 import annotated_types as at
 
-from railc_hil.model.disturbance import SinusoidalDisturbance
+from railc_hil.model.disturbance import Disturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator
 
@@ -26,7 +26,7 @@ class Scenario:
     seed: int = 0
     position_noise: NonNegative = 0.0  # std of white noise on measured q (rad / m); qdot is then
     velocity_from_position: bool = False  # ... measured as the difference of noisy q over Ts
-    random_disturbance_phase: bool = False  # f1 = A sin(omega t + phi), phi new each pass
+    random_disturbance_phase: bool = False  # each sinusoid of f1 phase-shifted by a phi new each pass
     reset_error: tuple[NonNegative, ...] = (0.0, 0.0, 0.0)  # ideal reset lands uniformly within +- this
     mass_scale: tuple[Annotated[float, at.Gt(0)], ...] = (1.0, 1.0, 1.0)  # plant m_j = scale_j * model m_j
 
@@ -41,7 +41,7 @@ class Scenario:
 class PlantSpec:
     arm: Manipulator  # the plant's own arm: the model's, masses scaled by the scenario
     friction: ViscousCoulombFriction | None
-    disturbance: SinusoidalDisturbance | None
+    disturbance: Disturbance | None
     scenario: Scenario
     substeps: int = 1  # RK4 steps per sample
     integrator: str = "auto"  # the emulator's: "native" (compiled), "python" (the reference) or "auto"

@@ -90,7 +90,6 @@ class DriveBus:
         self._hold = True  # the next SYNC reports without stepping
         self._last_sync: float | None = None
         self._carry = 0.0
-        self._base_disturbance = plant.disturbance
         parameters = {d.node_id: d.objects() for d in view.emulator.drives}
         self._known: set[int] = set()
         self._monitor: threading.Thread | None = None
@@ -162,8 +161,7 @@ class DriveBus:
     def start_pass(self, iteration: int) -> None:
         """Pass ``iteration`` starts: pass time 0, the disturbance by pass index, its faults armed."""
         with self.lock:
-            d = self._base_disturbance
-            self.plant.disturbance_on = d is not None and d.active(iteration)
+            self.plant.act_in_pass(iteration)
             self.plant.t = 0.0
             self._samples = 0
             self._scheduled = [f for f in self.faults if f.iteration == iteration and f.kind not in FROM_BOOT]

@@ -145,8 +145,7 @@ class EmulatedCard:
         n = p.model.n
         failed = 0
         if dt > 0:
-            d = p.disturbance
-            p.disturbance_on = d is not None and pass_index >= 0 and d.active(pass_index)
+            p.act_in_pass(pass_index if pass_index >= 0 else None)
             p.t = pass_time
             before = p.q
             try:

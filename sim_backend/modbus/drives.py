@@ -268,9 +268,8 @@ class DriveBank:
         self.plant.set_state(q, qdot, self.plant.t)
 
     def start_pass(self, index: int) -> None:
-        d = self.plant.disturbance
         self.pass_index = index
-        self.plant.disturbance_on = d is not None and d.active(index)
+        self.plant.act_in_pass(index)
         self.plant.t = 0.0
         self.sample = 0
         self._new = [False] * len(self.drives)

@@ -1,6 +1,6 @@
 /* The de-icing arm (railc_hil/model/deicing_arm.py) with viscous + Coulomb friction
- * (eq. (29), model/friction.py's coefficients), the sinusoidal disturbance
- * (model/disturbance.py, with phase) and the ZOH RK4 step of sim_backend/plant.py (its Coulomb
+ * (eq. (29), model/friction.py's coefficients), the disturbance's sum of sinusoids and steps
+ * (model/disturbance.py, the terms acting in the pass) and the ZOH RK4 step of sim_backend/plant.py (its Coulomb
  * crossings located inside a step and its stuck joints held, as there), in C.
  *
  * Python's Plant is the reference and this file mirrors it expression by expression, in the
@@ -16,7 +16,9 @@
 #include <math.h>
 #include <stddef.h>
 
-#define ARM_PLANT_ABI 4
+#define ARM_PLANT_ABI 5
+/* MAX_TERMS of railc_hil/model/disturbance.py */
+#define MAX_TERMS 8
 /* CROSSING_BISECTIONS and MAX_CROSSINGS of sim_backend/plant.py */
 #define CROSSING_BISECTIONS 30
 #define MAX_CROSSINGS 8
@@ -24,14 +26,18 @@
 
 #define EXPORT __attribute__((visibility("default")))
 
+enum { TERM_SINUSOID = 0, TERM_STEP = 1 };
 enum { ARM_PLANT_OK = 0, ARM_PLANT_DOMAIN = 1, ARM_PLANT_ZERO_DIVISION = 2, ARM_PLANT_BAD_ARGS = 3 };
 
 /* Mirrored by ctypes (sim_backend/native_plant.py, ArmPlantParams): change both, bump the ABI. */
 typedef struct {
     double d11_m1, m2, m3, l1, l2, m3l2, d22, g2, g3; /* DeicingArm.integration_constants() */
     double viscous[N], coulomb[N];
-    double amplitude[N], omega, phase;
-    int friction_on, disturbance_on;
+    /* the disturbance's terms acting now, n_terms of them: a sinusoid amplitude sin(omega t + phase)
+     * or a step of amplitude from ``time`` on, per joint */
+    double amplitude[MAX_TERMS][N], omega[MAX_TERMS][N], phase[MAX_TERMS][N], time[MAX_TERMS];
+    int kind[MAX_TERMS];
+    int n_terms, friction_on;
 } ArmPlantParams;
 
 /* The state vector: q[3], qdot[3], t, then tau[3], the torque held over the step. */
@@ -49,6 +55,7 @@ typedef struct {
 EXPORT int arm_plant_abi(void) { return ARM_PLANT_ABI; }
 EXPORT int arm_plant_size(void) { return (int)sizeof(ArmPlant); }
 EXPORT int arm_plant_state_len(void) { return STATE_LEN; }
+EXPORT int arm_plant_max_terms(void) { return MAX_TERMS; }
 
 /* d = (qdot, DeicingArm.acceleration(q, qdot, f)): f is every force but C and G. */
 static int acceleration(const ArmPlantParams *p, const double *x, const double *f, double *d)
@@ -151,15 +158,25 @@ static int rate(const ArmPlantParams *p, const double *x, const double *u, const
     return any_held ? held_acceleration(p, x, f, sgn, d) : acceleration(p, x, f, d);
 }
 
-/* u - f1(t): SinusoidalDisturbance.subtract for one stage time. */
+/* u - f1(t): Disturbance.subtract for one stage time, term after term (Sinusoid.subtract, Step.subtract). */
 static int disturbed(const ArmPlantParams *p, const double *tau, double t, double *u)
 {
-    double angle = p->omega * t + p->phase;
-    if (isinf(angle))
-        return ARM_PLANT_DOMAIN;
-    double s = sin(angle);
     for (int j = 0; j < N; j++)
-        u[j] = tau[j] - p->amplitude[j] * s;
+        u[j] = tau[j];
+    for (int k = 0; k < p->n_terms; k++) {
+        if (p->kind[k] == TERM_STEP) {
+            if (t >= p->time[k])
+                for (int j = 0; j < N; j++)
+                    u[j] = u[j] - p->amplitude[k][j];
+            continue;
+        }
+        for (int j = 0; j < N; j++) {
+            double angle = p->omega[k][j] * t + p->phase[k][j];
+            if (isinf(angle))
+                return ARM_PLANT_DOMAIN;
+            u[j] = u[j] - p->amplitude[k][j] * sin(angle);
+        }
+    }
     return ARM_PLANT_OK;
 }
 
@@ -167,7 +184,7 @@ static int disturbed(const ArmPlantParams *p, const double *tau, double t, doubl
 static int stage_inputs(const ArmPlantParams *p, const double *tau, double t, double h, double u[3][N])
 {
     int rc;
-    if (p->disturbance_on) {
+    if (p->n_terms > 0) {
         double half = 0.5 * h;
         if ((rc = disturbed(p, tau, t, u[0])) || (rc = disturbed(p, tau, t + half, u[1])) ||
             (rc = disturbed(p, tau, t + h, u[2])))
