@@ -101,6 +101,17 @@ def test_passes_match_with_several_sinusoids_and_steps_switching(lib, name):
     assert_same_passes(reference, native, name)
 
 
+@pytest.mark.parametrize("name", ["task-dwell.toml", "task-hold.toml", "task-dwell-10ms.toml"])
+def test_passes_match_on_the_task_configs(lib, name):
+    """Joints at rest for whole dwells, held by their friction in the plant, through the
+    disturbance's onset (RAILC from zero: the configs' own noilc is not what is tested here)."""
+    sections = {"learning": {"law": "railc", "initial": "zero", "guard": {"enabled": False}}}
+    _, reference = passes(name, "python", 6, **sections)
+    _, native = passes(name, "native", 6, **sections)
+    assert len(reference) == 6
+    assert_same_passes(reference, native, name)
+
+
 finite = st.floats(-10.0, 10.0, allow_nan=False)
 # exactly 0: the Coulomb sign's third case (a joint at rest); small: a reversal inside the step
 velocity = st.one_of(st.just(0.0), st.just(-0.0), st.floats(-1e-3, 1e-3), finite)
