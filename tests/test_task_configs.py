@@ -42,7 +42,7 @@ def test_the_dwell_task_rests_on_every_joint_and_at_both_ends(name) -> None:
         assert not ref.qdot[end].any() and not ref.qddot[end].any()
     for j in range(ref.n_axes):
         assert rests(ref.qdot[:, j], ref.sample_time, 0.3) >= 2, j  # a dwell on the way and at home
-    assert 0.4 <= np.ptp(ref.q, axis=0).min()  # and every joint moves
+    assert np.ptp(ref.q, axis=0).min() >= 0.4  # and every joint moves
 
 
 def test_the_dwell_tasks_at_both_rates_are_one_task() -> None:

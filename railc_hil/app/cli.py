@@ -314,7 +314,8 @@ def _load(args: argparse.Namespace) -> tuple[Config, str]:
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
-    """The effective config: the file over the chain it extends, every default filled in."""
+    """The effective config: the file over the chain it extends, every default filled in; then, as
+    TOML comments, the emulated plant's disturbance term by term as it will act."""
     from railc_hil.app.assemble import describe_disturbance
     from railc_hil.app.config import effective_toml, load_config
 
@@ -405,7 +406,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     config_cmd = command("config", "inspect a config", None)
     config_sub = config_cmd.add_subparsers(dest="config_command", required=True)
-    show = with_config(config_sub.add_parser("show", help="the effective config, every default filled in"))
+    show = with_config(config_sub.add_parser(
+        "show", help="the effective config, every default filled in, and the plant's disturbance as it acts"))
     show.set_defaults(func=cmd_config_show, parser=show)
 
     runs = with_config(command("runs", "list the stored runs (reads the store, never creates it)", cmd_runs))
