@@ -13,6 +13,7 @@ import pytest
 
 from railc_hil.app.assemble import make_disturbance, make_plant_spec
 from railc_hil.app.config import Config, ConfigError, load_config, parse_config
+from railc_hil.app.plotting import plot_spec
 from railc_hil.model import Disturbance, Sinusoid, Step
 from tests.conftest import CONFIGS, ROOT
 from tests.test_can_lockstep import wire_tolerance
@@ -92,6 +93,13 @@ def test_a_zero_amplitude_leaves_a_term_out_and_disabled_leaves_none() -> None:
 ])
 def test_each_problem_is_one_line(change, line) -> None:
     assert problems(TERMS.replace(*change)) == [line]
+
+
+def test_the_plots_mark_the_first_pass_any_term_acts_in() -> None:
+    assert plot_spec(parse_config("[plant]\n" + TERMS), "torque").onset == 5
+    only_terms = TERMS.replace("amplitude = [5.0, 5.0, 5.0]", "amplitude = 0.0")
+    assert plot_spec(parse_config("[plant]\n" + only_terms), "torque").onset == 8
+    assert plot_spec(parse_config(""), "torque").onset is None  # real drives: no plant
 
 
 def test_at_most_eight_acting_terms() -> None:

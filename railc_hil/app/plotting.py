@@ -7,7 +7,7 @@ import logging
 import os
 from pathlib import Path
 
-from railc_hil.app.assemble import create_backend
+from railc_hil.app.assemble import create_backend, make_disturbance
 from railc_hil.app.config import Config, ConfigError, parse_config
 from railc_hil.data.store import Store
 from railc_hil.report.run_plots import PlotSpec
@@ -16,10 +16,10 @@ log = logging.getLogger(__name__)
 
 
 def plot_spec(config: Config, command_mode: str | None) -> PlotSpec:
-    """The joints' kinds (the units), the command mode and the pass an emulated plant's disturbance
-    starts at (none without a [plant]: real drives)."""
-    d = config.plant.disturbance if config.plant is not None else None
-    onset = d.start_iteration if d is not None and d.enabled else None
+    """The joints' kinds (the units), the command mode and the first pass an emulated plant's
+    disturbance acts in, its earliest term's (none without a [plant]: real drives)."""
+    d = make_disturbance(config.plant.disturbance) if config.plant is not None else None
+    onset = min(term.start_iteration for term in d.terms) if d is not None else None
     return PlotSpec(tuple(j.kind for j in config.joints), command_mode, onset)
 
 
