@@ -18,6 +18,7 @@ from railc_hil.app.cli import EXIT_PIPE, build_parser
 from railc_hil.app.config import TelemetrySection
 from railc_hil.data.store import Store
 from railc_hil.telemetry import commands
+from tests.conftest import CONFIGS
 from tests.test_cli import railc
 
 UNSTABLE = ("sample_time = 0.001 ", "sample_time = 0.01 ")  # Kp = Kd = 30 at 10 ms: the (q2, d3) block diverges
@@ -114,12 +115,50 @@ def test_gain_bound_states_one_factor_and_fails_when_unstable(tmp_path, short_co
     assert "Kp <" not in done.stdout and "Kd <" not in done.stdout  # no second, independent limit
 
 
+UNSTABLE_LINE = ("error: gains Kp = [30.0, 30.0, 30.0], Kd = [30.0, 30.0, 30.0] make the sampled loop unstable at "
+                 "Ts = 0.01 s with the masses within [0.7, 1.4] x the model's (model.mass_uncertainty)")
+
+
 def test_daemon_refuses_unstable_gains(tmp_path, short_config_text) -> None:
     cfg = tmp_path / "c.toml"
     cfg.write_text(short_config_text.replace(*UNSTABLE))
     done = railc("daemon", "--config", str(cfg), cwd=tmp_path)
     assert done.returncode == 2
     (line,) = done.stderr.splitlines()
-    assert line.startswith("error: gains Kp = [30.0, 30.0, 30.0], Kd = [30.0, 30.0, 30.0] make the sampled loop "
-                           "unstable at Ts = 0.01 s") and "the daemon refuses them" in line
+    assert line.startswith(UNSTABLE_LINE) and "scaled together by a factor s < 0.611 " in line, line
     assert not (tmp_path / "var").exists()  # no run was recorded
+
+
+def test_run_refuses_unstable_gains_as_the_daemon_does(tmp_path, short_config_text) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text.replace(*UNSTABLE))
+    done = railc("run", "--config", str(cfg), "--iterations", "1", cwd=tmp_path)
+    assert done.returncode == 2 and done.stdout == ""
+    (line,) = done.stderr.splitlines()
+    assert line.startswith(UNSTABLE_LINE) and line.endswith("refused (`run --allow-unstable` runs them on an "
+                                                            "emulated plant)"), line
+    assert not (tmp_path / "var").exists()  # nothing stored, no plots folder made
+
+
+def test_allow_unstable_runs_them_on_the_emulator(tmp_path, short_config_text) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text.replace(*UNSTABLE))
+    done = railc("run", "--config", str(cfg), "--iterations", "1", "--allow-unstable", "--json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    (warning,) = [x for x in done.stderr.splitlines() if "make the sampled loop unstable" in x]
+    assert warning.endswith("running them anyway (--allow-unstable)")
+    (row,) = [json.loads(line) for line in done.stdout.splitlines()]
+    assert row["status"] == "completed"
+
+
+def test_allow_unstable_is_refused_on_real_axes(tmp_path) -> None:
+    """A CAN backend with no emulator behind it (no control socket): the flag itself is refused."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'extends = "{CONFIGS / "sim.toml"}"\n[timing]\nduration = 0.5\n[store]\npath = "var/s.sqlite"\n'
+                   '[backend]\nname = "can"\n[backend.options]\ninterface = "virtual"\nchannel = "nowhere"\n'
+                   "node_ids = [1, 2, 3]\n")
+    done = railc("run", "--config", str(cfg), "--allow-unstable", cwd=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.splitlines() == ["error: --allow-unstable: backend 'can' drives real axes (no emulator behind "
+                                        "it); only an emulated plant may run gains its sampled loop cannot take"]
+    assert not (tmp_path / "var").exists()

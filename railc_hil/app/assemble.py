@@ -4,11 +4,11 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-
-import numpy as np
+from typing import Literal
 
 from railc_hil.app import limits_check
 from railc_hil.app.config import (
+    ARM_SECTION_KEYS,
     Config,
     ConfigError,
     CsvReference,
@@ -24,11 +24,11 @@ from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LawState, LearningLaw, Railc
 from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, SolutionCache, cached_solve
 from railc_hil.control.schedule import GainSchedule
-from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.data.store import Store
 from railc_hil.hal import registry
 from railc_hil.hal.axes import AxisGroup, CommandMode
 from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.emulator import EmulatorControl
 from railc_hil.model import ArmParameters, DeicingArm, Manipulator, SinusoidalDisturbance, ViscousCoulombFriction
 from railc_hil.model.planar_arm import PlanarArmParameters, PlanarTwoLinkArm
 from railc_hil.model.plant_spec import PlantSpec
@@ -174,7 +174,7 @@ def make_arm(config: Config) -> Manipulator:
     """The controller's model of the arm ([model]): what the gain bound, the reset's gravity
     compensation and model-based learning use. Never the emulator's plant."""
     m = config.model
-    params = m.model_dump(exclude={"kind", "friction"})
+    params = m.model_dump(exclude=ARM_SECTION_KEYS)
     if isinstance(m, PlanarArmModel):
         return PlanarTwoLinkArm(PlanarArmParameters(**params))
     return DeicingArm(ArmParameters(**params))
@@ -211,39 +211,21 @@ def create_backend(config: Config) -> AxisGroup:
     return registry.create_backend(config.backend.name, hardware_info(config))
 
 
-def linearised_loop(config: Config, reference: trajectory.Reference) -> dict:
-    """Arguments of railc_hil.control.stability for this config: the arm at configurations of
-    the reference every 50 ms, the model's viscous friction, the configured gains and Ts."""
-    step = max(1, int(round(0.05 / reference.sample_time)))
-    friction = config.model.friction
-    return {
-        "model": make_arm(config),
-        "configurations": reference.q[::step],
-        "viscous": np.asarray(friction.viscous if friction.enabled else [0.0] * config.n_joints, float),
-        "kp": np.asarray(config.gains.kp, float),
-        "kd": np.asarray(config.gains.kd, float),
-        "sample_time": reference.sample_time,
-    }
+def emulator_control(config: Config) -> EmulatorControl | None:
+    """The side channel of a plant emulator behind the backend's wire when its options name one."""
+    return registry.emulator_control(config.backend.name, hardware_info(config))
 
 
-def spectral_radius(config: Config, reference: trajectory.Reference) -> float:
-    """Worst spectral radius of the sampled loop at the configured gains (>= 1: diverges)."""
-    return worst_spectral_radius(**linearised_loop(config, reference))
-
-
-def stable_gain_scale(config: Config, reference: trajectory.Reference) -> float:
-    """The largest factor on the configured gains that keeps the sampled loop stable."""
-    return gain_scale_bound(**linearised_loop(config, reference))
-
-
-def make_rig(config: Config, axes: AxisGroup | None = None) -> Rig:
+def make_rig(config: Config, axes: AxisGroup | None = None,
+             emulator: EmulatorControl | None | Literal["find"] = "find") -> Rig:
     """The backend (unless given: callers create it first, so a bad backend fails before a run is
     recorded), with the configured limits, supervisor, clock and reset, and the side channel of a
-    plant emulator behind the backend's wire when the backend's options name one."""
+    plant emulator behind the backend's wire (``emulator``: the one a caller found already, None
+    for none, or found here)."""
     limits = make_limits(config)
     return Rig(axes if axes is not None else create_backend(config), limits, make_supervisor(config, limits),
                make_clock(config), config.reset, make_arm(config).gravity,
-               registry.emulator_control(config.backend.name, hardware_info(config)),
+               emulator_control(config) if emulator == "find" else emulator,
                max_reset_samples=limits_check.max_samples(config.n_joints))
 
 
@@ -258,12 +240,13 @@ def make_session(
     on_sample: SampleHook | None = None,
     on_status: OnStatus | None = None,
     axes: AxisGroup | None = None,
+    emulator: EmulatorControl | None | Literal["find"] = "find",
 ) -> Session:
     """A session of the configured rig around a law and a reference, recording into ``store``
     under ``run_id`` when both are given; ``on_sample`` and ``on_status`` are telemetry's hooks."""
     recorder = Recorder(store, run_id, config.store.signal_retention) if store is not None and run_id is not None \
         else None
-    rig = make_rig(config, axes)
+    rig = make_rig(config, axes, emulator)
     check_command_mode(config, rig.axes)
     return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive), recorder,
                    make_guard(config))

@@ -19,7 +19,6 @@ from railc_hil.app.exit_codes import ExitCode
 if TYPE_CHECKING:
     from railc_hil.app.config import Config
     from railc_hil.app.run_table import RunOutcome
-    from railc_hil.control.trajectory import Reference
     from railc_hil.report.run_plots import PlotSpec
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
@@ -35,25 +34,22 @@ def execute(
     profile: Path | None = None,
     quiet: bool = False,
     plots_in_background: bool = False,
+    allow_unstable: bool = False,
 ) -> RunOutcome:
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes; its plots
     drawn here or, with ``plots_in_background``, by a process of its own (app/background_plots.py)."""
-    from railc_hil.app.assemble import make_reference
+    from railc_hil.app.plotting import ensure_plots_dir
     from railc_hil.app.progress import Progress
     from railc_hil.app.run_sequence import RunPlan, execute_run
     from railc_hil.app.run_table import TablePrinter
 
-    if config.output.plots:
-        from railc_hil.app.plotting import ensure_plots_dir
-
-        ensure_plots_dir(config.output.plots_dir)
-    warn_if_unstable(config, make_reference(config))
     warn_if_drifting(config)
     progress = Progress.on_terminal(quiet)
     printer = TablePrinter(config, as_json, human, progress, quiet)
+    plan = RunPlan(config.run.iterations, resume=resume, profile=profile, allow_unstable=allow_unstable,
+                   prepare=(lambda: ensure_plots_dir(config.output.plots_dir)) if config.output.plots else None)
     try:
-        result = execute_run(config, config_text, RunPlan(config.run.iterations, resume=resume, profile=profile),
-                             printer)
+        result = execute_run(config, config_text, plan, printer)
     finally:
         progress.finish()  # also when the run failed before its session took over (an error follows)
     outcome = printer.outcome
@@ -96,7 +92,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
     return exit_code(execute(config, text, args.json, human, args.resume, args.profile, args.quiet,
-                             plots_in_background=not args.wait_for_plots))
+                             plots_in_background=not args.wait_for_plots, allow_unstable=args.allow_unstable))
 
 
 def law_list(text: str) -> list[str]:
@@ -119,7 +115,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     human = sys.stderr if args.json else sys.stdout
     results, outcomes = {}, []
     for law in args.laws:
-        outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet)
+        outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet,
+                          allow_unstable=args.allow_unstable)
         if outcome.status != RunStatus.COMPLETED:
             return exit_code(outcome)
         results[law] = outcome.summaries
@@ -155,32 +152,36 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def gain_check(config: Config, reference: Reference) -> tuple[float, float]:
-    """(worst spectral radius, largest stable scale) of the configured gains; radius >= 1 diverges."""
-    from railc_hil.app.assemble import spectral_radius, stable_gain_scale
-
-    return spectral_radius(config, reference), stable_gain_scale(config, reference)
-
-
-def scale_statement(config: Config, scale: float) -> str:
-    """The bound as what it is: one factor on Kp and Kd together, not a limit on each."""
-    kp = [round(k * scale, 2) for k in config.gains.kp]
-    kd = [round(k * scale, 2) for k in config.gains.kd]
-    return (f"stable while Kp and Kd are scaled together by a factor s < {scale:.3f} "
-            f"(one factor for both; at s = {scale:.3f}: Kp = {kp}, Kd = {kd})")
-
-
 def cmd_gain_bound(args: argparse.Namespace) -> int:
+    from railc_hil.app import gain_check
     from railc_hil.app.assemble import make_reference
 
     config, _ = _load(args)
     reference = make_reference(config)
-    radius, scale = gain_check(config, reference)
-    verdict = "stable" if radius < 1 else "UNSTABLE"
-    print(f"Ts = {reference.sample_time * 1e3:g} ms, Kp = {config.gains.kp}, Kd = {config.gains.kd}")
-    print(f"worst spectral radius along the reference: {radius:.4f} ({verdict})")
-    print(scale_statement(config, scale))
-    return 0 if radius < 1 else EXIT_UNSTABLE
+    family = gain_check.loop_family(config, reference)
+    ts = reference.sample_time
+    print(f"Ts = {ts * 1e3:g} ms, Kp = {config.gains.kp}, Kd = {config.gains.kd}")
+    print(family.describe())
+    verdicts = gain_check.check_config(config, reference, family)
+    gains = verdicts[0]
+    scale, worst = gain_check.bound(family, config, "gains", ts)
+    nominal_scale, _ = family.nominal.scale_bound(*gain_check.pass_gains(config))
+    verdict = "stable" if gains.stable else "UNSTABLE"
+    print(f"worst spectral radius along the reference: {gains.radius:.4f} ({verdict}) at {family.where(gains.worst)}; "
+          f"at the nominal model {gains.nominal_radius:.4f}")
+    print(gain_check.scale_statement(*gain_check.pass_gains(config), scale)
+          + ("" if worst is None else f"; the worst case there: {family.where(worst)}"))
+    if not family.mass_free:
+        print(f"the nominal model alone would allow s < {nominal_scale:.3f}")
+    if len(verdicts) > 1:
+        reset = verdicts[1]
+        reset_scale, _ = gain_check.bound(family, config, "reset", ts)
+        print(f"reset PID kp = {config.reset.kp}, kd = {config.reset.kd}, ki = {config.reset.ki}: worst spectral "
+              f"radius {reset.radius:.4f} ({'stable' if reset.stable else 'UNSTABLE'}) at {family.where(reset.worst)}; "
+              f"stable for its three gains times s < {reset_scale:.3f}")
+    else:
+        print("reset PID: not used (reset.mode = 'ideal')")
+    return 0 if all(v.stable for v in verdicts) else EXIT_UNSTABLE
 
 
 def cmd_runs(args: argparse.Namespace) -> int:
@@ -226,21 +227,11 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_daemon(args: argparse.Namespace) -> int:
-    from railc_hil.app.assemble import make_reference
-    from railc_hil.app.config import load_config
+    from railc_hil.app.config import effective_toml, load_config
     from railc_hil.app.daemon import run_daemon
-    from railc_hil.app.journal import prefix
 
     config = load_config(args.config)
-    radius, scale = gain_check(config, make_reference(config))
-    if radius >= 1:
-        print(f"{prefix(logging.ERROR)}error: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled "
-              f"loop unstable at Ts = {config.timing.sample_time:g} s (spectral radius {radius:.2f}); the daemon "
-              f"refuses them: {scale_statement(config, scale)}", file=sys.stderr)
-        return EXIT_USAGE
-    from railc_hil.app.config import effective_toml
-
-    return run_daemon(config, effective_toml(config))
+    return run_daemon(config, effective_toml(config))  # refuses unstable gains before anything moves
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -279,14 +270,6 @@ def cmd_sim_plant(args: argparse.Namespace) -> int:
     else:
         kind, endpoint = "serial", args.serial or ""
     return emulator_server(kind)(hardware_info(config), endpoint)
-
-
-def warn_if_unstable(config: Config, reference: Reference) -> None:
-    radius, scale = gain_check(config, reference)
-    if radius >= 1:
-        print(f"warning: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled loop unstable "
-              f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; {scale_statement(config, scale)}; "
-              "docs/gain-bound.md)", file=sys.stderr)
 
 
 # Laws that diverge slowly after about 20 passes on the paper's experiment (docs/learning.md, "Lasting by default")
@@ -377,6 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--json", action="store_true",
                        help="one JSON object per pass on stdout, each with its run_id; the table goes to stderr")
         p.add_argument("-q", "--quiet", action="store_true", help="no table and no progress bar")
+        p.add_argument("--allow-unstable", action="store_true",
+                       help="run gains that make the sampled loop unstable somewhere in the box of "
+                            "model.mass_uncertainty (refused otherwise, as the daemon always does); emulators only")
 
     run = command("run", "run the learning loop on the configured backend", cmd_run)
     passes(run)
@@ -477,6 +463,7 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         # imported once the command is known, so that --help pays for none of them
         from railc_hil.app.config import ConfigError
+        from railc_hil.app.gain_check import UnstableGains
         from railc_hil.app.journal import configure_logging
         from railc_hil.control.trajectory import TrajectoryError
         from railc_hil.data.export import ExportError
@@ -496,7 +483,8 @@ def main(argv: list[str] | None = None) -> int:
         except (BackendUnavailable, Unreachable) as exc:  # the backend at open, or fetch-profile's robot
             _error(f"error: {'backend unavailable: ' if isinstance(exc, BackendUnavailable) else ''}{exc}")
             return ExitCode.UNREACHABLE
-        except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError, ExportError) as exc:
+        except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError, ExportError,
+                UnstableGains) as exc:
             _error(f"error: {exc}")
             return ExitCode.USAGE
         except BrokenPipeError:

@@ -63,7 +63,26 @@ class FrictionSection(Strict):
     coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
 
 
-class DeicingArmModel(Strict):
+class ArmModelSection(Strict):
+    """What every [model] has beside its arm's own parameters: how far the real arm's masses may
+    be from the model's. The gain checks (`gain-bound`, `run`, `daemon`) hold the sampled loop
+    stable with every mass independently scaled within [lo, hi] (docs/gain-bound.md)."""
+
+    mass_uncertainty: tuple[Positive, Positive] = (0.7, 1.4)
+
+    @model_validator(mode="after")
+    def _box_holds_the_model(self) -> ArmModelSection:
+        lo, hi = self.mass_uncertainty
+        if not lo <= 1.0 <= hi:
+            raise ValueError(f"mass_uncertainty: [lo, hi] must hold the model's own masses (lo <= 1 <= hi), "
+                             f"got [{lo:g}, {hi:g}]")
+        return self
+
+
+ARM_SECTION_KEYS = {"kind", "friction", "mass_uncertainty"}  # [model] keys that are not the arm's parameters
+
+
+class DeicingArmModel(ArmModelSection):
     """The de-icing robot's R-R-P arm (railc_hil/model/deicing_arm.py); the paper's section IV values."""
 
     kind: Literal["deicing-arm"] = "deicing-arm"
@@ -76,7 +95,7 @@ class DeicingArmModel(Strict):
     friction: FrictionSection = FrictionSection()
 
 
-class PlanarArmModel(Strict):
+class PlanarArmModel(ArmModelSection):
     """A planar two-link R-R arm in the vertical plane (railc_hil/model/planar_arm.py)."""
 
     kind: Literal["planar-2link"]

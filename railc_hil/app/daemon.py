@@ -39,6 +39,8 @@ class SystemdReporter(RunObserver):
 
     def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
         self.run_id = run_id
+        log.info("store %s: full-rate signals of each run's newest %d passes are kept (store.signal_retention)",
+                 self.config.store.path, self.config.store.signal_retention)
         log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, self.config.backend.name,
                  reference.sample_time, self.config.service.passes or "unlimited")
 
@@ -62,8 +64,6 @@ class SystemdReporter(RunObserver):
 def run_daemon(config: Config, config_text: str) -> int:
     configure_logging(logging.INFO, force=True)  # with syslog priorities when stderr is the journal
     config = bounded_retention(config)
-    log.info("store %s: full-rate signals of each run's newest %d passes are kept (store.signal_retention)",
-             config.store.path, config.store.signal_retention)
     plan = RunPlan(config.service.passes or None, config.service.period)
     result = execute_run(config, config_text, plan, SystemdReporter(config, Notifier.from_env()))
     level = logging.ERROR if result.status == RunStatus.ABORTED else logging.INFO

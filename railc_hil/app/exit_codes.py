@@ -28,8 +28,9 @@ class ExitCode(IntEnum):
 MEANING: dict[ExitCode, str] = {
     ExitCode.OK: "done: every requested pass completed, or stopped by SIGTERM / SIGINT after the run started "
                  "(the pass in flight is stored as interrupted)",
-    ExitCode.UNSTABLE: "`gain-bound`: the configured gains make the sampled loop unstable; for any other "
-                       "command an internal error (a traceback was printed): please report it",
+    ExitCode.UNSTABLE: "`gain-bound`: the configured gains make the sampled loop unstable somewhere in the box of "
+                       "`[model] mass_uncertainty`; for any other command an internal error (a traceback was "
+                       "printed): please report it",
     ExitCode.USAGE: "bad input: a command-line argument, the config, the reference, a profile, the store file or "
                     "an output path; one line per problem names it; nothing was stored or moved",
     ExitCode.ABORTED: "a pass was aborted by a fault (safety trip, lost feedback, failed reset, drive error); "

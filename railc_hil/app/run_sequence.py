@@ -7,11 +7,14 @@ through a ``RunObserver``; the sequence itself is written once."""
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
+from railc_hil.app.assemble import create_backend, emulator_control, make_law, make_reference, make_session
 from railc_hil.app.config import Config
+from railc_hil.app.gain_check import UnstableGains, unstable
 from railc_hil.app.start_checks import check_reference, starting_state
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
@@ -21,10 +24,13 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
 from railc_hil.data.store import Store
 from railc_hil.hal.axes import AxisGroup
+from railc_hil.hal.emulator import EmulatorControl
 from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
 from railc_hil.runtime.session import Session
 from railc_hil.telemetry.publisher import Telemetry, TelemetryOff, start_telemetry
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -35,6 +41,8 @@ class RunPlan:
     period: float = 0.0  # s from one pass's start to the next's
     resume: int | None = None  # continue this stored run's last completed pass
     profile: Path | None = None  # or start from a profile file
+    allow_unstable: bool = False  # run gains the sampled loop cannot take (`run --allow-unstable`): emulators only
+    prepare: Callable[[], None] | None = None  # called once the inputs are checked, before anything is stored
 
 
 @dataclass(frozen=True)
@@ -70,17 +78,25 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     reference = make_reference(config)
     check_reference(config, reference)
     from_file = read_profile(plan.profile, (reference.n_samples, reference.n_axes)) if plan.profile else None
+    refuse_unstable(config, reference, plan.allow_unstable)
+    axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
+    emulator = emulator_control(config)
+    if plan.allow_unstable and axes.emulator is None and emulator is None:
+        raise UnstableGains(f"--allow-unstable: backend {config.backend.name!r} drives real axes (no emulator "
+                            "behind it); only an emulated plant may run gains its sampled loop cannot take")
+    if plan.prepare is not None:
+        plan.prepare()
     with start_telemetry(config) as telemetry, Store(config.store.path) as store:
         law = make_law(config, reference.n_samples, cache=store, reference=reference)  # noilc's gains cached
         start = store.last_completed(plan.resume) if plan.resume is not None else from_file
         if start is not None:
             source = f"run {plan.resume}" if plan.resume is not None else str(plan.profile)
-            law.load_state(starting_state(config, reference, start, source, plan.passes))
-        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
+            law.load_state(starting_state(config, reference, start, source, plan.passes, plan.allow_unstable))
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text, resumed_from=plan.resume)
         try:
-            session = _start(config, reference, law, store, run_id, telemetry, observer, axes, start is not None)
+            session = _start(config, reference, law, store, run_id, telemetry, observer, axes, emulator,
+                             start is not None)
         except KeyboardInterrupt:
             store.set_run_status(run_id, RunStatus.INTERRUPTED, "stopped by SIGINT during start-up, no drive enabled")
             raise
@@ -94,8 +110,19 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     return RunResult(run_id, status, reason)
 
 
+def refuse_unstable(config: Config, reference: Reference, allow: bool) -> None:
+    """Gains the sampled loop cannot take somewhere in the box of model.mass_uncertainty are
+    refused (one line naming them and the bound), or with ``allow`` run with a warning."""
+    problems = unstable(config, reference)
+    if problems and not allow:
+        raise UnstableGains(f"{problems[0]}; refused (`run --allow-unstable` runs them on an emulated plant)")
+    for line in problems:
+        log.warning("%s; running them anyway (--allow-unstable)", line)
+
+
 def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,
-           telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup, resumed: bool) -> Session:
+           telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup,
+           emulator: EmulatorControl | None, resumed: bool) -> Session:
     """The session of a recorded run, wired to the observer, telemetry and the bus capture,
     stopping on signals."""
     published = telemetry.session_hooks(run_id, law, reference.sample_time)
@@ -119,6 +146,6 @@ def _start(config: Config, reference: Reference, law: LearningLaw, store: Store,
 
     on_sample = combine(published.on_sample, observer.sample_hook(reference.sample_time))
     session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
-                           on_sample, on_status, axes=axes)
+                           on_sample, on_status, axes=axes, emulator=emulator)
     session.stop_on_signals()
     return session

@@ -13,10 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from railc_hil.app.assemble import linearised_loop
 from railc_hil.app.config import Config
+from railc_hil.app.gain_check import check, loop_family
 from railc_hil.control.laws import LawState
-from railc_hil.control.stability import worst_spectral_radius
 from railc_hil.control.trajectory import Reference, TrajectoryError
 from railc_hil.data.profile_file import ProfileError, check_profile_fits
 from railc_hil.data.store import StoredProfile
@@ -48,21 +47,22 @@ def check_reference(config: Config, reference: Reference) -> None:
                                  f" {side} {bound}[{j}] = {edge:g}" + (" (the reset's target)" if k == 0 else ""))
 
 
-def check_profile(config: Config, reference: Reference, profile: StoredProfile, source: str) -> None:
-    """Shape and sample time (check_profile_fits), then gains and feed-forward against the config."""
+def check_profile(config: Config, reference: Reference, profile: StoredProfile, source: str,
+                  allow_unstable: bool = False) -> None:
+    """Shape and sample time (check_profile_fits), then gains (stable over the box of
+    model.mass_uncertainty, unless ``allow_unstable``) and feed-forward against the config."""
     check_profile_fits(profile, reference.n_axes, reference.n_samples, reference.sample_time, source=source)
     for name, gains in (("kp", profile.kp), ("kd", profile.kd)):
         negative = [j for j, g in enumerate(gains) if g < 0]
         if negative:
             j = negative[0]
             raise ProfileError(f"{source}: {name}[{j}] = {gains[j]:g} is negative (positive feedback)")
-    loop = linearised_loop(config, reference)
-    loop.update(kp=np.asarray(profile.kp, float), kd=np.asarray(profile.kd, float))
-    radius = worst_spectral_radius(**loop)
-    if not radius < 1:
+    family = loop_family(config, reference)
+    verdict = check(family, "gains", np.asarray(profile.kp, float), np.asarray(profile.kd, float))
+    if not (verdict.stable or allow_unstable):
         raise ProfileError(f"{source}: gains Kp = {list(profile.kp)}, Kd = {list(profile.kd)} make the sampled loop "
-                           f"unstable at Ts = {reference.sample_time:g} s (spectral radius {radius:.3g} >= 1, "
-                           "docs/gain-bound.md)")
+                           f"unstable at Ts = {reference.sample_time:g} s (spectral radius {verdict.radius:.3g} >= 1 "
+                           f"at {family.where(verdict.worst)}, docs/gain-bound.md)")
     peak = np.max(np.abs(profile.feedforward), axis=0)
     limit = np.asarray(config.limits.command, float)
     over = np.flatnonzero(peak > limit)
@@ -73,10 +73,10 @@ def check_profile(config: Config, reference: Reference, profile: StoredProfile, 
 
 
 def starting_state(config: Config, reference: Reference, profile: StoredProfile, source: str,
-                   passes: int | None) -> LawState:
+                   passes: int | None, allow_unstable: bool = False) -> LawState:
     """The law state a checked profile continues at; refused when that pass is not below the
     passes asked for, so that no empty 'completed' run is recorded."""
-    check_profile(config, reference, profile, source)
+    check_profile(config, reference, profile, source, allow_unstable)
     state = LawState(profile.iteration + 1, profile.kp, profile.kd, profile.feedforward, profile.learning_gain)
     if passes is not None and state.iteration >= passes:
         raise ProfileError(f"{source}: continues at pass {state.iteration}, and only {passes} passes were asked for "
