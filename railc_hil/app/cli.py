@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from railc_hil.report.run_plots import PlotSpec
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
+IDENTIFY_WINDOW = 0.2  # s, railc_hil.model.identification.WINDOW (the parser imports no NumPy to read it)
 EXIT_UNSTABLE, EXIT_USAGE, EXIT_PIPE = ExitCode.UNSTABLE, ExitCode.USAGE, ExitCode.PIPE
 
 
@@ -184,6 +185,19 @@ def cmd_gain_bound(args: argparse.Namespace) -> int:
     return 0 if all(v.stable for v in verdicts) else EXIT_UNSTABLE
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    import json
+
+    from railc_hil.app.config import load_config
+    from railc_hil.app.identify import as_json, identify_run, report
+
+    config = load_config(args.config)
+    fit, run_config, passes = identify_run(config, args.config, args.run, args.passes, args.window)
+    print(json.dumps(as_json(fit, run_config, args.run, passes)) if args.json else
+          report(fit, run_config, args.run, passes, args.window))
+    return 0
+
+
 def cmd_runs(args: argparse.Namespace) -> int:
     import json
     from dataclasses import asdict
@@ -304,6 +318,16 @@ def cmd_config_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number > 0")
+    return value
+
+
 def _positive(text: str) -> int:
     """A count or a run id: a whole number >= 1."""
     try:
@@ -410,6 +434,17 @@ def build_parser() -> argparse.ArgumentParser:
                       help="passes for q(t), |e(t)| and H(t) (default: the first and the last kept, and the first "
                            "disturbed one)")
 
+    ident = with_config(command("identify", "fit the arm's masses and friction to a stored run's passes (least "
+                                "squares, with standard errors and a [model] snippet to paste)", cmd_identify))
+    ident.add_argument("run", type=_positive, metavar="RUN", help="a stored run (`railc-hil runs` lists them)")
+    ident.add_argument("--passes", type=int, nargs="+", metavar="I",
+                       help="the passes to fit (default: every completed pass whose signals are kept)")
+    ident.add_argument("--window", type=_positive_float, default=IDENTIFY_WINDOW, metavar="S",
+                       help="length of each equation's window in s (default: %(default)s; longer averages more "
+                            "encoder noise, shorter leaves more windows without a reversal)")
+    ident.add_argument("--json", action="store_true",
+                       help="one JSON object: the model's parameter names, viscous and coulomb lists, std_errors")
+
     with_config(command("daemon", "the long-running service (systemd Type=notify; refuses unstable gains)",
                         cmd_daemon))
 
@@ -471,6 +506,7 @@ def main(argv: list[str] | None = None) -> int:
         from railc_hil.data.store import StoreError
         from railc_hil.hal.axes import BackendUnavailable
         from railc_hil.hal.registry import BackendError
+        from railc_hil.model.identification import IdentificationError
         from railc_hil.telemetry.publisher import TelemetryError, Unreachable
 
         configure_logging(logging.WARNING)
@@ -484,7 +520,7 @@ def main(argv: list[str] | None = None) -> int:
             _error(f"error: {'backend unavailable: ' if isinstance(exc, BackendUnavailable) else ''}{exc}")
             return ExitCode.UNREACHABLE
         except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError, ExportError,
-                UnstableGains) as exc:
+                UnstableGains, IdentificationError) as exc:
             _error(f"error: {exc}")
             return ExitCode.USAGE
         except BrokenPipeError:

@@ -42,6 +42,8 @@ class DeicingArm:
 
     n = 3
     joint_kinds = ("revolute", "revolute", "prismatic")
+    # D, C and G are sums of a term per mass (point masses on known lengths): what identification fits
+    identifiable = ("m1", "m2", "m3")
 
     def __init__(self, params: ArmParameters | None = None) -> None:
         self.params = p = params or ArmParameters()
@@ -50,6 +52,10 @@ class DeicingArm:
         self._g3 = p.m3 * p.g
         # constants of the scalar fast path, so ``acceleration`` does no attribute chasing
         self._fast = (p.m1 * p.l1**2 / 4, p.m2, p.m3, p.l1, p.l2, p.m3 * p.l2)
+
+    def with_parameters(self, **values: float) -> DeicingArm:
+        """The same arm with some parameters replaced (a fitted model, identification's probes)."""
+        return DeicingArm(replace(self.params, **values))
 
     def with_masses_scaled(self, scale: Vector) -> DeicingArm:
         """The same geometry with m_j multiplied by scale_j (a plant heavier or lighter than the model)."""

@@ -37,6 +37,7 @@ class PlanarArmParameters:
 class PlanarTwoLinkArm:
     n = 2
     joint_kinds = ("revolute", "revolute")
+    identifiable = ("m1", "m2")  # D, C and G are sums of a term per point mass
 
     def __init__(self, params: PlanarArmParameters | None = None) -> None:
         self.params = p = params or PlanarArmParameters()
@@ -45,6 +46,10 @@ class PlanarTwoLinkArm:
         self._d = p.m2 * p.l2**2
         self._g1 = (p.m1 + p.m2) * p.g * p.l1
         self._g2 = p.m2 * p.g * p.l2
+
+    def with_parameters(self, **values: float) -> PlanarTwoLinkArm:
+        """The same arm with some parameters replaced (a fitted model, identification's probes)."""
+        return PlanarTwoLinkArm(replace(self.params, **values))
 
     def with_masses_scaled(self, scale: Vector) -> PlanarTwoLinkArm:
         """The same geometry with m_j multiplied by scale_j (a plant heavier or lighter than the model)."""
