@@ -46,7 +46,7 @@ def stored_passes(store: Store, run_id: int, passes: Sequence[int] | None, sampl
         if "tau" not in signals:
             raise StoreError(f"{store.path}: run {run_id} pass {i} has no stored signals (store.signal_retention, "
                              "`store prune`)")
-        found.append((i, MeasuredPass(signals["q"], signals["qdot"], signals["tau"], sample_time)))
+        found.append((i, MeasuredPass(signals["q"], signals["tau"], sample_time)))
     return found
 
 

@@ -6,30 +6,38 @@ friction f = b qdot + c sgn(qdot) is linear in b and c. Fitting D qddot + C qdot
 needs accelerations, which a noisy encoder gives only as a second difference. So the fit uses
 the momentum p = D(q) qdot instead: with Ddot = C + C' (Christoffel C),
 
-    pdot = tau + C(q, qdot)' qdot - G(q) - f(qdot),
+    pdot = tau + h - f,   h = C(q, qdot)' qdot - G(q),
 
-multiplied by a window phi(t) that vanishes with its slope at both ends of [t0, t0 + T] and
-integrated (filtered on both sides, the modulating-function method), the derivative moves onto
-the known window (sin^4 over T, ``window_weights``), int phi pdot = -int phidot p:
+integrated from half a sample before sample k to half a sample after it, where the zero-order
+hold gives the torque exactly (tau_{k-1} held to t_k, tau_k after it):
 
-    int phi tau dt = -int phidot p dt - int phi (C' qdot - G) dt - b int phidot q dt + c sgn(qdot) int phi dt.
+    p_{k+1/2} - p_{k-1/2} - int h dt + b (q_{k+1/2} - q_{k-1/2}) + c sgn(qdot) Ts = (tau_{k-1} + tau_k) Ts / 2.
 
-No acceleration and no velocity derivative appear; the viscous term uses the position itself.
-The torque side is exact for a zero-order hold: tau_k is held over [t_k, t_{k+1}), so its
-integral against phi is sum_k tau_k int_{t_k}^{t_{k+1}} phi. The other integrals are trapezoid
-sums over the samples (phi and its slope vanish at the ends, so the rule is of high order).
-Each window gives one equation per joint.
+At the half-samples the positions give everything: qdot_{k+1/2} = (q_{k+1} - q_k) / Ts and
+q_{k+1/2} = (q_k + q_{k+1}) / 2, each inside one sample, where the motion under a held torque is
+smooth; int h is a trapezoid over the two half-samples. No acceleration and no velocity the
+axes report: a drive's velocity, or the loop's backward difference, lags the sample instant by
+half a sample or more, and a lag between momentum and torque biases the fit (10 ms, 1e-5 rad
+noise, rest-to-rest moves: m1 off by 20-35 % with the backward difference, 4-6 % this way).
+These per-sample equations are summed with the weights of a window phi = sin^4 over T
+(``window_weights``: the mean of phi over each sample), filtered on both sides: phi vanishing
+at both ends, sum_k phi_k (p_{k+1/2} - p_{k-1/2}) = -sum_k p_{k+1/2} (phi_{k+1} - phi_k), so the
+encoder's noise in p is averaged over the window instead of entering at its ends. Each window
+gives one equation per joint.
 
 A joint's Coulomb force is known only while it moves one way: at rest it is whatever holds it
 (anything in [-c, c]), and where it reverses inside a sample its sign there is unknown. So a
-window in which joint j changes direction, or comes below a rest speed set by the velocity's
-noise, gives no equation for joint j (the other joints' equations of that window stand: friction
-acts on its own joint only). A parameter that the remaining equations cannot tell (all of its
-column dropped, or in the null space of the others: a joint held still all along) is not fitted
-but reported as unknown, and keeps the model's value in ``fitted``.
+window in which joint j changes direction, or is slower at a sample than its velocity changes
+over a neighbouring sample (it may have stopped inside that sample, and been held there,
+unseen), or than a rest speed set by the velocity's noise, gives no equation for joint j (the
+other joints' equations of that window stand: friction acts on its own joint only). A parameter
+that the remaining equations cannot tell (all of its column dropped, or in the null space of
+the others: a joint held still all along) is not fitted but reported as unknown, and keeps the
+model's value in ``fitted``.
 
-The joints' equations are weighted by the inverse of their residual variance (two passes of
-least squares), and the standard errors are those of that weighted fit, from non-overlapping
+Each pass's equations of each joint are weighted by the inverse of their residual variance (two
+rounds of least squares): a pass that the model explains less well, under a force it does not
+have, weighs less. The standard errors are those of that weighted fit, from non-overlapping
 windows (residuals taken as independent between windows).
 
 Imports nothing above the model: an arm with a parameter dataclass and ``identifiable``.
@@ -78,11 +86,10 @@ class IdentifiableArm(Protocol):
 
 @dataclass(frozen=True)
 class MeasuredPass:
-    """One pass as the axes measured it, (N, n) arrays in SI units, row k at k Ts: the torque
-    row k is what was held over [k Ts, (k+1) Ts)."""
+    """One pass as the axes measured it, (N, n) arrays in SI units, row k at k Ts: the positions,
+    and the torque held over [k Ts, (k+1) Ts). The axes' velocities are not needed (module)."""
 
     q: np.ndarray
-    qdot: np.ndarray
     tau: np.ndarray
     sample_time: float
 
@@ -122,19 +129,12 @@ def _mass_regressors(arm: IdentifiableArm, q: np.ndarray, v: np.ndarray) -> tupl
     return yp, yh
 
 
-def window_weights(samples: int, sample_time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """phi = sin^4(pi s / T) and its slope at the window's samples s = 0, Ts, ..., T (T = samples Ts),
-    and the integral of phi over each sample [s_k, s_{k+1}) (what a held torque is weighted by).
-
-    sin^4, not sin^2: phi and its first three derivatives vanish at both ends, so the trapezoid
-    sums' Euler-Maclaurin error is of order (Ts / T)^4; with sin^2 the slope's term leaves
-    (pi^2 / 3) (Ts / T)^2, 0.13 % of the inertia over 50 samples, which biased m1 by 6 %."""
-    t_window = samples * sample_time
+def window_weights(samples: int) -> np.ndarray:
+    """The weight of each sample's equation in a window of ``samples`` samples: the mean of
+    phi = sin^4(pi s / T) over the sample (it and its first three derivatives vanish at both ends)."""
     x = np.pi * np.arange(samples + 1) / samples
-    phi = np.sin(x) ** 4
-    slope = 4 * np.pi / t_window * np.sin(x) ** 3 * np.cos(x)
-    antiderivative = t_window / np.pi * (3 * x / 8 - np.sin(2 * x) / 4 + np.sin(4 * x) / 32)
-    return phi, slope, np.diff(antiderivative)
+    antiderivative = (3 * x / 8 - np.sin(2 * x) / 4 + np.sin(4 * x) / 32) / np.pi * samples
+    return np.diff(antiderivative)
 
 
 def velocity_noise(qdot: np.ndarray) -> np.ndarray:
@@ -156,6 +156,7 @@ class Equations:
     rows: list[np.ndarray] = field(default_factory=list)
     rhs: list[np.ndarray] = field(default_factory=list)
     joint: list[np.ndarray] = field(default_factory=list)
+    source: list[np.ndarray] = field(default_factory=list)  # the pass (0, 1, ... as added) of each row
     passes: int = 0
 
     @classmethod
@@ -168,34 +169,45 @@ class Equations:
 
     def add(self, arm: IdentifiableArm, measured: MeasuredPass, window: float = WINDOW) -> None:
         """The equations of one pass, in windows of ``window`` s (at least MIN_WINDOW_SAMPLES)."""
-        q, v, tau, ts = (np.asarray(measured.q, float), np.asarray(measured.qdot, float),
-                         np.asarray(measured.tau, float), measured.sample_time)
+        q, tau, ts = np.asarray(measured.q, float), np.asarray(measured.tau, float), measured.sample_time
         n, n_mass = self.n_axes, len(self.names) - 2 * self.n_axes
         samples = max(MIN_WINDOW_SAMPLES, int(round(window / ts)))
-        windows = (len(q) - 1) // samples
+        windows = (len(q) - 2) // samples  # over the N - 2 inner samples, each with its half-samples around
         if windows < 1:
             raise IdentificationError(f"identification: a pass of {len(q)} samples is shorter than one window "
-                                      f"({samples + 1} samples of {ts:g} s)")
-        used = windows * samples + 1
-        q, v, tau = q[:used], v[:used], tau[:used]
-        yp, yh = _mass_regressors(arm, q, v)
-        phi, slope, held = window_weights(samples, ts)
-        rest = np.maximum(REST_FACTOR * velocity_noise(v), 1e-9 * np.max(np.abs(v), axis=0) + 1e-12)
+                                      f"({samples + 2} samples of {ts:g} s)")
+        q, tau = q[: windows * samples + 2], tau[: windows * samples + 2]
+        q_mid, v_mid = 0.5 * (q[1:] + q[:-1]), np.diff(q, axis=0) / ts  # at the half-samples k + 1/2
+        yp, yh = _mass_regressors(arm, q_mid, v_mid)
+        # about sample k, over [k - 1/2, k + 1/2]: p_{k+1/2} - p_{k-1/2} - int h (trapezoid) per mass,
+        # q_{k+1/2} - q_{k-1/2} for b, and the held torque's exact integral (tau_{k-1} + tau_k) Ts / 2
+        mass = np.diff(yp, axis=0) - 0.5 * ts * (yh[1:] + yh[:-1])  # (N - 2, n, P_m)
+        travel = np.diff(q_mid, axis=0)
+        impulse = 0.5 * ts * (tau[:-2] + tau[1:-1])
+        weight = window_weights(samples)
+        rest = np.maximum(REST_FACTOR * velocity_noise(v_mid), 1e-9 * np.max(np.abs(v_mid), axis=0) + 1e-12)
+        # a joint slower than its velocity changes over a neighbouring sample may have stopped inside that
+        # sample and gone on the same way (held there by less than c), unseen by the samples
+        change = np.abs(np.diff(v_mid, axis=0))
+        reach = np.vstack([change[:1], np.maximum(change[1:], change[:-1]), change[-1:]])
+        slow = np.abs(v_mid) <= rest + reach
         for w in range(windows):
-            k = slice(w * samples, (w + 1) * samples + 1)
-            mass = -ts * (np.einsum("k,kjp->jp", slope, yp[k]) + np.einsum("k,kjp->jp", phi, yh[k]))  # (n, P_m)
-            viscous = -ts * (slope @ q[k])  # (n,)
-            sign = np.sign(v[k])
-            moving = (np.min(np.abs(v[k]), axis=0) > rest) & np.all(sign == sign[:1], axis=0)
-            torque = held @ tau[w * samples : (w + 1) * samples]  # (n,)
+            k = slice(w * samples, (w + 1) * samples)  # the window's samples; half-samples k .. k + samples
+            around = slice(w * samples, (w + 1) * samples + 1)
+            sign = np.sign(v_mid[around])
+            moving = ~np.any(slow[around], axis=0) & np.all(sign == sign[:1], axis=0)
+            rows_mass = np.einsum("k,kjp->jp", weight, mass[k])  # (n, P_m)
+            viscous = weight @ travel[k]
+            torque = weight @ impulse[k]
             for j in np.flatnonzero(moving):
                 row = np.zeros(len(self.names))
-                row[:n_mass] = mass[j]
+                row[:n_mass] = rows_mass[j]
                 row[n_mass + j] = viscous[j]
-                row[n_mass + n + j] = sign[0, j] * ts * phi.sum()
+                row[n_mass + n + j] = sign[0, j] * ts * weight.sum()
                 self.rows.append(row[None])
                 self.rhs.append(np.array([torque[j]]))
                 self.joint.append(np.array([j]))
+                self.source.append(np.array([self.passes]))
         self.passes += 1
 
 
@@ -242,9 +254,10 @@ def solve(equations: Equations, nominal: Sequence[float]) -> Fit:
     a = np.concatenate(equations.rows)
     b = np.concatenate(equations.rhs)
     joint = np.concatenate(equations.joint)
+    source = np.concatenate(equations.source)
     counts = np.bincount(joint, minlength=n)
     enough = counts >= MIN_JOINT_EQUATIONS
-    a, b, joint = a[enough[joint]], b[enough[joint]], joint[enough[joint]]
+    a, b, joint, source = a[enough[joint]], b[enough[joint]], joint[enough[joint]], source[enough[joint]]
     nominal = np.asarray(nominal, float)
     free = _identifiable(a) if len(b) else np.zeros(p, bool)
     if len(b) < max(2 * int(free.sum()), 1):
@@ -252,18 +265,33 @@ def solve(equations: Equations, nominal: Sequence[float]) -> Fit:
                                   f"joints (a joint's count only from {MIN_JOINT_EQUATIONS}, and twice the "
                                   f"{int(free.sum()) or p} parameters in all): longer or more passes, or more motion")
     rhs = b - a[:, ~free] @ nominal[~free]
-    weight = np.ones(n)
-    for _ in range(2):  # the second round weights each joint's rows by the inverse of its residual variance
-        theta, residual, covariance = _weighted(a[:, free], rhs, np.sqrt(weight[joint]))
-        variance = np.array([np.mean(residual[joint == j] ** 2) if np.any(joint == j) else np.nan for j in range(n)])
-        floor = 1e-12 * np.nanmax(variance) + 1e-300  # a joint fitted exactly must not outweigh the rest 1e12-fold
-        weight = 1.0 / np.maximum(np.nan_to_num(variance, nan=1.0), floor)
+    weight = np.ones(len(b))
+    for _ in range(2):  # the second round weights the rows by the inverse of their group's residual variance
+        theta, residual, covariance = _weighted(a[:, free], rhs, np.sqrt(weight))
+        weight = 1.0 / _group_variance(residual, joint, source)
     values, errors = np.full(p, np.nan), np.full(p, np.nan)
     values[free], errors[free] = theta, np.sqrt(np.diag(covariance))
     per_joint = tuple(int(np.sum(joint == j)) for j in range(n))
     rms = tuple(float(np.sqrt(np.mean(residual[joint == j] ** 2))) if per_joint[j] else float("nan")
                 for j in range(n))
     return Fit(equations.names, values, errors, len(b), per_joint, rms, equations.passes)
+
+
+def _group_variance(residual: np.ndarray, joint: np.ndarray, source: np.ndarray) -> np.ndarray:
+    """Each row's residual variance: its joint's in its pass where that pass gave the joint
+    MIN_JOINT_EQUATIONS rows, else its joint's over all passes. Per pass, so that a pass the
+    model explains less well (a force it lacks, such as the disturbance from pass 5) weighs less
+    than the others instead of pulling the fit; floored so that a group fitted exactly does not
+    outweigh the rest 1e12-fold."""
+    variance = np.empty(len(residual))
+    for j in np.unique(joint):
+        mine = joint == j
+        variance[mine] = np.mean(residual[mine] ** 2)
+        for i in np.unique(source[mine]):
+            group = mine & (source == i)
+            if np.sum(group) >= MIN_JOINT_EQUATIONS:
+                variance[group] = np.mean(residual[group] ** 2)
+    return np.maximum(variance, 1e-12 * np.max(variance) + 1e-300)
 
 
 def _identifiable(a: np.ndarray) -> np.ndarray:
