@@ -1,6 +1,7 @@
 """Identification targets (issue 22): the figures of docs/identification.md, in one run:
 
-    .venv/bin/python -m bench.identify_targets          # about 2 minutes here
+    .venv/bin/python -m bench.identify_targets          # both sections, about 6 minutes here
+    .venv/bin/python -m bench.identify_targets learning # one of them: fit, learning
 
 Each case runs two passes (0 and 1, before the disturbance's onset at pass 5) of the PD law from
 the model's inverse dynamics on an emulated plant whose masses are 0.8-1.3x and friction 1.5-2x
@@ -11,6 +12,10 @@ References: the paper's sinusoid and a rest-to-rest step (each joint steps and d
 the difference of the noisy positions. Target: masses within 3 %, friction within 10 %.
 Last: the fit from two passes with the disturbance on (passes 5 and 6), which the model lacks,
 and from those with passes 0 and 1 (each pass's equations weighted by how well the model fits them).
+
+Section ``learning``: noilc from the inverse dynamics with `[learning] model = "nominal"` and
+`"identified"` on plants lighter and heavier than the model (mass_scale uniform), per-pass max
+|e_j|: configs/sim.toml (1 ms, 16 passes) and configs/paper-10ms.toml (10 ms, 30 passes).
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one core, before numpy loads
     os.environ.setdefault(_var, "1")
 
+import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -28,6 +34,7 @@ from bench.learning_targets import CONFIGS, variant  # noqa: E402
 from railc_hil.app.assemble import make_arm, make_friction, make_law, make_reference, make_session  # noqa: E402  # noqa: E402
 from railc_hil.app.config import Config  # noqa: E402
 from railc_hil.app.identify import fit_model  # noqa: E402
+from railc_hil.app.refit import learning_hook, model_refit  # noqa: E402
 from railc_hil.model.identification import MeasuredPass, nominal_values  # noqa: E402
 
 # (mass scale, friction scale) of each plant: two by hand at the ends of the ranges, two drawn
@@ -98,7 +105,33 @@ def case(name: str, config: Config, masses, friction, passes=(0, 1)) -> np.ndarr
     return np.abs(err)
 
 
-def main() -> None:
+def learning() -> None:
+    """nominal against identified, per pass."""
+    shown = (0, 1, 2, 4, 5, 6, 8, 10, 12, 15, 20, 25, 29)
+    for base, passes, scales in (("sim.toml", 16, (0.7, 1.4)), ("paper-10ms.toml", 30, (0.7, 0.8, 1.4))):
+        for scale in scales:
+            rows = {}
+            for model in ("nominal", "identified"):
+                config = variant(CONFIGS / base, **{"learning.law": "noilc", "learning.initial": "inverse-dynamics",
+                                                    "learning.model": model, "output.plots": False,
+                                                    "plant.scenario.mass_scale": [scale] * 3})
+                reference = make_reference(config)
+                law = make_law(config, reference.n_samples, reference=reference)
+                hook = learning_hook(model_refit(config, reference), law, None)
+                started = time.perf_counter()
+                summaries = make_session(config, reference, law, on_learned=hook).run(passes)
+                rows[model] = [s.max_abs_error for s in summaries]
+                print(f"{base} mass_scale {scale} {model}: {len(summaries)} passes, "
+                      f"{summaries[-1].status}, {time.perf_counter() - started:.1f} s")
+            print(f"  {'pass':>4}  {'nominal':<30}  identified")
+            for i in shown:
+                if i < passes:
+                    cells = ["  ".join(f"{x:.2e}" if x is not None else "   -    " for x in rows[m][i])
+                             if i < len(rows[m]) else "" for m in ("nominal", "identified")]
+                    print(f"  {i:>4}  {cells[0]:<30}  {cells[1]}")
+
+
+def fits() -> None:
     worst: dict[tuple[str, ...], np.ndarray] = {}
     names: tuple[str, ...] = ()
     for base, rate in (("sim.toml", "1 ms"), ("paper-10ms.toml", "10 ms")):
@@ -124,5 +157,8 @@ def main() -> None:
         print(f"  {' '.join(key):<28} " + " ".join(f"{100 * e:9.3f}" for e in cells))
 
 
+SECTIONS = {"fit": fits, "learning": learning}
+
 if __name__ == "__main__":
-    main()
+    for section in sys.argv[1:] or SECTIONS:
+        SECTIONS[section]()

@@ -22,7 +22,14 @@ from railc_hil.control import trajectory
 from railc_hil.control.enhanced import EnhancedRailc
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LawState, LearningLaw, Railc
-from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, SolutionCache, cached_solve
+from railc_hil.control.noilc import (
+    CoulombCorrection,
+    NoIlc,
+    NoilcSettings,
+    NoilcSolution,
+    SolutionCache,
+    cached_solve,
+)
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.data.store import Store
 from railc_hil.hal import registry
@@ -36,7 +43,7 @@ from railc_hil.model.sampled import SampledArm, ServoArm
 from railc_hil.runtime.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.runtime.realtime import prepare_process
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
-from railc_hil.runtime.session import OnPass, OnStatus, Recorder, Rig, Session, SessionHooks
+from railc_hil.runtime.session import OnLearned, OnPass, OnStatus, Recorder, Rig, Session, SessionHooks
 
 LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc")
 
@@ -93,13 +100,23 @@ def make_model_loop(config: Config, reference: trajectory.Reference) -> SampledA
         raise ConfigError([f"learning.servo: {exc}"]) from exc
 
 
-def _make_noilc(config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference) -> NoIlc:
+def noilc_linearisation(config: Config, cache: SolutionCache | None, reference: trajectory.Reference
+                        ) -> tuple[NoilcSolution, CoulombCorrection | None]:
+    """noilc's solution along the reference for the config's model (solved, or from ``cache``),
+    and its Coulomb correction: at the start, and again for a model re-fitted between passes."""
     kp, kd, nc = tuple(config.gains.kp), tuple(config.gains.kd), config.learning.noilc
     loop = make_model_loop(config, reference)
     settings = NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu)
     solution = cached_solve(cache, loop, reference.q, reference.qdot, reference.qddot, kp, kd, settings)
     coulomb = CoulombCorrection(loop.coulomb, reference.qdot, nc.coulomb_width) if nc.coulomb_width > 0 else None
-    return NoIlc(n_samples, kp, kd, solution, nc.gamma, reference.sample_time, nc.velocity_cutoff, coulomb)
+    return solution, coulomb
+
+
+def _make_noilc(config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference) -> NoIlc:
+    nc = config.learning.noilc
+    solution, coulomb = noilc_linearisation(config, cache, reference)
+    return NoIlc(n_samples, tuple(config.gains.kp), tuple(config.gains.kd), solution, nc.gamma,
+                 reference.sample_time, nc.velocity_cutoff, coulomb)
 
 
 def _make_law(
@@ -241,6 +258,7 @@ def make_session(
     on_status: OnStatus | None = None,
     axes: AxisGroup | None = None,
     emulator: EmulatorControl | None | Literal["find"] = "find",
+    on_learned: OnLearned | None = None,
 ) -> Session:
     """A session of the configured rig around a law and a reference, recording into ``store``
     under ``run_id`` when both are given; ``on_sample`` and ``on_status`` are telemetry's hooks."""
@@ -248,7 +266,7 @@ def make_session(
         else None
     rig = make_rig(config, axes, emulator)
     check_command_mode(config, rig.axes)
-    return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive), recorder,
+    return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive, on_learned), recorder,
                    make_guard(config))
 
 

@@ -223,6 +223,9 @@ class LearningSection(Strict):
     initial: Literal["zero", "inverse-dynamics"] = "inverse-dynamics"
     # the loop the model-based parts (noilc, initial = "inverse-dynamics") model; the backend's must match
     command_mode: Literal["torque", "velocity"] = "torque"
+    # the model those parts use: [model] as written, or re-fitted to the passes between passes (its
+    # masses and friction, railc_hil/app/refit.py, docs/identification.md; torque mode only)
+    model: Literal["nominal", "identified"] = "nominal"
     alpha: Positive = 0.8
     gamma_p: list[NonNegative] = [0.0, 0.0, 0.0]  # Arimoto learning gains
     gamma_d: list[NonNegative] = [0.0, 0.0, 0.0]
@@ -391,6 +394,9 @@ class Config(Strict):
                 value = getattr(value, part, None)
             if value is not None and len(value) != n:
                 wrong.append(f"{'.'.join(path)}: expected {n} values (one per joint), got {len(value)}")
+        if self.learning.model == "identified" and self.learning.command_mode != "torque":
+            wrong.append("learning.model: 'identified' fits the arm to its torques, and in velocity mode "
+                         "(learning.command_mode) the drives' torque is not measured")
         if self.timing.sample_time >= self.timing.duration:
             wrong.append("timing.sample_time: must be smaller than timing.duration")
         s = self.safety

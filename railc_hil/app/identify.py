@@ -64,12 +64,17 @@ def velocity_mode(config: Config) -> str:
 
 def fitted_config(config: Config, fit: Fit) -> Config:
     """The config with the fitted masses and friction in [model] (the model's own value where a
-    parameter was not identified)."""
+    parameter was not identified), and as its mass_uncertainty the masses' three standard errors
+    (what the gain check then covers)."""
     arm, friction = fitted(make_arm(config), make_friction(config), fit)
     masses = {name: getattr(arm.params, name) for name in arm.identifiable}
+    known = [3 * fit.std_error(name) / fit.value(name) for name in arm.identifiable if math.isfinite(fit.value(name))]
+    spread = min(max(known, default=0.0), 0.5)
     section = config.model.friction.model_copy(update={"enabled": True, "viscous": list(friction.viscous),
                                                        "coulomb": list(friction.coulomb)})
-    return config.model_copy(update={"model": config.model.model_copy(update={**masses, "friction": section})})
+    model = config.model.model_copy(update={**masses, "friction": section,
+                                            "mass_uncertainty": (1.0 - spread, 1.0 + spread)})
+    return config.model_copy(update={"model": model})
 
 
 def _number(x: float) -> float | None:

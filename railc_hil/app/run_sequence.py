@@ -15,6 +15,7 @@ from pathlib import Path
 from railc_hil.app.assemble import create_backend, emulator_control, make_law, make_reference, make_session
 from railc_hil.app.config import Config
 from railc_hil.app.gain_check import UnstableGains, unstable
+from railc_hil.app.refit import learning_hook, model_refit
 from railc_hil.app.start_checks import check_reference, starting_state
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
@@ -27,7 +28,7 @@ from railc_hil.hal.axes import AxisGroup
 from railc_hil.hal.emulator import EmulatorControl
 from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
-from railc_hil.runtime.session import Session
+from railc_hil.runtime.session import OnLearned, Session
 from railc_hil.telemetry.publisher import Telemetry, TelemetryOff, start_telemetry
 
 log = logging.getLogger(__name__)
@@ -78,7 +79,9 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     reference = make_reference(config)
     check_reference(config, reference)
     from_file = read_profile(plan.profile, (reference.n_samples, reference.n_axes)) if plan.profile else None
-    refuse_unstable(config, reference, plan.allow_unstable)
+    refit = model_refit(config, reference, plan.resume)  # the model as fitted so far, if identified
+    model = refit.config if refit is not None else config  # what the start check and the law use
+    refuse_unstable(model, reference, plan.allow_unstable)
     axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
     emulator = emulator_control(config)
     if plan.allow_unstable and axes.emulator is None and emulator is None:
@@ -87,16 +90,18 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     if plan.prepare is not None:
         plan.prepare()
     with start_telemetry(config) as telemetry, Store(config.store.path) as store:
-        law = make_law(config, reference.n_samples, cache=store, reference=reference)  # noilc's gains cached
+        law = make_law(model, reference.n_samples, cache=store, reference=reference)  # noilc's gains cached
         start = store.last_completed(plan.resume) if plan.resume is not None else from_file
         if start is not None:
             source = f"run {plan.resume}" if plan.resume is not None else str(plan.profile)
-            law.load_state(starting_state(config, reference, start, source, plan.passes, plan.allow_unstable))
+            law.load_state(starting_state(model, reference, start, source, plan.passes, plan.allow_unstable))
+            if refit is not None:
+                refit.restart = False  # the law continues a profile: nothing to start again from
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text, resumed_from=plan.resume)
         try:
             session = _start(config, reference, law, store, run_id, telemetry, observer, axes, emulator,
-                             start is not None)
+                             start is not None, learning_hook(refit, law, store))
         except KeyboardInterrupt:
             store.set_run_status(run_id, RunStatus.INTERRUPTED, "stopped by SIGINT during start-up, no drive enabled")
             raise
@@ -122,7 +127,7 @@ def refuse_unstable(config: Config, reference: Reference, allow: bool) -> None:
 
 def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,
            telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup,
-           emulator: EmulatorControl | None, resumed: bool) -> Session:
+           emulator: EmulatorControl | None, resumed: bool, on_learned: OnLearned | None) -> Session:
     """The session of a recorded run, wired to the observer, telemetry and the bus capture,
     stopping on signals."""
     published = telemetry.session_hooks(run_id, law, reference.sample_time)
@@ -146,6 +151,6 @@ def _start(config: Config, reference: Reference, law: LearningLaw, store: Store,
 
     on_sample = combine(published.on_sample, observer.sample_hook(reference.sample_time))
     session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
-                           on_sample, on_status, axes=axes, emulator=emulator)
+                           on_sample, on_status, axes=axes, emulator=emulator, on_learned=on_learned)
     session.stop_on_signals()
     return session

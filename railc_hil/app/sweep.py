@@ -34,6 +34,7 @@ import numpy as np
 from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config, ConfigError, load_config
 from railc_hil.app.plotting import ensure_plots_dir
+from railc_hil.app.refit import learning_hook, model_refit
 from railc_hil.app.sweep_spec import SweepError, format_value, parse_assignment, scenario_config, scenarios, shown
 from railc_hil.control.trajectory import TrajectoryError
 from railc_hil.data.metrics import IterationSummary
@@ -115,7 +116,8 @@ def run_scenario(task: Task) -> ScenarioResult:
                                     np.array(law.feedforward))
         passes.append((summary, learned))
 
-    session = make_session(config, reference, law, on_pass=on_pass)
+    session = make_session(config, reference, law, on_pass=on_pass,
+                           on_learned=learning_hook(model_refit(config, reference), law, None))
     session.run(config.run.iterations)
     status, reason = session.outcome()
     return ScenarioResult(task.index, law.name, reference.n_axes, reference.sample_time, reference.n_samples,

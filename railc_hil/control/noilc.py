@@ -345,6 +345,13 @@ class NoIlc(LearningLaw):
         self.kernel = gaussian_kernel(velocity_cutoff, sample_time) if velocity_cutoff > 0 else None
         super().__init__(n_samples, kp, kd, FIXED)
 
+    def use_solution(self, solution: NoilcSolution, coulomb: CoulombCorrection | None) -> None:
+        """Learn from the next update on with another linearisation (a model re-fitted between
+        passes: railc_hil/app/refit.py) and its Coulomb correction."""
+        if solution.n_samples != self.solution.n_samples:
+            raise ValueError(f"noilc: solution has {solution.n_samples} samples, the pass {self.solution.n_samples}")
+        self.solution, self.coulomb = solution, coulomb
+
     def _next_profile(self, record: PassRecord) -> np.ndarray:
         e = record.e if self.kernel is None else zero_phase(record.e, self.kernel)
         edot = np.gradient(e, self.sample_time, axis=0)

@@ -61,6 +61,7 @@ MIN_WINDOW_SAMPLES = 8  # a window shorter than this is too coarse for its trape
 MIN_JOINT_EQUATIONS = 6  # a joint's equations below this are dropped: three per friction coefficient
 REST_FACTOR = 5.0  # a joint is taken to be at rest where |qdot| < this x its velocity noise
 LINEAR_TOLERANCE = 1e-8  # relative: an arm's declared parameters must enter its dynamics linearly
+LINEARITY_PROBES = 16  # samples the linearity is checked at
 
 
 class IdentificationError(ValueError):
@@ -108,21 +109,28 @@ def _momentum_terms(arm: IdentifiableArm, q: np.ndarray, v: np.ndarray) -> tuple
 
 
 def _mass_regressors(arm: IdentifiableArm, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, n, P) columns of p and h per identifiable parameter: the arm with that parameter
-    doubled less the arm itself, over the parameter (exact for a dynamics linear in it). Checked
-    on a few samples: the columns must add up to the arm's own terms."""
+    """(N, n, P) columns of p and h per identifiable parameter: the terms of the arm with that
+    parameter doubled less the arm's own, over the parameter, which for a dynamics linear in its
+    parameters (and free of a term without them) is the arm with that parameter alone at 1. The
+    arm's own terms are those columns times the parameters; checked on a few samples."""
     names = arm.identifiable
-    values = [float(getattr(arm.params, name)) for name in names]
-    base_p, base_h = _momentum_terms(arm, q, v)
+    values = np.array([float(getattr(arm.params, name)) for name in names])
+    probe = np.linspace(0, len(q) - 1, min(len(q), LINEARITY_PROBES)).astype(int)
+    base_p, base_h = _momentum_terms(arm, q[probe], v[probe])
     cols_p, cols_h = [], []
     for name, value in zip(names, values):
         p, h = _momentum_terms(arm.with_parameters(**{name: 2 * value}), q, v)
-        cols_p.append((p - base_p) / value)
-        cols_h.append((h - base_h) / value)
+        cols_p.append(p / value)
+        cols_h.append(h / value)
     yp, yh = np.stack(cols_p, axis=2), np.stack(cols_h, axis=2)
-    theta = np.asarray(values)
+    # p(2 theta_i) / theta_i = Y_i + p(theta) / theta_i: take the arm's own share out of every column
+    share_p, share_h = np.einsum("kjp,p->kj", yp, values), np.einsum("kjp,p->kj", yh, values)
+    total = 1.0 + len(names)  # sum_i theta_i (Y_i + p / theta_i) = p + P p
+    own_p, own_h = share_p / total, share_h / total
+    yp -= own_p[:, :, None] / values
+    yh -= own_h[:, :, None] / values
     scale = max(float(np.max(np.abs(base_p))), float(np.max(np.abs(base_h))), 1e-300)
-    off = max(float(np.max(np.abs(yp @ theta - base_p))), float(np.max(np.abs(yh @ theta - base_h))))
+    off = max(float(np.max(np.abs(own_p[probe] - base_p))), float(np.max(np.abs(own_h[probe] - base_h))))
     if off > LINEAR_TOLERANCE * scale:
         raise IdentificationError(f"identification: {type(arm).__name__}'s dynamics are not linear in "
                                   f"{', '.join(names)} (off by {off / scale:.2g} of their size)")
@@ -170,6 +178,8 @@ class Equations:
     def add(self, arm: IdentifiableArm, measured: MeasuredPass, window: float = WINDOW) -> None:
         """The equations of one pass, in windows of ``window`` s (at least MIN_WINDOW_SAMPLES)."""
         q, tau, ts = np.asarray(measured.q, float), np.asarray(measured.tau, float), measured.sample_time
+        if not (np.isfinite(q).all() and np.isfinite(tau).all()):
+            raise IdentificationError("identification: a pass with non-finite positions or torques")
         n, n_mass = self.n_axes, len(self.names) - 2 * self.n_axes
         samples = max(MIN_WINDOW_SAMPLES, int(round(window / ts)))
         windows = (len(q) - 2) // samples  # over the N - 2 inner samples, each with its half-samples around

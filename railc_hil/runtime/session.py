@@ -26,7 +26,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 
 from railc_hil.control.guard import DivergenceGuard
-from railc_hil.control.laws import LearningLaw
+from railc_hil.control.laws import LearningLaw, PassRecord
 from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary, summarize
 from railc_hil.data.signals import PassSignals
@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 EXIT_ABORTED = 3  # process status after a fault-aborted pass; the unit file has RestartPreventExitStatus=3
 OnPass = Callable[[IterationSummary, PassSignals | None], None]
 OnStatus = Callable[[LoopState, int, str | None], None]  # (state, iteration, reason) on each change
+OnLearned = Callable[[PassRecord], str | None]  # the completed pass the law learned from -> a note to log
 
 
 @dataclass
@@ -69,6 +70,7 @@ class SessionHooks:
     on_status: OnStatus | None = None
     on_sample: SampleHook | None = None
     keepalive: Callable[[], None] | None = None
+    on_learned: OnLearned | None = None  # after the law learned from a completed pass (a model re-fit)
 
 
 @dataclass
@@ -119,7 +121,7 @@ class Session:
         self.reset_gravity = rig.reset_gravity if rig.axes.command_mode is CommandMode.TORQUE else None
         self.on_pass = hooks.on_pass or (lambda summary, signals: None)
         self.on_status = hooks.on_status or (lambda state, iteration, reason: None)
-        self.on_sample, self.keepalive = hooks.on_sample, hooks.keepalive
+        self.on_sample, self.keepalive, self.on_learned = hooks.on_sample, hooks.keepalive, hooks.on_learned
         self.aborted: IterationSummary | None = None
         self._counted: dict[str, int] = {}  # bus counters when the last summary was made
         self.emulator = rig.emulator  # the side channel of an emulator behind the wire; else axes.emulator
@@ -217,7 +219,10 @@ class Session:
             return self._abort(i, kp, kd, f"bug: {type(exc).__name__}: {exc} (traceback in the log)", None,
                                reset_error, bug=exc)
         summary = self._summary(signals, i, kp, kd, reset_error)
-        law.end_pass(signals.record())
+        record = signals.record()
+        law.end_pass(record)
+        if self.on_learned is not None and (note := self.on_learned(record)) is not None:
+            log.info("pass %d: %s", i, note)
         if self.guard is not None:
             note = self.guard.after_pass(i, summary.rms_error, law, started)
             if note is not None:
