@@ -276,3 +276,10 @@ def test_identify_refuses_a_velocity_mode_run(tmp_path) -> None:
     assert done.stderr.splitlines() == ["error: run 1: backend 'dmc2610' commands velocity (learning.command_mode = "
                                         "'velocity'): the drives' torque is not measured, so there is nothing to fit "
                                         "it to"]
+
+
+def test_the_command_line_default_window_is_the_fits() -> None:
+    from railc_hil.app.cli import IDENTIFY_WINDOW
+    from railc_hil.model.identification import WINDOW
+
+    assert IDENTIFY_WINDOW == WINDOW
