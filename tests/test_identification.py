@@ -45,10 +45,11 @@ def sinusoid(duration: float, amplitude=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np
 
 
 def run_pass(arm, friction, q_d: np.ndarray, v_d: np.ndarray, kp=(200.0, 200.0, 200.0), kd=(30.0, 30.0, 30.0),
-             noise: float = 0.0, seed: int = 0) -> MeasuredPass:
+             noise: float = 0.0, seed: int = 0, ts: float = TS) -> MeasuredPass:
     """One pass of the emulator's plant under a PD on the reference plus the model's gravity,
-    the torque held over each sample; measured q with white noise, qdot then the backward
-    difference of the noisy q (as [plant.scenario] velocity_from_position does)."""
+    the torque held over each sample (integrated in 1 ms RK4 steps); measured q with white noise,
+    the PD's velocity then the backward difference of the noisy q (as [plant.scenario]
+    velocity_from_position does)."""
     plant = Plant(arm, friction, None)
     plant.set_state(tuple(q_d[0]), tuple(v_d[0]))
     rng = np.random.default_rng(seed)
@@ -57,11 +58,11 @@ def run_pass(arm, friction, q_d: np.ndarray, v_d: np.ndarray, kp=(200.0, 200.0, 
     for k in range(len(q_d)):
         q_true, v_true = np.array(plant.q), np.array(plant.qdot)
         q[k] = q_true + (rng.normal(0.0, noise, q_true.shape) if noise else 0.0)
-        v[k] = (q[k] - previous) / TS if noise and previous is not None else v_true
+        v[k] = (q[k] - previous) / ts if noise and previous is not None else v_true
         previous = q[k]
         tau[k] = np.asarray(kp) * (q_d[k] - q[k]) + np.asarray(kd) * (v_d[k] - v[k]) + MODEL.gravity(q_d[k])
-        plant.step(tuple(tau[k]), TS, 1)
-    return MeasuredPass(q, tau, TS)
+        plant.step(tuple(tau[k]), ts, max(1, round(ts / TS)))
+    return MeasuredPass(q, tau, ts)
 
 
 PAPER = sinusoid(2 * math.pi)

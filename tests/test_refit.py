@@ -15,9 +15,9 @@ from railc_hil.app.config import ConfigError, load_config, parse_config
 from railc_hil.app.refit import ModelRefit, learning_hook, model_refit
 from railc_hil.control.laws import PassRecord
 from railc_hil.report.table1 import PAPER
-from sim_backend.plant import Plant
 from tests.conftest import CONFIGS
 from tests.test_cli import railc
+from tests.test_identification import MODEL, MODEL_FRICTION, run_pass
 
 ROW = np.array(PAPER["railc"][15])  # the paper's RAILC row, 3.4e-5 / 1.3e-5 / 5.6e-5
 
@@ -59,67 +59,52 @@ def test_identified_converges_at_least_as_well_on_a_lighter_arm(tmp_path) -> Non
     assert np.all(fitted[5] <= 1.1 * nominal[5])
 
 
-def test_a_fit_that_does_not_move_leaves_the_law_alone() -> None:
-    config = load_config(CONFIGS / "sim.toml")
-    config = config.model_copy(update={"learning": config.learning.model_copy(update={
-        "law": "noilc", "initial": "inverse-dynamics", "model": "identified"})})
+def identified_noilc(base: str = "sim.toml", gains: str = "") -> tuple:
+    """(config, reference, law, refit, hook) of an identified noilc run of a shipped config."""
+    config = parse_config(f'extends = "{CONFIGS / base}"\n{gains}[learning]\nlaw = "noilc"\n'
+                          'initial = "inverse-dynamics"\nmodel = "identified"\n', "c.toml", Path("/"))
     reference = make_reference(config)
     law = make_law(config, reference.n_samples, reference=reference)
     refit = model_refit(config, reference)
-    hook = learning_hook(refit, law, None)
+    return config, reference, law, refit, learning_hook(refit, law, None)
+
+
+def simulated_record(reference, mass_scale, kp=(200.0, 200.0, 200.0), kd=(30.0, 30.0, 30.0)) -> PassRecord:
+    """One pass of the emulator's plant (the de-icing arm, masses scaled, eq. (29)'s friction) as
+    the law would get it (what the re-fit reads: q and the torque)."""
+    measured = run_pass(MODEL.with_masses_scaled(mass_scale), MODEL_FRICTION, reference.q, reference.qdot, kp, kd,
+                        ts=reference.sample_time)
+    e = reference.q - measured.q
+    return PassRecord(e, np.gradient(e, reference.sample_time, axis=0), measured.tau, measured.tau, measured.q)
+
+
+def test_a_fit_that_does_not_move_leaves_the_law_alone() -> None:
+    config, reference, law, refit, hook = identified_noilc()
     solution = law.solution
-    record = simulated_record(config, reference, mass_scale=(1.0, 1.0, 1.0))
-    assert hook(record) is None  # the nominal arm fitted: nothing moved
+    assert hook(simulated_record(reference, (1.0, 1.0, 1.0))) is None  # the nominal arm fitted: nothing moved
     assert law.solution is solution and refit.config is config
 
 
-def simulated_record(config, reference, mass_scale, kp=(200.0, 200.0, 200.0), kd=(30.0, 30.0, 30.0)) -> PassRecord:
-    """One pass of the emulator's plant (masses scaled, the model's friction) under a PD plus the
-    model's gravity, as the law would get it."""
-    from railc_hil.app.assemble import make_arm, make_friction
-
-    model = make_arm(config)
-    plant = Plant(model.with_masses_scaled(mass_scale), make_friction(config), None)
-    plant.set_state(tuple(reference.q[0]), tuple(reference.qdot[0]))
-    q, v, tau = (np.empty_like(reference.q) for _ in range(3))
-    for k in range(reference.n_samples):
-        q[k], v[k] = plant.q, plant.qdot
-        tau[k] = np.asarray(kp) * (reference.q[k] - q[k]) + np.asarray(kd) * (reference.qdot[k] - v[k]) + \
-            model.gravity(reference.q[k])
-        plant.step(tuple(tau[k]), reference.sample_time, 10)  # 1 ms RK4 steps at 10 ms too (docs/gain-bound.md)
-    e = reference.q - q
-    return PassRecord(e, reference.qdot - v, tau, tau, q, v)
-
-
 def test_a_moved_fit_relinearises_and_restarts_from_its_inverse_dynamics() -> None:
-    config = load_config(CONFIGS / "sim.toml")
-    config = config.model_copy(update={"learning": config.learning.model_copy(update={
-        "law": "noilc", "initial": "inverse-dynamics", "model": "identified"})})
-    reference = make_reference(config)
-    law = make_law(config, reference.n_samples, reference=reference)
-    refit = model_refit(config, reference)
-    hook = learning_hook(refit, law, None)
+    config, reference, law, refit, hook = identified_noilc()
     before = law.solution
-    note = hook(simulated_record(config, reference, (0.8, 1.3, 1.1)))
+    note = hook(simulated_record(reference, (0.8, 1.3, 1.1)))
     assert note is not None and "noilc re-linearised" in note and "the next pass from its inverse dynamics" in note
     assert law.solution is not before and not np.allclose(law.solution.k, before.k)
     assert refit.config.model.m2 == pytest.approx(2.6, rel=1e-3)
     start = make_model_loop(refit.config, reference).feedforward(reference.q, reference.qdot, reference.qddot)
     np.testing.assert_array_equal(law.feedforward, start)
-    again = hook(simulated_record(config, reference, (0.8, 1.3, 1.1)))
+    again = hook(simulated_record(reference, (0.8, 1.3, 1.1)))
     assert again is None  # the same arm again: the fit stays where it is
 
 
 def test_the_arm_as_fitted_is_checked_against_the_gains(caplog) -> None:
     """Gains stable over the model's box [0.7, 1.4] but not for an arm at half its masses: when the
     fit finds such an arm, the gain check at the fit says so."""
-    config = parse_config(f'extends = "{CONFIGS / "paper-10ms.toml"}"\n[gains]\nkp = [15.0, 6.0, 9.0]\n'
-                          'kd = [15.0, 6.0, 9.0]\n[learning]\nmodel = "identified"\n', "c.toml", Path("/"))
-    reference = make_reference(config)
-    law = make_law(config, reference.n_samples, reference=reference)
-    hook = learning_hook(model_refit(config, reference), law, None)
+    _, reference, _, _, hook = identified_noilc("paper-10ms.toml", "[gains]\nkp = [15.0, 6.0, 9.0]\n"
+                                                                   "kd = [15.0, 6.0, 9.0]\n")
     with caplog.at_level(logging.WARNING, logger="railc_hil.app.refit"):
-        hook(simulated_record(config, reference, (0.5, 0.5, 0.5), kp=(10.0, 4.0, 6.0), kd=(10.0, 4.0, 6.0)))
+        hook(simulated_record(reference, (0.5, 0.5, 0.5), kp=(10.0, 4.0, 6.0), kd=(10.0, 4.0, 6.0)))
     (line,) = [r.getMessage() for r in caplog.records]
     assert line.startswith("the arm as fitted: gains Kp = [15.0, 6.0, 9.0], Kd = [15.0, 6.0, 9.0] make the sampled "
                            "loop unstable")
