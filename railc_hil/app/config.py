@@ -63,7 +63,26 @@ class FrictionSection(Strict):
     coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
 
 
-class DeicingArmModel(Strict):
+class ArmModelSection(Strict):
+    """What every [model] has beside its arm's own parameters: how far the real arm's masses may
+    be from the model's. The gain checks (`gain-bound`, `run`, `daemon`) hold the sampled loop
+    stable with every mass independently scaled within [lo, hi] (docs/gain-bound.md)."""
+
+    mass_uncertainty: tuple[Positive, Positive] = (0.7, 1.4)
+
+    @model_validator(mode="after")
+    def _box_holds_the_model(self) -> ArmModelSection:
+        lo, hi = self.mass_uncertainty
+        if not lo <= 1.0 <= hi:
+            raise ValueError(f"mass_uncertainty: [lo, hi] must hold the model's own masses (lo <= 1 <= hi), "
+                             f"got [{lo:g}, {hi:g}]")
+        return self
+
+
+ARM_SECTION_KEYS = {"kind", "friction", "mass_uncertainty"}  # [model] keys that are not the arm's parameters
+
+
+class DeicingArmModel(ArmModelSection):
     """The de-icing robot's R-R-P arm (railc_hil/model/deicing_arm.py); the paper's section IV values."""
 
     kind: Literal["deicing-arm"] = "deicing-arm"
@@ -76,7 +95,7 @@ class DeicingArmModel(Strict):
     friction: FrictionSection = FrictionSection()
 
 
-class PlanarArmModel(Strict):
+class PlanarArmModel(ArmModelSection):
     """A planar two-link R-R arm in the vertical plane (railc_hil/model/planar_arm.py)."""
 
     kind: Literal["planar-2link"]
@@ -278,6 +297,9 @@ class LearningSection(Strict):
     initial: Literal["zero", "inverse-dynamics"] = "inverse-dynamics"
     # the loop the model-based parts (noilc, initial = "inverse-dynamics") model; the backend's must match
     command_mode: Literal["torque", "velocity"] = "torque"
+    # the model those parts use: [model] as written, or re-fitted to the passes between passes (its
+    # masses and friction, railc_hil/app/refit.py, docs/identification.md; torque mode only)
+    model: Literal["nominal", "identified"] = "nominal"
     alpha: Positive = 0.8
     gamma_p: list[NonNegative] = [0.0, 0.0, 0.0]  # Arimoto learning gains
     gamma_d: list[NonNegative] = [0.0, 0.0, 0.0]
@@ -460,6 +482,9 @@ class Config(Strict):
         for path, item, name, value in _item_fields(self):
             if len(value) != n:
                 wrong.append(f"{'.'.join(path)}.{item}.{name}: expected {n} values (one per joint), got {len(value)}")
+        if self.learning.model == "identified" and self.learning.command_mode != "torque":
+            wrong.append("learning.model: 'identified' fits the arm to its torques, and in velocity mode "
+                         "(learning.command_mode) the drives' torque is not measured")
         if self.timing.sample_time >= self.timing.duration:
             wrong.append("timing.sample_time: must be smaller than timing.duration")
         s = self.safety
