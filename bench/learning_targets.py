@@ -9,8 +9,8 @@ divergence guard on, which the soak needs, elsewhere off to show the law alone):
   sim       1 kHz configs/sim.toml: noilc (100 passes) beside railc and railc-q (30): per-pass
             max |e_j|, the paper's row by pass 12 and held through 99, every joint <= 5e-6 by 30
   start     pass 0 of each law from H^0 = 0 and from the inverse dynamics, at 1 ms and 10 ms
-  coulomb   what the Coulomb handling buys: correction off / on, a smoothed sign in the
-            linearisation instead, and the plant without Coulomb friction for scale
+  coulomb   what the Coulomb handling buys: correction off / on, and the plant without Coulomb
+            friction for scale
   paper10   10 ms configs/paper-10ms.toml: the paper's row by pass 20
   mismatch  plant mass_scale corners of [0.7, 1.4]^3 against nominal, and beyond (guard)
   dmc2610   velocity mode on the emulated DMC2610 (1 kHz), in encoder counts
@@ -35,13 +35,11 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from railc_hil.app.assemble import make_law, make_model_loop, make_reference, make_session  # noqa: E402
+from railc_hil.app.assemble import make_law, make_reference, make_session  # noqa: E402
 from railc_hil.app.config import Config, effective_toml, load_config  # noqa: E402
-from railc_hil.control.laws import LawState, PassRecord  # noqa: E402
-from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, Problem  # noqa: E402
+from railc_hil.control.laws import PassRecord  # noqa: E402
 from railc_hil.data.metrics import IterationSummary  # noqa: E402
 from railc_hil.data.store import Store  # noqa: E402
-from railc_hil.model.sampled import SampledArm  # noqa: E402
 from railc_hil.report.table1 import PAPER  # noqa: E402
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -144,34 +142,16 @@ def section_start() -> None:
               f"ratio {fmt(rows[0] / rows[1], '7.0f')}")
 
 
-def noilc_by_hand(config: Config, sign_width: float, coulomb_width: float) -> NoIlc:
-    """A noilc whose linearisation uses a smoothed Coulomb sign (not a config setting: measured
-    here, and worse), with or without the correction."""
-    ref = make_reference(config)
-    nc = config.learning.noilc
-    arm = make_model_loop(config, ref)
-    loop = SampledArm(arm.model, arm.friction, arm.sample_time, arm.substeps, sign_width)
-    solution = Problem(loop, ref.q, ref.qdot, ref.qddot, config.gains.kp, config.gains.kd,
-                       NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu)).solve()
-    coulomb = CoulombCorrection(loop.coulomb, ref.qdot, coulomb_width) if coulomb_width > 0 else None
-    law = NoIlc(ref.n_samples, tuple(config.gains.kp), tuple(config.gains.kd), solution, nc.gamma, ref.sample_time,
-                nc.velocity_cutoff, coulomb)
-    law.load_state(LawState(0, law.kp, law.kd, loop.feedforward(ref.q, ref.qdot, ref.qddot)))
-    return law
-
-
 def section_coulomb() -> None:
     base = variant(CONFIGS / "sim.toml", **NOILC)
     print("== Coulomb friction, 1 kHz configs/sim.toml, noilc, 30 passes (q2's reversals are what is hard)")
     runs = {
         "corrected": run(base, 30),
         "uncorrected": run(variant(base, **{"learning.noilc.coulomb_width": 0.0}), 30),
-        "tanh 0.003": run(base, 30, noilc_by_hand(base, 0.003, 0.0)),
-        "tanh 0.01": run(base, 30, noilc_by_hand(base, 0.01, 0.0)),
         "no Coulomb": run(variant(base, **{"model.friction.coulomb": [0.0, 0.0, 0.0]}), 30),
     }
     print("  corrected: the default (the pass's own Coulomb pattern taken out of its error through the linear loop);"
-          "\n  uncorrected: coulomb_width = 0; tanh w: a smoothed sign in the linearisation, no correction;"
+          "\n  uncorrected: coulomb_width = 0;"
           "\n  no Coulomb: plant and model without it, for scale")
     per_pass(runs, [5, 6, 7, 8, 10, 12, 15, 20, 29])
     for label, s in runs.items():

@@ -284,3 +284,17 @@ def test_the_command_line_default_window_is_the_fits() -> None:
     from railc_hil.model.identification import WINDOW
 
     assert IDENTIFY_WINDOW == WINDOW
+
+
+def test_a_fitted_mass_below_zero_never_reaches_the_model() -> None:
+    """m1 barely excited (q1 at 10 ms on a rest-to-rest task fitted -0.069 kg within its standard
+    error): the model keeps its own m1 and takes the rest of the fit."""
+    from railc_hil.model.identification import Fit, fitted, nominal_values, usable
+
+    values = nominal_values(MODEL, MODEL_FRICTION)
+    values[0], values[1] = -0.069, 1.1 * values[1]
+    fit = Fit(("m1", "m2", "m3", "b1", "b2", "b3", "c1", "c2", "c3"), values, np.full(9, 0.1), 100,
+              (40, 30, 30), (0.0, 0.0, 0.0), 2)
+    assert usable(MODEL, fit).tolist() == [False] + [True] * 8
+    arm, _ = fitted(MODEL, MODEL_FRICTION, fit)
+    assert arm.params.m1 == MODEL.params.m1 and arm.params.m2 == pytest.approx(values[1])

@@ -133,3 +133,19 @@ def test_resuming_an_identified_run_checks_the_gains_at_the_fit(tmp_path) -> Non
     nominal = overlay(tmp_path, text.replace('model = "identified"', 'model = "nominal"'), "paper-10ms.toml", "n.toml")
     again = railc("run", "--config", str(nominal), "--iterations", "6", "-q", "--resume", "2", cwd=tmp_path)
     assert again.returncode == 2 and "make the sampled loop unstable" in again.stderr
+
+
+def test_a_model_update_that_fails_leaves_the_run_going(caplog) -> None:
+    """An on_learned hook (the re-fit) that raises is logged and the model in use stays; the
+    passes that ran are the run's as ever."""
+    config = parse_config(f'extends = "{CONFIGS / "sim.toml"}"\n[timing]\nduration = 0.5\n', "c.toml", Path("/"))
+    reference = make_reference(config)
+    law = make_law(config, reference.n_samples, reference=reference)
+
+    def failing(record: PassRecord) -> str | None:
+        raise ValueError("arm parameter m1 must be a positive finite number, got -0.069")
+
+    with caplog.at_level(logging.INFO, logger="railc_hil.runtime.session"):
+        summaries = make_session(config, reference, law, on_learned=failing).run(3)
+    assert [s.status for s in summaries] == ["completed"] * 3
+    assert sum("model update failed (ValueError: arm parameter m1" in r.getMessage() for r in caplog.records) == 3

@@ -10,7 +10,7 @@ import pytest
 
 from railc_hil.control import trajectory
 from railc_hil.model import ArmParameters, DeicingArm, ViscousCoulombFriction
-from railc_hil.model.sampled import SampledArm, ServoArm, smooth_sign
+from railc_hil.model.sampled import SampledArm, ServoArm
 from sim_backend.plant import Plant
 
 ARM = DeicingArm()
@@ -62,7 +62,7 @@ def test_inverse_dynamics_is_undone_by_the_forward_model() -> None:
     ref = rest_start(1e-3)
     model = SampledArm(ARM, FRICTION, 1e-3)
     tau = model.inverse_dynamics(ref.q, ref.qdot, ref.qddot)
-    net = (tau - model.friction_force(ref.qdot, sign_width=0.0))[1:]  # sample 0: the next test
+    net = (tau - model.friction_force(ref.qdot))[1:]  # sample 0: the next test
     np.testing.assert_allclose(ARM.accelerations(ref.q[1:], ref.qdot[1:], net), ref.qddot[1:], atol=1e-10)
     assert np.max(np.abs(tau[:, 2] - ARM.params.m3 * ARM.params.g)) > 1  # more than gravity: it moves
 
@@ -119,11 +119,10 @@ def test_servo_refuses_a_drive_period_that_does_not_divide_the_sample() -> None:
         ServoArm(SampledArm(ARM, FRICTION, 1e-3), 100.0, 0.7, 3e-4)
 
 
-def test_smooth_sign() -> None:
-    v = np.array([-1.0, -1e-9, 0.0, 1e-9, 1.0])
-    assert smooth_sign(v, 0.0).tolist() == [-1.0, -1.0, 0.0, 1.0, 1.0]
-    s = smooth_sign(v, 0.01)
-    assert s[2] == 0 and abs(s[0] + 1) < 1e-12 and 0 < s[3] < 1e-6
+def test_the_models_coulomb_sign_is_zero_at_rest() -> None:
+    v = np.array([[-1.0, -1e-9, 0.0]])
+    force = SampledArm(ARM, ViscousCoulombFriction(viscous=(0.0, 0.0, 0.0), coulomb=(2.0, 2.0, 2.0)), 1e-3)
+    assert force.friction_force(v).tolist() == [[-2.0, -2.0, 0.0]]
 
 
 def test_identity_names_what_the_step_depends_on() -> None:

@@ -33,7 +33,15 @@ from railc_hil.control.laws import LawState, LearningLaw, PassRecord
 from railc_hil.control.noilc import NoIlc, SolutionCache
 from railc_hil.control.trajectory import Reference
 from railc_hil.data.store import Store
-from railc_hil.model.identification import Equations, Fit, IdentificationError, MeasuredPass, nominal_values, solve
+from railc_hil.model.identification import (
+    Equations,
+    Fit,
+    IdentificationError,
+    MeasuredPass,
+    nominal_values,
+    solve,
+    usable,
+)
 from railc_hil.runtime.session import OnLearned
 
 log = logging.getLogger(__name__)
@@ -101,14 +109,14 @@ class ModelRefit:
             log.info("no model fit yet: %s", exc)
             return False
         self.fit = fit
-        ok = fit.identified
+        ok = usable(self.arm, fit)
         change = np.abs(fit.values[ok] - self.in_use[ok])
         return bool(np.any((change > MOVE * np.abs(self.in_use[ok])) & (change > SIGNIFICANT * fit.std_errors[ok])))
 
     def _adopt(self) -> None:
         assert self.fit is not None
         self.config = fitted_config(self.nominal, self.fit)
-        self.in_use = np.where(self.fit.identified, self.fit.values, self.in_use)
+        self.in_use = np.where(usable(self.arm, self.fit), self.fit.values, self.in_use)
 
     def _describe(self) -> str:
         assert self.fit is not None

@@ -334,10 +334,19 @@ def _weighted(a: np.ndarray, b: np.ndarray, sw: np.ndarray) -> tuple[np.ndarray,
     return theta, residual, sigma2 * np.linalg.inv(unit.T @ unit) / np.outer(norms, norms)
 
 
+def usable(arm: IdentifiableArm, fit: Fit) -> np.ndarray:
+    """The parameters a model can take from the fit: identified, and a mass above zero (a joint
+    the passes barely move, such as q1 at 10 ms on a rest-to-rest task, can fit a negative one
+    within its standard error; measured m1 = -0.069 kg)."""
+    physical = np.ones(len(fit.values), bool)
+    physical[: len(arm.identifiable)] = fit.values[: len(arm.identifiable)] > 0
+    return fit.identified & physical
+
+
 def fitted(arm: IdentifiableArm, friction: ViscousCoulombFriction | None, fit: Fit
            ) -> tuple[IdentifiableArm, ViscousCoulombFriction]:
-    """The arm and friction with the fitted values, the model's where a parameter was not identified."""
-    values = np.where(fit.identified, fit.values, nominal_values(arm, friction))
+    """The arm and friction with the fitted values, the model's where a parameter is not usable."""
+    values = np.where(usable(arm, fit), fit.values, nominal_values(arm, friction))
     n, m = arm.n, len(arm.identifiable)
     masses = {name: float(x) for name, x in zip(arm.identifiable, values[:m])}
     viscous = tuple(max(0.0, float(x)) for x in values[m : m + n])

@@ -11,8 +11,7 @@ along a reference (the feed-forward a perfect model would need). Two loops exist
   drive integrates into its position reference and tracks with PD on the joint.
 
 It is the controller's model, built from the configured nominal arm and friction, never the
-emulator's plant: a real robot has only its model. Friction's Coulomb term may be smoothed
-(``sign_width``) for the linearisation, where the exact sign has no useful derivative.
+emulator's plant: a real robot has only its model.
 
 For the linearisation the step can also run in a fixed ``FrictionRegime``: the Coulomb sign at
 every RK4 stage taken from an operating point and held there, and joints that the operating
@@ -32,13 +31,6 @@ import numpy as np
 
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator
-
-
-def smooth_sign(v: np.ndarray, width: float) -> np.ndarray:
-    """sgn(v) with sgn(0) = 0 for width 0 (eq. (29) for a moving joint; the model does not hold a
-    joint at rest as the emulator does), else tanh(v / width): a sign that a finite difference
-    can differentiate, with slope 1/width through zero."""
-    return np.sign(v) if width == 0 else np.tanh(v / width)
 
 
 @dataclass(frozen=True)
@@ -89,12 +81,11 @@ class SampledArm:
         friction: ViscousCoulombFriction | None,
         sample_time: float,
         substeps: int = 1,
-        sign_width: float = 0.0,
     ) -> None:
-        if not (sample_time > 0 and substeps >= 1 and sign_width >= 0):
-            raise ValueError("sampled model: need sample_time > 0, substeps >= 1, sign_width >= 0")
+        if not (sample_time > 0 and substeps >= 1):
+            raise ValueError("sampled model: need sample_time > 0 and substeps >= 1")
         self.model, self.friction = model, friction
-        self.sample_time, self.substeps, self.sign_width = sample_time, substeps, sign_width
+        self.sample_time, self.substeps = sample_time, substeps
         self.n_axes = model.n
         self.n_state = 2 * model.n
         n = model.n
@@ -103,9 +94,10 @@ class SampledArm:
 
     # -- dynamics ----------------------------------------------------------------------------
 
-    def friction_force(self, qdot: np.ndarray, sign_width: float | None = None) -> np.ndarray:
-        width = self.sign_width if sign_width is None else sign_width
-        return self._viscous * qdot + self._coulomb * smooth_sign(qdot, width)
+    def friction_force(self, qdot: np.ndarray) -> np.ndarray:
+        """Eq. (29) with sgn(0) = 0: the model does not hold a joint at rest as the emulator does
+        (a held joint is the friction regime's, not the force's)."""
+        return self._viscous * qdot + self._coulomb * np.sign(qdot)
 
     def _free_accelerations(self, q: np.ndarray, qdot: np.ndarray, force: np.ndarray) -> np.ndarray:
         batch = getattr(self.model, "accelerations", None)
@@ -217,7 +209,7 @@ class SampledArm:
         if not still.any():
             return still
         zero = np.where(still, 0.0, v)
-        _, lam = self.holding(q, zero, w - self.friction_force(zero, 0.0), still)
+        _, lam = self.holding(q, zero, w - self.friction_force(zero), still)
         return still & (np.abs(lam) <= self._coulomb)
 
     def stage_signs(self, seen: list[np.ndarray], next_velocity: np.ndarray, held: np.ndarray) -> np.ndarray:
@@ -288,7 +280,6 @@ class SampledArm:
             "coulomb": self._coulomb.tolist(),
             "sample_time": self.sample_time,
             "substeps": self.substeps,
-            "sign_width": self.sign_width,
         }
 
 

@@ -261,8 +261,13 @@ class Session:
             what = "" if gain is None else f", {self.law.gain_name} {started.learning_gain:.3g} -> {gain:.3g}"
             return f"learning update failed ({exc}); the next pass runs this pass's profile again{what}"
         self._failed_updates = 0
-        if self.on_learned is not None and (note := self.on_learned(record)) is not None:
-            log.info("pass %d: %s", started.iteration, note)
+        if self.on_learned is not None:
+            try:
+                note = self.on_learned(record)
+            except (ValueError, ArithmeticError) as exc:  # a re-fit that failed: the model in use stays
+                note = f"model update failed ({type(exc).__name__}: {exc}); the model in use stays"
+            if note is not None:
+                log.info("pass %d: %s", started.iteration, note)
         return None
 
     def _reset(self) -> list[float]:
