@@ -121,7 +121,7 @@ def section_recovery(passes: int, workers: int) -> None:
     passes = max(passes, CHANGE_PASS + 15)
     step = {"plant.disturbance.terms": [{"kind": "step", "start_iteration": CHANGE_PASS, "amplitude": [2.0, 2.0, 2.0],
                                          "time": 2.0}]}
-    print(f"== 1 ms recovery, configs/sim.toml with noilc, guard on; target back at the row within 4 passes")
+    print("== 1 ms recovery, configs/sim.toml with noilc, guard on; target back at the row within 4 passes")
     noilc = (("learning.law", "noilc"), ("learning.initial", "inverse-dynamics"), ("learning.guard.enabled", True))
     cases = [Case("sim.toml, 5 sin 5t from pass 5", "sim.toml", noilc, CHANGE_PASS),
              Case(f"sim.toml, + a 2 N·m step from pass {CHANGE_PASS}", "sim.toml",
