@@ -12,15 +12,16 @@ import re
 import typing
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import Field, create_model
+from pydantic import Field, create_model, model_validator
 
-from railc_hil.app.config_types import FrictionSection, NonNegative, Strict
+from railc_hil.app.config_types import FrictionSection, NonNegative, Positive, Strict
 from railc_hil.hal.registry import installed
 from railc_hil.model.arm_spec import ArmSpec
 from railc_hil.model.manipulator import Manipulator
 
 GROUP = "railc_hil.models"
 DEFAULT = "deicing-arm"  # the [model] kind of a config that names none: the paper's robot
+ARM_SECTION_KEYS = {"kind", "friction", "mass_uncertainty"}  # [model] keys that are not the arm's parameters
 
 
 def arm_specs() -> dict[str, ArmSpec]:
@@ -32,15 +33,27 @@ def arm_specs() -> dict[str, ArmSpec]:
 
 
 class ArmSection(Strict):
-    """The base of each model's [model] table."""
+    """The base of each model's [model] table: its kind, its friction and how far the real arm's
+    masses may be from the model's. The gain checks (`gain-bound`, `run`, `daemon`) hold the
+    sampled loop stable with every mass independently scaled within ``mass_uncertainty`` = [lo,
+    hi] (docs/gain-bound.md)."""
 
     spec: ClassVar[ArmSpec]
     kind: str
     friction: FrictionSection
+    mass_uncertainty: tuple[Positive, Positive] = (0.7, 1.4)
+
+    @model_validator(mode="after")
+    def _box_holds_the_model(self) -> ArmSection:
+        lo, hi = self.mass_uncertainty
+        if not lo <= 1.0 <= hi:
+            raise ValueError(f"mass_uncertainty: [lo, hi] must hold the model's own masses (lo <= 1 <= hi), "
+                             f"got [{lo:g}, {hi:g}]")
+        return self
 
     def parameters(self) -> dict[str, float]:
         """The arm's parameters, by the parameter dataclass's field names."""
-        return self.model_dump(exclude={"kind", "friction"})
+        return self.model_dump(exclude=ARM_SECTION_KEYS)
 
     def arm(self) -> Manipulator:
         """The dynamics of this arm."""

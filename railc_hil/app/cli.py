@@ -19,10 +19,10 @@ from railc_hil.app.exit_codes import ExitCode
 if TYPE_CHECKING:
     from railc_hil.app.config import Config
     from railc_hil.app.run_table import RunOutcome
-    from railc_hil.control.trajectory import Reference
     from railc_hil.report.run_plots import PlotSpec
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
+IDENTIFY_WINDOW = 0.2  # s, railc_hil.model.identification.WINDOW (the parser imports no NumPy to read it)
 EXIT_UNSTABLE, EXIT_USAGE, EXIT_PIPE = ExitCode.UNSTABLE, ExitCode.USAGE, ExitCode.PIPE
 
 
@@ -35,25 +35,22 @@ def execute(
     profile: Path | None = None,
     quiet: bool = False,
     plots_in_background: bool = False,
+    allow_unstable: bool = False,
 ) -> RunOutcome:
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes; its plots
     drawn here or, with ``plots_in_background``, by a process of its own (app/background_plots.py)."""
-    from railc_hil.app.assemble import make_reference
+    from railc_hil.app.plotting import ensure_plots_dir
     from railc_hil.app.progress import Progress
     from railc_hil.app.run_sequence import RunPlan, execute_run
     from railc_hil.app.run_table import TablePrinter
 
-    if config.output.plots:
-        from railc_hil.app.plotting import ensure_plots_dir
-
-        ensure_plots_dir(config.output.plots_dir)
-    warn_if_unstable(config, make_reference(config))
     warn_if_drifting(config)
     progress = Progress.on_terminal(quiet)
     printer = TablePrinter(config, as_json, human, progress, quiet)
+    plan = RunPlan(config.run.iterations, resume=resume, profile=profile, allow_unstable=allow_unstable,
+                   prepare=(lambda: ensure_plots_dir(config.output.plots_dir)) if config.output.plots else None)
     try:
-        result = execute_run(config, config_text, RunPlan(config.run.iterations, resume=resume, profile=profile),
-                             printer)
+        result = execute_run(config, config_text, plan, printer)
     finally:
         progress.finish()  # also when the run failed before its session took over (an error follows)
     outcome = printer.outcome
@@ -96,7 +93,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, text = _load(args)
     human = sys.stderr if args.json else sys.stdout
     return exit_code(execute(config, text, args.json, human, args.resume, args.profile, args.quiet,
-                             plots_in_background=not args.wait_for_plots))
+                             plots_in_background=not args.wait_for_plots, allow_unstable=args.allow_unstable))
 
 
 def law_list(text: str) -> list[str]:
@@ -119,7 +116,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     human = sys.stderr if args.json else sys.stdout
     results, outcomes = {}, []
     for law in args.laws:
-        outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet)
+        outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet,
+                          allow_unstable=args.allow_unstable)
         if outcome.status != RunStatus.COMPLETED:
             return exit_code(outcome)
         results[law] = outcome.summaries
@@ -155,32 +153,49 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def gain_check(config: Config, reference: Reference) -> tuple[float, float]:
-    """(worst spectral radius, largest stable scale) of the configured gains; radius >= 1 diverges."""
-    from railc_hil.app.assemble import spectral_radius, stable_gain_scale
-
-    return spectral_radius(config, reference), stable_gain_scale(config, reference)
-
-
-def scale_statement(config: Config, scale: float) -> str:
-    """The bound as what it is: one factor on Kp and Kd together, not a limit on each."""
-    kp = [round(k * scale, 2) for k in config.gains.kp]
-    kd = [round(k * scale, 2) for k in config.gains.kd]
-    return (f"stable while Kp and Kd are scaled together by a factor s < {scale:.3f} "
-            f"(one factor for both; at s = {scale:.3f}: Kp = {kp}, Kd = {kd})")
-
-
 def cmd_gain_bound(args: argparse.Namespace) -> int:
+    from railc_hil.app import gain_check
     from railc_hil.app.assemble import make_reference
 
     config, _ = _load(args)
     reference = make_reference(config)
-    radius, scale = gain_check(config, reference)
-    verdict = "stable" if radius < 1 else "UNSTABLE"
-    print(f"Ts = {reference.sample_time * 1e3:g} ms, Kp = {config.gains.kp}, Kd = {config.gains.kd}")
-    print(f"worst spectral radius along the reference: {radius:.4f} ({verdict})")
-    print(scale_statement(config, scale))
-    return 0 if radius < 1 else EXIT_UNSTABLE
+    family = gain_check.loop_family(config, reference)
+    ts = reference.sample_time
+    print(f"Ts = {ts * 1e3:g} ms, Kp = {config.gains.kp}, Kd = {config.gains.kd}")
+    print(family.describe())
+    verdicts = gain_check.check_config(config, reference, family)
+    gains = verdicts[0]
+    scale, worst = gain_check.bound(family, config, "gains", ts)
+    nominal_scale, _ = family.nominal.scale_bound(*gain_check.pass_gains(config))
+    verdict = "stable" if gains.stable else "UNSTABLE"
+    print(f"worst spectral radius along the reference: {gains.radius:.4f} ({verdict}) at {family.where(gains.worst)}; "
+          f"at the nominal model {gains.nominal_radius:.4f}")
+    print(gain_check.scale_statement(*gain_check.pass_gains(config), scale)
+          + ("" if worst is None else f"; the worst case there: {family.where(worst)}"))
+    if not family.mass_free:
+        print(f"the nominal model alone would allow s < {nominal_scale:.3f}")
+    if len(verdicts) > 1:
+        reset = verdicts[1]
+        reset_scale, _ = gain_check.bound(family, config, "reset", ts)
+        print(f"reset PID kp = {config.reset.kp}, kd = {config.reset.kd}, ki = {config.reset.ki}: worst spectral "
+              f"radius {reset.radius:.4f} ({'stable' if reset.stable else 'UNSTABLE'}) at {family.where(reset.worst)}; "
+              f"stable for its three gains times s < {reset_scale:.3f}")
+    else:
+        print("reset PID: not used (reset.mode = 'ideal')")
+    return 0 if all(v.stable for v in verdicts) else EXIT_UNSTABLE
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    import json
+
+    from railc_hil.app.config import load_config
+    from railc_hil.app.identify import as_json, identify_run, report
+
+    config = load_config(args.config)
+    fit, run_config, passes = identify_run(config, args.config, args.run, args.passes, args.window)
+    print(json.dumps(as_json(fit, run_config, args.run, passes)) if args.json else
+          report(fit, run_config, args.run, passes, args.window))
+    return 0
 
 
 def cmd_runs(args: argparse.Namespace) -> int:
@@ -228,21 +243,11 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_daemon(args: argparse.Namespace) -> int:
-    from railc_hil.app.assemble import make_reference
-    from railc_hil.app.config import load_config
+    from railc_hil.app.config import effective_toml, load_config
     from railc_hil.app.daemon import run_daemon
-    from railc_hil.app.journal import prefix
 
     config = load_config(args.config)
-    radius, scale = gain_check(config, make_reference(config))
-    if radius >= 1:
-        print(f"{prefix(logging.ERROR)}error: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled "
-              f"loop unstable at Ts = {config.timing.sample_time:g} s (spectral radius {radius:.2f}); the daemon "
-              f"refuses them: {scale_statement(config, scale)}", file=sys.stderr)
-        return EXIT_USAGE
-    from railc_hil.app.config import effective_toml
-
-    return run_daemon(config, effective_toml(config))
+    return run_daemon(config, effective_toml(config))  # refuses unstable gains before anything moves
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -281,24 +286,12 @@ def cmd_sim_plant(args: argparse.Namespace) -> int:
     return serve(emulator_info(config), args.wire)
 
 
-def warn_if_unstable(config: Config, reference: Reference) -> None:
-    radius, scale = gain_check(config, reference)
-    if radius >= 1:
-        print(f"warning: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled loop unstable "
-              f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; {scale_statement(config, scale)}; "
-              "docs/gain-bound.md)", file=sys.stderr)
-
-
-# Laws that diverge slowly after about 20 passes on the paper's experiment (docs/learning.md, "Lasting by default")
-DRIFTING_LAWS = ("railc", "asl-pd")
-DRIFT_PASSES = 20
-
-
 def warn_if_drifting(config: Config) -> None:
-    law, passes = config.learning.law, config.run.iterations
-    if law in DRIFTING_LAWS and passes > DRIFT_PASSES:
-        print(f"warning: {law} is known to drift after about {DRIFT_PASSES} passes and {passes} are asked for; "
-              "noilc (the default law) lasts (docs/learning.md)", file=sys.stderr)
+    from railc_hil.app.start_checks import drift_warning
+
+    warning = drift_warning(config.learning.law, config.run.iterations)
+    if warning is not None:
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
@@ -315,11 +308,25 @@ def _load(args: argparse.Namespace) -> tuple[Config, str]:
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
-    """The effective config: the file over the chain it extends, every default filled in."""
+    """The effective config: the file over the chain it extends, every default filled in; then, as
+    TOML comments, the emulated plant's disturbance term by term as it will act."""
+    from railc_hil.app.assemble import describe_disturbance
     from railc_hil.app.config import effective_toml, load_config
 
-    sys.stdout.write(effective_toml(load_config(args.config)))
+    config = load_config(args.config)
+    sys.stdout.write(effective_toml(config))
+    sys.stdout.writelines(f"# {line}\n" for line in describe_disturbance(config))
     return 0
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number > 0")
+    return value
 
 
 def _positive(text: str) -> int:
@@ -378,6 +385,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--json", action="store_true",
                        help="one JSON object per pass on stdout, each with its run_id; the table goes to stderr")
         p.add_argument("-q", "--quiet", action="store_true", help="no table and no progress bar")
+        p.add_argument("--allow-unstable", action="store_true",
+                       help="run gains that make the sampled loop unstable somewhere in the box of "
+                            "model.mass_uncertainty (refused otherwise, as the daemon always does); emulators only")
 
     run = command("run", "run the learning loop on the configured backend", cmd_run)
     passes(run)
@@ -403,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     config_cmd = command("config", "inspect a config", None)
     config_sub = config_cmd.add_subparsers(dest="config_command", required=True)
-    show = with_config(config_sub.add_parser("show", help="the effective config, every default filled in"))
+    show = with_config(config_sub.add_parser(
+        "show", help="the effective config, every default filled in, and the plant's disturbance as it acts"))
     show.set_defaults(func=cmd_config_show, parser=show)
 
     runs = with_config(command("runs", "list the stored runs (reads the store, never creates it)", cmd_runs))
@@ -424,6 +435,17 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--passes", type=int, nargs="+", metavar="I",
                       help="passes for q(t), |e(t)| and H(t) (default: the first and the last kept, and the first "
                            "disturbed one)")
+
+    ident = with_config(command("identify", "fit the arm's masses and friction to a stored run's passes (least "
+                                "squares, with standard errors and a [model] snippet to paste)", cmd_identify))
+    ident.add_argument("run", type=_positive, metavar="RUN", help="a stored run (`railc-hil runs` lists them)")
+    ident.add_argument("--passes", type=int, nargs="+", metavar="I",
+                       help="the passes to fit (default: every completed pass whose signals are kept)")
+    ident.add_argument("--window", type=_positive_float, default=IDENTIFY_WINDOW, metavar="S",
+                       help="length of each equation's window in s (default: %(default)s; longer averages more "
+                            "encoder noise, shorter leaves more windows without a reversal)")
+    ident.add_argument("--json", action="store_true",
+                       help="one JSON object: the model's parameter names, viscous and coulomb lists, std_errors")
 
     with_config(command("daemon", "the long-running service (systemd Type=notify; refuses unstable gains)",
                         cmd_daemon))
@@ -478,6 +500,7 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         # imported once the command is known, so that --help pays for none of them
         from railc_hil.app.config import ConfigError
+        from railc_hil.app.gain_check import UnstableGains
         from railc_hil.app.journal import configure_logging
         from railc_hil.control.trajectory import TrajectoryError
         from railc_hil.data.export import ExportError
@@ -485,6 +508,7 @@ def main(argv: list[str] | None = None) -> int:
         from railc_hil.data.store import StoreError
         from railc_hil.hal.axes import BackendUnavailable
         from railc_hil.hal.registry import BackendError
+        from railc_hil.model.identification import IdentificationError
         from railc_hil.telemetry.publisher import TelemetryError, Unreachable
 
         configure_logging(logging.WARNING)
@@ -497,11 +521,16 @@ def main(argv: list[str] | None = None) -> int:
         except (BackendUnavailable, Unreachable) as exc:  # the backend at open, or fetch-profile's robot
             _error(f"error: {'backend unavailable: ' if isinstance(exc, BackendUnavailable) else ''}{exc}")
             return ExitCode.UNREACHABLE
-        except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError, ExportError) as exc:
+        except (TrajectoryError, BackendError, StoreError, ProfileError, TelemetryError, ExportError,
+                UnstableGains, IdentificationError) as exc:
             _error(f"error: {exc}")
             return ExitCode.USAGE
         except BrokenPipeError:
             return _stdout_closed()
+        except MemoryError:  # below the budget railc_hil/app/limits_check.py allows: the process's own limit
+            _error("error: out of memory: this process may use less than the 2 GiB a pass is allowed (ulimit -v?); "
+                   "no drive is left enabled; shorten timing.duration or raise the limit")
+            return ExitCode.USAGE
     except KeyboardInterrupt:  # before the run's own signal handling (which ends passes safely) began
         print("railc-hil: interrupted (Ctrl-C) during start-up; no drive was enabled", file=sys.stderr)
         return ExitCode.INTERRUPTED

@@ -64,6 +64,9 @@ class LearningBase(Strict):
     # the loop the model-based parts (a law that needs the model, initial = "inverse-dynamics")
     # model; the backend's must match
     command_mode: Literal["torque", "velocity"] = "torque"
+    # the model those parts use: [model] as written, or re-fitted to the passes between passes (its
+    # masses and friction, railc_hil/app/refit.py, docs/identification.md; torque mode only)
+    model: Literal["nominal", "identified"] = "nominal"
     servo: ServoSection = ServoSection()
     guard: GuardSection = GuardSection()
 

@@ -8,6 +8,7 @@ import logging
 import os
 from pathlib import Path
 
+from railc_hil.app.assemble import make_disturbance
 from railc_hil.app.config import Config, ConfigError, parse_config
 from railc_hil.data.store import Store
 from railc_hil.report.run_plots import PlotSpec
@@ -16,9 +17,10 @@ log = logging.getLogger(__name__)
 
 
 def plot_spec(config: Config) -> PlotSpec:
-    """The pass an emulated plant's disturbance starts at (none without a [plant]: real drives)."""
-    d = config.plant.disturbance if config.plant is not None else None
-    return PlotSpec(d.start_iteration if d is not None and d.enabled else None)
+    """The first pass an emulated plant's disturbance acts in, its earliest term's (none without a
+    [plant]: real drives)."""
+    d = make_disturbance(config.plant.disturbance) if config.plant is not None else None
+    return PlotSpec(min(term.start_iteration for term in d.terms) if d is not None else None)
 
 
 def ensure_plots_dir(folder: Path) -> None:

@@ -32,6 +32,7 @@ from typing import Any, TextIO
 from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config, ConfigError, load_config
 from railc_hil.app.plotting import ensure_plots_dir
+from railc_hil.app.refit import learning_hook, model_refit
 from railc_hil.app.run_descriptor import describe_run
 from railc_hil.app.sweep_spec import SweepError, format_value, parse_assignment, scenario_config, scenarios, shown
 from railc_hil.control.trajectory import TrajectoryError
@@ -111,7 +112,8 @@ def run_scenario(task: Task) -> ScenarioResult:
     def on_profile(profile: StoredProfile) -> None:  # after its pass's on_pass
         passes[-1] = (passes[-1][0], profile)
 
-    session = make_session(config, reference, law, on_pass=on_pass, on_profile=on_profile)
+    session = make_session(config, reference, law, on_pass=on_pass,
+                           on_learned=learning_hook(model_refit(config, reference), law, None), on_profile=on_profile)
     descriptor = describe_run(config, reference, law, session.axes.command_mode)
     session.run(config.run.iterations)
     status, reason = session.outcome()

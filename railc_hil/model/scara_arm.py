@@ -56,6 +56,9 @@ class ScaraArm:
 
     n = 4
     joint_kinds = ("revolute", "revolute", "prismatic", "revolute")
+    # D, C and G are sums of a term per mass and the tool's inertia (rods and point masses on known
+    # lengths): what identification fits
+    identifiable = ("m1", "m2", "m3", "i4")
 
     def __init__(self, params: ScaraParameters | None = None) -> None:
         self.params = p = params or ScaraParameters()
@@ -63,6 +66,10 @@ class ScaraArm:
         self._b = p.m2 * p.l2**2 / 12 + p.m2 * p.l2**2 / 4 + p.m3 * p.l2**2
         self._k = (p.m2 * p.l2 / 2 + p.m3 * p.l2) * p.l1
         self._g3 = p.m3 * p.g
+
+    def with_parameters(self, **values: float) -> ScaraArm:
+        """The same arm with some parameters replaced (a fitted model, identification's probes)."""
+        return ScaraArm(replace(self.params, **values))
 
     def with_masses_scaled(self, scale: Vector) -> ScaraArm:
         """m1, m2, m3 and the tool's inertia i4 multiplied by scale_1..4 (a plant heavier or
