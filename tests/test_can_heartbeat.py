@@ -79,8 +79,9 @@ def test_a_dead_master_leaves_no_drive_enabled(kill, abort_option) -> None:
             assert [d.machine.state for d in emulator.drives] == [expected] * 3
             assert all(d.torque == 0.0 and d.target == 0 for d in emulator.drives)
             assert emulator.counters.master_heartbeat_lost == 3
-            frames = []
-            while (msg := watcher.recv(0.05)) is not None:
+            time.sleep(0.1)  # each drive's EMCY follows its state change
+            frames = []  # what was sent until now: draining until silence never ends while the drives beat on
+            while (msg := watcher.recv(0)) is not None:
                 frames.append(msg)
             beats = [f.timestamp for f in frames if f.arbitration_id == 0x700 + MASTER]
             emcys = [f for f in frames if 0x081 <= f.arbitration_id <= 0x0FF]
