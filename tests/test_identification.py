@@ -298,3 +298,22 @@ def test_a_fitted_mass_below_zero_never_reaches_the_model() -> None:
     assert usable(MODEL, fit).tolist() == [False] + [True] * 8
     arm, _ = fitted(MODEL, MODEL_FRICTION, fit)
     assert arm.params.m1 == MODEL.params.m1 and arm.params.m2 == pytest.approx(values[1])
+
+
+def test_a_fit_with_a_mass_or_friction_below_zero_is_implausible() -> None:
+    """The re-fit's refusal (railc_hil/app/refit.py): a fit of a very different arm is plausible,
+    a negative friction coefficient or a mass at zero (a disturbance taken up by the parameters)
+    is not, and each reason names its parameter."""
+    from railc_hil.model.identification import Fit, implausible, nominal_values
+
+    names = ("m1", "m2", "m3", "b1", "b2", "b3", "c1", "c2", "c3")
+
+    def fit_of(values: np.ndarray) -> Fit:
+        return Fit(names, values, np.full(9, 0.1), 100, (40, 30, 30), (0.0, 0.0, 0.0), 2)
+
+    heavy = nominal_values(MODEL, MODEL_FRICTION)
+    heavy[:3] *= (0.5, 2.0, 1.0)
+    assert implausible(MODEL, fit_of(heavy)) == []
+    wrong = heavy.copy()
+    wrong[1], wrong[6] = 0.0, -2.1
+    assert implausible(MODEL, fit_of(wrong)) == ["m2 0 <= 0", "c1 -2.1 < 0"]

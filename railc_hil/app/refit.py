@@ -38,6 +38,7 @@ from railc_hil.model.identification import (
     Fit,
     IdentificationError,
     MeasuredPass,
+    implausible,
     nominal_values,
     solve,
     usable,
@@ -109,6 +110,10 @@ class ModelRefit:
             log.info("no model fit yet: %s", exc)
             return False
         self.fit = fit
+        doubts = implausible(self.arm, fit)
+        if doubts:  # a force the model lacks (the disturbance) taken up by the parameters
+            log.info("model fit from %d passes not used: %s", fit.passes, "; ".join(doubts))
+            return False
         ok = usable(self.arm, fit)
         change = np.abs(fit.values[ok] - self.in_use[ok])
         return bool(np.any((change > MOVE * np.abs(self.in_use[ok])) & (change > SIGNIFICANT * fit.std_errors[ok])))

@@ -343,6 +343,19 @@ def usable(arm: IdentifiableArm, fit: Fit) -> np.ndarray:
     return fit.identified & physical
 
 
+def implausible(arm: IdentifiableArm, fit: Fit) -> list[str]:
+    """Why the fit cannot be the arm: a mass at or below zero or a friction coefficient below
+    zero, the marks of a force the model lacks taken up by its parameters. Measured: on
+    task-dwell-10ms (plant 0.7 / 0.7 / 1.4 x the model's masses) the fit of pass 0 was exact, and
+    with the disturbance on from pass 5 the re-fit drifted over 20 passes (m1 from 2.1 to 4.1 kg,
+    q1's Coulomb force to -2.1 N·m, q2's viscous friction 10 against 4); the law re-linearised
+    on it tripped q2's velocity limit in every other pass from pass 24."""
+    m = len(arm.identifiable)
+    pairs = enumerate(zip(fit.names, fit.values))
+    return [f"{name} {value:.4g} {'<= 0' if k < m else '< 0'}" for k, (name, value) in pairs
+            if np.isfinite(value) and (value <= 0 if k < m else value < 0)]
+
+
 def fitted(arm: IdentifiableArm, friction: ViscousCoulombFriction | None, fit: Fit
            ) -> tuple[IdentifiableArm, ViscousCoulombFriction]:
     """The arm and friction with the fitted values, the model's where a parameter is not usable."""
