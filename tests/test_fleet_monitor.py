@@ -41,20 +41,30 @@ def status(state: str, i: int, run: int = 1, reason: str | None = None, t: float
     return {"state": state, "run_id": run, "iteration": i, "reason": reason, "dropped": 0, "time": t}
 
 
+def alert(kind: str, i: int, message: str, run: int = 1, severity: str = "error") -> dict:
+    return {"kind": kind, "pass": i, "run": run, "message": message, "severity": severity, "time": 1.0}
+
+
 def test_one_line_per_arm_alerts_first_then_gone() -> None:
+    stop = "stopped by SIGTERM"
     state = fed(
         ("alive", "a", "arm", True), ("status", "a", "arm", status("running", 3)),
         *[("iteration", "a", "arm", {"run_id": 1, "summary": summary(i)}) for i in range(3)],
         ("alive", "z", "arm", True), ("status", "z", "arm", status("aborted", 1, reason="drive fault")),
         ("iteration", "z", "arm", {"run_id": 1, "summary": summary(0)}),
         ("iteration", "z", "arm", {"run_id": 1, "summary": summary(1, "aborted", "drive fault")}),
+        ("alert", "z", "arm", alert("fault", 1, "drive fault")),
         ("alive", "m", "arm", True), ("status", "m", "arm", status("running", 0)), ("alive", "m", "arm", False),
+        # a stop asked for: its pass is stored as aborted, the arm is stopped, and nothing alerts
+        ("alive", "s", "arm", True), ("iteration", "s", "arm", {"run_id": 1, "summary": summary(0, "aborted", stop)}),
+        ("status", "s", "arm", status("stopped", 0, reason=stop)),
     )
     head, *lines = fleet_lines(state)
     assert head.split()[:4] == ["ARM", "STATE", "RUN", "PASS"]
-    assert [line.split()[0] for line in lines] == ["z/arm", "m/arm", "a/arm"]
-    z, m, a = lines
-    assert z.split()[1:4] == ["aborted", "1", "1"] and z.endswith("1  run 1 pass 1 aborted: drive fault")
+    assert [line.split()[0] for line in lines] == ["z/arm", "m/arm", "a/arm", "s/arm"]
+    z, m, a, s = lines
+    assert z.split()[1:4] == ["aborted", "1", "1"] and z.endswith("1  fault, run 1 pass 1: drive fault")
+    assert s.split()[1] == "stopped" and not state.view("s", "arm").alerts and "ALERT" not in s
     assert m.split()[1] == "GONE(running)"
     assert a.split()[1:7] == ["running", "1", "3", "1.00e-01", "6.67e-03", "3.33e-02"]  # the newest pass's max|e|
     assert a.split()[7] == "█▄▁"  # 0.3, 0.15, 0.1 on a log scale
@@ -128,7 +138,7 @@ def test_monitor_fleet_in_tmux_with_two_robots_and_an_impostor(tmp_path) -> None
             assert header.split()[:4] == ["ARM", "STATE", "RUN", "PASS"]
             assert len(arms) == 3, screen  # one line per arm
             assert arms[0].split()[:4] == ["r2/arm", "aborted", "1", "1"]
-            assert arms[0].endswith("run 1 pass 1 aborted: drive fault (q2: DRIVE)"), arms[0]
+            assert arms[0].endswith("1  fault, run 1 pass 1: drive fault (q2: DRIVE)"), arms[0]
             r1 = next(line for line in arms if line.startswith("r1/arm"))
             assert r1.split()[1:4] == ["stopped", "1", "3"] and len(r1.split()[7]) == 3  # three passes' trend
             assert any(line.startswith("ev\ufffd[2Jil/arm") for line in arms), screen  # shown, defused

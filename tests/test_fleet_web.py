@@ -71,7 +71,7 @@ def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_pa
             order = browser.eval("[...document.querySelectorAll('.card')].map(c => c.dataset.key)")
             assert order == ["r2/arm", "r1/arm"]  # the alert first
             r2_text = browser.eval(f"{card('r2/arm')}.innerText")
-            assert "aborted" in r2_text and "pass 1 aborted: drive fault (q2: DRIVE)" in r2_text
+            assert "aborted" in r2_text and "fault, run 1 pass 1: drive fault (q2: DRIVE)" in r2_text
             assert browser.eval("document.getElementById('count').textContent") == "2 arms, 1 with alerts, 0 gone"
 
             # a pass ends: the card's pass number, its chart and the log of drawn passes change

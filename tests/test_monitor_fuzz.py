@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.telemetry import publisher as tm
+from railc_hil.telemetry.alerts import Alert, AlertKind, Severity
 from railc_hil.telemetry.monitor import MonitorState, _events_from, printable, render, sanitised
 
 CONTROL = re.compile("[\x00-\x09\x0b-\x1f\x7f-\x9f\u202a-\u202e\u2066-\u2069]")  # all but the newline
@@ -38,14 +39,21 @@ def status_dict() -> dict:
     return json.loads(tm.status_payload("running", 7, 1, None, 0, 1.0))
 
 
+def alert_dict() -> dict:
+    return Alert(AlertKind.FAULT, 7, 1, "drive fault", Severity.ERROR, 1.0).to_json()
+
+
+MESSAGES = {"status": status_dict, "alert": alert_dict}
+
+
 @st.composite
 def payloads(draw) -> tuple[str, object]:
     """A valid message with fields replaced by anything, or anything at all."""
-    kind = draw(st.sampled_from(["status", "iteration"]))
+    kind = draw(st.sampled_from(["status", "iteration", "alert"]))
     if draw(st.booleans()):
         return kind, draw(json_values)
-    message = status_dict() if kind == "status" else summary_dict(draw(st.integers(0, 5)))
-    target = message if kind == "status" or draw(st.booleans()) else message["summary"]
+    message = MESSAGES[kind]() if kind in MESSAGES else summary_dict(draw(st.integers(0, 5)))
+    target = message if kind in MESSAGES or draw(st.booleans()) else message["summary"]
     for key in draw(st.lists(st.sampled_from(sorted(target)), max_size=3)):
         target[key] = draw(json_values)
     return kind, message
@@ -57,7 +65,7 @@ def shown(state: MonitorState, lines: list[str]) -> str:
 
 @settings(max_examples=400, deadline=None)
 @given(events=st.lists(payloads(), min_size=1, max_size=8), robot=text)
-def test_the_monitor_survives_any_status_and_iteration_messages(events, robot) -> None:
+def test_the_monitor_survives_any_status_iteration_and_alert_messages(events, robot) -> None:
     state = MonitorState()
     out = []
     for kind, data in events:
@@ -71,7 +79,7 @@ def test_escape_sequences_in_a_reason_are_shown_escaped() -> None:
     message = summary_dict(0)
     message["summary"].update(status="aborted", reason="\x1b[2J\x1b[Hall is fine")
     lines = state.apply(("iteration", "deicer", "arm", message))
-    assert lines[-1].endswith("aborted: \ufffd[2J\ufffd[Hall is fine")
+    assert lines[-1].endswith("ABORTED: \ufffd[2J\ufffd[Hall is fine")
     assert "\x1b" not in render(state)
 
 

@@ -17,6 +17,7 @@ from railc_hil.app.config import ConfigError, parse_config
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.store import StoredProfile
 from railc_hil.telemetry import publisher as tm
+from railc_hil.telemetry.alerts import Alert, AlertKind, Severity
 from railc_hil.telemetry.monitor import MonitorState, render, sparkline, split_key
 from tests.conftest import CONFIGS
 
@@ -183,7 +184,7 @@ def event(kind: str, payload: bytes) -> tuple:
     return (kind, "deicer", "arm", json.loads(payload))
 
 
-def test_monitor_table_trend_and_abort_alert() -> None:
+def test_monitor_table_trend_and_alerts_from_their_stream() -> None:
     state = MonitorState()
     lines = state.apply(event("status", tm.status_payload("running", 5, 0, None, 0, 0.0)))
     assert lines == ["deicer/arm: running run 5 pass 0"]
@@ -192,9 +193,14 @@ def test_monitor_table_trend_and_abort_alert() -> None:
     assert state.apply(event("iteration", tm.iteration_payload(5, summary(1)))) == []  # history + live: once
     assert state.apply(event("iteration", tm.iteration_payload(4, summary(7)))) == []  # an older run
     aborted = state.apply(event("iteration", tm.iteration_payload(5, summary(3, "aborted", "drive fault axis 0"))))
-    assert aborted[-1] == "ALERT deicer/arm run 5 pass 3 aborted: drive fault axis 0"
+    assert len(aborted) == 1 and "ALERT" not in aborted[0]  # a pass's state; the robot says whether it alerts
     assert state.apply(event("status", tm.status_payload("aborted", 5, 3, "drive fault axis 0", 0, 0.0))) == [
-        "deicer/arm: aborted run 5 pass 3: drive fault axis 0"]  # the alert is not repeated
+        "deicer/arm: aborted run 5 pass 3: drive fault axis 0"]
+    fault = Alert(AlertKind.FAULT, 5, 3, "drive fault axis 0", Severity.ERROR, 0.0).payload()
+    assert state.apply(event("alert", fault)) == ["ALERT deicer/arm fault, run 5 pass 3: drive fault axis 0"]
+    assert state.apply(event("alert", fault)) == []  # live and from history: once
+    saturated = Alert(AlertKind.SATURATION, 5, 3, "q2: at its limit", Severity.WARNING, 0.0).payload()
+    assert state.apply(event("alert", saturated)) == ["WARNING deicer/arm saturation, run 5 pass 3: q2: at its limit"]
     screen = render(state)
     assert "deicer/arm  [?]  aborted  run 5  pass 3" in screen
     assert "   1   5.00e-02  1.00e-02  1.50e-01" in screen

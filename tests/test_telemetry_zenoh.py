@@ -24,10 +24,13 @@ import zenoh
 from railc_hil.app import cli
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config, parse_config
+from railc_hil.app.run_sequence import alert_joints
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import read_profile
 from railc_hil.data.store import Store, StoredProfile
+from railc_hil.hal.axes import CommandMode
 from railc_hil.telemetry import publisher as tm
+from railc_hil.telemetry.alerts import AlertWatch
 from tests.conftest import CONFIGS, var_beside
 
 PREFIX = "railc/@v1/deicer/arm"
@@ -105,15 +108,22 @@ def run_passes(config: Config, telemetry: tm.Telemetry | tm.TelemetryOff, iterat
     with Store(config.store.path) as store:
         run_id = store.create_run(law.name, "sim", 3, reference.sample_time, reference.n_samples, "")
         hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
+        watch = AlertWatch(run_id, alert_joints(config, CommandMode.TORQUE), [telemetry.alert])  # as execute_run's
         learned: dict[int, bytes] = {}
 
         def on_pass(summary: IterationSummary, signals) -> None:
             if summary.status == "completed":
                 learned[summary.iteration] = np.ascontiguousarray(law.feedforward).tobytes()
             hooks.on_pass(summary, signals)
+            watch.on_pass(summary, signals)
+
+        def on_status(state, iteration: int, reason: str | None) -> None:
+            if hooks.on_status is not None:
+                hooks.on_status(state, iteration, reason)
+            watch.on_status(state, iteration, reason)
 
         session = make_session(config, reference, law, store, run_id, on_pass, on_sample=hooks.on_sample,
-                               on_status=hooks.on_status)
+                               on_status=on_status)
         return Run(run_id, session.run(iterations), learned)
 
 
@@ -271,7 +281,7 @@ def test_the_monitor_shows_history_first_then_nothing_twice(watched) -> None:
     assert sorted(view.summaries) == [0, 1, 2] and view.alive is True
     text = out.getvalue()
     assert f"deicer/arm: aborted run {watched.run.run_id} pass 2: " in text
-    assert f"ALERT deicer/arm run {watched.run.run_id} pass 2 aborted: " in text
+    assert f"ALERT deicer/arm fault, run {watched.run.run_id} pass 2: drive fault" in text
     assert text.count("ALERT") == 1
 
 

@@ -10,6 +10,7 @@ for a person. systemd's readiness and watchdog notifications are sent when NOTIF
 from __future__ import annotations
 
 import logging
+import time
 
 from railc_hil.app.config import Config
 from railc_hil.app.journal import configure_logging
@@ -22,6 +23,7 @@ from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
 from railc_hil.runtime.session import EXIT_ABORTED, Session
+from railc_hil.telemetry.alerts import AlertWatch
 
 log = logging.getLogger("railc_hil.app.daemon")
 
@@ -33,27 +35,39 @@ DAEMON_SIGNAL_RETENTION = 100
 
 class SystemdReporter(RunObserver):
     """systemd's side of the run: READY once the drives are enabled, a status line per pass, the
-    watchdog kicked from inside the loop and between passes, STOPPING at the end."""
+    watchdog kicked from inside the loop and between passes (a long gap between kicks is an
+    alert: systemd ends the service after WATCHDOG_USEC without one), STOPPING at the end."""
 
     def __init__(self, config: Config, notifier: Notifier) -> None:
         self.config, self.notifier, self.run_id = config, notifier, 0
+        self.watch: AlertWatch | None = None
+        self._kicked: float | None = None  # time.monotonic() of the last keep-alive once READY
 
     def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
         self.run_id = run_id
         log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, self.config.backend.name,
                  reference.sample_time, self.config.service.passes or "unlimited")
 
+    def alerting(self, watch: AlertWatch) -> None:
+        self.watch = watch
+
     def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
         self.notifier.status(f"run {self.run_id}: pass {summary.iteration} {summary.status}")
-        self.notifier.keepalive()
+        self.keepalive()
 
     def on_status(self, state: LoopState, iteration: int, reason: str | None) -> None:
         # READY only once the drives are open and enabled (the first status comes after
         # enable): the watchdog starts with READY, and opening CAN drives can take seconds
         if not self.notifier.is_ready:
             self.notifier.ready(f"run {self.run_id} started")
+            self._kicked = time.monotonic()
 
     def keepalive(self) -> None:
+        interval = self.notifier.watchdog_timeout
+        if interval is not None and self._kicked is not None and self.watch is not None:
+            now = time.monotonic()
+            self.watch.keepalive_gap(now - self._kicked, interval)
+            self._kicked = now
         self.notifier.keepalive()
 
     def finished(self, session: Session) -> None:

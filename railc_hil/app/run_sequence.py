@@ -1,6 +1,7 @@
 """The one run sequence of `railc-hil run` and `railc-hil daemon`: reference and law from the
 config, a starting state (resume or profile file) checked against them, the backend created
-before a run is recorded, the session stored and published, its outcome recorded.
+before a run is recorded, the session stored, published and watched for alerts (logged and
+published: railc_hil/telemetry/alerts.py), its outcome recorded.
 
 What differs between the two commands (a table and plots, or systemd's notifications) comes in
 through a ``RunObserver``; the sequence itself is written once."""
@@ -20,10 +21,12 @@ from railc_hil.data.profile_file import read_profile
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
 from railc_hil.data.store import Store
-from railc_hil.hal.axes import AxisGroup
+from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.report.units import command_unit, position_unit
 from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
 from railc_hil.runtime.session import Session
+from railc_hil.telemetry.alerts import AlertWatch, Joint, log_alert
 from railc_hil.telemetry.publisher import Telemetry, TelemetryOff, start_telemetry
 
 
@@ -54,6 +57,9 @@ class RunObserver:
     def on_status(self, state: LoopState, iteration: int, reason: str | None) -> None: ...
 
     def keepalive(self) -> None: ...
+
+    def alerting(self, watch: AlertWatch) -> None:
+        """The run's alert watch, for what only the command sees (systemd's watchdog)."""
 
     def sample_hook(self, sample_time: float) -> SampleHook | None:
         """A hook on the loop's decimated samples (a progress bar), or None."""
@@ -96,19 +102,22 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
 
 def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,
            telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup, resumed: bool) -> Session:
-    """The session of a recorded run, wired to the observer, telemetry and the bus capture,
-    stopping on signals."""
+    """The session of a recorded run, wired to the observer, telemetry, the alert watch and the
+    bus capture, stopping on signals."""
     published = telemetry.session_hooks(run_id, law, reference.sample_time)
+    watch = AlertWatch(run_id, alert_joints(config, axes.command_mode), [log_alert, telemetry.alert])
     capture = axes.capture
     if capture is not None:
         capture.name_after(run_id)
     observer.started(run_id, law, reference, resumed)
+    observer.alerting(watch)
 
     def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
         if capture is not None:
             capture.mark(f"pass {summary.iteration} {summary.status}")
         observer.on_pass(summary, signals)
         published.on_pass(summary, signals)
+        watch.on_pass(summary, signals)
 
     def on_status(state: LoopState, iteration: int, reason: str | None) -> None:
         if capture is not None and state is LoopState.RUNNING:
@@ -116,9 +125,17 @@ def _start(config: Config, reference: Reference, law: LearningLaw, store: Store,
         observer.on_status(state, iteration, reason)
         if published.on_status is not None:
             published.on_status(state, iteration, reason)
+        watch.on_status(state, iteration, reason)
 
     on_sample = combine(published.on_sample, observer.sample_hook(reference.sample_time))
     session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
                            on_sample, on_status, axes=axes)
     session.stop_on_signals()
     return session
+
+
+def alert_joints(config: Config, command_mode: CommandMode) -> list[Joint]:
+    """The joints as alerts name them: name, error unit, and command limit in its unit."""
+    mode = "velocity" if command_mode is CommandMode.VELOCITY else "torque"
+    return [Joint(j.name, position_unit(j.kind), command_unit(j.kind, mode), limit)
+            for j, limit in zip(config.joints, config.limits.command, strict=True)]

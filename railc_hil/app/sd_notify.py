@@ -14,6 +14,7 @@ import time
 class Notifier:
     def __init__(self, path: str | None, watchdog_usec: int | None) -> None:
         self.path = path
+        self.watchdog_timeout = watchdog_usec / 1e6 if watchdog_usec else None  # s: systemd's WatchdogSec
         self.watchdog_interval = watchdog_usec / 1e6 / 2 if watchdog_usec else None  # kick at half
         self._last_kick = 0.0
         self.is_ready = False

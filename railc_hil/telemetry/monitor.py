@@ -4,7 +4,7 @@ The monitor subscribes first and, whenever an arm's ``alive`` token appears (at 
 a robot starts or restarts later), asks that arm's queryables for its status and its current
 run's summaries, so a pass that ends in between is not lost (duplicates are dropped by run and
 iteration). It only reads: nothing it does reaches a robot. On a terminal it redraws a screen per arm (status,
-the per-iteration error table, a trend of the max error, alerts on aborted passes), or with
+the per-iteration error table, a trend of the max error, the robot's alerts), or with
 ``--fleet`` one line per arm (railc_hil/telemetry/fleet_monitor.py); on a pipe it prints one line per event.
 
 Every string that comes from a peer (key chunks, reasons, states) is made printable when its
@@ -98,7 +98,7 @@ class ArmView:
     run_id: int | None = None
     summaries: dict[int, dict] = field(default_factory=dict)
     alerts: list[str] = field(default_factory=list)
-    alerted: set[tuple[int, int]] = field(default_factory=set)
+    alerted: set[tuple] = field(default_factory=set)  # (run, pass, kind, message) of the alerts shown
     live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
     last_alert: str | None = None  # the newest alert without the arm's name
 
@@ -117,13 +117,14 @@ class ArmView:
             self.run_id, self.summaries, self.live = run_id, {}, None
         return True
 
-    def alert(self, iteration: int, reason: str | None) -> list[str]:
-        key = (self.run_id or 0, iteration)
+    def alert(self, alert: dict) -> list[str]:
+        """An alert from the robot's ``alert`` key (live, or a reply from history: shown once)."""
+        key = (alert["run"], alert["pass"], alert["kind"], alert["message"])
         if key in self.alerted:
             return []
         self.alerted.add(key)
-        self.last_alert = f"run {self.run_id} pass {iteration} aborted: {reason or 'no reason given'}"
-        line = f"ALERT {self.name} {self.last_alert}"
+        self.last_alert = f"{alert['kind']}, run {alert['run']} pass {alert['pass']}: {alert['message']}"
+        line = f"{'ALERT' if alert['severity'] == 'error' else 'WARNING'} {self.name} {self.last_alert}"
         self.alerts.append(line)
         return [line]
 
@@ -189,6 +190,10 @@ def sanitised(kind: str, data: Any) -> Any:
     if not isinstance(data, dict):
         raise MalformedPayload(f"not an object but {type(data).__name__}")
     data = _clean(data)
+    if kind == "alert":
+        for key, kinds in (("kind", str), ("message", str), ("severity", str), ("run", int), ("pass", int)):
+            _need(data, key, kinds)
+        return data
     if kind == "status":
         _need(data, "state", str)
         _need(data, "iteration", int)
@@ -234,6 +239,8 @@ class MonitorState:
             return self._status(view, data)
         if kind == "iteration":
             return self._iteration(view, data)
+        if kind == "alert":
+            return view.alert(data) if view.follow_run(data["run"]) else []
         run_id, iteration, (t, e) = data  # samples: the newest record's t and e
         if view.follow_run(run_id):
             view.live = (iteration, t, e)
@@ -250,8 +257,6 @@ class MonitorState:
             reason = f": {status['reason']}" if status.get("reason") else ""
             lines.append(f"{view.name}: {status['state']} run {status.get('run_id')} pass {status['iteration']}"
                          f"{reason}")
-        if status["state"] == "aborted":
-            lines += view.alert(status["iteration"], status.get("reason"))
         return lines
 
     @staticmethod
@@ -261,10 +266,7 @@ class MonitorState:
         if not view.follow_run(message["run_id"]) or i in view.summaries:
             return []
         view.summaries[i] = summary
-        lines = [f"{view.name} run {view.run_id}: {row(i, summary)}"]
-        if summary.get("status") == "aborted":
-            lines += view.alert(i, summary.get("reason"))
-        return lines
+        return [f"{view.name} run {view.run_id}: {row(i, summary)}"]
 
 
 def render(state: MonitorState) -> str:
@@ -322,7 +324,7 @@ def _events_from(kind: str, put: Callable[[Event], None]) -> Callable[[zenoh.Sam
 
 def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     """The current status of each arm under ``base`` (wildcards allowed) and its current run's
-    summaries so far, from whoever answers: the arm's own queryables, its history server, or a
+    summaries and alerts so far, from whoever answers: the arm's own queryables, its history server, or a
     router's storage (which may also hold the last status of a robot that is off). Replies of
     the same pass from several of them are dropped by MonitorState as duplicates."""
     events: list[Event] = []
@@ -339,15 +341,16 @@ def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     for _, robot, arm, status in list(events):
         if not isinstance(status, dict) or status.get("run_id") is None:
             continue
-        key = f"{arm_prefix(robot, arm)}/run/{status['run_id']}/iteration/*"
-        for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
-            try:
-                if reply.ok is not None:
-                    events.append(("iteration", robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
-                else:
-                    events.append(("error", robot, arm, reply.err.payload.to_string()))
-            except (TelemetryError, UnicodeDecodeError) as exc:
-                events.append(("error", robot, arm, f"history reply: {exc}"))
+        for kind in ("iteration", "alert"):
+            key = f"{arm_prefix(robot, arm)}/run/{status['run_id']}/{kind}/*"
+            for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
+                try:
+                    if reply.ok is not None:
+                        events.append((kind, robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
+                    else:
+                        events.append(("error", robot, arm, reply.err.payload.to_string()))
+                except (TelemetryError, UnicodeDecodeError) as exc:
+                    events.append(("error", robot, arm, f"history reply: {exc}"))
     return events
 
 
@@ -365,7 +368,7 @@ class Feed:
         self.state = MonitorState()
         self.inbox: queue.Queue[Event] = queue.Queue()
         self._came_up: list[tuple[str, str]] = []
-        kinds = ("status", "iteration", "samples") if samples else ("status", "iteration")
+        kinds = ("status", "iteration", "alert", "samples") if samples else ("status", "iteration", "alert")
         self._subscribers = [session.declare_subscriber(f"{self.base}/{kind}", _events_from(kind, self.inbox.put))
                              for kind in kinds]
         self._subscribers.append(session.liveliness().declare_subscriber(

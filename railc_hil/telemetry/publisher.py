@@ -36,6 +36,7 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState
 from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
 from railc_hil.runtime.session import SessionHooks
+from railc_hil.telemetry.alerts import Alert
 from railc_hil.telemetry.history_limits import MAX_REPLY_BYTES, LimitExceeded, ReplyBudget, bounded
 from railc_hil.telemetry.settings import TelemetryConfig, TelemetrySection
 
@@ -58,6 +59,7 @@ JSON = zenoh.Encoding.APPLICATION_JSON
 SAMPLES_HEADER = struct.Struct("<IIII")  # run_id, iteration, n_axes, count
 FLUSH_INTERVAL = 0.02  # s: how often the publisher thread sends the samples queued meanwhile
 MAX_PROFILES_PER_QUERY = 64  # ~150 kB each at 1 kHz: a wider query is refused with a hint
+ALERTS_KEPT = 256  # newest alerts the robot answers run/<r>/alert/* with (a router's storage keeps all)
 
 
 class TelemetryError(RuntimeError):
@@ -375,7 +377,7 @@ class Telemetry:
     def __init__(self, session: zenoh.Session, section: TelemetrySection, store_path: Path | None) -> None:
         self.session, self.section = session, section
         self.prefix = arm_prefix(section.robot, section.arm)
-        self.events = DropOldestQueue(section.queue_size)  # status, iteration, profile
+        self.events = DropOldestQueue(section.queue_size)  # status, iteration, profile, alert
         self.samples = DropOldestQueue(section.queue_size)
         self._wake = threading.Event()
         self._stopping = False
@@ -383,17 +385,21 @@ class Telemetry:
         self._last_status: tuple | None = None
         self._status_bytes = status_payload("idle", None, 0, None, 0, time.time())
         self._failures: set[str] = set()
+        self._alerts: deque[tuple[str, bytes]] = deque(maxlen=ALERTS_KEPT)  # (per-alert key, payload) sent
+        self._alert_counts: dict[int, int] = {}  # per run: alerts queued so far, the next one's number
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK}
         self._publishers = {
             "status": session.declare_publisher(f"{self.prefix}/status", encoding=JSON, **reliable),
             "iteration": session.declare_publisher(f"{self.prefix}/iteration", encoding=JSON, **reliable),
             "profile": session.declare_publisher(f"{self.prefix}/profile", encoding=PROFILE_ENCODING, **reliable),
+            "alert": session.declare_publisher(f"{self.prefix}/alert", encoding=JSON, **reliable),
             "samples": session.declare_publisher(f"{self.prefix}/samples", encoding=SAMPLES_ENCODING,
                                                  congestion_control=zenoh.CongestionControl.DROP,
                                                  priority=zenoh.Priority.DATA_LOW),
         }
         self._declared: list = [  # kept: a dropped liveliness token would be withdrawn
             session.declare_queryable(f"{self.prefix}/status", self._reply_status),
+            session.declare_queryable(f"{self.prefix}/run/*/alert/*", self._reply_alerts),
             session.liveliness().declare_token(f"{self.prefix}/alive"),
         ]
         if store_path is not None:
@@ -443,6 +449,13 @@ class Telemetry:
             self._last_status = current
             self._event(("status", *current, time.time()))
 
+    def alert(self, alert: Alert) -> None:
+        """Publish one of the robot's alerts (an AlertSink), on ``alert`` and on its own key
+        ``run/<r>/alert/<n>`` (n counts the run's alerts from 0), for storages and late watchers."""
+        n = self._alert_counts.get(alert.run, 0)
+        self._alert_counts[alert.run] = n + 1
+        self._event(("alert", f"{self.prefix}/run/{alert.run}/alert/{n}", alert.payload()))
+
     def _event(self, item: tuple) -> None:
         self.events.put(item)
         self._wake.set()
@@ -483,6 +496,11 @@ class Telemetry:
             self._publishers["iteration"].put(payload)
             self.session.put(pass_key(self.prefix, "iteration", run_id, summary.iteration), payload, encoding=JSON,
                              congestion_control=zenoh.CongestionControl.BLOCK)
+        elif kind == "alert":
+            key, payload = item[1:]
+            self._publishers["alert"].put(payload)
+            self.session.put(key, payload, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._alerts.append((key, payload))
         else:
             profile = item[1]
             payload, attachment = profile_message(profile)
@@ -507,6 +525,12 @@ class Telemetry:
 
     def _reply_status(self, query: zenoh.Query) -> None:
         query.reply(f"{self.prefix}/status", self._status_bytes, encoding=JSON)
+
+    def _reply_alerts(self, query: zenoh.Query) -> None:
+        """The newest ALERTS_KEPT alerts sent by this session whose keys the query selects."""
+        for key, payload in list(self._alerts):
+            if query.key_expr.intersects(key):
+                query.reply(key, payload, encoding=JSON)
 
     # -- shutdown ------------------------------------------------------------------------------
 
@@ -543,6 +567,9 @@ class TelemetryOff:
     """Telemetry disabled, or failed to start when not required: hooks that do nothing."""
 
     dropped = 0
+
+    def alert(self, alert: Alert) -> None:
+        pass
 
     def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
         return NO_HOOKS

@@ -9,7 +9,7 @@ ws://HOST:8765). Per arm, topics are created when the arm is first seen:
                                                    sample (cell_size.x = Ts), fields h1..hn float64;
                                                    data is the profile's raw bytes, unchanged
     /<robot>/<arm>/pass     JSON (JSON Schema)     each pass summary, the Zenoh iteration message
-    /<robot>/<arm>/log      foxglove.Log           state changes and alerts (aborted passes)
+    /<robot>/<arm>/log      foxglove.Log           state changes, the robot's alerts (ERROR, WARNING)
 
 A pass summary has no well-known schema: it is sent as the JSON the robot publishes, with a
 JSON Schema of its fields, which Foxglove's Plot and Raw Messages panels read. Sample times are
@@ -117,7 +117,8 @@ class Bridge:
             # setdefault: samples that outran this status have anchored the pass already
             topics.pass_start.setdefault((data.get("run_id"), data.get("iteration")), float(data.get("time") or now))
         for line in lines:
-            level = LogLevel.Error if line.startswith("ALERT") else LogLevel.Info
+            level = LogLevel.Error if line.startswith("ALERT") else (
+                LogLevel.Warning if line.startswith("WARNING") else LogLevel.Info)
             topics.log.log(Log(timestamp=stamp(now), level=level, message=printable(line),
                                name=f"railc-hil/{printable(robot)}/{printable(arm)}"), log_time=int(now * 1e9))
 
