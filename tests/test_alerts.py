@@ -162,15 +162,15 @@ def test_a_fault_is_one_alert_though_the_pass_and_the_run_both_report_it() -> No
 
 def test_saturation_and_overruns_alert_when_they_start_not_every_pass() -> None:
     watch, raised = watching()
-    passes = [summary(0), summary(1, saturated=(0, 3, 0), overruns=2), summary(2, saturated=(0, 9, 1), overruns=5),
-              summary(3), summary(4, saturated=(0, 1, 0))]
+    passes = [summary(0, overruns=10), summary(1, saturated=(0, 3, 0), overruns=11),  # 1 % of 1000 ticks is none
+              summary(2, saturated=(0, 9, 1), overruns=50), summary(3), summary(4, saturated=(0, 1, 0))]
     for s in passes:
         watch.on_pass(s, None)
     assert [(a.kind, a.iteration, a.message) for a in raised] == [
         ("saturation", 1, "q2: command at its limit 100 N·m for 3 samples of the pass"),
-        ("overrun", 1, "2 of 1000 ticks began late (an overrun), the latest by 2.5 ms"),
-        ("saturation", 2, "d3: command at its limit 100 N for 1 samples of the pass"),
-        ("saturation", 4, "q2: command at its limit 100 N·m for 1 samples of the pass"),
+        ("overrun", 1, "11 of 1000 ticks began late (overruns), the latest by 2.5 ms"),
+        ("saturation", 2, "d3: command at its limit 100 N for 1 sample of the pass"),
+        ("saturation", 4, "q2: command at its limit 100 N·m for 1 sample of the pass"),
     ]
     assert {a.severity for a in raised} == {Severity.WARNING}
 
@@ -179,7 +179,7 @@ def test_a_guard_action_and_a_divergence_alert() -> None:
     watch, raised = watching()
     for i, q2 in enumerate(SIM_RAILC_Q2, 20):
         watch.on_pass(summary(i, error=q2), None)
-    watch.on_pass(summary(36, guard="rolled back to the profile pass 33 ran with"), None)
+    watch.on_pass(summary(36, guard="guard: rolled back to the profile pass 33 ran with"), None)
     divergence, guard = raised
     assert (divergence.kind, divergence.iteration, divergence.severity) == ("divergence", 30, "error")
     assert divergence.message.startswith("q2: max|e| grew ") and "over passes 23-30" in divergence.message

@@ -58,11 +58,14 @@ def test_one_line_per_arm_alerts_first_then_gone() -> None:
         # a stop asked for: its pass is stored as aborted, the arm is stopped, and nothing alerts
         ("alive", "s", "arm", True), ("iteration", "s", "arm", {"run_id": 1, "summary": summary(0, "aborted", stop)}),
         ("status", "s", "arm", status("stopped", 0, reason=stop)),
+        ("alive", "b", "arm", True),
+        ("alert", "b", "arm", alert("saturation", 0, "q2: at its limit", severity="warning")),
     )
     head, *lines = fleet_lines(state)
     assert head.split()[:4] == ["ARM", "STATE", "RUN", "PASS"]
-    assert [line.split()[0] for line in lines] == ["z/arm", "m/arm", "a/arm", "s/arm"]
-    z, m, a, s = lines
+    assert [line.split()[0] for line in lines] == ["z/arm", "b/arm", "m/arm", "a/arm", "s/arm"]  # errors, warnings
+    z, b, m, a, s = lines
+    assert b.endswith("1  saturation, run 1 pass 0: q2: at its limit")
     assert z.split()[1:4] == ["aborted", "1", "1"] and z.endswith("1  fault, run 1 pass 1: drive fault")
     assert s.split()[1] == "stopped" and not state.view("s", "arm").alerts and "ALERT" not in s
     assert m.split()[1] == "GONE(running)"

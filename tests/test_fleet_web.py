@@ -69,10 +69,16 @@ def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_pa
             time.sleep(0.6)
             browser.screenshot(folder / "fleet.png")
             order = browser.eval("[...document.querySelectorAll('.card')].map(c => c.dataset.key)")
-            assert order == ["r2/arm", "r1/arm"]  # the alert first
+            assert order == ["r2/arm", "r1/arm"]  # the error alert first
             r2_text = browser.eval(f"{card('r2/arm')}.innerText")
             assert "aborted" in r2_text and "fault, run 1 pass 1: drive fault (q2: DRIVE)" in r2_text
-            assert browser.eval("document.getElementById('count').textContent") == "2 arms, 1 with alerts, 0 gone"
+            # r1's real-time passes may overrun on a loaded machine: a warning, and nothing else
+            r1_alerts = browser.eval(f"[...{card('r1/arm')}.querySelectorAll('.alerts li')].map(li => li.textContent)")
+            assert all(a.startswith("WARNING r1/arm overrun, run 1 pass ") for a in r1_alerts), r1_alerts
+            with_alerts = 1 + bool(r1_alerts)
+            assert browser.eval("document.getElementById('count').textContent") == \
+                f"2 arms, {with_alerts} with alerts, 0 gone"
+            assert browser.eval(f"{card('r2/arm')}.classList.contains('alerting')")
 
             # a pass ends: the card's pass number, its chart and the log of drawn passes change
             before = browser.eval(f"{card('r1/arm')}.querySelector('.passes').toDataURL()")

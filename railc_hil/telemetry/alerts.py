@@ -4,7 +4,8 @@ reports, as one message per alert (docs/telemetry.md, *alert*).
 Kinds: ``divergence`` (a joint's max|e| growing over passes by a robust trend:
 railc_hil/telemetry/divergence.py), ``saturation`` (a joint's command at its limit), ``guard``
 (the divergence guard rolled back or slowed learning), ``fault`` (a pass or the run aborted by
-anything but a stop asked for), ``overrun`` (ticks begun late), ``watchdog`` (systemd's watchdog
+anything but a stop asked for), ``overrun`` (more than OVERRUN_SHARE of a pass's ticks begun
+late: the loop cannot keep its period on this machine), ``watchdog`` (systemd's watchdog
 kept waiting long enough to be at risk). A stop asked for (SIGTERM, Ctrl-C, the passes
 reached) is a state, never an alert: its pass reports ``stopped``, not ``aborted``.
 
@@ -29,6 +30,7 @@ from railc_hil.data.states import LoopState, PassStatus
 from railc_hil.telemetry.divergence import DivergenceJudge
 
 log = logging.getLogger("railc_hil.alerts")
+OVERRUN_SHARE = 0.01  # of a pass's ticks begun late: beyond it the loop does not keep its period
 
 
 class AlertKind(StrEnum):
@@ -138,7 +140,7 @@ class AlertWatch:
     def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None:
         i = summary.iteration
         if summary.guard is not None:
-            self.raise_alert(AlertKind.GUARD, i, summary.guard)
+            self.raise_alert(AlertKind.GUARD, i, summary.guard.removeprefix("guard: "))
         if summary.status != PassStatus.COMPLETED:
             return
         for d in self.judge.observe(i, summary.max_abs_error):
@@ -150,12 +152,13 @@ class AlertWatch:
             if self.episodes.started(("saturation", j), count > 0):
                 self.raise_alert(AlertKind.SATURATION, i,
                                  f"{joint.name}: command at its limit {joint.command_limit:g} {joint.command_unit} "
-                                 f"for {count} samples of the pass")
-        overruns = (summary.timing or {}).get("overruns") or 0
-        if self.episodes.started("overrun", overruns > 0):
-            late = (summary.timing or {}).get("lateness_max") or 0.0
-            self.raise_alert(AlertKind.OVERRUN, i, f"{overruns} of {summary.timing.get('ticks')} ticks began late "
-                                                   f"(an overrun), the latest by {late * 1e3:.3g} ms")
+                                 f"for {count} sample{'' if count == 1 else 's'} of the pass")
+        timing = summary.timing or {}
+        overruns, ticks = timing.get("overruns") or 0, timing.get("ticks") or 0
+        if self.episodes.started("overrun", overruns > OVERRUN_SHARE * ticks):
+            late = timing.get("lateness_max") or 0.0
+            self.raise_alert(AlertKind.OVERRUN, i, f"{overruns} of {ticks} ticks began late (overruns), the latest "
+                                                   f"by {late * 1e3:.3g} ms")
 
     def keepalive_gap(self, gap: float, interval: float) -> None:
         """``gap`` s passed between two keep-alives of systemd's watchdog, which ends the service

@@ -1,6 +1,7 @@
 """`railc-hil monitor --fleet`: one line per arm, so a control room sees tens of robots on one
-screen (the per-arm view takes about 23 lines each). Arms with alerts come first, then arms
-whose telemetry is gone, then the rest by name; lines are cut to the terminal's width.
+screen (the per-arm view takes about 23 lines each). Arms with error alerts come first, then
+those with warnings only, then arms whose telemetry is gone, then the rest by name; lines are
+cut to the terminal's width.
 
     ARM     STATE            RUN  PASS    max|e1|   max|e2|   max|e3|  TREND       ALERTS
     r2/arm  aborted            1     1   4.76e-02  4.12e-03  3.85e-02  ▁           1  run 1 pass 1 aborted: drive …
@@ -50,8 +51,8 @@ def _alerts(view: ArmView) -> str:
 
 
 def order(view: ArmView) -> tuple:
-    """Alerts first, then arms whose telemetry is gone, then by name."""
-    return (not view.alerts, view.alive is not False, view.robot, view.arm)
+    """Error alerts first, then warnings, then arms whose telemetry is gone, then by name."""
+    return (not view.errors, not view.alerts, view.alive is not False, view.robot, view.arm)
 
 
 def fleet_lines(state: MonitorState) -> list[str]:

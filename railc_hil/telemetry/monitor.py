@@ -101,6 +101,7 @@ class ArmView:
     alerted: set[tuple] = field(default_factory=set)  # (run, pass, kind, message) of the alerts shown
     live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
     last_alert: str | None = None  # the newest alert without the arm's name
+    errors: int = 0  # alerts of severity error among them (the rest are warnings)
 
     @property
     def name(self) -> str:
@@ -124,6 +125,7 @@ class ArmView:
             return []
         self.alerted.add(key)
         self.last_alert = f"{alert['kind']}, run {alert['run']} pass {alert['pass']}: {alert['message']}"
+        self.errors += alert["severity"] == "error"
         line = f"{'ALERT' if alert['severity'] == 'error' else 'WARNING'} {self.name} {self.last_alert}"
         self.alerts.append(line)
         return [line]

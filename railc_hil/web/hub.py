@@ -11,7 +11,8 @@ Messages (``type``):
   arm       {"arm": head}                           state, pass, alive or alerts changed
   pass      {"key", "run", "pass": {...}}           a pass summary (live or from history)
   samples   {"key", "run", "iteration", "t", "e"}   live samples of the running pass
-where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "alerts"}
+where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "alerts",
+"alert_count", "error_count"}
 and an arm in a snapshot adds "passes" (the current run's) and "trace" (the running pass's
 e(t) so far). All strings were made printable by MonitorState.
 """
@@ -45,7 +46,7 @@ def head_json(view: ArmView) -> dict:
     s = view.status or {}
     return {"key": view.name, "robot": view.robot, "arm": view.arm, "alive": view.alive, "state": s.get("state"),
             "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"),
-            "alerts": view.alerts[-5:], "alert_count": len(view.alerts)}
+            "alerts": view.alerts[-5:], "alert_count": len(view.alerts), "error_count": view.errors}
 
 
 class Page:

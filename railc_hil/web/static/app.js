@@ -60,7 +60,8 @@ function schedule() {
 }
 
 function order(a, b) {
-  const rank = (x) => (x.head.alert_count > 0 ? 0 : x.head.alive === false ? 1 : 2);
+  const h = (x) => x.head;  // error alerts first, then warnings, then gone arms
+  const rank = (x) => (h(x).error_count > 0 ? 0 : h(x).alert_count > 0 ? 1 : h(x).alive === false ? 2 : 3);
   return rank(a) - rank(b) || a.head.key.localeCompare(b.head.key);
 }
 
@@ -101,10 +102,12 @@ function renderCard(a) {
   state.textContent = h.alive === false ? `GONE (${h.state || "?"})` : (h.state || "?");
   state.className = "state " + (h.alive === false ? "gone" : h.state || "");
   card.querySelector(".where").textContent = `run ${h.run ?? "-"}  pass ${h.iteration ?? "-"}`;
-  card.classList.toggle("alerting", h.alert_count > 0);
+  card.classList.toggle("alerting", h.error_count > 0);
+  card.classList.toggle("warned", h.alert_count > 0 && !(h.error_count > 0));
   card.querySelector(".alerts").replaceChildren(...h.alerts.map((text) => {
     const li = document.createElement("li");
     li.textContent = text;
+    if (text.startsWith("WARNING")) li.className = "warning";
     return li;
   }));
   drawPasses(card.querySelector(".passes"), [...a.passes.values()].sort((p, q) => p.iteration - q.iteration));

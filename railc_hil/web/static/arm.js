@@ -68,7 +68,9 @@ function showHead(h) {
   state.className = "state " + (h.alive === false ? "gone" : h.state || "");
   text("where", `run ${h.run ?? "-"}  pass ${h.iteration ?? "-"}`);
   document.getElementById("alerts").replaceChildren(...h.alerts.map((t) => {
-    const li = document.createElement("li"); li.textContent = t; return li;
+    const li = document.createElement("li"); li.textContent = t;
+    if (t.startsWith("WARNING")) li.className = "warning";
+    return li;
   }));
 }
 
