@@ -84,13 +84,13 @@ def start_daemon(tmp_path) -> Iterator:
     folder = tempfile.mkdtemp(prefix="rhd-", dir="/tmp")  # AF_UNIX paths are limited to 107 bytes
     address = os.path.join(folder, "notify")
 
-    def start(extra: str, duration: float = 0.5) -> Daemon:
+    def start(extra: str, duration: float = 0.5, watchdog_usec: int = 200000) -> Daemon:
         cfg = tmp_path / "daemon.toml"
         cfg.write_text(experiment_text(duration, extra))
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         sock.bind(address)
         env = {k: v for k, v in os.environ.items() if k != "WATCHDOG_PID"}
-        env.update(NOTIFY_SOCKET=address, WATCHDOG_USEC="200000")
+        env.update(NOTIFY_SOCKET=address, WATCHDOG_USEC=str(watchdog_usec))
         log = tmp_path / "daemon.log"
         with open(log, "w") as err:
             proc = subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", "daemon", "--config", str(cfg)],
@@ -191,3 +191,16 @@ def test_sigterm_while_waiting_for_the_next_pass(start_daemon) -> None:
     # sim.toml's RAILC until stopped: the journal gets the drift warning at start, before pass 0
     warning = "WARNING railc_hil.app.daemon: railc is known to drift after about 20 passes and passes until stopped"
     assert warning in log and log.index(warning) < log.index("pass 0 completed")
+
+
+def test_a_watchdog_kept_waiting_is_an_alert(start_daemon) -> None:
+    """WatchdogSec of 4 ms: the work between passes (learning, the commit) takes longer than its
+    half, so the daemon says so, in the journal's words, before systemd would end it."""
+    daemon = start_daemon("[service]\npasses = 2\n", duration=0.3, watchdog_usec=4000)
+    assert daemon.finish(timeout=60) == 0, daemon.log.read_text()
+    log = daemon.log.read_text()
+    late = re.findall(r"^(WARNING|ERROR) railc_hil.alerts: watchdog alert, run 1 pass (\d): ([\d.e-]+) s without a "
+                      r"watchdog keep-alive \(systemd ends the service after 0.004 s\)", log, re.M)
+    assert late, log
+    for level, _, gap in late:  # gaps beyond half of it, an error from the whole of it on (3 digits shown)
+        assert float(gap) >= 0.002 and (float(gap) >= 0.00399 if level == "ERROR" else float(gap) <= 0.00401)
