@@ -41,7 +41,7 @@ def robot_toml(folder: Path, base: str, endpoint: str, extra: str = "") -> Path:
     zfile = zenoh_file(folder / "z.json5", mode="client", connect=[endpoint])
     path = folder / "robot.toml"
     path.write_text(f'extends = "{CONFIGS / base}"\n[store]\npath = "{folder / "store.sqlite"}"\n'
-                    f'[output]\nplots_dir = "{folder / "plots"}"\n'
+                    f'[output]\nplots_dir = "{folder / "plots"}"\nplots = false\n'
                     f'[telemetry]\nenabled = true\nrequired = true\nzenoh_config = "{zfile}"\n{extra}')
     return path
 

@@ -603,7 +603,9 @@ def publisher_config(section: TelemetrySection) -> zenoh.Config:
 
 def start_telemetry(config: TelemetryConfig) -> Telemetry | TelemetryOff:
     """Telemetry as configured. A failure to start (bad Zenoh config, port taken) is a warning
-    and telemetry stays off, unless telemetry.required: then TelemetryError, before any motion."""
+    and telemetry stays off, unless telemetry.required: then TelemetryError, before any motion.
+    A name that is alive already is NameTaken, before any motion, unless telemetry.unique_name
+    is false (then a second session shares the name)."""
     section = config.telemetry
     if not section.enabled:
         return TelemetryOff()
@@ -616,13 +618,36 @@ def start_telemetry(config: TelemetryConfig) -> Telemetry | TelemetryOff:
         log.warning("telemetry could not start: %s; the run goes on without telemetry", problem)
         return TelemetryOff()
     try:
+        if section.unique_name:
+            check_name_free(session, section)
         return Telemetry(session, section, config.store.path)
+    except NameTaken:
+        session.close()
+        raise
     except zenoh.ZError as exc:
         session.close()
         if section.required:
             raise TelemetryError(f"telemetry could not start: {zenoh_message(exc)}") from exc
         log.warning("telemetry could not start: %s; the run goes on without telemetry", zenoh_message(exc))
         return TelemetryOff()
+
+
+class NameTaken(TelemetryError):
+    """Another session holds this robot/arm's ``alive`` token: two robots would mix under one name."""
+
+
+LIVELINESS_WAIT = 2.0  # s at most for the network's answer about who is alive
+
+
+def check_name_free(session: zenoh.Session, section: TelemetrySection, wait: float = LIVELINESS_WAIT) -> None:
+    """NameTaken if a session reachable from ``session`` holds ``<prefix>/alive``: a second robot
+    left at the same name, or the same robot's daemon running twice."""
+    prefix = arm_prefix(section.robot, section.arm)
+    holders = [r for r in session.liveliness().get(f"{prefix}/alive", timeout=wait) if r.ok is not None]
+    if holders:
+        raise NameTaken(f"telemetry: {section.robot}/{section.arm} is alive on the network already (another robot "
+                        "or run publishes under this name): give this one its own [telemetry] robot or arm, or set "
+                        "[telemetry] unique_name = false")
 
 
 class Unreachable(TelemetryError):

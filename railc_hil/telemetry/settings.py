@@ -15,7 +15,8 @@ class TelemetrySection(BaseModel):
     """Zenoh telemetry (railc_hil/telemetry/publisher.py, docs/telemetry.md), publish-only. ``zenoh_config``
     (relative to this file's folder) goes to zenoh.Config.from_file as it is: TLS, user/password
     and access control are Zenoh's own. Unset: peer mode, no multicast scouting, listening on
-    tcp/127.0.0.1:7447 only. A failure to start is a warning unless ``required``."""
+    tcp/127.0.0.1:7447 only. A failure to start is a warning unless ``required``; a name another
+    session holds alive already is refused unless ``unique_name`` is false."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     enabled: bool = False
@@ -25,6 +26,7 @@ class TelemetrySection(BaseModel):
     sample_rate: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 50.0  # Hz of live samples; 0: none
     queue_size: PositiveInt = 4096  # per queue (events, samples); full: the oldest is dropped and counted
     required: bool = False
+    unique_name: bool = True  # refuse to start while another session holds railc/@v1/<robot>/<arm>/alive
 
 
 class _StorePath(Protocol):
