@@ -53,7 +53,8 @@ def test_the_daemon_in_the_journal(tmp_path) -> None:
     assert status == EXIT_ABORTED and lines
     assert all(line[:3] in ("<2>", "<3>", "<4>", "<6>", "<7>") for line in lines), lines
     errors = [line for line in lines if int(line[1]) <= 3]  # journalctl -p err
-    assert errors == ["<3>railc_hil.runtime.session: pass 1 aborted: drive fault (q2: DRIVE)",
+    assert errors == ["<3>railc_hil.alerts: fault alert, run 1 pass 1: drive fault (q2: DRIVE)",  # the robot's alert
+                      "<3>railc_hil.runtime.session: pass 1 aborted: drive fault (q2: DRIVE)",
                       "<3>railc_hil.app.daemon: run 1 aborted: drive fault (q2: DRIVE)"]
     assert "<6>railc_hil.runtime.session: pass 0 completed: max|e| " in "\n".join(lines)
 
