@@ -4,39 +4,51 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-
-import numpy as np
+from typing import Literal
 
 from railc_hil.app import limits_check
 from railc_hil.app.config import (
+    ARM_SECTION_KEYS,
     Config,
     ConfigError,
     CsvReference,
+    DisturbanceSection,
     FrictionSection,
     PlanarArmModel,
     PlantSection,
+    PointToPointReference,
     SinusoidReference,
+    SinusoidTerm,
     StepReference,
 )
 from railc_hil.control import trajectory
 from railc_hil.control.enhanced import EnhancedRailc
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LawState, LearningLaw, Railc
-from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, Problem, SolutionCache, cached_solve
+from railc_hil.control.noilc import (
+    CoulombCorrection,
+    NoIlc,
+    NoilcSettings,
+    NoilcSolution,
+    Problem,
+    SolutionCache,
+    cached_solve,
+)
 from railc_hil.control.schedule import GainSchedule
-from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
 from railc_hil.data.store import Store
 from railc_hil.hal import registry
 from railc_hil.hal.axes import AxisGroup, CommandMode
 from railc_hil.hal.description import HardwareInfo
-from railc_hil.model import ArmParameters, DeicingArm, Manipulator, SinusoidalDisturbance, ViscousCoulombFriction
+from railc_hil.hal.emulator import EmulatorControl
+from railc_hil.model import ArmParameters, DeicingArm, Manipulator, ViscousCoulombFriction
+from railc_hil.model.disturbance import Disturbance, Sinusoid, Step, Term
 from railc_hil.model.planar_arm import PlanarArmParameters, PlanarTwoLinkArm
 from railc_hil.model.plant_spec import PlantSpec
 from railc_hil.model.sampled import SampledArm, ServoArm
 from railc_hil.runtime.loop import Clock, RealTimeClock, SampleHook, SteppedClock
 from railc_hil.runtime.realtime import prepare_process
 from railc_hil.runtime.safety import ActuatorLimits, SafetyLimits, Supervisor
-from railc_hil.runtime.session import OnPass, OnStatus, Recorder, Rig, Session, SessionHooks
+from railc_hil.runtime.session import OnLearned, OnPass, OnStatus, Recorder, Rig, Session, SessionHooks
 
 LAWS = ("pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc")
 
@@ -47,6 +59,10 @@ def make_reference(config: Config) -> trajectory.Reference:
         return trajectory.sinusoid(ts, tf, ref.amplitude, ref.omega, ref.phase, ref.offset)
     if isinstance(ref, StepReference):
         return trajectory.periodic_step(ts, tf, ref.amplitude, ref.period, ref.rise_time)
+    if isinstance(ref, PointToPointReference):
+        w = ref.waypoints
+        return trajectory.point_to_point(ts, tf, ref.start, [p.position for p in w], [p.move for p in w],
+                                         [p.dwell for p in w], ref.profile)
     assert isinstance(ref, CsvReference)
     return trajectory.from_csv(ref.path, ts, config.n_joints,
                                limits_check.max_samples(config.n_joints, limits_check.law_bytes(config)))
@@ -94,15 +110,25 @@ def make_model_loop(config: Config, reference: trajectory.Reference) -> SampledA
         raise ConfigError([f"learning.servo: {exc}"]) from exc
 
 
-def _make_noilc(config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference) -> NoIlc:
+def noilc_linearisation(config: Config, cache: SolutionCache | None, reference: trajectory.Reference
+                        ) -> tuple[Problem, NoilcSolution, CoulombCorrection | None]:
+    """noilc's problem and solution along the reference for the config's model (solved, or from
+    ``cache``), and its Coulomb correction: at the start, and again for a model re-fitted between
+    passes."""
     kp, kd, nc = tuple(config.gains.kp), tuple(config.gains.kd), config.learning.noilc
     loop = make_model_loop(config, reference)
     settings = NoilcSettings(tuple(nc.q), tuple(nc.r), nc.z_lambda, nc.mu)
     problem = Problem(loop, reference.q, reference.qdot, reference.qddot, kp, kd, settings)
     solution = cached_solve(cache, problem)
     coulomb = CoulombCorrection(loop.coulomb, reference.qdot, nc.coulomb_width) if nc.coulomb_width > 0 else None
-    return NoIlc(n_samples, kp, kd, solution, nc.gamma, reference.sample_time, nc.velocity_cutoff, coulomb,
-                 problem, cache, tuple(nc.rest_velocity))
+    return problem, solution, coulomb
+
+
+def _make_noilc(config: Config, n_samples: int, cache: SolutionCache | None, reference: trajectory.Reference) -> NoIlc:
+    nc = config.learning.noilc
+    problem, solution, coulomb = noilc_linearisation(config, cache, reference)
+    return NoIlc(n_samples, tuple(config.gains.kp), tuple(config.gains.kd), solution, nc.gamma,
+                 reference.sample_time, nc.velocity_cutoff, coulomb, problem, cache, tuple(nc.rest_velocity))
 
 
 def _make_law(
@@ -177,7 +203,7 @@ def make_arm(config: Config) -> Manipulator:
     """The controller's model of the arm ([model]): what the gain bound, the reset's gravity
     compensation and model-based learning use. Never the emulator's plant."""
     m = config.model
-    params = m.model_dump(exclude={"kind", "friction"})
+    params = m.model_dump(exclude=ARM_SECTION_KEYS)
     if isinstance(m, PlanarArmModel):
         return PlanarTwoLinkArm(PlanarArmParameters(**params))
     return DeicingArm(ArmParameters(**params))
@@ -195,13 +221,45 @@ def make_friction(config: Config) -> ViscousCoulombFriction | None:
 def make_plant_spec(config: Config) -> PlantSpec:
     """What an emulator simulates ([plant], each part defaulting to the model's)."""
     plant = config.plant or PlantSection()
-    d = plant.disturbance
-    disturbance = SinusoidalDisturbance(tuple(d.amplitude), d.omega, d.start_iteration) if d.enabled else None
+    disturbance = make_disturbance(plant.disturbance)
     friction = _friction(plant.friction) if plant.friction is not None else make_friction(config)
     arm = make_arm(config)
     if any(s != 1.0 for s in plant.scenario.mass_scale):  # model mismatch: the plant differs from [model]
         arm = arm.with_masses_scaled(plant.scenario.mass_scale)
     return PlantSpec(arm, friction, disturbance, plant.scenario, plant.substeps, plant.integrator)
+
+
+def make_disturbance(section: DisturbanceSection) -> Disturbance | None:
+    """The plant's disturbance ([plant.disturbance]): the table's own sinusoid, then its terms in
+    their order, each left out where its amplitude is zero on every joint; None when none is left."""
+    if not section.enabled:
+        return None
+    terms: list[Term] = []
+    for t in (section, *section.terms):
+        if not any(t.amplitude):
+            continue
+        if isinstance(t, DisturbanceSection | SinusoidTerm):
+            terms.append(Sinusoid(t.start_iteration, t.stop_iteration, tuple(t.amplitude), tuple(t.omega),
+                                  tuple(t.phase)))
+        else:
+            terms.append(Step(t.start_iteration, t.stop_iteration, tuple(t.amplitude), t.time))
+    return Disturbance(tuple(terms)) if terms else None
+
+
+def describe_disturbance(config: Config) -> list[str]:
+    """The emulated plant's disturbance as it acts, for `config show` (nothing for a config with no
+    [plant]: real drives): a heading, then one line per term."""
+    if config.plant is None:
+        return []
+    d = make_disturbance(config.plant.disturbance)
+    if d is None:
+        return ["[plant.disturbance] as it acts on the emulated plant: none"]
+    units = " / ".join(dict.fromkeys("N·m" if j.kind == "revolute" else "N" for j in config.joints))
+    phase = "; each sinusoid's phase shifted by a random angle drawn anew each pass (plant.scenario)" \
+        if config.plant.scenario.random_disturbance_phase else ""
+    heading = f"[plant.disturbance] as it acts on the emulated plant, the sum of ({units}, t in s into the pass" \
+        f"{phase}):"
+    return [heading, *(f"  {line}" for line in d.describe([j.name for j in config.joints]))]
 
 
 def hardware_info(config: Config) -> HardwareInfo:
@@ -214,39 +272,21 @@ def create_backend(config: Config) -> AxisGroup:
     return registry.create_backend(config.backend.name, hardware_info(config))
 
 
-def linearised_loop(config: Config, reference: trajectory.Reference) -> dict:
-    """Arguments of railc_hil.control.stability for this config: the arm at configurations of
-    the reference every 50 ms, the model's viscous friction, the configured gains and Ts."""
-    step = max(1, int(round(0.05 / reference.sample_time)))
-    friction = config.model.friction
-    return {
-        "model": make_arm(config),
-        "configurations": reference.q[::step],
-        "viscous": np.asarray(friction.viscous if friction.enabled else [0.0] * config.n_joints, float),
-        "kp": np.asarray(config.gains.kp, float),
-        "kd": np.asarray(config.gains.kd, float),
-        "sample_time": reference.sample_time,
-    }
+def emulator_control(config: Config) -> EmulatorControl | None:
+    """The side channel of a plant emulator behind the backend's wire when its options name one."""
+    return registry.emulator_control(config.backend.name, hardware_info(config))
 
 
-def spectral_radius(config: Config, reference: trajectory.Reference) -> float:
-    """Worst spectral radius of the sampled loop at the configured gains (>= 1: diverges)."""
-    return worst_spectral_radius(**linearised_loop(config, reference))
-
-
-def stable_gain_scale(config: Config, reference: trajectory.Reference) -> float:
-    """The largest factor on the configured gains that keeps the sampled loop stable."""
-    return gain_scale_bound(**linearised_loop(config, reference))
-
-
-def make_rig(config: Config, axes: AxisGroup | None = None) -> Rig:
+def make_rig(config: Config, axes: AxisGroup | None = None,
+             emulator: EmulatorControl | None | Literal["find"] = "find") -> Rig:
     """The backend (unless given: callers create it first, so a bad backend fails before a run is
     recorded), with the configured limits, supervisor, clock and reset, and the side channel of a
-    plant emulator behind the backend's wire when the backend's options name one."""
+    plant emulator behind the backend's wire (``emulator``: the one a caller found already, None
+    for none, or found here)."""
     limits = make_limits(config)
     return Rig(axes if axes is not None else create_backend(config), limits, make_supervisor(config, limits),
                make_clock(config), config.reset, make_arm(config).gravity,
-               registry.emulator_control(config.backend.name, hardware_info(config)),
+               emulator_control(config) if emulator == "find" else emulator,
                max_reset_samples=limits_check.max_samples(config.n_joints))
 
 
@@ -261,14 +301,16 @@ def make_session(
     on_sample: SampleHook | None = None,
     on_status: OnStatus | None = None,
     axes: AxisGroup | None = None,
+    emulator: EmulatorControl | None | Literal["find"] = "find",
+    on_learned: OnLearned | None = None,
 ) -> Session:
     """A session of the configured rig around a law and a reference, recording into ``store``
     under ``run_id`` when both are given; ``on_sample`` and ``on_status`` are telemetry's hooks."""
     recorder = Recorder(store, run_id, config.store.signal_retention) if store is not None and run_id is not None \
         else None
-    rig = make_rig(config, axes)
+    rig = make_rig(config, axes, emulator)
     check_command_mode(config, rig.axes)
-    return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive), recorder,
+    return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive, on_learned), recorder,
                    make_guard(config))
 
 

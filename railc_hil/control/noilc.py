@@ -469,6 +469,14 @@ class NoIlc(LearningLaw):
         self.still = still
         self.relinearised += 1
 
+    def use_solution(self, problem: Problem, solution: NoilcSolution, coulomb: CoulombCorrection | None) -> None:
+        """Learn from the next update on with another linearisation (a model re-fitted between
+        passes: railc_hil/app/refit.py) and its Coulomb correction; the stillness is the new
+        model's until a pass shows otherwise."""
+        if solution.n_samples != self.solution.n_samples:
+            raise ValueError(f"noilc: solution has {solution.n_samples} samples, the pass {self.solution.n_samples}")
+        self.problem, self.solution, self.coulomb, self.still = problem, solution, coulomb, None
+
     def _next_profile(self, record: PassRecord) -> np.ndarray:
         self._follow_the_pass(record)
         e = record.e if self.kernel is None else zero_phase(record.e, self.kernel)

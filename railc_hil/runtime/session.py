@@ -32,7 +32,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 
 from railc_hil.control.guard import DivergenceGuard
-from railc_hil.control.laws import LawState, LearningFailed, LearningLaw
+from railc_hil.control.laws import LawState, LearningFailed, LearningLaw, PassRecord
 from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary, summarize
 from railc_hil.data.signals import PassSignals
@@ -50,6 +50,7 @@ log = logging.getLogger(__name__)
 EXIT_ABORTED = 3  # process status after a fault-aborted pass; the unit file has RestartPreventExitStatus=3
 OnPass = Callable[[IterationSummary, PassSignals | None], None]
 OnStatus = Callable[[LoopState, int, str | None], None]  # (state, iteration, reason) on each change
+OnLearned = Callable[[PassRecord], str | None]  # the completed pass the law learned from -> a note to log
 
 
 @dataclass
@@ -75,6 +76,7 @@ class SessionHooks:
     on_status: OnStatus | None = None
     on_sample: SampleHook | None = None
     keepalive: Callable[[], None] | None = None
+    on_learned: OnLearned | None = None  # after the law learned from a completed pass (a model re-fit)
 
 
 @dataclass
@@ -125,7 +127,7 @@ class Session:
         self.reset_gravity = rig.reset_gravity if rig.axes.command_mode is CommandMode.TORQUE else None
         self.on_pass = hooks.on_pass or (lambda summary, signals: None)
         self.on_status = hooks.on_status or (lambda state, iteration, reason: None)
-        self.on_sample, self.keepalive = hooks.on_sample, hooks.keepalive
+        self.on_sample, self.keepalive, self.on_learned = hooks.on_sample, hooks.keepalive, hooks.on_learned
         self.aborted: IterationSummary | None = None
         self.ended: str | None = None  # why the run ends after a completed pass (learning failed again)
         self._resumes = False  # the guard installed a safer state after the last abort: go on
@@ -246,8 +248,9 @@ class Session:
     def _learn(self, signals: PassSignals, started: LawState) -> str | None:
         """The law learns from the completed pass; a failed update keeps the profile the pass
         ran with (learning gain halved) and says so, and a second failure in a row ends the run."""
+        record = signals.record()
         try:
-            self.law.end_pass(signals.record())
+            self.law.end_pass(record)
         except LearningFailed as exc:
             self._failed_updates += 1
             gain = started.learning_gain if started.learning_gain is None else 0.5 * started.learning_gain
@@ -258,6 +261,13 @@ class Session:
             what = "" if gain is None else f", {self.law.gain_name} {started.learning_gain:.3g} -> {gain:.3g}"
             return f"learning update failed ({exc}); the next pass runs this pass's profile again{what}"
         self._failed_updates = 0
+        if self.on_learned is not None:
+            try:
+                note = self.on_learned(record)
+            except (ValueError, ArithmeticError) as exc:  # a re-fit that failed: the model in use stays
+                note = f"model update failed ({type(exc).__name__}: {exc}); the model in use stays"
+            if note is not None:
+                log.info("pass %d: %s", started.iteration, note)
         return None
 
     def _reset(self) -> list[float]:
