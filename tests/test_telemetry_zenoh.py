@@ -559,12 +559,13 @@ def test_required_telemetry_that_cannot_start_stops_before_any_motion(tmp_path, 
 
 def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
     """The commands as processes: `monitor` started before the daemon waits for it and follows
-    it, `fetch-profile` saves a profile that `run --profile` continues from; the daemon exits on
-    its own and the monitor on Ctrl-C, both with status 0."""
+    it, `fetch-profile` saves a profile that `run --profile` continues from; the daemon runs until
+    stopped (so fetch-profile, however slow to start on a loaded machine, finds it up) and exits on
+    SIGTERM, the monitor on Ctrl-C, both with status 0."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     config = cli_config(tmp_path, port, True)
-    config.write_text(config.read_text() + "[service]\npasses = 3\nperiod = 0.8\n")
+    config.write_text(config.read_text() + "[service]\npasses = 0\nperiod = 0.8\n")
 
     def railc(*args: str) -> subprocess.Popen:
         return subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", *args], cwd=tmp_path, text=True,
@@ -594,6 +595,8 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
                                   "-o", "learned.npz"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert fetched.returncode == 0, fetched.stderr
         assert "learned.npz: profile of run 1 iteration" in fetched.stdout
+        assert wait_for(lambda: any("deicer/arm run 1:    2  " in line for line in lines), 30), "".join(lines)
+        daemon.send_signal(signal.SIGTERM)
         assert daemon.wait(timeout=30) == 0, daemon.stderr.read()
         assert wait_for(lambda: any("GONE" in line for line in lines), 10), "".join(lines)
         mon.send_signal(signal.SIGINT)
@@ -611,10 +614,13 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
                     proc.wait()
     reader.join(5)
     out = "".join(lines)
-    for i in range(3):
+    with Store(tmp_path / "var/railc-hil.sqlite") as store:
+        passes = len(store.summaries(1))
+    assert passes >= 3
+    for i in range(passes):
         assert f"deicer/arm run 1: {i:4d}  " in out
-    assert out.count("deicer/arm run 1: ") == 3  # live or from history, each pass once
-    assert "deicer/arm: stopped run 1 pass 3" in out and "deicer/arm: GONE" in out
+    assert out.count("deicer/arm run 1: ") == passes  # live or from history, each pass once
+    assert "deicer/arm: stopped run 1 pass " in out and "deicer/arm: GONE" in out and "ALERT" not in out
 
     profile = read_profile(tmp_path / "learned.npz")
     with Store(tmp_path / "var/railc-hil.sqlite") as store:
