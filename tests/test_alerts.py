@@ -4,7 +4,6 @@ does) and the watch that turns a session's reports into alerts (a stop is never 
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 
@@ -156,7 +155,7 @@ def test_a_fault_is_one_alert_though_the_pass_and_the_run_both_report_it() -> No
     watch.on_pass(summary(2, "aborted", "drive fault (q2: DRIVE)"), None)
     watch.on_status(LoopState.ABORTED, 2, "drive fault (q2: DRIVE)")
     assert raised == [Alert(AlertKind.FAULT, 7, 2, "drive fault (q2: DRIVE)", Severity.ERROR, 1234.5)]
-    assert json.loads(raised[0].payload()) == {"kind": "fault", "pass": 2, "run": 7, "severity": "error",
+    assert raised[0].to_json() == {"kind": "fault", "pass": 2, "run": 7, "severity": "error",
                                                "message": "drive fault (q2: DRIVE)", "time": 1234.5}
 
 

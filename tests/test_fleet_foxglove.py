@@ -94,6 +94,7 @@ def test_a_websocket_client_subscribes_and_decodes_every_topic(tmp_path) -> None
     with Store(config.store.path) as store:
         signals = [store.signals(run.run_id, i) for i in range(2)]
         profiles = store.profiles(run.run_id)
+        uuid = store.uuid
     every = 10  # 100 Hz at Ts = 1 ms
     expected = {name: np.concatenate([s[name][::every] for s in signals]) for name in ("q", "qdot", "e", "tau")}
     for topic, fields in (("q", (("position", "q"), ("velocity", "qdot"))), ("e", (("position", "e"),)),
@@ -112,7 +113,7 @@ def test_a_websocket_client_subscribes_and_decodes_every_topic(tmp_path) -> None
         assert grid.column_count == 500 and grid.cell_stride == 24 and abs(grid.cell_size.x - 1e-3) < 1e-15
         assert [f.name for f in grid.fields] == ["h1", "h2", "h3"] and [f.offset for f in grid.fields] == [0, 8, 16]
     assert [json.dumps(m, separators=(",", ":")).encode() for m in got["/r1/arm/pass"]] == [
-        tm.iteration_payload(run.run_id, s) for s in run.summaries]
+        tm.iteration_payload(run.run_id, s, uuid) for s in run.summaries]
     logs = [m.message for m in got["/r1/arm/log"]]
     assert "r1/arm: running run 1 pass 0" in logs and "r1/arm: stopped run 1 pass 2" in logs
 

@@ -4,6 +4,7 @@ status 2 before anything moves, unless its config says the name may be shared.""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -12,7 +13,7 @@ import zenoh
 
 from railc_hil.app.config import parse_config
 from railc_hil.telemetry import publisher as tm
-from tests.fleet_rig import router
+from tests.fleet_rig import router, watcher
 from tests.test_alerts_zenoh import robot_toml
 from tests.test_fleet_router import experiment, free_port, shipped_router, side
 
@@ -71,3 +72,41 @@ def test_the_shipped_router_config_lets_a_robot_ask_whether_its_name_is_taken(tm
     finally:
         first.close()
         secured.close()
+
+
+def test_a_watcher_never_mixes_runs_of_two_stores_under_one_name(tmp_path) -> None:
+    """Robot A's run 1 (two passes), then under the same name robot B's run 1 (one pass) from
+    another store: every message carries its store's UUID, and the watcher shows B's run alone."""
+    from railc_hil.data.store import Store
+    from railc_hil.telemetry.monitor import Feed
+    from tests.test_alerts_zenoh import Watching
+    from tests.test_telemetry_zenoh import Received, run_passes, wait_for
+
+    with router() as endpoint, watcher(endpoint) as session:
+        watching = Watching(Feed(session, samples=False, timeout=1.0))
+        raw = Received()
+        session.declare_subscriber("railc/@v1/deicer/arm/*", raw)
+        uuids = []
+        for name, passes in (("a", 2), ("b", 1)):
+            (tmp_path / name).mkdir()
+            config = robot_toml(tmp_path / name, "sim.toml", endpoint)
+            parsed = parse_config(config.read_text(), str(config), config.parent)
+            telemetry = tm.start_telemetry(parsed)
+            try:
+                assert wait_for(lambda t=telemetry: t.subscribed, 10)
+                run_passes(parsed, telemetry, passes)
+            finally:
+                telemetry.close()
+            with Store(parsed.store.path) as store:
+                uuids.append(store.uuid)
+        assert watching.until(lambda: len([k for k, _, _ in raw.messages if k.endswith("/iteration")]) == 3, 10)
+        watching.pump(0.5)
+        view = watching.feed.state.view("deicer", "arm")
+        watching.feed.close()
+    assert uuids[0] != uuids[1]
+    assert view.store == uuids[1] and sorted(view.summaries) == [0]  # B's run 1 alone, not A's pass 1 under it
+    for key, payload, attachment in raw.messages:  # every message but the samples says whose store it is from
+        if key.endswith(("/status", "/iteration", "/alert")):
+            assert json.loads(payload)["store"] in uuids, key
+        elif key.endswith("/profile"):
+            assert json.loads(attachment)["store"] in uuids

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from railc_hil.data.store import Store
 from railc_hil.telemetry import publisher as tm
 from railc_hil.telemetry.monitor import monitor
 from tests.conftest import CONFIGS
@@ -141,7 +142,9 @@ def test_the_shipped_router_config_lets_robots_publish_and_watchers_only_watch(s
         replies = list(watcher_session.get(f"railc/@v1/r1/arm/run/{run.run_id}/iteration/0", timeout=3,
                                            consolidation=zenoh.ConsolidationMode.NONE))
         payloads = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
-        assert payloads == [tm.iteration_payload(run.run_id, run.summaries[0])]  # the robot's, not the forgery
+        with Store(config.store.path) as store:
+            uuid = store.uuid
+        assert payloads == [tm.iteration_payload(run.run_id, run.summaries[0], uuid)]  # the robot's, not the forgery
         # the wrong password, or plain TCP, gets no session at all
         with pytest.raises(tm.TelemetryError, match="cannot open a Zenoh session"):
             tm.open_subscriber(None, side(folder, "wrong", port, "railc-watcher", "guess"))

@@ -55,7 +55,7 @@ def test_round_trip_is_bit_exact(tmp_path) -> None:
 def test_wal_mode_and_version(tmp_path) -> None:
     with Store(tmp_path / "s.sqlite") as store:
         assert store.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 4
+        assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 5
         assert store.integrity_check() == "ok"
 
 

@@ -115,9 +115,9 @@ def test_json_is_strict_json_with_null_for_non_finite() -> None:
 
 
 def test_status_payload_fields() -> None:
-    status = json.loads(tm.status_payload("aborted", 2, 5, "drive fault on axis 1", 12, 1.5))
-    assert status == {"state": "aborted", "run_id": 2, "iteration": 5, "reason": "drive fault on axis 1",
-                      "dropped": 12, "time": 1.5}
+    status = json.loads(tm.status_payload("aborted", 2, 5, "drive fault on axis 1", 12, 1.5, "7a43-uuid"))
+    assert status == {"state": "aborted", "run_id": 2, "store": "7a43-uuid", "iteration": 5,
+                      "reason": "drive fault on axis 1", "dropped": 12, "time": 1.5}
 
 
 def test_zenoh_location_suffix_is_removed() -> None:
@@ -196,10 +196,10 @@ def test_monitor_table_trend_and_alerts_from_their_stream() -> None:
     assert len(aborted) == 1 and "ALERT" not in aborted[0]  # a pass's state; the robot says whether it alerts
     assert state.apply(event("status", tm.status_payload("aborted", 5, 3, "drive fault axis 0", 0, 0.0))) == [
         "deicer/arm: aborted run 5 pass 3: drive fault axis 0"]
-    fault = Alert(AlertKind.FAULT, 5, 3, "drive fault axis 0", Severity.ERROR, 0.0).payload()
+    fault = tm.alert_payload(Alert(AlertKind.FAULT, 5, 3, "drive fault axis 0", Severity.ERROR, 0.0), None)
     assert state.apply(event("alert", fault)) == ["ALERT deicer/arm fault, run 5 pass 3: drive fault axis 0"]
     assert state.apply(event("alert", fault)) == []  # live and from history: once
-    saturated = Alert(AlertKind.SATURATION, 5, 3, "q2: at its limit", Severity.WARNING, 0.0).payload()
+    saturated = tm.alert_payload(Alert(AlertKind.SATURATION, 5, 3, "q2: at its limit", Severity.WARNING, 0.0), None)
     assert state.apply(event("alert", saturated)) == ["WARNING deicer/arm saturation, run 5 pass 3: q2: at its limit"]
     screen = render(state)
     assert "deicer/arm  [?]  aborted  run 5  pass 3" in screen
@@ -208,6 +208,29 @@ def test_monitor_table_trend_and_alerts_from_their_stream() -> None:
     assert f"(log): {sparkline([0.3, 0.15, 0.1])}  3.00e-01 -> 1.00e-01" in screen
     state.apply(event("iteration", tm.iteration_payload(6, summary(0))))  # a new run replaces the table
     assert sorted(state.view("deicer", "arm").summaries) == [0]
+
+
+def test_runs_of_two_stores_under_one_name_never_mix() -> None:
+    """Store A's run 1 then, under the same name, store B's run 1 (another robot, or the same one
+    with a new store): B's passes replace A's once B's status is newer, never join them."""
+    state = MonitorState()
+
+    def apply(kind: str, payload: bytes) -> list[str]:
+        return state.apply(event(kind, payload))
+
+    apply("status", tm.status_payload("running", 1, 1, None, 0, 10.0, "store-a"))
+    for i in range(2):
+        apply("iteration", tm.iteration_payload(1, summary(i), "store-a"))
+    b_pass_0 = replace(summary(0), max_abs_error=[0.6, 0.6, 0.6])
+    assert apply("iteration", tm.iteration_payload(1, b_pass_0, "store-b")) == []  # never shown as A's pass 0
+    apply("status", tm.status_payload("running", 1, 0, None, 0, 20.0, "store-b"))  # B is newer: B is shown
+    apply("iteration", tm.iteration_payload(1, b_pass_0, "store-b"))
+    view = state.view("deicer", "arm")
+    assert view.store == "store-b" and sorted(view.summaries) == [0]  # A's pass 1 is gone, not mixed in
+    assert view.summaries[0]["max_abs_error"][0] == 0.6  # B's, not A's 0.1
+    assert apply("iteration", tm.iteration_payload(1, summary(1), "store-a")) == []  # A's late reply: dropped
+    assert apply("status", tm.status_payload("stopped", 1, 2, None, 0, 15.0, "store-a")) == []  # older: dropped
+    assert view.store == "store-b"
 
 
 def test_sparkline_is_log_scaled() -> None:

@@ -107,7 +107,7 @@ def run_passes(config: Config, telemetry: tm.Telemetry | tm.TelemetryOff, iterat
     law = make_law(config, reference.n_samples)
     with Store(config.store.path) as store:
         run_id = store.create_run(law.name, "sim", 3, reference.sample_time, reference.n_samples, "")
-        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
+        hooks = telemetry.session_hooks(run_id, law, reference.sample_time, store.uuid)
         watch = AlertWatch(run_id, alert_joints(config, CommandMode.TORQUE), [telemetry.alert])  # as execute_run's
         learned: dict[int, bytes] = {}
 

@@ -136,7 +136,7 @@ def _start(config: Config, reference: Reference, law: LearningLaw, store: Store,
            emulator: EmulatorControl | None, resumed: bool, on_learned: OnLearned | None) -> Session:
     """The session of a recorded run, wired to the observer, telemetry, the alert watch and the
     bus capture, stopping on signals."""
-    published = telemetry.session_hooks(run_id, law, reference.sample_time)
+    published = telemetry.session_hooks(run_id, law, reference.sample_time, store.uuid)
     watch = AlertWatch(run_id, alert_joints(config, axes.command_mode), [log_alert, telemetry.alert])
     capture = axes.capture
     if capture is not None:

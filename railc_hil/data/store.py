@@ -34,7 +34,7 @@ from railc_hil.data.store_identity import APPLICATION_ID, Identity, Kind, Layout
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 
 # Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
 SCHEMA_V1: tuple[str, ...] = (
@@ -131,6 +131,14 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         # which process a 'running' run of an older version had is unknown; as for version 2
         "UPDATE runs SET status = 'interrupted', reason = 'left running before schema version 4 recorded its process'"
         " WHERE status = 'running'",
+    ),
+    5: (
+        # the store's own identity: a random UUID (version 4) made once, carried in every
+        # telemetry message, so a watcher never mixes runs of two stores under one arm's name
+        "CREATE TABLE store_info (uuid TEXT NOT NULL)",
+        "INSERT INTO store_info VALUES (lower(hex(randomblob(4)) || '-' || hex(randomblob(2)) || '-4'"
+        " || substr(hex(randomblob(2)), 2) || '-' || substr('89ab', 1 + abs(random() % 4), 1)"
+        " || substr(hex(randomblob(2)), 2) || '-' || hex(randomblob(6))))",
     ),
 }
 LEGACY_VERSIONS = (1, 2, 3)  # versions written before the store carried APPLICATION_ID and user_version
@@ -349,6 +357,11 @@ class Store:
         if version != SCHEMA_VERSION:
             raise StoreError(f"{self.path}: schema version {version}, this railc-hil reads {SCHEMA_VERSION}"
                              + (" (a `railc-hil run` with this store migrates it)" if version < SCHEMA_VERSION else ""))
+
+    @property
+    def uuid(self) -> str:
+        """This store's identity (made when it was created or migrated to schema version 5)."""
+        return str(self.db.execute("SELECT uuid FROM store_info").fetchone()[0])
 
     def schema_version(self) -> int:
         return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])

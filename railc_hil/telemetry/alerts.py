@@ -17,7 +17,6 @@ at warning or err) and telemetry's ``alert`` key.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -71,9 +70,6 @@ class Alert:
     def to_json(self) -> dict:
         return {"kind": str(self.kind), "pass": self.iteration, "run": self.run, "message": self.message,
                 "severity": str(self.severity), "time": self.time}
-
-    def payload(self) -> bytes:
-        return json.dumps(self.to_json(), separators=(",", ":"), allow_nan=False).encode()
 
 
 AlertSink = Callable[[Alert], None]

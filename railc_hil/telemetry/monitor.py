@@ -95,10 +95,11 @@ class ArmView:
     arm: str
     alive: bool | None = None
     status: dict | None = None
+    store: str | None = None  # the UUID of the store whose runs are shown (None: a robot that sends none)
     run_id: int | None = None
     summaries: dict[int, dict] = field(default_factory=dict)
     alerts: list[str] = field(default_factory=list)
-    alerted: set[tuple] = field(default_factory=set)  # (run, pass, kind, message) of the alerts shown
+    alerted: set[tuple] = field(default_factory=set)  # (store, run, pass, kind, message) of the alerts shown
     live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
     last_alert: str | None = None  # the newest alert without the arm's name
     errors: int = 0  # alerts of severity error among them (the rest are warnings)
@@ -106,6 +107,16 @@ class ArmView:
     @property
     def name(self) -> str:
         return f"{self.robot}/{self.arm}"
+
+    def follow(self, run_id: int | None, store: str | None, switch: bool = False) -> bool:
+        """Whether data of run ``run_id`` of store ``store`` belongs on screen: runs of another
+        store than the one shown never mix with its runs (two robots, or a robot with a new store,
+        under one name); only a newer status (``switch``) moves the view to another store."""
+        if store is not None and store != self.store:
+            if self.store is not None and not switch:
+                return False
+            self.store, self.run_id, self.summaries, self.live = store, None, {}, None
+        return self.follow_run(run_id)
 
     def follow_run(self, run_id: int | None) -> bool:
         """Whether data of ``run_id`` belongs on screen: of the current run, or of a newer one,
@@ -120,7 +131,7 @@ class ArmView:
 
     def alert(self, alert: dict) -> list[str]:
         """An alert from the robot's ``alert`` key (live, or a reply from history: shown once)."""
-        key = (alert["run"], alert["pass"], alert["kind"], alert["message"])
+        key = (alert.get("store"), alert["run"], alert["pass"], alert["kind"], alert["message"])
         if key in self.alerted:
             return []
         self.alerted.add(key)
@@ -195,14 +206,17 @@ def sanitised(kind: str, data: Any) -> Any:
     if kind == "alert":
         for key, kinds in (("kind", str), ("message", str), ("severity", str), ("run", int), ("pass", int)):
             _need(data, key, kinds)
+        _need(data, "store", str, optional=True)
         return data
     if kind == "status":
         _need(data, "state", str)
         _need(data, "iteration", int)
         _need(data, "run_id", int, optional=True)
         _need(data, "time", (int, float), optional=True)
+        _need(data, "store", str, optional=True)
         return data
     _need(data, "run_id", int)
+    _need(data, "store", str, optional=True)
     summary = _need(data, "summary", dict)
     _need(summary, "iteration", int)
     summary["status"] = _need(summary, "status", str, optional=True) or "?"
@@ -242,7 +256,7 @@ class MonitorState:
         if kind == "iteration":
             return self._iteration(view, data)
         if kind == "alert":
-            return view.alert(data) if view.follow_run(data["run"]) else []
+            return view.alert(data) if view.follow(data["run"], data.get("store")) else []
         run_id, iteration, (t, e) = data  # samples: the newest record's t and e
         if view.follow_run(run_id):
             view.live = (iteration, t, e)
@@ -251,8 +265,10 @@ class MonitorState:
     @staticmethod
     def _status(view: ArmView, status: dict) -> list[str]:
         before = view.status
-        if not view.follow_run(status.get("run_id")) or (before and status.get("time", 0) < before.get("time", 0)):
-            return []  # an older run's, or a history reply that live data overtook
+        if before and (status.get("time") or 0) < (before.get("time") or 0):
+            return []  # a history reply that live data overtook
+        if not view.follow(status.get("run_id"), status.get("store"), switch=True):
+            return []  # an older run's
         view.status = status
         lines = []
         if before is None or (before.get("state"), before.get("iteration")) != (status["state"], status["iteration"]):
@@ -265,7 +281,7 @@ class MonitorState:
     def _iteration(view: ArmView, message: dict) -> list[str]:
         summary = message["summary"]
         i = int(summary["iteration"])
-        if not view.follow_run(message["run_id"]) or i in view.summaries:
+        if not view.follow(message["run_id"], message.get("store")) or i in view.summaries:
             return []
         view.summaries[i] = summary
         return [f"{view.name} run {view.run_id}: {row(i, summary)}"]

@@ -107,18 +107,24 @@ def decode_json(payload: bytes, what: str) -> Any:
         raise TelemetryError(f"{what}: not JSON ({exc})") from exc
 
 
-def iteration_payload(run_id: int, summary: IterationSummary) -> bytes:
-    """The ``iteration`` message, identical live and from history: {"run_id", "summary"}."""
-    return encode_json({"run_id": run_id, "summary": summary.to_json()})
+def iteration_payload(run_id: int, summary: IterationSummary, store: str | None = None) -> bytes:
+    """The ``iteration`` message, identical live and from history: {"run_id", "store", "summary"}
+    (``store``: the store's UUID, so runs of two stores never mix)."""
+    return encode_json({"run_id": run_id, "store": store, "summary": summary.to_json()})
 
 
 def status_payload(state: str, run_id: int | None, iteration: int, reason: str | None, dropped: int,
-                   wall_time: float) -> bytes:
-    return encode_json({"state": state, "run_id": run_id, "iteration": iteration, "reason": reason,
+                   wall_time: float, store: str | None = None) -> bytes:
+    return encode_json({"state": state, "run_id": run_id, "store": store, "iteration": iteration, "reason": reason,
                         "dropped": dropped, "time": wall_time})
 
 
-def profile_message(profile: StoredProfile) -> tuple[bytes, bytes]:
+def alert_payload(alert: Alert, store: str | None) -> bytes:
+    """The ``alert`` message: the alert's JSON (railc_hil/telemetry/alerts.py) and the store's UUID."""
+    return encode_json({**alert.to_json(), "store": store})
+
+
+def profile_message(profile: StoredProfile, store: str | None = None) -> tuple[bytes, bytes]:
     """(payload, attachment): the raw little-endian float64 bytes of H in C order, and JSON
     metadata with what a reader needs to rebuild and verify it."""
     ff = np.ascontiguousarray(profile.feedforward, dtype="<f8")
@@ -133,6 +139,7 @@ def profile_message(profile: StoredProfile) -> tuple[bytes, bytes]:
         "kp": [float(x) for x in profile.kp],
         "kd": [float(x) for x in profile.kd],
         "sha256": array_checksum(ff),
+        "store": store,
     }
     return ff.tobytes(), encode_json(meta)
 
@@ -325,7 +332,7 @@ class HistoryServer:
                 if not in_range(i):
                     continue
                 if want_iterations and wanted.intersects(key := f"{run_key}/iteration/{i}"):
-                    yield key, iteration_payload(run.id, summary), JSON, None
+                    yield key, iteration_payload(run.id, summary, store.uuid), JSON, None
                 if want_profiles and summary.status == "completed" and wanted.intersects(
                         key := f"{run_key}/profile/{i}"):
                     profiles.append((key, run.id, i))
@@ -336,12 +343,12 @@ class HistoryServer:
                 " history/latest/profile"
             )
         for key, run_id, i in profiles:
-            payload, attachment = profile_message(store.profile(run_id, i))
+            payload, attachment = profile_message(store.profile(run_id, i), store.uuid)
             yield key, payload, PROFILE_ENCODING, attachment
         latest = f"{self.base}/latest/profile"
         if self.latest_key and wanted.intersects(latest):
             profile = self.latest(store, _int_parameter(parameters, "run"))
-            payload, attachment = profile_message(profile)
+            payload, attachment = profile_message(profile, store.uuid)
             yield latest, payload, PROFILE_ENCODING, attachment
 
     @staticmethod
@@ -383,6 +390,7 @@ class Telemetry:
         self._stopping = False
         self._closed = False
         self._last_status: tuple | None = None
+        self.store: str | None = None  # the UUID of the store of the run being published (session_hooks)
         self._status_bytes = status_payload("idle", None, 0, None, 0, time.time())
         self._failures: set[str] = set()
         self._alerts: deque[tuple[str, bytes]] = deque(maxlen=ALERTS_KEPT)  # (per-alert key, payload) sent
@@ -419,9 +427,12 @@ class Telemetry:
 
     # -- producer side: the session thread ------------------------------------------------------
 
-    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
-        """Hooks for one run: a status on each change, the summary (and, for a completed pass,
-        the profile the law just learned) after each pass, live samples at telemetry.sample_rate."""
+    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float, store: str | None = None
+                      ) -> SessionHooks:
+        """Hooks for one run of the store with UUID ``store``: a status on each change, the summary
+        (and, for a completed pass, the profile the law just learned) after each pass, live samples
+        at telemetry.sample_rate. Every message but the samples carries ``store``."""
+        self.store = store
         every = sample_every(self.section.sample_rate, sample_time)
         tap = SampleTap(self.samples, every, run_id) if every else None
 
@@ -454,7 +465,7 @@ class Telemetry:
         ``run/<r>/alert/<n>`` (n counts the run's alerts from 0), for storages and late watchers."""
         n = self._alert_counts.get(alert.run, 0)
         self._alert_counts[alert.run] = n + 1
-        self._event(("alert", f"{self.prefix}/run/{alert.run}/alert/{n}", alert.payload()))
+        self._event(("alert", f"{self.prefix}/run/{alert.run}/alert/{n}", alert_payload(alert, self.store)))
 
     def _event(self, item: tuple) -> None:
         self.events.put(item)
@@ -488,11 +499,11 @@ class Telemetry:
         kind = item[0]
         if kind == "status":
             _, state, run_id, iteration, reason, wall_time = item
-            self._status_bytes = status_payload(state, run_id, iteration, reason, self.dropped, wall_time)
+            self._status_bytes = status_payload(state, run_id, iteration, reason, self.dropped, wall_time, self.store)
             self._publishers["status"].put(self._status_bytes)
         elif kind == "iteration":
             run_id, summary = item[1:]
-            payload = iteration_payload(run_id, summary)
+            payload = iteration_payload(run_id, summary, self.store)
             self._publishers["iteration"].put(payload)
             self.session.put(pass_key(self.prefix, "iteration", run_id, summary.iteration), payload, encoding=JSON,
                              congestion_control=zenoh.CongestionControl.BLOCK)
@@ -503,7 +514,7 @@ class Telemetry:
             self._alerts.append((key, payload))
         else:
             profile = item[1]
-            payload, attachment = profile_message(profile)
+            payload, attachment = profile_message(profile, self.store)
             self._publishers["profile"].put(payload, attachment=attachment)
             self.session.put(pass_key(self.prefix, "profile", profile.run_id, profile.iteration), payload,
                              encoding=PROFILE_ENCODING, attachment=attachment,
@@ -571,7 +582,8 @@ class TelemetryOff:
     def alert(self, alert: Alert) -> None:
         pass
 
-    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
+    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float, store: str | None = None
+                      ) -> SessionHooks:
         return NO_HOOKS
 
     def close(self) -> None:
