@@ -172,8 +172,23 @@ def test_migration_from_v1_keeps_data(tmp_path) -> None:
         store.commit_iteration(1, summary(1), profile(1, 1, rng), signals(rng))
         assert set(store.signals(1, 1)) == set(SIGNAL_NAMES)
         assert new_run(store, resumed_from=1) == 2
+        made = store.uuid
     with Store(path) as store:  # reopening a migrated file migrates nothing
         assert store.schema_version() == SCHEMA_VERSION and len(store.summaries(1)) == 2
+        assert store.uuid == made
+
+
+def test_each_store_has_its_own_uuid_for_good(tmp_path) -> None:
+    import uuid
+
+    made = []
+    for name in ("a", "b"):
+        with Store(tmp_path / f"{name}.sqlite") as store:
+            made.append(store.uuid)
+        with Store(tmp_path / f"{name}.sqlite", read_only=True) as store:
+            assert store.uuid == made[-1]  # kept, and readable without writing
+    assert made[0] != made[1]
+    assert all(str(uuid.UUID(u)) == u and uuid.UUID(u).version == 4 for u in made)  # canonical version-4 UUIDs
 
 
 def test_fresh_and_migrated_schemas_are_identical(tmp_path) -> None:
