@@ -33,8 +33,10 @@ MEANING: dict[ExitCode, str] = {
                        "printed): please report it",
     ExitCode.USAGE: "bad input: a command-line argument, the config, the reference, a profile, the store file or "
                     "an output path; one line per problem names it; nothing was stored or moved",
-    ExitCode.ABORTED: "a pass was aborted by a fault (safety trip, lost feedback, failed reset, drive error); "
-                      "the run and its completed passes are stored, `run --resume RUN` continues",
+    ExitCode.ABORTED: "a pass was aborted by a fault (safety trip, lost feedback, failed reset, drive error), "
+                      "or the law's update failed in two passes in a row (a failed update keeps the pass and the "
+                      "profile it ran, halves the learning gain and says why in the pass's `guard`); the run and "
+                      "its completed passes are stored, `run --resume RUN` continues. Exit 2 never follows motion",
     ExitCode.UNREACHABLE: "what the command connects to could not be reached: the backend (serial port, CAN "
                           "channel, drives that do not answer or are not ready; the run is stored as aborted), or "
                           "for fetch-profile the robot",
