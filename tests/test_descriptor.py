@@ -1,4 +1,4 @@
-"""The run descriptor: built once when a run is created, kept in the store (schema 5, an additive
+"""The run descriptor: built once when a run is created, kept in the store (schema 6, an additive
 migration; older stores still read, their runs' descriptors recovered), read back one way, and
 read from JSON only after it is checked (a message may come from any peer)."""
 
@@ -97,18 +97,18 @@ def test_the_store_keeps_the_descriptor_a_run_was_created_with(tmp_path) -> None
         assert store.run_info(run).to_json()["descriptor"] == d.to_json()
 
 
-def v4_store(path, config_toml: str) -> None:
-    """A store as railc-hil wrote it at schema version 4 (before the descriptor), one finished run."""
+def v5_store(path, config_toml: str) -> None:
+    """A store as railc-hil wrote it at schema version 5 (before the descriptor), one finished run."""
     db = sqlite3.connect(path, isolation_level=None)
     for statement in SCHEMA_V1:
         db.execute(statement)
     db.execute("INSERT INTO schema_version VALUES (1)")
-    for version in range(2, 5):
+    for version in range(2, 6):
         for statement in MIGRATIONS[version]:
             db.execute(statement)
-    db.execute("UPDATE schema_version SET version = 4")
+    db.execute("UPDATE schema_version SET version = 5")
     db.execute("PRAGMA application_id = 1380010316")
-    db.execute("PRAGMA user_version = 4")
+    db.execute("PRAGMA user_version = 5")
     db.execute("INSERT INTO runs (created_at, law, backend, n_axes, sample_time, n_samples, config_toml, status)"
                " VALUES ('2026-01-01T00:00:00+00:00', 'railc', 'sim', 2, 0.001, 500, ?, 'completed')",
                (config_toml,))
@@ -117,9 +117,9 @@ def v4_store(path, config_toml: str) -> None:
 
 def test_an_old_store_is_read_as_it_is_and_migrated_by_a_writer(tmp_path) -> None:
     path = tmp_path / "old.sqlite"
-    v4_store(path, effective_toml(load_config(CONFIGS / "planar-2link.toml")))
+    v5_store(path, effective_toml(load_config(CONFIGS / "planar-2link.toml")))
     with Store(path, read_only=True) as store:  # read-only: nothing migrated, the run still read
-        assert store.schema_version() == 4
+        assert store.schema_version() == 5
         (run,) = store.runs()
         d = run.descriptor
         assert d.joint_names == ("shoulder", "elbow") and d.position_units == ("rad", "rad")
@@ -127,7 +127,7 @@ def test_an_old_store_is_read_as_it_is_and_migrated_by_a_writer(tmp_path) -> Non
         assert (d.model.name, d.law.name, d.n_samples) == ("planar-2link", "railc", 500)
         assert d.model.parameters["l1"] == 0.5 and d.reference.sha256 == "not recorded"
     with Store(path) as store:  # a writer migrates (additive: the old run keeps what it had)
-        assert store.schema_version() == SCHEMA_VERSION == 5
+        assert store.schema_version() == SCHEMA_VERSION == 6
         assert store.run_info(1).descriptor == d
         new = store.create_run(descriptor(), "")
         assert store.run_info(new).descriptor == descriptor()
@@ -135,7 +135,7 @@ def test_an_old_store_is_read_as_it_is_and_migrated_by_a_writer(tmp_path) -> Non
 
 def test_an_old_run_without_stored_joints_gets_generic_ones(tmp_path) -> None:
     path = tmp_path / "old.sqlite"
-    v4_store(path, 'extends = "sim.toml"\n')  # a sweep kept its base file's text, whose joints are its base's
+    v5_store(path, 'extends = "sim.toml"\n')  # a sweep kept its base file's text, whose joints are its base's
     with Store(path, read_only=True) as store:
         assert store.run_info(1).descriptor.joint_names == ("joint1", "joint2")
 

@@ -98,6 +98,7 @@ def test_a_websocket_client_subscribes_and_decodes_every_topic(tmp_path, arm, jo
     with Store(config.store.path) as store:
         signals = [store.signals(run.run_id, i) for i in range(2)]
         profiles = store.profiles(run.run_id)
+        uuid = store.uuid
     every = 10  # 100 Hz at Ts = 1 ms
     expected = {name: np.concatenate([s[name][::every] for s in signals]) for name in ("q", "qdot", "e", "tau")}
     for topic, fields in (("q", (("position", "q"), ("velocity", "qdot"))), ("e", (("position", "e"),)),
@@ -117,7 +118,7 @@ def test_a_websocket_client_subscribes_and_decodes_every_topic(tmp_path, arm, jo
         assert [f.name for f in grid.fields] == joints
         assert [f.offset for f in grid.fields] == [8 * j for j in range(len(joints))]
     assert [json.dumps(m, separators=(",", ":")).encode() for m in got["/r1/arm/pass"]] == [
-        tm.iteration_payload(run.run_id, s) for s in run.summaries]
+        tm.iteration_payload(run.run_id, s, uuid) for s in run.summaries]
     logs = [m.message for m in got["/r1/arm/log"]]
     assert "r1/arm: running run 1 pass 0" in logs and "r1/arm: stopped run 1 pass 2" in logs
 

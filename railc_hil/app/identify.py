@@ -165,7 +165,7 @@ def identify_run(config: Config, config_file, run_id: int, passes: Sequence[int]
     with Store(config.store.path, read_only=True) as store:
         info = store.run_info(run_id)  # "no run N" first
         run_config = stored_config(store, run_id, config_file, config)
-        # the backend's mode as the run's descriptor recorded it (None before schema 5: the config's)
+        # the backend's mode as the run's descriptor recorded it (None before schema 6: the config's)
         if run_config.learning.command_mode == "velocity" or info.descriptor.command_mode == "velocity":
             raise IdentificationError(f"run {run_id}: " + velocity_mode(run_config).removeprefix("identification: "))
         found = stored_passes(store, run_id, passes, info.sample_time)

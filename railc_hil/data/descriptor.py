@@ -4,7 +4,7 @@ the run afterwards (the run table, plots, `runs`, exports, telemetry and its wat
     joints        name and kind of each joint, in axis order; the units follow from the kind
                   (revolute: rad, rad/s, N·m; prismatic: m, m/s, N)
     command_mode  "torque" or "velocity": what the backend commands, so the unit of the command
-                  and of the learned H (None: not recorded, a run from before schema version 5)
+                  and of the learned H (None: not recorded, a run from before schema version 6)
     sample_time   Ts in s;  n_samples: samples per pass
     backend       the backend's name
     law           the law's name, its settings, H^0's kind and its learning gain at the start
@@ -156,7 +156,7 @@ def reference_digest(q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> str:
 
 def recovered(law: str, backend: str, n_axes: int, sample_time: float, n_samples: int,
               config_toml: str) -> RunDescriptor:
-    """The descriptor of a run recorded before the store kept one (schema version 5), from its
+    """The descriptor of a run recorded before the store kept one (schema version 6), from its
     columns and its stored config: the joints of its [[joints]] (a run's stored config has them;
     a sweep's base file may not: then joint1..n, revolute), its model, law and settings as the
     file has them. The command mode and the reference's digest were not recorded."""

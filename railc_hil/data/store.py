@@ -36,8 +36,8 @@ from railc_hil.data.store_identity import APPLICATION_ID, Identity, Kind, Layout
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 5
-READABLE_VERSIONS = (4, 5)  # what a read-only opening reads (it cannot migrate): 4 lacks only the descriptor
+SCHEMA_VERSION = 6
+READABLE_VERSIONS = (5, 6)  # what a read-only opening reads (it cannot migrate): 5 lacks only the descriptor
 
 # Version 1, exactly as databases written by railc-hil 0.1 have it: the migrations start here.
 SCHEMA_V1: tuple[str, ...] = (
@@ -136,6 +136,14 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         " WHERE status = 'running'",
     ),
     5: (
+        # the store's own identity: a random UUID (version 4) made once, carried in every
+        # telemetry message, so a watcher never mixes runs of two stores under one arm's name
+        "CREATE TABLE store_info (uuid TEXT NOT NULL)",
+        "INSERT INTO store_info VALUES (lower(hex(randomblob(4)) || '-' || hex(randomblob(2)) || '-4'"
+        " || substr(hex(randomblob(2)), 2) || '-' || substr('89ab', 1 + abs(random() % 4), 1)"
+        " || substr(hex(randomblob(2)), 2) || '-' || hex(randomblob(6))))",
+    ),
+    6: (
         # the run descriptor (railc_hil/data/descriptor.py), written when the run is created; NULL
         # for older runs, whose descriptor is recovered from their columns and stored config
         "ALTER TABLE runs ADD COLUMN descriptor_json TEXT",
@@ -247,8 +255,8 @@ def _run_info(row: tuple, where: Path) -> RunInfo:
 
 
 def _columns(version: int) -> str:
-    """The runs' columns of ``_run_info`` in a store of ``version`` (4: no descriptor yet)."""
-    return _RUN_COLUMNS.format(descriptor="r.descriptor_json" if version >= 5 else "NULL")
+    """The runs' columns of ``_run_info`` in a store of ``version`` (5: no descriptor yet)."""
+    return _RUN_COLUMNS.format(descriptor="r.descriptor_json" if version >= 6 else "NULL")
 
 
 class Store:
@@ -375,6 +383,11 @@ class Store:
                              f"{', '.join(map(str, READABLE_VERSIONS))}"
                              + (" (a `railc-hil run` with this store migrates it)" if version < SCHEMA_VERSION else ""))
         self._columns = _columns(version)
+
+    @property
+    def uuid(self) -> str:
+        """This store's identity (made when it was created or migrated to schema version 5)."""
+        return str(self.db.execute("SELECT uuid FROM store_info").fetchone()[0])
 
     def schema_version(self) -> int:
         return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])

@@ -4,7 +4,7 @@ The monitor subscribes first and, whenever an arm's ``alive`` token appears (at 
 a robot starts or restarts later), asks that arm's queryables for its status and its current
 run's summaries, so a pass that ends in between is not lost (duplicates are dropped by run and
 iteration). It only reads: nothing it does reaches a robot. On a terminal it redraws a screen per arm (status,
-the per-iteration error table, a trend of the max error, alerts on aborted passes), or with
+the per-iteration error table, a trend of the max error, the robot's alerts), or with
 ``--fleet`` one line per arm (railc_hil/telemetry/fleet_monitor.py); on a pipe it prints one line per event.
 
 Every string that comes from a peer (key chunks, reasons, states) is made printable when its
@@ -108,13 +108,15 @@ class ArmView:
     arm: str
     alive: bool | None = None
     status: dict | None = None
+    store: str | None = None  # the UUID of the store whose runs are shown (None: a robot that sends none)
     run_id: int | None = None
     summaries: dict[int, dict] = field(default_factory=dict)
     alerts: list[str] = field(default_factory=list)
-    alerted: set[tuple[int, int]] = field(default_factory=set)
+    alerted: set[tuple] = field(default_factory=set)  # (store, run, pass, kind, message) of the alerts shown
     live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
     last_alert: str | None = None  # the newest alert without the arm's name
     descriptor: RunDescriptor | None = None  # the current run's (its run/<r> message), once known
+    errors: int = 0  # alerts of severity error among them (the rest are warnings)
 
     @property
     def name(self) -> str:
@@ -127,6 +129,16 @@ class ArmView:
             return list(self.descriptor.joint_names)
         return generic_joints(n or 0)
 
+    def follow(self, run_id: int | None, store: str | None, switch: bool = False) -> bool:
+        """Whether data of run ``run_id`` of store ``store`` belongs on screen: runs of another
+        store than the one shown never mix with its runs (two robots, or a robot with a new store,
+        under one name); only a newer status (``switch``) moves the view to another store."""
+        if store is not None and store != self.store:
+            if self.store is not None and not switch:
+                return False
+            self.store, self.run_id, self.summaries, self.live = store, None, {}, None
+        return self.follow_run(run_id)
+
     def follow_run(self, run_id: int | None) -> bool:
         """Whether data of ``run_id`` belongs on screen: of the current run, or of a newer one,
         which replaces it (a restarted daemon); None is telemetry before its first run."""
@@ -138,13 +150,15 @@ class ArmView:
             self.run_id, self.summaries, self.live, self.descriptor = run_id, {}, None, None
         return True
 
-    def alert(self, iteration: int, reason: str | None) -> list[str]:
-        key = (self.run_id or 0, iteration)
+    def alert(self, alert: dict) -> list[str]:
+        """An alert from the robot's ``alert`` key (live, or a reply from history: shown once)."""
+        key = (alert.get("store"), alert["run"], alert["pass"], alert["kind"], alert["message"])
         if key in self.alerted:
             return []
         self.alerted.add(key)
-        self.last_alert = f"run {self.run_id} pass {iteration} aborted: {reason or 'no reason given'}"
-        line = f"ALERT {self.name} {self.last_alert}"
+        self.last_alert = f"{alert['kind']}, run {alert['run']} pass {alert['pass']}: {alert['message']}"
+        self.errors += alert["severity"] == "error"
+        line = f"{'ALERT' if alert['severity'] == 'error' else 'WARNING'} {self.name} {self.last_alert}"
         self.alerts.append(line)
         return [line]
 
@@ -219,8 +233,8 @@ def sanitised(kind: str, data: Any) -> Any:
     if kind == "alive":
         return bool(data)
     if kind == "run":
-        run_id, descriptor = data
-        return _clean(run_id), printable_descriptor(descriptor)
+        run_id, descriptor, store = data
+        return _clean(run_id), printable_descriptor(descriptor), _clean(store)
     if kind == "samples":
         run_id, iteration, records = data
         if len(records) == 0 or not {"t", "e"} <= set(records.dtype.names or ()):
@@ -230,13 +244,20 @@ def sanitised(kind: str, data: Any) -> Any:
     if not isinstance(data, dict):
         raise MalformedPayload(f"not an object but {type(data).__name__}")
     data = _clean(data)
+    if kind == "alert":
+        for key, kinds in (("kind", str), ("message", str), ("severity", str), ("run", int), ("pass", int)):
+            _need(data, key, kinds)
+        _need(data, "store", str, optional=True)
+        return data
     if kind == "status":
         _need(data, "state", str)
         _need(data, "iteration", int)
         _need(data, "run_id", int, optional=True)
         _need(data, "time", (int, float), optional=True)
+        _need(data, "store", str, optional=True)
         return data
     _need(data, "run_id", int)
+    _need(data, "store", str, optional=True)
     summary = _need(data, "summary", dict)
     _need(summary, "iteration", int)
     summary["status"] = _need(summary, "status", str, optional=True) or "?"
@@ -284,6 +305,8 @@ class MonitorState:
             return self._iteration(view, data)
         if kind == "run":
             return self._run(view, *data)
+        if kind == "alert":
+            return view.alert(data) if view.follow(data["run"], data.get("store")) else []
         run_id, iteration, (t, e) = data  # samples: the newest record's t and e
         if view.follow_run(run_id):
             view.live = (iteration, t, e)
@@ -292,22 +315,22 @@ class MonitorState:
     @staticmethod
     def _status(view: ArmView, status: dict) -> list[str]:
         before = view.status
-        if not view.follow_run(status.get("run_id")) or (before and status.get("time", 0) < before.get("time", 0)):
-            return []  # an older run's, or a history reply that live data overtook
+        if before and (status.get("time") or 0) < (before.get("time") or 0):
+            return []  # a history reply that live data overtook
+        if not view.follow(status.get("run_id"), status.get("store"), switch=True):
+            return []  # an older run's
         view.status = status
         lines = []
         if before is None or (before.get("state"), before.get("iteration")) != (status["state"], status["iteration"]):
             reason = f": {status['reason']}" if status.get("reason") else ""
             lines.append(f"{view.name}: {status['state']} run {status.get('run_id')} pass {status['iteration']}"
                          f"{reason}")
-        if status["state"] == "aborted":
-            lines += view.alert(status["iteration"], status.get("reason"))
         return lines
 
     @staticmethod
-    def _run(view: ArmView, run_id: int, descriptor: RunDescriptor) -> list[str]:
+    def _run(view: ArmView, run_id: int, descriptor: RunDescriptor, store: str | None) -> list[str]:
         """A run's descriptor (live when it starts, or from history): the current run's names its joints."""
-        if not view.follow_run(run_id) or view.descriptor is not None:
+        if not view.follow(run_id, store) or view.descriptor is not None:
             return []
         view.descriptor = descriptor
         return [f"{view.name} run {run_id}: {joints_line(descriptor)}"]
@@ -316,14 +339,11 @@ class MonitorState:
     def _iteration(view: ArmView, message: dict) -> list[str]:
         summary = message["summary"]
         i = int(summary["iteration"])
-        if not view.follow_run(message["run_id"]) or i in view.summaries:
+        if not view.follow(message["run_id"], message.get("store")) or i in view.summaries:
             return []
         view.summaries[i] = summary
         names = view.joint_names(len(summary.get("max_abs_error") or []))
-        lines = [f"{view.name} run {view.run_id}: {row(i, summary, names)}"]
-        if summary.get("status") == "aborted":
-            lines += view.alert(i, summary.get("reason"))
-        return lines
+        return [f"{view.name} run {view.run_id}: {row(i, summary, names)}"]
 
 
 def render(state: MonitorState) -> str:
@@ -401,9 +421,9 @@ def run_events(session: zenoh.Session, robot: str, arm: str, run_id: int, timeou
 
 def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     """The current status of each arm under ``base`` (wildcards allowed) and its current run's
-    descriptor and summaries so far, from whoever answers: the arm's own queryables, its history
-    server, or a router's storage (which may also hold the last status of a robot that is off).
-    Replies of the same pass from several of them are dropped by MonitorState as duplicates."""
+    descriptor, summaries and alerts so far, from whoever answers: the arm's own queryables, its
+    history server, or a router's storage (which may also hold the last status of a robot that is
+    off). Replies of the same pass from several of them are dropped by MonitorState as duplicates."""
     events: list[Event] = []
     for reply in session.get(f"{base}/status", timeout=timeout):
         if reply.ok is None:
@@ -419,15 +439,16 @@ def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
         if not isinstance(status, dict) or status.get("run_id") is None:
             continue
         events += run_events(session, robot, arm, status["run_id"], timeout)
-        key = f"{arm_prefix(robot, arm)}/run/{status['run_id']}/iteration/*"
-        for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
-            try:
-                if reply.ok is not None:
-                    events.append(("iteration", robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
-                else:
-                    events.append(("error", robot, arm, reply.err.payload.to_string()))
-            except (TelemetryError, UnicodeDecodeError) as exc:
-                events.append(("error", robot, arm, f"history reply: {exc}"))
+        for kind in ("iteration", "alert"):
+            key = f"{arm_prefix(robot, arm)}/run/{status['run_id']}/{kind}/*"
+            for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
+                try:
+                    if reply.ok is not None:
+                        events.append((kind, robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
+                    else:
+                        events.append(("error", robot, arm, reply.err.payload.to_string()))
+                except (TelemetryError, UnicodeDecodeError) as exc:
+                    events.append(("error", robot, arm, f"history reply: {exc}"))
     return events
 
 
@@ -448,7 +469,8 @@ class Feed:
         self._came_up: list[tuple[str, str]] = []
         self._undescribed: list[tuple[str, str, int]] = []  # runs to ask the descriptor of
         self._asked: set[tuple[str, str, int]] = set()
-        kinds = ("status", "iteration", "run/*", "samples") if samples else ("status", "iteration", "run/*")
+        kinds = ("status", "iteration", "alert", "run/*", "samples") if samples else ("status", "iteration", "alert",
+                                                                                      "run/*")
         self._subscribers = [session.declare_subscriber(f"{self.base}/{kind}",
                                                         _events_from(kind.removesuffix("/*"), self.inbox.put))
                              for kind in kinds]
