@@ -37,7 +37,7 @@ import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from railc_hil.app.history_server import ReadOnlyStore  # noqa: E402
+from railc_hil.data.store import Store  # noqa: E402
 from railc_hil.telemetry.publisher import iteration_payload  # noqa: E402
 from tests.browser import Browser, chromium_path  # noqa: E402
 from tests.fleet_rig import free_port, router_config  # noqa: E402
@@ -76,7 +76,7 @@ def robot_files(folder: Path, name: str, endpoint: str, base: Path, passes: int,
 
 def stored(home: Path) -> tuple[int, list[dict]]:
     """(run id, the summaries as the robot publishes them) of a robot's newest run, read-only."""
-    with ReadOnlyStore(home / "store.sqlite") as store:
+    with Store(home / "store.sqlite", read_only=True) as store:
         run_id = store.runs()[-1].id
         return run_id, [json.loads(iteration_payload(run_id, s))["summary"] for s in store.summaries(run_id)]
 

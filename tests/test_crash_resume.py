@@ -143,7 +143,7 @@ def test_resume_after_an_aborted_pass_starts_from_the_last_completed_one(tmp_pat
     with Store(tmp_path / STORE) as store:
         assert store.signals(2, 2)["H"].tobytes() == store.profile(1, 1).feedforward.tobytes()
         assert [s.status for s in store.summaries(1)] == ["completed", "completed", "aborted"]  # untouched
-        assert store.integrity_check() == "ok"
+        assert store.integrity_check() == ["ok"]
 
 
 @pytest.mark.parametrize(("change", "message"), [

@@ -128,7 +128,7 @@ def test_signal_mid_pass_ends_safely_with_status_0(start_daemon, sig) -> None:
 
     reason = f"stopped by {sig.name}"
     with Store(daemon.store) as store:
-        assert store.integrity_check() == "ok"
+        assert store.integrity_check() == ["ok"]
         (run,) = store.runs()
         assert (run.status, run.reason) == ("interrupted", reason)
         summaries = store.summaries(run.id)

@@ -15,7 +15,7 @@ import threading
 import pytest
 import zenoh
 
-from railc_hil.app.history_server import ReadOnlyStore, serve
+from railc_hil.app.history_server import serve
 from railc_hil.data.store import Store, StoreError
 from railc_hil.telemetry import publisher as tm
 from tests.fleet_rig import robot_config, router, watcher
@@ -98,19 +98,19 @@ def test_history_server_answers_the_per_pass_selectors_from_a_stopped_robots_sto
 
 def test_the_read_only_store_never_creates_or_writes(tmp_path) -> None:
     missing = tmp_path / "none" / "store.sqlite"
-    with pytest.raises(StoreError, match="no store there"):
-        ReadOnlyStore(missing)
+    with pytest.raises(StoreError, match="no store here"):
+        Store(missing, read_only=True)
     assert not missing.parent.exists()
     path = tmp_path / "s.sqlite"
     with Store(path) as store:
         store.create_run("railc", "sim", 3, 1e-3, 10, "")
-    with ReadOnlyStore(path) as store:
+    with Store(path, read_only=True) as store:
         assert [r.id for r in store.runs()] == [1]
         with pytest.raises(Exception, match="readonly"):
             store.create_run("railc", "sim", 3, 1e-3, 10, "")
     (tmp_path / "junk.sqlite").write_bytes(b"not a database at all, just bytes" * 10)
     with pytest.raises(StoreError, match="not a railc-hil store"):
-        ReadOnlyStore(tmp_path / "junk.sqlite")
+        Store(tmp_path / "junk.sqlite", read_only=True)
 
 
 def test_history_server_command_on_a_missing_store_exits_2_with_one_line(tmp_path) -> None:
@@ -119,8 +119,8 @@ def test_history_server_command_on_a_missing_store_exits_2_with_one_line(tmp_pat
     done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "history-server", "--config", str(toml)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
-    assert done.stderr.strip().splitlines() == [f"error: {tmp_path / 'nowhere.sqlite'}: no store there (the history "
-                                                "server never creates one)"]
+    assert done.stderr.strip().splitlines() == [f"error: {tmp_path / 'nowhere.sqlite'}: no store here (store.path of "
+                                                "the config; nothing has run with it yet?)"]
     assert not (tmp_path / "nowhere.sqlite").exists()
 
 

@@ -457,7 +457,7 @@ def test_a_reset_never_heads_for_or_starts_from_outside_the_limits(cfg_text) -> 
 def test_the_readme_lists_every_exit_status() -> None:
     readme = (ROOT / "README.md").read_text()
     assert exit_codes.readme_table() in readme
-    assert sorted(int(c) for c in ExitCode) == [0, 1, 2, 3, 4, 130, 141]
+    assert sorted(int(c) for c in ExitCode) == [0, 1, 2, 3, 4, 5, 6, 130, 141]
     assert ExitCode.ABORTED == EXIT_ABORTED  # the value the unit file names
 
 

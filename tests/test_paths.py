@@ -4,13 +4,12 @@ read-only commands never create a store."""
 from __future__ import annotations
 
 import os
-import sqlite3
 from pathlib import Path
 
 import pytest
 
 from railc_hil.app.config import load_config, parse_config
-from railc_hil.data.store import Store, StoreError
+from railc_hil.data.store import Store, StoreError, StoreUnwritable
 from tests.conftest import CONFIGS
 from tests.test_cli import railc
 
@@ -70,7 +69,7 @@ def test_read_only_store_is_never_created(tmp_path) -> None:
         store.create_run("railc", "sim", 3, 1e-3, 10, "")
     with Store(tmp_path / "s.sqlite", read_only=True) as store:
         assert [r.id for r in store.runs()] == [1]
-        with pytest.raises(sqlite3.OperationalError, match="readonly"):
+        with pytest.raises(StoreUnwritable, match="readonly"):
             store.create_run("railc", "sim", 3, 1e-3, 10, "")
 
 

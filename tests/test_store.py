@@ -56,7 +56,7 @@ def test_wal_mode_and_version(tmp_path) -> None:
     with Store(tmp_path / "s.sqlite") as store:
         assert store.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert store.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 4
-        assert store.integrity_check() == "ok"
+        assert store.integrity_check() == ["ok"]
 
 
 def test_duplicate_iteration_is_refused(tmp_path) -> None:
@@ -152,7 +152,7 @@ def test_migration_from_v1_keeps_data(tmp_path) -> None:
     v1_summary = make_v1_file(path, ff)
     with Store(path) as store:
         assert store.schema_version() == SCHEMA_VERSION
-        assert store.integrity_check() == "ok"
+        assert store.integrity_check() == ["ok"]
         assert store.db.execute("PRAGMA foreign_key_check").fetchall() == []
         assert {"resumed_from", "status", "reason"} <= set(columns(store.db, "runs"))
         assert {"reason", "timing_json", "reset_error_json"} <= set(columns(store.db, "iterations"))
@@ -197,7 +197,7 @@ def test_failed_migration_leaves_v1_intact(tmp_path, monkeypatch) -> None:
     raw.close()
     monkeypatch.undo()
     with Store(path) as store:  # the real migration still works afterwards
-        assert store.schema_version() == SCHEMA_VERSION and store.integrity_check() == "ok"
+        assert store.schema_version() == SCHEMA_VERSION and store.integrity_check() == ["ok"]
 
 
 # -- iterations, signals, retention ----------------------------------------------------------
@@ -239,7 +239,7 @@ def test_retention_keeps_newest_signals_and_every_profile(tmp_path) -> None:
         assert [s.iteration for s in store.summaries(run)] == list(range(5))
         assert all(np.array_equal(store.profile(run, i).feedforward, ffs[i]) for i in range(5))
         assert store.signal_iterations(other) == [0]  # retention is per run
-        assert store.integrity_check() == "ok"
+        assert store.integrity_check() == ["ok"]
 
 
 def test_retention_zero_and_none(tmp_path) -> None:

@@ -8,6 +8,7 @@ import os
 import sqlite3
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -16,8 +17,9 @@ from hypothesis import strategies as st
 
 from railc_hil.data import run_owner
 from railc_hil.data import store as store_module
-from railc_hil.data.store import SCHEMA_V1, SCHEMA_VERSION, Store, StoreError
+from railc_hil.data.store import SCHEMA_V1, SCHEMA_VERSION, Store, StoreError, StoreUnwritable
 from railc_hil.data.store_identity import APPLICATION_ID, MAGIC
+from railc_hil.data.store_patience import Patience
 
 
 def fingerprint(folder: Path) -> dict[str, str]:
@@ -114,14 +116,20 @@ def test_a_folder_or_a_path_under_a_file_is_named(tmp_path) -> None:
     assert (tmp_path / "f").read_text() == "x"
 
 
-def test_a_store_another_process_holds_locked_is_a_clear_error(tmp_path) -> None:
+def test_a_store_another_process_holds_locked_opens_and_a_write_waits_then_says_busy(tmp_path) -> None:
+    """Opening a store that is already ours writes nothing, so another writer's lock does not stop
+    it; a write waits the store's patience for the lock and then says what held it up."""
     path = tmp_path / "s.sqlite"
     Store(path).close()
     holder = sqlite3.connect(path, isolation_level=None)
     holder.execute("BEGIN EXCLUSIVE")
     try:
-        with pytest.raises(StoreError, match="busy: another process holds it locked"):
-            Store(path)
+        with Store(path, patience=Patience(0.5)) as store:
+            assert store.runs() == []
+            started = time.monotonic()
+            with pytest.raises(StoreUnwritable, match="busy: another process holds its write lock"):
+                new_run(store)
+            assert 0.5 <= time.monotonic() - started < 5
     finally:
         holder.execute("ROLLBACK")
         holder.close()

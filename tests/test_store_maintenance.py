@@ -52,10 +52,11 @@ def test_vacuum_gives_the_space_back(tmp_path) -> None:
         fill(store, 8)
         prune(store, 0, 1)
         pruned = file_size(store)  # deleting leaves free pages: the file does not shrink by itself
-        before, after = vacuum(store)
+        done = vacuum(store, runs_running=False)
+        before, after = done.before, done.after
         assert before == pruned and after == file_size(store)
         assert after < before / 4, (before, after)
-        assert store.integrity_check() == "ok"
+        assert store.integrity_check() == ["ok"]
 
 
 def test_the_daemon_bounds_signals_unless_the_config_says(short_config_text) -> None:

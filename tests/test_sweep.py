@@ -108,7 +108,7 @@ def test_schema_3_migrates_an_old_store_and_records_sweeps(tmp_path):
     path = tmp_path / "old.sqlite"
     make_v1_file(path, np.zeros((10, 3)))
     with Store(path) as store:
-        assert store.schema_version() == SCHEMA_VERSION and store.integrity_check() == "ok"
+        assert store.schema_version() == SCHEMA_VERSION and store.integrity_check() == ["ok"]
         assert store.run_info(1).id == 1 and store.db.execute("SELECT sweep_id FROM runs").fetchall() == [(None,)]
         sweep_id = store.create_sweep("[run]\n", {"set": ["learning.alpha=1,2"]})
         run = store.create_run("railc", "sim", 3, 1e-3, 10, "[run]\n", sweep_id=sweep_id, overrides={"a": [1.0]})

@@ -25,7 +25,9 @@ from railc_hil.control.laws import ArimotoIlc, AslPd, FixedPd, LawState, Learnin
 from railc_hil.control.noilc import CoulombCorrection, NoIlc, NoilcSettings, SolutionCache, cached_solve
 from railc_hil.control.schedule import GainSchedule
 from railc_hil.control.stability import gain_scale_bound, worst_spectral_radius
+from railc_hil.data.spill import pass_bytes
 from railc_hil.data.store import Store
+from railc_hil.data.store_patience import Patience
 from railc_hil.hal import registry
 from railc_hil.hal.axes import AxisGroup, CommandMode
 from railc_hil.hal.description import HardwareInfo
@@ -261,9 +263,16 @@ def make_session(
 ) -> Session:
     """A session of the configured rig around a law and a reference, recording into ``store``
     under ``run_id`` when both are given; ``on_sample`` and ``on_status`` are telemetry's hooks."""
-    recorder = Recorder(store, run_id, config.store.signal_retention) if store is not None and run_id is not None \
-        else None
     rig = make_rig(config, axes)
+    recorder = None
+    if store is not None and run_id is not None:
+        def stopping() -> bool:  # a SIGTERM while a commit waits: spill now, systemd will not wait long
+            return rig.supervisor.stop_reason is not None
+
+        retention = config.store.signal_retention
+        patience = Patience(config.store.commit_patience).watched(keepalive, stopping)
+        recorder = Recorder(store, run_id, retention, patience,
+                            pass_bytes(reference.n_samples, reference.n_axes, retention != 0))
     check_command_mode(config, rig.axes)
     return Session(rig, law, reference, SessionHooks(on_pass, on_status, on_sample, keepalive), recorder,
                    make_guard(config))

@@ -19,7 +19,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from railc_hil.data.store import Store
+from railc_hil.data.store import Store, StoreError
 from railc_hil.report.run_plots import PlotSpec, RunFigures, plan_figures, plot_run
 
 LOG_NAME = "plots.log"
@@ -47,8 +47,12 @@ def main(argv: list[str]) -> int:
     job = json.loads(argv[0])
     given = job["spec"]
     spec = PlotSpec(tuple(given["kinds"]), given["command_mode"], given["onset"])
-    with Store(Path(job["store"]), read_only=True) as store:
-        plot_run(store, job["run"], Path(job["plots_dir"]), spec)
+    try:
+        with Store(Path(job["store"]), read_only=True) as store:
+            plot_run(store, job["run"], Path(job["plots_dir"]), spec)
+    except (StoreError, OSError) as exc:  # a damaged store, a full disk: one line in plots.log, as the CLI says it
+        print(f"error: {exc}; `railc-hil plot {job['run']}` draws them again")
+        return 1
     sys.stdout.flush()
     log = Path(job["log"])
     if log.exists() and log.stat().st_size == 0:

@@ -8,6 +8,7 @@ are imported by the commands that use them, so `railc-hil CMD --help` answers at
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import os
 import sys
@@ -23,6 +24,8 @@ if TYPE_CHECKING:
     from railc_hil.report.run_plots import PlotSpec
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
+# an output (plots, an export, a profile file) that the machine could not write: exit 5, one line
+OUTPUT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG)
 EXIT_UNSTABLE, EXIT_USAGE, EXIT_PIPE = ExitCode.UNSTABLE, ExitCode.USAGE, ExitCode.PIPE
 
 
@@ -188,11 +191,17 @@ def cmd_runs(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
     from railc_hil.app.config import load_config
+    from railc_hil.data.spill import SpillJournal
     from railc_hil.data.store import Store
 
     config = load_config(args.config)
     with Store(config.store.path, read_only=True) as store:
         runs = store.runs()
+    spilled = SpillJournal(config.store.path).pending()
+    if spilled:
+        print(f"note: {len(spilled)} passes that ran wait in {spilled[0].parent} to be committed (the store could not "
+              "be written then): `railc-hil store replay` commits them; `run` and `daemon` do so first",
+              file=sys.stderr)
     if args.json:
         for r in runs:
             info = asdict(r)
@@ -481,7 +490,7 @@ def main(argv: list[str] | None = None) -> int:
         from railc_hil.control.trajectory import TrajectoryError
         from railc_hil.data.export import ExportError
         from railc_hil.data.profile_file import ProfileError
-        from railc_hil.data.store import StoreError
+        from railc_hil.data.store import StoreDamaged, StoreError, StoreUnwritable
         from railc_hil.hal.axes import BackendUnavailable
         from railc_hil.hal.registry import BackendError
         from railc_hil.telemetry.publisher import TelemetryError, Unreachable
@@ -493,6 +502,12 @@ def main(argv: list[str] | None = None) -> int:
             for line in exc.lines:
                 _error(f"config error: {line}")
             return ExitCode.USAGE
+        except StoreDamaged as exc:
+            _error(f"error: {exc}")
+            return ExitCode.DAMAGED
+        except StoreUnwritable as exc:
+            _error(f"error: {exc}")
+            return ExitCode.UNWRITABLE
         except (BackendUnavailable, Unreachable) as exc:  # the backend at open, or fetch-profile's robot
             _error(f"error: {'backend unavailable: ' if isinstance(exc, BackendUnavailable) else ''}{exc}")
             return ExitCode.UNREACHABLE
@@ -501,6 +516,12 @@ def main(argv: list[str] | None = None) -> int:
             return ExitCode.USAGE
         except BrokenPipeError:
             return _stdout_closed()
+        except OSError as exc:
+            if exc.errno not in OUTPUT_ERRNOS:
+                raise
+            _error(f"error: {exc.filename or 'an output file'}: cannot be written ({exc.strerror}); what was stored "
+                   "is kept")
+            return ExitCode.UNWRITABLE
     except KeyboardInterrupt:  # before the run's own signal handling (which ends passes safely) began
         print("railc-hil: interrupted (Ctrl-C) during start-up; no drive was enabled", file=sys.stderr)
         return ExitCode.INTERRUPTED

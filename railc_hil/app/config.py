@@ -277,6 +277,8 @@ class BackendSection(Strict):
 class StoreSection(Strict):
     path: Path = Path("var/railc-hil.sqlite")
     signal_retention: Annotated[int, Field(ge=0)] | None = None  # full-rate signals of the newest N passes; None: all
+    # s a write waits for the store (a lock, a full disk, an I/O error) before a pass is spilled
+    commit_patience: Annotated[float, Field(ge=0, le=3600)] = 30.0
 
 
 class OutputSection(Strict):

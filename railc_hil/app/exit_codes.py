@@ -4,7 +4,10 @@ A supervisor (systemd, a script, CI) acts on the status alone, so each cause tha
 different reaction has its own: bad input is fixed by editing the command or the config and
 retrying is pointless (2); a drive that tripped needs a person (3, which the unit file keeps
 systemd from restarting); drives, a bus or a robot that cannot be reached may come back, so
-systemd or a script may retry (4); an operator's Ctrl-C before the run started is not a failure of the run (130).
+systemd or a script may retry (4); a store, plot or export that cannot be written (a full disk, a lock
+held past the wait, an I/O error) needs a person to make room, and whatever had run is kept (5); a
+damaged store needs a person to check and recover it (6; neither 5 nor 6 is restarted by the unit
+file); an operator's Ctrl-C before the run started is not a failure of the run (130).
 README.md lists this table; tests/test_exit_codes.py keeps the two the same.
 """
 
@@ -21,6 +24,8 @@ class ExitCode(IntEnum):
     USAGE = 2
     ABORTED = 3  # railc_hil.runtime.session.EXIT_ABORTED, which the unit file names (tests keep them equal)
     UNREACHABLE = 4
+    UNWRITABLE = 5  # railc_hil.data.store_errors.StoreUnwritable, or an output file on a full disk
+    DAMAGED = 6  # railc_hil.data.store_errors.StoreDamaged
     INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
     PIPE = 141  # 128 + SIGPIPE: stdout closed early (`railc-hil runs | head`)
 
@@ -37,6 +42,14 @@ MEANING: dict[ExitCode, str] = {
     ExitCode.UNREACHABLE: "what the command connects to could not be reached: the backend (serial port, CAN "
                           "channel, drives that do not answer or are not ready; the run is stored as aborted), or "
                           "for fetch-profile the robot",
+    ExitCode.UNWRITABLE: "what the command writes could not be written: the store (its disk is full or too full "
+                         "for the next pass, another process held its write lock past `store.commit_patience`, an "
+                         "I/O error), the plots or an exported file; a pass that ran and could not be committed is "
+                         "kept in the spill journal beside the store (`<store>.spill/`), which `run`, `daemon` and "
+                         "`store replay` commit first once there is room",
+    ExitCode.DAMAGED: "the store is damaged (SQLite finds the file corrupt, a checksum fails, a row does not "
+                      "decode); nothing was written into it and no drive was enabled for it; `railc-hil store check` "
+                      "says where, `store recover` copies the runs that can be read into a new file",
     ExitCode.INTERRUPTED: "Ctrl-C (SIGINT) during start-up, before the run's signal handling began; no drive "
                           "was enabled",
     ExitCode.PIPE: "stdout was closed early (`railc-hil runs | head`); nothing more is printed",

@@ -4,23 +4,23 @@ must stay reachable meanwhile). It answers the same selectors as the daemon's ow
 queryables (``history/**`` and the per-pass keys ``run/**``) and nothing else: no status, no
 ``alive`` token, so no monitor takes the robot for running.
 
-The store is opened read-only per query (SQLite ``mode=ro``): a missing file is an error, never
-created; nothing is ever written, so it is safe beside a daemon that may start again.
+The store is opened read-only per query, the way every reader opens it (``Store(path,
+read_only=True)``: identified as a railc-hil store first, then SQLite's ``mode=ro``): a missing or
+foreign file is an error, never created; nothing is ever written, so it is safe beside a daemon
+that may start again.
 """
 
 from __future__ import annotations
 
 import argparse
 import signal
-import sqlite3
 import threading
 from pathlib import Path
-from urllib.parse import quote
 
 import zenoh
 
 from railc_hil.app.config import load_config
-from railc_hil.data.store import SCHEMA_VERSION, Store, StoreError
+from railc_hil.data.store import Store
 from railc_hil.telemetry.publisher import (
     TelemetryError,
     arm_prefix,
@@ -31,31 +31,11 @@ from railc_hil.telemetry.publisher import (
 )
 
 
-class ReadOnlyStore(Store):
-    """A Store opened with SQLite's ``mode=ro``: reads only, never creates the file, the
-    schema or a migration. A store of another schema version is refused (say which)."""
-
-    def __init__(self, path: Path) -> None:  # replaces Store.__init__, which creates and migrates
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise StoreError(f"{self.path}: no store there (the history server never creates one)")
-        self.db = sqlite3.connect(f"file:{quote(str(self.path.resolve()))}?mode=ro", uri=True, isolation_level=None)
-        try:
-            version = self.schema_version()
-        except sqlite3.Error as exc:
-            self.db.close()
-            raise StoreError(f"{self.path}: not a railc-hil store ({exc})") from exc
-        if version != SCHEMA_VERSION:
-            self.db.close()
-            raise StoreError(f"{self.path}: schema version {version}, this railc-hil reads {SCHEMA_VERSION} "
-                             "(run the daemon once to migrate it)")
-
-
 def serve(session: zenoh.Session, robot: str, arm: str, store_path: Path, stop: threading.Event) -> None:
     """Answer history queries for ``robot``/``arm`` from ``store_path`` until ``stop`` is set."""
-    with ReadOnlyStore(store_path):  # fail at start, not at the first query, on a missing or foreign file
+    with Store(store_path, read_only=True):  # fail at start, not at the first query, on a missing or foreign file
         pass
-    handles = declare_history(session, arm_prefix(robot, arm), store_path, open_store=ReadOnlyStore)
+    handles = declare_history(session, arm_prefix(robot, arm), store_path)
     try:
         stop.wait()
     finally:

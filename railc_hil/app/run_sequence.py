@@ -7,6 +7,7 @@ through a ``RunObserver``; the sequence itself is written once."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,13 +19,17 @@ from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import read_profile
 from railc_hil.data.signals import PassSignals
+from railc_hil.data.spill import SpillJournal, pass_bytes
 from railc_hil.data.states import LoopState, RunStatus
 from railc_hil.data.store import Store
+from railc_hil.data.store_patience import Patience
 from railc_hil.hal.axes import AxisGroup
 from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
 from railc_hil.runtime.session import Session
 from railc_hil.telemetry.publisher import Telemetry, TelemetryOff, start_telemetry
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -70,7 +75,11 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     reference = make_reference(config)
     check_reference(config, reference)
     from_file = read_profile(plan.profile, (reference.n_samples, reference.n_axes)) if plan.profile else None
-    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
+    patience = Patience(config.store.commit_patience).watched(observer.keepalive, None)
+    with start_telemetry(config) as telemetry, Store(config.store.path, patience=patience) as store, \
+            SpillJournal(store.path) as journal:
+        store_ready(store, journal, pass_bytes(reference.n_samples, reference.n_axes,
+                                               config.store.signal_retention != 0))
         law = make_law(config, reference.n_samples, cache=store, reference=reference)  # noilc's gains cached
         start = store.last_completed(plan.resume) if plan.resume is not None else from_file
         if start is not None:
@@ -92,6 +101,16 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
         status, reason = session.outcome()
         store.set_run_status(run_id, status, reason)
     return RunResult(run_id, status, reason)
+
+
+def store_ready(store: Store, journal: SpillJournal, one_pass: int) -> None:
+    """Before the backend is made: a damaged store is refused (StoreDamaged), what an earlier run
+    spilled is committed first (StoreUnwritable while the store still cannot take it), and the
+    store's disk must have room for a pass and its spill (StoreUnwritable if not)."""
+    store.check_not_damaged()
+    for line in journal.replay(store):
+        log.warning("%s", line)
+    journal.make_room(one_pass)
 
 
 def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,

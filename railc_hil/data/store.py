@@ -13,16 +13,18 @@ previous version intact.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import re
-import sqlite3
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
+from sqlite3 import Error as SQLiteError
+from typing import TypeVar
 
 import numpy as np
 
@@ -30,9 +32,26 @@ from railc_hil.data import run_owner
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.run_owner import Owner
 from railc_hil.data.states import PassStatus, RunStatus
+from railc_hil.data.store_errors import (
+    SQLITE_CANTOPEN,
+    SQLITE_PERM,
+    SQLITE_READONLY,
+    StoreConnection,
+    StoreDamaged,
+    StoreError,
+    StoreUnwritable,
+    connect,
+    damaged,
+)
+from railc_hil.data.store_file import create_whole
 from railc_hil.data.store_identity import APPLICATION_ID, Identity, Kind, Layout, StoreRefused, identify, layout
+from railc_hil.data.store_patience import BUSY_WAIT, Patience
+
+__all__ = ["Store", "StoreError", "StoreDamaged", "StoreUnwritable", "StoredProfile", "RunInfo", "array_checksum"]
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 SCHEMA_VERSION = 4
 
@@ -138,24 +157,14 @@ LEGACY_VERSIONS = (1, 2, 3)  # versions written before the store carried APPLICA
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")  # signal names become npz keys and CSV columns
 
 
-class StoreError(RuntimeError):
-    """A store that cannot be used as asked; the message names the problem."""
-
-
-def _sqlite_problem(exc: sqlite3.Error) -> str:
-    text = str(exc)
-    if "locked" in text or "busy" in text:
-        return f"busy: another process holds it locked ({text})"
-    if "readonly" in text or "unable to open" in text:
-        return f"cannot be written ({text}): the store needs its file and folder writable for its -wal and -shm files"
-    return text
+OPEN_PROBLEMS = (SQLITE_READONLY, SQLITE_CANTOPEN, SQLITE_PERM)  # at open: the file or its folder, not the disk
 
 
 def _legacy_layouts() -> dict[int, Layout]:
     """The tables and columns of each legacy version, built in memory from the same DDL
     (once, at import: those versions are history and never change)."""
     found = {}
-    db = sqlite3.connect(":memory:")
+    db = connect(Path(":memory:"), ":memory:")
     try:
         for statement in SCHEMA_V1:
             db.execute(statement)
@@ -218,56 +227,157 @@ _RUN_COLUMNS = (
 STALE = "its process (pid {pid}) ended without closing the run: killed, crashed or the machine restarted"
 
 
-def _run_info(row: tuple) -> RunInfo:
+RUN_FIELD_TYPES = (int, str, str, str, int, (int, float), int, int, str, (str, type(None)), (int, type(None)))
+
+
+def _run_info(path: Path, row: tuple) -> RunInfo:
     """A run as stored, except that a 'running' run whose process is gone is shown as what it
-    is: interrupted (a read-only store cannot record that; a read-write opening has)."""
+    is: interrupted (a read-only store cannot record that; a read-write opening has). A row whose
+    values are not of their columns' types is damage (SQLite stores any type in any column)."""
     *fields, pid, boot, started = row
+    if not all(isinstance(v, t) for v, t in zip(fields, RUN_FIELD_TYPES)) or fields[8] not in RUN_STATUSES:
+        raise damaged(path, f"the row of run {fields[0]!r} holds values of the wrong type")
     info = RunInfo(*fields)
     if info.status == "running" and run_owner.is_gone(Owner(pid, boot, started)):
         return replace(info, status="interrupted", reason=STALE.format(pid=pid))
     return info
 
 
+def stored_json(path: Path, what: str, text: str):
+    """JSON text from the store; text that does not parse is damage."""
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError) as exc:
+        raise damaged(path, f"{what} is not JSON ({exc.__class__.__name__})") from None
+
+
+def stored_summary(path: Path, run_id: int, text: str) -> IterationSummary:
+    found = stored_json(path, f"a pass summary of run {run_id}", text)
+    try:
+        summary = IterationSummary(**found)
+    except TypeError:
+        summary = None
+    if summary is None or not isinstance(summary.iteration, int) or summary.status not in ITERATION_STATUSES or \
+            not all(isinstance(getattr(summary, f), list) for f in PER_AXIS_FIELDS):
+        raise damaged(path, f"a pass summary of run {run_id} does not hold a summary's fields")
+    return summary
+
+
+PER_AXIS_FIELDS = ("max_abs_error", "rms_error", "peak_torque", "saturated_samples", "kp", "kd")
+
+
+def decode_array(path: Path, what: str, dtype: str, shape: str, data: bytes, digest: str) -> np.ndarray:
+    """An array as stored; one that cannot be decoded or fails its checksum is damage."""
+    try:
+        array = np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape))
+    except (TypeError, ValueError) as exc:
+        raise damaged(path, f"{what} cannot be decoded ({type(exc).__name__})") from None
+    if array_checksum(array) != digest:
+        raise damaged(path, f"{what} fails its checksum")
+    return array.copy()
+
+
+def open_read_only(path: Path) -> StoreConnection:
+    """The one read-only way into a store: the file identified as a railc-hil store first (never
+    created: a missing one is a StoreError), then SQLite's mode=ro, which refuses every write."""
+    try:
+        identity = identify(path, LEGACY_LAYOUTS)
+    except StoreRefused as exc:
+        raise StoreError(f"store.path: {exc}") from exc
+    if identity.kind is Kind.NEW:
+        raise StoreError(f"{path}: no store here (store.path of the config; nothing has run with it yet?)")
+    try:
+        return connect(path, path.absolute().as_uri() + "?mode=ro", uri=True)
+    except StoreUnwritable as exc:
+        raise StoreError(f"store.path: {path}: cannot be opened read-only ({exc})") from exc
+
+
+def _migrate_from(db: StoreConnection, version: int) -> None:
+    """Take a version ``version`` database to SCHEMA_VERSION (inside the caller's transaction) and
+    mark it as ours."""
+    for target in range(version + 1, SCHEMA_VERSION + 1):
+        for statement in MIGRATIONS[target]:
+            db.execute(statement)
+        db.execute("UPDATE schema_version SET version = ?", (target,))
+    db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+    db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+
+def build_new_store(db: StoreConnection) -> None:
+    """A new store's file (railc_hil/data/store_file.py creates it under a temporary name): the
+    version-1 DDL taken through every migration, as an old store is, so the two never differ;
+    incremental auto-vacuum, so that `store vacuum` can give space back in short slices."""
+    db.execute("PRAGMA auto_vacuum = INCREMENTAL")  # before the first table, or it cannot be set
+    db.execute("BEGIN IMMEDIATE")
+    for statement in SCHEMA_V1:
+        db.execute(statement)
+    db.execute("INSERT INTO schema_version VALUES (1)")
+    _migrate_from(db, 1)
+    db.execute("COMMIT")
+    db.execute("PRAGMA journal_mode=WAL")
+
+
 class Store:
     """A railc-hil store at ``path``; a file that is not one is refused untouched
     (railc_hil/data/store_identity.py). A read-write opening also closes the runs that a killed
-    process left 'running' (railc_hil/data/run_owner.py); a read-only one shows them so."""
+    process left 'running' (railc_hil/data/run_owner.py); a read-only one shows them so.
 
-    def __init__(self, path: Path, read_only: bool = False) -> None:
-        """Open (or create, with its folder) the store at ``path``. ``read_only``: what `runs`,
-        `export` and `plot` use; a missing file is a StoreError rather than a new empty store,
+    Every write waits as ``patience`` says (railc_hil/data/store_patience.py); every SQLite error
+    is the store's kind (railc_hil/data/store_errors.py): StoreDamaged, StoreUnwritable or a bug."""
+
+    def __init__(self, path: Path, read_only: bool = False, patience: Patience | None = None) -> None:
+        """Open (or create whole, with its folder) the store at ``path``. ``read_only``: the one
+        way in for readers (`runs`, `export`, `plot`, the history queryables and history-server):
+        the file is identified first, a missing one is a StoreError rather than a new empty store,
         nothing is created or migrated, and SQLite itself refuses writes (mode=ro)."""
         path = Path(path)
         self.path = path
+        self.patience = patience or Patience()
+        if read_only:
+            self.db = open_read_only(path)
+            try:
+                self._check_schema()
+            except BaseException:
+                self.db.close()
+                raise
+            return
         try:
             identity = identify(path, LEGACY_LAYOUTS)
         except StoreRefused as exc:
             raise StoreError(f"store.path: {exc}") from exc
-        if read_only and identity.kind is Kind.NEW:
-            raise StoreError(f"{path}: no store here (store.path of the config; nothing has run with it yet?)")
+        if identity.kind is Kind.NEW:
+            create_whole(path, build_new_store)
+            identity = Identity(Kind.OURS)
+        try:  # SQLite waits briefly for a lock, Patience the rest (with the watchdog kicked)
+            self.db = connect(path, str(path), timeout=BUSY_WAIT)
+        except StoreUnwritable as exc:
+            raise self._open_problem(exc) from exc
         try:
-            if read_only:
-                self.db = sqlite3.connect(path.absolute().as_uri() + "?mode=ro", uri=True, isolation_level=None)
-            else:
-                if identity.kind is Kind.NEW:
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                self.db = sqlite3.connect(path, isolation_level=None)  # explicit transactions only
-        except (OSError, sqlite3.Error) as exc:
-            raise StoreError(f"store.path: {path}: cannot open: {exc}") from exc
-        try:
-            if read_only:
-                self._check_schema()
-            else:
-                self.db.execute("PRAGMA journal_mode=WAL")
-                self.db.execute("PRAGMA foreign_keys=ON")
-                self._ensure_schema(identity)
-                self._close_stale_runs()
-        except sqlite3.Error as exc:
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA foreign_keys=ON")
+            # SQLite here is built with SECURE_DELETE: every freed page would be zeroed through the
+            # WAL, so pruning a pass's 0.9 MB of signals wrote 0.9 MB more. FAST zeroes only what
+            # costs no extra I/O; `store vacuum` gives freed pages back to the file system.
+            self.db.execute("PRAGMA secure_delete=FAST")
+            self._ensure_schema(identity)
+            self._close_stale_runs()
+        except StoreUnwritable as exc:
             self.db.close()
-            raise StoreError(f"store.path: {path}: {_sqlite_problem(exc)}") from exc
+            raise self._open_problem(exc) from exc
+        except SQLiteError as exc:  # a migration that does not fit the file: not our schema after all
+            self.db.close()
+            raise StoreError(f"store.path: {path}: {exc}") from exc
         except BaseException:
             self.db.close()
             raise
+
+    def _open_problem(self, exc: StoreUnwritable) -> StoreError:
+        """A file or folder that cannot be written is the config's problem (exit 2); a full disk
+        or a lock is the machine's (StoreUnwritable, exit 5)."""
+        if exc.code in OPEN_PROBLEMS:
+            return StoreError(f"store.path: {self.path}: cannot be written ({str(exc).split('(', 1)[-1].rstrip(')')}):"
+                              " the store needs its file and folder writable for its -wal and -shm files")
+        return exc
 
     def close(self) -> None:
         self.db.close()
@@ -279,17 +389,30 @@ class Store:
         self.close()
 
     @contextmanager
-    def transaction(self) -> Iterator[sqlite3.Connection]:
+    def transaction(self) -> Iterator[StoreConnection]:
+        """One write transaction, holding the write lock; a failed COMMIT (a full disk) is rolled
+        back, so the connection is ready for the next try."""
         self.db.execute("BEGIN IMMEDIATE")
         try:
             yield self.db
+            self.db.execute("COMMIT")
         except BaseException:
-            self.db.execute("ROLLBACK")
+            if self.db.in_transaction:
+                with contextlib.suppress(StoreError):
+                    self.db.execute("ROLLBACK")
             raise
-        self.db.execute("COMMIT")
+
+    def write(self, what: str, body: Callable[[StoreConnection], T], patience: Patience | None = None) -> T:
+        """``body`` in a transaction, tried again as ``patience`` (default: the store's) allows."""
+
+        def once() -> T:
+            with self.transaction() as db:
+                return body(db)
+
+        return (patience or self.patience).run(once, what)
 
     @contextmanager
-    def snapshot(self) -> Iterator[sqlite3.Connection]:
+    def snapshot(self) -> Iterator[StoreConnection]:
         """A read transaction: every query inside sees the same committed state, even while a
         session commits (and prunes signals) in another process. Writes nothing."""
         self.db.execute("BEGIN DEFERRED")
@@ -300,48 +423,56 @@ class Store:
 
     # -- schema ------------------------------------------------------------------------------
 
-    def _ensure_schema(self, identity: Identity) -> None:
-        """Create (as v1) or migrate to SCHEMA_VERSION, all in one transaction, and mark the file
-        as ours. What was identified is checked again under the lock: another process may have
-        created the store in between."""
-        with self.transaction() as db:
-            app_id = db.execute("PRAGMA application_id").fetchone()[0]
-            empty = db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0] == 0
-            if app_id == 0 and empty and identity.kind is Kind.NEW:
-                for statement in SCHEMA_V1:
-                    db.execute(statement)
-                db.execute("INSERT INTO schema_version VALUES (1)")
-            elif app_id != APPLICATION_ID and identity.kind is not Kind.LEGACY:
-                raise StoreError(f"store.path: {self.path}: changed while being opened; not a railc-hil store")
+    def _schema_state(self) -> tuple[int, int, list[tuple]]:
+        db = self.db
+        try:
             rows = db.execute("SELECT version FROM schema_version").fetchall()
-            if len(rows) != 1:
-                raise StoreError(f"{self.path}: schema_version holds {len(rows)} rows, expected 1")
-            version = rows[0][0]
-            if version > SCHEMA_VERSION:
-                raise StoreError(
-                    f"{self.path}: schema version {version} is newer than this railc-hil ({SCHEMA_VERSION})"
-                )
-            user_version = db.execute("PRAGMA user_version").fetchone()[0]
-            if app_id == APPLICATION_ID and user_version != version:
-                raise StoreError(f"{self.path}: user_version {user_version} disagrees with schema version {version}")
-            for target in range(version + 1, SCHEMA_VERSION + 1):
-                for statement in MIGRATIONS[target]:
-                    db.execute(statement)
-                db.execute("UPDATE schema_version SET version = ?", (target,))
-            db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        except SQLiteError as exc:  # our application_id on a file without our tables
+            raise damaged(self.path, f"its schema_version table cannot be read: {exc}") from None
+        return db.execute("PRAGMA application_id").fetchone()[0], db.execute("PRAGMA user_version").fetchone()[0], rows
+
+    def _ensure_schema(self, identity: Identity) -> None:
+        """Migrate to SCHEMA_VERSION, all in one transaction, and mark the file as ours. A store
+        already there is only read: opening it writes nothing (SQLite's data_version stays)."""
+        app_id, user_version, rows = self._schema_state()
+        if app_id == APPLICATION_ID and rows == [(SCHEMA_VERSION,)] and user_version == SCHEMA_VERSION:
+            return
+        self.write("migrating the store", lambda db: self._migrate(identity))
+
+    def _migrate(self, identity: Identity) -> None:
+        """What was identified is checked again under the lock: another process may have
+        migrated or replaced the file in between."""
+        app_id, user_version, rows = self._schema_state()
+        if app_id != APPLICATION_ID and identity.kind is not Kind.LEGACY:
+            raise StoreError(f"store.path: {self.path}: changed while being opened; not a railc-hil store")
+        if len(rows) != 1:
+            raise StoreError(f"{self.path}: schema_version holds {len(rows)} rows, expected 1")
+        version = rows[0][0]
+        if version > SCHEMA_VERSION:
+            raise StoreError(f"{self.path}: schema version {version} is newer than this railc-hil ({SCHEMA_VERSION})")
+        if app_id == APPLICATION_ID and user_version != version:
+            raise StoreError(f"{self.path}: user_version {user_version} disagrees with schema version {version}")
+        if version < SCHEMA_VERSION or app_id != APPLICATION_ID:
+            _migrate_from(self.db, version)
 
     def _close_stale_runs(self) -> None:
-        """Runs still 'running' whose process is certainly gone become 'interrupted'."""
+        """Runs still 'running' whose process is certainly gone become 'interrupted'. Only tried
+        once: under another writer's lock they stay as they are, and readers show them so."""
         rows = self.db.execute(
             "SELECT id, owner_pid, owner_boot_id, owner_started FROM runs WHERE status = 'running'").fetchall()
         gone = [(run_id, pid) for run_id, pid, boot, started in rows if run_owner.is_gone(Owner(pid, boot, started))]
         if not gone:
             return
-        with self.transaction() as db:
+
+        def close(db: StoreConnection) -> None:
             for run_id, pid in gone:
                 db.execute("UPDATE runs SET status = 'interrupted', reason = ? WHERE id = ? AND status = 'running'",
                            (STALE.format(pid=pid), run_id))
+
+        try:
+            self.write("closing stale runs", close, Patience(0))
+        except StoreUnwritable as exc:
+            log.info("%s: stale runs left as they are for now: %s", self.path, exc)
 
     def _check_schema(self) -> None:
         """A read-only store must already be at SCHEMA_VERSION: migrating is a write."""
@@ -351,11 +482,26 @@ class Store:
                              + (" (a `railc-hil run` with this store migrates it)" if version < SCHEMA_VERSION else ""))
 
     def schema_version(self) -> int:
-        return int(self.db.execute("SELECT version FROM schema_version").fetchone()[0])
+        rows = self.db.execute("SELECT version FROM schema_version").fetchall()
+        if len(rows) != 1 or not isinstance(rows[0][0], int):
+            raise damaged(self.path, f"schema_version holds {len(rows)} rows, not one version")
+        return rows[0][0]
 
-    def integrity_check(self) -> str:
-        """``PRAGMA integrity_check``: "ok", or SQLite's list of problems one per line."""
-        return "\n".join(str(r[0]) for r in self.db.execute("PRAGMA integrity_check").fetchall())
+    def integrity_check(self, quick: bool = False) -> list[str]:
+        """SQLite's own check of the file: ``PRAGMA quick_check`` (every page and record, O(N)) or
+        ``integrity_check`` (also every index against its table); ["ok"] or the problems found. A
+        file too damaged to be checked at all says so as the one problem."""
+        try:
+            return [str(r[0]) for r in self.db.execute(f"PRAGMA {'quick_check' if quick else 'integrity_check'}")]
+        except StoreDamaged as exc:
+            return [str(exc.__cause__ or exc)]
+
+    def check_not_damaged(self) -> None:
+        """StoreDamaged unless the quick check finds the file whole: what `run` asks before the arm moves."""
+        found = self.integrity_check(quick=True)
+        if found != ["ok"]:
+            more = f" and {len(found) - 1} more" if len(found) > 1 else ""
+            raise damaged(self.path, f"quick_check: {found[0]}{more}; refusing to write into it")
 
     # -- runs --------------------------------------------------------------------------------
 
@@ -373,42 +519,46 @@ class Store:
     ) -> int:
         """A new run, status 'running'; ``resumed_from`` is the run whose profile it continues. A
         run of sweep ``sweep_id`` is ``config_toml`` with ``overrides`` (dotted key -> value)."""
-        with self.transaction() as db:
-            if resumed_from is not None:
-                self._require_run(resumed_from)
-            if sweep_id is not None and db.execute("SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,)).fetchone() is None:
-                raise StoreError(f"{self.path}: no sweep {sweep_id}")
-            owner = run_owner.current()
-            cur = db.execute(
-                "INSERT INTO runs (created_at, law, backend, n_axes, sample_time, n_samples, config_toml,"
-                " resumed_from, sweep_id, overrides_json, owner_pid, owner_boot_id, owner_started)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    datetime.now(UTC).isoformat(),
-                    law,
-                    backend,
-                    n_axes,
-                    sample_time,
-                    n_samples,
-                    config_toml,
-                    resumed_from,
-                    sweep_id,
-                    None if overrides is None else json.dumps(dict(overrides)),
-                    owner.pid,
-                    owner.boot_id,
-                    owner.started,
-                ),
-            )
-            return int(cur.lastrowid)
+        return self.write("recording a new run", lambda db: self._insert_run(
+            db, law, backend, n_axes, sample_time, n_samples, config_toml, resumed_from, sweep_id, overrides))
+
+    def _insert_run(self, db: StoreConnection, law: str, backend: str, n_axes: int, sample_time: float,
+                    n_samples: int, config_toml: str, resumed_from: int | None, sweep_id: int | None,
+                    overrides: Mapping[str, object] | None) -> int:
+        if resumed_from is not None:
+            self._require_run(resumed_from)
+        if sweep_id is not None and db.execute("SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,)).fetchone() is None:
+            raise StoreError(f"{self.path}: no sweep {sweep_id}")
+        owner = run_owner.current()
+        cur = db.execute(
+            "INSERT INTO runs (created_at, law, backend, n_axes, sample_time, n_samples, config_toml,"
+            " resumed_from, sweep_id, overrides_json, owner_pid, owner_boot_id, owner_started)"
+            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                datetime.now(UTC).isoformat(),
+                law,
+                backend,
+                n_axes,
+                sample_time,
+                n_samples,
+                config_toml,
+                resumed_from,
+                sweep_id,
+                None if overrides is None else json.dumps(dict(overrides)),
+                owner.pid,
+                owner.boot_id,
+                owner.started,
+            ),
+        )
+        return int(cur.lastrowid)
 
     # -- sweeps ------------------------------------------------------------------------------
 
     def create_sweep(self, config_toml: str, spec: Mapping[str, object]) -> int:
         """A new sweep: its base config text and what it sweeps (JSON-able)."""
-        with self.transaction() as db:
-            cur = db.execute("INSERT INTO sweeps (created_at, config_toml, spec_json) VALUES (?, ?, ?)",
-                             (datetime.now(UTC).isoformat(), config_toml, json.dumps(dict(spec))))
-            return int(cur.lastrowid)
+        row = (datetime.now(UTC).isoformat(), config_toml, json.dumps(dict(spec)))
+        return self.write("recording a new sweep", lambda db: int(db.execute(
+            "INSERT INTO sweeps (created_at, config_toml, spec_json) VALUES (?, ?, ?)", row).lastrowid))
 
     def sweep_runs(self, sweep_id: int) -> list[tuple[RunInfo, dict]]:
         """The sweep's runs in the order they were recorded, each with its swept values."""
@@ -417,48 +567,63 @@ class Store:
         rows = self.db.execute(
             f"SELECT {_RUN_COLUMNS}, r.overrides_json FROM runs r WHERE r.sweep_id = ? ORDER BY r.id", (sweep_id,)
         ).fetchall()
-        return [(_run_info(row[:-1]), json.loads(row[-1])) for row in rows]
+        return [(_run_info(self.path, row[:-1]), stored_json(self.path, f"run {row[0]}'s swept values", row[-1]))
+                for row in rows]
 
     @contextmanager
     def recording_failure(self, run_id: int) -> Iterator[None]:
-        """A run that fails outside any pass (a drive that will not open or enable) is marked
-        aborted with the error as its reason, instead of staying 'running' forever."""
+        """A run that fails outside any pass (a drive that will not open or enable, too little
+        space for the next pass) is marked aborted with the error as its reason, instead of
+        staying 'running' forever. A store that failed SQLite itself is not written again: its
+        spill file carries the status (railc_hil/data/spill.py)."""
         try:
             yield
         except Exception as exc:
-            self.set_run_status(run_id, "aborted", f"{type(exc).__name__}: {exc}")
+            if isinstance(exc, StoreDamaged) or (isinstance(exc, StoreUnwritable) and exc.code):
+                raise
+            try:
+                self.set_run_status(run_id, "aborted", f"{type(exc).__name__}: {exc}")
+            except StoreError as failed:
+                log.error("run %d: its status could not be recorded: %s", run_id, failed)
             raise
 
     def set_run_status(self, run_id: int, status: str, reason: str | None = None) -> None:
         if status not in RUN_STATUSES:
             raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")
-        with self.transaction() as db:
+
+        def update(db: StoreConnection) -> None:
             self._require_run(run_id)
             db.execute("UPDATE runs SET status = ?, reason = ? WHERE id = ?", (status, reason, run_id))
 
+        self.write(f"recording run {run_id} {status}", update)
+
     def runs(self) -> list[RunInfo]:
         rows = self.db.execute(f"SELECT {_RUN_COLUMNS} FROM runs r ORDER BY r.id").fetchall()
-        return [_run_info(row) for row in rows]
+        return [_run_info(self.path, row) for row in rows]
 
     def run_info(self, run_id: int) -> RunInfo:
         row = self.db.execute(f"SELECT {_RUN_COLUMNS} FROM runs r WHERE r.id = ?", (run_id,)).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no run {run_id}")
-        return _run_info(row)
+        return _run_info(self.path, row)
 
     def config_toml(self, run_id: int) -> str:
         """The configuration text the run was started with."""
         row = self.db.execute("SELECT config_toml FROM runs WHERE id = ?", (run_id,)).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no run {run_id}")
-        return str(row[0])
+        if not isinstance(row[0], str):
+            raise damaged(self.path, f"run {run_id}'s config is not text")
+        return row[0]
 
     def _require_run(self, run_id: int) -> tuple[int, int]:
         """(n_axes, n_samples) of the run, or StoreError if there is no such run."""
         row = self.db.execute("SELECT n_axes, n_samples FROM runs WHERE id = ?", (run_id,)).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no run {run_id}")
-        return int(row[0]), int(row[1])
+        if not all(isinstance(v, int) for v in row):
+            raise damaged(self.path, f"the row of run {run_id} holds values of the wrong type")
+        return row[0], row[1]
 
     # -- iterations --------------------------------------------------------------------------
 
@@ -469,8 +634,10 @@ class Store:
         profile: StoredProfile | None,
         signals: Mapping[str, np.ndarray] | None = None,
         signal_retention: int | None = None,
+        patience: Patience | None = None,
     ) -> None:
-        """Summary of pass i, the profile learned from it and its signals, atomically.
+        """Summary of pass i, the profile learned from it and its signals, atomically, tried
+        again as ``patience`` (default: the store's) allows while the store cannot be written.
 
         A completed pass must come with its profile and an aborted one without (nothing is
         learned from an aborted pass), so ``last_completed`` always finds a profile.
@@ -505,7 +672,7 @@ class Store:
         keep = signal_retention is None or signal_retention > 0
         blobs = self._signal_blobs(where, signals) if (signals and keep) else []
 
-        with self.transaction() as db:
+        def insert(db: StoreConnection) -> None:
             n_axes, _ = self._require_run(run_id)
             if ff is not None and ff.shape[1] != n_axes:
                 raise StoreError(f"{where}: profile has {ff.shape[1]} axes, the run {n_axes}")
@@ -556,6 +723,13 @@ class Store:
                     (run_id, run_id, signal_retention),
                 )
 
+        self.write(f"committing pass {summary.iteration} of run {run_id}", insert, patience)
+        # the pass's pages into the file now, so the WAL is reused from its start and stays one pass
+        # long: the room a pass needs is then what it writes (railc_hil/data/spill.py checks it).
+        # Not an error when it cannot finish (a reader on an older snapshot): the WAL then grows.
+        with contextlib.suppress(StoreError):
+            self.db.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+
     @staticmethod
     def _signal_blobs(
         where: str, signals: Mapping[str, np.ndarray]
@@ -584,7 +758,7 @@ class Store:
         rows = self.db.execute(
             "SELECT summary_json FROM iterations WHERE run_id = ? ORDER BY iteration", (run_id,)
         ).fetchall()
-        return [IterationSummary(**json.loads(r[0])) for r in rows]
+        return [stored_summary(self.path, run_id, r[0]) for r in rows]
 
     def signals(self, run_id: int, iteration: int) -> dict[str, np.ndarray]:
         """Full-rate signals of one pass, checksum verified; {} if none were kept for it."""
@@ -612,18 +786,17 @@ class Store:
         rows = self.db.execute(
             "SELECT DISTINCT iteration FROM signals WHERE run_id = ? ORDER BY iteration", (run_id,)
         ).fetchall()
-        return [int(r[0]) for r in rows]
+        return self._iterations(run_id, rows)
+
+    def _iterations(self, run_id: int, rows: list[tuple]) -> list[int]:
+        if not all(isinstance(r[0], int) for r in rows):
+            raise damaged(self.path, f"an iteration number of run {run_id} is not a number")
+        return [r[0] for r in rows]
 
     # -- profiles ----------------------------------------------------------------------------
 
     def _decode(self, what: str, dtype: str, shape: str, data: bytes, digest: str) -> np.ndarray:
-        try:
-            array = np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape))
-        except (TypeError, ValueError) as exc:
-            raise StoreError(f"{self.path}: {what} cannot be decoded ({exc}); checksum cannot match") from exc
-        if array_checksum(array) != digest:
-            raise StoreError(f"{self.path}: {what} fails its checksum")
-        return array.copy()
+        return decode_array(self.path, what, dtype, shape, data, digest)
 
     def profile(self, run_id: int, iteration: int | None = None) -> StoredProfile:
         """The profile learned from ``iteration`` (default: the last one), checksum verified."""
@@ -640,15 +813,20 @@ class Store:
             which = "any iteration" if iteration is None else f"iteration {iteration}"
             raise StoreError(f"{self.path}: run {run_id} has no stored profile for {which}")
         it, kp, kd, dtype, shape, ts, data, digest, gain = row
-        array = self._decode(f"profile of run {run_id} iteration {it}", dtype, shape, data, digest)
-        return StoredProfile(run_id, it, tuple(json.loads(kp)), tuple(json.loads(kd)), ts, array, gain)
+        what = f"profile of run {run_id} iteration {it}"
+        array = self._decode(what, dtype, shape, data, digest)
+        kp, kd = (stored_json(self.path, f"the {name} of the {what}", text) for name, text in (("kp", kp), ("kd", kd)))
+        if not (isinstance(it, int) and isinstance(ts, float) and isinstance(gain, float | None)
+                and all(isinstance(g, list) and all(isinstance(x, float | int) for x in g) for g in (kp, kd))):
+            raise damaged(self.path, f"the {what} holds values of the wrong type")
+        return StoredProfile(run_id, it, tuple(kp), tuple(kd), ts, array, gain)
 
     def profiles(self, run_id: int) -> list[StoredProfile]:
         """Every profile of the run, oldest first, each checksum verified."""
         rows = self.db.execute(
             "SELECT iteration FROM profiles WHERE run_id = ? ORDER BY iteration", (run_id,)
         ).fetchall()
-        return [self.profile(run_id, int(r[0])) for r in rows]
+        return [self.profile(run_id, i) for i in self._iterations(run_id, rows)]
 
     def last_completed(self, run_id: int) -> StoredProfile:
         """What ``run --resume RUN`` continues from: the profile learned from the run's last
@@ -668,7 +846,7 @@ class Store:
                 (current,),
             ).fetchone()
             if row[0] is not None:
-                return self.profile(current, int(row[0]))
+                return self.profile(current, self._iterations(current, [row])[0])
             current = info.resumed_from
         via = "".join(f", nor has run {r} it resumed" for r in chain[1:])
         raise StoreError(f"{self.path}: run {run_id} has no completed iteration to resume from{via}")
@@ -681,16 +859,19 @@ class Store:
         row = self.db.execute("SELECT data, sha256 FROM cache WHERE key = ?", (key,)).fetchone()
         if row is None:
             return None
-        data, digest = bytes(row[0]), row[1]
-        if hashlib.sha256(data).hexdigest() != digest:
+        data, digest = row
+        if not isinstance(data, bytes) or hashlib.sha256(data).hexdigest() != digest:
             log.warning("%s: cache entry %s fails its checksum; recomputing it", self.path, key[:16])
             return None
         return data
 
     def cache_put(self, key: str, kind: str, data: bytes) -> None:
-        """Store ``data`` under ``key`` (replacing what was there), with its SHA-256."""
-        with self.transaction() as db:
-            db.execute(
-                "INSERT OR REPLACE INTO cache (key, kind, created_at, data, sha256) VALUES (?, ?, ?, ?, ?)",
-                (key, kind, datetime.now(UTC).isoformat(), data, hashlib.sha256(data).hexdigest()),
-            )
+        """Store ``data`` under ``key`` (replacing what was there), with its SHA-256. A cache is
+        not a record: a store that cannot be written now leaves the entry out (logged), to be
+        computed again next time."""
+        row = (key, kind, datetime.now(UTC).isoformat(), data, hashlib.sha256(data).hexdigest())
+        try:
+            self.write(f"caching a {kind} solution", lambda db: db.execute(
+                "INSERT OR REPLACE INTO cache (key, kind, created_at, data, sha256) VALUES (?, ?, ?, ?, ?)", row))
+        except StoreUnwritable as exc:
+            log.warning("%s: the %s solution is not cached (%s); it is computed again next time", self.path, kind, exc)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import sqlite3
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
@@ -26,6 +27,7 @@ from pathlib import Path
 APPLICATION_ID = 0x5241494C  # "RAIL"
 MAGIC = b"SQLite format 3\x00"
 HEADER_SIZE = 100
+PSEUDO_FILE_SYSTEMS = (Path("/proc"), Path("/sys"))  # what is there is the kernel's, never a file of ours
 
 Layout = dict[str, tuple[tuple[str, str, int, int], ...]]  # table -> (name, type, notnull, pk) per column
 
@@ -57,10 +59,12 @@ def layout(db: sqlite3.Connection) -> Layout:
 def identify(path: Path, legacy: Mapping[int, Layout]) -> Identity:
     """What ``path`` is, given the layouts of our schema versions that had no application_id."""
     _check_place(path)
-    if not path.exists() or path.stat().st_size == 0:
+    if not path.exists():
         return Identity(Kind.NEW)
-    if not path.is_file():
-        raise StoreRefused(f"{path}: not a regular file")
+    if not path.is_file():  # before its size: a device (/dev/zero, /dev/null) says it holds 0 bytes
+        raise StoreRefused(f"{path}: {_kind_of(path)}, not a regular file; store.path names the database file")
+    if path.stat().st_size == 0:
+        return Identity(Kind.NEW)
     try:
         with open(path, "rb") as f:
             header = f.read(HEADER_SIZE)
@@ -90,9 +94,16 @@ def identify(path: Path, legacy: Mapping[int, Layout]) -> Identity:
 
 
 def _check_place(path: Path) -> None:
-    """A store path that is a folder, or under a file, is refused by name."""
+    """A store path that is a folder, under a file, a dangling symbolic link or in a kernel's
+    pseudo file system is refused by name, before SQLite creates anything beside it (SQLite puts
+    its -journal / -wal files in the folder of the file a link points to)."""
     if path.is_dir():
         raise StoreRefused(f"{path}: is a folder; store.path names the database file")
+    if path.is_symlink() and not path.exists():
+        raise StoreRefused(f"{path}: a symbolic link to {os.readlink(path)}, which does not exist")
+    real = Path(os.path.realpath(path))
+    if any(real.is_relative_to(root) for root in PSEUDO_FILE_SYSTEMS):
+        raise StoreRefused(f"{path}: {real} is in a kernel's pseudo file system, not a place for a store")
     for parent in path.parents:
         if parent.exists():
             if not parent.is_dir():
@@ -100,6 +111,15 @@ def _check_place(path: Path) -> None:
             if not path.exists() and not os.access(parent, os.W_OK | os.X_OK):
                 raise StoreRefused(f"{path}: cannot create the store, {parent} is not writable")
             return
+
+
+def _kind_of(path: Path) -> str:
+    mode = path.stat().st_mode
+    for test, name in ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISFIFO, "a pipe"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a file"
 
 
 def _read_only_look(path: Path) -> tuple[int, Layout, int | None]:

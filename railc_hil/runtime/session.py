@@ -23,15 +23,17 @@ import signal
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 
 from railc_hil.control.guard import DivergenceGuard
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary, summarize
 from railc_hil.data.signals import PassSignals
+from railc_hil.data.spill import SpillJournal
 from railc_hil.data.states import LoopState, PassStatus, RunStatus
-from railc_hil.data.store import Store, StoredProfile
+from railc_hil.data.store import Store, StoreDamaged, StoredProfile, StoreUnwritable
+from railc_hil.data.store_patience import Patience
 from railc_hil.hal.axes import AxisGroup, BackendUnavailable, CommandMode
 from railc_hil.hal.emulator import EmulatorControl
 from railc_hil.hal.errors import AxisError
@@ -73,15 +75,34 @@ class SessionHooks:
 
 @dataclass
 class Recorder:
-    """Where completed and aborted passes are committed: a store and the run they belong to."""
+    """Where completed and aborted passes are committed: a store and the run they belong to.
+
+    A pass the store cannot take as ``patience`` allows (a full disk, a lock, an I/O error) or at
+    all (damage) is kept in the store's spill journal (railc_hil/data/spill.py) and the run ends
+    with that StoreUnwritable / StoreDamaged, naming the file. ``before_pass`` makes sure there is
+    room for a pass's commit and its spill first, so that a pass that could not be kept never starts."""
 
     store: Store
     run_id: int
     signal_retention: int | None = None  # keep full-rate signals of the newest N passes; None: all
+    patience: Patience = field(default_factory=Patience)
+    pass_bytes: int = 0  # what a pass writes (railc_hil.data.spill.pass_bytes); 0: no room is checked
+
+    def __post_init__(self) -> None:
+        self.journal = SpillJournal(self.store.path)
+        self.run_created = self.store.run_info(self.run_id).created_at  # the spill file's check of its run
+
+    def before_pass(self) -> None:
+        if self.pass_bytes:
+            self.journal.make_room(self.pass_bytes)
 
     def commit(self, summary: IterationSummary, profile: StoredProfile | None, signals: PassSignals | None) -> None:
         stored = signals.stored() if signals is not None else None
-        self.store.commit_iteration(self.run_id, summary, profile, stored, self.signal_retention)
+        try:
+            self.store.commit_iteration(self.run_id, summary, profile, stored, self.signal_retention, self.patience)
+        except (StoreUnwritable, StoreDamaged) as exc:
+            raise self.journal.keep(self.run_id, self.run_created, summary, profile, stored, self.signal_retention,
+                                    exc) from exc
 
 
 @contextmanager
@@ -144,6 +165,8 @@ class Session:
                 self.axes.enable()
             started = time.monotonic()
             while (iterations is None or self.law.iteration < iterations) and self.supervisor.stop_reason is None:
+                if self.recorder is not None:
+                    self.recorder.before_pass()  # no room to keep the pass: it never starts
                 summary = self.run_one()
                 summaries.append(summary)
                 if summary.status != PassStatus.COMPLETED:

@@ -272,22 +272,20 @@ class HistoryServer:
         <base>/latest/profile[?run=R]         the newest stored profile (of run R); only if ``latest``
 
     Wildcards select several; ``?from=A;to=B`` limits iterations and profiles to A <= i <= B.
-    The store is opened per query (``open_store``) in the replying thread (sqlite3 connections
-    stay in theirs) and read in one snapshot; nothing is written (the default opener creates the
-    empty schema of a missing file, as the session's own opening would; the history server's
-    read-only opener refuses it)."""
+    The store is opened read-only per query (the store's one way in for readers: identified
+    first, SQLite's mode=ro, so SQLite's data_version does not move for a query and a missing
+    file is an error, never created) in the replying thread (sqlite3 connections stay in theirs)
+    and read in one snapshot."""
 
-    def __init__(self, store_path: Path, base: str, *, latest: bool = True,
-                 open_store: Callable[[Path], Store] = Store, budget: ReplyBudget | None = None) -> None:
+    def __init__(self, store_path: Path, base: str, *, latest: bool = True, budget: ReplyBudget | None = None) -> None:
         self.store_path, self.base, self.latest_key = Path(store_path), base, latest
-        self.open_store = open_store
         # bounded in size per query and in rate overall (railc_hil/telemetry/history_limits.py)
         self.budget, self.max_reply_bytes = budget or ReplyBudget(), MAX_REPLY_BYTES
 
     def __call__(self, query: zenoh.Query) -> None:
         try:
             self.budget.admit()
-            with self.open_store(self.store_path) as store, store.snapshot():
+            with Store(self.store_path, read_only=True) as store, store.snapshot():
                 replies = bounded(self.replies(store, query.key_expr, query.parameters), _reply_size,
                                   self.max_reply_bytes)
             self.budget.spend(sum(map(_reply_size, replies)))
@@ -354,16 +352,15 @@ class HistoryServer:
         raise HistoryQueryError(f"{store.path}: no run has a stored profile yet")
 
 
-def declare_history(session: zenoh.Session, prefix: str, store_path: Path,
-                    open_store: Callable[[Path], Store] = Store) -> list[zenoh.Queryable]:
+def declare_history(session: zenoh.Session, prefix: str, store_path: Path) -> list[zenoh.Queryable]:
     """The two history queryables of one arm: ``<prefix>/history/**`` and ``<prefix>/run/**``
     (the per-pass keys, as a router's storage has them), sharing one reply budget. Keep the
     returned handles."""
     budget = ReplyBudget()
     return [session.declare_queryable(f"{prefix}/history/**", HistoryServer(
-                store_path, f"{prefix}/history", open_store=open_store, budget=budget)),
+                store_path, f"{prefix}/history", budget=budget)),
             session.declare_queryable(f"{prefix}/run/**", HistoryServer(
-                store_path, prefix, latest=False, open_store=open_store, budget=budget))]
+                store_path, prefix, latest=False, budget=budget))]
 
 
 # -- the publisher ---------------------------------------------------------------------------
