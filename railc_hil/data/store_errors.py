@@ -71,20 +71,24 @@ def primary_code(exc: sqlite3.Error) -> int:
     return -1 if code is None else code & 0xFF
 
 
-def translated(path: Path | str, exc: sqlite3.Error) -> Exception:
+def translated(path: Path | str, exc: sqlite3.Error, reading: bool = False) -> Exception:
     """The store's kind of error for SQLite's ``exc`` (``exc`` itself when it is neither damage
-    nor a failure to write: a bug or a schema that is not ours)."""
+    nor a failure to write: a bug or a schema that is not ours). ``reading``: on a read-only
+    connection, where the same causes (a full disk with no room for SQLite's -shm file, an I/O
+    error) keep the store from being read."""
     code = primary_code(exc)
     if code in DAMAGE_CODES:
         return damaged(path, str(exc))
     if code in UNWRITABLE_CODES:
         what = "busy: another process holds its write lock" if code in (SQLITE_BUSY, SQLITE_LOCKED) else str(exc)
-        return StoreUnwritable(f"{path}: cannot be written ({what})", code)
+        if reading and code == SQLITE_IOERR:
+            what += ": a full disk leaves SQLite no room for the store's -shm file, or the disk fails"
+        return StoreUnwritable(f"{path}: cannot be {'read' if reading else 'written'} ({what})", code)
     return exc
 
 
-def _raise_translated(path: Path, exc: sqlite3.Error) -> NoReturn:
-    new = translated(path, exc)
+def _raise_translated(path: Path, exc: sqlite3.Error, reading: bool = False) -> NoReturn:
+    new = translated(path, exc, reading)
     if new is exc:
         raise exc
     raise new from exc
@@ -99,25 +103,25 @@ class StoreCursor(sqlite3.Cursor):
         try:
             return super().fetchone()
         except sqlite3.Error as exc:
-            _raise_translated(self.connection.store_path, exc)
+            _raise_translated(self.connection.store_path, exc, self.connection.reading)
 
     def fetchall(self):
         try:
             return super().fetchall()
         except sqlite3.Error as exc:
-            _raise_translated(self.connection.store_path, exc)
+            _raise_translated(self.connection.store_path, exc, self.connection.reading)
 
     def fetchmany(self, size: int = 1):
         try:
             return super().fetchmany(size)
         except sqlite3.Error as exc:
-            _raise_translated(self.connection.store_path, exc)
+            _raise_translated(self.connection.store_path, exc, self.connection.reading)
 
     def __next__(self):
         try:
             return super().__next__()
         except sqlite3.Error as exc:
-            _raise_translated(self.connection.store_path, exc)
+            _raise_translated(self.connection.store_path, exc, self.connection.reading)
 
 
 class StoreConnection(sqlite3.Connection):
@@ -126,18 +130,19 @@ class StoreConnection(sqlite3.Connection):
     (sqlite3's own message would quote the text)."""
 
     store_path: Path
+    reading: bool = False  # a read-only connection (mode=ro)
 
     def execute(self, sql: str, parameters=(), /) -> StoreCursor:
         try:
             return self.cursor(StoreCursor).execute(sql, parameters)
         except sqlite3.Error as exc:
-            _raise_translated(self.store_path, exc)
+            _raise_translated(self.store_path, exc, self.reading)
 
     def executescript(self, script: str, /) -> sqlite3.Cursor:
         try:
             return super().executescript(script)
         except sqlite3.Error as exc:
-            _raise_translated(self.store_path, exc)
+            _raise_translated(self.store_path, exc, self.reading)
 
 
 def connect(path: Path, target: str, *, uri: bool = False, timeout: float = 5.0) -> StoreConnection:
@@ -146,8 +151,9 @@ def connect(path: Path, target: str, *, uri: bool = False, timeout: float = 5.0)
     try:
         db = sqlite3.connect(target, uri=uri, timeout=timeout, isolation_level=None, factory=StoreConnection)
     except sqlite3.Error as exc:
-        _raise_translated(path, exc)
+        _raise_translated(path, exc, "mode=ro" in target)
     db.store_path = path
+    db.reading = "mode=ro" in target
     db.text_factory = _strict_text(path)
     return db
 
