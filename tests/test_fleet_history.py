@@ -160,3 +160,44 @@ def test_history_server_command_serves_until_sigterm_and_exits_0(fleet_run, tmp_
             server.kill()
             server.wait()
     assert digest(config.store.path) == before
+
+
+def test_history_queries_read_through_the_one_read_only_way_and_never_move_data_version(fleet_run) -> None:
+    """The daemon's own history queryables opened the store read-write per query before (its
+    opening wrote the schema marks, so SQLite's data_version moved at every query)."""
+    import sqlite3
+
+    config, run, _, endpoint, session = fleet_run
+    watcher_db = sqlite3.connect(config.store.path)
+    version = watcher_db.execute("PRAGMA data_version").fetchone()[0]
+    with watcher(endpoint) as robot_session:
+        handles = tm.declare_history(robot_session, PREFIX, config.store.path)
+        try:
+            assert wait_for(lambda: bool(replies(session, f"{PREFIX}/history/run/{run.run_id}")))
+            for _ in range(5):
+                assert replies(session, f"{PREFIX}/history/run/*/iteration/*")
+                assert replies(session, f"{PREFIX}/run/{run.run_id}/profile/2")
+        finally:
+            for handle in handles:
+                handle.undeclare()
+    assert watcher_db.execute("PRAGMA data_version").fetchone()[0] == version
+    watcher_db.close()
+
+
+def test_history_server_checks_the_stores_identity(tmp_path) -> None:
+    """A third way in once skipped the application-id check: another program's database with a
+    schema_version table of its own was served."""
+    import sqlite3
+
+    theirs = tmp_path / "theirs.sqlite"
+    db = sqlite3.connect(theirs)
+    db.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+    db.execute("INSERT INTO schema_version VALUES (4)")
+    db.execute("PRAGMA application_id = 1234")
+    db.commit()
+    db.close()
+    toml = tmp_path / "robot.toml"
+    toml.write_text(f'[store]\npath = "{theirs}"\n[telemetry]\nenabled = true\n')
+    done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "history-server", "--config", str(toml)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "another application (application_id 0x000004D2)" in done.stderr, done.stderr

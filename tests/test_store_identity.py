@@ -193,3 +193,82 @@ def test_runs_lists_the_stale_run_as_interrupted(tmp_path, short_config_text) ->
     assert done.returncode == 0, done.stderr
     (line,) = [row for row in done.stdout.splitlines() if row.split()[:1] == [str(run_id)]]
     assert " interrupted " in line and "ended without closing the run" in line
+
+
+# -- issue 25, class 8: devices and special files ------------------------------------------------
+
+def journals_beside_devices() -> set[str]:
+    return {p for p in ("/dev/null-journal", "/dev/zero-journal", "/dev/null-wal", "/dev/zero-wal")
+            if os.path.lexists(p)}
+
+
+@pytest.mark.parametrize("kind", ["symlink-to-dev-zero", "dev-null", "proc-fd-0", "fifo", "socket",
+                                  "dangling-symlink"])
+def test_devices_and_special_files_are_refused_before_sqlite_touches_their_folder(tmp_path, kind) -> None:
+    """/dev/zero says it holds 0 bytes, so it looked like a new store, and SQLite then made
+    /dev/zero-journal beside it; now anything that is not a regular file is refused by name."""
+    import socket
+
+    path = tmp_path / "s.sqlite"
+    keep = None
+    if kind == "symlink-to-dev-zero":
+        path.symlink_to("/dev/zero")
+    elif kind == "dev-null":
+        path = Path("/dev/null")
+    elif kind == "proc-fd-0":
+        path = Path("/proc/self/fd/0")
+    elif kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "socket":
+        keep = socket.socket(socket.AF_UNIX)
+        keep.bind(str(path))
+    else:
+        path.symlink_to(tmp_path / "nowhere" / "s.sqlite")
+    before, listing = journals_beside_devices(), sorted(p.name for p in tmp_path.iterdir())
+    try:
+        for read_only in (False, True):
+            with pytest.raises(StoreError, match="store.path: .*(not a regular file|does not exist|pseudo file "
+                                                 "system)"):
+                Store(path, read_only=read_only)
+    finally:
+        if keep is not None:
+            keep.close()
+    assert journals_beside_devices() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == listing
+    assert not (tmp_path / "nowhere").exists()
+
+
+def test_the_commands_refuse_a_device_as_the_store_in_one_line(tmp_path, short_config_text) -> None:
+    (tmp_path / "zero.sqlite").symlink_to("/dev/zero")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(short_config_text.replace('path = "var/railc-hil.sqlite"', f'path = "{tmp_path / "zero.sqlite"}"'))
+    before = journals_beside_devices()
+    for command in ("run", "runs", "daemon"):
+        done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", command, "--config", str(cfg)],
+                              capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        lines = [line for line in done.stderr.strip().splitlines() if not line.startswith("INFO ")]  # the daemon's log
+        assert done.returncode == 2 and len(lines) == 1 and "a character device, not a regular file" in lines[0], \
+            (command, done.stderr)
+    assert journals_beside_devices() == before
+
+
+# -- issue 23, item 3: one read-only way in, which writes nothing ---------------------------------
+
+def test_opening_a_store_writes_nothing_so_data_version_stays(tmp_path) -> None:
+    """SQLite's data_version moves when another connection commits: a reader (and a read-write
+    opening of a store already at the current schema) must not."""
+    path = tmp_path / "s.sqlite"
+    with Store(path) as store:
+        store.create_run("railc", "sim", 3, 0.001, 10, "")
+    watcher = sqlite3.connect(path)
+    version = watcher.execute("PRAGMA data_version").fetchone()[0]
+    for _ in range(3):
+        with Store(path, read_only=True) as store:
+            store.runs()
+        with Store(path) as store:
+            store.runs()
+    assert watcher.execute("PRAGMA data_version").fetchone()[0] == version
+    with Store(path) as store:
+        store.create_run("railc", "sim", 3, 0.001, 10, "")
+    assert watcher.execute("PRAGMA data_version").fetchone()[0] != version  # it does see a real write
+    watcher.close()

@@ -17,6 +17,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import math
 import re
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -235,12 +236,24 @@ def _run_info(path: Path, row: tuple) -> RunInfo:
     is: interrupted (a read-only store cannot record that; a read-write opening has). A row whose
     values are not of their columns' types is damage (SQLite stores any type in any column)."""
     *fields, pid, boot, started = row
-    if not all(isinstance(v, t) for v, t in zip(fields, RUN_FIELD_TYPES)) or fields[8] not in RUN_STATUSES:
-        raise damaged(path, f"the row of run {fields[0]!r} holds values of the wrong type")
+    if not all(isinstance(v, t) for v, t in zip(fields, RUN_FIELD_TYPES)) or fields[8] not in RUN_STATUSES or \
+            not plausible_size(fields[4], fields[6], fields[5]):
+        raise damaged(path, f"the row of run {fields[0]!r} holds values no run has")
     info = RunInfo(*fields)
     if info.status == "running" and run_owner.is_gone(Owner(pid, boot, started)):
         return replace(info, status="interrupted", reason=STALE.format(pid=pid))
     return info
+
+
+# No config passes railc_hil/app/limits_check.py with more samples x axes than 2**20 (its 2 GiB
+# budget); a stored run that claims far more is damage, and would make readers allocate for it.
+PLAUSIBLE_SAMPLE_AXES = 2**24
+MAX_AXES = 64
+
+
+def plausible_size(n_axes: int, n_samples: int, sample_time: float) -> bool:
+    return 1 <= n_axes <= MAX_AXES and 1 <= n_samples * n_axes <= PLAUSIBLE_SAMPLE_AXES and \
+        math.isfinite(sample_time) and sample_time > 0
 
 
 def stored_json(path: Path, what: str, text: str):
@@ -290,6 +303,18 @@ def open_read_only(path: Path) -> StoreConnection:
         return connect(path, path.absolute().as_uri() + "?mode=ro", uri=True)
     except StoreUnwritable as exc:
         raise StoreError(f"store.path: {path}: cannot be opened read-only ({exc})") from exc
+
+
+def sqlite_check(db: StoreConnection, quick: bool = False) -> list[str]:
+    """SQLite's own check of the file: ``PRAGMA quick_check`` (every page and record, O(N)) or
+    ``integrity_check`` (also every index against its table); ["ok"] or the problems found, each
+    on one line (SQLite spreads some over several). A file too damaged to be checked at all says
+    so as the one problem."""
+    try:
+        found = [str(r[0]) for r in db.execute(f"PRAGMA {'quick_check' if quick else 'integrity_check'}")]
+    except StoreDamaged as exc:
+        found = [str(exc.__cause__ or exc)]
+    return [" ".join(f.split()) for f in found]
 
 
 def _migrate_from(db: StoreConnection, version: int) -> None:
@@ -488,13 +513,8 @@ class Store:
         return rows[0][0]
 
     def integrity_check(self, quick: bool = False) -> list[str]:
-        """SQLite's own check of the file: ``PRAGMA quick_check`` (every page and record, O(N)) or
-        ``integrity_check`` (also every index against its table); ["ok"] or the problems found. A
-        file too damaged to be checked at all says so as the one problem."""
-        try:
-            return [str(r[0]) for r in self.db.execute(f"PRAGMA {'quick_check' if quick else 'integrity_check'}")]
-        except StoreDamaged as exc:
-            return [str(exc.__cause__ or exc)]
+        """SQLite's own check of the file (see ``sqlite_check``)."""
+        return sqlite_check(self.db, quick)
 
     def check_not_damaged(self) -> None:
         """StoreDamaged unless the quick check finds the file whole: what `run` asks before the arm moves."""
@@ -621,8 +641,8 @@ class Store:
         row = self.db.execute("SELECT n_axes, n_samples FROM runs WHERE id = ?", (run_id,)).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no run {run_id}")
-        if not all(isinstance(v, int) for v in row):
-            raise damaged(self.path, f"the row of run {run_id} holds values of the wrong type")
+        if not all(isinstance(v, int) for v in row) or not plausible_size(row[0], row[1], 1.0):
+            raise damaged(self.path, f"the row of run {run_id} holds values no run has")
         return row[0], row[1]
 
     # -- iterations --------------------------------------------------------------------------

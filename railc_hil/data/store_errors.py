@@ -34,6 +34,7 @@ UNWRITABLE_CODES = frozenset({SQLITE_PERM, SQLITE_BUSY, SQLITE_LOCKED, SQLITE_NO
 # worth another try after a pause: a lock is released, space is freed, a flaky disk answers
 RETRYABLE_CODES = frozenset({SQLITE_BUSY, SQLITE_LOCKED, SQLITE_NOMEM, SQLITE_IOERR, SQLITE_FULL, SQLITE_PROTOCOL})
 
+MAX_DETAIL = 200  # characters of SQLite's own description kept in a message
 CHECK_HINT = "`railc-hil store check` says where, `railc-hil store recover` saves the runs that can be read"
 
 
@@ -63,6 +64,10 @@ class StoreDamaged(StoreError):
 
 
 def damaged(path: Path | str, detail: str) -> StoreDamaged:
+    """One line: SQLite's message about a damaged schema quotes its SQL, newlines and all."""
+    detail = " ".join(detail.split())
+    if len(detail) > MAX_DETAIL:
+        detail = detail[:MAX_DETAIL] + "..."
     return StoreDamaged(f"{path}: the store is damaged ({detail}); {CHECK_HINT}")
 
 

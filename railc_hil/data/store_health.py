@@ -29,10 +29,12 @@ from railc_hil.data.store import (
     build_new_store,
     decode_array,
     open_read_only,
+    plausible_size,
+    sqlite_check,
     stored_json,
     stored_summary,
 )
-from railc_hil.data.store_errors import StoreDamaged, StoreError
+from railc_hil.data.store_errors import StoreDamaged, StoreError, damaged
 from railc_hil.data.store_file import create_whole
 
 MAX_LISTED = 10  # problems listed per check; the rest are counted
@@ -74,7 +76,7 @@ def check(path: Path) -> Health:
         return health
     try:
         for pragma in ("quick_check", "integrity_check"):
-            found = _pragma(db, pragma)
+            found = sqlite_check(db, quick=pragma == "quick_check")
             if found == ["ok"]:
                 health.lines.append(f"{pragma}: ok")
                 continue
@@ -89,13 +91,6 @@ def check(path: Path) -> Health:
         health.lines.append(f"{len(pending)} spilled passes wait in {pending[0].parent} (not in the store yet): "
                             "`railc-hil store replay` commits them (`run` and `daemon` do so first)")
     return health
-
-
-def _pragma(db: StoreConnection, pragma: str) -> list[str]:
-    try:
-        return [str(r[0]) for r in db.execute(f"PRAGMA {pragma}")]
-    except StoreDamaged as exc:
-        return [str(exc.__cause__ or exc)]
 
 
 def _check_content(path: Path, health: Health) -> None:
@@ -142,12 +137,14 @@ def _read_back(store: Store, table: str, key: tuple) -> None:
 
 def _walk(db: StoreConnection, table: str, columns: str, problems: list[str]) -> Iterator[tuple]:
     """(rowid, *columns) of every row SQLite can still reach, in rowid order; each stretch it
-    cannot is a problem, and the walk goes on after it."""
+    cannot is a problem, and the walk goes on after it. Every step moves past the last rowid, so
+    the walk ends even in a b-tree whose damage hands back a rowid out of order (which SQLite's
+    quick_check may not see: a cell whose rowid became 0 between 8 and 10 made the walk go round
+    1..8, 0, 1.. for ever)."""
     after = -MAX_ROWID - 1
     while True:
         try:
-            row = db.execute(f"SELECT rowid, {columns} FROM {table} WHERE rowid > ? ORDER BY rowid LIMIT 1",
-                             (after,)).fetchone()
+            row = _row_after(db, table, columns, after)
         except StoreDamaged:
             resume = _reachable_after(db, table, after)
             problems.append(f"{table}: rows after rowid {after} up to {resume if resume is not None else 'the end'} "
@@ -162,13 +159,24 @@ def _walk(db: StoreConnection, table: str, columns: str, problems: list[str]) ->
         yield row
 
 
+def _row_after(db: StoreConnection, table: str, columns: str, after: int) -> tuple | None:
+    """The row of the smallest rowid > ``after``; StoreDamaged if SQLite cannot read there or
+    hands back a row that is not after ``after`` (a damaged b-tree)."""
+    row = db.execute(f"SELECT rowid, {columns} FROM {table} WHERE rowid > ? ORDER BY rowid LIMIT 1",
+                     (after,)).fetchone()
+    if row is not None and not (isinstance(row[0], int) and row[0] > after):
+        raise damaged(db.store_path, f"{table}: rowid {row[0]!r} found after rowid {after}")
+    return row
+
+
 def _reachable_after(db: StoreConnection, table: str, failing: int) -> int | None:
-    """The smallest x > ``failing`` from which SQLite can read on (``rowid > x`` answers), by
-    doubling then bisection; None if nothing after the damage can be reached."""
+    """The smallest x > ``failing`` from which SQLite can read on (``rowid > x`` answers with a
+    row after x, or none), by doubling then bisection; None if nothing after the damage can be
+    reached. At most about 2 x 64 queries."""
 
     def reachable(x: int) -> bool:
         try:
-            db.execute(f"SELECT rowid FROM {table} WHERE rowid > ? ORDER BY rowid LIMIT 1", (x,)).fetchone()
+            _row_after(db, table, "rowid", x)
             return True
         except StoreDamaged:
             return False
@@ -250,6 +258,7 @@ def _fits(path: Path, table: str, row: dict, kept: dict[str, set]) -> bool:
         if table == "runs":
             values = [row[c] for c in RUN_COLUMNS[:7]] + [0, row["status"], row["reason"], row["resumed_from"]]
             ok = all(isinstance(v, t) for v, t in zip(values, RUN_FIELD_TYPES)) and row["status"] in RUN_STATUSES
+            ok = ok and plausible_size(row["n_axes"], row["n_samples"], row["sample_time"])
             ok = ok and isinstance(row["config_toml"], str)
             if ok:
                 row["resumed_from"] = row["resumed_from"] if row["resumed_from"] in kept["runs"] else None
