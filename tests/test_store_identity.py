@@ -242,9 +242,13 @@ def test_the_commands_refuse_a_device_as_the_store_in_one_line(tmp_path, short_c
     (tmp_path / "zero.sqlite").symlink_to("/dev/zero")
     cfg = tmp_path / "c.toml"
     cfg.write_text(short_config_text.replace('path = "var/railc-hil.sqlite"', f'path = "{tmp_path / "zero.sqlite"}"'))
-    before = journals_beside_devices()
-    for command in ("run", "runs", "daemon"):
-        done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", command, "--config", str(cfg)],
+    before, listing = journals_beside_devices(), sorted(p.name for p in tmp_path.iterdir())
+    # the readers and store commands first: `run` makes its plots folder before anything (bad input, exit 2)
+    for command in (["runs"], ["plot", "1"], ["export", "1"], ["store", "check"],
+                    ["store", "recover", "-o", "new.sqlite"], ["store", "vacuum"], ["run"], ["daemon"]):
+        if command == ["run"]:
+            assert sorted(p.name for p in tmp_path.iterdir()) == listing  # `plot` made its folder first once
+        done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", *command, "--config", str(cfg)],
                               capture_output=True, text=True, timeout=60, cwd=tmp_path)
         lines = [line for line in done.stderr.strip().splitlines() if not line.startswith("INFO ")]  # the daemon's log
         assert done.returncode == 2 and len(lines) == 1 and "a character device, not a regular file" in lines[0], \

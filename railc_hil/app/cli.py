@@ -148,10 +148,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from railc_hil.data.store import Store
 
     config = load_config(args.config)
-    ensure_plots_dir(config.output.plots_dir)
     with Store(config.store.path, read_only=True) as store:
-        store.run_info(args.run)  # "no run N" before anything else
+        store.run_info(args.run)  # "no run N" (or a store that is none) before anything is made
         run_config = stored_config(store, args.run, args.config, config)
+    ensure_plots_dir(config.output.plots_dir)
     spec = plot_spec(run_config, backend_command_mode(run_config))
     for path in write_plots(config, args.run, spec, args.passes):
         print(path)

@@ -18,9 +18,10 @@ def _store_path(args: argparse.Namespace):
     from railc_hil.data.store import StoreError
 
     config = load_config(args.config)
-    if not config.store.path.is_file():
-        raise StoreError(f"{config.store.path}: no store here (store.path of the config)")
-    return config, config.store.path
+    path = config.store.path
+    if not (path.exists() or path.is_symlink()):  # what is there but no file, the store's identity check names
+        raise StoreError(f"{path}: no store here (store.path of the config)")
+    return config, path
 
 
 def _open(args: argparse.Namespace):
