@@ -265,3 +265,16 @@ def test_a_rowid_out_of_order_ends_the_check_and_the_recovery(template, tmp_path
     whole_and_true(tmp_path / "new.sqlite", template[0])
     with Store(tmp_path / "new.sqlite", read_only=True) as new:
         assert new.db.execute("SELECT COUNT(*) FROM signals").fetchone()[0] == 35
+
+
+def test_a_key_column_that_is_not_utf8_ends_the_check(template, tmp_path, capsys) -> None:
+    """A random page overwrite once left a pass whose run_id read as text that is not UTF-8: its
+    rowid read, its columns did not, and the check's walk went on one rowid at a time from -2**63."""
+    store, cfg = copy_of(template, tmp_path / "case")
+    db = sqlite3.connect(store)
+    # the first row: the walk starts before it, at -2**63
+    db.execute("UPDATE iterations SET run_id = CAST(x'fffe41' AS TEXT) WHERE run_id = 1 AND iteration = 0")
+    db.commit()
+    db.close()
+    code, _, out = command(capsys, "store", "check", "--config", str(cfg))
+    assert code == ExitCode.DAMAGED and "iterations: rows after rowid" in out, out

@@ -146,7 +146,7 @@ def _walk(db: StoreConnection, table: str, columns: str, problems: list[str]) ->
         try:
             row = _row_after(db, table, columns, after)
         except StoreDamaged:
-            resume = _reachable_after(db, table, after)
+            resume = _reachable_after(db, table, columns, after)
             problems.append(f"{table}: rows after rowid {after} up to {resume if resume is not None else 'the end'} "
                             "cannot be read")
             if resume is None:
@@ -169,14 +169,16 @@ def _row_after(db: StoreConnection, table: str, columns: str, after: int) -> tup
     return row
 
 
-def _reachable_after(db: StoreConnection, table: str, failing: int) -> int | None:
+def _reachable_after(db: StoreConnection, table: str, columns: str, failing: int) -> int | None:
     """The smallest x > ``failing`` from which SQLite can read on (``rowid > x`` answers with a
-    row after x, or none), by doubling then bisection; None if nothing after the damage can be
-    reached. At most about 2 x 64 queries."""
+    row after x whose ``columns`` read, or none), by doubling then bisection; None if nothing
+    after the damage can be reached. At most about 2 x 64 queries. The same columns as the walk's:
+    a row whose rowid reads but whose text is not UTF-8 once sent the walk on one rowid at a time
+    from -2**63."""
 
     def reachable(x: int) -> bool:
         try:
-            _row_after(db, table, "rowid", x)
+            _row_after(db, table, columns, x)
             return True
         except StoreDamaged:
             return False
