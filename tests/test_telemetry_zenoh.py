@@ -24,10 +24,13 @@ import zenoh
 from railc_hil.app import cli
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.app.config import Config, parse_config
+from railc_hil.app.run_sequence import alert_joints
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import read_profile
 from railc_hil.data.store import Store, StoredProfile
+from railc_hil.hal.axes import CommandMode
 from railc_hil.telemetry import publisher as tm
+from railc_hil.telemetry.alerts import AlertWatch
 from tests.conftest import CONFIGS, var_beside
 
 PREFIX = "railc/@v1/deicer/arm"
@@ -104,16 +107,23 @@ def run_passes(config: Config, telemetry: tm.Telemetry | tm.TelemetryOff, iterat
     law = make_law(config, reference.n_samples)
     with Store(config.store.path) as store:
         run_id = store.create_run(law.name, "sim", 3, reference.sample_time, reference.n_samples, "")
-        hooks = telemetry.session_hooks(run_id, law, reference.sample_time)
+        hooks = telemetry.session_hooks(run_id, law, reference.sample_time, store.uuid)
+        watch = AlertWatch(run_id, alert_joints(config, CommandMode.TORQUE), [telemetry.alert])  # as execute_run's
         learned: dict[int, bytes] = {}
 
         def on_pass(summary: IterationSummary, signals) -> None:
             if summary.status == "completed":
                 learned[summary.iteration] = np.ascontiguousarray(law.feedforward).tobytes()
             hooks.on_pass(summary, signals)
+            watch.on_pass(summary, signals)
+
+        def on_status(state, iteration: int, reason: str | None) -> None:
+            if hooks.on_status is not None:
+                hooks.on_status(state, iteration, reason)
+            watch.on_status(state, iteration, reason)
 
         session = make_session(config, reference, law, store, run_id, on_pass, on_sample=hooks.on_sample,
-                               on_status=hooks.on_status)
+                               on_status=on_status)
         return Run(run_id, session.run(iterations), learned)
 
 
@@ -271,7 +281,7 @@ def test_the_monitor_shows_history_first_then_nothing_twice(watched) -> None:
     assert sorted(view.summaries) == [0, 1, 2] and view.alive is True
     text = out.getvalue()
     assert f"deicer/arm: aborted run {watched.run.run_id} pass 2: " in text
-    assert f"ALERT deicer/arm run {watched.run.run_id} pass 2 aborted: " in text
+    assert f"ALERT deicer/arm fault, run {watched.run.run_id} pass 2: drive fault" in text
     assert text.count("ALERT") == 1
 
 
@@ -549,12 +559,13 @@ def test_required_telemetry_that_cannot_start_stops_before_any_motion(tmp_path, 
 
 def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
     """The commands as processes: `monitor` started before the daemon waits for it and follows
-    it, `fetch-profile` saves a profile that `run --profile` continues from; the daemon exits on
-    its own and the monitor on Ctrl-C, both with status 0."""
+    it, `fetch-profile` saves a profile that `run --profile` continues from; the daemon runs until
+    stopped (so fetch-profile, however slow to start on a loaded machine, finds it up) and exits on
+    SIGTERM, the monitor on Ctrl-C, both with status 0."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     config = cli_config(tmp_path, port, True)
-    config.write_text(config.read_text() + "[service]\npasses = 3\nperiod = 0.8\n")
+    config.write_text(config.read_text() + "[service]\npasses = 0\nperiod = 0.8\n")
 
     def railc(*args: str) -> subprocess.Popen:
         return subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", *args], cwd=tmp_path, text=True,
@@ -584,6 +595,8 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
                                   "-o", "learned.npz"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert fetched.returncode == 0, fetched.stderr
         assert "learned.npz: profile of run 1 iteration" in fetched.stdout
+        assert wait_for(lambda: any("deicer/arm run 1:    2  " in line for line in lines), 30), "".join(lines)
+        daemon.send_signal(signal.SIGTERM)
         assert daemon.wait(timeout=30) == 0, daemon.stderr.read()
         assert wait_for(lambda: any("GONE" in line for line in lines), 10), "".join(lines)
         mon.send_signal(signal.SIGINT)
@@ -601,10 +614,13 @@ def test_daemon_monitor_fetch_profile_and_resume(tmp_path) -> None:
                     proc.wait()
     reader.join(5)
     out = "".join(lines)
-    for i in range(3):
+    with Store(tmp_path / "var/railc-hil.sqlite") as store:
+        passes = len(store.summaries(1))
+    assert passes >= 3
+    for i in range(passes):
         assert f"deicer/arm run 1: {i:4d}  " in out
-    assert out.count("deicer/arm run 1: ") == 3  # live or from history, each pass once
-    assert "deicer/arm: stopped run 1 pass 3" in out and "deicer/arm: GONE" in out
+    assert out.count("deicer/arm run 1: ") == passes  # live or from history, each pass once
+    assert "deicer/arm: stopped run 1 pass " in out and "deicer/arm: GONE" in out and "ALERT" not in out
 
     profile = read_profile(tmp_path / "learned.npz")
     with Store(tmp_path / "var/railc-hil.sqlite") as store:

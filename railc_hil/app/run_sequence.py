@@ -1,6 +1,7 @@
 """The one run sequence of `railc-hil run` and `railc-hil daemon`: reference and law from the
 config, a starting state (resume or profile file) checked against them, the backend created
-before a run is recorded, the session stored and published, its outcome recorded.
+before a run is recorded, the session stored, published and watched for alerts (logged and
+published: railc_hil/telemetry/alerts.py), its outcome recorded.
 
 What differs between the two commands (a table and plots, or systemd's notifications) comes in
 through a ``RunObserver``; the sequence itself is written once."""
@@ -8,11 +9,14 @@ through a ``RunObserver``; the sequence itself is written once."""
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
+from railc_hil.app.assemble import create_backend, emulator_control, make_law, make_reference, make_session
 from railc_hil.app.config import Config
+from railc_hil.app.gain_check import UnstableGains, unstable
+from railc_hil.app.refit import learning_hook, model_refit
 from railc_hil.app.start_checks import check_reference, starting_state
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
@@ -23,10 +27,13 @@ from railc_hil.data.spill import SpillJournal, pass_bytes
 from railc_hil.data.states import LoopState, RunStatus
 from railc_hil.data.store import Store
 from railc_hil.data.store_patience import Patience
-from railc_hil.hal.axes import AxisGroup
+from railc_hil.hal.axes import AxisGroup, CommandMode
+from railc_hil.hal.emulator import EmulatorControl
+from railc_hil.report.units import command_unit, position_unit
 from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
-from railc_hil.runtime.session import Session
+from railc_hil.runtime.session import OnLearned, Session
+from railc_hil.telemetry.alerts import AlertWatch, Joint, log_alert
 from railc_hil.telemetry.publisher import Telemetry, TelemetryOff, start_telemetry
 
 log = logging.getLogger(__name__)
@@ -40,6 +47,8 @@ class RunPlan:
     period: float = 0.0  # s from one pass's start to the next's
     resume: int | None = None  # continue this stored run's last completed pass
     profile: Path | None = None  # or start from a profile file
+    allow_unstable: bool = False  # run gains the sampled loop cannot take (`run --allow-unstable`): emulators only
+    prepare: Callable[[], None] | None = None  # called once the inputs are checked, before anything is stored
 
 
 @dataclass(frozen=True)
@@ -60,6 +69,9 @@ class RunObserver:
 
     def keepalive(self) -> None: ...
 
+    def alerting(self, watch: AlertWatch) -> None:
+        """The run's alert watch, for what only the command sees (systemd's watchdog)."""
+
     def sample_hook(self, sample_time: float) -> SampleHook | None:
         """A hook on the loop's decimated samples (a progress bar), or None."""
         return None
@@ -75,21 +87,33 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     reference = make_reference(config)
     check_reference(config, reference)
     from_file = read_profile(plan.profile, (reference.n_samples, reference.n_axes)) if plan.profile else None
+    refit = model_refit(config, reference, plan.resume)  # the model as fitted so far, if identified
+    model = refit.config if refit is not None else config  # what the start check and the law use
+    refuse_unstable(model, reference, plan.allow_unstable)
+    axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
+    emulator = emulator_control(config)
+    if plan.allow_unstable and axes.emulator is None and emulator is None:
+        raise UnstableGains(f"--allow-unstable: backend {config.backend.name!r} drives real axes (no emulator "
+                            "behind it); only an emulated plant may run gains its sampled loop cannot take")
+    if plan.prepare is not None:
+        plan.prepare()
     patience = Patience(config.store.commit_patience).watched(observer.keepalive, None)
     with start_telemetry(config) as telemetry, Store(config.store.path, patience=patience) as store, \
             SpillJournal(store.path) as journal:
         store_ready(store, journal, pass_bytes(reference.n_samples, reference.n_axes,
                                                config.store.signal_retention != 0))
-        law = make_law(config, reference.n_samples, cache=store, reference=reference)  # noilc's gains cached
+        law = make_law(model, reference.n_samples, cache=store, reference=reference)  # noilc's gains cached
         start = store.last_completed(plan.resume) if plan.resume is not None else from_file
         if start is not None:
             source = f"run {plan.resume}" if plan.resume is not None else str(plan.profile)
-            law.load_state(starting_state(config, reference, start, source, plan.passes))
-        axes = create_backend(config)  # a backend that cannot be made fails before a run is recorded
+            law.load_state(starting_state(model, reference, start, source, plan.passes, plan.allow_unstable))
+            if refit is not None:
+                refit.restart = False  # the law continues a profile: nothing to start again from
         run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                                   reference.n_samples, config_text, resumed_from=plan.resume)
         try:
-            session = _start(config, reference, law, store, run_id, telemetry, observer, axes, start is not None)
+            session = _start(config, reference, law, store, run_id, telemetry, observer, axes, emulator,
+                             start is not None, learning_hook(refit, law, store))
         except KeyboardInterrupt:
             store.set_run_status(run_id, RunStatus.INTERRUPTED, "stopped by SIGINT during start-up, no drive enabled")
             raise
@@ -113,21 +137,35 @@ def store_ready(store: Store, journal: SpillJournal, one_pass: int) -> None:
     journal.make_room(one_pass)
 
 
+def refuse_unstable(config: Config, reference: Reference, allow: bool) -> None:
+    """Gains the sampled loop cannot take somewhere in the box of model.mass_uncertainty are
+    refused (one line naming them and the bound), or with ``allow`` run with a warning."""
+    problems = unstable(config, reference)
+    if problems and not allow:
+        raise UnstableGains(f"{problems[0]}; refused (`run --allow-unstable` runs them on an emulated plant)")
+    for line in problems:
+        log.warning("%s; running them anyway (--allow-unstable)", line)
+
+
 def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,
-           telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup, resumed: bool) -> Session:
-    """The session of a recorded run, wired to the observer, telemetry and the bus capture,
-    stopping on signals."""
-    published = telemetry.session_hooks(run_id, law, reference.sample_time)
+           telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup,
+           emulator: EmulatorControl | None, resumed: bool, on_learned: OnLearned | None) -> Session:
+    """The session of a recorded run, wired to the observer, telemetry, the alert watch and the
+    bus capture, stopping on signals."""
+    published = telemetry.session_hooks(run_id, law, reference.sample_time, store.uuid)
+    watch = AlertWatch(run_id, alert_joints(config, axes.command_mode), [log_alert, telemetry.alert])
     capture = axes.capture
     if capture is not None:
         capture.name_after(run_id)
     observer.started(run_id, law, reference, resumed)
+    observer.alerting(watch)
 
     def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
         if capture is not None:
             capture.mark(f"pass {summary.iteration} {summary.status}")
         observer.on_pass(summary, signals)
         published.on_pass(summary, signals)
+        watch.on_pass(summary, signals)
 
     def on_status(state: LoopState, iteration: int, reason: str | None) -> None:
         if capture is not None and state is LoopState.RUNNING:
@@ -135,9 +173,17 @@ def _start(config: Config, reference: Reference, law: LearningLaw, store: Store,
         observer.on_status(state, iteration, reason)
         if published.on_status is not None:
             published.on_status(state, iteration, reason)
+        watch.on_status(state, iteration, reason)
 
     on_sample = combine(published.on_sample, observer.sample_hook(reference.sample_time))
     session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
-                           on_sample, on_status, axes=axes)
+                           on_sample, on_status, axes=axes, emulator=emulator, on_learned=on_learned)
     session.stop_on_signals()
     return session
+
+
+def alert_joints(config: Config, command_mode: CommandMode) -> list[Joint]:
+    """The joints as alerts name them: name, error unit, and command limit in its unit."""
+    mode = "velocity" if command_mode is CommandMode.VELOCITY else "torque"
+    return [Joint(j.name, position_unit(j.kind), command_unit(j.kind, mode), limit)
+            for j, limit in zip(config.joints, config.limits.command, strict=True)]
