@@ -150,10 +150,11 @@ def in_child(spec: dict, limit: float) -> list[dict]:
         done = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True,
                               text=True, timeout=limit, cwd=spec.get("cwd"))
     except subprocess.TimeoutExpired:
-        return [{"argv": spec["commands"], "code": None, "escaped": "hang", "stderr": "", "ran": [], "created": []}]
+        return [{"argv": ["child:", *spec["commands"][0]], "code": None, "escaped": "hang", "stderr": "", "ran": [],
+                 "created": []}]
     results = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or len(results) != len(spec["commands"]):
-        results.append({"argv": spec["commands"], "code": done.returncode, "escaped": "traceback",
+        results.append({"argv": ["child:", *spec["commands"][0]], "code": done.returncode, "escaped": "traceback",
                         "stderr": done.stderr[-2000:], "ran": [], "created": []})
     return results
 
