@@ -128,9 +128,10 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
 
 
 def store_ready(store: Store, journal: SpillJournal, one_pass: int) -> None:
-    """Before the backend is made: a damaged store is refused (StoreDamaged), what an earlier run
-    spilled is committed first (StoreUnwritable while the store still cannot take it), and the
-    store's disk must have room for a pass and its spill (StoreUnwritable if not)."""
+    """As the store opens, before a run is recorded or the axes are opened: a damaged store is
+    refused (StoreDamaged), what an earlier run spilled is committed first (StoreUnwritable while
+    the store still cannot take it), and the store's disk must have room for a pass and its spill
+    (StoreUnwritable if not)."""
     store.check_not_damaged()
     for line in journal.replay(store):
         log.warning("%s", line)
