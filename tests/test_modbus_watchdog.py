@@ -6,6 +6,7 @@ the emulator process on real pseudo-terminals; short passes (0.5 s, 45 samples).
 
 from __future__ import annotations
 
+import gc
 import re
 import signal
 import subprocess
@@ -57,6 +58,37 @@ def test_a_healthy_run_never_trips_it_between_passes_either(tmp_path, command_ti
     for d in report["drives"]:
         assert d["command_timeout_ms"] == expected and d["fault_code"] == 0 and d["tripped_after"] is None, d
 
+
+
+def heap_slower_to_collect_than(seconds: float) -> list:
+    """Objects the collector must scan, added until one full collection takes ``seconds`` (at most
+    6 million lists, 0.4 GB): what a loaded host does to a smaller heap (a 30 ms collection of
+    this process took 290 ms while four busy processes shared its two cores)."""
+    heap: list = []
+    while len(heap) < 6_000_000:
+        heap.extend([] for _ in range(500_000))
+        started = time.perf_counter()
+        gc.collect()
+        if time.perf_counter() - started > seconds:
+            return heap
+    pytest.skip(f"a collection of 6 million objects takes under {seconds} s here")
+
+
+def test_a_slow_collection_of_the_heap_never_trips_it(tmp_path) -> None:
+    """The session collects the whole heap before the drives are enabled, never while only the
+    keeper (a thread, which needs the GIL the collector holds) holds their command timeout off."""
+    timeout = 0.2
+    path = experiment(tmp_path, command_timeout=timeout, **SHORT)
+    with SerialPlantProcess(path, lines=3) as plant:
+        s = session(with_ports(path, plant.paths))
+        heap = heap_slower_to_collect_than(timeout + 0.1)
+        try:
+            summaries = s.run(2)
+        finally:
+            del heap
+        report = plant.stop()
+    assert [x.status for x in summaries] == ["completed"] * 2
+    assert report["timeouts"] == 0, report
 
 def cycles(axes: ModbusAxes, n: int) -> None:
     for _ in range(n):

@@ -101,6 +101,16 @@ def gc_paused() -> Iterator[None]:
         gc.enable()
 
 
+def collect_heap_before_enable() -> None:
+    """The whole heap collected once and frozen while no drive is enabled. A full collection
+    holds the GIL for as long as it scans (30 ms for this process idle, 290 ms on a loaded
+    host), and nothing else of the process runs meanwhile: not a driver's keeper thread, which
+    alone holds off the drives' command timeout between enable() and the first pass. After this
+    the collection before each pass scans only what came since (0.1 ms)."""
+    gc.collect()
+    gc.freeze()
+
+
 class Session:
     def __init__(
         self,
@@ -140,6 +150,7 @@ class Session:
             raise BackendUnavailable(str(exc)) from exc
         self._counted = self.axes.bus_counters()
         try:
+            collect_heap_before_enable()
             if self.supervisor.stop_reason is None:  # a stop during start-up: never power up
                 self.axes.enable()
             started = time.monotonic()
