@@ -97,6 +97,29 @@ def cycles(axes: ModbusAxes, n: int) -> None:
         axes.cycle()
 
 
+
+def test_the_keeper_repeats_the_command_a_quarter_timeout_after_the_last_one_was_sent(tmp_path) -> None:
+    """The keeper starts later than the last command (after enable()'s status read, or a session
+    busy before hold()): its first repeat is due a quarter of the timeout after that command was
+    sent, not after its own start, or the two delays add up to the timeout."""
+    timeout = 0.4
+    path = experiment(tmp_path, command_timeout=timeout, **SHORT)
+    with SerialPlantProcess(path, lines=3) as plant:
+        axes = create_backend(with_ports(path, plant.paths))
+        axes.open()
+        axes.enable()
+        try:
+            cycles(axes, 1)  # the pass's read stops enable()'s keeper; its write is the last command
+            time.sleep(0.8 * timeout)  # then 320 ms before hold(): a quarter more would be 420 ms of silence
+            axes.hold()
+            time.sleep(timeout)  # the keeper alone
+            cycles(axes, 1)
+        finally:
+            axes.disable()
+            axes.close()
+        report = plant.stop()
+    assert report["timeouts"] == 0, report
+
 def test_a_controller_that_dies_mid_pass_leaves_every_drive_off(tmp_path) -> None:
     """The driver's ports closed under it mid-pass, without disable(): each drive powers off by
     itself within the timeout, and a new master finds the fault latched in the registers."""

@@ -19,9 +19,9 @@ cycle's command.
 The drives' command timeout (their communication watchdog, docs/serial.md) is written at open and
 read back. Inside a pass the cyclic FC16 is what keeps it from expiring; between passes (learning,
 the store's commit, a daemon's wait, the collection before a pass) nothing cyclic runs, so a
-keeper thread repeats the last command write (same toggle: not a new cycle) every quarter of the
-timeout, from the end of enable() and hold() until the next transaction of the session's own
-thread, which stops it first. (After a reset by a move, the move's last write and the pass's first
+keeper thread repeats the last command write (same toggle: not a new cycle) a quarter of the
+timeout after the last command write was sent, from the end of enable() and hold() until the next
+transaction of the session's own thread, which stops it first. (After a reset by a move, the move's last write and the pass's first
 read are one garbage collection apart, milliseconds, well inside the timeout.) A killed process
 takes the keeper with it, and the drives power off within the timeout.
 
@@ -138,6 +138,7 @@ class ModbusAxes(AxisGroup):
             timeout = default_command_timeout(options, sample_time, realtime)
         self.command_timeout_ms = min(0xFFFF, math.ceil(round(timeout * 1e3, 6)))
         self._last_command: list[Job] = []  # the last command write, which the keeper repeats
+        self._commanded_at = -math.inf  # monotonic time the last command write was sent (its first try)
         self._keeper: threading.Thread | None = None
         self._keeper_stop = threading.Event()
 
@@ -181,7 +182,9 @@ class ModbusAxes(AxisGroup):
         since the lifecycle's disable() only acts on an enabled group."""
         self._budget_end = math.inf
         try:
+            sent = time.monotonic()
             self._exchange([self._command_job(j, 0, self._enable_bit) for j in range(self.n_axes)])
+            self._commanded_at = sent
             status = self._status_words()
         except CommunicationLost as exc:
             self._disable()
@@ -246,7 +249,9 @@ class ModbusAxes(AxisGroup):
                 for j, (ax, u) in enumerate(zip(self.axes, command))]
         self._last_command = jobs
         try:
+            sent = time.monotonic()
             self._exchange(jobs)
+            self._commanded_at = sent
         except CommunicationLost as exc:
             self._write_failure = exc
 
@@ -281,9 +286,14 @@ class ModbusAxes(AxisGroup):
             self._keeper = None
 
     def _keep(self, jobs: list[Job]) -> None:
+        """Repeat the command a quarter of the timeout after the last one was sent, whoever sent
+        it: counted from the keeper's own start instead, the transactions between the session's last
+        command and the keeper's start (enable()'s status read, 80 ms on a loaded host) would add
+        to the silence the drives see."""
         period = self.command_timeout_ms / 4e3
-        while not self._keeper_stop.wait(period):
+        while not self._keeper_stop.wait(max(0.0, self._commanded_at + period - time.monotonic())):
             try:
+                self._commanded_at = time.monotonic()
                 self._transact(jobs)
             except CommunicationLost as exc:  # the drives will time out; the next read reports their fault
                 log.error("modbus: repeating the command between passes failed: %s", exc)
