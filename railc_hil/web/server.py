@@ -19,7 +19,7 @@ import argparse
 import json
 import logging
 import re
-import sys
+import socket
 import threading
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -29,7 +29,7 @@ from urllib.parse import parse_qs, urlsplit
 import zenoh
 
 from railc_hil.telemetry.monitor import Feed, clean, open_waiting
-from railc_hil.telemetry.publisher import arm_prefix, decode_json
+from railc_hil.telemetry.publisher import TelemetryError, arm_prefix, decode_json
 from railc_hil.web.hub import Hub, pass_json
 
 log = logging.getLogger(__name__)
@@ -76,22 +76,65 @@ def run_passes(session: zenoh.Session, robot: str, arm: str, run_id: int) -> lis
 
 
 class WebView(ThreadingHTTPServer):
-    """The HTTP server, its hub and the Zenoh session the history pages ask."""
+    """The HTTP server, its hub and the Zenoh session the history pages ask. It listens first and
+    is given the session after (``attach``), so that an address it cannot listen on is one line
+    at once, not an error after the wait for the router."""
 
     daemon_threads = True
 
-    def __init__(self, address: tuple[str, int], session: zenoh.Session) -> None:
+    def __init__(self, address: tuple[str, int], session: zenoh.Session | None = None) -> None:
+        self.hub: Hub | None = None
+        self.feeder: threading.Thread | None = None
+        self.address_family, resolved = resolve_listen(*address)
+        try:
+            super().__init__(resolved, Handler)
+        except OSError as exc:  # taken, not this machine's
+            raise TelemetryError(f"{listen_name(*address)}: {exc.strerror or exc}") from exc
+        if session is not None:
+            self.attach(session)
+
+    def attach(self, session: zenoh.Session) -> None:
+        """Start feeding the pages from ``session``."""
         self.session = session
         self.hub = Hub(Feed(session))
-        super().__init__(address, Handler)
         self.feeder = threading.Thread(target=self.hub.run, name="railc-web-feed", daemon=True)
         self.feeder.start()
 
     def server_close(self) -> None:
-        self.hub.stop.set()
-        self.feeder.join(5)
-        self.hub.feed.close()
+        if self.hub is not None and self.feeder is not None:
+            self.hub.stop.set()
+            self.feeder.join(5)
+            self.hub.feed.close()
         super().server_close()
+
+
+def listen_name(host: str, port: int) -> str:
+    return f"web --listen {f'[{host}]' if ':' in host else host}:{port}"
+
+
+RESOLVE_TIMEOUT = 5.0  # s; the resolver's own retries against a DNS server that does not answer take 30
+
+
+def resolve_listen(host: str, port: int) -> tuple[socket.AddressFamily, tuple[str, int]]:
+    """(address family, numeric address) to listen on: an IPv6 address (``[::1]``) listens on
+    IPv6. A host that does not resolve within RESOLVE_TIMEOUT is a TelemetryError."""
+    found: list = []
+
+    def resolve() -> None:
+        try:
+            found.append(socket.getaddrinfo(host, port, 0, socket.SOCK_STREAM, 0, socket.AI_PASSIVE)[0])
+        except OSError as exc:  # socket.gaierror: an unknown host
+            found.append(exc)
+
+    worker = threading.Thread(target=resolve, name="railc-web-resolve", daemon=True)
+    worker.start()
+    worker.join(RESOLVE_TIMEOUT)
+    if not found:
+        raise TelemetryError(f"{listen_name(host, port)}: {host} did not resolve within {RESOLVE_TIMEOUT:g} s")
+    if isinstance(found[0], OSError):
+        raise TelemetryError(f"{listen_name(host, port)}: {found[0].strerror or found[0]}")
+    family, _, _, _, address = found[0]
+    return family, address[:2]
 
 
 class Handler(BaseHTTPRequestHandler):
@@ -160,21 +203,20 @@ class Handler(BaseHTTPRequestHandler):
 
 
 def cmd_web(args: argparse.Namespace) -> int:
-    session = open_waiting(args.connect, args.zenoh_config, None)
+    server = WebView(args.listen)  # listening before the wait for the router: a bad --listen says so at once
     try:
-        try:
-            server = WebView(args.listen, session)
-        except OSError as exc:
-            print(f"error: web --listen {args.listen[0]}:{args.listen[1]}: {exc.strerror}", file=sys.stderr)
-            return 2
+        session = open_waiting(args.connect, args.zenoh_config, None)
+    except KeyboardInterrupt:
+        server.server_close()
+        return 0
+    try:
+        server.attach(session)
         host, port = server.server_address[:2]
-        print(f"web: http://{host}:{port}/ (Ctrl-C quits)", flush=True)
-        try:
-            server.serve_forever(poll_interval=0.25)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            server.server_close()
+        print(f"web: http://{f'[{host}]' if ':' in host else host}:{port}/ (Ctrl-C quits)", flush=True)
+        server.serve_forever(poll_interval=0.25)
+    except KeyboardInterrupt:
+        pass
     finally:
+        server.server_close()
         session.close()
     return 0
