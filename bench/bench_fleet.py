@@ -65,8 +65,7 @@ def robot_files(folder: Path, name: str, endpoint: str, base: Path, passes: int,
                                               "connect": {"endpoints": [endpoint]}}))
     text = base.read_text()
     text = text.replace("duration = 6.283185307179586", f"duration = {duration}")
-    text = text.replace('path = "var/railc-hil.sqlite"', f'path = "{home / "store.sqlite"}"')
-    text = text.replace('plots_dir = "var/plots"', 'plots_dir = "var/plots"\nplots = false')
+    text += f'\n[store]\npath = "{home / "store.sqlite"}"\n\n[output]\nplots = false\n'
     text += (f'\n[clock]\nkind = "realtime"\nspin = 0.0\nmax_consecutive_overruns = 1000000\npriority = {priority}\n'
              f'[service]\npasses = {passes}\nperiod = 0.0\n'
              f'[telemetry]\nenabled = true\nrequired = true\nrobot = "{name}"\nzenoh_config = "z.json5"\n')

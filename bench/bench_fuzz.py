@@ -43,9 +43,9 @@ from railc_hil.app.exit_codes import ExitCode  # noqa: E402
 from railc_hil.data.profile_file import write_profile  # noqa: E402
 from railc_hil.data.store import Store, StoredProfile  # noqa: E402
 
-# the shipped file keeps its store in the checkout's var/ ("../var/" from configs/); copies keep theirs beside them
-BASE = (ROOT / "configs/sim.toml").read_text().replace('"../var/', '"var/') \
-    .replace("duration = 6.283185307179586", "duration = 0.05").replace('plots_dir = "var/plots"', "plots = false")
+# the shipped file names no store (the state directory's); copies keep theirs in a var/ beside them
+BASE = (ROOT / "configs/sim.toml").read_text().replace("duration = 6.283185307179586", "duration = 0.05") \
+    + '\n[store]\npath = "var/railc-hil.sqlite"\n\n[output]\nplots = false\n'
 TS, N = 0.001, 50
 
 

@@ -31,8 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def scratch_config(folder: Path) -> Path:
     text = (ROOT / "configs/sim.toml").read_text()
-    text = text.replace('path = "var/railc-hil.sqlite"', f'path = "{folder / "store.sqlite"}"')
-    text = text.replace('plots_dir = "var/plots"', f'plots_dir = "{folder / "plots"}"\nplots = false')
+    text += f'\n[store]\npath = "{folder / "store.sqlite"}"\n\n[output]\nplots = false\n'
     path = folder / "sim.toml"
     path.write_text(text)
     return path

@@ -49,8 +49,7 @@ def free_port() -> int:
 def config_for(folder: Path, port: int | None, extra: str = "", duration: float | None = None,
                zenoh_extra: dict | None = None, **telemetry: object) -> Config:
     """configs/sim.toml with a store in ``folder`` and telemetry on tcp/127.0.0.1:``port``."""
-    text = (ROOT / "configs/sim.toml").read_text().replace('path = "var/railc-hil.sqlite"',
-                                                          f'path = "{folder / "store.sqlite"}"')
+    text = (ROOT / "configs/sim.toml").read_text() + f'\n[store]\npath = "{folder / "store.sqlite"}"\n'
     if duration is not None:
         text = text.replace("duration = 6.283185307179586", f"duration = {duration}")
     if port is not None:

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -10,19 +14,46 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
+BESIDE = '\n[store]\npath = "var/railc-hil.sqlite"\n\n[output]\nplots_dir = "var/plots"\n'
+
+
 def var_beside(text: str) -> str:
-    """A shipped config's text for a copy written elsewhere: the shipped files keep their store
-    and plots in the checkout's var/ (``../var/`` from configs/, paths being relative to the
-    config's folder), a copy in a test's folder keeps them in a var/ beside it."""
-    return text.replace('"../var/', '"var/')
+    """A config's text for a copy written elsewhere, its store and plots in a var/ beside the copy
+    (the shipped configs name no store: theirs is in the state directory, one per test here)."""
+    return text + BESIDE
 
 
 def shipped(name: str) -> str:
     """A shipped config's effective text (no ``extends``), with its store, plots and sockets in a
-    var/ beside the copy it is written to, as var_beside does for a file's own text."""
+    var/ beside the copy it is written to instead of the state directory."""
     from railc_hil.app.config import effective_toml, load_config
+    from railc_hil.app.places import state_dir
 
-    return effective_toml(load_config(CONFIGS / name)).replace(f'"{ROOT / "var"}/', '"var/')
+    return effective_toml(load_config(CONFIGS / name)).replace(f'"{state_dir()}/', '"var/')
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """A state directory for the whole session too, for what module-scoped fixtures write before
+    a test's own (state_directory) is set."""
+    os.environ["STATE_DIRECTORY"] = tempfile.mkdtemp(prefix="railc-state-")
+    os.environ.pop("XDG_STATE_HOME", None)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    shutil.rmtree(os.environ.pop("STATE_DIRECTORY", ""), ignore_errors=True)
+
+
+@pytest.fixture(autouse=True)
+def state_directory(monkeypatch) -> Iterator[Path]:
+    """Each test's own state directory (a short path: the emulators' Unix sockets go there), so no
+    test writes into ~/.local/state or sees another's store; subprocesses inherit it."""
+    folder = Path(tempfile.mkdtemp(prefix="railc-state-"))
+    monkeypatch.setenv("STATE_DIRECTORY", str(folder))
+    monkeypatch.delenv("XDG_STATE_HOME", raising=False)
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture

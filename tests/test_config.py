@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
+import tomllib
 
 import pytest
 
-from railc_hil.app.config import ConfigError, CsvReference, load_config, parse_config
+from railc_hil.app.config import ConfigError, CsvReference, effective_toml, load_config, parse_config
 from tests.conftest import CONFIGS
 
 
@@ -28,7 +29,17 @@ def test_defaults_are_the_papers_experiment() -> None:
     config = parse_config("")
     assert config.gains.kp == [30.0] * 3 and config.learning.alpha == 0.8
     assert config.timing.duration == pytest.approx(2 * math.pi)
-    assert config.plant is None and config.model.kind == "deicing-arm" and config.n_joints == 3
+    assert config.model.kind == "deicing-arm" and config.n_joints == 3
+    d = config.plant.disturbance  # a file without [plant] gets the default plant, disturbance on from pass 5
+    assert d.enabled and d.amplitude == [5.0] * 3 and d.omega == 5.0 and d.start_iteration == 5
+
+
+def test_config_show_prints_the_plant_a_file_without_one_gets() -> None:
+    """What the run will simulate is in the effective config, the default plant included."""
+    shown = tomllib.loads(effective_toml(parse_config("[timing]\nduration = 0.3\n")))
+    assert shown["plant"]["disturbance"] == {"enabled": True, "amplitude": [5.0, 5.0, 5.0], "omega": 5.0,
+                                             "start_iteration": 5}
+    assert shown["plant"]["substeps"] == 1 and shown["plant"]["scenario"]["mass_scale"] == [1.0, 1.0, 1.0]
 
 
 def test_unknown_key_is_named() -> None:

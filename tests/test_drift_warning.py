@@ -12,7 +12,7 @@ def config_file(tmp_path, monkeypatch, short_config_text):
     monkeypatch.chdir(tmp_path)  # the store and plots go under var/ here
     path = tmp_path / "c.toml"
     path.write_text(short_config_text.replace("duration = 0.5", "duration = 0.05").replace(
-        "[output]", "[output]\nplots = false"))
+        "\n[output]\n", "\n[output]\nplots = false\n"))
     return path
 
 

@@ -175,7 +175,7 @@ def scenario_config(tmp_path, **scenario: object) -> object:
     lines = "\n".join(f"{k} = {v!r}".replace("True", "true").replace("False", "false") for k, v in scenario.items())
     text = (CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", "duration = 0.3")
     text = text.replace("[plant.disturbance]", f"[plant.scenario]\n{lines}\n\n[plant.disturbance]")
-    return parse_config(text.replace("../var/", f"{tmp_path}/"))
+    return parse_config(text + f'\n[store]\npath = "{tmp_path}/railc-hil.sqlite"\n')
 
 
 def first_samples(config, passes: int = 2) -> list[np.ndarray]:

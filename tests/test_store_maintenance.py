@@ -62,7 +62,7 @@ def test_the_daemon_bounds_signals_unless_the_config_says(short_config_text) -> 
     unset = parse_config(short_config_text)
     assert unset.store.signal_retention is None
     assert bounded_retention(unset).store.signal_retention == DAEMON_SIGNAL_RETENTION == 100
-    explicit = parse_config(short_config_text.replace("[store]", "[store]\nsignal_retention = 7"))
+    explicit = parse_config(short_config_text.replace("\n[store]\n", "\n[store]\nsignal_retention = 7\n"))
     assert bounded_retention(explicit) is explicit
 
 

@@ -57,7 +57,7 @@ def block_timeout(microseconds: int) -> dict:
 def experiment(tmp_path: Path, zenoh_config: Path | None, duration: float = 0.5, extra: str = "",
                **telemetry: object) -> Config:
     text = (CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", f"duration = {duration}")
-    text = text.replace('path = "../var/railc-hil.sqlite"', f'path = "{tmp_path / "store.sqlite"}"')
+    text += f'\n[store]\npath = "{tmp_path / "store.sqlite"}"\n'
     settings = {"enabled": True, **telemetry}
     if zenoh_config is not None:
         settings["zenoh_config"] = str(zenoh_config)

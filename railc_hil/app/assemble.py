@@ -14,7 +14,6 @@ from railc_hil.app.config import (
     CsvReference,
     FrictionSection,
     PlanarArmModel,
-    PlantSection,
     SinusoidReference,
     StepReference,
 )
@@ -191,7 +190,7 @@ def make_friction(config: Config) -> ViscousCoulombFriction | None:
 
 def make_plant_spec(config: Config) -> PlantSpec:
     """What an emulator simulates ([plant], each part defaulting to the model's)."""
-    plant = config.plant or PlantSection()
+    plant = config.plant
     d = plant.disturbance
     disturbance = SinusoidalDisturbance(tuple(d.amplitude), d.omega, d.start_iteration) if d.enabled else None
     friction = _friction(plant.friction) if plant.friction is not None else make_friction(config)

@@ -27,8 +27,9 @@ from pydantic import (
     ValidationError,
     model_validator,
 )
+from pydantic import Strict as PydanticStrict
 
-from railc_hil.app import limits_check
+from railc_hil.app import limits_check, places
 from railc_hil.hal.description import Joint
 from railc_hil.hal.registry import located, problems
 from railc_hil.model.plant_spec import Scenario
@@ -40,7 +41,15 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """A config section: unknown keys refused, and pydantic's strict mode, so a number is a TOML
+    number (``alpha = "0.8"`` is refused, naming the field; an integer is still a float), a
+    boolean is true or false. Paths and lists of joints are read from TOML's strings and
+    tables (``LaxPath``, ``Config.joints``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+LaxPath = Annotated[Path, PydanticStrict(False)]  # a TOML string
 
 
 class RunSection(Strict):
@@ -105,8 +114,9 @@ class DisturbanceSection(Strict):
 
 class PlantSection(Strict):
     """What an emulator simulates: the model's arm (masses scaled by ``scenario.mass_scale``), its
-    own friction (default: the model's), the external disturbance and the scenario. Emulators
-    only: a config for real drives has no [plant]."""
+    own friction (default: the model's), the external disturbance and the scenario. Every config
+    has one (a file without [plant] gets these defaults, the paper's disturbance from pass 5 included,
+    and `config show` prints them); only an emulator reads it, real drives never do."""
 
     friction: FrictionSection | None = None
     disturbance: DisturbanceSection = DisturbanceSection()
@@ -134,7 +144,7 @@ class StepReference(Strict):
 
 class CsvReference(Strict):
     kind: Literal["csv"]
-    path: Path  # relative paths are taken from the config file's folder
+    path: LaxPath  # relative paths are taken from the config file's folder
 
 
 ReferenceSection = Annotated[SinusoidReference | StepReference | CsvReference, Field(discriminator="kind")]
@@ -275,13 +285,14 @@ class BackendSection(Strict):
 
 
 class StoreSection(Strict):
-    path: Path = Path("var/railc-hil.sqlite")
+    path: LaxPath = Field(default_factory=places.default_store)  # $STATE_DIRECTORY/railc-hil.sqlite (app/places.py)
     signal_retention: Annotated[int, Field(ge=0)] | None = None  # full-rate signals of the newest N passes; None: all
 
 
 class OutputSection(Strict):
     plots: bool = True  # PNG plots of each run under plots_dir/run-N/
-    plots_dir: Path = Path("var/plots")
+    # default: plots/ beside the store (Config._plots_beside_store), so they move with it
+    plots_dir: LaxPath = Field(default_factory=lambda: places.plots_beside(places.default_store()))
 
 
 PER_AXIS = {
@@ -317,11 +328,11 @@ PER_AXIS = {
 
 
 class Config(Strict):
-    joints: tuple[Joint, ...] = DEICING_ARM_JOINTS
+    joints: Annotated[tuple[Joint, ...], PydanticStrict(False)] = DEICING_ARM_JOINTS  # TOML's array of tables
     model: ModelSection = DeicingArmModel()
     run: RunSection = RunSection()
     timing: TimingSection = TimingSection()
-    plant: PlantSection | None = None
+    plant: PlantSection = PlantSection()
     reference: ReferenceSection = SinusoidReference()
     gains: GainsSection = GainsSection()
     schedule: ScheduleSection = ScheduleSection()
@@ -332,8 +343,8 @@ class Config(Strict):
     reset: ResetSection = ResetSection()
     service: ServiceSection = ServiceSection()
     backend: BackendSection = BackendSection()
-    store: StoreSection = StoreSection()
-    output: OutputSection = OutputSection()
+    store: StoreSection = Field(default_factory=StoreSection)  # made when read: its default is the state directory's
+    output: OutputSection = Field(default_factory=OutputSection)
     telemetry: TelemetrySection = TelemetrySection()
 
     @property
@@ -354,6 +365,22 @@ class Config(Strict):
         joints = data.get("joints", DEICING_ARM_JOINTS)
         n = len(joints) if isinstance(joints, list | tuple) else len(DEICING_ARM_JOINTS)
         return _fill_per_joint(data, n)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _plots_beside_store(cls, data: Any) -> Any:
+        """output.plots_dir left out: plots/ beside the store, wherever the store is."""
+        if not isinstance(data, dict):
+            return data
+        output, store = data.get("output", {}), data.get("store", {})
+        if not isinstance(output, dict) or "plots_dir" in output:
+            return data
+        path = store.get("path", None) if isinstance(store, dict) else getattr(store, "path", None)
+        if path is None and isinstance(store, dict):
+            path = places.default_store()
+        if not isinstance(path, str | Path):
+            return data  # a wrong store path, which the validation names
+        return {**data, "output": {**output, "plots_dir": str(places.plots_beside(Path(path)))}}
 
     @model_validator(mode="after")
     def _one_value_per_axis(self) -> Config:
@@ -406,16 +433,24 @@ class ConfigError(Exception):
 def parse_config(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
     """A config from TOML text; ``base_dir`` is the file's folder: the file named by ``extends``
     and every relative path are taken from there (a path set in a base file from that file's
-    folder; a default path from this file's, ``anchor_paths``)."""
-    data = _layers(_parse_toml(text, source), source, base_dir, ())
+    folder; a default path from this file's, ``anchor_paths``). A path that starts with
+    ``{state}/`` is taken from the state directory (app/places.py), with or without a folder."""
     try:
+        data = _layers(_parse_toml(text, source), source, base_dir, ())
         config = Config.model_validate(data)
+        return anchor_paths(config, base_dir)
     except ValidationError as exc:
         raise ConfigError(located(problems(exc, TAGS), source, ": ")) from exc
-    return config if base_dir is None else anchor_paths(config, base_dir)
+    except places.NoStateDirectory as exc:
+        raise ConfigError([f"{source}: {exc}"]) from exc
 
 
-def load_config(path: Path) -> Config:
+DEFAULT_CONFIG = Path(__file__).resolve().with_name("default.toml")  # package data; configs/sim.toml links here
+
+
+def load_config(path: Path | None = None) -> Config:
+    """The config file at ``path``; None: the built-in default (DEFAULT_CONFIG)."""
+    path = DEFAULT_CONFIG if path is None else path
     return parse_config(read_config_text(path), str(path), path.parent)
 
 
@@ -463,8 +498,7 @@ def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]
     """``data`` with its relative paths anchored at ``folder``, merged over the file it ``extends``
     (tables merge key by key, see _merge; values and arrays, [[joints]] too, replace)."""
     base_name = data.pop("extends", None)
-    if folder is not None:
-        _anchor_paths(data, folder)
+    _anchor_paths(data, folder)
     if base_name is None:
         return data
     if not isinstance(base_name, str) or not base_name:
@@ -493,9 +527,10 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _anchor_paths(data: dict, folder: Path) -> None:
-    """Relative paths set in this file are made absolute against its folder, before merging."""
-    base = Path(os.path.normpath(folder.resolve()))
+def _anchor_paths(data: dict, folder: Path | None) -> None:
+    """Relative paths set in this file are made absolute against its folder (None: left relative),
+    ``{state}/`` ones against the state directory, before merging."""
+    base = None if folder is None else Path(os.path.normpath(folder.resolve()))
     ref = data.get("reference")
     keys = [*PATH_KEYS, ("reference", "path")] if isinstance(ref, dict) and ref.get("kind") == "csv" else PATH_KEYS
     for section, key in keys:
@@ -576,23 +611,28 @@ FILE_OPTIONS = frozenset({"eds", "map", "capture", "control"})
 NAMED_OPTIONS = frozenset({"library", "ports"})
 
 
-def anchor_paths(config: Config, base_dir: Path) -> Config:
+def anchor_paths(config: Config, base_dir: Path | None) -> Config:
     """The config with every relative path taken from ``base_dir``, the config file's folder:
     each ``Path`` field of every section (store.path, output.plots_dir, telemetry.zenoh_config,
     a CSV reference, defaults included) and the path options of [backend.options]. So one
-    config file means one store and one set of files, whatever folder a command is typed in."""
-    base = Path(os.path.normpath(Path(base_dir).resolve()))
+    config file means one store and one set of files, whatever folder a command is typed in.
+    ``base_dir`` None (text without a file) leaves relative paths relative; ``{state}/`` paths
+    are taken from the state directory either way."""
+    base = None if base_dir is None else Path(os.path.normpath(Path(base_dir).resolve()))
     anchored = _anchor_model(config, base)
     options = _anchor_options(config.backend.options, base)
     return anchored.model_copy(update={"backend": anchored.backend.model_copy(update={"options": options})})
 
 
-def _anchor(path: Path, base: Path) -> Path:
-    # normpath: "configs/../var" prints as "var"; safe because ``base`` has no symlinks left
-    return path if path.is_absolute() else Path(os.path.normpath(base / path))
+def _anchor(path: Path, base: Path | None) -> Path:
+    if (state := places.from_state(path)) is not None:
+        return state
+    if path.is_absolute() or base is None:
+        return path
+    return Path(os.path.normpath(base / path))  # "configs/../var" prints as "var"; ``base`` has no symlinks left
 
 
-def _anchor_model(model: BaseModel, base: Path) -> Any:
+def _anchor_model(model: BaseModel, base: Path | None) -> Any:
     update = {}
     for name in type(model).model_fields:
         value = getattr(model, name)
@@ -603,7 +643,7 @@ def _anchor_model(model: BaseModel, base: Path) -> Any:
     return model.model_copy(update=update)
 
 
-def _anchor_options(value: Any, base: Path, key: str = "") -> Any:
+def _anchor_options(value: Any, base: Path | None, key: str = "") -> Any:
     if isinstance(value, dict):
         return {k: _anchor_options(v, base, k) for k, v in value.items()}
     if isinstance(value, list):

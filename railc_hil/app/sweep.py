@@ -32,7 +32,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
-from railc_hil.app.config import Config, ConfigError, load_config
+from railc_hil.app.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from railc_hil.app.plotting import ensure_plots_dir
 from railc_hil.app.sweep_spec import SweepError, format_value, parse_assignment, scenario_config, scenarios, shown
 from railc_hil.control.trajectory import TrajectoryError
@@ -256,7 +256,8 @@ def sweep(config_path: Path, assignment_texts: list[str], iterations: int | None
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     try:
-        sweep(args.config, args.set, args.iterations, args.samples, args.seed, args.workers, args.scheduler)
+        sweep(args.config or DEFAULT_CONFIG, args.set, args.iterations, args.samples, args.seed, args.workers,
+              args.scheduler)
     except SweepError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -35,8 +35,28 @@ def problems(exc: ValidationError, tags: frozenset[str] = frozenset()) -> list[t
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-") and p not in tags)
         unknown = err["type"] in ("extra_forbidden", "unexpected_keyword_argument")
-        out.append((loc, "unknown key" if unknown else err["msg"].removeprefix("Value error, ")))
+        wrong_type = STRICT_TYPES.get(err["type"])
+        if unknown:
+            msg = "unknown key"
+        elif wrong_type is not None:  # strict mode: "0.8" for a number, 1 for a boolean
+            msg = f"expected {wrong_type}, got {_toml_value(err.get('input'))}"
+        else:
+            msg = err["msg"].removeprefix("Value error, ")
+        out.append((loc, msg))
     return out
+
+
+# pydantic's strict type errors, worded for a TOML file
+STRICT_TYPES = {"float_type": "a number", "int_type": "an integer", "bool_type": "true or false"}
+
+
+def _toml_value(value: object) -> str:
+    """What a TOML file said, as TOML writes it: the string "0.8", true, 2.0, an array."""
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    if isinstance(value, bool):
+        return str(value).lower()
+    return "a table" if isinstance(value, dict) else ("an array" if isinstance(value, list | tuple) else repr(value))
 
 
 def options_error(exc: ValidationError, prefix: str = "backend.options") -> BackendError:

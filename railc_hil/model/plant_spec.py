@@ -8,12 +8,15 @@ from dataclasses import dataclass
 from typing import Annotated
 
 import annotated_types as at
+from pydantic import Strict
 
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator
 
-NonNegative = Annotated[float, at.Ge(0)]
+# strict: a TOML number (an integer too), never a string or a boolean, as every config number
+NonNegative = Annotated[float, Strict(), at.Ge(0)]
+Flag = Annotated[bool, Strict()]
 
 
 @dataclass(frozen=True)
@@ -23,12 +26,12 @@ class Scenario:
 
     __pydantic_config__ = {"extra": "forbid", "allow_inf_nan": False}
 
-    seed: int = 0
+    seed: Annotated[int, Strict()] = 0
     position_noise: NonNegative = 0.0  # std of white noise on measured q (rad / m); qdot is then
-    velocity_from_position: bool = False  # ... measured as the difference of noisy q over Ts
-    random_disturbance_phase: bool = False  # f1 = A sin(omega t + phi), phi new each pass
+    velocity_from_position: Flag = False  # ... measured as the difference of noisy q over Ts
+    random_disturbance_phase: Flag = False  # f1 = A sin(omega t + phi), phi new each pass
     reset_error: tuple[NonNegative, ...] = (0.0, 0.0, 0.0)  # ideal reset lands uniformly within +- this
-    mass_scale: tuple[Annotated[float, at.Gt(0)], ...] = (1.0, 1.0, 1.0)  # plant m_j = scale_j * model m_j
+    mass_scale: tuple[Annotated[float, Strict(), at.Gt(0)], ...] = (1.0, 1.0, 1.0)  # plant m_j = scale_j * model m_j
 
     @property
     def is_ideal(self) -> bool:

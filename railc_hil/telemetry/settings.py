@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, Strict
 
 KeyChunk = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]  # one Zenoh key chunk, no wildcards
 
@@ -17,11 +17,11 @@ class TelemetrySection(BaseModel):
     and access control are Zenoh's own. Unset: peer mode, no multicast scouting, listening on
     tcp/127.0.0.1:7447 only. A failure to start is a warning unless ``required``."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)  # numbers are TOML numbers (app/config.py)
     enabled: bool = False
     robot: KeyChunk = "deicer"  # key space railc/@v1/<robot>/<arm>/...
     arm: KeyChunk = "arm"
-    zenoh_config: Path | None = None
+    zenoh_config: Annotated[Path, Strict(False)] | None = None  # a TOML string
     sample_rate: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 50.0  # Hz of live samples; 0: none
     queue_size: PositiveInt = 4096  # per queue (events, samples); full: the oldest is dropped and counted
     required: bool = False
