@@ -4,6 +4,7 @@ installed wheel (not the checkout) must have everything it reads at run time."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -23,6 +24,7 @@ from sim_backend.dmc2610.host import build_library
 from sim_backend.modbus.slave import SlaveOptions
 
 SHORT = "[timing]\nduration = 0.3\n"
+CHECKOUT = Path(__file__).resolve().parent.parent
 
 
 def check(what: str, ok: bool, why: str = "") -> None:
@@ -38,14 +40,43 @@ def main() -> int:
     cli = [str(venv / "bin" / "railc-hil")]
     done = subprocess.run([*cli, "--version"], capture_output=True, text=True)
     check("railc-hil --version", done.stdout.strip() == f"railc-hil {version('railc-hil')}")
+    here = Path.cwd()
+    state = here.parent / "state"  # scripts/wheel-check's folder, removed with it
+    os.environ["STATE_DIRECTORY"] = str(state)  # what systemd's StateDirectory= sets; inherited below
+
+    default = Path(railc_hil.__file__).parent / "app" / "default.toml"
+    check(f"the built-in default config inside the venv ({default})",
+          default.is_file() and default.is_relative_to(venv))
+    linked = CHECKOUT / "configs" / "sim.toml"
+    check("configs/sim.toml of the checkout is a link to it (one file, not two copies)",
+          linked.is_symlink() and linked.resolve() == CHECKOUT / "railc_hil" / "app" / "default.toml"
+          and linked.read_bytes() == default.read_bytes())
+    shown = subprocess.run([*cli, "config", "show"], capture_output=True, text=True)
+    of_checkout = subprocess.run([*cli, "config", "show", "--config", str(linked)], capture_output=True, text=True)
+    check("railc-hil config show (no --config) prints the checkout's configs/sim.toml, in full",
+          shown.returncode == 0 and shown.stdout == of_checkout.stdout
+          and f'"{state}/railc-hil.sqlite"' in shown.stdout, shown.stderr + of_checkout.stderr)
+    done = subprocess.run([*cli, "run", "--iterations", "1", "--json", "--wait-for-plots"], capture_output=True,
+                          text=True)
+    rows = [json.loads(line) for line in done.stdout.splitlines()]
+    check("railc-hil run with no --config: the default, its store and plots in $STATE_DIRECTORY",
+          done.returncode == 0 and [r["status"] for r in rows] == ["completed"]
+          and (state / "railc-hil.sqlite").is_file() and len(list(state.glob("plots/railc-hil-*/run-1/*.png"))) == 4
+          and list(here.iterdir()) == [], done.stderr)
+
+    made = subprocess.run([*cli, "config", "init", "robot.toml"], capture_output=True, text=True)
+    check("railc-hil config init robot.toml: the commented default", made.returncode == 0
+          and Path("robot.toml").read_text() == default.read_text(), made.stderr)
     Path("robot.toml").write_text(SHORT)
     done = subprocess.run([*cli, "run", "--config", "robot.toml", "--iterations", "2", "--json"], capture_output=True,
                           text=True)
     rows = [json.loads(line) for line in done.stdout.splitlines()]
     completed = [r["status"] for r in rows] == ["completed"] * 2
-    check("railc-hil run (sim, store, plots)", done.returncode == 0 and completed, done.stderr)
-    listed = subprocess.run([*cli, "runs", "--config", "robot.toml"], capture_output=True)
-    check("railc-hil runs", listed.returncode == 0)
+    check("railc-hil run --config robot.toml (sim, store, plots)", done.returncode == 0 and completed, done.stderr)
+    listed = subprocess.run([*cli, "runs"], capture_output=True, text=True)
+    check("railc-hil runs lists both runs of the state directory's store",
+          listed.returncode == 0 and [line.split()[0] for line in listed.stdout.splitlines()[1:]] == ["1", "2"],
+          listed.stderr)
 
     check(f"default EDS inside the venv ({EDS})", EDS.is_file() and EDS.is_relative_to(venv))
     for options in (ModbusOptions(ports=["x"] * 3), SlaveOptions()):

@@ -1,4 +1,5 @@
-"""Paths in a config are the config file's, whatever folder a command is typed in; the
+"""Paths in a config are the config file's, whatever folder a command is typed in; what a config
+names no place for goes to the state directory (app/places.py), never beside a copied config; the
 read-only commands never create a store."""
 
 from __future__ import annotations
@@ -9,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from railc_hil.app.config import load_config, parse_config
+import railc_hil
+from railc_hil.app.config import DEFAULT_CONFIG, load_config, parse_config
 from railc_hil.data.store import Store, StoreError
 from tests.conftest import CONFIGS
 from tests.test_cli import railc
@@ -38,7 +40,7 @@ def test_every_relative_path_is_taken_from_the_config_folder(tmp_path, monkeypat
     monkeypatch.chdir(elsewhere)
     config = load_config(Path(os.path.relpath(cfg, elsewhere)))  # "../etc/robot/robot.toml"
     assert config.store.path == folder / "state" / "s.sqlite"
-    assert config.output.plots_dir == folder / "var" / "plots"  # a default is the file's too
+    assert config.output.plots_dir == folder / "state" / "plots"  # the plots' default: beside the store
     assert config.telemetry.zenoh_config == folder / "z.json5"
     options = config.backend.options
     assert options["eds"] == str(folder / "dev" / "dcs303.eds")
@@ -54,11 +56,102 @@ def test_parsed_text_without_a_file_keeps_relative_paths() -> None:
     assert config.store.path == Path("s.sqlite") and config.backend.options["eds"] == "dev/dcs303.eds"
 
 
-def test_shipped_configs_share_the_checkouts_var() -> None:
-    for name in ("sim.toml", "can.toml", "serial.toml", "dmc2610.toml"):
-        config = load_config(CONFIGS / name)
-        assert config.store.path == CONFIGS.parent / "var" / "railc-hil.sqlite", name
-        assert config.output.plots_dir == CONFIGS.parent / "var" / "plots", name
+def test_the_state_directory_is_systemds_else_xdgs_else_home(monkeypatch, tmp_path) -> None:
+    monkeypatch.setenv("STATE_DIRECTORY", f"{tmp_path}/a:{tmp_path}/b")  # StateDirectory= with two names
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "xdg"))
+    assert parse_config("").store.path == tmp_path / "a" / "railc-hil.sqlite"
+    monkeypatch.delenv("STATE_DIRECTORY")
+    assert parse_config("").store.path == tmp_path / "xdg" / "railc-hil" / "railc-hil.sqlite"
+    monkeypatch.setenv("XDG_STATE_HOME", "relative/state")  # the XDG specification: ignored
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    config = parse_config("")
+    assert config.store.path == tmp_path / "home" / ".local" / "state" / "railc-hil" / "railc-hil.sqlite"
+    assert config.output.plots_dir == tmp_path / "home" / ".local" / "state" / "railc-hil" / "plots"
+
+
+def test_a_state_path_is_taken_from_the_state_directory(state_directory) -> None:
+    config = parse_config('[store]\npath = "{state}/robot/s.sqlite"\n[backend.options]\neds = "{state}/x.eds"\n'
+                          'ports = ["{state}/tty0"]\n', base_dir=Path("/etc/railc-hil"))
+    assert config.store.path == state_directory / "robot" / "s.sqlite"
+    assert config.output.plots_dir == state_directory / "robot" / "plots"
+    assert config.backend.options["eds"] == str(state_directory / "x.eds")
+    assert config.backend.options["ports"] == [str(state_directory / "tty0")]
+
+
+def shipped_paths(value: object) -> list[Path]:
+    """Every absolute path in an effective config's values (strings that start with /)."""
+    if isinstance(value, dict):
+        return [p for v in value.values() for p in shipped_paths(v)]
+    if isinstance(value, list):
+        return [p for v in value for p in shipped_paths(v)]
+    return [Path(value)] if isinstance(value, str) and value.startswith("/") else []
+
+
+def test_no_shipped_config_names_a_path_outside_its_folder(state_directory) -> None:
+    """A shipped config's files are in its folder, the package or the state directory: copied to
+    /etc/railc-hil it writes nowhere beside itself (sim.toml said ../var/: /etc/var/)."""
+    package = Path(railc_hil.__file__).parent.parent
+    for path in sorted(CONFIGS.glob("*.toml")):
+        if path.name == "dcs303-modbus.toml":  # the register map, not a config
+            continue
+        text = "\n".join(line.split("#")[0] for line in path.read_text().splitlines())
+        assert "../" not in text, path.name
+        config = load_config(path)
+        assert config.store.path == state_directory / "railc-hil.sqlite", path.name
+        assert config.output.plots_dir == state_directory / "plots", path.name
+        for found in shipped_paths(config.model_dump(mode="json")):
+            assert any(found.is_relative_to(p) for p in (CONFIGS, package, state_directory)), (path.name, found)
+
+
+def test_a_copied_config_runs_with_its_store_in_the_state_directory(tmp_path, state_directory) -> None:
+    etc = tmp_path / "etc" / "railc-hil"
+    etc.mkdir(parents=True)
+    robot = etc / "robot.toml"
+    robot.write_text((CONFIGS / "sim.toml").read_text().replace("duration = 6.283185307179586", "duration = 0.3"))
+    done = railc("run", "--config", str(robot), "--iterations", "1", "--wait-for-plots", cwd=etc)
+    assert done.returncode == 0, done.stderr
+    assert list(etc.iterdir()) == [robot]  # nothing beside the copy, nothing in tmp/etc/var
+    assert (state_directory / "railc-hil.sqlite").is_file()
+    assert list((state_directory / "plots").glob("railc-hil-*/run-1/max-error.png"))
+
+
+def test_an_overlay_that_moves_its_store_takes_its_plots_along(tmp_path, state_directory) -> None:
+    overlay = tmp_path / "mine.toml"
+    overlay.write_text(f'extends = "{CONFIGS / "sim.toml"}"\n[timing]\nduration = 0.3\n'
+                       '[store]\npath = "runs/my.sqlite"\n')
+    done = railc("run", "--config", str(overlay), "--iterations", "1", "--wait-for-plots", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "runs" / "my.sqlite").is_file()
+    assert list((tmp_path / "runs" / "plots").glob("my-*/run-1/max-error.png"))
+    assert not (CONFIGS.parent / "var").exists() or not list((CONFIGS.parent / "var").glob("plots/my-*"))
+    assert list(state_directory.iterdir()) == []
+
+
+def test_with_no_config_the_built_in_default_runs_from_any_folder(tmp_path, state_directory) -> None:
+    """What configs/sim.toml is (a link to the package's default.toml), without a checkout in sight."""
+    assert (CONFIGS / "sim.toml").resolve() == DEFAULT_CONFIG
+    shown = railc("config", "show", cwd=tmp_path)
+    assert shown.returncode == 0 and shown.stdout == railc("config", "show", "--config", str(CONFIGS / "sim.toml"),
+                                                          cwd=tmp_path).stdout
+    done = railc("run", "--iterations", "1", "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    listed = railc("runs", cwd=tmp_path)
+    assert listed.returncode == 0 and listed.stdout.splitlines()[1].split()[:1] == ["1"]
+    assert list(tmp_path.iterdir()) == [] and (state_directory / "railc-hil.sqlite").is_file()
+
+
+def test_config_init_writes_the_commented_default_and_never_replaces_a_file(tmp_path, state_directory) -> None:
+    made = railc("config", "init", "robot.toml", cwd=tmp_path)
+    assert made.returncode == 0, made.stderr
+    assert (tmp_path / "robot.toml").read_text() == DEFAULT_CONFIG.read_text()
+    assert "[service]" in DEFAULT_CONFIG.read_text()  # documented there, commented out
+    assert str(state_directory) in made.stdout
+    again = railc("config", "init", "robot.toml", cwd=tmp_path)
+    assert again.returncode == 2 and again.stderr == "config error: config init robot.toml: exists; not replaced\n"
+    nowhere = railc("config", "init", "no/such/robot.toml", cwd=tmp_path)
+    assert nowhere.returncode == 2 and nowhere.stderr.startswith("config error: config init no/such/robot.toml: ")
+    shown = railc("config", "show", "--config", "robot.toml", cwd=tmp_path)
+    assert shown.returncode == 0 and shown.stdout == railc("config", "show", cwd=tmp_path).stdout
 
 
 def test_read_only_store_is_never_created(tmp_path) -> None:

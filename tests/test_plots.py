@@ -7,11 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from railc_hil.app.config import parse_config
-from railc_hil.app.plotting import plot_spec
+from railc_hil.app.cli import main
+from railc_hil.app.config import Config, load_config, parse_config
+from railc_hil.app.plotting import backend_facts, plot_spec
 from railc_hil.data.store import Store, StoreError
 from railc_hil.report import plots, run_plots
 from railc_hil.report.units import command_unit
+from tests.conftest import CONFIGS
 from tests.test_cli import railc
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -44,7 +46,7 @@ def drawn(monkeypatch):
 
 def test_units_onset_log_scales_and_h(stored, drawn, tmp_path) -> None:
     cfg, store = stored
-    spec = plot_spec(parse_config(cfg.read_text()), "torque")
+    spec = plot_spec(parse_config(cfg.read_text()), "torque", emulated=True)
     assert spec.kinds == ("revolute", "revolute", "prismatic") and spec.onset == 5
     with store:
         made = run_plots.plot_run(store, 1, tmp_path / "plots", spec)
@@ -67,6 +69,26 @@ def test_units_onset_log_scales_and_h(stored, drawn, tmp_path) -> None:
     assert (after_6.get_ydata() == learned).all()  # the learned profile itself, not a copy of q
 
 
+
+def test_the_onset_is_the_plants_a_config_without_plant_included(tmp_path, drawn) -> None:
+    """A file without [plant] gets the default plant, whose disturbance starts at pass 5: the trend
+    marks it (before, only a [plant] table in the file did). Real drives, and an emulator that is
+    never told the pass index, switch no disturbance on: no marker."""
+    cfg = tmp_path / "bare.toml"
+    cfg.write_text('[timing]\nduration = 0.3\n[learning]\nlaw = "railc"\ninitial = "zero"\n'
+                   '[store]\npath = "s.sqlite"\n')
+    assert main(["run", "--config", str(cfg), "--iterations", "6", "--wait-for-plots", "-q"]) == 0
+    trend = drawn["max-error.png"][1][0]
+    assert [line.get_xdata()[0] for line in trend.get_lines() if "disturbance" in line.get_label()] == [5]
+    config = parse_config(cfg.read_text())
+    assert plot_spec(config, "torque", emulated=False).onset is None
+    assert backend_facts(config) == ("torque", True)  # `plot RUN` asks the configured backend: sim is its own emulator
+    can = load_config(CONFIGS / "can.toml")
+    assert backend_facts(can)[1]  # the emulated drives' control channel is named
+    options = {k: v for k, v in can.backend.options.items() if k != "emulator"}  # real drives
+    real = Config.model_validate({**can.model_dump(), "backend": {"name": "can", "options": options}})
+    assert backend_facts(real)[1] is False
+
 def test_velocity_mode_and_unknown_mode_units() -> None:
     assert command_unit("revolute", "velocity") == "rad/s" and command_unit("prismatic", "velocity") == "m/s"
     assert command_unit("prismatic", None) == "N or m/s"
@@ -76,7 +98,7 @@ def test_overlay_has_a_line_per_run(stored, drawn, tmp_path) -> None:
     cfg, store = stored
     with store:
         path = run_plots.plot_comparison(store, [1, 2], tmp_path / "plots", plot_spec(parse_config(cfg.read_text()),
-                                                                                      "torque"))
+                                                                                      "torque", emulated=True))
     assert path.parent.name == "compare-1-2"
     _fig, axes = drawn["max-error.png"]
     assert [line.get_label() for line in axes[0].get_lines()][:2] == ["run 1, railc", "run 2, railc"]
@@ -111,7 +133,7 @@ def test_plot_command_redraws_from_the_store(stored, tmp_path) -> None:
 
 def test_a_run_with_no_kept_signals_still_plots_its_trend(tmp_path, short_config_text) -> None:
     cfg = tmp_path / "c.toml"
-    cfg.write_text(short_config_text.replace("[store]", "[store]\nsignal_retention = 0"))
+    cfg.write_text(short_config_text.replace("\n[store]\n", "\n[store]\nsignal_retention = 0\n"))
     done = railc("run", "--config", str(cfg), "--iterations", "2", "--wait-for-plots", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     (line,) = [x for x in done.stdout.splitlines() if x.startswith("plots: ")]

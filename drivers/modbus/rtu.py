@@ -21,9 +21,9 @@ read back. Inside a pass the cyclic FC16 is what keeps it from expiring; between
 the store's commit, a daemon's wait, the collection before a pass) nothing cyclic runs, so a
 keeper thread repeats the last command write (same toggle: not a new cycle) a quarter of the
 timeout after the last command write was sent, from the end of enable() and hold() until the next
-transaction of the session's own thread, which stops it first. (After a reset by a move, the move's last write and the pass's first
-read are one garbage collection apart, milliseconds, well inside the timeout.) A killed process
-takes the keeper with it, and the drives power off within the timeout.
+transaction of the session's own thread, which stops it first. (After a reset by a move, the move's
+last write and the pass's first read are one garbage collection apart, milliseconds, well inside the
+timeout.) A killed process takes the keeper with it, and the drives power off within the timeout.
 
 The map describes drives only: a plant emulator's pass index and ideal reset go over its own
 side channel (sim_backend/control.py), never through these registers.

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import shlex
+import shutil
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn, TextIO
@@ -22,8 +24,19 @@ if TYPE_CHECKING:
     from railc_hil.control.trajectory import Reference
     from railc_hil.report.run_plots import PlotSpec
 
-DEFAULT_CONFIG = Path("configs/sim.toml")
 EXIT_UNSTABLE, EXIT_USAGE, EXIT_PIPE = ExitCode.UNSTABLE, ExitCode.USAGE, ExitCode.PIPE
+
+
+def program() -> str:
+    """This program as a hint types it: ``railc-hil`` when the shell finds this one by that name,
+    else the path it was started by (``.venv/bin/railc-hil``), else ``python -m`` of this module."""
+    started = sys.argv[0] if sys.argv and sys.argv[0] else ""
+    if Path(started).name == "railc-hil":
+        found = shutil.which("railc-hil")
+        if found is not None and os.path.exists(started) and os.path.samefile(found, started):
+            return "railc-hil"
+        return shlex.quote(started)
+    return f"{shlex.quote(sys.executable)} -m railc_hil.app.cli"
 
 
 def execute(
@@ -35,9 +48,11 @@ def execute(
     profile: Path | None = None,
     quiet: bool = False,
     plots_in_background: bool = False,
+    again: list[str] | None = None,
 ) -> RunOutcome:
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes; its plots
-    drawn here or, with ``plots_in_background``, by a process of its own (app/background_plots.py)."""
+    drawn here or, with ``plots_in_background``, by a process of its own (app/background_plots.py).
+    ``again``: what `run --resume RUN` needs besides the run to continue it (``continuing``)."""
     from railc_hil.app.assemble import make_reference
     from railc_hil.app.progress import Progress
     from railc_hil.app.run_sequence import RunPlan, execute_run
@@ -59,12 +74,13 @@ def execute(
     outcome = printer.outcome
     outcome.status = result.status
     if result.reason:
+        command = shlex.join(["--resume", str(result.run_id), *(again or [])])
         print(f"run {result.run_id} {result.status}: {result.reason}; completed passes are stored, "
-              f"`railc-hil run --resume {result.run_id}` continues", file=human)
+              f"`{program()} run {command}` continues", file=human)
     if config.output.plots and any(s.status == "completed" for s in outcome.summaries):
         from railc_hil.app.plotting import plot_spec
 
-        spec = plot_spec(config, outcome.command_mode)
+        spec = plot_spec(config, outcome.command_mode, outcome.emulated)
         if plots_in_background:
             from railc_hil.app import background_plots
 
@@ -92,11 +108,33 @@ def exit_code(outcome: RunOutcome) -> int:
     return ExitCode.ABORTED if outcome.status == RunStatus.ABORTED else ExitCode.OK
 
 
+def same_config(args: argparse.Namespace) -> list[str]:
+    """``--config`` as given, absolute (a hint is typed from any folder); none if none was given."""
+    return [] if args.config is None else ["--config", str(args.config.absolute())]
+
+
+def continuing(args: argparse.Namespace, law: str | None = None) -> list[str]:
+    """The arguments besides ``--resume RUN`` that continue a run as it was started, typed as
+    printed from any folder: the --config that finds its store (absolute), the --law and the
+    --iterations given. Without --config the run's own stored config is used (app/resume.py)."""
+    extra = same_config(args)
+    if (law := law or args.law) is not None:
+        extra += ["--law", law]
+    return extra + ([] if args.iterations is None else ["--iterations", str(args.iterations)])
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    config, text = _load(args)
+    if args.resume is None:
+        config, text = _load(args)
+    else:
+        from railc_hil.app.config import effective_toml
+        from railc_hil.app.resume import config_to_resume
+
+        config = config_to_resume(args.resume, args.config, lambda c: _with_overrides(args, c)[0])
+        text = effective_toml(config)
     human = sys.stderr if args.json else sys.stdout
     return exit_code(execute(config, text, args.json, human, args.resume, args.profile, args.quiet,
-                             plots_in_background=not args.wait_for_plots))
+                             plots_in_background=not args.wait_for_plots, again=continuing(args)))
 
 
 def law_list(text: str) -> list[str]:
@@ -112,14 +150,17 @@ def law_list(text: str) -> list[str]:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from railc_hil.app.assemble import with_overrides
+    from railc_hil.app.config import effective_toml
     from railc_hil.data.states import RunStatus
     from railc_hil.report import table1
 
-    config, text = _load(args)
+    config, _ = _load(args)
     human = sys.stderr if args.json else sys.stdout
     results, outcomes = {}, []
     for law in args.laws:
-        outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet)
+        with_law = with_overrides(config, law=law)
+        outcome = execute(with_law, effective_toml(with_law), args.json, human, quiet=args.quiet,
+                          again=continuing(args, law))
         if outcome.status != RunStatus.COMPLETED:
             return exit_code(outcome)
         results[law] = outcome.summaries
@@ -133,23 +174,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
         with Store(config.store.path, read_only=True) as store:
             path = plot_comparison(store, [o.run_id for o in outcomes], config.output.plots_dir,
-                                   plot_spec(config, outcomes[-1].command_mode))
+                                   plot_spec(config, outcomes[-1].command_mode, outcomes[-1].emulated))
         if not args.quiet:
             print(f"plot: {path}", file=human)
     return 0
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from railc_hil.app.config import load_config
-    from railc_hil.app.plotting import backend_command_mode, ensure_plots_dir, plot_spec, stored_config
+    from railc_hil.app.config import DEFAULT_CONFIG, load_config
+    from railc_hil.app.plotting import backend_facts, ensure_plots_dir, plot_spec, stored_config
     from railc_hil.data.store import Store
 
     config = load_config(args.config)
     ensure_plots_dir(config.output.plots_dir)
     with Store(config.store.path, read_only=True) as store:
         store.run_info(args.run)  # "no run N" before anything else
-        run_config = stored_config(store, args.run, args.config, config)
-    spec = plot_spec(run_config, backend_command_mode(run_config))
+        run_config = stored_config(store, args.run, args.config or DEFAULT_CONFIG, config)
+    spec = plot_spec(run_config, *backend_facts(run_config))
     for path in write_plots(config, args.run, spec, args.passes):
         print(path)
     return 0
@@ -302,13 +343,19 @@ def warn_if_drifting(config: Config) -> None:
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
+    from railc_hil.app.config import load_config
+
+    return _with_overrides(args, load_config(args.config))
+
+
+def _with_overrides(args: argparse.Namespace, config: Config) -> tuple[Config, str]:
+    """The config with the command line's --iterations and --law, and its effective text."""
     from railc_hil.app.assemble import LAWS, with_overrides
-    from railc_hil.app.config import effective_toml, load_config
+    from railc_hil.app.config import effective_toml
 
     law = getattr(args, "law", None)
     if law is not None and law not in LAWS:
         args.parser.error(f"argument --law: invalid choice: {law!r} (choose from {', '.join(LAWS)})")
-    config = load_config(args.config)
     config = with_overrides(config, iterations=getattr(args, "iterations", None), law=law)
     return config, effective_toml(config)
 
@@ -318,6 +365,23 @@ def cmd_config_show(args: argparse.Namespace) -> int:
     from railc_hil.app.config import effective_toml, load_config
 
     sys.stdout.write(effective_toml(load_config(args.config)))
+    return 0
+
+
+def cmd_config_init(args: argparse.Namespace) -> int:
+    """The built-in default, comments and all, as a file to start from; never over another file."""
+    from railc_hil.app.config import DEFAULT_CONFIG, ConfigError
+    from railc_hil.app.places import state_dir
+
+    path: Path = args.path
+    try:
+        with path.open("x", encoding="utf-8") as out:  # "x": an existing file (or link) is refused, never replaced
+            out.write(DEFAULT_CONFIG.read_text(encoding="utf-8"))
+    except OSError as exc:
+        why = "exists; not replaced" if isinstance(exc, FileExistsError) else exc.strerror
+        raise ConfigError([f"config init {path}: {why}"]) from exc
+    print(f"{path}: the built-in default config, commented; its store and plots go to {state_dir()} unless "
+          f"[store] path says otherwise; `{program()} config show --config {shlex.quote(str(path))}` prints it in full")
     return 0
 
 
@@ -336,7 +400,8 @@ class Parser(argparse.ArgumentParser):
     """argparse's errors as one line (status 2), like every other bad input."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(ExitCode.USAGE, f"{self.prog}: {message} (see {self.prog} --help)\n")
+        command = self.prog.removeprefix("railc-hil")
+        self.exit(ExitCode.USAGE, f"{self.prog}: {message} (see {program()}{command} --help)\n")
 
 
 class _Version(argparse.Action):
@@ -352,13 +417,23 @@ class _Version(argparse.Action):
         parser.exit()
 
 
+RUN_HELP = "the run's number, as `runs` lists it"
+
+
+def needs_action(parser: argparse.ArgumentParser, actions: argparse._SubParsersAction) -> None:
+    """A command of actions (``config``, ``store``) typed alone names its actions, as a usage error."""
+    parser.set_defaults(func=lambda args: parser.error(f"choose an action: {', '.join(actions.choices)}"),
+                        parser=parser)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from railc_hil.app import fleet_commands, store_commands
     from railc_hil.telemetry import commands as telemetry_commands
 
     parser = Parser(prog="railc-hil", description=__doc__.split("\n")[0])
     parser.add_argument("--version", action=_Version)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                help="one of these; `railc-hil COMMAND --help` shows its options")
 
     def command(name: str, help: str, func) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, description=help)
@@ -366,8 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
         return p
 
     def with_config(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, metavar="FILE",
-                       help="TOML config; its relative paths are taken from its folder (default: %(default)s)")
+        p.add_argument("--config", type=Path, metavar="FILE",
+                       help="TOML config; its relative paths are taken from its folder (default: the built-in one, "
+                            "which `config show` prints and `config init` copies)")
         return p
 
     def passes(p: argparse.ArgumentParser) -> None:
@@ -400,16 +476,23 @@ def build_parser() -> argparse.ArgumentParser:
     with_config(command("gain-bound", "the sampled-data stability bound of the gains (exit 1 if unstable)",
                         cmd_gain_bound))
 
-    config_cmd = command("config", "inspect a config", None)
-    config_sub = config_cmd.add_subparsers(dest="config_command", required=True)
-    show = with_config(config_sub.add_parser("show", help="the effective config, every default filled in"))
+    config_cmd = command("config", "print the effective config, or write the default one to start from", None)
+    config_sub = config_cmd.add_subparsers(dest="action", metavar="ACTION", help="one of these")
+    needs_action(config_cmd, config_sub)
+    show_help = "print the effective config: the file over the chain it extends, every default filled in"
+    show = with_config(config_sub.add_parser("show", help=show_help, description=show_help))
     show.set_defaults(func=cmd_config_show, parser=show)
+    init_help = ("write the built-in default config, with its comments, to PATH to start from (what runs with no "
+                 "--config)")
+    init = config_sub.add_parser("init", help=init_help, description=init_help)
+    init.add_argument("path", type=Path, metavar="PATH", help="the new config file; an existing file is never replaced")
+    init.set_defaults(func=cmd_config_init, parser=init)
 
     runs = with_config(command("runs", "list the stored runs (reads the store, never creates it)", cmd_runs))
     runs.add_argument("--json", action="store_true", help="one JSON object per run (with its run_id)")
 
     export = with_config(command("export", "export a stored run (with its config) for other tools", cmd_export))
-    export.add_argument("run", type=_positive, metavar="RUN")
+    export.add_argument("run", type=_positive, metavar="RUN", help=RUN_HELP)
     export.add_argument("--format", choices=("npz", "csv", "mcap", "hdf5"), default="npz",
                         help="npz (NumPy), csv (a folder), mcap (Foxglove, PlotJuggler), hdf5 (MATLAB) "
                              "(default: %(default)s)")
@@ -419,7 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = with_config(command("plot", "redraw a stored run's plots from the store (into output.plots_dir)",
                                cmd_plot))
-    plot.add_argument("run", type=_positive, metavar="RUN")
+    plot.add_argument("run", type=_positive, metavar="RUN", help=RUN_HELP)
     plot.add_argument("--passes", type=int, nargs="+", metavar="I",
                       help="passes for q(t), |e(t)| and H(t) (default: the first and the last kept, and the first "
                            "disturbed one)")
@@ -431,9 +514,11 @@ def build_parser() -> argparse.ArgumentParser:
                                 "enables", cmd_probe))
     probe.add_argument("--json", action="store_true", help="one JSON object per axis")
 
-    plant = with_config(command("sim-plant", "serve the emulated plant over CAN, serial or a DMC2610", cmd_sim_plant))
+    plant = with_config(command("sim-plant", "serve the emulated plant behind CAN drives, Modbus slaves or a DMC2610 "
+                                "card, as its own process, until SIGTERM / Ctrl-C", cmd_sim_plant))
     wire = plant.add_mutually_exclusive_group(required=True)
-    wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
+    wire.add_argument("--can", metavar="INTERFACE:CHANNEL",
+                      help="CiA 402 drives on this python-can channel, e.g. socketcan:vcan0 or virtual:bus0")
     wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
                       help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
                            "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
@@ -446,7 +531,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="a swept key: v1,v2,... (a grid axis, or choices with --samples) or LOW..HIGH (--samples)")
     sweep.add_argument("--iterations", type=_positive, metavar="N", help="passes per scenario (default: the config's)")
     sweep.add_argument("--samples", type=_positive, metavar="M", help="M random scenarios instead of the grid")
-    sweep.add_argument("--seed", type=int, default=0, help="seed of the --samples draws (default: %(default)s)")
+    sweep.add_argument("--seed", type=int, default=0, metavar="S",
+                       help="seed of the --samples draws (default: %(default)s)")
     where = sweep.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_positive, metavar="K", help="local processes (default: the core count)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed cluster")

@@ -37,19 +37,24 @@ def _zenoh_options(p: argparse.ArgumentParser) -> None:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """``history-server``, ``web`` and ``foxglove``."""
-    p = sub.add_parser("history-server", help="serve a robot's stored history read-only over Zenoh (daemon stopped)")
-    p.add_argument("--config", type=Path, required=True, help="the robot's TOML config ([store], [telemetry])")
+    about = ("serve a robot's stored history read-only over Zenoh while its daemon is stopped, so the monitor and "
+             "the web view still see it")
+    p = sub.add_parser("history-server", help=about, description=about)
+    p.add_argument("--config", type=Path, required=True, metavar="FILE",
+                   help="the robot's TOML config: its [store] and [telemetry]")
     p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                    help="Zenoh JSON5 config of this side (default: the config's telemetry.zenoh_config)")
     p.set_defaults(func=cmd_history_server)
 
-    web = sub.add_parser("web", help="live web view of every arm (server-sent events from a Zenoh subscriber)")
+    about = "a live web view of every arm, in a browser: server-sent events from a Zenoh subscriber"
+    web = sub.add_parser("web", help=about, description=about)
     web.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8080), metavar="HOST:PORT",
                      help="where the page is served (default 127.0.0.1:8080)")
     _zenoh_options(web)
     web.set_defaults(func=cmd_web)
 
-    fox = sub.add_parser("foxglove", help="bridge the fleet's telemetry to Foxglove (WebSocket, well-known schemas)")
+    about = "bridge the fleet's telemetry to Foxglove Studio: a WebSocket server with Foxglove's own schemas"
+    fox = sub.add_parser("foxglove", help=about, description=about)
     fox.add_argument("--listen", type=parse_listen, default=("127.0.0.1", 8765), metavar="HOST:PORT",
                      help="where Foxglove connects (default 127.0.0.1:8765)")
     _zenoh_options(fox)

@@ -7,19 +7,23 @@ import logging
 import os
 from pathlib import Path
 
-from railc_hil.app.assemble import create_backend
+from railc_hil.app.assemble import create_backend, hardware_info
 from railc_hil.app.config import Config, ConfigError, parse_config
 from railc_hil.data.store import Store
+from railc_hil.hal import registry
 from railc_hil.report.run_plots import PlotSpec
 
 log = logging.getLogger(__name__)
 
 
-def plot_spec(config: Config, command_mode: str | None) -> PlotSpec:
-    """The joints' kinds (the units), the command mode and the pass an emulated plant's disturbance
-    starts at (none without a [plant]: real drives)."""
-    d = config.plant.disturbance if config.plant is not None else None
-    onset = d.start_iteration if d is not None and d.enabled else None
+def plot_spec(config: Config, command_mode: str | None, emulated: bool) -> PlotSpec:
+    """The joints' kinds (the units), the command mode and the pass the plant's disturbance started
+    at, as the plant did it: the config's plant (a file without [plant] has the default one, whose
+    disturbance is on), and only where an emulator was told each pass's index (``emulated``: the
+    in-process sim, or one behind the wire with its control channel). An emulator without that
+    channel never switches its disturbance on; real drives have none."""
+    d = config.plant.disturbance
+    onset = d.start_iteration if emulated and d.enabled else None
     return PlotSpec(tuple(j.kind for j in config.joints), command_mode, onset)
 
 
@@ -36,14 +40,18 @@ def ensure_plots_dir(folder: Path) -> None:
         raise ConfigError([f"output.plots_dir = {folder}: not writable"])
 
 
-def backend_command_mode(config: Config) -> str | None:
-    """The command mode of the configured backend, which a stored run does not record: the backend
-    object is created and dropped, never opened (no bus, no port, no motion). None if it cannot be."""
+def backend_facts(config: Config) -> tuple[str | None, bool]:
+    """(command mode, whether an emulator knew the passes) of the configured backend, which a stored
+    run does not record: the backend object is created and dropped, never opened (no bus, no port,
+    no motion), and so is the client of an emulator's control channel. (None, False) if the backend
+    cannot be created."""
     try:
-        return create_backend(config).command_mode.value
-    except Exception as exc:  # a backend's own failure to be created: only the units of H are at stake
+        axes = create_backend(config)
+    except Exception as exc:  # a backend's own failure to be created: only H's units and a marker are at stake
         log.warning("plot: the backend cannot be created (%s); H is plotted without knowing its units", exc)
-        return None
+        return None, False
+    control = registry.emulator_control(config.backend.name, hardware_info(config))
+    return axes.command_mode.value, axes.emulator is not None or control is not None
 
 
 def stored_config(store: Store, run_id: int, config_file: Path, fallback: Config) -> Config:

@@ -55,6 +55,7 @@ class RunOutcome:
     summaries: list[IterationSummary] = field(default_factory=list)
     status: RunStatus = RunStatus.COMPLETED
     command_mode: str | None = None  # the backend's, once the run is over (the units of H)
+    emulated: bool = False  # an emulator was told each pass's index (so its disturbance acted as configured)
 
 
 class TablePrinter(RunObserver):
@@ -87,6 +88,7 @@ class TablePrinter(RunObserver):
     def finished(self, session: Session) -> None:
         self.progress.finish()
         self.outcome.command_mode = session.axes.command_mode.value
+        self.outcome.emulated = session.control is not None
 
     def _say(self, text: str) -> None:
         if not self.quiet:

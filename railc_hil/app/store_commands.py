@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import shlex
 
 MB = 1e6
 
@@ -31,9 +32,10 @@ def cmd_prune(args: argparse.Namespace) -> int:
         done = prune(store, keep, args.keep_profiles, args.dry_run)
     verb = "would delete" if args.dry_run else "deleted"
     profiles = f"the newest {args.keep_profiles} profiles" if args.keep_profiles is not None else "every profile"
+    vacuum = f"; `{store_command(args, 'vacuum')}` shrinks the file"
     print(f"{store.path}: keeping the signals of each run's newest {keep} passes and {profiles}; {verb} the signals "
           f"of {done.signal_passes} passes ({done.signal_bytes / MB:.1f} MB) and {done.profiles} profiles "
-          f"({done.profile_bytes / MB:.1f} MB)" + ("" if args.dry_run else "; `store vacuum` shrinks the file"))
+          f"({done.profile_bytes / MB:.1f} MB)" + ("" if args.dry_run else vacuum))
     return 0
 
 
@@ -46,17 +48,27 @@ def cmd_vacuum(args: argparse.Namespace) -> int:
         if (running := running_runs(store)) and not args.force:
             raise StoreError(f"{store.path}: run {', '.join(map(str, running))} is marked running (the daemon?): "
                              "vacuum locks the store while it rewrites it and would stall its commits; stop it "
-                             "first, or --force if that status is stale")
+                             f"first, or `{store_command(args, 'vacuum', '--force')}` if that status is stale")
         before, after = vacuum(store)
     print(f"{store.path}: {before / MB:.1f} MB -> {after / MB:.1f} MB")
     return 0
 
 
+def store_command(args: argparse.Namespace, *words: str) -> str:
+    """``railc-hil store WORDS`` on the same store, to be typed as printed (the --config given, absolute)."""
+    from railc_hil.app.cli import program, same_config
+
+    return f"{program()} store {shlex.join([*words, *same_config(args)])}"
+
+
 def add_commands(sub: argparse._SubParsersAction, with_config) -> None:
     """``store prune`` and ``store vacuum``; ``with_config`` adds the CLI's --config option."""
+    from railc_hil.app.cli import needs_action
+
     store = sub.add_parser("store", help="keep the store's size in hand (prune, vacuum)",
                            description="keep the store's size in hand")
-    actions = store.add_subparsers(dest="action", required=True, metavar="ACTION")
+    actions = store.add_subparsers(dest="action", metavar="ACTION", help="one of these")
+    needs_action(store, actions)
     prune = with_config(actions.add_parser(
         "prune", help="delete old passes' full-rate signals and profiles (never a run or a summary)",
         description="delete old passes' full-rate signals and profiles; runs, summaries and each run's newest "

@@ -57,7 +57,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                        help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
 
-    mon = sub.add_parser("monitor", help="live view of arms' telemetry over Zenoh (history first)")
+    about = "live view of arms' telemetry over Zenoh: each arm's stored history first, then its passes as they end"
+    mon = sub.add_parser("monitor", help=about, description=about)
     zenoh_options(mon)
     mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
     mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
@@ -66,12 +67,17 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                      help="one line per arm (state, pass, last max|e| per joint, trend, alerts), alerts first")
     mon.set_defaults(func=cmd_monitor)
 
-    fetch = sub.add_parser("fetch-profile", help="save a learned profile from a robot's history to a file")
+    about = "save a learned profile from a robot's history to a file, for `run --profile FILE`"
+    fetch = sub.add_parser("fetch-profile", help=about, description=about)
     zenoh_options(fetch)
-    fetch.add_argument("--robot", type=_chunk, default=DEFAULT_ROBOT, help="default: %(default)s")
-    fetch.add_argument("--arm", type=_chunk, default=DEFAULT_ARM, help="default: %(default)s")
-    fetch.add_argument("--run", type=int, help="the run (default: the newest with a profile)")
-    fetch.add_argument("--iteration", type=int, help="the pass the profile was learned from (needs --run)")
-    fetch.add_argument("--timeout", type=_seconds, default=5.0, help="s to wait for the reply (default: %(default)s)")
+    fetch.add_argument("--robot", type=_chunk, default=DEFAULT_ROBOT,
+                       help="the robot's name, its telemetry.robot (default: %(default)s)")
+    fetch.add_argument("--arm", type=_chunk, default=DEFAULT_ARM, help="the arm's name, its telemetry.arm "
+                                                                      "(default: %(default)s)")
+    fetch.add_argument("--run", type=int, metavar="RUN", help="the run (default: the newest with a profile)")
+    fetch.add_argument("--iteration", type=int, metavar="I",
+                       help="the pass the profile was learned from (needs --run; default: the run's newest)")
+    fetch.add_argument("--timeout", type=_seconds, default=5.0, metavar="S",
+                       help="seconds to wait for the reply (default: %(default)s)")
     fetch.add_argument("-o", "--output", type=Path, required=True, metavar="FILE", help="profile file (.npz)")
     fetch.set_defaults(func=cmd_fetch_profile)

@@ -515,5 +515,6 @@ def cmd_fetch_profile(args: argparse.Namespace) -> int:
     write_profile(args.output, profile)
     n, axes = profile.feedforward.shape
     print(f"{args.output}: profile of run {profile.run_id} iteration {profile.iteration} ({n} samples x {axes} axes,"
-          f" Ts {profile.sample_time:g} s); `railc-hil run --profile {args.output}` continues from it")
+          f" Ts {profile.sample_time:g} s), for run --profile under a config of that Ts and {n} samples per pass (the "
+          "robot's)")
     return 0
