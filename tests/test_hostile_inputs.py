@@ -113,7 +113,7 @@ def test_unusable_store_paths(tmp_path, run_cli, cfg_text, store, message) -> No
 
 
 @pytest.mark.parametrize(("plots_dir", "message"), [
-    ("a-file/plots", "cannot be made (Not a directory)"),
+    ("a-file/plots", "is a file, not a folder"),
     ("a-file", "is a file, not a folder"),
 ])
 def test_unusable_plots_dir_is_refused_before_the_run(tmp_path, run_cli, short_config_text, plots_dir, message) -> None:

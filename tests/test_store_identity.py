@@ -185,3 +185,30 @@ def test_runs_lists_the_stale_run_as_interrupted(tmp_path, short_config_text) ->
     assert done.returncode == 0, done.stderr
     (line,) = [row for row in done.stdout.splitlines() if row.split()[:1] == [str(run_id)]]
     assert " interrupted " in line and "ended without closing the run" in line
+
+
+@pytest.mark.parametrize("target", ["/dev/null", "/dev/zero", "/proc/self/fd/0", "fifo", "link-to-dev-zero",
+                                    "link-to-fifo"])
+def test_a_device_or_special_file_is_refused_before_anything_touches_its_folder(tmp_path, target) -> None:
+    """Before: /dev/null and /dev/zero read as empty files, so new stores: SQLite made
+    /dev/null-journal, and the plots' folder beside the store, /dev/plots, was made too."""
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir()
+    there.mkdir()
+    os.mkfifo(there / "fifo")
+    (here / "link-to-dev-zero").symlink_to("/dev/zero")
+    (here / "link-to-fifo").symlink_to(there / "fifo")
+    path = target if target.startswith("/") else str(here / target if "link" in target else there / target)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[timing]\nduration = 0.3\n[store]\npath = "{path}"\n')
+
+    def names() -> tuple[list[str], ...]:
+        return sorted(os.listdir(here)), sorted(os.listdir(there)), sorted(os.listdir("/dev"))
+
+    before = names()
+    for command in (["run", "--iterations", "1"], ["runs"]):
+        done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", *command, "--config", str(cfg)],
+                              stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2, done.stderr
+        assert done.stderr.count("\n") == 1 and "not a regular file" in done.stderr, done.stderr
+    assert names() == before

@@ -58,6 +58,9 @@ def execute(
     from railc_hil.app.run_sequence import RunPlan, execute_run
     from railc_hil.app.run_table import TablePrinter
 
+    from railc_hil.data.store import check_path
+
+    check_path(config.store.path)  # a store that would be refused is named before its plots' folder
     if config.output.plots:
         from railc_hil.app.plotting import ensure_plots_dir
 

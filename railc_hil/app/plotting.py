@@ -28,16 +28,18 @@ def plot_spec(config: Config, command_mode: str | None, emulated: bool) -> PlotS
 
 
 def ensure_plots_dir(folder: Path) -> None:
-    """Before anything runs: a plots folder that cannot be made or written is a config error
-    (one line, exit 2, nothing stored), not a traceback after the passes are stored."""
+    """Before anything runs: a plots folder that could not be made or written is a config error
+    (one line, exit 2, nothing stored), not a traceback after the passes are stored. Nothing is
+    made here: the plots make their folder when drawn, so a run refused later (a store path that
+    is a device: its plots' default is beside it, /dev/plots) leaves nothing behind."""
     if folder.exists() and not folder.is_dir():
         raise ConfigError([f"output.plots_dir = {folder}: is a file, not a folder"])
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError([f"output.plots_dir = {folder}: cannot be made ({exc.strerror})"]) from exc
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise ConfigError([f"output.plots_dir = {folder}: not writable"])
+    existing = next(p for p in (folder, *folder.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise ConfigError([f"output.plots_dir = {folder}: cannot be made ({existing} is a file, not a folder)"])
+    if not os.access(existing, os.W_OK | os.X_OK):
+        why = "not writable" if existing == folder else f"cannot be made ({existing} is not writable)"
+        raise ConfigError([f"output.plots_dir = {folder}: {why}"])
 
 
 def backend_facts(config: Config) -> tuple[str | None, bool]:

@@ -228,6 +228,15 @@ def _run_info(row: tuple) -> RunInfo:
     return info
 
 
+def check_path(path: Path) -> Identity:
+    """What the file at ``path`` is, or the StoreError that opening it would raise, with nothing
+    created or opened: `run` asks first, before it makes anything beside the store (its plots)."""
+    try:
+        return identify(Path(path), LEGACY_LAYOUTS)
+    except StoreRefused as exc:
+        raise StoreError(f"store.path: {exc}") from exc
+
+
 class Store:
     """A railc-hil store at ``path``; a file that is not one is refused untouched
     (railc_hil/data/store_identity.py). A read-write opening also closes the runs that a killed
@@ -239,10 +248,7 @@ class Store:
         nothing is created or migrated, and SQLite itself refuses writes (mode=ro)."""
         path = Path(path)
         self.path = path
-        try:
-            identity = identify(path, LEGACY_LAYOUTS)
-        except StoreRefused as exc:
-            raise StoreError(f"store.path: {exc}") from exc
+        identity = check_path(path)
         if read_only and identity.kind is Kind.NEW:
             raise StoreError(f"{path}: no store here (store.path of the config; nothing has run with it yet?)")
         try:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import sqlite3
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
@@ -57,10 +58,12 @@ def layout(db: sqlite3.Connection) -> Layout:
 def identify(path: Path, legacy: Mapping[int, Layout]) -> Identity:
     """What ``path`` is, given the layouts of our schema versions that had no application_id."""
     _check_place(path)
-    if not path.exists() or path.stat().st_size == 0:
+    if not path.exists():
         return Identity(Kind.NEW)
-    if not path.is_file():
-        raise StoreRefused(f"{path}: not a regular file")
+    if not path.is_file():  # before its size: a device, a FIFO or /proc/self/fd/0 reads as empty, a new store
+        raise StoreRefused(f"{path}: {_special(path)}, not a regular file; store.path names the database file")
+    if path.stat().st_size == 0:
+        return Identity(Kind.NEW)
     try:
         with open(path, "rb") as f:
             header = f.read(HEADER_SIZE)
@@ -100,6 +103,14 @@ def _check_place(path: Path) -> None:
             if not path.exists() and not os.access(parent, os.W_OK | os.X_OK):
                 raise StoreRefused(f"{path}: cannot create the store, {parent} is not writable")
             return
+
+
+def _special(path: Path) -> str:
+    """What a path that is not a regular file is (symlinks followed), for the refusal."""
+    mode = path.stat().st_mode
+    kinds = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO"),
+             (stat.S_ISSOCK, "a socket"))
+    return next((name for test, name in kinds if test(mode)), "a special file")
 
 
 def _read_only_look(path: Path) -> tuple[int, Layout, int | None]:
