@@ -42,8 +42,8 @@ def numeric_fields(owner: Any = Config, path: tuple[str, ...] = ()) -> list[tupl
         for kind in _members(annotation):
             origin = typing.get_origin(kind)
             if origin in (list, tuple):
-                (item,) = {m for a in typing.get_args(kind) if a is not Ellipsis for m in _members(a)}
-                if item in (int, float):
+                items = {m for a in typing.get_args(kind) if a is not Ellipsis for m in _members(a)}
+                if len(items) == 1 and (item := items.pop()) in (int, float):  # not an array of tables
                     found.append(((*path, name), item, True, default))
             elif kind in (int, float):
                 found.append(((*path, name), kind, False, default))
@@ -118,6 +118,21 @@ def test_an_integer_where_a_float_is_meant_is_that_float(field) -> None:
     for part in path:
         value = getattr(value, part)
     assert value == default and isinstance(value, float)
+
+
+LISTS = [f for f in FIELDS if f[2] and isinstance(f[3], list | tuple) and f[3]]
+
+
+@pytest.mark.parametrize("field", LISTS, ids=[".".join(f[0]) for f in LISTS])
+def test_every_list_of_numbers_is_a_toml_array(field) -> None:
+    """Strict mode takes a tuple only as a tuple: each list or tuple field (model.mass_uncertainty)
+    reads its default written as the TOML array it is in a file."""
+    path, _, _, default = field
+    config = parse_config(toml_with(path, list(default)), "f.toml")
+    value: Any = config
+    for part in path:
+        value = getattr(value, part)
+    assert list(value) == list(default)
 
 
 def test_the_line_says_what_the_file_said() -> None:

@@ -7,23 +7,22 @@ import logging
 import os
 from pathlib import Path
 
-from railc_hil.app.assemble import create_backend, hardware_info
+from railc_hil.app.assemble import create_backend, emulator_control, make_disturbance
 from railc_hil.app.config import Config, ConfigError, parse_config
 from railc_hil.data.store import Store
-from railc_hil.hal import registry
 from railc_hil.report.run_plots import PlotSpec
 
 log = logging.getLogger(__name__)
 
 
 def plot_spec(config: Config, command_mode: str | None, emulated: bool) -> PlotSpec:
-    """The joints' kinds (the units), the command mode and the pass the plant's disturbance started
-    at, as the plant did it: the config's plant (a file without [plant] has the default one, whose
-    disturbance is on), and only where an emulator was told each pass's index (``emulated``: the
-    in-process sim, or one behind the wire with its control channel). An emulator without that
-    channel never switches its disturbance on; real drives have none."""
-    d = config.plant.disturbance
-    onset = d.start_iteration if emulated and d.enabled else None
+    """The joints' kinds (the units), the command mode and the first pass the plant's disturbance
+    acted in (its earliest term's), as the plant did it: the config's plant (a file without [plant]
+    has the default one, whose disturbance is on), and only where an emulator was told each pass's
+    index (``emulated``: the in-process sim, or one behind the wire with its control channel). An
+    emulator without that channel never switches its disturbance on; real drives have none."""
+    d = make_disturbance(config.plant.disturbance) if emulated else None
+    onset = min(term.start_iteration for term in d.terms) if d is not None else None
     return PlotSpec(tuple(j.kind for j in config.joints), command_mode, onset)
 
 
@@ -52,8 +51,7 @@ def backend_facts(config: Config) -> tuple[str | None, bool]:
     except Exception as exc:  # a backend's own failure to be created: only H's units and a marker are at stake
         log.warning("plot: the backend cannot be created (%s); H is plotted without knowing its units", exc)
         return None, False
-    control = registry.emulator_control(config.backend.name, hardware_info(config))
-    return axes.command_mode.value, axes.emulator is not None or control is not None
+    return axes.command_mode.value, axes.emulator is not None or emulator_control(config) is not None
 
 
 def stored_config(store: Store, run_id: int, config_file: Path, fallback: Config) -> Config:
