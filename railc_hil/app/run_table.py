@@ -24,13 +24,15 @@ def _cells(values: list, fmt: str, width: int) -> str:
 
 
 def row(summary: IterationSummary) -> str:
+    """One pass in 74 columns for three joints, so the table fits an 80-column terminal: max |e_j|,
+    the peak command and the saturated samples per joint (the rms errors are in --json, the store
+    and its exports). An abort's reason and a guard's action follow on a line of their own."""
     e = _cells(summary.max_abs_error, "9.2e", 9)
-    r = _cells(summary.rms_error, "9.2e", 9)
     tau = _cells(summary.peak_torque, "6.1f", 6)
     sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
-    line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
+    line = f"{summary.iteration:3d}  {e}   {tau}   {sat}"
     if summary.status != PassStatus.COMPLETED:
-        line += f"   ABORTED: {summary.reason}"
+        line += f"\n     ABORTED: {summary.reason}"
     return line + (f"\n     {summary.guard}" if summary.guard else "")
 
 
@@ -41,7 +43,7 @@ def header(n_joints: int) -> str:
         return " ".join(f"{label.format(j + 1):>{width}}" for j in range(n_joints))
 
     sat = " ".join([f"{'sat':>4}", *[f"{'':>4}"] * (n_joints - 1)])
-    return f"{'it':>3}  {columns('max|e{}|', 9)}   {columns('rms e{}', 9)}   {columns('|tau{}|', 6)}   {sat}"
+    return f"{'it':>3}  {columns('max|e{}|', 9)}   {columns('|tau{}|', 6)}   {sat}".rstrip()
 
 
 def json_line(run_id: int, summary: IterationSummary) -> str:
