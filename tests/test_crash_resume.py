@@ -109,9 +109,11 @@ def test_sigkill_mid_pass_then_resume_continues_bit_exact(tmp_path) -> None:
 
     listed = railc("runs", "--config", str(cfg), cwd=tmp_path)
     lines = listed.stdout.splitlines()[1:]
-    assert listed.returncode == 0 and len(lines) == 2
-    assert lines[0].split()[:1] == ["1"] and " interrupted " in lines[0] and "ended without closing" in lines[0]
-    assert " completed " in lines[1] and lines[1].split()[7] == "1"  # resumed from run 1
+    assert listed.returncode == 0 and len(lines) == 3  # run 1, its reason on a line of its own, run 2
+    assert lines[0].split()[:1] == ["1"] and lines[0].endswith(" interrupted")
+    assert lines[1].startswith("      its process (pid ") and "ended without closing" in lines[1]
+    assert " completed " in lines[2] and lines[2].split()[7] == "1"  # resumed from run 1
+    assert all(len(line) <= 80 for line in listed.stdout.splitlines()[:2] + lines[2:])
 
 
 @pytest.fixture(scope="module")

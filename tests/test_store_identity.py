@@ -183,8 +183,9 @@ def test_runs_lists_the_stale_run_as_interrupted(tmp_path, short_config_text) ->
     done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "runs", "--config", str(cfg)], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
-    (line,) = [row for row in done.stdout.splitlines() if row.split()[:1] == [str(run_id)]]
-    assert " interrupted " in line and "ended without closing the run" in line
+    lines = done.stdout.splitlines()
+    (k,) = [k for k, row in enumerate(lines) if row.split()[:1] == [str(run_id)]]
+    assert lines[k].endswith(" interrupted") and "ended without closing the run" in lines[k + 1]
 
 
 @pytest.mark.parametrize("target", ["/dev/null", "/dev/zero", "/proc/self/fd/0", "fifo", "link-to-dev-zero",

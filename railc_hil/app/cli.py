@@ -262,11 +262,14 @@ def cmd_runs(args: argparse.Namespace) -> int:
             info = asdict(r)
             print(json.dumps({"run_id": info.pop("id"), **info}))
         return 0
+    # 79 columns, so an 80-column terminal wraps nothing; a run's reason on a line of its own below it
     print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
-          f"{'status':<11} {'from':>4}  reason")
+          f"{'status':<11} {'from':>4}")
     for r in runs:
         print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<10} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
-              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  {r.reason or ''}")
+              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}".rstrip())
+        if r.reason:
+            print(f"{'':6}{r.reason}")
     return 0
 
 
