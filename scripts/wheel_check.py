@@ -77,6 +77,29 @@ def main() -> int:
     check("railc-hil runs lists both runs of the state directory's store",
           listed.returncode == 0 and [line.split()[0] for line in listed.stdout.splitlines()[1:]] == ["1", "2"],
           listed.stderr)
+    bound = subprocess.run([*cli, "gain-bound"], capture_output=True, text=True)
+    check("railc-hil gain-bound with no --config: the default's gains are stable",
+          bound.returncode == 0 and "(stable)" in bound.stdout, bound.stderr)
+    check("railc-hil config show prints the default plant's disturbance from pass 5",
+          "[plant.disturbance]\nstart_iteration = 5\nenabled = true\n" in shown.stdout
+          and "#   passes 5 on: q1: 5 sin(5 t)" in shown.stdout)
+
+    robot = here.parent / "etc" / "robot.toml"  # a copy elsewhere: its relative store path is its folder's
+    robot.parent.mkdir()
+    robot.write_text(SHORT + '[store]\npath = "robot.sqlite"\n')
+    done = subprocess.run([*cli, "run", "--config", str(robot), "--iterations", "1", "-q", "--wait-for-plots"],
+                          capture_output=True, text=True)
+    listed = subprocess.run([*cli, "runs", "--config", str(robot)], capture_output=True, text=True, cwd="/")
+    check("a config in another folder keeps its store and plots beside it, found from any folder",
+          done.returncode == 0 and (robot.parent / "robot.sqlite").is_file()
+          and len(list(robot.parent.glob("plots/robot-*/run-1/*.png"))) == 4
+          and listed.returncode == 0 and listed.stdout.splitlines()[1].split()[0] == "1"
+          and all(len(line) <= 80 for line in listed.stdout.splitlines()), done.stderr + listed.stderr)
+    robot.write_text('[learning]\nalpha = "0.8"\n')
+    refused = subprocess.run([*cli, "run", "--config", str(robot)], capture_output=True, text=True)
+    check('alpha = "0.8" refused in one line, exit 2', refused.returncode == 2
+          and refused.stderr.count("\n") == 1 and "learning.alpha: expected a number" in refused.stderr,
+          refused.stderr)
 
     check(f"default EDS inside the venv ({EDS})", EDS.is_file() and EDS.is_relative_to(venv))
     for options in (ModbusOptions(ports=["x"] * 3), SlaveOptions()):
