@@ -334,10 +334,32 @@ def _weighted(a: np.ndarray, b: np.ndarray, sw: np.ndarray) -> tuple[np.ndarray,
     return theta, residual, sigma2 * np.linalg.inv(unit.T @ unit) / np.outer(norms, norms)
 
 
+def usable(arm: IdentifiableArm, fit: Fit) -> np.ndarray:
+    """The parameters a model can take from the fit: identified, and a mass above zero (a joint
+    the passes barely move, such as q1 at 10 ms on a rest-to-rest task, can fit a negative one
+    within its standard error; measured m1 = -0.069 kg)."""
+    physical = np.ones(len(fit.values), bool)
+    physical[: len(arm.identifiable)] = fit.values[: len(arm.identifiable)] > 0
+    return fit.identified & physical
+
+
+def implausible(arm: IdentifiableArm, fit: Fit) -> list[str]:
+    """Why the fit cannot be the arm: a mass at or below zero or a friction coefficient below
+    zero, the marks of a force the model lacks taken up by its parameters. Measured: on
+    task-dwell-10ms (plant 0.7 / 0.7 / 1.4 x the model's masses) the fit of pass 0 was exact, and
+    with the disturbance on from pass 5 the re-fit drifted over 20 passes (m1 from 2.1 to 4.1 kg,
+    q1's Coulomb force to -2.1 N·m, q2's viscous friction 10 against 4); the law re-linearised
+    on it tripped q2's velocity limit in every other pass from pass 24."""
+    m = len(arm.identifiable)
+    pairs = enumerate(zip(fit.names, fit.values))
+    return [f"{name} {value:.4g} {'<= 0' if k < m else '< 0'}" for k, (name, value) in pairs
+            if np.isfinite(value) and (value <= 0 if k < m else value < 0)]
+
+
 def fitted(arm: IdentifiableArm, friction: ViscousCoulombFriction | None, fit: Fit
            ) -> tuple[IdentifiableArm, ViscousCoulombFriction]:
-    """The arm and friction with the fitted values, the model's where a parameter was not identified."""
-    values = np.where(fit.identified, fit.values, nominal_values(arm, friction))
+    """The arm and friction with the fitted values, the model's where a parameter is not usable."""
+    values = np.where(usable(arm, fit), fit.values, nominal_values(arm, friction))
     n, m = arm.n, len(arm.identifiable)
     masses = {name: float(x) for name, x in zip(arm.identifiable, values[:m])}
     viscous = tuple(max(0.0, float(x)) for x in values[m : m + n])
