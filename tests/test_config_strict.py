@@ -138,6 +138,6 @@ def test_every_list_of_numbers_is_a_toml_array(field) -> None:
 def test_the_line_says_what_the_file_said() -> None:
     with pytest.raises(ConfigError) as refused:
         parse_config('[learning]\nalpha = "0.8"\n[run]\niterations = 2.0\n[learning.guard]\nenabled = 1\n', "f.toml")
-    assert refused.value.lines == ["f.toml: run.iterations: expected an integer, got 2.0",
-                                   "f.toml: learning.alpha: expected a number, got the string '0.8'",
-                                   "f.toml: learning.guard.enabled: expected true or false, got 1"]
+    assert sorted(refused.value.lines) == ["f.toml: learning.alpha: expected a number, got the string '0.8'",
+                                           "f.toml: learning.guard.enabled: expected true or false, got 1",
+                                           "f.toml: run.iterations: expected an integer, got 2.0"]

@@ -96,11 +96,11 @@ def test_each_problem_is_one_line(change, line) -> None:
 
 
 def test_the_plots_mark_the_first_pass_any_term_acts_in() -> None:
-    assert plot_spec(parse_config("[plant]\n" + TERMS), "torque", emulated=True).onset == 5
+    assert plot_spec(parse_config("[plant]\n" + TERMS), emulated=True).onset == 5
     only_terms = TERMS.replace("amplitude = [5.0, 5.0, 5.0]", "amplitude = 0.0")
-    assert plot_spec(parse_config("[plant]\n" + only_terms), "torque", emulated=True).onset == 8
-    assert plot_spec(parse_config(""), "torque", emulated=True).onset == 5  # the default plant's
-    assert plot_spec(parse_config(""), "torque", emulated=False).onset is None  # real drives: none acts
+    assert plot_spec(parse_config("[plant]\n" + only_terms), emulated=True).onset == 8
+    assert plot_spec(parse_config(""), emulated=True).onset == 5  # the default plant's
+    assert plot_spec(parse_config(""), emulated=False).onset is None  # real drives: none acts
 
 
 def test_at_most_eight_acting_terms() -> None:

@@ -26,6 +26,7 @@ from railc_hil.model.identification import (
 from railc_hil.model.planar_arm import PlanarTwoLinkArm
 from sim_backend.plant import Plant
 from tests.conftest import CONFIGS
+from tests.descriptors import descriptor
 from tests.test_cli import railc
 
 TS = 1e-3
@@ -266,7 +267,7 @@ def test_identify_refuses_a_velocity_mode_run(tmp_path) -> None:
     zeros = np.zeros((n, 3))
     signals = PassSignals(zeros, zeros, zeros, zeros, zeros, zeros, zeros, zeros, (0, 0, 0))
     with Store(tmp_path / "s.sqlite") as store:
-        run = store.create_run("noilc", "dmc2610", 3, 1e-3, n, effective_toml(config))
+        run = store.create_run(descriptor("noilc", "dmc2610", 3, 1e-3, n, "velocity"), effective_toml(config))
         profile = StoredProfile(run, 0, (30.0,) * 3, (0.3,) * 3, 1e-3, zeros)
         store.commit_iteration(run, summarize(signals, 0, "noilc", (30.0,) * 3, (0.3,) * 3), profile,
                                signals.stored())

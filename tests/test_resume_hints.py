@@ -12,9 +12,10 @@ import sys
 from pathlib import Path
 
 from railc_hil.data.store import Store
+from tests.descriptors import descriptor
 
 CLI = str(Path(sys.executable).with_name("railc-hil"))  # the entry point, as a person types its path
-FAULT = '[backend.options]\nfaults = [{kind = "drive-fault", iteration = 1, sample = 120, axis = 1}]\n'
+FAULT = '[emulator]\nfaults = [{kind = "drive-fault", iteration = 1, sample = 120, axis = 1}]\n'
 SHORT = '[timing]\nduration = 0.3\n[learning]\nlaw = "railc"\ninitial = "zero"\n[output]\nplots = false\n'
 
 
@@ -50,7 +51,7 @@ def test_the_resume_hint_works_as_typed_from_another_folder(tmp_path) -> None:
     again = typed(command, elsewhere)
     assert again.returncode == 0, again.stderr
     assert "warning: run 1 was started with another config than" in again.stderr
-    assert "backend.options.faults" in again.stderr
+    assert "emulator.faults" in again.stderr
     with Store(robot / "robot.sqlite", read_only=True) as store:
         runs = store.runs()
         assert [(r.id, r.law, r.resumed_from) for r in runs] == [(1, "asl-pd", None), (2, "asl-pd", 1)]
@@ -71,7 +72,7 @@ def test_without_a_config_a_resume_runs_under_the_runs_own_config(tmp_path, stat
     done = cli("run", "--resume", "1", "--config", str(other), "--iterations", "3", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     (warning,) = [x for x in done.stderr.splitlines() if x.startswith("warning:")]
-    assert f"than {other}: backend.options.faults (" in warning and "gains.kp ([30.0, 30.0, 30.0] -> " \
+    assert f"than {other}: emulator.faults (" in warning and "gains.kp ([30.0, 30.0, 30.0] -> " \
         "[20.0, 20.0, 20.0])" in warning
     with Store(state_directory / "railc-hil.sqlite", read_only=True) as store:
         assert [(r.resumed_from, r.n_samples) for r in store.runs()] == [(None, 300), (1, 300), (1, 300)]
@@ -109,7 +110,7 @@ def test_the_store_hints_work_as_typed(tmp_path) -> None:
     vacuum = hint(pruned.stdout)
     assert vacuum == f"{CLI} store vacuum --config {cfg}"
     with Store(tmp_path / "s.sqlite") as store:  # a run marked running by this (live) process
-        store.create_run("railc", "sim", 3, 1e-3, 300, "")
+        store.create_run(descriptor(), "")
     refused = typed(vacuum, tmp_path.parent)
     assert refused.returncode == 2 and "is marked running" in refused.stderr
     forced = hint(refused.stderr)

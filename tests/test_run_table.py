@@ -7,7 +7,7 @@ import re
 
 from tests.test_cli import railc
 
-FAULT = '[backend.options]\nfaults = [{kind = "drive-fault", iteration = 2, sample = 120, axis = 1}]\n'
+FAULT = '[emulator]\nfaults = [{kind = "drive-fault", iteration = 2, sample = 120, axis = 1}]\n'
 
 
 def test_the_table_fits_80_columns_and_an_abort_reads_on_its_own_line(tmp_path, short_config_text) -> None:
@@ -16,9 +16,10 @@ def test_the_table_fits_80_columns_and_an_abort_reads_on_its_own_line(tmp_path, 
     done = railc("run", "--config", str(cfg), "--iterations", "3", cwd=tmp_path)
     assert done.returncode == 3, done.stderr
     lines = done.stdout.splitlines()
-    start = next(k for k, line in enumerate(lines) if line.split()[:2] == ["it", "max|e1|"])
+    start = next(k for k, line in enumerate(lines) if line.split()[:2] == ["it", "max|e_q1|"])
+    assert len(lines[start - 1]) <= 80 and lines[start - 1].startswith("errors in q1 rad")  # the units above
     table = lines[start:start + 5]  # the header, passes 0 and 1, the aborted pass 2 and its reason
-    assert table[0].split() == ["it", "max|e1|", "max|e2|", "max|e3|", "|tau1|", "|tau2|", "|tau3|", "sat"]
+    assert table[0].split() == ["it", "max|e_q1|", "max|e_q2|", "max|e_d3|", "|u_q1|", "|u_q2|", "|u_d3|", "sat"]
     assert [line.split()[0] for line in table[1:4]] == ["0", "1", "2"]
     assert all(len(line.split()) == 10 for line in table[1:4])  # the row of the aborted pass too
     assert re.fullmatch(r" {5}ABORTED: .*drive fault.*", table[4]), table[4]

@@ -20,7 +20,6 @@ from typing import Annotated, Any, ClassVar, Literal
 import tomli_w
 from pydantic import (
     BaseModel,
-    ConfigDict,
     Field,
     PositiveFloat,
     PositiveInt,
@@ -30,26 +29,14 @@ from pydantic import (
 from pydantic import Strict as PydanticStrict
 
 from railc_hil.app import limits_check, places, task_check
+from railc_hil.app.arms import DEFAULT as DEFAULT_MODEL
+from railc_hil.app.arms import SECTIONS, ModelSection
+from railc_hil.app.config_types import Finite, FrictionSection, LaxPath, NonNegative, Positive, Strict
+from railc_hil.app.laws import PER_JOINT_PATHS, LearningSection
 from railc_hil.hal.description import Joint
-from railc_hil.hal.registry import located, problems
+from railc_hil.hal.registry import PathKeys, located, path_keys, problems
 from railc_hil.model.plant_spec import Scenario
 from railc_hil.telemetry.settings import TelemetrySection
-
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-
-
-class Strict(BaseModel):
-    """A config section: unknown keys refused, and pydantic's strict mode, so a number is a TOML
-    number (``alpha = "0.8"`` is refused, naming the field; an integer is still a float), a
-    boolean is true or false. Paths and lists of joints are read from TOML's strings and
-    tables (``LaxPath``, ``Config.joints``)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-
-LaxPath = Annotated[Path, PydanticStrict(False)]  # a TOML string
 
 
 class RunSection(Strict):
@@ -61,67 +48,18 @@ class TimingSection(Strict):
     duration: PositiveFloat = 2 * math.pi  # s, t_f of one pass
 
 
-DEICING_ARM_JOINTS = (Joint("q1", "revolute"), Joint("q2", "revolute"), Joint("d3", "prismatic"))
+REFERENCE_KINDS = frozenset({"sinusoid", "step", "csv", "point-to-point"})
+TAGS = frozenset(SECTIONS) | REFERENCE_KINDS  # discriminators' tags, left out of error paths
+DEFAULT_KINDS = {"model": DEFAULT_MODEL, "reference": "sinusoid"}
 
 
-class FrictionSection(Strict):
-    """Viscous plus Coulomb joint friction, eq. (29)."""
-
-    enabled: bool = True
-    viscous: list[NonNegative] = [20.0, 4.0, 4.0]
-    coulomb: list[NonNegative] = [0.8, 2.0, 2.0]
+def model_joints(kind: str) -> list[dict[str, str]]:
+    """The [[joints]] of a config that gives none: the model's own (names and kinds)."""
+    section = SECTIONS.get(kind, SECTIONS[DEFAULT_MODEL])
+    return [{"name": name, "kind": joint_kind} for name, joint_kind in section.spec.joints]
 
 
-class ArmModelSection(Strict):
-    """What every [model] has beside its arm's own parameters: how far the real arm's masses may
-    be from the model's. The gain checks (`gain-bound`, `run`, `daemon`) hold the sampled loop
-    stable with every mass independently scaled within [lo, hi] (docs/gain-bound.md)."""
-
-    mass_uncertainty: Annotated[tuple[Positive, Positive], PydanticStrict(False)] = (0.7, 1.4)  # a TOML array
-
-    @model_validator(mode="after")
-    def _box_holds_the_model(self) -> ArmModelSection:
-        lo, hi = self.mass_uncertainty
-        if not lo <= 1.0 <= hi:
-            raise ValueError(f"mass_uncertainty: [lo, hi] must hold the model's own masses (lo <= 1 <= hi), "
-                             f"got [{lo:g}, {hi:g}]")
-        return self
-
-
-ARM_SECTION_KEYS = {"kind", "friction", "mass_uncertainty"}  # [model] keys that are not the arm's parameters
-
-
-class DeicingArmModel(ArmModelSection):
-    """The de-icing robot's R-R-P arm (railc_hil/model/deicing_arm.py); the paper's section IV values."""
-
-    kind: Literal["deicing-arm"] = "deicing-arm"
-    m1: Positive = 3.0
-    m2: Positive = 2.0
-    m3: Positive = 2.5
-    l1: Positive = 0.14
-    l2: Positive = 0.32
-    g: NonNegative = 9.8
-    friction: FrictionSection = FrictionSection()
-
-
-class PlanarArmModel(ArmModelSection):
-    """A planar two-link R-R arm in the vertical plane (railc_hil/model/planar_arm.py)."""
-
-    kind: Literal["planar-2link"]
-    m1: Positive = 1.0
-    m2: Positive = 1.0
-    l1: Positive = 0.5
-    l2: Positive = 0.4
-    g: NonNegative = 9.8
-    friction: FrictionSection = FrictionSection(viscous=[2.0, 2.0], coulomb=[0.0, 0.0])
-
-
-# [model]: the nominal arm the controller uses (the gain bound, the reset's gravity compensation,
-# model-based learning). A real robot has only this; the emulator's [plant] defaults to it.
-ModelSection = Annotated[DeicingArmModel | PlanarArmModel, Field(discriminator="kind")]
-TAGS = frozenset({"deicing-arm", "planar-2link", "sinusoid", "step", "csv", "point-to-point"})  # discriminators' tags
-DEFAULT_KINDS = {"model": "deicing-arm", "reference": "sinusoid"}
-MODEL_JOINT_KINDS = {"deicing-arm": ("revolute", "revolute", "prismatic"), "planar-2link": ("revolute", "revolute")}
+DEFAULT_JOINTS = tuple(Joint(**j) for j in model_joints(DEFAULT_MODEL))
 
 
 Iteration = Annotated[int, Field(ge=0)]
@@ -252,79 +190,6 @@ class ScheduleSection(Strict):
     kd_max: list[Positive] | None = None
 
 
-class GuardSection(Strict):
-    """The divergence guard (railc_hil/control/guard.py): on by default, so a robot left running
-    cannot learn its way to its limits."""
-
-    enabled: bool = True
-    grow_passes: PositiveInt = 3  # passes of one joint's growth beyond the threshold before rolling back
-    # a pass of growth counts when the joint's RMS error is above this factor times its RMS where
-    # the growth began (a converged law wanders by tens of percent at its floor: not divergence)
-    growth_threshold: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 1.5
-    shrink: Annotated[float, Field(gt=0, lt=1)] = 0.5  # alpha factor at each roll-back
-    recover_aborts: bool = True  # a following-error / limit / non-finite trip rolls back and goes on
-
-
-class NoilcSection(Strict):
-    """Norm-optimal ILC on the model's linearised sampled loop (railc_hil/control/noilc.py)."""
-
-    q: list[Positive] = [1.0, 1.0, 1.0]  # weight on z = e + lambda edot, per axis
-    r: list[Positive] = [1e-10, 1e-10, 1e-10]  # weight on the change of H per pass, per axis
-    # learning gain on the optimal change. Below 1 for a model that is wrong: a plant 1/0.7 times
-    # as responsive (masses at 0.7) is overcorrected at 1, and where a joint leaves rest, stuck
-    # until its torque clears the Coulomb band, that settles into a two-pass cycle (docs/learning.md)
-    gamma: Annotated[float, Field(gt=0, le=2)] = 0.8
-    z_lambda: NonNegative = 0.03  # s
-    mu: NonNegative = 0.0  # s, a further weight mu^2 Q on edot
-    velocity_cutoff: NonNegative = 0.0  # Hz, zero-phase low-pass on e before its derivative; 0: none
-    coulomb_width: NonNegative = 0.01  # rad/s (m/s), smoothed sign of the Coulomb correction; 0: off
-    # rad/s (m/s): a joint the reference holds still that moved slower than this over a sample of
-    # the pass counts as held by its friction there (the linearisation gives it no gain); faster,
-    # something pushed it (a disturbance) and the update must push back. Above the encoders'
-    # noise over one sample (noise std / Ts times a few), else a held joint looks pushed.
-    rest_velocity: list[Positive] = [1e-4, 1e-4, 1e-4]
-
-
-class ServoSection(Strict):
-    """The position-mode drives behind a velocity command, as the model-based parts assume them
-    (command_mode = "velocity"): PD tuned to ``bandwidth`` (rad/s) and ``damping`` on each
-    joint's own inertia at q = 0, run every ``period`` s (docs/dmc2610.md)."""
-
-    bandwidth: Positive = 100.0
-    damping: NonNegative = 0.7
-    period: Positive = 1e-3
-
-
-class LearningSection(Strict):
-    """The defaults are what lasts on a robot left running (docs/learning.md, "Lasting by default"):
-    norm-optimal ILC from the model's inverse dynamics with the divergence guard on. The paper's
-    RAILC (configs/sim.toml says so explicitly) drifts after about 20 passes."""
-
-    law: Literal[
-        "pd", "asl-pd", "railc", "arimoto-p", "arimoto-pd", "railc-lead", "railc-q", "railc-adaptive", "noilc"
-    ] = "noilc"
-    # H^0: zero (the paper), or the controller's model's inverse dynamics along the reference
-    initial: Literal["zero", "inverse-dynamics"] = "inverse-dynamics"
-    # the loop the model-based parts (noilc, initial = "inverse-dynamics") model; the backend's must match
-    command_mode: Literal["torque", "velocity"] = "torque"
-    # the model those parts use: [model] as written, or re-fitted to the passes between passes (its
-    # masses and friction, railc_hil/app/refit.py, docs/identification.md; torque mode only)
-    model: Literal["nominal", "identified"] = "nominal"
-    alpha: Positive = 0.8
-    gamma_p: list[NonNegative] = [0.0, 0.0, 0.0]  # Arimoto learning gains
-    gamma_d: list[NonNegative] = [0.0, 0.0, 0.0]
-    # railc-lead / railc-q / railc-adaptive (railc_hil/control/enhanced.py, docs/learning.md)
-    lead: Annotated[int, Field(ge=0)] = 5  # samples the update is advanced by
-    q_cutoff: NonNegative = 60.0  # Hz, -3 dB of the zero-phase Q-filter (railc-q, railc-adaptive)
-    alpha_min: Positive = 0.2
-    alpha_max: Positive = 1.5
-    alpha_grow: Annotated[float, Field(ge=1)] = 1.1
-    alpha_shrink: Annotated[float, Field(gt=0, le=1)] = 0.5
-    noilc: NoilcSection = NoilcSection()
-    servo: ServoSection = ServoSection()
-    guard: GuardSection = GuardSection()
-
-
 class LimitsSection(Strict):
     command: list[Positive] = [100.0, 100.0, 100.0]  # |u_j| max, N·m / N (or rad/s, m/s)
 
@@ -392,6 +257,7 @@ class OutputSection(Strict):
 
 
 PER_AXIS = {
+    *PER_JOINT_PATHS,  # the laws' own per-joint settings (railc_hil/app/laws.py)
     ("model", "friction", "viscous"),
     ("model", "friction", "coulomb"),
     ("plant", "friction", "viscous"),
@@ -410,11 +276,6 @@ PER_AXIS = {
     ("gains", "kd"),
     ("schedule", "kp_max"),
     ("schedule", "kd_max"),
-    ("learning", "gamma_p"),
-    ("learning", "gamma_d"),
-    ("learning", "noilc", "q"),
-    ("learning", "noilc", "r"),
-    ("learning", "noilc", "rest_velocity"),
     ("limits", "command"),
     ("safety", "position_min"),
     ("safety", "position_max"),
@@ -435,8 +296,9 @@ PER_AXIS_ITEMS: dict[tuple[str, ...], tuple[type[BaseModel], ...]] = {
 
 
 class Config(Strict):
-    joints: Annotated[tuple[Joint, ...], PydanticStrict(False)] = DEICING_ARM_JOINTS  # TOML's array of tables
-    model: ModelSection = DeicingArmModel()
+    # TOML's array of tables; none: the model's joints
+    joints: Annotated[tuple[Joint, ...], PydanticStrict(False)] = DEFAULT_JOINTS
+    model: ModelSection = SECTIONS[DEFAULT_MODEL]()
     run: RunSection = RunSection()
     timing: TimingSection = TimingSection()
     plant: PlantSection = PlantSection()
@@ -450,6 +312,9 @@ class Config(Strict):
     reset: ResetSection = ResetSection()
     service: ServiceSection = ServiceSection()
     backend: BackendSection = BackendSection()
+    # the settings of the plant emulator of backend.name (its control socket, mode, faults to
+    # inject), validated by the emulator; no driver sees them. A config for real drives has none.
+    emulator: dict[str, Any] = {}
     store: StoreSection = Field(default_factory=StoreSection)  # made when read: its default is the state directory's
     output: OutputSection = Field(default_factory=OutputSection)
     telemetry: TelemetrySection = TelemetrySection()
@@ -469,8 +334,11 @@ class Config(Strict):
         for section, kind in DEFAULT_KINDS.items():  # a table that names no kind is of the default's
             if isinstance(data.get(section), dict) and "kind" not in data[section]:
                 data = {**data, section: {**data[section], "kind": kind}}
-        joints = data.get("joints", DEICING_ARM_JOINTS)
-        n = len(joints) if isinstance(joints, list | tuple) else len(DEICING_ARM_JOINTS)
+        if "joints" not in data:
+            model = data.get("model")
+            data = {**data, "joints": model_joints(model.get("kind") if isinstance(model, dict) else DEFAULT_MODEL)}
+        joints = data["joints"]
+        n = len(joints) if isinstance(joints, list | tuple) else len(DEFAULT_JOINTS)
         return _fill_per_joint(data, n)
 
     @model_validator(mode="before")
@@ -496,7 +364,7 @@ class Config(Strict):
         names = [j.name for j in self.joints]
         if len(set(names)) != n:
             wrong.append(f"joints: names must be distinct, got {names}")
-        kinds = MODEL_JOINT_KINDS[self.model.kind]
+        kinds = self.model.spec.joint_kinds
         if tuple(j.kind for j in self.joints) != kinds:
             wrong.append(f"joints: model {self.model.kind!r} has joints of kinds {list(kinds)}, "
                          f"the description {[j.kind for j in self.joints]}")
@@ -610,11 +478,17 @@ def _parse_toml(text: str, source: str) -> dict:
 
 def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]) -> dict:
     """``data`` with its relative paths anchored at ``folder``, merged over the file it ``extends``
-    (tables merge key by key, see _merge; values and arrays, [[joints]] too, replace)."""
+    (tables merge key by key, see _merge; values and arrays, [[joints]] too, replace). The base
+    is read first: which of the backend's options name files is the backend's to say, and this
+    file may leave the backend's name to its base."""
     base_name = data.pop("extends", None)
-    _anchor_paths(data, folder)
-    if base_name is None:
-        return data
+    base = {} if base_name is None else _base(base_name, source, folder, seen)
+    _anchor_paths(data, folder, _backend_name(data, base))
+    return _merge(base, data)
+
+
+def _base(base_name: object, source: str, folder: Path | None, seen: tuple[Path, ...]) -> dict:
+    """The config ``extends`` names, itself layered (its paths anchored at its own folder)."""
     if not isinstance(base_name, str) or not base_name:
         raise ConfigError([f"{source}: extends: expected the file name of a base config"])
     if folder is None and not Path(base_name).is_absolute():
@@ -624,9 +498,17 @@ def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]
         raise ConfigError([f"{source}: extends: {base_path} extends itself (through {len(seen)} file(s))"])
     if not base_path.is_file():
         raise ConfigError([f"{source}: extends: no config at {base_path}"])
-    base = _layers(_parse_toml(read_config_text(base_path), str(base_path)), str(base_path), base_path.parent,
+    return _layers(_parse_toml(read_config_text(base_path), str(base_path)), str(base_path), base_path.parent,
                    (*seen, base_path.resolve()))
-    return _merge(base, data)
+
+
+def _backend_name(data: dict, base: dict) -> str:
+    """The backend a file's options are for: its own [backend] name, else its base's, else the default's."""
+    for layer in (data, base):
+        backend = layer.get("backend")
+        if isinstance(backend, dict) and isinstance(backend.get("name"), str):
+            return backend["name"]
+    return BackendSection().name
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -641,7 +523,7 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _anchor_paths(data: dict, folder: Path | None) -> None:
+def _anchor_paths(data: dict, folder: Path | None, backend_name: str) -> None:
     """Relative paths set in this file are made absolute against its folder (None: left relative),
     ``{state}/`` ones against the state directory, before merging."""
     base = None if folder is None else Path(os.path.normpath(folder.resolve()))
@@ -651,9 +533,12 @@ def _anchor_paths(data: dict, folder: Path | None) -> None:
         table = data.get(section)
         if isinstance(table, dict) and isinstance(table.get(key), str):
             table[key] = str(_anchor(Path(table[key]), base))
+    options, settings = path_keys(backend_name)
     backend = data.get("backend")
     if isinstance(backend, dict) and isinstance(backend.get("options"), dict):
-        backend["options"] = _anchor_options(backend["options"], base)
+        backend["options"] = _anchor_options(backend["options"], base, options)
+    if isinstance(data.get("emulator"), dict):
+        data["emulator"] = _anchor_options(data["emulator"], base, settings)
 
 
 def _fill_per_joint(data: dict, n: int) -> dict:
@@ -666,7 +551,7 @@ def _fill_per_joint(data: dict, n: int) -> dict:
         for depth, part in enumerate(path[:-1]):
             if not isinstance(parent, dict):
                 break
-            if part not in parent and n != len(DEICING_ARM_JOINTS) and _section_default(path[: depth + 1], out):
+            if part not in parent and n != len(DEFAULT_JOINTS) and _section_default(path[: depth + 1], out):
                 parent[part] = {}  # a section left out, to be filled with defaults for n joints
             parent = parent.get(part)
         if not isinstance(parent, dict):
@@ -675,7 +560,7 @@ def _fill_per_joint(data: dict, n: int) -> dict:
         value = parent.get(key)
         if isinstance(value, int | float) and not isinstance(value, bool):
             parent[key] = [float(value)] * n
-        elif key not in parent and n != len(DEICING_ARM_JOINTS) and (default := _uniform_default(path, out)) \
+        elif key not in parent and n != len(DEFAULT_JOINTS) and (default := _uniform_default(path, out)) \
                 is not None:
             parent[key] = [default] * n
     _fill_items(out, n)
@@ -764,26 +649,20 @@ def _uniform_default(path: tuple[str, ...], data: Any) -> float | None:
     if isinstance(default, list | tuple) and default and len(set(default)) == 1:
         return float(default[0])
     return None
-# backend.options keys that name files, at any depth of the options' tables and in lists. The
-# options belong to the backend, so they are recognised by name, here in one place:
-#   FILE_OPTIONS are always paths (a relative one is anchored like any path of the config);
-#   NAMED_OPTIONS are paths only with a folder part: a bare name is the system's to look up
-#   (``library = "DMC2610.dll"`` for the dynamic loader, ``ports = ["COM3"]``).
-FILE_OPTIONS = frozenset({"eds", "map", "capture", "control"})
-NAMED_OPTIONS = frozenset({"library", "ports"})
-
-
 def anchor_paths(config: Config, base_dir: Path | None) -> Config:
     """The config with every relative path taken from ``base_dir``, the config file's folder:
     each ``Path`` field of every section (store.path, output.plots_dir, telemetry.zenoh_config,
-    a CSV reference, defaults included) and the path options of [backend.options]. So one
+    a CSV reference, defaults included) and the keys of [backend.options] and [emulator] that
+    the backend and its emulator declare as files (railc_hil.hal.registry.PathKeys). So one
     config file means one store and one set of files, whatever folder a command is typed in.
     ``base_dir`` None (text without a file) leaves relative paths relative; ``{state}/`` paths
     are taken from the state directory either way."""
     base = None if base_dir is None else Path(os.path.normpath(Path(base_dir).resolve()))
     anchored = _anchor_model(config, base)
-    options = _anchor_options(config.backend.options, base)
-    return anchored.model_copy(update={"backend": anchored.backend.model_copy(update={"options": options})})
+    options, settings = path_keys(config.backend.name)
+    backend = anchored.backend.model_copy(update={"options": _anchor_options(config.backend.options, base, options)})
+    return anchored.model_copy(update={"backend": backend,
+                                       "emulator": _anchor_options(config.emulator, base, settings)})
 
 
 def _anchor(path: Path, base: Path | None) -> Path:
@@ -805,11 +684,12 @@ def _anchor_model(model: BaseModel, base: Path | None) -> Any:
     return model.model_copy(update=update)
 
 
-def _anchor_options(value: Any, base: Path | None, key: str = "") -> Any:
+def _anchor_options(value: Any, base: Path | None, keys: PathKeys, key: str = "") -> Any:
+    """``value`` (a table, at any depth, and lists) with the paths ``keys`` declares anchored."""
     if isinstance(value, dict):
-        return {k: _anchor_options(v, base, k) for k, v in value.items()}
+        return {k: _anchor_options(v, base, keys, k) for k, v in value.items()}
     if isinstance(value, list):
-        return [_anchor_options(v, base, key) for v in value]
-    if isinstance(value, str) and value and (key in FILE_OPTIONS or (key in NAMED_OPTIONS and "/" in value)):
+        return [_anchor_options(v, base, keys, key) for v in value]
+    if isinstance(value, str) and value and (key in keys.files or (key in keys.named and "/" in value)):
         return str(_anchor(Path(value), base))
     return value

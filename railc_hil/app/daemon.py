@@ -18,10 +18,10 @@ from railc_hil.app.run_sequence import RunObserver, RunPlan, execute_run
 from railc_hil.app.sd_notify import Notifier
 from railc_hil.app.start_checks import drift_warning
 from railc_hil.control.laws import LearningLaw
-from railc_hil.control.trajectory import Reference
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
+from railc_hil.data.store import RunInfo
 from railc_hil.runtime.session import EXIT_ABORTED, Session
 from railc_hil.telemetry.alerts import AlertWatch
 
@@ -43,12 +43,13 @@ class SystemdReporter(RunObserver):
         self.watch: AlertWatch | None = None
         self._kicked: float | None = None  # time.monotonic() of the last keep-alive once READY
 
-    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None:
-        self.run_id = run_id
+    def started(self, run: RunInfo, law: LearningLaw, resumed: bool) -> None:
+        self.run_id, d = run.id, run.descriptor
         log.info("store %s: full-rate signals of each run's newest %d passes are kept (store.signal_retention)",
                  self.config.store.path, self.config.store.signal_retention)
-        log.info("run %d: law %s on backend %s, Ts %g s, %s passes", run_id, law.name, self.config.backend.name,
-                 reference.sample_time, self.config.service.passes or "unlimited")
+        log.info("run %d: law %s on backend %s (%s mode), joints %s, Ts %g s, %s passes", run.id, d.law.name,
+                 d.backend, d.command_mode, ", ".join(d.joint_names), d.sample_time,
+                 self.config.service.passes or "unlimited")
 
     def alerting(self, watch: AlertWatch) -> None:
         self.watch = watch

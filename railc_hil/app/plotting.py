@@ -1,5 +1,6 @@
-"""The config's side of a run's plots (railc_hil.report.run_plots): joint kinds, the disturbance
-onset and the command mode, for `run`, `compare` and `plot`."""
+"""The config's side of a run's plots (railc_hil.report.run_plots), for `run`, `compare` and
+`plot`: the disturbance onset (the joints, their units and the command mode are the run
+descriptor's, in the store)."""
 
 from __future__ import annotations
 
@@ -15,15 +16,15 @@ from railc_hil.report.run_plots import PlotSpec
 log = logging.getLogger(__name__)
 
 
-def plot_spec(config: Config, command_mode: str | None, emulated: bool) -> PlotSpec:
-    """The joints' kinds (the units), the command mode and the first pass the plant's disturbance
-    acted in (its earliest term's), as the plant did it: the config's plant (a file without [plant]
-    has the default one, whose disturbance is on), and only where an emulator was told each pass's
-    index (``emulated``: the in-process sim, or one behind the wire with its control channel). An
-    emulator without that channel never switches its disturbance on; real drives have none."""
+def plot_spec(config: Config, emulated: bool) -> PlotSpec:
+    """The first pass the plant's disturbance acted in (its earliest term's), as the plant did it:
+    the config's plant (a file without [plant] has the default one, whose disturbance is on), and
+    only where an emulator was told each pass's index (``emulated``: the in-process sim, or one
+    behind the wire with its control channel). An emulator without that channel never switches
+    its disturbance on; real drives have none."""
     d = make_disturbance(config.plant.disturbance) if emulated else None
     onset = min(term.start_iteration for term in d.terms) if d is not None else None
-    return PlotSpec(tuple(j.kind for j in config.joints), command_mode, onset)
+    return PlotSpec(onset)
 
 
 def ensure_plots_dir(folder: Path) -> None:
@@ -41,17 +42,17 @@ def ensure_plots_dir(folder: Path) -> None:
         raise ConfigError([f"output.plots_dir = {folder}: {why}"])
 
 
-def backend_facts(config: Config) -> tuple[str | None, bool]:
-    """(command mode, whether an emulator knew the passes) of the configured backend, which a stored
-    run does not record: the backend object is created and dropped, never opened (no bus, no port,
-    no motion), and so is the client of an emulator's control channel. (None, False) if the backend
-    cannot be created."""
+def backend_emulated(config: Config) -> bool:
+    """Whether an emulator knew the passes behind the configured backend, which a stored run does
+    not record: the backend object is created and dropped, never opened (no bus, no port, no
+    motion), and so is the client of an emulator's control channel. False if the backend cannot
+    be created."""
     try:
         axes = create_backend(config)
-    except Exception as exc:  # a backend's own failure to be created: only H's units and a marker are at stake
-        log.warning("plot: the backend cannot be created (%s); H is plotted without knowing its units", exc)
-        return None, False
-    return axes.command_mode.value, axes.emulator is not None or emulator_control(config) is not None
+    except Exception as exc:  # a backend's own failure to be created: only the onset's marker is at stake
+        log.warning("plot: the backend cannot be created (%s); the disturbance's onset is not marked", exc)
+        return False
+    return axes.emulator is not None or emulator_control(config) is not None
 
 
 def stored_config(store: Store, run_id: int, config_file: Path, fallback: Config) -> Config:

@@ -17,6 +17,7 @@ from railc_hil.app.assemble import create_backend, emulator_control, make_law, m
 from railc_hil.app.config import Config
 from railc_hil.app.gain_check import UnstableGains, unstable
 from railc_hil.app.refit import learning_hook, model_refit
+from railc_hil.app.run_descriptor import describe_run
 from railc_hil.app.start_checks import check_reference, starting_state
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
@@ -24,10 +25,9 @@ from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.profile_file import read_profile
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState, RunStatus
-from railc_hil.data.store import Store
+from railc_hil.data.store import RunInfo, Store
 from railc_hil.hal.axes import AxisGroup, CommandMode
 from railc_hil.hal.emulator import EmulatorControl
-from railc_hil.report.units import command_unit, position_unit
 from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
 from railc_hil.runtime.session import OnLearned, Session
@@ -59,7 +59,8 @@ class RunResult:
 class RunObserver:
     """What a command adds to the sequence; every method is optional."""
 
-    def started(self, run_id: int, law: LearningLaw, reference: Reference, resumed: bool) -> None: ...
+    def started(self, run: RunInfo, law: LearningLaw, resumed: bool) -> None:
+        """The run is recorded (``run.descriptor`` says what it is); its session is about to start."""
 
     def on_pass(self, summary: IterationSummary, signals: PassSignals | None) -> None: ...
 
@@ -103,11 +104,12 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
             law.load_state(starting_state(model, reference, start, source, plan.passes, plan.allow_unstable))
             if refit is not None:
                 refit.restart = False  # the law continues a profile: nothing to start again from
-        run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
-                                  reference.n_samples, config_text, resumed_from=plan.resume)
+        # the descriptor of the model the law starts from (a fitted one when [learning] model = identified)
+        run_id = store.create_run(describe_run(model, reference, law, axes.command_mode), config_text,
+                                  resumed_from=plan.resume)
         try:
-            session = _start(config, reference, law, store, run_id, telemetry, observer, axes, emulator,
-                             start is not None, learning_hook(refit, law, store))
+            session = _start(config, reference, law, store, store.run_info(run_id), telemetry, observer, axes,
+                             emulator, start is not None, learning_hook(refit, law, store))
         except KeyboardInterrupt:
             store.set_run_status(run_id, RunStatus.INTERRUPTED, "stopped by SIGINT during start-up, no drive enabled")
             raise
@@ -131,17 +133,18 @@ def refuse_unstable(config: Config, reference: Reference, allow: bool) -> None:
         log.warning("%s; running them anyway (--allow-unstable)", line)
 
 
-def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,
+def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run: RunInfo,
            telemetry: Telemetry | TelemetryOff, observer: RunObserver, axes: AxisGroup,
            emulator: EmulatorControl | None, resumed: bool, on_learned: OnLearned | None) -> Session:
     """The session of a recorded run, wired to the observer, telemetry, the alert watch and the
     bus capture, stopping on signals."""
-    published = telemetry.session_hooks(run_id, law, reference.sample_time, store.uuid)
+    run_id = run.id
+    published = telemetry.session_hooks(run, law, store.uuid)
     watch = AlertWatch(run_id, alert_joints(config, axes.command_mode), [log_alert, telemetry.alert])
     capture = axes.capture
     if capture is not None:
         capture.name_after(run_id)
-    observer.started(run_id, law, reference, resumed)
+    observer.started(run, law, resumed)
     observer.alerting(watch)
 
     def on_pass(summary: IterationSummary, signals: PassSignals | None) -> None:
@@ -161,13 +164,14 @@ def _start(config: Config, reference: Reference, law: LearningLaw, store: Store,
 
     on_sample = combine(published.on_sample, observer.sample_hook(reference.sample_time))
     session = make_session(config, reference, law, store, run_id, on_pass, observer.keepalive,
-                           on_sample, on_status, axes=axes, emulator=emulator, on_learned=on_learned)
+                           on_sample, on_status, axes=axes, emulator=emulator, on_learned=on_learned,
+                           on_profile=published.on_profile)
     session.stop_on_signals()
     return session
 
 
 def alert_joints(config: Config, command_mode: CommandMode) -> list[Joint]:
     """The joints as alerts name them: name, error unit, and command limit in its unit."""
-    mode = "velocity" if command_mode is CommandMode.VELOCITY else "torque"
-    return [Joint(j.name, position_unit(j.kind), command_unit(j.kind, mode), limit)
+    velocity = command_mode is CommandMode.VELOCITY
+    return [Joint(j.name, j.position_unit, j.velocity_unit if velocity else j.effort_unit, limit)
             for j, limit in zip(config.joints, config.limits.command, strict=True)]

@@ -48,18 +48,24 @@ def cmd_fetch_profile(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def zenoh_config_option(p: argparse.ArgumentParser, rest: str = "--connect replaces its endpoints") -> None:
+    """``--zenoh-config FILE``, as every command that opens a Zenoh session takes it."""
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help=f"Zenoh JSON5 config of this side (TLS, user/password); {rest}")
+
+
+def zenoh_options(p: argparse.ArgumentParser, peer: str) -> None:
+    """``--connect ENDPOINT`` (the robot's or the router's) and ``--zenoh-config FILE``."""
+    p.add_argument("--connect", metavar="ENDPOINT",
+                   help=f"Zenoh endpoint of the {peer} (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
+    zenoh_config_option(p)
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """The ``monitor`` and ``fetch-profile`` subcommands of ``railc-hil``."""
-
-    def zenoh_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--connect", metavar="ENDPOINT",
-                       help="Zenoh endpoint of the robot (default tcp/127.0.0.1:7447, or the --zenoh-config file's)")
-        p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                       help="Zenoh JSON5 config of this side (TLS, user/password); --connect replaces its endpoints")
-
     about = "live view of arms' telemetry over Zenoh: each arm's stored history first, then its passes as they end"
     mon = sub.add_parser("monitor", help=about, description=about)
-    zenoh_options(mon)
+    zenoh_options(mon, "robot")
     mon.add_argument("--robot", default="*", help="robot name or * (default: all)")
     mon.add_argument("--arm", default="*", help="arm name or * (default: all)")
     mon.add_argument("--duration", type=_seconds, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
@@ -69,7 +75,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
     about = "save a learned profile from a robot's history to a file, for `run --profile FILE`"
     fetch = sub.add_parser("fetch-profile", help=about, description=about)
-    zenoh_options(fetch)
+    zenoh_options(fetch, "robot")
     fetch.add_argument("--robot", type=_chunk, default=DEFAULT_ROBOT,
                        help="the robot's name, its telemetry.robot (default: %(default)s)")
     fetch.add_argument("--arm", type=_chunk, default=DEFAULT_ARM, help="the arm's name, its telemetry.arm "
