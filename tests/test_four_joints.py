@@ -35,11 +35,10 @@ def scara(tmp_path_factory):
 def test_run_tables_every_joint_by_name_in_its_unit(scara) -> None:
     _, _, done = scara
     out = done.stdout + done.stderr
-    assert "errors in shoulder rad, elbow rad, quill m, wrist rad; |u| (peak command) in N·m, N·m, N, N·m" in out
+    assert "errors in shoulder rad, elbow rad, quill m, wrist rad; peak |u| in N·m, N·m, N, N·m" in out
     header = next(line for line in out.splitlines() if line.split()[:1] == ["it"]).split()
     assert header[1:5] == [f"max|e_{j}|" for j in JOINTS]
-    assert header[5:13] == [t for j in JOINTS for t in ("rms", f"e_{j}")]
-    assert header[13:17] == [f"|u_{j}|" for j in JOINTS]
+    assert header[5:9] == [f"|u_{j}|" for j in JOINTS]  # the rms errors are in --json (80 columns for three joints)
 
 
 def test_compare_prints_its_own_joints_and_no_paper_rows(scara) -> None:

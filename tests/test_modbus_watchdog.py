@@ -6,6 +6,7 @@ the emulator process on real pseudo-terminals; short passes (0.5 s, 45 samples).
 
 from __future__ import annotations
 
+import gc
 import re
 import signal
 import subprocess
@@ -58,12 +59,66 @@ def test_a_healthy_run_never_trips_it_between_passes_either(tmp_path, command_ti
         assert d["command_timeout_ms"] == expected and d["fault_code"] == 0 and d["tripped_after"] is None, d
 
 
+
+def heap_slower_to_collect_than(seconds: float) -> list:
+    """Objects the collector must scan, added until one full collection takes ``seconds`` (at most
+    6 million lists, 0.4 GB): what a loaded host does to a smaller heap (a 30 ms collection of
+    this process took 290 ms while four busy processes shared its two cores)."""
+    heap: list = []
+    while len(heap) < 6_000_000:
+        heap.extend([] for _ in range(500_000))
+        started = time.perf_counter()
+        gc.collect()
+        if time.perf_counter() - started > seconds:
+            return heap
+    pytest.skip(f"a collection of 6 million objects takes under {seconds} s here")
+
+
+def test_a_slow_collection_of_the_heap_never_trips_it(tmp_path) -> None:
+    """The session collects the whole heap before the drives are enabled, never while only the
+    keeper (a thread, which needs the GIL the collector holds) holds their command timeout off."""
+    timeout = 0.2
+    path = experiment(tmp_path, command_timeout=timeout, **SHORT)
+    with SerialPlantProcess(path, lines=3) as plant:
+        s = session(with_ports(path, plant.paths))
+        heap = heap_slower_to_collect_than(timeout + 0.1)
+        try:
+            summaries = s.run(2)
+        finally:
+            del heap
+        report = plant.stop()
+    assert [x.status for x in summaries] == ["completed"] * 2
+    assert report["timeouts"] == 0, report
+
 def cycles(axes: ModbusAxes, n: int) -> None:
     for _ in range(n):
         axes.read()
         axes.write((1.0, 1.0, 1.0))
         axes.cycle()
 
+
+
+def test_the_keeper_repeats_the_command_a_quarter_timeout_after_the_last_one_was_sent(tmp_path) -> None:
+    """The keeper starts later than the last command (after enable()'s status read, or a session
+    busy before hold()): its first repeat is due a quarter of the timeout after that command was
+    sent, not after its own start, or the two delays add up to the timeout."""
+    timeout = 0.4
+    path = experiment(tmp_path, command_timeout=timeout, **SHORT)
+    with SerialPlantProcess(path, lines=3) as plant:
+        axes = create_backend(with_ports(path, plant.paths))
+        axes.open()
+        axes.enable()
+        try:
+            cycles(axes, 1)  # the pass's read stops enable()'s keeper; its write is the last command
+            time.sleep(0.8 * timeout)  # then 320 ms before hold(): a quarter more would be 420 ms of silence
+            axes.hold()
+            time.sleep(timeout)  # the keeper alone
+            cycles(axes, 1)
+        finally:
+            axes.disable()
+            axes.close()
+        report = plant.stop()
+    assert report["timeouts"] == 0, report
 
 def test_a_controller_that_dies_mid_pass_leaves_every_drive_off(tmp_path) -> None:
     """The driver's ports closed under it mid-pass, without disable(): each drive powers off by

@@ -6,6 +6,7 @@ one line with exit 5. The disk is a real tmpfs, filled with a real file (tests/s
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -29,7 +30,9 @@ from tests.test_export import summary
 ROOT = Path(__file__).resolve().parents[1]
 
 def with_patience(text: str, seconds: float = 1.0) -> str:
-    return text.replace("[store]\n", f"[store]\ncommit_patience = {seconds}\n", 1)
+    """The text with the store's commit patience set (the [store] table's own line: the built-in
+    default's comments name [store] too)."""
+    return re.sub(r"^\[store\]\n", f"[store]\ncommit_patience = {seconds}\n", text, count=1, flags=re.M)
 
 
 @pytest.fixture
@@ -70,8 +73,11 @@ def test_a_pass_the_full_disk_will_not_take_is_spilled_and_the_resume_commits_it
     cfg = tmp_path / "c.toml"
     cfg.write_text(with_patience(text))
     code, lines = cli("run", "--config", str(cfg), "--resume", "1", "-q", capsys=capsys)  # still full
-    assert code == ExitCode.UNWRITABLE and "spilled passes wait" in lines[-1], lines
-    assert SpillJournal(store_path).pending() == [spilled]
+    # the run's end gave its spill reserve back: the spill may fit in that, and then the next pass
+    # does not; either way exit 5 and the pass kept, beside the store or in it
+    waiting = SpillJournal(store_path).pending()
+    assert code == ExitCode.UNWRITABLE and waiting in ([spilled], []), lines
+    assert ("spilled passes wait" if waiting else "too little room for the next pass") in lines[-1], lines
 
     filler[0].unlink()
     code, lines = cli("run", "--config", str(cfg), "--resume", "1", "--iterations", "3", "-q", capsys=capsys)

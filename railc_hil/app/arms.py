@@ -13,6 +13,7 @@ import typing
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import Field, create_model, model_validator
+from pydantic import Strict as PydanticStrict
 
 from railc_hil.app.config_types import FrictionSection, NonNegative, Positive, Strict
 from railc_hil.hal.registry import installed
@@ -41,7 +42,7 @@ class ArmSection(Strict):
     spec: ClassVar[ArmSpec]
     kind: str
     friction: FrictionSection
-    mass_uncertainty: tuple[Positive, Positive] = (0.7, 1.4)
+    mass_uncertainty: Annotated[tuple[Positive, Positive], PydanticStrict(False)] = (0.7, 1.4)  # a TOML array
 
     @model_validator(mode="after")
     def _box_holds_the_model(self) -> ArmSection:

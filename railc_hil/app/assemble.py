@@ -13,7 +13,6 @@ from railc_hil.app.config import (
     ConfigError,
     CsvReference,
     DisturbanceSection,
-    PlantSection,
     PointToPointReference,
     SinusoidReference,
     SinusoidTerm,
@@ -177,7 +176,7 @@ def make_friction(config: Config) -> ViscousCoulombFriction | None:
 
 def make_plant_spec(config: Config) -> PlantSpec:
     """What an emulator simulates ([plant], each part defaulting to the model's)."""
-    plant = config.plant or PlantSection()
+    plant = config.plant
     disturbance = make_disturbance(plant.disturbance)
     friction = _friction(plant.friction) if plant.friction is not None else make_friction(config)
     arm = make_arm(config)
@@ -204,10 +203,9 @@ def make_disturbance(section: DisturbanceSection) -> Disturbance | None:
 
 
 def describe_disturbance(config: Config) -> list[str]:
-    """The emulated plant's disturbance as it acts, for `config show` (nothing for a config with no
-    [plant]: real drives): a heading, then one line per term."""
-    if config.plant is None:
-        return []
+    """The emulated plant's disturbance as it acts, for `config show` (every config has a [plant],
+    the default one if the file has none; real drives never read it): a heading, then one line per
+    term."""
     d = make_disturbance(config.plant.disturbance)
     if d is None:
         return ["[plant.disturbance] as it acts on the emulated plant: none"]

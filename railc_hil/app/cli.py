@@ -11,6 +11,8 @@ import argparse
 import errno
 import logging
 import os
+import shlex
+import shutil
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn, TextIO
@@ -22,11 +24,22 @@ if TYPE_CHECKING:
     from railc_hil.app.run_table import RunOutcome
     from railc_hil.report.run_plots import PlotSpec
 
-DEFAULT_CONFIG = Path("configs/sim.toml")
 # an output (plots, an export, a profile file) that the machine could not write: exit 5, one line
 OUTPUT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG)
 IDENTIFY_WINDOW = 0.2  # s, railc_hil.model.identification.WINDOW (the parser imports no NumPy to read it)
 EXIT_UNSTABLE, EXIT_USAGE, EXIT_PIPE = ExitCode.UNSTABLE, ExitCode.USAGE, ExitCode.PIPE
+
+
+def program() -> str:
+    """This program as a hint types it: ``railc-hil`` when the shell finds this one by that name,
+    else the path it was started by (``.venv/bin/railc-hil``), else ``python -m`` of this module."""
+    started = sys.argv[0] if sys.argv and sys.argv[0] else ""
+    if Path(started).name == "railc-hil":
+        found = shutil.which("railc-hil")
+        if found is not None and os.path.exists(started) and os.path.samefile(found, started):
+            return "railc-hil"
+        return shlex.quote(started)
+    return f"{shlex.quote(sys.executable)} -m railc_hil.app.cli"
 
 
 def execute(
@@ -39,19 +52,27 @@ def execute(
     quiet: bool = False,
     plots_in_background: bool = False,
     allow_unstable: bool = False,
+    again: list[str] | None = None,
 ) -> RunOutcome:
     """One run of passes up to ``config.run.iterations``, stored, printed as it goes; its plots
-    drawn here or, with ``plots_in_background``, by a process of its own (app/background_plots.py)."""
+    drawn here or, with ``plots_in_background``, by a process of its own (app/background_plots.py).
+    ``again``: what `run --resume RUN` needs besides the run to continue it (``continuing``)."""
     from railc_hil.app.plotting import ensure_plots_dir
     from railc_hil.app.progress import Progress
     from railc_hil.app.run_sequence import RunPlan, execute_run
     from railc_hil.app.run_table import TablePrinter
+    from railc_hil.data.store import check_path
+
+    def prepare() -> None:
+        check_path(config.store.path)  # a store that would be refused is named before its plots' folder
+        if config.output.plots:
+            ensure_plots_dir(config.output.plots_dir)
 
     warn_if_drifting(config)
     progress = Progress.on_terminal(quiet)
     printer = TablePrinter(config, as_json, human, progress, quiet)
     plan = RunPlan(config.run.iterations, resume=resume, profile=profile, allow_unstable=allow_unstable,
-                   prepare=(lambda: ensure_plots_dir(config.output.plots_dir)) if config.output.plots else None)
+                   prepare=prepare)
     try:
         result = execute_run(config, config_text, plan, printer)
     finally:
@@ -59,12 +80,13 @@ def execute(
     outcome = printer.outcome
     outcome.status = result.status
     if result.reason:
+        command = shlex.join(["--resume", str(result.run_id), *(again or [])])
         print(f"run {result.run_id} {result.status}: {result.reason}; completed passes are stored, "
-              f"`railc-hil run --resume {result.run_id}` continues", file=human)
+              f"`{program()} run {command}` continues", file=human)
     if config.output.plots and any(s.status == "completed" for s in outcome.summaries):
         from railc_hil.app.plotting import plot_spec
 
-        spec = plot_spec(config)
+        spec = plot_spec(config, outcome.emulated)
         if plots_in_background:
             from railc_hil.app import background_plots
 
@@ -92,11 +114,36 @@ def exit_code(outcome: RunOutcome) -> int:
     return ExitCode.ABORTED if outcome.status == RunStatus.ABORTED else ExitCode.OK
 
 
+def same_config(args: argparse.Namespace) -> list[str]:
+    """``--config`` as given, absolute (a hint is typed from any folder); none if none was given."""
+    return [] if args.config is None else ["--config", str(args.config.absolute())]
+
+
+def continuing(args: argparse.Namespace, law: str | None = None) -> list[str]:
+    """The arguments besides ``--resume RUN`` that continue a run as it was started, typed as
+    printed from any folder: the --config that finds its store (absolute), the --law, the
+    --iterations and --allow-unstable given. Without --config the run's own stored config is used
+    (app/resume.py)."""
+    extra = same_config(args)
+    if (law := law or args.law) is not None:
+        extra += ["--law", law]
+    extra += [] if args.iterations is None else ["--iterations", str(args.iterations)]
+    return extra + (["--allow-unstable"] if args.allow_unstable else [])
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    config, text = _load(args)
+    if args.resume is None:
+        config, text = _load(args)
+    else:
+        from railc_hil.app.config import effective_toml
+        from railc_hil.app.resume import config_to_resume
+
+        config = config_to_resume(args.resume, args.config, lambda c: _with_overrides(args, c)[0])
+        text = effective_toml(config)
     human = sys.stderr if args.json else sys.stdout
     return exit_code(execute(config, text, args.json, human, args.resume, args.profile, args.quiet,
-                             plots_in_background=not args.wait_for_plots, allow_unstable=args.allow_unstable))
+                             plots_in_background=not args.wait_for_plots, allow_unstable=args.allow_unstable,
+                             again=continuing(args)))
 
 
 def law_list(text: str) -> list[str]:
@@ -112,15 +159,17 @@ def law_list(text: str) -> list[str]:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from railc_hil.app.assemble import with_overrides
+    from railc_hil.app.config import effective_toml
     from railc_hil.data.states import RunStatus
     from railc_hil.report import table1
 
-    config, text = _load(args)
+    config, _ = _load(args)
     human = sys.stderr if args.json else sys.stdout
     results, outcomes = {}, []
     for law in args.laws:
-        outcome = execute(with_overrides(config, law=law), text, args.json, human, quiet=args.quiet,
-                          allow_unstable=args.allow_unstable)
+        with_law = with_overrides(config, law=law)
+        outcome = execute(with_law, effective_toml(with_law), args.json, human, quiet=args.quiet,
+                          allow_unstable=args.allow_unstable, again=continuing(args, law))
         if outcome.status != RunStatus.COMPLETED:
             return exit_code(outcome)
         results[law] = outcome.summaries
@@ -134,23 +183,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
         with Store(config.store.path, read_only=True) as store:
             path = plot_comparison(store, [o.run_id for o in outcomes], config.output.plots_dir,
-                                   plot_spec(config))
+                                   plot_spec(config, outcomes[-1].emulated))
         if not args.quiet:
             print(f"plot: {path}", file=human)
     return 0
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from railc_hil.app.config import load_config
-    from railc_hil.app.plotting import ensure_plots_dir, plot_spec, stored_config
+    from railc_hil.app.config import DEFAULT_CONFIG, load_config
+    from railc_hil.app.plotting import backend_emulated, ensure_plots_dir, plot_spec, stored_config
     from railc_hil.data.store import Store
 
     config = load_config(args.config)
     with Store(config.store.path, read_only=True) as store:
         store.run_info(args.run)  # "no run N" (or a store that is none) before anything is made
-        run_config = stored_config(store, args.run, args.config, config)
+        run_config = stored_config(store, args.run, args.config or DEFAULT_CONFIG, config)
     ensure_plots_dir(config.output.plots_dir)
-    spec = plot_spec(run_config)
+    spec = plot_spec(run_config, backend_emulated(run_config))
     for path in write_plots(config, args.run, spec, args.passes):
         print(path)
     return 0
@@ -191,11 +240,11 @@ def cmd_gain_bound(args: argparse.Namespace) -> int:
 def cmd_identify(args: argparse.Namespace) -> int:
     import json
 
-    from railc_hil.app.config import load_config
+    from railc_hil.app.config import DEFAULT_CONFIG, load_config
     from railc_hil.app.identify import as_json, identify_run, report
 
     config = load_config(args.config)
-    fit, run_config, passes = identify_run(config, args.config, args.run, args.passes, args.window)
+    fit, run_config, passes = identify_run(config, args.config or DEFAULT_CONFIG, args.run, args.passes, args.window)
     print(json.dumps(as_json(fit, run_config, args.run, passes)) if args.json else
           report(fit, run_config, args.run, passes, args.window))
     return 0
@@ -221,14 +270,13 @@ def cmd_runs(args: argparse.Namespace) -> int:
             info = r.to_json()
             print(json.dumps({"run_id": info.pop("id"), **info}))
         return 0
-    joints = {r.id: ",".join(r.descriptor.joint_names) for r in runs}
-    width = max([len("joints"), *map(len, joints.values())])
-    print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<14} {'backend':<8} {'Ts':>7} {'passes':>6}  "
-          f"{'status':<11} {'from':>4}  {'joints':<{width}}  reason")
+    # 80 columns, so an 80-column terminal wraps nothing; each run's joints and reason on a line below it
+    print(f"{'run':>4}  {'created (UTC)':<16}  {'law':<14} {'backend':<8} {'Ts':>7} {'passes':>6}  "
+          f"{'status':<11} {'from':>4}")
     for r in runs:
-        print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<14} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
-              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  "
-              f"{joints[r.id]:<{width}}  {r.reason or ''}")
+        print(f"{r.id:>4}  {r.created_at[:16]:<16}  {r.law:<14} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
+              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}".rstrip())
+        print(f"{'':6}joints {','.join(r.descriptor.joint_names)}" + (f"; {r.reason}" if r.reason else ""))
     return 0
 
 
@@ -304,14 +352,20 @@ def warn_if_drifting(config: Config) -> None:
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
+    from railc_hil.app.config import load_config
+
+    return _with_overrides(args, load_config(args.config))
+
+
+def _with_overrides(args: argparse.Namespace, config: Config) -> tuple[Config, str]:
+    """The config with the command line's --iterations and --law, and its effective text."""
     from railc_hil.app.assemble import with_overrides
-    from railc_hil.app.config import effective_toml, load_config
+    from railc_hil.app.config import effective_toml
     from railc_hil.app.laws import law_specs
 
     law = getattr(args, "law", None)
     if law is not None and law not in law_specs():
         args.parser.error(f"argument --law: invalid choice: {law!r} (choose from {', '.join(law_specs())})")
-    config = load_config(args.config)
     config = with_overrides(config, iterations=getattr(args, "iterations", None), law=law)
     return config, effective_toml(config)
 
@@ -325,6 +379,23 @@ def cmd_config_show(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     sys.stdout.write(effective_toml(config))
     sys.stdout.writelines(f"# {line}\n" for line in describe_disturbance(config))
+    return 0
+
+
+def cmd_config_init(args: argparse.Namespace) -> int:
+    """The built-in default, comments and all, as a file to start from; never over another file."""
+    from railc_hil.app.config import DEFAULT_CONFIG, ConfigError
+    from railc_hil.app.places import state_dir
+
+    path: Path = args.path
+    try:
+        with path.open("x", encoding="utf-8") as out:  # "x": an existing file (or link) is refused, never replaced
+            out.write(DEFAULT_CONFIG.read_text(encoding="utf-8"))
+    except OSError as exc:
+        why = "exists; not replaced" if isinstance(exc, FileExistsError) else exc.strerror
+        raise ConfigError([f"config init {path}: {why}"]) from exc
+    print(f"{path}: the built-in default config, commented; its store and plots go to {state_dir()} unless "
+          f"[store] path says otherwise; `{program()} config show --config {shlex.quote(str(path))}` prints it in full")
     return 0
 
 
@@ -353,7 +424,8 @@ class Parser(argparse.ArgumentParser):
     """argparse's errors as one line (status 2), like every other bad input."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(ExitCode.USAGE, f"{self.prog}: {message} (see {self.prog} --help)\n")
+        command = self.prog.removeprefix("railc-hil")
+        self.exit(ExitCode.USAGE, f"{self.prog}: {message} (see {program()}{command} --help)\n")
 
 
 class _Version(argparse.Action):
@@ -369,13 +441,23 @@ class _Version(argparse.Action):
         parser.exit()
 
 
+RUN_HELP = "the run's number, as `runs` lists it"
+
+
+def needs_action(parser: argparse.ArgumentParser, actions: argparse._SubParsersAction) -> None:
+    """A command of actions (``config``, ``store``) typed alone names its actions, as a usage error."""
+    parser.set_defaults(func=lambda args: parser.error(f"choose an action: {', '.join(actions.choices)}"),
+                        parser=parser)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from railc_hil.app import fleet_commands, store_commands
     from railc_hil.telemetry import commands as telemetry_commands
 
     parser = Parser(prog="railc-hil", description=__doc__.split("\n")[0])
     parser.add_argument("--version", action=_Version)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                help="one of these; `railc-hil COMMAND --help` shows its options")
 
     def command(name: str, help: str, func) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, description=help)
@@ -383,8 +465,9 @@ def build_parser() -> argparse.ArgumentParser:
         return p
 
     def with_config(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, metavar="FILE",
-                       help="TOML config; its relative paths are taken from its folder (default: %(default)s)")
+        p.add_argument("--config", type=Path, metavar="FILE",
+                       help="TOML config; its relative paths are taken from its folder (default: the built-in one, "
+                            "which `config show` prints and `config init` copies)")
         return p
 
     def passes(p: argparse.ArgumentParser) -> None:
@@ -420,17 +503,24 @@ def build_parser() -> argparse.ArgumentParser:
     with_config(command("gain-bound", "the sampled-data stability bound of the gains (exit 1 if unstable)",
                         cmd_gain_bound))
 
-    config_cmd = command("config", "inspect a config", None)
-    config_sub = config_cmd.add_subparsers(dest="config_command", required=True)
-    show = with_config(config_sub.add_parser(
-        "show", help="the effective config, every default filled in, and the plant's disturbance as it acts"))
+    config_cmd = command("config", "print the effective config, or write the default one to start from", None)
+    config_sub = config_cmd.add_subparsers(dest="action", metavar="ACTION", help="one of these")
+    needs_action(config_cmd, config_sub)
+    show_help = ("print the effective config: the file over the chain it extends, every default filled in, and "
+                 "the plant's disturbance as it acts")
+    show = with_config(config_sub.add_parser("show", help=show_help, description=show_help))
     show.set_defaults(func=cmd_config_show, parser=show)
+    init_help = ("write the built-in default config, with its comments, to PATH to start from (what runs with no "
+                 "--config)")
+    init = config_sub.add_parser("init", help=init_help, description=init_help)
+    init.add_argument("path", type=Path, metavar="PATH", help="the new config file; an existing file is never replaced")
+    init.set_defaults(func=cmd_config_init, parser=init)
 
     runs = with_config(command("runs", "list the stored runs (reads the store, never creates it)", cmd_runs))
     runs.add_argument("--json", action="store_true", help="one JSON object per run (with its run_id)")
 
     export = with_config(command("export", "export a stored run (with its config) for other tools", cmd_export))
-    export.add_argument("run", type=_positive, metavar="RUN")
+    export.add_argument("run", type=_positive, metavar="RUN", help=RUN_HELP)
     export.add_argument("--format", choices=("npz", "csv", "mcap", "hdf5"), default="npz",
                         help="npz (NumPy), csv (a folder), mcap (Foxglove, PlotJuggler), hdf5 (MATLAB) "
                              "(default: %(default)s)")
@@ -440,7 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = with_config(command("plot", "redraw a stored run's plots from the store (into output.plots_dir)",
                                cmd_plot))
-    plot.add_argument("run", type=_positive, metavar="RUN")
+    plot.add_argument("run", type=_positive, metavar="RUN", help=RUN_HELP)
     plot.add_argument("--passes", type=int, nargs="+", metavar="I",
                       help="passes for q(t), |e(t)| and H(t) (default: the first and the last kept, and the first "
                            "disturbed one)")
@@ -478,7 +568,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="a swept key: v1,v2,... (a grid axis, or choices with --samples) or LOW..HIGH (--samples)")
     sweep.add_argument("--iterations", type=_positive, metavar="N", help="passes per scenario (default: the config's)")
     sweep.add_argument("--samples", type=_positive, metavar="M", help="M random scenarios instead of the grid")
-    sweep.add_argument("--seed", type=int, default=0, help="seed of the --samples draws (default: %(default)s)")
+    sweep.add_argument("--seed", type=int, default=0, metavar="S",
+                       help="seed of the --samples draws (default: %(default)s)")
     where = sweep.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_positive, metavar="K", help="local processes (default: the core count)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed cluster")

@@ -26,11 +26,12 @@ from pydantic import (
     ValidationError,
     model_validator,
 )
+from pydantic import Strict as PydanticStrict
 
-from railc_hil.app import limits_check, task_check
+from railc_hil.app import limits_check, places, task_check
 from railc_hil.app.arms import DEFAULT as DEFAULT_MODEL
 from railc_hil.app.arms import SECTIONS, ModelSection
-from railc_hil.app.config_types import Finite, FrictionSection, NonNegative, Positive, Strict
+from railc_hil.app.config_types import Finite, FrictionSection, LaxPath, NonNegative, Positive, Strict
 from railc_hil.app.laws import PER_JOINT_PATHS, LearningSection
 from railc_hil.hal.description import Joint
 from railc_hil.hal.registry import PathKeys, located, path_keys, problems
@@ -116,8 +117,9 @@ class DisturbanceSection(Switched):
 
 class PlantSection(Strict):
     """What an emulator simulates: the model's arm (masses scaled by ``scenario.mass_scale``), its
-    own friction (default: the model's), the external disturbance and the scenario. Emulators
-    only: a config for real drives has no [plant]."""
+    own friction (default: the model's), the external disturbance and the scenario. Every config
+    has one (a file without [plant] gets these defaults, the paper's disturbance from pass 5 included,
+    and `config show` prints them); only an emulator reads it, real drives never do."""
 
     friction: FrictionSection | None = None
     disturbance: DisturbanceSection = DisturbanceSection()
@@ -145,7 +147,7 @@ class StepReference(Strict):
 
 class CsvReference(Strict):
     kind: Literal["csv"]
-    path: Path  # relative paths are taken from the config file's folder
+    path: LaxPath  # relative paths are taken from the config file's folder
 
 
 class Waypoint(Strict):
@@ -244,7 +246,7 @@ class BackendSection(Strict):
 
 
 class StoreSection(Strict):
-    path: Path = Path("var/railc-hil.sqlite")
+    path: LaxPath = Field(default_factory=places.default_store)  # $STATE_DIRECTORY/railc-hil.sqlite (app/places.py)
     signal_retention: Annotated[int, Field(ge=0)] | None = None  # full-rate signals of the newest N passes; None: all
     # s a write waits for the store (a lock, a full disk, an I/O error) before a pass is spilled
     commit_patience: Annotated[float, Field(ge=0, le=3600)] = 30.0
@@ -252,7 +254,8 @@ class StoreSection(Strict):
 
 class OutputSection(Strict):
     plots: bool = True  # PNG plots of each run under plots_dir/run-N/
-    plots_dir: Path = Path("var/plots")
+    # default: plots/ beside the store (Config._plots_beside_store), so they move with it
+    plots_dir: LaxPath = Field(default_factory=lambda: places.plots_beside(places.default_store()))
 
 
 PER_AXIS = {
@@ -295,11 +298,12 @@ PER_AXIS_ITEMS: dict[tuple[str, ...], tuple[type[BaseModel], ...]] = {
 
 
 class Config(Strict):
-    joints: tuple[Joint, ...] = DEFAULT_JOINTS  # a config without [[joints]] has its model's
+    # TOML's array of tables; none: the model's joints
+    joints: Annotated[tuple[Joint, ...], PydanticStrict(False)] = DEFAULT_JOINTS
     model: ModelSection = SECTIONS[DEFAULT_MODEL]()
     run: RunSection = RunSection()
     timing: TimingSection = TimingSection()
-    plant: PlantSection | None = None
+    plant: PlantSection = PlantSection()
     reference: ReferenceSection = SinusoidReference()
     gains: GainsSection = GainsSection()
     schedule: ScheduleSection = ScheduleSection()
@@ -313,8 +317,8 @@ class Config(Strict):
     # the settings of the plant emulator of backend.name (its control socket, mode, faults to
     # inject), validated by the emulator; no driver sees them. A config for real drives has none.
     emulator: dict[str, Any] = {}
-    store: StoreSection = StoreSection()
-    output: OutputSection = OutputSection()
+    store: StoreSection = Field(default_factory=StoreSection)  # made when read: its default is the state directory's
+    output: OutputSection = Field(default_factory=OutputSection)
     telemetry: TelemetrySection = TelemetrySection()
 
     @property
@@ -338,6 +342,22 @@ class Config(Strict):
         joints = data["joints"]
         n = len(joints) if isinstance(joints, list | tuple) else len(DEFAULT_JOINTS)
         return _fill_per_joint(data, n)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _plots_beside_store(cls, data: Any) -> Any:
+        """output.plots_dir left out: plots/ beside the store, wherever the store is."""
+        if not isinstance(data, dict):
+            return data
+        output, store = data.get("output", {}), data.get("store", {})
+        if not isinstance(output, dict) or "plots_dir" in output:
+            return data
+        path = store.get("path", None) if isinstance(store, dict) else getattr(store, "path", None)
+        if path is None and isinstance(store, dict):
+            path = places.default_store()
+        if not isinstance(path, str | Path):
+            return data  # a wrong store path, which the validation names
+        return {**data, "output": {**output, "plots_dir": str(places.plots_beside(Path(path)))}}
 
     @model_validator(mode="after")
     def _one_value_per_axis(self) -> Config:
@@ -397,16 +417,24 @@ class ConfigError(Exception):
 def parse_config(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
     """A config from TOML text; ``base_dir`` is the file's folder: the file named by ``extends``
     and every relative path are taken from there (a path set in a base file from that file's
-    folder; a default path from this file's, ``anchor_paths``)."""
-    data = _layers(_parse_toml(text, source), source, base_dir, ())
+    folder; a default path from this file's, ``anchor_paths``). A path that starts with
+    ``{state}/`` is taken from the state directory (app/places.py), with or without a folder."""
     try:
+        data = _layers(_parse_toml(text, source), source, base_dir, ())
         config = Config.model_validate(data)
+        return anchor_paths(config, base_dir)
     except ValidationError as exc:
         raise ConfigError(located(problems(exc, TAGS), source, ": ")) from exc
-    return config if base_dir is None else anchor_paths(config, base_dir)
+    except places.NoStateDirectory as exc:
+        raise ConfigError([f"{source}: {exc}"]) from exc
 
 
-def load_config(path: Path) -> Config:
+DEFAULT_CONFIG = Path(__file__).resolve().with_name("default.toml")  # package data; configs/sim.toml links here
+
+
+def load_config(path: Path | None = None) -> Config:
+    """The config file at ``path``; None: the built-in default (DEFAULT_CONFIG)."""
+    path = DEFAULT_CONFIG if path is None else path
     return parse_config(read_config_text(path), str(path), path.parent)
 
 
@@ -457,8 +485,7 @@ def _layers(data: dict, source: str, folder: Path | None, seen: tuple[Path, ...]
     file may leave the backend's name to its base."""
     base_name = data.pop("extends", None)
     base = {} if base_name is None else _base(base_name, source, folder, seen)
-    if folder is not None:
-        _anchor_paths(data, folder, _backend_name(data, base))
+    _anchor_paths(data, folder, _backend_name(data, base))
     return _merge(base, data)
 
 
@@ -498,9 +525,10 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _anchor_paths(data: dict, folder: Path, backend_name: str) -> None:
-    """Relative paths set in this file are made absolute against its folder, before merging."""
-    base = Path(os.path.normpath(folder.resolve()))
+def _anchor_paths(data: dict, folder: Path | None, backend_name: str) -> None:
+    """Relative paths set in this file are made absolute against its folder (None: left relative),
+    ``{state}/`` ones against the state directory, before merging."""
+    base = None if folder is None else Path(os.path.normpath(folder.resolve()))
     ref = data.get("reference")
     keys = [*PATH_KEYS, ("reference", "path")] if isinstance(ref, dict) and ref.get("kind") == "csv" else PATH_KEYS
     for section, key in keys:
@@ -623,13 +651,15 @@ def _uniform_default(path: tuple[str, ...], data: Any) -> float | None:
     if isinstance(default, list | tuple) and default and len(set(default)) == 1:
         return float(default[0])
     return None
-def anchor_paths(config: Config, base_dir: Path) -> Config:
+def anchor_paths(config: Config, base_dir: Path | None) -> Config:
     """The config with every relative path taken from ``base_dir``, the config file's folder:
     each ``Path`` field of every section (store.path, output.plots_dir, telemetry.zenoh_config,
     a CSV reference, defaults included) and the keys of [backend.options] and [emulator] that
     the backend and its emulator declare as files (railc_hil.hal.registry.PathKeys). So one
-    config file means one store and one set of files, whatever folder a command is typed in."""
-    base = Path(os.path.normpath(Path(base_dir).resolve()))
+    config file means one store and one set of files, whatever folder a command is typed in.
+    ``base_dir`` None (text without a file) leaves relative paths relative; ``{state}/`` paths
+    are taken from the state directory either way."""
+    base = None if base_dir is None else Path(os.path.normpath(Path(base_dir).resolve()))
     anchored = _anchor_model(config, base)
     options, settings = path_keys(config.backend.name)
     backend = anchored.backend.model_copy(update={"options": _anchor_options(config.backend.options, base, options)})
@@ -637,12 +667,15 @@ def anchor_paths(config: Config, base_dir: Path) -> Config:
                                        "emulator": _anchor_options(config.emulator, base, settings)})
 
 
-def _anchor(path: Path, base: Path) -> Path:
-    # normpath: "configs/../var" prints as "var"; safe because ``base`` has no symlinks left
-    return path if path.is_absolute() else Path(os.path.normpath(base / path))
+def _anchor(path: Path, base: Path | None) -> Path:
+    if (state := places.from_state(path)) is not None:
+        return state
+    if path.is_absolute() or base is None:
+        return path
+    return Path(os.path.normpath(base / path))  # "configs/../var" prints as "var"; ``base`` has no symlinks left
 
 
-def _anchor_model(model: BaseModel, base: Path) -> Any:
+def _anchor_model(model: BaseModel, base: Path | None) -> Any:
     update = {}
     for name in type(model).model_fields:
         value = getattr(model, name)
@@ -653,7 +686,7 @@ def _anchor_model(model: BaseModel, base: Path) -> Any:
     return model.model_copy(update=update)
 
 
-def _anchor_options(value: Any, base: Path, keys: PathKeys, key: str = "") -> Any:
+def _anchor_options(value: Any, base: Path | None, keys: PathKeys, key: str = "") -> Any:
     """``value`` (a table, at any depth, and lists) with the paths ``keys`` declares anchored."""
     if isinstance(value, dict):
         return {k: _anchor_options(v, base, keys, k) for k, v in value.items()}

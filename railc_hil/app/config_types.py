@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import types
 import typing
+from pathlib import Path
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Strict as PydanticStrict
 
 from railc_hil.control.law_spec import PerJoint
 
@@ -17,7 +19,15 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """A config section: unknown keys refused, and pydantic's strict mode, so a number is a TOML
+    number (``alpha = "0.8"`` is refused, naming the field; an integer is still a float), a
+    boolean is true or false. Paths, tuples and lists of joints are read from TOML's strings,
+    arrays and tables (``LaxPath``, ``PydanticStrict(False)`` on the field)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+LaxPath = Annotated[Path, PydanticStrict(False)]  # a TOML string
 
 
 class FrictionSection(Strict):

@@ -24,7 +24,7 @@ def _cells(values: list, fmt: str, widths: list[int]) -> str:
     return " ".join(f"{x:{w}{fmt}}" if x is not None else f"{'-':>{w}}" for x, w in zip(values, widths))
 
 
-ERROR, RMS, PEAK = "max|e_{}|", "rms e_{}", "|u_{}|"  # the columns per joint, by its name
+ERROR, PEAK = "max|e_{}|", "|u_{}|"  # the columns per joint, by its name
 
 
 def _widths(names: list[str], label: str, least: int) -> list[int]:
@@ -32,14 +32,16 @@ def _widths(names: list[str], label: str, least: int) -> list[int]:
 
 
 def row(summary: IterationSummary, names: list[str]) -> str:
-    """A pass: max and RMS error, peak |command| and saturated samples per joint (``header``'s columns)."""
+    """One pass, ``header``'s columns: max |e|, the peak |command| and the saturated samples per
+    joint, 74 columns wide for three joints named as the de-icing arm's (max|e_q1| ...), so an
+    80-column terminal wraps nothing (the rms errors are in --json, the store and its exports).
+    An abort's reason and a guard's action follow on a line of their own."""
     e = _cells(summary.max_abs_error, ".2e", _widths(names, ERROR, 9))
-    r = _cells(summary.rms_error, ".2e", _widths(names, RMS, 9))
     tau = _cells(summary.peak_torque, ".1f", _widths(names, PEAK, 6))
     sat = " ".join(f"{x:4d}" for x in summary.saturated_samples)
-    line = f"{summary.iteration:3d}  {e}   {r}   {tau}   {sat}"
+    line = f"{summary.iteration:3d}  {e}   {tau}   {sat}"
     if summary.status != PassStatus.COMPLETED:
-        line += f"   ABORTED: {summary.reason}"
+        line += f"\n     ABORTED: {summary.reason}"
     return line + (f"\n     {summary.guard}" if summary.guard else "")
 
 
@@ -50,13 +52,14 @@ def header(names: list[str]) -> str:
         return " ".join(f"{label.format(n):>{w}}" for n, w in zip(names, _widths(names, label, least)))
 
     sat = " ".join([f"{'sat':>4}", *[f"{'':>4}"] * (len(names) - 1)])
-    return f"{'it':>3}  {columns(ERROR, 9)}   {columns(RMS, 9)}   {columns(PEAK, 6)}   {sat}"
+    return f"{'it':>3}  {columns(ERROR, 9)}   {columns(PEAK, 6)}   {sat}".rstrip()
 
 
 def units_line(descriptor: RunDescriptor) -> str:
     """The table's units: each joint's error unit and the command's (what |u| is in)."""
     errors = ", ".join(f"{n} {u}" for n, u in zip(descriptor.joint_names, descriptor.position_units))
-    return f"errors in {errors}; |u| (peak command) in {', '.join(descriptor.command_units)}; sat: samples at the limit"
+    # 78 columns for the de-icing arm, as the table (was 94)
+    return f"errors in {errors}; peak |u| in {', '.join(descriptor.command_units)}; sat: samples at limit"
 
 
 def json_line(run_id: int, summary: IterationSummary) -> str:
@@ -70,6 +73,7 @@ class RunOutcome:
     summaries: list[IterationSummary] = field(default_factory=list)
     status: RunStatus = RunStatus.COMPLETED
     descriptor: RunDescriptor | None = None  # the run's, once it is recorded
+    emulated: bool = False  # an emulator was told each pass's index (so its disturbance acted as configured)
 
 
 class TablePrinter(RunObserver):
@@ -103,6 +107,7 @@ class TablePrinter(RunObserver):
 
     def finished(self, session: Session) -> None:
         self.progress.finish()
+        self.outcome.emulated = session.control is not None
 
     def _say(self, text: str) -> None:
         if not self.quiet:

@@ -5,6 +5,7 @@ journal (railc_hil.data.spill). Parsing imports nothing heavy; the commands impo
 from __future__ import annotations
 
 import argparse
+import shlex
 from pathlib import Path
 
 from railc_hil.app.exit_codes import ExitCode
@@ -43,9 +44,10 @@ def cmd_prune(args: argparse.Namespace) -> int:
         done = prune(store, keep, args.keep_profiles, args.dry_run)
     verb = "would delete" if args.dry_run else "deleted"
     profiles = f"the newest {args.keep_profiles} profiles" if args.keep_profiles is not None else "every profile"
+    vacuum = f"; `{store_command(args, 'vacuum')}` shrinks the file"
     print(f"{store.path}: keeping the signals of each run's newest {keep} passes and {profiles}; {verb} the signals "
           f"of {done.signal_passes} passes ({done.signal_bytes / MB:.1f} MB) and {done.profiles} profiles "
-          f"({done.profile_bytes / MB:.1f} MB)" + ("" if args.dry_run else "; `store vacuum` shrinks the file"))
+          f"({done.profile_bytes / MB:.1f} MB)" + ("" if args.dry_run else vacuum))
     return 0
 
 
@@ -57,7 +59,8 @@ def cmd_vacuum(args: argparse.Namespace) -> int:
     with store:
         if (running := running_runs(store)) and not args.force:
             raise StoreError(f"{store.path}: run {', '.join(map(str, running))} is marked running (the daemon?): "
-                             "vacuum works in short slices beside it, but let it be unless you mean it: --force")
+                             "vacuum works in short slices beside it, but let it be unless you mean it: "
+                             f"`{store_command(args, 'vacuum', '--force')}`")
         done = vacuum(store, runs_running=bool(running))
     print(f"{store.path}: {done.before / MB:.1f} MB -> {done.after / MB:.1f} MB")
     return 0
@@ -104,12 +107,22 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def store_command(args: argparse.Namespace, *words: str) -> str:
+    """``railc-hil store WORDS`` on the same store, to be typed as printed (the --config given, absolute)."""
+    from railc_hil.app.cli import program, same_config
+
+    return f"{program()} store {shlex.join([*words, *same_config(args)])}"
+
+
 def add_commands(sub: argparse._SubParsersAction, with_config) -> None:
     """``store prune | vacuum | check | recover | replay``; ``with_config`` adds the CLI's --config option."""
+    from railc_hil.app.cli import needs_action
+
     store = sub.add_parser("store", help="the store: its size (prune, vacuum), its health (check, recover) and "
                                          "spilled passes (replay)",
                            description="keep the store's size in hand, check it, recover it, commit spilled passes")
-    actions = store.add_subparsers(dest="action", required=True, metavar="ACTION")
+    actions = store.add_subparsers(dest="action", metavar="ACTION", help="one of these")
+    needs_action(store, actions)
     prune = with_config(actions.add_parser(
         "prune", help="delete old passes' full-rate signals and profiles (never a run or a summary)",
         description="delete old passes' full-rate signals and profiles; runs, summaries and each run's newest "

@@ -61,8 +61,8 @@ def reference_problems(config: Config) -> list[str]:
 
 
 def disturbance_problems(config: Config) -> list[str]:
-    d = config.plant.disturbance if config.plant is not None else None
-    if d is None or not d.enabled:
+    d = config.plant.disturbance
+    if not d.enabled:
         return []
     tf = config.timing.duration
     lines = [f"plant.disturbance.terms.{k}.time: {term.time:g} s is not inside the pass (timing.duration = {tf:g} s): "

@@ -35,10 +35,11 @@ Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 class Settings(BaseModel):
-    """The base of every law's settings: unknown keys refused, frozen, like the config. Their
-    validators are built when first used (the config's [learning] holds their fields, not them)."""
+    """The base of every law's settings: unknown keys refused, frozen and strict, like the config
+    (a number is a TOML number: ``"0.8"`` is refused). Their validators are built when first used
+    (the config's [learning] holds their fields, not them)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, defer_build=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, defer_build=True)
 
 
 @dataclass(frozen=True)

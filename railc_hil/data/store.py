@@ -271,6 +271,13 @@ def _run_info(path: Path, row: tuple) -> RunInfo:
     return info
 
 
+def check_path(path: Path) -> Identity:
+    """What the file at ``path`` is, or the StoreError that opening it would raise, with nothing
+    created or opened: `run` asks first, before it makes anything beside the store (its plots)."""
+    try:
+        return identify(Path(path), LEGACY_LAYOUTS)
+    except StoreRefused as exc:
+        raise StoreError(f"store.path: {exc}") from exc
 def _columns(version: int) -> str:
     """The runs' columns of ``_run_info`` in a store of ``version`` (5: no descriptor yet)."""
     return _RUN_COLUMNS.format(descriptor="r.descriptor_json" if version >= 6 else "NULL")
@@ -397,10 +404,7 @@ class Store:
                 self.db.close()
                 raise
             return
-        try:
-            identity = identify(path, LEGACY_LAYOUTS)
-        except StoreRefused as exc:
-            raise StoreError(f"store.path: {exc}") from exc
+        identity = check_path(path)
         if identity.kind is Kind.NEW:
             create_whole(path, build_new_store)
             identity = Identity(Kind.OURS)

@@ -61,8 +61,8 @@ def identify(path: Path, legacy: Mapping[int, Layout]) -> Identity:
     _check_place(path)
     if not path.exists():
         return Identity(Kind.NEW)
-    if not path.is_file():  # before its size: a device (/dev/zero, /dev/null) says it holds 0 bytes
-        raise StoreRefused(f"{path}: {_kind_of(path)}, not a regular file; store.path names the database file")
+    if not path.is_file():  # before its size: a device, a FIFO or /proc/self/fd/0 reads as empty, a new store
+        raise StoreRefused(f"{path}: {_special(path)}, not a regular file; store.path names the database file")
     if path.stat().st_size == 0:
         return Identity(Kind.NEW)
     try:
@@ -113,13 +113,12 @@ def _check_place(path: Path) -> None:
             return
 
 
-def _kind_of(path: Path) -> str:
+def _special(path: Path) -> str:
+    """What a path that is not a regular file is (symlinks followed), for the refusal."""
     mode = path.stat().st_mode
-    for test, name in ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-                       (stat.S_ISFIFO, "a pipe"), (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a file"
+    kinds = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO"),
+             (stat.S_ISSOCK, "a socket"))
+    return next((name for test, name in kinds if test(mode)), "a special file")
 
 
 def _read_only_look(path: Path) -> tuple[int, Layout, int | None]:
