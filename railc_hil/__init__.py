@@ -5,3 +5,7 @@ and nothing from ``drivers`` or ``sim_backend``; backends are found through entr
 """
 
 __version__ = "0.1.0"
+
+from railc_hil import compiled as _compiled
+
+_compiled.install()  # before any module of the tick path is looked up: its build is chosen here

@@ -4,6 +4,7 @@ installed wheel (not the checkout) must have everything it reads at run time."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -16,6 +17,7 @@ import railc_hil
 from drivers.canopen.options import EDS
 from drivers.modbus.map import load_register_map
 from drivers.modbus.rtu import ModbusOptions
+from railc_hil import compiled
 from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
 from railc_hil.app.config import parse_config
 from sim_backend.canopen.drives import create_emulator
@@ -32,9 +34,27 @@ def check(what: str, ok: bool, why: str = "") -> None:
         sys.exit(1)
 
 
+def check_compiled_build(venv: Path) -> None:
+    """The wheel carries the compiled tick path and a run uses it: every module of the list is
+    the wheel's extension, and a process that asks for the interpreted build gets the sources."""
+    found = compiled.build()
+    check(f"compiled tick path ({found.reason or 'built with the wheel'})", found.compiled)
+    import railc_hil.runtime.loop  # noqa: F401  (the list, imported: what a run imports)
+    import sim_backend.native_plant  # noqa: F401
+
+    files = compiled.loaded()
+    check("every module of the tick path is the wheel's compiled extension", set(files) == set(compiled.COMPILED)
+          and all(f.endswith(".so") and Path(f).is_relative_to(venv) for f in files.values()), str(files))
+    code = "from railc_hil import compiled; import railc_hil.runtime.loop; print(compiled.loaded())"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, compiled.INTERPRETED_ENV: "1"})
+    check("RAILC_HIL_INTERPRETED=1 runs the sources", done.returncode == 0 and ".so" not in done.stdout, done.stderr)
+
+
 def main() -> int:
     venv = Path(sys.prefix)
     check(f"railc_hil imported from the venv ({railc_hil.__file__})", Path(railc_hil.__file__).is_relative_to(venv))
+    check_compiled_build(venv)
     cli = [str(venv / "bin" / "railc-hil")]
     done = subprocess.run([*cli, "--version"], capture_output=True, text=True)
     check("railc-hil --version", done.stdout.strip() == f"railc-hil {version('railc-hil')}")

@@ -18,10 +18,14 @@ import logging
 import struct
 from collections.abc import Callable
 
+from mypy_extensions import mypyc_attr
+
+from railc_hil import compiled
 from railc_hil.model.deicing_arm import DeicingArm
 from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
-from railc_hil.model.manipulator import Vector
+from railc_hil.model.manipulator import Manipulator, Vector
+from railc_hil.model.plant_spec import PlantSpec
 from sim_backend import native_build
 from sim_backend.plant import Plant
 
@@ -30,8 +34,8 @@ log = logging.getLogger(__name__)
 ABI = 4  # ARM_PLANT_ABI of arm_plant.c
 N = 3
 STATE_LEN = 3 * N + 1  # q, qdot, t, tau
-# struct formats of the state array (native doubles): all of it, the torque at its end, q qdot t
-_STATE, _TAU, _OUT = f"{STATE_LEN}d", f"{N}d", f"{2 * N + 1}d"
+# struct formats of the state array (native doubles): the torque at its end, q qdot t
+_TAU, _OUT = f"{N}d", f"{2 * N + 1}d"
 _pack_into, _unpack_from = struct.pack_into, struct.unpack_from
 _D3 = ctypes.c_double * N
 
@@ -68,8 +72,27 @@ _ERRORS: dict[int, Callable[[], Exception]] = {
     2: lambda: ZeroDivisionError("float division by zero"),
     3: lambda: ValueError("substeps must be >= 1"),
 }
+# A step's result through the compiled build's extension: (q, qdot, t), or an error code.
+Stepped = tuple[tuple[float, ...], tuple[float, ...], float]
+Advance = Callable[[int, Vector], "Stepped | int"]
 
 
+@functools.cache
+def fast_advance() -> Advance | None:
+    """arm_plant.c's step without ctypes (sim_backend/native/arm_plant_step.c, built with the wheel),
+    for the compiled tick path only: the interpreted build keeps the ctypes call, so the two
+    builds can be measured side by side. None where it is not built or does not match."""
+    if not compiled.build().compiled:
+        return None
+    try:
+        from sim_backend import _arm_plant_step  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    if tuple(_arm_plant_step.layout()) != (ABI, ctypes.sizeof(ArmPlant), STATE_LEN):
+        log.warning("sim_backend._arm_plant_step does not match this module's ABI; stepping through ctypes")
+        return None
+    advance: Advance = _arm_plant_step.advance
+    return advance
 
 @functools.cache
 def _loaded() -> ctypes.CDLL | native_build.NativeBuildError:
@@ -97,6 +120,7 @@ def load_library() -> ctypes.CDLL:
     return found
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class NativePlant(Plant):
     """Plant with ``step`` in C. Only the de-icing arm (its constants are the C code's)."""
 
@@ -116,9 +140,14 @@ class NativePlant(Plant):
             self._params.viscous, self._params.coulomb = _D3(*friction.viscous), _D3(*friction.coulomb)
             self._params.friction_on = 1
         self._advance = functools.partial(_ADVANCE(("arm_plant_advance", lib)), ctypes.addressof(self._plant))
-        self._timing: tuple[float, int] | None = None  # (dt, substeps) in _plant
+        self._address = ctypes.addressof(self._plant)
+        self._fast = fast_advance()
+        self._dt, self._substeps = 0.0, 0  # what _plant holds (0: nothing yet)
         self._acting: SinusoidalDisturbance | None = None  # the disturbance _params holds now
-        self._out_q = self._out_qdot = self._out_t = None  # what the last step left in _plant.state
+        # what the last step left in _plant.state
+        self._out_q: tuple[float, ...] | None = None
+        self._out_qdot: tuple[float, ...] | None = None
+        self._out_t: float | None = None
 
     def _load_disturbance(self, d: SinusoidalDisturbance | None) -> None:
         """The emulator switches the disturbance per pass (on/off, a new phase): copy it in."""
@@ -131,29 +160,37 @@ class NativePlant(Plant):
     def step(self, tau: Vector, dt: float, substeps: int) -> None:
         """The state stays in the C array between steps: only the torque is copied in, unless
         someone set q, qdot or t since the last step (set_state, a new pass's t = 0), which the
-        identity of the values read out last tells at the cost of three ``is``."""
+        identity of the tuples read out last and the value of t tell (compiled, t is a C double,
+        which has no identity)."""
         dist = self.disturbance if self.disturbance_on else None
         if dist is not self._acting:
             self._load_disturbance(dist)
-        if (dt, substeps) != self._timing:
-            self._plant.dt, self._plant.substeps = self._timing = (dt, substeps)
+        if dt != self._dt or substeps != self._substeps:
+            self._dt, self._substeps = self._plant.dt, self._plant.substeps = dt, substeps
         s = self._plant
-        if self.q is self._out_q and self.qdot is self._out_qdot and self.t is self._out_t:
-            _pack_into(_TAU, s, _TAU_OFFSET, *tau)
+        if not (self.q is self._out_q and self.qdot is self._out_qdot and self.t == self._out_t):
+            _pack_into(_OUT, s, _STATE_OFFSET, *self.q, *self.qdot, self.t)
+        fast = self._fast
+        if fast is not None:
+            out = fast(self._address, tau)
+            if isinstance(out, int):
+                raise _ERRORS[out]()
+            q, qdot, t = out
         else:
-            _pack_into(_STATE, s, _STATE_OFFSET, *self.q, *self.qdot, self.t, *tau)
-        rc = self._advance()
-        if rc:
-            raise _ERRORS[rc]()
-        x = _unpack_from(_OUT, s, _STATE_OFFSET)
-        self.q = self._out_q = x[0:3]
-        self.qdot = self._out_qdot = x[3:6]
-        self.t = self._out_t = x[6]
+            _pack_into(_TAU, s, _TAU_OFFSET, *tau)
+            rc = self._advance()
+            if rc:
+                raise _ERRORS[rc]()
+            x = _unpack_from(_OUT, s, _STATE_OFFSET)
+            q, qdot, t = x[0:3], x[3:6], x[6]
+        self.q = self._out_q = q
+        self.qdot = self._out_qdot = qdot
+        self.t = self._out_t = t
 
 
 def make_plant(
     integrator: str,
-    model: DeicingArm,
+    model: Manipulator,
     friction: ViscousCoulombFriction | None,
     disturbance: SinusoidalDisturbance | None,
 ) -> Plant:
@@ -172,6 +209,12 @@ def make_plant(
         _warn_once(str(exc).splitlines()[0])
         return Plant(model, friction, disturbance)
     return NativePlant(lib, model, friction, disturbance)
+
+
+def plant_for(spec: PlantSpec) -> Plant:
+    """The plant of an emulator's PlantSpec, integrated as its ``integrator`` asks (make_plant):
+    the in-process ``sim`` and the emulators behind the CAN, Modbus and DMC2610 wires alike."""
+    return make_plant(spec.integrator, spec.arm, spec.friction, spec.disturbance)
 
 
 @functools.cache

@@ -11,9 +11,8 @@ import math
 import random
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from mypy_extensions import mypyc_attr
 
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
 from railc_hil.hal.description import HardwareInfo
@@ -23,6 +22,9 @@ from railc_hil.model.disturbance import SinusoidalDisturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator, Vector
 from railc_hil.model.plant_spec import PlantSpec, Scenario
+from sim_backend.sim_options import Fault, SimOptions
+
+_new_state = tuple.__new__
 
 # Bisections that locate a velocity sign change inside an RK4 step: the crossing time to
 # h / 2**30 (1e-12 s at 1 ms), so the velocity set to zero there is off by ~1e-11 rad/s.
@@ -44,7 +46,7 @@ def _rk4(rate: Callable[[list[float], Vector], list[float]], x: list[float],
     return [a + k6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, d1, d2, d3, d4)]
 
 
-def _held(accel: Callable[[Vector, Vector, Vector], Vector], q: Vector, v: Vector, f: list[float],
+def _held(accel: Callable[[Vector, Vector, Vector], list[float]], q: Vector, v: Vector, f: list[float],
           held: list[int]) -> list[float]:
     """The acceleration with the joints ``held`` stuck: each one's friction is the force that keeps
     its acceleration at zero (force is linear in acceleration, qdd = D^-1 (f - C v - G), so a unit
@@ -88,7 +90,7 @@ class _CoulombStep:
     that chatter (docs/model.md).
     """
 
-    def __init__(self, n: int, accel: Callable[[Vector, Vector, Vector], Vector],
+    def __init__(self, n: int, accel: Callable[[Vector, Vector, Vector], list[float]],
                  friction: ViscousCoulombFriction) -> None:
         self.n, self.accel, self.friction = n, accel, friction
         self.viscous, self.coulomb = friction.viscous, friction.coulomb
@@ -175,6 +177,7 @@ class _CoulombStep:
         return _rk4(self.rate(self.directions(x, inputs[0])), x, inputs, h)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class Plant:
     """State (q, qdot) of a manipulator with friction and disturbance, stepped under ZOH input."""
 
@@ -189,8 +192,8 @@ class Plant:
         self.disturbance = disturbance
         self.disturbance_on = False
         self.t = 0.0
-        self.q: Vector = (0.0,) * model.n
-        self.qdot: Vector = (0.0,) * model.n
+        self.q: tuple[float, ...] = (0.0,) * model.n
+        self.qdot: tuple[float, ...] = (0.0,) * model.n
         self._coulomb: _CoulombStep | None = None  # made on the first step with friction
 
     @classmethod
@@ -251,26 +254,7 @@ class Plant:
         self.q, self.qdot, self.t = tuple(x[:n]), tuple(x[n:]), t
 
 
-class Fault(BaseModel):
-    """A fault the emulator injects from sample ``sample`` of pass ``iteration`` on.
-
-    nan-feedback: axis reads NaN; stale-feedback: samples are marked not fresh; drive-fault:
-    the axis reports a drive fault; push: an external force ``value`` (N·m / N) acts on the axis.
-    """
-
-    model_config = ConfigDict(extra="forbid")
-    kind: Literal["nan-feedback", "stale-feedback", "drive-fault", "push"]
-    iteration: int = Field(ge=0)
-    sample: int = Field(ge=0)
-    axis: int = Field(ge=0, default=0)
-    value: float = 0.0
-
-
-class SimOptions(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    faults: list[Fault] = []
-
-
+@mypyc_attr(allow_interpreted_subclasses=True)
 class EmulatedScenario:
     """Imperfections of the emulated measurement and reset ([plant.scenario]), seeded so a run
     is repeatable."""
@@ -307,6 +291,7 @@ class EmulatedScenario:
         return tuple(noisy), measured_v
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class PlantEmulator(AxisGroup):
     """The plant as an axis group in torque mode, stepped in lockstep by ``cycle``; being the
     emulator, it is its own EmulatorControl (``emulator``), with no wire in between."""
@@ -414,8 +399,8 @@ class PlantEmulator(AxisGroup):
         q_meas, qdot_meas = p.q, p.qdot
         if self.scenario is not None and self.scenario.measures_noise:
             q_meas, qdot_meas = self.scenario.measure(p.q, p.qdot)
-        if not self._active:
-            return AxisState(p.t, q_meas, qdot_meas, self._ok, self._status)
+        if not self._active:  # tuple.__new__ itself: a third of the NamedTuple's own __new__, every tick
+            return _new_state(AxisState, (p.t, q_meas, qdot_meas, self._ok, self._status, True))
         q, faults, fresh = list(q_meas), list(self._ok), True
         for f in self._active:
             if f.kind == "nan-feedback":
@@ -457,10 +442,10 @@ def create(info: HardwareInfo) -> PlantEmulator:
     if spec.arm.n != info.n_joints:
         raise BackendError(f"sim backend: the plant has {spec.arm.n} joints, the description {info.n_joints}")
     from sim_backend.native_build import NativeBuildError  # here: native_plant imports this module
-    from sim_backend.native_plant import make_plant
+    from sim_backend.native_plant import plant_for
 
     try:
-        plant = make_plant(spec.integrator, spec.arm, spec.friction, spec.disturbance)
+        plant = plant_for(spec)
     except NativeBuildError as exc:
         raise BackendError(f"plant.integrator = 'native': {exc}") from exc
     scenario = EmulatedScenario(spec.scenario, info.sample_time) if not spec.scenario.is_ideal else None

@@ -59,6 +59,17 @@ def test_the_session_places_and_tells_passes_through_the_emulator_control(tmp_pa
     assert all(np.array_equal(q, reference.q[0]) for q in first_q)
 
 
+def note_disable(emulator, order: list[str], text: str) -> None:
+    """``text`` on ``order`` at each _disable() of the emulator, which then disables."""
+    disable = emulator._disable
+
+    def noted() -> None:  # returns None, as the hook it stands for (the compiled caller checks)
+        order.append(text)
+        disable()
+
+    emulator._disable = noted
+
+
 def test_an_aborted_pass_ends_the_emulators_pass_after_disabling(tmp_path) -> None:
     config = experiment(0.3)
     with make_rig(config, tmp_path) as rig:
@@ -66,8 +77,7 @@ def test_an_aborted_pass_ends_the_emulators_pass_after_disabling(tmp_path) -> No
         order: list[str] = []
         spy = rig.session.emulator = Spy(emulator)
         spy.end_pass = lambda: order.append("end_pass (enabled)" if emulator.enabled else "end_pass")
-        disable = emulator._disable
-        emulator._disable = lambda: (order.append("disable"), disable())
+        note_disable(emulator, order, "disable")
         fail_reading_in_pass(rig, 0, CommunicationLost("q1: the port is gone"))
         rig.run(2)
     assert order == ["disable", "end_pass"]  # and close() finds the axes disabled already
@@ -79,14 +89,11 @@ def test_an_aborted_pass_ends_the_emulators_pass_after_disabling(tmp_path) -> No
 def fail_reading_in_pass(rig, iteration: int, exc: Exception) -> None:
     """From 0.1 s into pass ``iteration`` on, reading the axes raises ``exc``."""
     emulator = rig.emulator
-    read = emulator._read
 
-    def read_then_fail():
-        if rig.law.iteration == iteration and emulator.plant.t > 0.1:
-            raise exc
-        return read()
+    def fail() -> BaseException | None:
+        return exc if rig.law.iteration == iteration and emulator.plant.t > 0.1 else None
 
-    emulator._read = read_then_fail
+    emulator.fail = fail
 
 
 def test_an_axis_error_is_a_fault_stored_with_its_message_and_no_traceback(tmp_path, caplog) -> None:
@@ -104,8 +111,7 @@ def test_any_other_exception_is_a_bug_logged_with_its_traceback_after_disabling(
     with make_rig(experiment(0.3), tmp_path) as rig, caplog.at_level(logging.ERROR):
         emulator = rig.emulator
         order: list[str] = []
-        disable = emulator._disable
-        emulator._disable = lambda: (order.append("disabled"), disable())
+        note_disable(emulator, order, "disabled")
         session_log = logging.getLogger("railc_hil.runtime.session")
         note = logging.Filter()
         note.filter = lambda record: order.append(record.getMessage()) or True

@@ -268,18 +268,38 @@ class Interrupt:
     enabled = 0
 
 
+def record_enables(monkeypatch) -> list:
+    """Every enable() of the run's backend, which never powers anything: the sim backend's emulator
+    made as an interpreted subclass (the compiled tick path's classes take no patches)."""
+    from railc_hil.app import run_sequence
+    from sim_backend.plant import PlantEmulator
+
+    enabled: list = []
+
+    class Recording(PlantEmulator):
+        def enable(self) -> None:
+            enabled.append(self)
+
+    made = run_sequence.create_backend
+
+    def create(config):
+        axes = made(config)
+        return Recording(axes.plant, axes.sample_time, axes.substeps, axes.faults, axes.scenario)
+
+    monkeypatch.setattr(run_sequence, "create_backend", create)
+    return enabled
+
+
 @pytest.mark.parametrize("where", ["make_reference", "Store", "create_backend", "session_hooks"])
 def test_ctrl_c_during_start_up_is_one_line_and_enables_nothing(tmp_path, run_cli, cfg_text, monkeypatch,
                                                                  where) -> None:
     from railc_hil.app import run_sequence
-    from railc_hil.hal.axes import AxisGroup
     from railc_hil.telemetry.publisher import TelemetryOff
 
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
 
-    enabled = []
-    monkeypatch.setattr(AxisGroup, "enable", lambda self: enabled.append(self))
+    enabled = record_enables(monkeypatch)
     target = TelemetryOff if where == "session_hooks" else run_sequence
     monkeypatch.setattr(target, where, interrupt)
     cfg = write(tmp_path, "c.toml", cfg_text)
@@ -294,11 +314,9 @@ def test_ctrl_c_during_start_up_is_one_line_and_enables_nothing(tmp_path, run_cl
 
 def test_a_stop_between_the_handler_and_enable_never_powers_the_drives(tmp_path, run_cli, cfg_text,
                                                                       monkeypatch) -> None:
-    from railc_hil.hal.axes import AxisGroup
     from railc_hil.runtime.session import Session
 
-    enabled = []
-    monkeypatch.setattr(AxisGroup, "enable", lambda self: enabled.append(self))
+    enabled = record_enables(monkeypatch)
     installed = Session.stop_on_signals
 
     def signal_right_after(self):

@@ -121,11 +121,11 @@ def test_context_manager_closes(axes) -> None:
 class BrokenWrite(AxisGroup):
     """A group whose command channel fails: disable must still remove power."""
 
-    n_axes = 3
     command_mode = CommandMode.TORQUE
 
     def __init__(self) -> None:
         super().__init__()
+        self.n_axes = 3  # on the instance, as AxisGroup asks
         self.calls: list[str] = []
 
     def _open(self) -> None:

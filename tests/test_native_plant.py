@@ -214,3 +214,33 @@ def test_a_wheel_install_builds_the_plant_from_its_packaged_source(tmp_path):
     package, library = done.stdout.split()
     assert Path(package).is_relative_to(site)
     assert Path(library).parent == tmp_path / "cache" and Path(library).exists()
+
+
+def test_the_emulators_behind_a_wire_integrate_with_the_compiled_plant(lib, tmp_path):
+    """The CAN, Modbus and DMC2610 emulators take their plant from plant_for, as the in-process
+    sim does: the compiled plant under ``auto``, the Python one when the config asks for it."""
+    import can
+
+    from railc_hil.app.assemble import hardware_info
+    from railc_hil.app.config import parse_config
+    from sim_backend.canopen.drives import create_emulator
+    from sim_backend.native_plant import plant_for
+
+    text = ('[timing]\nduration = 0.3\n[backend]\nname = "can"\n[backend.options]\ninterface = "virtual"\n'
+            f'channel = "native-plant"\n[backend.options.emulator]\ncontrol = "{tmp_path / "control.sock"}"\n')
+    for integrator, plant in (("auto", NativePlant), ("python", Plant)):
+        info = hardware_info(parse_config(text + f'[plant]\nintegrator = "{integrator}"\n'))
+        assert type(plant_for(info.plant)) is plant
+        bus = can.Bus(interface="virtual", channel="native-plant")
+        try:
+            assert type(create_emulator(info, bus).plant) is plant
+        finally:
+            bus.shutdown()
+
+
+def test_the_daemons_unit_gives_the_plant_a_cache_folder_it_may_write():
+    """The daemon runs as a system user without a home: its unit names the build cache, inside the
+    cache directory systemd creates for that user."""
+    lines = (ROOT / "configs/railc-hil.service").read_text().splitlines()
+    assert "CacheDirectory=railc-hil" in lines
+    assert f"Environment={native_build.CACHE_ENV}=/var/cache/railc-hil/native" in lines

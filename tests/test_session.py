@@ -11,20 +11,22 @@ from __future__ import annotations
 import gc
 import json
 import sqlite3
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from railc_hil.app.assemble import make_law, make_reference, make_session, with_overrides
+from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session, with_overrides
 from railc_hil.app.config import Config, parse_config
 from railc_hil.control.laws import LawState
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.store import SIGNAL_NAMES, Store
-from railc_hil.hal.axes import Phase
+from railc_hil.hal.axes import AxisState, Phase
 from railc_hil.runtime.session import Session
+from sim_backend.plant import PlantEmulator, create
 from tests.conftest import CONFIGS, var_beside
 from tests.test_cli import railc
 
@@ -103,6 +105,26 @@ class Rig:
         self.close()
 
 
+class FailingReads(PlantEmulator):
+    """The sim backend's emulator with a hook that can make a read raise: ``fail()`` returns the
+    exception to raise, or None. A subclass, because the compiled tick path's classes take no
+    patches of their instances' methods (railc_hil/compiled.py)."""
+
+    fail: Callable[[], BaseException | None] | None = None
+
+    def _read(self) -> AxisState:
+        exc = self.fail() if self.fail is not None else None
+        if exc is not None:
+            raise exc
+        return super()._read()
+
+
+def failing_reads(config: Config) -> FailingReads:
+    """The emulator make_session would make from ``config``, as a FailingReads."""
+    made = create(hardware_info(config))
+    return FailingReads(made.plant, made.sample_time, made.substeps, made.faults, made.scenario)
+
+
 def make_rig(config: Config, folder: Path) -> Rig:
     reference = make_reference(config)
     law = make_law(config, reference.n_samples)
@@ -110,7 +132,7 @@ def make_rig(config: Config, folder: Path) -> Rig:
     run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
                               reference.n_samples, "[test]\n")
     rig = Rig(None, store, run_id)  # type: ignore[arg-type]
-    rig.session = make_session(config, reference, law, store, run_id, rig.on_pass)
+    rig.session = make_session(config, reference, law, store, run_id, rig.on_pass, axes=failing_reads(config))
     return rig
 
 
@@ -249,14 +271,11 @@ def lose_the_port_in_pass_one(rig: Rig) -> None:
     as a driver would that lets its library's exception out instead of a CommunicationLost (a
     bug under the error contract; tests/test_emulator_control.py has the fault's own path)."""
     emulator = rig.emulator
-    read = emulator._read
 
-    def read_then_fail():
-        if rig.law.iteration == 1 and emulator.plant.t > 0.1:
-            raise OSError(5, "Input/output error")
-        return read()
+    def fail() -> BaseException | None:
+        return OSError(5, "Input/output error") if rig.law.iteration == 1 and emulator.plant.t > 0.1 else None
 
-    emulator._read = read_then_fail
+    emulator.fail = fail
 
 
 def test_backend_exception_mid_pass_still_disables_and_closes(tmp_path) -> None:

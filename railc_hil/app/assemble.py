@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from railc_hil import compiled
 from railc_hil.app import limits_check
 from railc_hil.app.config import (
     Config,
@@ -261,6 +262,7 @@ def make_session(
 ) -> Session:
     """A session of the configured rig around a law and a reference, recording into ``store``
     under ``run_id`` when both are given; ``on_sample`` and ``on_status`` are telemetry's hooks."""
+    compiled.warn_if_interpreted()
     recorder = Recorder(store, run_id, config.store.signal_retention) if store is not None and run_id is not None \
         else None
     rig = make_rig(config, axes)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from railc_hil.control.schedule import Gains, GainSchedule
 
@@ -54,6 +55,7 @@ class LawState:
     learning_gain: float | None = None
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class LearningLaw(ABC):
     name: ClassVar[str]
     gain_name: ClassVar[str | None] = None  # the attribute holding the learning gain, if the law has one
@@ -79,7 +81,7 @@ class LearningLaw(ABC):
         self.iteration = state.iteration
         self.kp, self.kd = tuple(map(float, state.kp)), tuple(map(float, state.kd))
         self.feedforward = np.array(state.feedforward, dtype=float)
-        self._rows = self.feedforward.tolist()
+        self._rows: list[list[float]] = self.feedforward.tolist()
         if state.learning_gain is not None and self.gain_name is not None:
             if not state.learning_gain > 0:
                 raise ValueError(f"law: {self.gain_name} must be > 0, got {state.learning_gain}")
@@ -103,6 +105,7 @@ class LearningLaw(ABC):
     def _next_profile(self, record: PassRecord) -> np.ndarray: ...
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class FixedPd(LearningLaw):
     """No learning and no switching: the baseline every learning law must beat."""
 
@@ -115,6 +118,7 @@ class FixedPd(LearningLaw):
         return self.feedforward
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class AslPd(LearningLaw):
     """ASL-PD (Ouyang, Zhang, Gupta 2006): the previous pass's whole applied torque becomes the
     feed-forward, H^{i+1} = tau^i = tau_e^i + H^i, with switched gains. Without saturation this
@@ -126,6 +130,7 @@ class AslPd(LearningLaw):
         return np.array(record.applied, dtype=float)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class Railc(LearningLaw):
     """RAILC, eqs. (3)-(5): H^{i+1} = H^i + alpha tau_e^i with H^0 = 0 and switched gains."""
 
@@ -142,6 +147,7 @@ class Railc(LearningLaw):
         return self.feedforward + self.alpha * self.feedback(record)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class ArimotoIlc(LearningLaw):
     """Arimoto-type ILC: u^{i+1} = u^i + Gamma_p e^i (+ Gamma_d edot^i for the PD type).
 

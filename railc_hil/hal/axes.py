@@ -15,30 +15,22 @@ plant itself. ``numpy.asarray(state.q)`` gives an array where one is wanted.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from enum import Enum, IntFlag, StrEnum
-from typing import NamedTuple, Protocol
+from typing import ClassVar, NamedTuple, Protocol
 
+from mypy_extensions import mypyc_attr
+
+from railc_hil.hal.axis_types import AxisFault, AxisStatus, BackendUnavailable, LifecycleError
 from railc_hil.hal.emulator import EmulatorControl
+
+__all__ = ["AxisFault", "AxisGroup", "AxisState", "AxisStatus", "BackendUnavailable", "CommandMode", "LifecycleError",
+           "Phase", "TrafficCapture"]
 
 
 class CommandMode(StrEnum):
     TORQUE = "torque"  # N·m / N (CiA 402 cyclic synchronous torque, the emulator)
     VELOCITY = "velocity"  # rad/s / m/s (pulse-train cards driving position-mode servos)
-
-
-class AxisFault(IntFlag):
-    NONE = 0
-    DRIVE = 1  # the drive reports a fault (statusword fault bit, error register)
-    COMMUNICATION = 2  # heartbeat lost, no reply, port gone
-    ALARM = 4  # alarm input asserted (pulse-train servos)
-    EMERGENCY = 8  # an emergency message was received
-
-
-class AxisStatus(IntFlag):
-    NONE = 0
-    READY = 1  # communication up, feedback valid
-    ENABLED = 2  # power stage on, commands accepted
 
 
 class AxisState(NamedTuple):
@@ -51,15 +43,6 @@ class AxisState(NamedTuple):
     faults: tuple[AxisFault, ...]
     status: tuple[AxisStatus, ...]
     fresh: bool = True  # False when any axis's feedback was not renewed since the last cycle
-
-
-class BackendUnavailable(RuntimeError):
-    """open() failed: the port, bus or drives cannot be reached or brought up. Its own exit
-    status (railc_hil/app/exit_codes.py), because unlike bad input it may clear by itself."""
-
-
-class LifecycleError(RuntimeError):
-    """A call out of lifecycle order (e.g. write before enable)."""
 
 
 class Phase(Enum):
@@ -77,15 +60,23 @@ class TrafficCapture(Protocol):
     def mark(self, text: str) -> None: ...
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class AxisGroup(ABC):
-    """n axes driven together at one rate in one command mode."""
+    """n axes driven together at one rate in one command mode.
+
+    A backend sets ``n_axes`` on the instance (in __init__) and ``command_mode`` on its class or
+    its instance. This class is compiled (railc_hil/compiled.py): its declared attributes live in
+    the object itself, where a subclass's class attribute of the same name would not be seen, so
+    ``command_mode`` is declared a class variable, looked up as Python looks up any attribute.
+    """
 
     n_axes: int
-    command_mode: CommandMode
-    capture: TrafficCapture | None = None  # a backend that records its traffic sets its own
+    command_mode: ClassVar[CommandMode]
+    capture: TrafficCapture | None  # a backend that records its traffic sets its own, after __init__
 
     def __init__(self) -> None:
         self.phase = Phase.CLOSED
+        self.capture = None
 
     # -- lifecycle -----------------------------------------------------------------------
     def open(self) -> None:
@@ -124,7 +115,7 @@ class AxisGroup(ABC):
             raise LifecycleError("read() before open()")
         return self._read()
 
-    def write(self, command: tuple[float, ...]) -> None:
+    def write(self, command: Sequence[float]) -> None:
         if self.phase is not Phase.ENABLED:
             raise LifecycleError(f"write() refused in phase {self.phase.value}: enable() first")
         self._write(command)
@@ -135,7 +126,7 @@ class AxisGroup(ABC):
             raise LifecycleError("cycle() before open()")
         self._cycle()
 
-    def cyclic(self) -> tuple[Callable[[], AxisState], Callable[[tuple[float, ...]], None], Callable[[], None]]:
+    def cyclic(self) -> tuple[Callable[[], AxisState], Callable[[Sequence[float]], None], Callable[[], None]]:
         """(read, write, cycle) for a whole pass, the phase checked once here rather than in each
         of the three calls of every tick (0.6 us of the simulated loop's 6 us tick here): the loop
         is the only caller while a pass runs, and a pass leaves the enabled phase only through
@@ -196,7 +187,7 @@ class AxisGroup(ABC):
     def _read(self) -> AxisState: ...
 
     @abstractmethod
-    def _write(self, command: tuple[float, ...]) -> None: ...
+    def _write(self, command: Sequence[float]) -> None: ...
 
     @abstractmethod
     def _cycle(self) -> None: ...
@@ -213,4 +204,4 @@ class AxisGroup(ABC):
 
 def _flags(value: IntFlag) -> str:
     """``READY|ENABLED``, or ``NONE``."""
-    return "|".join(f.name for f in type(value) if f.value and f in value) or "NONE"
+    return "|".join(f.name or "" for f in type(value) if f.value and f in value) or "NONE"

@@ -41,7 +41,7 @@ class DeicingArm:
     """Dynamics of the R-R-P arm; the only configuration dependence is through q2."""
 
     n = 3
-    joint_kinds = ("revolute", "revolute", "prismatic")
+    joint_kinds: tuple[str, ...] = ("revolute", "revolute", "prismatic")
 
     def __init__(self, params: ArmParameters | None = None) -> None:
         self.params = p = params or ArmParameters()

@@ -36,7 +36,7 @@ class PlanarArmParameters:
 
 class PlanarTwoLinkArm:
     n = 2
-    joint_kinds = ("revolute", "revolute")
+    joint_kinds: tuple[str, ...] = ("revolute", "revolute")
 
     def __init__(self, params: PlanarArmParameters | None = None) -> None:
         self.params = p = params or PlanarArmParameters()

@@ -8,12 +8,13 @@ waiting) or ``RealTimeClock`` (absolute deadlines on CLOCK_MONOTONIC).
 from __future__ import annotations
 
 import time
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from itertools import chain
 from typing import Protocol
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from railc_hil.control.laws import LearningLaw
 from railc_hil.control.trajectory import Reference
@@ -68,6 +69,7 @@ class Clock(Protocol):
     def stats(self) -> TimingStats: ...
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class SteppedClock:
     """Simulated time: one sample per tick, no waiting, fully deterministic."""
 
@@ -85,6 +87,7 @@ class SteppedClock:
         return TimingStats(self.ticks, 0.0, 0.0, 0.0, 0.0, 0)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class RealTimeClock:
     """Absolute deadlines t0 + k Ts on the monotonic clock: sleep until ``spin`` before the
     deadline, then busy-wait, because a sleep alone wakes up tens of microseconds late.
@@ -169,16 +172,15 @@ def run_pass(
     """
     n_samples = reference.n_samples
     q_d, qdot_d = reference.q_rows, reference.qdot_rows
-    q_log: list = [None] * n_samples
-    v_log = list(q_log)
-    u_log = list(q_log)
-    a_log = list(q_log)
+    # one flat array of doubles per signal, a tick's values appended at its end: the pass's
+    # arrays are then views of them, where converting lists of tuples cost 7 ms a pass
+    q_log, v_log, u_log, a_log = array("d"), array("d"), array("d"), array("d")
     limits.reset_counts()
     supervisor.start_pass()
     read, write, cycle = axes.cyclic()
     tick, clamp, wait = law.tick, limits.clamp, clock.wait
     check_feedback = supervisor.check_feedback
-    kick = max(1, int(0.05 / reference.sample_time)) if keepalive is not None else 0
+    kick = max(1, int(0.05 / reference.sample_time))
     velocity_mode = axes.command_mode is CommandMode.VELOCITY
     sample_every = on_sample.every if on_sample is not None else 0
     k = 0
@@ -197,10 +199,13 @@ def run_pass(
             applied = clamp(u)
             write(applied)
             cycle()
-            q_log[k], v_log[k], u_log[k], a_log[k] = q, v, u, applied
-            if kick and k % kick == 0:
+            q_log.extend(q)
+            v_log.extend(v)
+            u_log.extend(u)
+            a_log.extend(applied)
+            if keepalive is not None and k % kick == 0:
                 keepalive()
-            if sample_every and k % sample_every == 0:
+            if sample_every and on_sample is not None and k % sample_every == 0:
                 on_sample(k, state.t, q, v, e, applied)
     except (PassAborted, AxisError) as exc:
         signals = _signals(reference, law, limits, q_log, v_log, u_log, a_log, k, velocity_mode)  # 0..k-1 done
@@ -208,13 +213,13 @@ def run_pass(
     return _signals(reference, law, limits, q_log, v_log, u_log, a_log, n_samples, velocity_mode)
 
 
-def _rows(log: list, done: int, n: int) -> np.ndarray:
-    """The first ``done`` logged rows as a (done, n) array (fromiter: twice as fast as np.array
-    on a list of tuples, which costs 10 % of a simulated run otherwise)."""
-    return np.fromiter(chain.from_iterable(log[:done]), dtype=float, count=done * n).reshape(done, n)
+def _rows(log: array, done: int, n: int) -> np.ndarray:
+    """The first ``done`` logged rows as a (done, n) array: a view of the log, no copy."""
+    return np.frombuffer(log, dtype=float, count=done * n).reshape(done, n)
 
 
-def _signals(reference, law, limits, q_log, v_log, u_log, a_log, done: int, velocity_mode: bool) -> PassSignals:
+def _signals(reference: Reference, law: LearningLaw, limits: ActuatorLimits, q_log: array, v_log: array,
+             u_log: array, a_log: array, done: int, velocity_mode: bool) -> PassSignals:
     n = reference.n_axes
     q_arr, v_arr = _rows(q_log, done, n), _rows(v_log, done, n)
     return PassSignals(

@@ -7,9 +7,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 from railc_hil.hal.axes import AxisFault, AxisState
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class ActuatorLimits:
     """Symmetric per-joint command limits |u_j| <= u_max_j (N·m / N, or rad/s / m/s).
 
@@ -64,6 +67,7 @@ class SafetyLimits:
     stale_cycles: int  # consecutive samples without fresh feedback that are tolerated
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class Supervisor:
     """Checks every sample and every command; a failed check raises PassAborted.
 

@@ -49,6 +49,7 @@ from sim_backend.canopen.profile import (
     TPDO_MAPPING,
 )
 from sim_backend.control import ControlClient, ControlServer, connect
+from sim_backend.native_plant import plant_for
 from sim_backend.plant import Plant
 
 log = logging.getLogger(__name__)
@@ -286,7 +287,7 @@ def create_emulator(info: HardwareInfo, bus: can.BusABC, view: BusView | None = 
     spec: PlantSpec = info.plant
     if not spec.scenario.is_ideal:
         log.warning("plant.scenario is not modelled by the CAN emulator: the wire's quantisation is its imperfection")
-    plant = Plant.from_spec(spec)
+    plant = plant_for(spec)
     return DriveBus(plant, bus, view, view.lockstep(info), spec.substeps, clock)
 
 

@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict
 
 from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.dmc2610.control import LIBRARY_NAME, PLANT_FN, CardControl, EmulatorError, load
-from sim_backend.plant import Plant
+from sim_backend.native_plant import plant_for
 
 SOURCE_DIR = Path(__file__).resolve().parent
 
@@ -110,7 +110,7 @@ class EmulatedCard:
         self.path = Path(path)
         self.wiring = Wiring.model_validate(dict(options))
         arm = plant.arm
-        self.plant = Plant.from_spec(plant)
+        self.plant = plant_for(plant)
         self.substeps = plant.substeps
         self.failure: str | None = None
         if self.lib.emu_host_create(str(self.path).encode(), int(lockstep), sample_time, model.period) != 0:

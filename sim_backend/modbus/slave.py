@@ -46,7 +46,7 @@ from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.control import ControlClient, ControlServer, connect
 from sim_backend.modbus.drives import DriveBank, IllegalAddress, Layout, load_layout
 from sim_backend.modbus.faults import Fault, FaultPlan
-from sim_backend.plant import Plant
+from sim_backend.native_plant import plant_for
 
 GAP_ABOVE_19200 = 1.75e-3
 SPIN = 2e-4  # s before a line-timed reply is due spent busy-waiting
@@ -299,7 +299,7 @@ def control(info: HardwareInfo) -> ControlClient | None:
 def serve(info: HardwareInfo, endpoint: str) -> int:
     """Entry point ``serial``: serve until SIGTERM / SIGINT; exit status 0."""
     spec: PlantSpec = info.plant
-    plant = Plant.from_spec(spec)
+    plant = plant_for(spec)
     options = _options(info, plant.model.n)
     layout = load_layout(options.map)
     if len(layout.axis) != plant.model.n:
