@@ -2,6 +2,7 @@
 beside it, against the bare loop.
 
     .venv/bin/python bench/bench_gil.py [--seconds 10] [--repeat 3] [--priority 80] [--cpu -1]
+        [--builds compiled,interpreted] [--cases bare,all]
 
 ``--repeat`` 1 kHz passes of ``--seconds`` each (interleaved across the cases; the table shows the
 median of each statistic) on the in-process emulator with RealTimeClock (configs/sim.toml,
@@ -15,6 +16,13 @@ as bench/bench_realtime.py's lateness cases build it), per case:
                 Python thread of this process, as on every interface but SocketCAN), to a
                 second bus on the channel that counts the beats
   all           zenoh (50 Hz) + subscriber + heartbeat
+
+Each case runs once per build of the tick path (``--builds``: compiled, and interpreted through
+RAILC_HIL_INTERPRETED=1), and beside them, interleaved in the same run, a bare C sleeper
+(bench/native/sleeper.c, built with gcc here): RealTimeClock's method (absolute deadlines, a
+sleep until 200 us before each, then a busy wait) with nothing else in the loop, under the same
+scheduling. Its lateness is what the machine gives any program; each case's p99 and p99.9 are
+printed as ratios to it.
 
 The threads start in the service's order: telemetry before the session (so its threads keep
 normal scheduling), the heartbeat after it, as the CAN driver's open() starts it from the loop
@@ -38,6 +46,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 import can
+import numpy as np
 from bench_realtime import configured, us
 from bench_telemetry import config_for, free_port, subscriber_process
 
@@ -102,10 +111,45 @@ def run_case(name: str, args: argparse.Namespace) -> dict:
                 "dropped": getattr(telemetry, "dropped", 0), "others_cpu": others, **summary.timing}
 
 
-def run_child(name: str, args: argparse.Namespace) -> dict:
+SLEEPER = "c-sleeper"
+SPIN = 200e-6  # RealTimeClock's default spin
+
+
+def build_sleeper(folder: Path) -> Path:
+    binary = folder / "sleeper"
+    done = subprocess.run(["gcc", "-O2", "-Wall", "-o", str(binary), str(ROOT / "bench/native/sleeper.c")],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"gcc could not build the C sleeper:\n{done.stderr}")
+    return binary
+
+
+def run_sleeper(binary: Path, args: argparse.Namespace) -> dict:
+    """The C sleeper for as long as a case's pass, its lateness as TimingStats has it."""
+    ticks = int(args.seconds * 1000)
+    command = [str(binary), "1000000", str(ticks), str(int(SPIN * 1e9)), str(args.priority)]
+    if args.cpu >= 0:
+        command = ["taskset", "-c", str(args.cpu), *command]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=args.seconds * 3 + 60)
+    if done.returncode != 0:
+        raise SystemExit(f"the C sleeper failed ({done.returncode}):\n{done.stderr}")
+    first, rest = done.stdout.split("\n", 1)
+    _, fifo, _, overruns = first.split()
+    late = np.array(rest.split(), dtype=float) * 1e-9
+    med, p99, p999 = np.percentile(late, [50, 99, 99.9])
+    return {"status": "completed", "reason": None, "fifo": fifo == "1", "beats": 0, "dropped": 0, "others_cpu": 0.0,
+            "lateness_median": med, "lateness_p99": p99, "lateness_p999": p999, "lateness_max": late.max(),
+            "overruns": int(overruns)}
+
+
+def run_child(name: str, build: str, args: argparse.Namespace) -> dict:
     command = [sys.executable, __file__, "--case", name, "--seconds", str(args.seconds), "--priority",
                str(args.priority), "--cpu", str(args.cpu), "--heartbeat-period", str(args.heartbeat_period)]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=args.seconds * 3 + 120, cwd=ROOT)
+    env = {k: v for k, v in os.environ.items() if k != "RAILC_HIL_INTERPRETED"}
+    if build == "interpreted":
+        env["RAILC_HIL_INTERPRETED"] = "1"
+    done = subprocess.run(command, capture_output=True, text=True, timeout=args.seconds * 3 + 120, cwd=ROOT,
+                          env=env)
     if done.returncode != 0:
         raise SystemExit(f"case {name} failed ({done.returncode}):\n{done.stderr}")
     return json.loads(done.stdout.splitlines()[-1])
@@ -133,29 +177,39 @@ def main() -> None:
     parser.add_argument("--heartbeat-period", type=float, default=CanOptions.model_fields["master_heartbeat_period"]
                         .default, help="s between master heartbeats (default: the CAN driver's, %(default)s)")
     parser.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of %(default)s")
+    parser.add_argument("--builds", default="compiled,interpreted",
+                        help="builds of the tick path (default: %(default)s)")
     parser.add_argument("--case", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.case:
         print(json.dumps(run_case(args.case, args)))
         return
-    names = args.cases.split(",")
-    runs: dict[str, list[dict]] = {name: [] for name in names}
-    for r in range(args.repeat):  # interleaved, so a burst of other load spreads over the cases
-        for name in names:
-            print(f"running {name} ({r + 1}/{args.repeat}) ...", file=sys.stderr, flush=True)
-            runs[name].append(run_child(name, args))
+    cases = [(name, build) for name in args.cases.split(",") for build in args.builds.split(",")]
+    runs: dict[str, list[dict]] = {f"{name} [{build}]": [] for name, build in cases}
+    runs[SLEEPER] = []
+    with tempfile.TemporaryDirectory(prefix="bench-gil-sleeper-") as tmp:
+        sleeper = build_sleeper(Path(tmp))
+        for r in range(args.repeat):  # interleaved, so a burst of other load spreads over the cases
+            for name, build in cases:
+                print(f"running {name} [{build}] ({r + 1}/{args.repeat}) ...", file=sys.stderr, flush=True)
+                runs[f"{name} [{build}]"].append(run_child(name, build, args))
+            runs[SLEEPER].append(run_sleeper(sleeper, args))
     results = {name: median_of(passes) for name, passes in runs.items()}
-    print(f"{'lateness (us), 1 kHz':<26} {'median':>9} {'p99':>9} {'p99.9':>9} {'max':>9}  {'overruns':>8}  "
+    print(f"{'lateness (us), 1 kHz':<34} {'median':>9} {'p99':>9} {'p99.9':>9} {'max':>9}  {'overruns':>8}  "
           f"{'threads':>7}  notes")
-    base = results.get("bare")
+    base = results.get("bare [compiled]") or results.get("bare [interpreted]")
+    c = results[SLEEPER]
     for name, r in results.items():
         notes = ("SCHED_FIFO" if r["fifo"] else "normal scheduling") + (f", {r['beats']} beats" if r["beats"] else "")
         notes += f", {r['dropped']} dropped" if r["dropped"] else ""
         notes += "" if r["status"] == "completed" else f", ABORTED: {r['reason']}"
-        if base is not None and r is not base:
+        if base is not None and r is not base and r is not c:
             notes += (f"; vs bare p99 {(r['lateness_p99'] - base['lateness_p99']) * 1e6:+.1f}, "
                       f"p99.9 {(r['lateness_p999'] - base['lateness_p999']) * 1e6:+.1f}")
-        print(f"{name:<26} {us(r['lateness_median'])} {us(r['lateness_p99'])} {us(r['lateness_p999'])} "
+        if r is not c:
+            notes += (f"; / C sleeper p99 {r['lateness_p99'] / c['lateness_p99']:.2f}x, "
+                      f"p99.9 {r['lateness_p999'] / c['lateness_p999']:.2f}x")
+        print(f"{name:<34} {us(r['lateness_median'])} {us(r['lateness_p99'])} {us(r['lateness_p999'])} "
               f"{us(r['lateness_max'])}  {r['overruns']:>8}  {r['others_cpu'] * 100:6.1f}%  {notes}")
     print("threads: CPU time of every thread but the loop's, per second of the pass (Python threads hold the GIL "
           "for theirs)")

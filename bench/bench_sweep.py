@@ -4,8 +4,9 @@ at least 1.8x as fast as 1, on a machine with 2 free cores).
     .venv/bin/python bench/bench_sweep.py [--scenarios 8] [--iterations 8] [--repeat 3] [--workers 1,2]
 
 The sweep is configs/sim.toml over ``--scenarios`` values of learning.alpha, each ``--iterations``
-passes, stored into a scratch store, no plots; timed from railc_hil.app.sweep.sweep's call to its
-return (pool start, the runs, sending the results back, the parent's store commits). Worker
+passes, stored into a scratch store; timed from railc_hil.app.sweep.sweep's call to its return
+(pool start, the runs, sending the results back, the parent's store commits, the table; the heat
+map is drawn by a process of its own after that, which the bench waits for untimed). Worker
 counts are interleaved per repeat so a change in the machine's load shows in the spread. Beside
 the wall time, the CPU time of the parent and its worker processes over the wall time says how
 many cores the sweep got: on a shared machine other work takes cores, and a speed-up below the
@@ -30,12 +31,28 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def scratch_config(folder: Path) -> Path:
+    """configs/sim.toml with its store and plots in ``folder`` (the heat map is drawn, as by
+    `railc-hil sweep`: in a process of its own, after the table)."""
     text = (ROOT / "configs/sim.toml").read_text()
-    text = text.replace('path = "var/railc-hil.sqlite"', f'path = "{folder / "store.sqlite"}"')
-    text = text.replace('plots_dir = "var/plots"', f'plots_dir = "{folder / "plots"}"\nplots = false')
+    for old, new in (('path = "../var/railc-hil.sqlite"', f'path = "{folder / "store.sqlite"}"'),
+                     ('plots_dir = "../var/plots"', f'plots_dir = "{folder / "plots"}"')):
+        if old not in text:
+            raise SystemExit(f"configs/sim.toml has no {old!r}: this bench would write into the checkout")
+        text = text.replace(old, new)
     path = folder / "sim.toml"
     path.write_text(text)
     return path
+
+
+def wait_for_drawing(folder: Path) -> float:
+    """Seconds until the sweep's heat map is drawn (its process removes plots.log): the next
+    sweep must not share the machine with it."""
+    t0 = time.perf_counter()
+    while any(folder.glob("plots/sweep-*/plots.log")):
+        if time.perf_counter() - t0 > 300:
+            raise SystemExit(f"the heat map under {folder} is not drawn after 5 minutes")
+        time.sleep(0.01)
+    return time.perf_counter() - t0
 
 
 def cpu_seconds() -> float:
@@ -55,6 +72,7 @@ def main() -> None:
     alphas = ",".join(f"{0.4 + 0.8 * k / max(args.scenarios - 1, 1):.4f}" for k in range(args.scenarios))
     times: dict[int, list[float]] = {k: [] for k in counts}
     cores: dict[int, list[float]] = {k: [] for k in counts}
+    drawing: list[float] = []
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         for _ in range(args.repeat):
@@ -66,6 +84,7 @@ def main() -> None:
                 sweep(config, [f"learning.alpha={alphas}"], args.iterations, None, 0, k, None, out=io.StringIO())
                 times[k].append(time.perf_counter() - t0)
                 cores[k].append((cpu_seconds() - c0) / times[k][-1])
+                drawing.append(wait_for_drawing(folder))
     robot = args.scenarios * args.iterations * 2 * 3.141592653589793
     print(f"sweep of {args.scenarios} scenarios x {args.iterations} passes of configs/sim.toml "
           f"({robot:.0f} s robot time), {args.repeat} repeats, {os.cpu_count()} CPUs, "
@@ -77,6 +96,8 @@ def main() -> None:
         print(f"  {k} worker(s): median {median:6.2f} s ({robot / median:6.1f}x real time), speed-up vs "
               f"{counts[0]}: median {base / median:4.2f}x, fastest runs {fastest / min(times[k]):4.2f}x; "
               f"cores used {statistics.median(cores[k]):.2f}  [runs: {runs} s]")
+    print(f"  the heat map ready {statistics.median(drawing):.2f} s (median) after a sweep returned, drawn by a "
+          "process of its own")
 
 
 if __name__ == "__main__":

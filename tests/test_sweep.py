@@ -87,7 +87,7 @@ def test_a_bad_set_is_one_line_naming_the_key_and_exit_2(config, capsys, assignm
 
 def test_a_sweep_is_stored_tabled_and_drawn(config, capsys):
     assert cli.main(["sweep", "--config", str(config), *(f"--set={a}" for a in GRID), "--iterations", "3",
-                     "--workers", "2"]) == 0
+                     "--workers", "2", "--wait-for-plots"]) == 0
     out = capsys.readouterr().out
     with Store(config.parent / "store.sqlite") as store:
         info_and_values = store.sweep_runs(1)
@@ -102,6 +102,22 @@ def test_a_sweep_is_stored_tabled_and_drawn(config, capsys):
     assert [float(r["final max|e1|"]) for r in table] == pytest.approx([f[0] for f in finals], rel=1e-3)
     assert all(f"{float(r['final max|e2|']):.3e}" in out for r in table)
     assert plt.imread(folder / "final-error.png").shape[:2] == (418, 1430)
+
+
+def test_the_heat_map_is_drawn_after_the_table_by_a_process_of_its_own(config, capsys):
+    """Without --wait-for-plots the sweep returns once its table is written; the map it names
+    appears when the drawing process is done, the same figure as drawn in the sweep itself."""
+    assert cli.main(["sweep", "--config", str(config), *(f"--set={a}" for a in GRID), "--iterations", "1"]) == 0
+    (line,) = [x for x in capsys.readouterr().out.splitlines() if x.startswith("table and heat map:")]
+    assert "drawn in the background by process" in line
+    folder = config.parent / "plots" / "sweep-1"
+    assert (folder / "sweep.csv").is_file()
+    deadline = time.monotonic() + 120
+    while (folder / "plots.log").exists():  # the drawing process removes its empty log when done
+        assert time.monotonic() < deadline, (folder / "plots.log").read_text()
+        time.sleep(0.05)
+    assert plt.imread(folder / "final-error.png").shape[:2] == (418, 1430)
+    assert not list(folder.glob(".*.partial"))
 
 
 def test_schema_3_migrates_an_old_store_and_records_sweeps(tmp_path):

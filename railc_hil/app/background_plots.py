@@ -33,27 +33,42 @@ def start(store_path: Path, run_id: int, plots_dir: Path, spec: PlotSpec) -> tup
     with Store(store_path, read_only=True) as store:
         figures = plan_figures(store, run_id, plots_dir, spec)
     figures.folder.mkdir(parents=True, exist_ok=True)
-    log_path = figures.folder / LOG_NAME
-    job = json.dumps({"store": str(store_path), "run": run_id, "plots_dir": str(plots_dir), "spec": asdict(spec),
-                      "log": str(log_path)})
+    job = {"store": str(store_path), "run": run_id, "plots_dir": str(plots_dir), "spec": asdict(spec)}
+    return spawn(__name__, job, figures.folder / LOG_NAME), figures
+
+
+def spawn(module: str, job: dict, log_path: Path) -> int:
+    """``python -m module JOB`` in a session of its own, its output in ``log_path`` (which the job
+    removes when it stays empty: ``done``); the process's PID. The sweep's heat map is drawn so too."""
+    text = json.dumps({**job, "log": str(log_path)})
     with open(log_path, "w") as log:
-        child = subprocess.Popen([sys.executable, "-m", __name__, job], stdin=subprocess.DEVNULL, stdout=log,
+        child = subprocess.Popen([sys.executable, "-m", module, text], stdin=subprocess.DEVNULL, stdout=log,
                                  stderr=subprocess.STDOUT, start_new_session=True, close_fds=True)
-    return child.pid, figures
+    return child.pid
 
 
-def main(argv: list[str]) -> int:
+def begin(argv: list[str]) -> dict:
+    """The job a drawing process was started with, at nice NICENESS."""
     os.nice(NICENESS)
-    job = json.loads(argv[0])
-    given = job["spec"]
-    spec = PlotSpec(tuple(given["kinds"]), given["command_mode"], given["onset"])
-    with Store(Path(job["store"]), read_only=True) as store:
-        plot_run(store, job["run"], Path(job["plots_dir"]), spec)
+    return json.loads(argv[0])
+
+
+def done(job: dict) -> int:
+    """Everything drawn: the log goes if nothing was said in it."""
     sys.stdout.flush()
     log = Path(job["log"])
     if log.exists() and log.stat().st_size == 0:
         log.unlink()
     return 0
+
+
+def main(argv: list[str]) -> int:
+    job = begin(argv)
+    given = job["spec"]
+    spec = PlotSpec(tuple(given["kinds"]), given["command_mode"], given["onset"])
+    with Store(Path(job["store"]), read_only=True) as store:
+        plot_run(store, job["run"], Path(job["plots_dir"]), spec)
+    return done(job)
 
 
 if __name__ == "__main__":

@@ -282,8 +282,13 @@ def cmd_sim_plant(args: argparse.Namespace) -> int:
 
 
 def warn_if_unstable(config: Config, reference: Reference) -> None:
-    radius, scale = gain_check(config, reference)
+    """A warning when the configured gains make the sampled loop unstable; the stable scale it
+    names is searched only then (a bisection: most of the check's time at start-up)."""
+    from railc_hil.app.assemble import spectral_radius, stable_gain_scale
+
+    radius = spectral_radius(config, reference)
     if radius >= 1:
+        scale = stable_gain_scale(config, reference)
         print(f"warning: gains Kp = {config.gains.kp}, Kd = {config.gains.kd} make the sampled loop unstable "
               f"at Ts = {reference.sample_time:g} s (spectral radius {radius:.2f}; {scale_statement(config, scale)}; "
               "docs/gain-bound.md)", file=sys.stderr)
@@ -447,6 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--iterations", type=_positive, metavar="N", help="passes per scenario (default: the config's)")
     sweep.add_argument("--samples", type=_positive, metavar="M", help="M random scenarios instead of the grid")
     sweep.add_argument("--seed", type=int, default=0, help="seed of the --samples draws (default: %(default)s)")
+    sweep.add_argument("--wait-for-plots", action="store_true",
+                       help="draw the heat map before returning, not in a background process")
     where = sweep.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_positive, metavar="K", help="local processes (default: the core count)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed cluster")
@@ -484,7 +491,7 @@ def main(argv: list[str] | None = None) -> int:
         from railc_hil.data.store import StoreError
         from railc_hil.hal.axes import BackendUnavailable
         from railc_hil.hal.registry import BackendError
-        from railc_hil.telemetry.publisher import TelemetryError, Unreachable
+        from railc_hil.telemetry.errors import TelemetryError, Unreachable
 
         configure_logging(logging.WARNING)
         try:

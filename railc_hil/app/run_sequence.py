@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config
@@ -24,7 +25,10 @@ from railc_hil.hal.axes import AxisGroup
 from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
 from railc_hil.runtime.session import Session
-from railc_hil.telemetry.publisher import Telemetry, TelemetryOff, start_telemetry
+from railc_hil.telemetry.off import TelemetryOff
+
+if TYPE_CHECKING:
+    from railc_hil.telemetry.publisher import Telemetry
 
 
 @dataclass(frozen=True)
@@ -70,7 +74,7 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     reference = make_reference(config)
     check_reference(config, reference)
     from_file = read_profile(plan.profile, (reference.n_samples, reference.n_axes)) if plan.profile else None
-    with start_telemetry(config) as telemetry, Store(config.store.path) as store:
+    with open_telemetry(config) as telemetry, Store(config.store.path) as store:
         law = make_law(config, reference.n_samples, cache=store, reference=reference)  # noilc's gains cached
         start = store.last_completed(plan.resume) if plan.resume is not None else from_file
         if start is not None:
@@ -92,6 +96,15 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
         status, reason = session.outcome()
         store.set_run_status(run_id, status, reason)
     return RunResult(run_id, status, reason)
+
+
+def open_telemetry(config: Config) -> Telemetry | TelemetryOff:
+    """Telemetry as configured; Zenoh is imported only when it is on."""
+    if not config.telemetry.enabled:
+        return TelemetryOff()
+    from railc_hil.telemetry.publisher import start_telemetry
+
+    return start_telemetry(config)
 
 
 def _start(config: Config, reference: Reference, law: LearningLaw, store: Store, run_id: int,

@@ -31,6 +31,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from railc_hil.app import background_plots
 from railc_hil.app.assemble import create_backend, make_law, make_reference, make_session
 from railc_hil.app.config import Config, ConfigError, load_config
 from railc_hil.app.plotting import ensure_plots_dir
@@ -173,6 +174,10 @@ class Row:
     overrides: dict[str, Any]
     result: ScenarioResult
 
+    @property
+    def final_error(self) -> list[float] | None:
+        return self.result.final_error
+
 
 def table_header(keys: list[str]) -> list[str]:
     return ["run", *keys, "status", "passes", "final max|e1|", "final max|e2|", "final max|e3|"]
@@ -197,10 +202,25 @@ def write_csv(path: Path, keys: list[str], rows: list[Row]) -> Path:
     return path
 
 
+def draw_map(rows: list[Row], keys: list[str], grid: dict[str, list] | None, path: Path, title: str,
+             in_background: bool) -> str:
+    """The heat map at ``path``, by a process of its own (app/sweep_plot.py) unless asked to wait;
+    how the table line names it."""
+    if not in_background:
+        from railc_hil.app.sweep_plot import final_error_map
+
+        return str(final_error_map(rows, keys, grid, path, title))
+    job = {"points": [{"overrides": r.overrides, "final_error": r.final_error} for r in rows], "keys": keys,
+           "grid": grid, "path": str(path), "title": title}
+    pid = background_plots.spawn("railc_hil.app.sweep_plot", job, path.with_name(background_plots.LOG_NAME))
+    return f"{path} (drawn in the background by process {pid})"
+
+
 def sweep(config_path: Path, assignment_texts: list[str], iterations: int | None, samples: int | None, seed: int,
-          workers: int | None, scheduler: str | None, out: TextIO | None = None) -> tuple[int, list[Row]]:
+          workers: int | None, scheduler: str | None, out: TextIO | None = None,
+          plots_in_background: bool = True) -> tuple[int, list[Row]]:
     """The whole sweep: scenarios, validation, execution, store, table (on ``out``, default
-    stdout), heat map."""
+    stdout), heat map (drawn by a process of its own unless ``plots_in_background`` is False)."""
     out = out or sys.stdout
     if samples is not None and samples < 1:
         raise SweepError(f"--samples: must be >= 1, got {samples}")
@@ -242,21 +262,20 @@ def sweep(config_path: Path, assignment_texts: list[str], iterations: int | None
             rows.append(Row(run_id, values[task.index], result))
             print_row(table_cells(rows[-1]), widths, out)
     if base.output.plots:
-        from railc_hil.app.sweep_plot import final_error_map
-
         folder = base.output.plots_dir / f"sweep-{sweep_id}"
         folder.mkdir(parents=True, exist_ok=True)
         grid = None if samples is not None else {a.key: list(a.values) for a in assignments}
-        made = [write_csv(folder / "sweep.csv", keys, rows),
-                final_error_map(rows, keys, grid, folder / "final-error.png",
-                                f"sweep {sweep_id}: max |e_j| of the last pass")]
-        print("table and heat map: " + ", ".join(str(p) for p in made), file=out)
+        table = write_csv(folder / "sweep.csv", keys, rows)
+        drawn = draw_map(rows, keys, grid, folder / "final-error.png", f"sweep {sweep_id}: max |e_j| of the last pass",
+                         plots_in_background)
+        print(f"table and heat map: {table}, {drawn}", file=out)
     return sweep_id, rows
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     try:
-        sweep(args.config, args.set, args.iterations, args.samples, args.seed, args.workers, args.scheduler)
+        sweep(args.config, args.set, args.iterations, args.samples, args.seed, args.workers, args.scheduler,
+              plots_in_background=not args.wait_for_plots)
     except SweepError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

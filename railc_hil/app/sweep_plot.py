@@ -6,14 +6,20 @@ every cell labelled with its value. A sampled sweep is drawn as points coloured 
 placed by the first two swept coordinates that vary (a vector key gives one per component);
 with a single coordinate, the error itself is the y axis. A scenario whose last pass did not
 complete has no final error: a grey cell, or a grey cross.
+
+`railc-hil sweep` has it drawn by a process of its own once the table is written
+(``python -m railc_hil.app.sweep_plot JOB``, started by ``start``), as `run` has its plots drawn:
+matplotlib's import and the figure cost more than a short sweep's scenarios.
 """
 
 from __future__ import annotations
 
 import itertools
+import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import matplotlib
 
@@ -22,10 +28,26 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
-if TYPE_CHECKING:
-    from railc_hil.app.sweep import Row
+from railc_hil.app import background_plots  # noqa: E402
 
 JOINTS = ("q1 [rad]", "q2 [rad]", "d3 [m]")
+
+
+class Scenario(Protocol):
+    """What the map needs of a scenario (a sweep's Row, or a Point of the background job)."""
+
+    overrides: dict[str, Any]
+
+    @property
+    def final_error(self) -> list[float] | None: ...
+
+
+@dataclass(frozen=True)
+class Point:
+    """A scenario as the background job carries it: its swept values and its final error."""
+
+    overrides: dict[str, Any]
+    final_error: list[float] | None
 
 
 def _label(value: Any) -> str:
@@ -34,9 +56,9 @@ def _label(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
-def _errors(rows: Sequence[Row]) -> np.ndarray:
+def _errors(rows: Sequence[Scenario]) -> np.ndarray:
     """(scenarios, 3) final errors, NaN where the last pass did not complete."""
-    return np.array([r.result.final_error or [np.nan] * 3 for r in rows], dtype=float)
+    return np.array([r.final_error or [np.nan] * 3 for r in rows], dtype=float)
 
 
 def _norm(errors: np.ndarray) -> LogNorm:
@@ -45,7 +67,7 @@ def _norm(errors: np.ndarray) -> LogNorm:
     return LogNorm(lo, hi if hi > lo else lo * 10)
 
 
-def _grid(fig, axes, rows: Sequence[Row], keys: list[str], grid: dict[str, list]) -> None:
+def _grid(fig, axes, rows: Sequence[Scenario], keys: list[str], grid: dict[str, list]) -> None:
     x_key, y_keys = keys[0], keys[1:]
     xs = grid[x_key]
     ys = list(itertools.product(*(grid[k] for k in y_keys)))  # [()] with one key
@@ -67,7 +89,7 @@ def _grid(fig, axes, rows: Sequence[Row], keys: list[str], grid: dict[str, list]
     fig.colorbar(image, ax=list(axes), shrink=0.9, label="final max |e_j|")
 
 
-def _coordinates(rows: Sequence[Row], keys: list[str]) -> list[tuple[str, np.ndarray]]:
+def _coordinates(rows: Sequence[Scenario], keys: list[str]) -> list[tuple[str, np.ndarray]]:
     """The numeric coordinates of the samples that vary: a scalar key is one, a vector key one
     per component, a word key the index of its value among those drawn."""
     out = []
@@ -84,7 +106,7 @@ def _coordinates(rows: Sequence[Row], keys: list[str]) -> list[tuple[str, np.nda
     return out
 
 
-def _samples(fig, axes, rows: Sequence[Row], keys: list[str]) -> None:
+def _samples(fig, axes, rows: Sequence[Scenario], keys: list[str]) -> None:
     errors = _errors(rows)
     coords = _coordinates(rows, keys)
     if not coords:
@@ -107,7 +129,7 @@ def _samples(fig, axes, rows: Sequence[Row], keys: list[str]) -> None:
     fig.colorbar(points, ax=list(axes), shrink=0.9, label="final max |e_j|")
 
 
-def final_error_map(rows: Sequence[Row], keys: list[str], grid: dict[str, list] | None, path: Path,
+def final_error_map(rows: Sequence[Scenario], keys: list[str], grid: dict[str, list] | None, path: Path,
                     title: str) -> Path:
     """The heat map PNG at ``path``; ``grid`` holds the value lists of a grid sweep (None: sampled)."""
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
@@ -116,6 +138,20 @@ def final_error_map(rows: Sequence[Row], keys: list[str], grid: dict[str, list] 
     else:
         _samples(fig, axes, rows, keys)
     fig.suptitle(title)
-    fig.savefig(path, dpi=110)
+    partial = path.with_name(f".{path.name}.partial")  # a reader finds the old map or the new one
+    fig.savefig(partial, dpi=110, format="png")
     plt.close(fig)
+    partial.replace(path)
     return path
+
+
+def main(argv: list[str]) -> int:
+    """The background job: the map of the scenarios ``start`` handed over."""
+    job = background_plots.begin(argv)
+    points = [Point(p["overrides"], p["final_error"]) for p in job["points"]]
+    final_error_map(points, job["keys"], job["grid"], Path(job["path"]), job["title"])
+    return background_plots.done(job)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

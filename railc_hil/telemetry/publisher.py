@@ -36,7 +36,9 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState
 from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
 from railc_hil.runtime.session import SessionHooks
+from railc_hil.telemetry.errors import TelemetryError, Unreachable
 from railc_hil.telemetry.history_limits import MAX_REPLY_BYTES, LimitExceeded, ReplyBudget, bounded
+from railc_hil.telemetry.off import TelemetryOff as TelemetryOff  # re-exported: start_telemetry's other result
 from railc_hil.telemetry.settings import TelemetryConfig, TelemetrySection
 
 log = logging.getLogger(__name__)
@@ -58,10 +60,6 @@ JSON = zenoh.Encoding.APPLICATION_JSON
 SAMPLES_HEADER = struct.Struct("<IIII")  # run_id, iteration, n_axes, count
 FLUSH_INTERVAL = 0.02  # s: how often the publisher thread sends the samples queued meanwhile
 MAX_PROFILES_PER_QUERY = 64  # ~150 kB each at 1 kHz: a wider query is refused with a hint
-
-
-class TelemetryError(RuntimeError):
-    """Telemetry cannot start, or a message or reply cannot be decoded; the message says why."""
 
 
 def arm_prefix(robot: str, arm: str) -> str:
@@ -227,9 +225,6 @@ class SampleTap:
     def __call__(self, k: int, t: float, q: Sequence[float], qdot: Sequence[float], e: Sequence[float],
                  u: Sequence[float]) -> None:
         self.queue.put((self.run_id, self.iteration, k, t, q, qdot, e, u))
-
-
-NO_HOOKS = SessionHooks(on_pass=lambda summary, signals: None)  # a callable on_pass, so callers may chain it
 
 
 def sample_every(sample_rate: float, sample_time: float) -> int:
@@ -539,24 +534,6 @@ class Telemetry:
         self.close()
 
 
-class TelemetryOff:
-    """Telemetry disabled, or failed to start when not required: hooks that do nothing."""
-
-    dropped = 0
-
-    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
-        return NO_HOOKS
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self) -> TelemetryOff:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        pass
-
-
 # -- starting ---------------------------------------------------------------------------------
 
 
@@ -596,10 +573,6 @@ def start_telemetry(config: TelemetryConfig) -> Telemetry | TelemetryOff:
             raise TelemetryError(f"telemetry could not start: {zenoh_message(exc)}") from exc
         log.warning("telemetry could not start: %s; the run goes on without telemetry", zenoh_message(exc))
         return TelemetryOff()
-
-
-class Unreachable(TelemetryError):
-    """The Zenoh session could not connect (nothing listens there yet, or it refused us)."""
 
 
 def subscriber_config(connect: str | None, zenoh_config: Path | None) -> zenoh.Config:

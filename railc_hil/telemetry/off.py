@@ -1,0 +1,27 @@
+"""Telemetry off: what a run gets when [telemetry] is disabled, apart from publisher.py so that
+such a run never imports Zenoh (start-up, docs/fast-offline.md)."""
+
+from __future__ import annotations
+
+from railc_hil.control.laws import LearningLaw
+from railc_hil.runtime.session import SessionHooks
+
+NO_HOOKS = SessionHooks(on_pass=lambda summary, signals: None)  # a callable on_pass, so callers may chain it
+
+
+class TelemetryOff:
+    """Telemetry disabled, or failed to start when not required: hooks that do nothing."""
+
+    dropped = 0
+
+    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
+        return NO_HOOKS
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> TelemetryOff:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
