@@ -50,8 +50,8 @@ import numpy as np
 from bench_realtime import configured, us
 from bench_telemetry import config_for, free_port, subscriber_process
 
-from drivers.canopen.cia402 import MASTER_OPERATIONAL
 from drivers.canopen.options import CanOptions
+from drivers.canopen.profile import HEARTBEAT_OPERATIONAL
 from railc_hil.app.assemble import make_law, make_reference, make_session
 from railc_hil.telemetry import publisher as tm
 
@@ -71,7 +71,7 @@ def heartbeat(stack: ExitStack, period: float) -> can.BusABC:
     master = stack.enter_context(can.Bus(interface="virtual", channel=channel))
     drives = stack.enter_context(can.Bus(interface="virtual", channel=channel))
     node = CanOptions.model_fields["master_node_id"].default
-    beat = can.Message(arbitration_id=0x700 + node, data=bytes([MASTER_OPERATIONAL]), is_extended_id=False)
+    beat = can.Message(arbitration_id=0x700 + node, data=bytes([HEARTBEAT_OPERATIONAL]), is_extended_id=False)
     task = master.send_periodic(beat, period)
     stack.callback(task.stop)
     return drives

@@ -7,7 +7,7 @@ import logging
 
 import can
 
-from railc_hil.app.assemble import make_law, make_reference, make_session
+from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session
 from railc_hil.app.config import Config
 from railc_hil.runtime.session import Session
 from sim_backend.canopen.drives import DriveBus, create_emulator
@@ -17,5 +17,5 @@ def emulated_session(config: Config) -> tuple[DriveBus, Session]:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     reference = make_reference(config)
     bus = can.Bus(interface="virtual", channel=config.backend.options["channel"])
-    emulator = create_emulator(config, bus).start()
+    emulator = create_emulator(hardware_info(config), bus).start()
     return emulator, make_session(config, reference, make_law(config, reference.n_samples))
