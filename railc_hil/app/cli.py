@@ -294,16 +294,12 @@ def warn_if_unstable(config: Config, reference: Reference) -> None:
               "docs/gain-bound.md)", file=sys.stderr)
 
 
-# Laws that diverge slowly after about 20 passes on the paper's experiment (docs/learning.md, "Lasting by default")
-DRIFTING_LAWS = ("railc", "asl-pd")
-DRIFT_PASSES = 20
-
-
 def warn_if_drifting(config: Config) -> None:
-    law, passes = config.learning.law, config.run.iterations
-    if law in DRIFTING_LAWS and passes > DRIFT_PASSES:
-        print(f"warning: {law} is known to drift after about {DRIFT_PASSES} passes and {passes} are asked for; "
-              "noilc (the default law) lasts (docs/learning.md)", file=sys.stderr)
+    from railc_hil.app.start_checks import drift_warning
+
+    warning = drift_warning(config.learning.law, config.run.iterations)
+    if warning is not None:
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
@@ -319,10 +315,14 @@ def _load(args: argparse.Namespace) -> tuple[Config, str]:
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
-    """The effective config: the file over the chain it extends, every default filled in."""
+    """The effective config: the file over the chain it extends, every default filled in; then, as
+    TOML comments, the emulated plant's disturbance term by term as it will act."""
+    from railc_hil.app.assemble import describe_disturbance
     from railc_hil.app.config import effective_toml, load_config
 
-    sys.stdout.write(effective_toml(load_config(args.config)))
+    config = load_config(args.config)
+    sys.stdout.write(effective_toml(config))
+    sys.stdout.writelines(f"# {line}\n" for line in describe_disturbance(config))
     return 0
 
 
@@ -407,7 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     config_cmd = command("config", "inspect a config", None)
     config_sub = config_cmd.add_subparsers(dest="config_command", required=True)
-    show = with_config(config_sub.add_parser("show", help="the effective config, every default filled in"))
+    show = with_config(config_sub.add_parser(
+        "show", help="the effective config, every default filled in, and the plant's disturbance as it acts"))
     show.set_defaults(func=cmd_config_show, parser=show)
 
     runs = with_config(command("runs", "list the stored runs (reads the store, never creates it)", cmd_runs))
@@ -508,6 +509,10 @@ def main(argv: list[str] | None = None) -> int:
             return ExitCode.USAGE
         except BrokenPipeError:
             return _stdout_closed()
+        except MemoryError:  # below the budget railc_hil/app/limits_check.py allows: the process's own limit
+            _error("error: out of memory: this process may use less than the 2 GiB a pass is allowed (ulimit -v?); "
+                   "no drive is left enabled; shorten timing.duration or raise the limit")
+            return ExitCode.USAGE
     except KeyboardInterrupt:  # before the run's own signal handling (which ends passes safely) began
         print("railc-hil: interrupted (Ctrl-C) during start-up; no drive was enabled", file=sys.stderr)
         return ExitCode.INTERRUPTED
