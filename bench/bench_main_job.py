@@ -1,6 +1,7 @@
 """The main job's speed as a ratio to real time: the loop alone, and the whole process, in one run.
 
     .venv/bin/python bench/bench_main_job.py [--repeat 3] [--integrator native] [--build compiled --build interpreted]
+        [--baseline /path/to/a/checkout/of/main]
 
 Loop only: the 16 passes of configs/sim.toml in this process (make_session + Session.run, the
 stepped clock, no store, no plots), as bench/bench_sim_speed.py times them. Whole process:
@@ -49,8 +50,11 @@ def with_integrator(text: str, integrator: str) -> str:
 
 def loop_child(config_path: Path) -> None:
     """The child's part: wall and CPU time of the passes alone, the plant class that ran them and
-    the build, as one JSON line."""
-    from railc_hil import compiled
+    the build, as one JSON line (a baseline checkout without railc_hil/compiled.py: interpreted)."""
+    try:
+        from railc_hil import compiled
+    except ImportError:
+        compiled = None
 
     config = load_config(config_path)
     reference = make_reference(config)
@@ -59,7 +63,12 @@ def loop_child(config_path: Path) -> None:
     session.run(ITERATIONS)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     print(json.dumps({"wall": wall, "cpu": cpu, "plant": type(session.axes.plant).__name__,
-                      "compiled": compiled.build().compiled}))
+                      "compiled": compiled is not None and compiled.build().compiled}))
+
+
+def python_of(build: str, baseline: Path | None) -> Path:
+    """The interpreter of ``build``: this one, or the baseline checkout's venv."""
+    return baseline / ".venv/bin/python" if build == "baseline" and baseline is not None else Path(sys.executable)
 
 
 def build_env(build: str) -> dict[str, str]:
@@ -69,14 +78,14 @@ def build_env(build: str) -> dict[str, str]:
     return env
 
 
-def loop_seconds(config_path: Path, build: str) -> tuple[float, float, str]:
+def loop_seconds(config_path: Path, build: str, python: Path) -> tuple[float, float, str]:
     """Wall and CPU time of the passes alone in a child process of ``build``, and its plant class."""
-    done = subprocess.run([sys.executable, __file__, "--loop-child", str(config_path)], capture_output=True,
-                          text=True, timeout=600, env=build_env(build))
+    done = subprocess.run([str(python), __file__, "--loop-child", str(config_path)], capture_output=True,
+                          text=True, timeout=600, env=build_env(build), cwd=python.parents[2])
     if done.returncode != 0:
         raise SystemExit(f"the loop's child failed:\n{done.stderr}")
     got = json.loads(done.stdout.splitlines()[-1])
-    if got["compiled"] != (build == "compiled"):
+    if build != "baseline" and got["compiled"] != (build == "compiled"):
         raise SystemExit(f"asked for the {build} build, the child ran the other (railc_hil/compiled.py)")
     return got["wall"], got["cpu"], got["plant"]
 
@@ -111,14 +120,18 @@ def main() -> None:
                         help="[plant] integrator to measure (repeatable; default: native)")
     parser.add_argument("--build", action="append", choices=("compiled", "interpreted"),
                         help="build of the tick path to measure (repeatable; default: both)")
+    parser.add_argument("--baseline", type=Path, help="another checkout (with its .venv) measured side by side")
     parser.add_argument("--loop-child", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.loop_child is not None:
         return loop_child(args.loop_child)
-    cases = [(b, i) for b in (args.build or ["compiled", "interpreted"]) for i in (args.integrator or ["native"])]
-    cli = Path(sys.executable).with_name("railc-hil")
-    if not cli.exists():
-        raise SystemExit(f"{cli} is missing: install the package into this interpreter's environment")
+    builds = (args.build or ["compiled", "interpreted"]) + (["baseline"] if args.baseline is not None else [])
+    cases = [(b, i) for b in builds for i in (args.integrator or ["native"])]
+    baseline = args.baseline.resolve() if args.baseline is not None else None
+    for build in builds:
+        cli = python_of(build, baseline).with_name("railc-hil")
+        if not cli.exists():
+            raise SystemExit(f"{cli} is missing: install the package into that environment (scripts/bootstrap)")
     text = (ROOT / "configs/sim.toml").read_text()
     loop: dict[tuple, list[tuple[float, float]]] = {c: [] for c in cases}  # (wall, CPU) s
     whole: dict[tuple, list[tuple[float, float]]] = {c: [] for c in cases}
@@ -139,9 +152,11 @@ def main() -> None:
             for case in cases:
                 build, integrator = case
                 folder = folders[integrator]
-                *seconds, plants[case] = loop_seconds(folder / "configs/sim.toml", build)
+                python = python_of(build, baseline)
+                *seconds, plants[case] = loop_seconds(folder / "configs/sim.toml", build, python)
                 loop[case].append(tuple(seconds))
-                command = [str(cli), "run", "--config", "configs/sim.toml", "--iterations", str(ITERATIONS)]
+                command = [str(python.with_name("railc-hil")), "run", "--config", "configs/sim.toml", "--iterations",
+                           str(ITERATIONS)]
                 *seconds, drawing = process_seconds(folder, command, build_env(build))
                 whole[case].append(tuple(seconds))
                 plots[case].append(drawing)
@@ -156,11 +171,14 @@ def main() -> None:
         print(f"{case[0]:<12} {plants[case]:<12} {robot / lw:6.1f}x ({lw:5.2f} s) {robot / lc:8.1f}x   "
               f"{robot / ww:6.1f}x ({ww:5.2f} s) {robot / wc:9.1f}x   {lr} | {wr}")
     for integrator in {i for _, i in cases}:
-        pair = [(b, integrator) for b in ("compiled", "interpreted") if (b, integrator) in cases]
-        if len(pair) == 2:
-            ratios = [i[0] / c[0] for c, i in zip(whole[pair[0]], whole[pair[1]])]  # repeat by repeat
-            print(f"{integrator}: whole job compiled / interpreted, repeat by repeat: "
-                  + " ".join(f"{r:.2f}x" for r in ratios) + f" (median {statistics.median(ratios):.2f}x)")
+        for other in ("interpreted", "baseline"):
+            pair = [(b, integrator) for b in ("compiled", other) if (b, integrator) in cases]
+            if len(pair) == 2:
+                ratios = [i[0] / c[0] for c, i in zip(whole[pair[0]], whole[pair[1]])]  # repeat by repeat
+                cpu = [i[1] / c[1] for c, i in zip(whole[pair[0]], whole[pair[1]])]
+                print(f"{integrator}: whole job compiled / {other}, repeat by repeat: wall "
+                      + " ".join(f"{r:.2f}x" for r in ratios) + f" (median {statistics.median(ratios):.2f}x), CPU "
+                      + " ".join(f"{r:.2f}x" for r in cpu) + f" (median {statistics.median(cpu):.2f}x)")
     for case in cases:
         print(f"{case[0]} {case[1]}: plots ready {statistics.median(plots[case]):.2f} s after the command's exit "
               "(median; drawn by a background process from the store)")

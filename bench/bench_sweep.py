@@ -1,17 +1,19 @@
-"""How a sweep scales with local workers: the same sweep on 1 and on 2 processes (target: 2 workers
-at least 1.8x as fast as 1, on a machine with 2 free cores).
+"""How a sweep scales with local workers: the same sweep on 1 and on 2 processes (target of issue
+26: 2 workers at least 1.8x as fast as 1, on 6 scenarios of 4 and of 16 passes).
 
-    .venv/bin/python bench/bench_sweep.py [--scenarios 8] [--iterations 8] [--repeat 3] [--workers 1,2]
+    .venv/bin/python bench/bench_sweep.py [--iterations 4,16] [--repeat 3] [--workers 1,2]
 
-The sweep is configs/sim.toml over ``--scenarios`` values of learning.alpha, each ``--iterations``
-passes, stored into a scratch store; timed from railc_hil.app.sweep.sweep's call to its return
-(pool start, the runs, sending the results back, the parent's store commits, the table; the heat
-map is drawn by a process of its own after that, which the bench waits for untimed). Worker
-counts are interleaved per repeat so a change in the machine's load shows in the spread. Beside
-the wall time, the CPU time of the parent and its worker processes over the wall time says how
-many cores the sweep got: on a shared machine other work takes cores, and a speed-up below the
-worker count then says as much about the machine as about the sweep. The fastest runs' ratio is
-the least disturbed estimate.
+The sweep is issue 26's: configs/sim.toml over learning.alpha = 0.4, 0.8, 1.2 x
+plant.scenario.mass_scale = 0.8, 1.2 (6 scenarios), each of ``--iterations`` passes, stored into
+a scratch store; timed from railc_hil.app.sweep.sweep's call to its return (pool start, the
+runs, sending the results back, the parent's store commits, the table; the heat map is drawn by
+a process of its own after that, which the bench waits for untimed). Worker counts are
+interleaved per repeat so a change in the machine's load shows in the spread. Beside the wall
+time, the CPU time of the parent and its worker processes over the wall time says how many
+cores the sweep got, and the parent's own CPU time is the part that does not run in the
+workers: on a shared machine other work takes cores, and a speed-up below the worker count
+then says as much about the machine as about the sweep. The fastest runs' ratio is the least
+disturbed estimate.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from pathlib import Path
 from railc_hil.app.sweep import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
+SWEEP = ["learning.alpha=0.4,0.8,1.2", "plant.scenario.mass_scale=[0.8,0.8,0.8],[1.2,1.2,1.2]"]  # 6 scenarios
+SCENARIOS = 6
 
 
 def scratch_config(folder: Path) -> Path:
@@ -55,49 +59,57 @@ def wait_for_drawing(folder: Path) -> float:
     return time.perf_counter() - t0
 
 
-def cpu_seconds() -> float:
-    """CPU time of this process and of its reaped children (the pool's workers, once it is shut down)."""
+def cpu_seconds() -> tuple[float, float]:
+    """CPU time of this process, and of its reaped children (the pool's workers, once it is shut down)."""
     own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+    return own.ru_utime + own.ru_stime, children.ru_utime + children.ru_stime
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenarios", type=int, default=8)
-    parser.add_argument("--iterations", type=int, default=8)
-    parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--workers", default="1,2", help="comma-separated worker counts (default: %(default)s)")
-    args = parser.parse_args()
-    counts = [int(x) for x in args.workers.split(",")]
-    alphas = ",".join(f"{0.4 + 0.8 * k / max(args.scenarios - 1, 1):.4f}" for k in range(args.scenarios))
+def measure(iterations: int, counts: list[int], repeat: int) -> None:
     times: dict[int, list[float]] = {k: [] for k in counts}
     cores: dict[int, list[float]] = {k: [] for k in counts}
+    parent: dict[int, list[float]] = {k: [] for k in counts}
     drawing: list[float] = []
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
-        for _ in range(args.repeat):
+        for _ in range(repeat):
             for k in counts:
                 folder = Path(tmp) / f"{k}-{len(times[k])}"
                 folder.mkdir()
                 config = scratch_config(folder)
-                t0, c0 = time.perf_counter(), cpu_seconds()
-                sweep(config, [f"learning.alpha={alphas}"], args.iterations, None, 0, k, None, out=io.StringIO())
+                t0, (own0, children0) = time.perf_counter(), cpu_seconds()
+                sweep(config, SWEEP, iterations, None, 0, k, None, out=io.StringIO())
                 times[k].append(time.perf_counter() - t0)
-                cores[k].append((cpu_seconds() - c0) / times[k][-1])
+                own, children = cpu_seconds()
+                cores[k].append((own - own0 + children - children0) / times[k][-1])
+                parent[k].append(own - own0)
                 drawing.append(wait_for_drawing(folder))
-    robot = args.scenarios * args.iterations * 2 * 3.141592653589793
-    print(f"sweep of {args.scenarios} scenarios x {args.iterations} passes of configs/sim.toml "
-          f"({robot:.0f} s robot time), {args.repeat} repeats, {os.cpu_count()} CPUs, "
-          f"load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after")
+    robot = SCENARIOS * iterations * 2 * 3.141592653589793
+    print(f"sweep of {SCENARIOS} scenarios x {iterations} passes of configs/sim.toml ({robot:.0f} s robot time), "
+          f"{repeat} repeats, {os.cpu_count()} CPUs, load average {load_before:.2f} before, "
+          f"{os.getloadavg()[0]:.2f} after")
     base, fastest = statistics.median(times[counts[0]]), min(times[counts[0]])
     for k in counts:
         median = statistics.median(times[k])
         runs = " ".join(f"{t:.2f}" for t in times[k])
         print(f"  {k} worker(s): median {median:6.2f} s ({robot / median:6.1f}x real time), speed-up vs "
               f"{counts[0]}: median {base / median:4.2f}x, fastest runs {fastest / min(times[k]):4.2f}x; "
-              f"cores used {statistics.median(cores[k]):.2f}  [runs: {runs} s]")
+              f"cores used {statistics.median(cores[k]):.2f}, the parent's CPU {statistics.median(parent[k]):.2f} s"
+              f"  [runs: {runs} s]")
     print(f"  the heat map ready {statistics.median(drawing):.2f} s (median) after a sweep returned, drawn by a "
           "process of its own")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--iterations", default="4,16", help="comma-separated passes per scenario (default: "
+                        "%(default)s)")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--workers", default="1,2", help="comma-separated worker counts (default: %(default)s)")
+    args = parser.parse_args()
+    counts = [int(x) for x in args.workers.split(",")]
+    for iterations in (int(x) for x in args.iterations.split(",")):
+        measure(iterations, counts, args.repeat)
 
 
 if __name__ == "__main__":

@@ -156,3 +156,24 @@ def test_the_build_is_compiled_only_when_every_module_is_built_from_its_source(t
     (tmp_path / "railc_hil" / compiled.MANIFEST).unlink()
     found = compiled.decide(tmp_path)
     assert not found.compiled and "without the compiler" in found.reason
+
+
+def test_a_tree_built_without_the_compiler_runs_interpreted_after_one_warning(tmp_path) -> None:
+    """Where the build had no compiler the package is the sources alone: `railc-hil run` serves
+    from them and says so once per process (not once per pass, not silently), as the plant does."""
+    for package in ("railc_hil", "sim_backend", "drivers"):
+        shutil.copytree(compiled.ROOT / package, tmp_path / package,
+                        ignore=shutil.ignore_patterns("*.so", "__pycache__", compiled.MANIFEST))
+    (tmp_path / "c.toml").write_text(shipped("sim.toml").replace("duration = 6.283185307179586", "duration = 0.3"))
+    env = {**{k: v for k, v in os.environ.items() if k != compiled.INTERPRETED_ENV}, "PYTHONPATH": str(tmp_path)}
+    done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "run", "--config", "c.toml", "--iterations",
+                           "3", "--json", "-q"], cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert [json.loads(line)["status"] for line in done.stdout.splitlines()] == ["completed"] * 3
+    warnings = [line for line in done.stderr.splitlines() if "compiled tick path unavailable" in line]
+    assert len(warnings) == 1 and "without the compiler" in warnings[0], done.stderr
+    probe = subprocess.run([sys.executable, "-c", WHICH], cwd=tmp_path, capture_output=True, text=True, env=env,
+                           timeout=60)
+    assert probe.returncode == 0, probe.stderr
+    files = json.loads(probe.stdout)["files"]
+    assert files and all(Path(f).is_relative_to(tmp_path) and f.endswith(".py") for f in files.values()), files
