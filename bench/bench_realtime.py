@@ -11,6 +11,10 @@
    plant and once on a plant whose step does nothing; the no-op plant's tick time is everything
    but Plant.step (read, supervisor, law, limits, write, cycle, logging, the stamp itself).
 
+The 1 kHz lateness case with the service's threads attached (telemetry, the CAN heartbeat),
+in both builds of the tick path beside a bare C sleeper: bench/bench_gil.py, which builds its
+passes with this file's ``configured``.
+
 Targets (issue 3): p99.9 <= 200 us with FIFO at 1 kHz, no overrun at 100 Hz, overhead <= 20 us
 median, stepped mode >= 50x real time. Nothing is asserted: the machine is shared and noisy,
 and the numbers are one run's distributions.
