@@ -19,8 +19,10 @@ disturbed estimate.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import os
+import re
 import resource
 import statistics
 import tempfile
@@ -48,14 +50,14 @@ def scratch_config(folder: Path) -> Path:
     return path
 
 
-def wait_for_drawing(folder: Path) -> float:
-    """Seconds until the sweep's heat map is drawn (its process removes plots.log): the next
-    sweep must not share the machine with it."""
+def wait_for_drawing(table: str) -> float:
+    """Seconds until the process drawing the sweep's heat map (named on the table's last line)
+    has exited, reaped here: the next sweep must not share the machine with it, nor count its
+    CPU time (subprocess would reap it inside the next sweep's timed window otherwise)."""
+    pid = int(re.search(r"drawn in the background by process (\d+)", table).group(1))
     t0 = time.perf_counter()
-    while any(folder.glob("plots/sweep-*/plots.log")):
-        if time.perf_counter() - t0 > 300:
-            raise SystemExit(f"the heat map under {folder} is not drawn after 5 minutes")
-        time.sleep(0.01)
+    with contextlib.suppress(ChildProcessError):  # already reaped
+        os.waitpid(pid, 0)
     return time.perf_counter() - t0
 
 
@@ -78,12 +80,13 @@ def measure(iterations: int, counts: list[int], repeat: int) -> None:
                 folder.mkdir()
                 config = scratch_config(folder)
                 t0, (own0, children0) = time.perf_counter(), cpu_seconds()
-                sweep(config, SWEEP, iterations, None, 0, k, None, out=io.StringIO())
+                table = io.StringIO()
+                sweep(config, SWEEP, iterations, None, 0, k, None, out=table)
                 times[k].append(time.perf_counter() - t0)
                 own, children = cpu_seconds()
                 cores[k].append((own - own0 + children - children0) / times[k][-1])
                 parent[k].append(own - own0)
-                drawing.append(wait_for_drawing(folder))
+                drawing.append(wait_for_drawing(table.getvalue()))
     robot = SCENARIOS * iterations * 2 * 3.141592653589793
     print(f"sweep of {SCENARIOS} scenarios x {iterations} passes of configs/sim.toml ({robot:.0f} s robot time), "
           f"{repeat} repeats, {os.cpu_count()} CPUs, load average {load_before:.2f} before, "
