@@ -3,8 +3,13 @@ such a run never imports Zenoh (start-up, docs/fast-offline.md)."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from railc_hil.control.laws import LearningLaw
 from railc_hil.runtime.session import SessionHooks
+
+if TYPE_CHECKING:
+    from railc_hil.telemetry.alerts import Alert
 
 NO_HOOKS = SessionHooks(on_pass=lambda summary, signals: None)  # a callable on_pass, so callers may chain it
 
@@ -14,7 +19,11 @@ class TelemetryOff:
 
     dropped = 0
 
-    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
+    def alert(self, alert: Alert) -> None:
+        pass
+
+    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float, store: str | None = None
+                      ) -> SessionHooks:
         return NO_HOOKS
 
     def close(self) -> None:

@@ -36,6 +36,7 @@ from railc_hil.data.signals import PassSignals
 from railc_hil.data.states import LoopState
 from railc_hil.data.store import Store, StoredProfile, StoreError, array_checksum
 from railc_hil.runtime.session import SessionHooks
+from railc_hil.telemetry.alerts import Alert
 from railc_hil.telemetry.errors import TelemetryError, Unreachable
 from railc_hil.telemetry.history_limits import MAX_REPLY_BYTES, LimitExceeded, ReplyBudget, bounded
 from railc_hil.telemetry.off import TelemetryOff as TelemetryOff  # re-exported: start_telemetry's other result
@@ -60,6 +61,7 @@ JSON = zenoh.Encoding.APPLICATION_JSON
 SAMPLES_HEADER = struct.Struct("<IIII")  # run_id, iteration, n_axes, count
 FLUSH_INTERVAL = 0.02  # s: how often the publisher thread sends the samples queued meanwhile
 MAX_PROFILES_PER_QUERY = 64  # ~150 kB each at 1 kHz: a wider query is refused with a hint
+ALERTS_KEPT = 256  # newest alerts the robot answers run/<r>/alert/* with (a router's storage keeps all)
 
 
 def arm_prefix(robot: str, arm: str) -> str:
@@ -103,18 +105,24 @@ def decode_json(payload: bytes, what: str) -> Any:
         raise TelemetryError(f"{what}: not JSON ({exc})") from exc
 
 
-def iteration_payload(run_id: int, summary: IterationSummary) -> bytes:
-    """The ``iteration`` message, identical live and from history: {"run_id", "summary"}."""
-    return encode_json({"run_id": run_id, "summary": summary.to_json()})
+def iteration_payload(run_id: int, summary: IterationSummary, store: str | None = None) -> bytes:
+    """The ``iteration`` message, identical live and from history: {"run_id", "store", "summary"}
+    (``store``: the store's UUID, so runs of two stores never mix)."""
+    return encode_json({"run_id": run_id, "store": store, "summary": summary.to_json()})
 
 
 def status_payload(state: str, run_id: int | None, iteration: int, reason: str | None, dropped: int,
-                   wall_time: float) -> bytes:
-    return encode_json({"state": state, "run_id": run_id, "iteration": iteration, "reason": reason,
+                   wall_time: float, store: str | None = None) -> bytes:
+    return encode_json({"state": state, "run_id": run_id, "store": store, "iteration": iteration, "reason": reason,
                         "dropped": dropped, "time": wall_time})
 
 
-def profile_message(profile: StoredProfile) -> tuple[bytes, bytes]:
+def alert_payload(alert: Alert, store: str | None) -> bytes:
+    """The ``alert`` message: the alert's JSON (railc_hil/telemetry/alerts.py) and the store's UUID."""
+    return encode_json({**alert.to_json(), "store": store})
+
+
+def profile_message(profile: StoredProfile, store: str | None = None) -> tuple[bytes, bytes]:
     """(payload, attachment): the raw little-endian float64 bytes of H in C order, and JSON
     metadata with what a reader needs to rebuild and verify it."""
     ff = np.ascontiguousarray(profile.feedforward, dtype="<f8")
@@ -129,6 +137,7 @@ def profile_message(profile: StoredProfile) -> tuple[bytes, bytes]:
         "kp": [float(x) for x in profile.kp],
         "kd": [float(x) for x in profile.kd],
         "sha256": array_checksum(ff),
+        "store": store,
     }
     return ff.tobytes(), encode_json(meta)
 
@@ -318,7 +327,7 @@ class HistoryServer:
                 if not in_range(i):
                     continue
                 if want_iterations and wanted.intersects(key := f"{run_key}/iteration/{i}"):
-                    yield key, iteration_payload(run.id, summary), JSON, None
+                    yield key, iteration_payload(run.id, summary, store.uuid), JSON, None
                 if want_profiles and summary.status == "completed" and wanted.intersects(
                         key := f"{run_key}/profile/{i}"):
                     profiles.append((key, run.id, i))
@@ -329,12 +338,12 @@ class HistoryServer:
                 " history/latest/profile"
             )
         for key, run_id, i in profiles:
-            payload, attachment = profile_message(store.profile(run_id, i))
+            payload, attachment = profile_message(store.profile(run_id, i), store.uuid)
             yield key, payload, PROFILE_ENCODING, attachment
         latest = f"{self.base}/latest/profile"
         if self.latest_key and wanted.intersects(latest):
             profile = self.latest(store, _int_parameter(parameters, "run"))
-            payload, attachment = profile_message(profile)
+            payload, attachment = profile_message(profile, store.uuid)
             yield latest, payload, PROFILE_ENCODING, attachment
 
     @staticmethod
@@ -370,25 +379,30 @@ class Telemetry:
     def __init__(self, session: zenoh.Session, section: TelemetrySection, store_path: Path | None) -> None:
         self.session, self.section = session, section
         self.prefix = arm_prefix(section.robot, section.arm)
-        self.events = DropOldestQueue(section.queue_size)  # status, iteration, profile
+        self.events = DropOldestQueue(section.queue_size)  # status, iteration, profile, alert
         self.samples = DropOldestQueue(section.queue_size)
         self._wake = threading.Event()
         self._stopping = False
         self._closed = False
         self._last_status: tuple | None = None
+        self.store: str | None = None  # the UUID of the store of the run being published (session_hooks)
         self._status_bytes = status_payload("idle", None, 0, None, 0, time.time())
         self._failures: set[str] = set()
+        self._alerts: deque[tuple[str, bytes]] = deque(maxlen=ALERTS_KEPT)  # (per-alert key, payload) sent
+        self._alert_counts: dict[int, int] = {}  # per run: alerts queued so far, the next one's number
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK}
         self._publishers = {
             "status": session.declare_publisher(f"{self.prefix}/status", encoding=JSON, **reliable),
             "iteration": session.declare_publisher(f"{self.prefix}/iteration", encoding=JSON, **reliable),
             "profile": session.declare_publisher(f"{self.prefix}/profile", encoding=PROFILE_ENCODING, **reliable),
+            "alert": session.declare_publisher(f"{self.prefix}/alert", encoding=JSON, **reliable),
             "samples": session.declare_publisher(f"{self.prefix}/samples", encoding=SAMPLES_ENCODING,
                                                  congestion_control=zenoh.CongestionControl.DROP,
                                                  priority=zenoh.Priority.DATA_LOW),
         }
         self._declared: list = [  # kept: a dropped liveliness token would be withdrawn
             session.declare_queryable(f"{self.prefix}/status", self._reply_status),
+            session.declare_queryable(f"{self.prefix}/run/*/alert/*", self._reply_alerts),
             session.liveliness().declare_token(f"{self.prefix}/alive"),
         ]
         if store_path is not None:
@@ -408,9 +422,12 @@ class Telemetry:
 
     # -- producer side: the session thread ------------------------------------------------------
 
-    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float) -> SessionHooks:
-        """Hooks for one run: a status on each change, the summary (and, for a completed pass,
-        the profile the law just learned) after each pass, live samples at telemetry.sample_rate."""
+    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float, store: str | None = None
+                      ) -> SessionHooks:
+        """Hooks for one run of the store with UUID ``store``: a status on each change, the summary
+        (and, for a completed pass, the profile the law just learned) after each pass, live samples
+        at telemetry.sample_rate. Every message but the samples carries ``store``."""
+        self.store = store
         every = sample_every(self.section.sample_rate, sample_time)
         tap = SampleTap(self.samples, every, run_id) if every else None
 
@@ -437,6 +454,13 @@ class Telemetry:
         if current != self._last_status:
             self._last_status = current
             self._event(("status", *current, time.time()))
+
+    def alert(self, alert: Alert) -> None:
+        """Publish one of the robot's alerts (an AlertSink), on ``alert`` and on its own key
+        ``run/<r>/alert/<n>`` (n counts the run's alerts from 0), for storages and late watchers."""
+        n = self._alert_counts.get(alert.run, 0)
+        self._alert_counts[alert.run] = n + 1
+        self._event(("alert", f"{self.prefix}/run/{alert.run}/alert/{n}", alert_payload(alert, self.store)))
 
     def _event(self, item: tuple) -> None:
         self.events.put(item)
@@ -470,17 +494,22 @@ class Telemetry:
         kind = item[0]
         if kind == "status":
             _, state, run_id, iteration, reason, wall_time = item
-            self._status_bytes = status_payload(state, run_id, iteration, reason, self.dropped, wall_time)
+            self._status_bytes = status_payload(state, run_id, iteration, reason, self.dropped, wall_time, self.store)
             self._publishers["status"].put(self._status_bytes)
         elif kind == "iteration":
             run_id, summary = item[1:]
-            payload = iteration_payload(run_id, summary)
+            payload = iteration_payload(run_id, summary, self.store)
             self._publishers["iteration"].put(payload)
             self.session.put(pass_key(self.prefix, "iteration", run_id, summary.iteration), payload, encoding=JSON,
                              congestion_control=zenoh.CongestionControl.BLOCK)
+        elif kind == "alert":
+            key, payload = item[1:]
+            self._publishers["alert"].put(payload)
+            self.session.put(key, payload, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._alerts.append((key, payload))
         else:
             profile = item[1]
-            payload, attachment = profile_message(profile)
+            payload, attachment = profile_message(profile, self.store)
             self._publishers["profile"].put(payload, attachment=attachment)
             self.session.put(pass_key(self.prefix, "profile", profile.run_id, profile.iteration), payload,
                              encoding=PROFILE_ENCODING, attachment=attachment,
@@ -502,6 +531,12 @@ class Telemetry:
 
     def _reply_status(self, query: zenoh.Query) -> None:
         query.reply(f"{self.prefix}/status", self._status_bytes, encoding=JSON)
+
+    def _reply_alerts(self, query: zenoh.Query) -> None:
+        """The newest ALERTS_KEPT alerts sent by this session whose keys the query selects."""
+        for key, payload in list(self._alerts):
+            if query.key_expr.intersects(key):
+                query.reply(key, payload, encoding=JSON)
 
     # -- shutdown ------------------------------------------------------------------------------
 
@@ -553,7 +588,9 @@ def publisher_config(section: TelemetrySection) -> zenoh.Config:
 
 def start_telemetry(config: TelemetryConfig) -> Telemetry | TelemetryOff:
     """Telemetry as configured. A failure to start (bad Zenoh config, port taken) is a warning
-    and telemetry stays off, unless telemetry.required: then TelemetryError, before any motion."""
+    and telemetry stays off, unless telemetry.required: then TelemetryError, before any motion.
+    A name that is alive already is NameTaken, before any motion, unless telemetry.unique_name
+    is false (then a second session shares the name)."""
     section = config.telemetry
     if not section.enabled:
         return TelemetryOff()
@@ -566,13 +603,36 @@ def start_telemetry(config: TelemetryConfig) -> Telemetry | TelemetryOff:
         log.warning("telemetry could not start: %s; the run goes on without telemetry", problem)
         return TelemetryOff()
     try:
+        if section.unique_name:
+            check_name_free(session, section)
         return Telemetry(session, section, config.store.path)
+    except NameTaken:
+        session.close()
+        raise
     except zenoh.ZError as exc:
         session.close()
         if section.required:
             raise TelemetryError(f"telemetry could not start: {zenoh_message(exc)}") from exc
         log.warning("telemetry could not start: %s; the run goes on without telemetry", zenoh_message(exc))
         return TelemetryOff()
+
+
+class NameTaken(TelemetryError):
+    """Another session holds this robot/arm's ``alive`` token: two robots would mix under one name."""
+
+
+LIVELINESS_WAIT = 2.0  # s at most for the network's answer about who is alive
+
+
+def check_name_free(session: zenoh.Session, section: TelemetrySection, wait: float = LIVELINESS_WAIT) -> None:
+    """NameTaken if a session reachable from ``session`` holds ``<prefix>/alive``: a second robot
+    left at the same name, or the same robot's daemon running twice."""
+    prefix = arm_prefix(section.robot, section.arm)
+    holders = [r for r in session.liveliness().get(f"{prefix}/alive", timeout=wait) if r.ok is not None]
+    if holders:
+        raise NameTaken(f"telemetry: {section.robot}/{section.arm} is alive on the network already (another robot "
+                        "or run publishes under this name): give this one its own [telemetry] robot or arm, or set "
+                        "[telemetry] unique_name = false")
 
 
 def subscriber_config(connect: str | None, zenoh_config: Path | None) -> zenoh.Config:
