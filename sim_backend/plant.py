@@ -14,14 +14,14 @@ from collections.abc import Callable
 from mypy_extensions import mypyc_attr
 
 from railc_hil.hal.axes import AxisFault, AxisGroup, AxisState, AxisStatus, CommandMode
-from railc_hil.hal.description import HardwareInfo
+from railc_hil.hal.description import EmulatorInfo
 from railc_hil.hal.emulator import EmulatorControl
-from railc_hil.hal.registry import BackendError, validated_options
+from railc_hil.hal.registry import BackendError, Emulator, validated_settings
 from railc_hil.model.disturbance import Disturbance
 from railc_hil.model.friction import ViscousCoulombFriction
 from railc_hil.model.manipulator import Manipulator, Vector
 from railc_hil.model.plant_spec import PlantSpec, Scenario
-from sim_backend.sim_options import Fault, SimOptions
+from sim_backend.sim_options import Fault, SimSettings
 
 _new_state = tuple.__new__
 
@@ -323,7 +323,7 @@ class PlantEmulator(AxisGroup):
             raise ValueError(f"sim backend: substeps must be >= 1, got {substeps}")
         for f in faults or []:
             if f.axis >= plant.model.n:
-                raise BackendError(f"backend.options.faults: axis {f.axis} does not exist ({plant.model.n} axes)")
+                raise BackendError(f"emulator.faults: axis {f.axis} does not exist ({plant.model.n} axes)")
         self.plant = plant
         self.n_axes = plant.model.n
         self.sample_time = sample_time
@@ -447,12 +447,15 @@ class PlantEmulator(AxisGroup):
             self._ok = (AxisFault.DRIVE,) * self.n_axes
 
 
-def create(info: HardwareInfo) -> PlantEmulator:
-    """Entry point ``sim``: the plant the description's PlantSpec asks for ([plant] of the config)."""
-    options = validated_options(SimOptions, info)
-    spec: PlantSpec = info.plant
-    if spec.arm.n != info.n_joints:
-        raise BackendError(f"sim backend: the plant has {spec.arm.n} joints, the description {info.n_joints}")
+def create(info: EmulatorInfo[PlantSpec]) -> PlantEmulator:
+    """Backend ``sim``: the plant the PlantSpec asks for ([plant] of the config), faults from [emulator]."""
+    hardware, spec = info.hardware, info.plant
+    if hardware.options:
+        raise BackendError(f"backend.options: the sim backend takes none (its faults are [emulator]'s), got "
+                           f"{', '.join(hardware.options)}")
+    settings = validated_settings(SimSettings, info)
+    if spec.arm.n != hardware.n_joints:
+        raise BackendError(f"sim backend: the plant has {spec.arm.n} joints, the description {hardware.n_joints}")
     from sim_backend.native_build import NativeBuildError  # here: native_plant imports this module
     from sim_backend.native_plant import plant_for
 
@@ -460,5 +463,8 @@ def create(info: HardwareInfo) -> PlantEmulator:
         plant = plant_for(spec)
     except NativeBuildError as exc:
         raise BackendError(f"plant.integrator = 'native': {exc}") from exc
-    scenario = EmulatedScenario(spec.scenario, info.sample_time) if not spec.scenario.is_ideal else None
-    return PlantEmulator(plant, info.sample_time, spec.substeps, options.faults, scenario)
+    scenario = EmulatedScenario(spec.scenario, hardware.sample_time) if not spec.scenario.is_ideal else None
+    return PlantEmulator(plant, hardware.sample_time, spec.substeps, settings.faults, scenario)
+
+
+EMULATOR = Emulator(create=create)  # entry point ``sim`` of railc_hil.emulators: the backend is the emulator

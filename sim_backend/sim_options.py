@@ -1,4 +1,4 @@
-"""The sim backend's [backend.options]: faults to inject. Kept apart from plant.py, which mypyc
+"""The sim backend's [emulator] settings: faults to inject. Kept apart from plant.py, which mypyc
 compiles (railc_hil/compiled.py) and which pydantic's models would keep from compiling."""
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ class Fault(BaseModel):
     value: float = 0.0
 
 
-class SimOptions(BaseModel):
+class SimSettings(BaseModel):
+    """``[emulator]`` of the in-process plant: the faults it injects."""
+
     model_config = ConfigDict(extra="forbid")
     faults: list[Fault] = []

@@ -70,13 +70,13 @@ def test_each_process_runs_the_build_it_reports() -> None:
 
 
 FAULTS = """
-[[backend.options.faults]]
+[[emulator.faults]]
 kind = "push"
 iteration = 1
 sample = 200
 axis = 1
 value = 40.0
-[[backend.options.faults]]
+[[emulator.faults]]
 kind = "nan-feedback"
 iteration = 2
 sample = 300
@@ -96,8 +96,7 @@ def test_compiled_and_interpreted_builds_run_the_same_passes_bit_for_bit(tmp_pat
     assert f'integrator = "{integrator}"' in text
     if duration is not None:
         text = text.replace("duration = 6.283185307179586", f"duration = {duration}")
-    text = text.replace("[backend.options]\n", "[backend.options]\n" + extra, 1) if "[backend.options]\n" in text \
-        else text + extra
+    text += extra
     native = run(tmp_path / "compiled", text, iterations, interpreted=False)
     interpreted = run(tmp_path / "interpreted", text, iterations, interpreted=True)
     (a,), (b,) = native.runs(), interpreted.runs()

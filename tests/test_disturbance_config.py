@@ -96,10 +96,10 @@ def test_each_problem_is_one_line(change, line) -> None:
 
 
 def test_the_plots_mark_the_first_pass_any_term_acts_in() -> None:
-    assert plot_spec(parse_config("[plant]\n" + TERMS), "torque").onset == 5
+    assert plot_spec(parse_config("[plant]\n" + TERMS)).onset == 5
     only_terms = TERMS.replace("amplitude = [5.0, 5.0, 5.0]", "amplitude = 0.0")
-    assert plot_spec(parse_config("[plant]\n" + only_terms), "torque").onset == 8
-    assert plot_spec(parse_config(""), "torque").onset is None  # real drives: no plant
+    assert plot_spec(parse_config("[plant]\n" + only_terms)).onset == 8
+    assert plot_spec(parse_config("")).onset is None  # real drives: no plant
 
 
 def test_at_most_eight_acting_terms() -> None:

@@ -23,7 +23,9 @@ def runs(tmp_path_factory):
         paths = plant.paths
         over_serial, session = run(with_papers_law(with_ports(path, paths)))  # serial.toml ships noilc
         report = plant.stop()
-    in_process, _ = run(with_papers_law(with_ports(path, paths, name="sim", options={})))
+    # the in-process plant (backend sim, its own emulator: [emulator] names no control socket for it)
+    in_process_config = with_papers_law(with_ports(path, paths, name="sim", options={}))
+    in_process, _ = run(in_process_config.model_copy(update={"emulator": {}}))
     return over_serial, in_process, session, report, paths
 
 

@@ -270,15 +270,15 @@ def test_the_emulators_behind_a_wire_integrate_with_the_compiled_plant(lib, tmp_
     sim does: the compiled plant under ``auto``, the Python one when the config asks for it."""
     import can
 
-    from railc_hil.app.assemble import hardware_info
+    from railc_hil.app.assemble import emulator_info
     from railc_hil.app.config import parse_config
     from sim_backend.canopen.drives import create_emulator
     from sim_backend.native_plant import plant_for
 
     text = ('[timing]\nduration = 0.3\n[backend]\nname = "can"\n[backend.options]\ninterface = "virtual"\n'
-            f'channel = "native-plant"\n[backend.options.emulator]\ncontrol = "{tmp_path / "control.sock"}"\n')
+            f'channel = "native-plant"\n[emulator]\ncontrol = "{tmp_path / "control.sock"}"\n')
     for integrator, plant in (("auto", NativePlant), ("python", Plant)):
-        info = hardware_info(parse_config(text + f'[plant]\nintegrator = "{integrator}"\n'))
+        info = emulator_info(parse_config(text + f'[plant]\nintegrator = "{integrator}"\n'))
         assert type(plant_for(info.plant)) is plant
         bus = can.Bus(interface="virtual", channel="native-plant")
         try:

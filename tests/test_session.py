@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import json
+import signal
 import sqlite3
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -18,16 +19,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from railc_hil.app.assemble import hardware_info, make_law, make_reference, make_session, with_overrides
+from railc_hil.app.assemble import emulator_info, make_law, make_reference, make_session, with_overrides
 from railc_hil.app.config import Config, parse_config
 from railc_hil.control.laws import LawState
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.signals import PassSignals
 from railc_hil.data.store import SIGNAL_NAMES, Store
-from railc_hil.hal.axes import AxisState, Phase
+from railc_hil.hal.axes import AxisState, BackendUnavailable, Phase
 from railc_hil.runtime.session import Session
 from sim_backend.plant import PlantEmulator, create
 from tests.conftest import CONFIGS, var_beside
+from tests.descriptors import descriptor
 from tests.test_cli import railc
 
 FULL_DURATION = "duration = 6.283185307179586"
@@ -35,7 +37,7 @@ FULL_DURATION = "duration = 6.283185307179586"
 
 def experiment_text(duration: float = 0.5, extra: str = "") -> str:
     """configs/sim.toml with passes of ``duration`` s, plus ``extra`` TOML (tables sim.toml lacks,
-    e.g. [safety], [reset], [clock], [service], [[backend.options.faults]])."""
+    e.g. [safety], [reset], [clock], [service], [[emulator.faults]])."""
     text = var_beside((CONFIGS / "sim.toml").read_text())
     assert FULL_DURATION in text, "configs/sim.toml changed its duration line"
     return text.replace(FULL_DURATION, f"duration = {duration!r}") + "\n" + extra
@@ -46,8 +48,8 @@ def experiment(duration: float = 0.5, extra: str = "") -> Config:
 
 
 def fault(kind: str, iteration: int, sample: int, axis: int = 0, value: float = 0.0) -> str:
-    """One [[backend.options.faults]] entry (sim_backend.plant.Fault)."""
-    return (f'[[backend.options.faults]]\nkind = "{kind}"\niteration = {iteration}\nsample = {sample}\n'
+    """One [[emulator.faults]] entry (sim_backend.plant.Fault)."""
+    return (f'[[emulator.faults]]\nkind = "{kind}"\niteration = {iteration}\nsample = {sample}\n'
             f"axis = {axis}\nvalue = {value!r}\n")
 
 
@@ -121,7 +123,7 @@ class FailingReads(PlantEmulator):
 
 def failing_reads(config: Config) -> FailingReads:
     """The emulator make_session would make from ``config``, as a FailingReads."""
-    made = create(hardware_info(config))
+    made = create(emulator_info(config))
     return FailingReads(made.plant, made.sample_time, made.substeps, made.faults, made.scenario)
 
 
@@ -129,8 +131,8 @@ def make_rig(config: Config, folder: Path) -> Rig:
     reference = make_reference(config)
     law = make_law(config, reference.n_samples)
     store = Store(folder / "store.sqlite")
-    run_id = store.create_run(law.name, config.backend.name, reference.n_axes, reference.sample_time,
-                              reference.n_samples, "[test]\n")
+    run_id = store.create_run(descriptor(law.name, config.backend.name, reference.n_axes, reference.sample_time,
+                                         reference.n_samples), "[test]\n")
     rig = Rig(None, store, run_id)  # type: ignore[arg-type]
     rig.session = make_session(config, reference, law, store, run_id, rig.on_pass, axes=failing_reads(config))
     return rig
@@ -264,6 +266,39 @@ def test_gc_is_frozen_and_disabled_during_a_pass_and_back_after(tmp_path) -> Non
     assert len(seen) == 2 * reference.n_samples // 50
     assert all(not enabled and frozen > 0 for enabled, frozen in seen)
     assert gc.isenabled() and gc.get_freeze_count() == frozen_before
+
+
+def test_the_signal_handlers_of_before_are_back_after_the_session(tmp_path) -> None:
+    """stop_on_signals answers SIGTERM / SIGINT with this session's stop request while it runs;
+    after it (and after a backend that cannot be opened), the process's own handlers again."""
+    config = experiment(0.3)
+    reference = make_reference(config)
+
+    def mine(signum, frame) -> None: ...
+
+    before = {s: signal.signal(s, mine) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        session = make_session(config, reference, make_law(config, reference.n_samples))
+        session.stop_on_signals()
+        during = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+        assert mine not in during.values()
+        signal.raise_signal(signal.SIGTERM)  # the session's handler: a stop request, not the process's
+        assert session.supervisor.stop_reason == "stopped by SIGTERM"
+        session.run(1)
+        assert signal.getsignal(signal.SIGTERM) is mine and signal.getsignal(signal.SIGINT) is mine
+        broken = make_session(config, reference, make_law(config, reference.n_samples))
+
+        def refuse() -> None:
+            raise OSError("no such port")
+
+        broken.axes.open = refuse
+        broken.stop_on_signals()
+        with pytest.raises(BackendUnavailable, match="no such port"):
+            broken.run(1)
+        assert signal.getsignal(signal.SIGTERM) is mine and signal.getsignal(signal.SIGINT) is mine
+    finally:
+        for signum, handler in before.items():
+            signal.signal(signum, handler)
 
 
 def lose_the_port_in_pass_one(rig: Rig) -> None:

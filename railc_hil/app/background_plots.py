@@ -65,7 +65,7 @@ def done(job: dict) -> int:
 def main(argv: list[str]) -> int:
     job = begin(argv)
     given = job["spec"]
-    spec = PlotSpec(tuple(given["kinds"]), given["command_mode"], given["onset"])
+    spec = PlotSpec(given["onset"])
     with Store(Path(job["store"]), read_only=True) as store:
         plot_run(store, job["run"], Path(job["plots_dir"]), spec)
     return done(job)

@@ -61,7 +61,7 @@ def execute(
     if config.output.plots and any(s.status == "completed" for s in outcome.summaries):
         from railc_hil.app.plotting import plot_spec
 
-        spec = plot_spec(config, outcome.command_mode)
+        spec = plot_spec(config)
         if plots_in_background:
             from railc_hil.app import background_plots
 
@@ -98,12 +98,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def law_list(text: str) -> list[str]:
     """``--laws a,b,c``: known law names, each once, in the order given."""
-    from railc_hil.app.assemble import LAWS
+    from railc_hil.app.laws import law_specs
 
     laws = [w.strip() for w in text.split(",") if w.strip()]
-    unknown = [w for w in laws if w not in LAWS]
+    unknown = [w for w in laws if w not in law_specs()]
     if unknown or not laws or len(set(laws)) != len(laws):
-        raise argparse.ArgumentTypeError(f"need distinct laws from {', '.join(LAWS)}; got {text!r}")
+        raise argparse.ArgumentTypeError(f"need distinct laws from {', '.join(law_specs())}; got {text!r}")
     return laws
 
 
@@ -123,7 +123,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         results[law] = outcome.summaries
         outcomes.append(outcome)
     print("\nTable I, max |e_j| (paper vs ours; see docs/table1.md for why they differ)", file=human)
-    print(table1.format_table(results), file=human)
+    print(table1.format_table(results, outcomes[-1].descriptor), file=human)
     if config.output.plots:
         from railc_hil.app.plotting import plot_spec
         from railc_hil.data.store import Store
@@ -131,7 +131,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
         with Store(config.store.path, read_only=True) as store:
             path = plot_comparison(store, [o.run_id for o in outcomes], config.output.plots_dir,
-                                   plot_spec(config, outcomes[-1].command_mode))
+                                   plot_spec(config))
         if not args.quiet:
             print(f"plot: {path}", file=human)
     return 0
@@ -139,7 +139,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from railc_hil.app.config import load_config
-    from railc_hil.app.plotting import backend_command_mode, ensure_plots_dir, plot_spec, stored_config
+    from railc_hil.app.plotting import ensure_plots_dir, plot_spec, stored_config
     from railc_hil.data.store import Store
 
     config = load_config(args.config)
@@ -147,7 +147,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     with Store(config.store.path, read_only=True) as store:
         store.run_info(args.run)  # "no run N" before anything else
         run_config = stored_config(store, args.run, args.config, config)
-    spec = plot_spec(run_config, backend_command_mode(run_config))
+    spec = plot_spec(run_config)
     for path in write_plots(config, args.run, spec, args.passes):
         print(path)
     return 0
@@ -200,7 +200,6 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 def cmd_runs(args: argparse.Namespace) -> int:
     import json
-    from dataclasses import asdict
 
     from railc_hil.app.config import load_config
     from railc_hil.data.store import Store
@@ -210,14 +209,17 @@ def cmd_runs(args: argparse.Namespace) -> int:
         runs = store.runs()
     if args.json:
         for r in runs:
-            info = asdict(r)
+            info = r.to_json()
             print(json.dumps({"run_id": info.pop("id"), **info}))
         return 0
-    print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<10} {'backend':<8} {'Ts':>7} {'passes':>6}  "
-          f"{'status':<11} {'from':>4}  reason")
+    joints = {r.id: ",".join(r.descriptor.joint_names) for r in runs}
+    width = max([len("joints"), *map(len, joints.values())])
+    print(f"{'run':>4}  {'created (UTC)':<19}  {'law':<14} {'backend':<8} {'Ts':>7} {'passes':>6}  "
+          f"{'status':<11} {'from':>4}  {'joints':<{width}}  reason")
     for r in runs:
-        print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<10} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
-              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  {r.reason or ''}")
+        print(f"{r.id:>4}  {r.created_at[:19]:<19}  {r.law:<14} {r.backend:<8} {r.sample_time * 1e3:5g}ms "
+              f"{r.iterations:>6}  {r.status:<11} {r.resumed_from if r.resumed_from else '':>4}  "
+              f"{joints[r.id]:<{width}}  {r.reason or ''}")
     return 0
 
 
@@ -271,19 +273,17 @@ def cmd_probe(args: argparse.Namespace) -> int:
 
 
 def cmd_sim_plant(args: argparse.Namespace) -> int:
-    """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT."""
-    from railc_hil.app.assemble import hardware_info
+    """The emulated plant in its own process, behind a wire protocol, until SIGTERM / SIGINT: the
+    emulator registered under that backend's name (railc_hil.emulators), with the config's
+    [backend.options] (the wire's facts), [plant] and [emulator]."""
+    from railc_hil.app.assemble import emulator_info
     from railc_hil.app.config import load_config
     from railc_hil.hal.registry import emulator_server
 
     config = load_config(args.config)
-    if args.can is not None:
-        kind, endpoint = "can", args.can
-    elif args.dmc2610 is not None:
-        kind, endpoint = "dmc2610", args.dmc2610
-    else:
-        kind, endpoint = "serial", args.serial or ""
-    return emulator_server(kind)(hardware_info(config), endpoint)
+    serve = emulator_server(args.emulator).serve
+    assert serve is not None  # emulator_server refuses an emulator that does not serve
+    return serve(emulator_info(config), args.wire)
 
 
 def warn_if_drifting(config: Config) -> None:
@@ -295,12 +295,13 @@ def warn_if_drifting(config: Config) -> None:
 
 
 def _load(args: argparse.Namespace) -> tuple[Config, str]:
-    from railc_hil.app.assemble import LAWS, with_overrides
+    from railc_hil.app.assemble import with_overrides
     from railc_hil.app.config import effective_toml, load_config
+    from railc_hil.app.laws import law_specs
 
     law = getattr(args, "law", None)
-    if law is not None and law not in LAWS:
-        args.parser.error(f"argument --law: invalid choice: {law!r} (choose from {', '.join(LAWS)})")
+    if law is not None and law not in law_specs():
+        args.parser.error(f"argument --law: invalid choice: {law!r} (choose from {', '.join(law_specs())})")
     config = load_config(args.config)
     config = with_overrides(config, iterations=getattr(args, "iterations", None), law=law)
     return config, effective_toml(config)
@@ -391,8 +392,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = command("run", "run the learning loop on the configured backend", cmd_run)
     passes(run)
     run.add_argument("--law", metavar="LAW",
-                     help="learning law (default: the config's learning.law): pd, asl-pd, railc, arimoto-p, "
-                          "arimoto-pd, railc-lead, railc-q, railc-adaptive, noilc (docs/learning.md)")
+                     help="learning law (default: the config's learning.law): one of the installed laws, "
+                          "entry points railc_hil.laws (an unknown name is refused with their list; docs/learning.md)")
     start = run.add_mutually_exclusive_group()
     start.add_argument("--resume", type=_positive, metavar="RUN",
                        help="continue from RUN's last completed pass (default: start from zero)")
@@ -453,15 +454,15 @@ def build_parser() -> argparse.ArgumentParser:
                                 "enables", cmd_probe))
     probe.add_argument("--json", action="store_true", help="one JSON object per axis")
 
-    plant = with_config(command("sim-plant", "serve the emulated plant over CAN, serial or a DMC2610", cmd_sim_plant))
-    wire = plant.add_mutually_exclusive_group(required=True)
-    wire.add_argument("--can", metavar="INTERFACE:CHANNEL", help="e.g. socketcan:vcan0 or virtual:bus0")
-    wire.add_argument("--serial", nargs="?", const="", metavar="TTY[,TTY...]",
-                      help="Modbus RTU slaves on a new pseudo-terminal per line of the register map (or on the "
-                           "given ttys; a path that does not exist becomes a symlink to a new one); prints the paths")
-    wire.add_argument("--dmc2610", nargs="?", const="", metavar="PATH",
-                      help="the emulated DMC2610 card, served at PATH (default $DMC2610_EMU_SHM, else "
-                           "/dev/shm/railc-hil-dmc2610), where the emulated vendor library finds it")
+    plant = with_config(command("sim-plant", "serve the emulated plant behind a backend's wire (its own process)",
+                                cmd_sim_plant))
+    plant.add_argument("emulator", metavar="BACKEND",
+                       help="the backend whose wire the emulator serves, e.g. can, modbus, dmc2610 (the entry points "
+                            "railc_hil.emulators); it reads the config's [backend.options], [plant] and [emulator]")
+    plant.add_argument("--wire", metavar="WHERE",
+                       help="where it serves, in the emulator's terms: can INTERFACE:CHANNEL (socketcan:vcan0), "
+                            "modbus TTY[,TTY...] (default: a new pseudo-terminal per line, paths printed), dmc2610 "
+                            "the card's PATH (default $DMC2610_EMU_SHM, else /dev/shm/railc-hil-dmc2610)")
     sweep = with_config(command("sweep", "run the config over a grid or random samples of parameter values",
                                 cmd_sweep))
     sweep.add_argument("--set", action="append", required=True, metavar="KEY=VALUES",

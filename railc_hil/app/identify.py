@@ -160,12 +160,13 @@ def identify_run(config: Config, config_file, run_id: int, passes: Sequence[int]
                  ) -> tuple[Fit, Config, list[int]]:
     """`railc-hil identify`: the fit of run ``run_id`` of the config's store, the run's own config
     (its stored one) and the passes fitted. Refused in velocity mode."""
-    from railc_hil.app.plotting import backend_command_mode, stored_config
+    from railc_hil.app.plotting import stored_config
 
     with Store(config.store.path, read_only=True) as store:
         info = store.run_info(run_id)  # "no run N" first
         run_config = stored_config(store, run_id, config_file, config)
-        if run_config.learning.command_mode == "velocity" or backend_command_mode(run_config) == "velocity":
+        # the backend's mode as the run's descriptor recorded it (None before schema 6: the config's)
+        if run_config.learning.command_mode == "velocity" or info.descriptor.command_mode == "velocity":
             raise IdentificationError(f"run {run_id}: " + velocity_mode(run_config).removeprefix("identification: "))
         found = stored_passes(store, run_id, passes, info.sample_time)
     return fit_model(run_config, [m for _, m in found], window), run_config, [i for i, _ in found]

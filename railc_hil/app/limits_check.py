@@ -31,8 +31,6 @@ MEMORY_BUDGET = 2 * 2**30  # bytes a pass may need
 BYTES_PER_SAMPLE_AXIS = 2048
 GAIN_CEILING = 1e150  # no physical gain is near it, and gain x any error the supervisor allows stays finite
 EXACT_PASSES = 10**6  # schedules are followed pass by pass up to this count, beyond it by their trend
-UNSCHEDULED = ("pd", "arimoto-p", "arimoto-pd")  # laws that keep their gains (railc_hil/app/assemble.py)
-CSV_BYTES_PER_VALUE = 64  # generous: "-0.12345678901234567e-100," is 26
 
 
 def max_samples(n_axes: int, law_bytes: int = 0) -> int:
@@ -49,11 +47,6 @@ def law_bytes(config: Config) -> int:
         return 0
     n = config.n_joints
     return working_bytes((2 if config.learning.command_mode == "torque" else 3) * n, n)
-
-
-def max_csv_bytes(n_axes: int) -> int:
-    """The largest CSV reference read at all: max_samples rows of t and three values per axis."""
-    return max_samples(n_axes) * (1 + 3 * n_axes) * CSV_BYTES_PER_VALUE
 
 
 def size_problem(field: str, what: str, n_samples: float, n_axes: int, law: int = 0) -> str | None:
@@ -98,7 +91,7 @@ def planned_passes(config: Config) -> float:
 def schedule_problems(config: Config) -> list[str]:
     """Gains that turn negative or overflow within the planned passes (caps bound the growth)."""
     s, passes = config.schedule, planned_passes(config)
-    if config.learning.law in UNSCHEDULED:
+    if not config.learning.spec.scheduled:  # a law that keeps its gains
         return []
     if s.kind == "constant":
         field, growing, factor_at = "schedule.beta", s.beta > 1, lambda i: np.full_like(i, s.beta)

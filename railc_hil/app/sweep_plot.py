@@ -30,7 +30,13 @@ from matplotlib.colors import LogNorm  # noqa: E402
 
 from railc_hil.app import background_plots  # noqa: E402
 
-JOINTS = ("q1 [rad]", "q2 [rad]", "d3 [m]")
+# Each joint of the swept arm as (name, position unit): the scenarios of a sweep share their joints.
+Joints = Sequence[tuple[str, str]]
+
+
+def _titles(joints: Joints) -> list[str]:
+    """A panel title per joint, by name and unit."""
+    return [f"max |e_{n}| [{u}]" for n, u in joints]
 
 
 class Scenario(Protocol):
@@ -56,9 +62,9 @@ def _label(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
-def _errors(rows: Sequence[Scenario]) -> np.ndarray:
-    """(scenarios, 3) final errors, NaN where the last pass did not complete."""
-    return np.array([r.final_error or [np.nan] * 3 for r in rows], dtype=float)
+def _errors(rows: Sequence[Scenario], n_joints: int) -> np.ndarray:
+    """(scenarios, joints) final errors, NaN where the last pass did not complete."""
+    return np.array([r.final_error or [np.nan] * n_joints for r in rows], dtype=float)
 
 
 def _norm(errors: np.ndarray) -> LogNorm:
@@ -67,11 +73,11 @@ def _norm(errors: np.ndarray) -> LogNorm:
     return LogNorm(lo, hi if hi > lo else lo * 10)
 
 
-def _grid(fig, axes, rows: Sequence[Scenario], keys: list[str], grid: dict[str, list]) -> None:
+def _grid(fig, axes, rows: Sequence[Scenario], keys: list[str], grid: dict[str, list], joints: Joints) -> None:
     x_key, y_keys = keys[0], keys[1:]
     xs = grid[x_key]
     ys = list(itertools.product(*(grid[k] for k in y_keys)))  # [()] with one key
-    errors = _errors(rows)
+    errors, titles = _errors(rows, len(joints)), _titles(joints)
     cells = errors.T.reshape(errors.shape[1], len(xs), len(ys)).transpose(0, 2, 1)  # joint, y, x
     norm = _norm(errors)
     cmap = plt.get_cmap("viridis").with_extremes(bad="0.8")
@@ -85,7 +91,7 @@ def _grid(fig, axes, rows: Sequence[Scenario], keys: list[str], grid: dict[str, 
         ax.set_xlabel(x_key)
         ax.set_yticks(range(len(ys)), [", ".join(_label(v) for v in combo) for combo in ys], fontsize=7)
         ax.set_ylabel(", ".join(y_keys))
-        ax.set_title(f"max |e{j + 1}|, {JOINTS[j]}", fontsize=9)
+        ax.set_title(titles[j], fontsize=9)
     fig.colorbar(image, ax=list(axes), shrink=0.9, label="final max |e_j|")
 
 
@@ -106,8 +112,8 @@ def _coordinates(rows: Sequence[Scenario], keys: list[str]) -> list[tuple[str, n
     return out
 
 
-def _samples(fig, axes, rows: Sequence[Scenario], keys: list[str]) -> None:
-    errors = _errors(rows)
+def _samples(fig, axes, rows: Sequence[Scenario], keys: list[str], joints: Joints) -> None:
+    errors, titles = _errors(rows, len(joints)), _titles(joints)
     coords = _coordinates(rows, keys)
     if not coords:
         coords = [("scenario", np.arange(len(rows), dtype=float))]
@@ -115,7 +121,7 @@ def _samples(fig, axes, rows: Sequence[Scenario], keys: list[str]) -> None:
     for j, ax in enumerate(axes):
         ok = np.isfinite(errors[:, j])
         (x_name, x), *rest = coords
-        y_name, y = rest[0] if rest else (f"final max |e{j + 1}|", errors[:, j])
+        y_name, y = rest[0] if rest else (f"final {titles[j]}", errors[:, j])
         points = ax.scatter(x[ok], y[ok], c=errors[ok, j], norm=norm, cmap="viridis", s=36, edgecolors="k",
                             linewidths=0.3)
         if not rest:
@@ -124,19 +130,22 @@ def _samples(fig, axes, rows: Sequence[Scenario], keys: list[str]) -> None:
                    label="aborted")
         ax.set_xlabel(x_name)
         ax.set_ylabel(y_name)
-        ax.set_title(f"max |e{j + 1}|, {JOINTS[j]}", fontsize=9)
+        ax.set_title(titles[j], fontsize=9)
         ax.grid(True, alpha=0.3)
     fig.colorbar(points, ax=list(axes), shrink=0.9, label="final max |e_j|")
 
 
 def final_error_map(rows: Sequence[Scenario], keys: list[str], grid: dict[str, list] | None, path: Path,
-                    title: str) -> Path:
-    """The heat map PNG at ``path``; ``grid`` holds the value lists of a grid sweep (None: sampled)."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+                    title: str, joints: Joints) -> Path:
+    """The heat map PNG at ``path``, a panel per joint; ``grid`` holds the value lists of a grid
+    sweep (None: sampled)."""
+    n = len(joints)
+    fig, axes = plt.subplots(1, n, figsize=(13 * max(3, n) / 3, 3.8), constrained_layout=True, squeeze=False)
+    axes = axes[0]
     if grid is not None:
-        _grid(fig, axes, rows, keys, grid)
+        _grid(fig, axes, rows, keys, grid, joints)
     else:
-        _samples(fig, axes, rows, keys)
+        _samples(fig, axes, rows, keys, joints)
     fig.suptitle(title)
     partial = path.with_name(f".{path.name}.partial")  # a reader finds the old map or the new one
     fig.savefig(partial, dpi=110, format="png")
@@ -149,7 +158,8 @@ def main(argv: list[str]) -> int:
     """The background job: the map of the scenarios ``start`` handed over."""
     job = background_plots.begin(argv)
     points = [Point(p["overrides"], p["final_error"]) for p in job["points"]]
-    final_error_map(points, job["keys"], job["grid"], Path(job["path"]), job["title"])
+    joints = [(name, unit) for name, unit in job["joints"]]
+    final_error_map(points, job["keys"], job["grid"], Path(job["path"]), job["title"], joints)
     return background_plots.done(job)
 
 

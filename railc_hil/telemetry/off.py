@@ -9,6 +9,7 @@ from railc_hil.control.laws import LearningLaw
 from railc_hil.runtime.session import SessionHooks
 
 if TYPE_CHECKING:
+    from railc_hil.data.store import RunInfo
     from railc_hil.telemetry.alerts import Alert
 
 NO_HOOKS = SessionHooks(on_pass=lambda summary, signals: None)  # a callable on_pass, so callers may chain it
@@ -22,8 +23,7 @@ class TelemetryOff:
     def alert(self, alert: Alert) -> None:
         pass
 
-    def session_hooks(self, run_id: int, law: LearningLaw, sample_time: float, store: str | None = None
-                      ) -> SessionHooks:
+    def session_hooks(self, run: RunInfo, law: LearningLaw, store: str | None = None) -> SessionHooks:
         return NO_HOOKS
 
     def close(self) -> None:
