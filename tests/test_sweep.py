@@ -88,7 +88,7 @@ def test_a_bad_set_is_one_line_naming_the_key_and_exit_2(config, capsys, assignm
 
 def test_a_sweep_is_stored_tabled_and_drawn(config, capsys):
     assert cli.main(["sweep", "--config", str(config), *(f"--set={a}" for a in GRID), "--iterations", "3",
-                     "--workers", "2"]) == 0
+                     "--workers", "2", "--wait-for-plots"]) == 0
     out = capsys.readouterr().out
     with Store(config.parent / "store.sqlite") as store:
         info_and_values = store.sweep_runs(1)
@@ -105,6 +105,27 @@ def test_a_sweep_is_stored_tabled_and_drawn(config, capsys):
     assert plt.imread(folder / "final-error.png").shape[:2] == (418, 1430)
 
 
+def drawn_map(folder: Path) -> np.ndarray:
+    """The heat map in ``folder`` once the process drawing it is done (it removes its empty log)."""
+    deadline = time.monotonic() + 120
+    while (folder / "plots.log").exists():
+        assert time.monotonic() < deadline, (folder / "plots.log").read_text()
+        time.sleep(0.05)
+    assert not list(folder.glob(".*.partial"))
+    return plt.imread(folder / "final-error.png")
+
+
+def test_the_heat_map_is_drawn_after_the_table_by_a_process_of_its_own(config, capsys):
+    """Without --wait-for-plots the sweep returns once its table is written; the map it names
+    appears when the drawing process is done, the same figure as drawn in the sweep itself."""
+    assert cli.main(["sweep", "--config", str(config), *(f"--set={a}" for a in GRID), "--iterations", "1"]) == 0
+    (line,) = [x for x in capsys.readouterr().out.splitlines() if x.startswith("table and heat map:")]
+    assert "drawn in the background by process" in line
+    folder = config.parent / "plots" / "sweep-1"
+    assert (folder / "sweep.csv").is_file()
+    assert drawn_map(folder).shape[:2] == (418, 1430)
+
+
 @pytest.mark.parametrize(("name", "values", "joints"), [
     ("planar-2link.toml", "gains.kp=20,30", {"shoulder": "rad", "elbow": "rad"}),
     ("scara-4joint.toml", "learning.alpha=0.5,0.8", {"shoulder": "rad", "elbow": "rad", "quill": "m", "wrist": "rad"}),
@@ -112,7 +133,8 @@ def test_a_sweep_is_stored_tabled_and_drawn(config, capsys):
 def test_a_sweep_of_an_arm_of_other_joints_tables_and_draws_its_own(tmp_path, name, values, joints):
     """`railc-hil sweep --config configs/planar-2link.toml --set gains.kp=20,30 --iterations 1
     --workers 1` as typed (it printed a third joint's column and died on an IndexError drawing
-    three panels), and a four-joint arm's: each joint's column and panel, by name and unit, exit 0."""
+    three panels), and a four-joint arm's: each joint's column and panel, by name and unit, exit 0
+    (the panels drawn by the background process, which is handed the joints)."""
     config = tmp_path / name
     config.write_text(shipped(name))
     done = subprocess.run([sys.executable, "-m", "railc_hil.app.cli", "sweep", "--config", str(config), "--set",
@@ -127,7 +149,7 @@ def test_a_sweep_of_an_arm_of_other_joints_tables_and_draws_its_own(tmp_path, na
     assert [r["status"] for r in rows] == ["completed"] * 2
     assert all(np.isfinite(float(r[c])) for r in rows for c in columns)
     assert all(c in done.stdout for c in columns) and "e3" not in done.stdout
-    image = plt.imread(tmp_path / "var/plots/sweep-1/final-error.png")
+    image = drawn_map(tmp_path / "var/plots/sweep-1")
     assert abs(image.shape[1] - 1430 * max(3, len(joints)) / 3) <= 1  # a panel's width per joint, three at least
 
 

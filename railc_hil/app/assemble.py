@@ -7,6 +7,7 @@ import functools
 from collections.abc import Callable
 from typing import Literal
 
+from railc_hil import compiled
 from railc_hil.app import limits_check
 from railc_hil.app.config import (
     Config,
@@ -268,6 +269,7 @@ def make_session(
     """A session of the configured rig around a law and a reference, recording into ``store``
     under ``run_id`` when both are given; ``on_sample``, ``on_status`` and ``on_profile`` are
     telemetry's hooks."""
+    compiled.warn_if_interpreted()
     rig = make_rig(config, axes, emulator)
     recorder = None
     if store is not None and run_id is not None:

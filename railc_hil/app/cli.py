@@ -570,6 +570,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--samples", type=_positive, metavar="M", help="M random scenarios instead of the grid")
     sweep.add_argument("--seed", type=int, default=0, metavar="S",
                        help="seed of the --samples draws (default: %(default)s)")
+    sweep.add_argument("--wait-for-plots", action="store_true",
+                       help="draw the heat map before returning, not in a background process")
     where = sweep.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_positive, metavar="K", help="local processes (default: the core count)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed cluster")
@@ -609,7 +611,7 @@ def main(argv: list[str] | None = None) -> int:
         from railc_hil.hal.axes import BackendUnavailable
         from railc_hil.hal.registry import BackendError
         from railc_hil.model.identification import IdentificationError
-        from railc_hil.telemetry.publisher import TelemetryError, Unreachable
+        from railc_hil.telemetry.errors import TelemetryError, Unreachable
 
         configure_logging(logging.WARNING)
         try:

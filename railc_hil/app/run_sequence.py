@@ -12,6 +12,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from railc_hil.app.assemble import create_backend, emulator_control, make_law, make_reference, make_session
 from railc_hil.app.config import Config
@@ -34,7 +35,10 @@ from railc_hil.runtime.loop import SampleHook
 from railc_hil.runtime.sample_hooks import combine
 from railc_hil.runtime.session import OnLearned, Session
 from railc_hil.telemetry.alerts import AlertWatch, Joint, log_alert
-from railc_hil.telemetry.publisher import Telemetry, TelemetryOff, start_telemetry
+from railc_hil.telemetry.off import TelemetryOff
+
+if TYPE_CHECKING:
+    from railc_hil.telemetry.publisher import Telemetry
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +103,7 @@ def execute_run(config: Config, config_text: str, plan: RunPlan, observer: RunOb
     if plan.prepare is not None:
         plan.prepare()
     patience = Patience(config.store.commit_patience).watched(observer.keepalive, None)
-    with start_telemetry(config) as telemetry, Store(config.store.path, patience=patience) as store, \
+    with open_telemetry(config) as telemetry, Store(config.store.path, patience=patience) as store, \
             SpillJournal(store.path) as journal:
         store_ready(store, journal, pass_bytes(reference.n_samples, reference.n_axes,
                                                config.store.signal_retention != 0))
@@ -138,6 +142,15 @@ def store_ready(store: Store, journal: SpillJournal, one_pass: int) -> None:
     for line in journal.replay(store):
         log.warning("%s", line)
     journal.make_room(one_pass)
+
+
+def open_telemetry(config: Config) -> Telemetry | TelemetryOff:
+    """Telemetry as configured; Zenoh is imported only when it is on."""
+    if not config.telemetry.enabled:
+        return TelemetryOff()
+    from railc_hil.telemetry.publisher import start_telemetry
+
+    return start_telemetry(config)
 
 
 def refuse_unstable(config: Config, reference: Reference, allow: bool) -> None:

@@ -43,7 +43,7 @@ class DeicingArm:
     """Dynamics of the R-R-P arm; the only configuration dependence is through q2."""
 
     n = 3
-    joint_kinds = ("revolute", "revolute", "prismatic")
+    joint_kinds: tuple[str, ...] = ("revolute", "revolute", "prismatic")
     # D, C and G are sums of a term per mass (point masses on known lengths): what identification fits
     identifiable = ("m1", "m2", "m3")
 

@@ -38,7 +38,7 @@ class PlanarArmParameters:
 
 class PlanarTwoLinkArm:
     n = 2
-    joint_kinds = ("revolute", "revolute")
+    joint_kinds: tuple[str, ...] = ("revolute", "revolute")
     identifiable = ("m1", "m2")  # D, C and G are sums of a term per point mass
 
     def __init__(self, params: PlanarArmParameters | None = None) -> None:

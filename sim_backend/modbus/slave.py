@@ -45,7 +45,7 @@ from railc_hil.model.plant_spec import PlantSpec
 from sim_backend.control import ControlClient, ControlServer, connect
 from sim_backend.modbus.drives import DriveBank, IllegalAddress, Layout, load_layout
 from sim_backend.modbus.faults import Fault, FaultPlan
-from sim_backend.plant import Plant
+from sim_backend.native_plant import plant_for
 
 GAP_ABOVE_19200 = 1.75e-3
 SPIN = 2e-4  # s before a line-timed reply is due spent busy-waiting
@@ -301,7 +301,7 @@ def control(info: EmulatorInfo[PlantSpec]) -> ControlClient | None:
 def serve(info: EmulatorInfo[PlantSpec], endpoint: str | None) -> int:
     """`sim-plant modbus`: serve until SIGTERM / SIGINT; exit status 0."""
     spec = info.plant
-    plant = Plant.from_spec(spec)
+    plant = plant_for(spec)
     settings = _settings(info, plant.model.n)
     options = validated_options(SlaveOptions, info.hardware)
     layout = load_layout(options.map)
