@@ -16,7 +16,7 @@ from pydantic import Field, create_model, model_validator
 from pydantic import Strict as PydanticStrict
 
 from railc_hil.app.config_types import FrictionSection, NonNegative, Positive, Strict
-from railc_hil.hal.registry import installed
+from railc_hil.hal.registry import named_specs
 from railc_hil.model.arm_spec import ArmSpec
 from railc_hil.model.manipulator import Manipulator
 
@@ -26,11 +26,7 @@ ARM_SECTION_KEYS = {"kind", "friction", "mass_uncertainty"}  # [model] keys that
 
 
 def arm_specs() -> dict[str, ArmSpec]:
-    specs = installed(GROUP)
-    wrong = [name for name, spec in specs.items() if not isinstance(spec, ArmSpec) or spec.name != name]
-    if wrong:
-        raise RuntimeError(f"{GROUP}: entries {wrong} are not the ArmSpec of their name")
-    return specs
+    return named_specs(GROUP, ArmSpec)
 
 
 class ArmSection(Strict):

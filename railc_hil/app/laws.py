@@ -12,17 +12,13 @@ from pydantic import Field, PositiveInt, create_model, field_validator
 
 from railc_hil.app.config_types import NonNegative, Positive, Strict, per_joint_paths
 from railc_hil.control.law_spec import LawSpec
-from railc_hil.hal.registry import installed
+from railc_hil.hal.registry import named_specs
 
 GROUP = "railc_hil.laws"
 
 
 def law_specs() -> dict[str, LawSpec]:
-    specs = installed(GROUP)
-    wrong = [name for name, spec in specs.items() if not isinstance(spec, LawSpec) or spec.name != name]
-    if wrong:
-        raise RuntimeError(f"{GROUP}: entries {wrong} are not the LawSpec of their name")
-    return specs
+    return named_specs(GROUP, LawSpec)
 
 
 def law_spec(name: str) -> LawSpec:

@@ -201,11 +201,24 @@ def _load_named(group: str, name: str) -> Any:
     return _load(found[-1]) if found else None
 
 
+T = TypeVar("T")
+
+
 @functools.cache
 def installed(group: str) -> dict[str, Any]:
     """Every entry of ``group``, loaded, by name (once per process: what is installed does not
     change while it runs). A registered entry that cannot be loaded is a BackendError."""
     return {ep.name: _load_named(group, ep.name) for ep in _group(group)}
+
+
+def named_specs(group: str, kind: type[T]) -> dict[str, T]:
+    """Every entry of ``group``, each checked to be a ``kind`` whose ``name`` is its entry's (a
+    law or an arm registered under another name would be stored and found under the wrong one)."""
+    specs = installed(group)
+    wrong = [name for name, spec in specs.items() if not isinstance(spec, kind) or spec.name != name]
+    if wrong:
+        raise RuntimeError(f"{group}: entries {wrong} are not the {kind.__name__} of their name")
+    return specs
 
 
 def _load(entry: EntryPoint) -> Any:
