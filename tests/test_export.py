@@ -177,3 +177,45 @@ def test_pass_aborted_before_its_first_sample(tmp_path) -> None:
             (row,) = csv.DictReader(f)
         assert row["max_abs_error_q1"] == "" and row["reason"] == "reset failed" and row["saturated_samples_d3"] == "0"
         assert (tmp_path / "c" / "it0_signals.csv").read_text().splitlines()[0].startswith("t,q_q1,q_q2,q_d3,qdot_q1")
+
+
+@pytest.mark.parametrize("fmt", ["csv", "npz", "mcap", "hdf5"])
+def test_an_output_folder_that_does_not_exist_is_refused_and_nothing_is_made(stored, tmp_path, fmt) -> None:
+    store, run = stored
+    out = tmp_path / "nonexistent" / "dir" / "x.out"
+    with pytest.raises(ExportError, match="its folder .*nonexistent/dir does not exist"):
+        export_run(store, run, fmt, out)  # type: ignore[arg-type]
+    assert not (tmp_path / "nonexistent").exists()
+
+
+def test_pass_names_are_zero_padded_to_the_last_pass(tmp_path) -> None:
+    """it03 ... it12 sort in pass order in a file listing and in an NPZ's keys; timing counts stay
+    integers."""
+    rng = np.random.default_rng(5)
+    with Store(tmp_path / "s.sqlite") as store:
+        run = store.create_run(descriptor("railc", "sim", NAX, TS, N), "")
+        for i in range(12):
+            sig = {name: rng.normal(size=(N, NAX)) for name in SIGNAL_NAMES}
+            prof = StoredProfile(run, i, (30.0,) * 3, (1.0,) * 3, TS, rng.normal(size=(N, NAX)))
+            store.commit_iteration(run, summary(i), prof, sig)
+        written = export_run(store, run, "csv", tmp_path / "c")
+        (npz_path,) = export_run(store, run, "npz", tmp_path / "r.npz")
+    names = [p.name for p in written if p.name.endswith("_signals.csv")]
+    assert names[:2] == ["it00_signals.csv", "it01_signals.csv"] and names[-1] == "it11_signals.csv"
+    assert names == sorted(names)
+    with np.load(npz_path, allow_pickle=False) as npz:
+        assert "it03_q" in npz and "profile_11" in npz and "it3_q" not in npz
+        assert npz["timing_overruns"].dtype == np.int64 and npz["timing_lateness_max"].dtype == np.float64
+
+
+def test_quiet_export_prints_nothing(stored, tmp_path, capsys) -> None:
+    from railc_hil.app.cli import main
+
+    store, run = stored
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[store]\npath = "{store.path}"\n')
+    assert main(["export", str(run), "--format", "csv", "-o", str(tmp_path / "q"), "-q", "--config", str(cfg)]) == 0
+    assert capsys.readouterr().out == "" and (tmp_path / "q" / "iterations.csv").exists()
+    assert main(["export", str(run), "--format", "npz", "-o", str(tmp_path / "no" / "x.npz"), "--config",
+                 str(cfg)]) == 2
+    assert "does not exist" in capsys.readouterr().err and not (tmp_path / "no").exists()

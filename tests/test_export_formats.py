@@ -70,6 +70,9 @@ def test_mcap_reads_back_with_the_mcap_reader(stored, tmp_path) -> None:  # noqa
     logs = [d for _, d in messages["/railc/log"]]
     assert [d.level for d in logs] == [2, 4, 2, 2]  # INFO, ERROR (foxglove.Log.Level)
     assert logs[1].message.startswith("pass 1 aborted: overrun")
+    # each record when it happened: at its pass's end (pass 1 aborted after 12 samples; pass 0's pruned: 0)
+    assert [t for t, _ in messages["/railc/log"]] == [int(p["end_ns"]) for p in passes]
+    assert [d.timestamp.ToNanoseconds() for d in logs] == [int(p["end_ns"]) for p in passes]
     for name, field in (("q", "position"), ("qdot", "velocity"), ("e", "position"), ("tau", "effort"),
                         ("H", "effort")):
         got = messages[f"/railc/{name}"]

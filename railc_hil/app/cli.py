@@ -294,8 +294,9 @@ def cmd_export(args: argparse.Namespace) -> int:
                                  progress)
         finally:
             progress.finish()
-    for path in written:
-        print(path)
+    if not args.quiet:
+        for path in written:
+            print(path)
     return 0
 
 

@@ -47,6 +47,21 @@ class Progress(Protocol):
 
 
 @dataclass(frozen=True)
+class PassName:
+    """``it<i>`` with i zero-padded to the run's last pass (it03 ... it12), so that files and keys
+    sort in pass order wherever they are listed."""
+
+    width: int
+
+    @staticmethod
+    def of(iterations: Iterable[int]) -> PassName:
+        return PassName(len(str(max(iterations, default=0))))
+
+    def __call__(self, iteration: int, prefix: str = "it") -> str:
+        return f"{prefix}{iteration:0{self.width}d}"
+
+
+@dataclass(frozen=True)
 class StoredRun:
     """One run as the store holds it, read inside a snapshot; a pass's signals are read when a
     format writes that pass, so a long run is never all in memory at once."""
@@ -59,6 +74,10 @@ class StoredRun:
 
     def signals(self, iteration: int) -> dict[str, np.ndarray]:
         return self.store.signals(self.info.id, iteration)
+
+    @property
+    def pass_name(self) -> PassName:
+        return PassName.of(s.iteration for s in self.summaries)
 
     @property
     def descriptor_json(self) -> str:
@@ -75,12 +94,15 @@ def export_run(store: Store, run_id: int, fmt: Format, out: Path, progress: Prog
 
     npz, mcap, hdf5: ``out`` is the file (or an existing folder, which gets ``run-{id}.<suffix>``).
     csv: ``out`` is a folder (created) with config.toml, descriptor.json, iterations.csv,
-    it{i}_signals.csv and profile_{i}.csv. An unknown run is the store's StoreError ("no run N"); a bad format is an
+    it{i}_signals.csv and profile_{i}.csv (i zero-padded: PassName). An unknown run is the store's
+    StoreError ("no run N"); a bad format or an output folder that does not exist is an
     ExportError. ``progress`` hears of each pass written.
     """
     if fmt not in FORMATS:
         raise ExportError(f"export format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     out = Path(out)
+    if not (out.is_dir() or out.parent.is_dir()):  # nothing made: a mistyped -o is not a new tree of folders
+        raise ExportError(f"{out}: its folder {out.parent} does not exist (export makes none but a csv folder)")
     try:
         return _export(store, run_id, fmt, out, progress)
     except OSError as exc:  # a path under a file, a read-only folder, a full disk
@@ -132,21 +154,22 @@ def _writer(fmt: Format):
 def _write_csv_folder(run: StoredRun, out: Path, progress: Progress | None) -> list[Path]:
     if out.exists() and not out.is_dir():
         raise ExportError(f"{out}: csv export needs a folder, this is a file")
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(exist_ok=True)
     info, summaries, profiles = run.info, run.summaries, run.profiles
     joints = info.descriptor.joint_names
     written = [out / "config.toml", out / "descriptor.json", out / "iterations.csv"]
     atomic_write(written[0], lambda f: f.write(run.config_toml.encode()))
     atomic_write(written[1], lambda f: f.write(run.descriptor_json.encode()))
     _write_csv(written[2], *_iteration_table(joints, summaries, profiles))
+    name = run.pass_name
     for k, s in enumerate(summaries):
         signals = run.signals(s.iteration)
         if signals:
-            path = out / f"it{s.iteration}_signals.csv"
+            path = out / f"{name(s.iteration)}_signals.csv"
             _write_csv(path, *_signal_table(info.sample_time, joints, signals))
             written.append(path)
         if s.iteration in profiles:
-            path = out / f"profile_{s.iteration}.csv"
+            path = out / f"{name(s.iteration, 'profile_')}.csv"
             _write_csv(path, *_signal_table(info.sample_time, joints, {"H": profiles[s.iteration].feedforward}))
             written.append(path)
         if progress is not None:
@@ -169,6 +192,15 @@ def _matrix(rows: Iterable[Sequence[float | None] | None], n: int, dtype: type, 
 
 def _timing_keys(summaries: Sequence[IterationSummary]) -> list[str]:
     return sorted({k for s in summaries if s.timing for k in s.timing})
+
+
+def timing_column(summaries: Sequence[IterationSummary], key: str) -> np.ndarray:
+    """One timing value per pass: a count (ticks, overruns) as int64 with -1 where a pass has
+    none, a time as float64 with NaN."""
+    values = [(s.timing or {}).get(key) for s in summaries]
+    if all(v is None or (isinstance(v, int) and not isinstance(v, bool)) for v in values):
+        return np.array([-1 if v is None else v for v in values], dtype=np.int64)
+    return np.array([np.nan if v is None else float(v) for v in values], dtype=np.float64)
 
 
 def _npz_arrays(
@@ -198,16 +230,16 @@ def _npz_arrays(
         )
     arrays["reset_error"] = _matrix((s.reset_error for s in summaries), n, np.float64, np.nan)
     for key in _timing_keys(summaries):
-        arrays[f"timing_{key}"] = np.array(
-            [float((s.timing or {}).get(key, np.nan)) for s in summaries], dtype=np.float64
-        )
+        arrays[f"timing_{key}"] = timing_column(summaries, key)
+    pass_name = PassName.of(s.iteration for s in summaries)
     for i, sig in signals.items():
         for name, array in sig.items():
-            arrays[f"it{i}_{name}"] = array
+            arrays[f"{pass_name(i)}_{name}"] = array
     for i, p in profiles.items():
-        arrays[f"profile_{i}"] = p.feedforward
-        arrays[f"profile_{i}_kp"] = np.asarray(p.kp, dtype=np.float64)
-        arrays[f"profile_{i}_kd"] = np.asarray(p.kd, dtype=np.float64)
+        key = pass_name(i, "profile_")
+        arrays[key] = p.feedforward
+        arrays[f"{key}_kp"] = np.asarray(p.kp, dtype=np.float64)
+        arrays[f"{key}_kd"] = np.asarray(p.kd, dtype=np.float64)
     return arrays
 
 

@@ -9,7 +9,9 @@ library. Layout (every array row k is sample k at k * Ts; per-axis columns in jo
     /t                     (N,) sample times [s]
     /iterations/           one row per pass: iteration, status, reason, max_abs_error, rms_error,
                            peak_torque, saturated_samples, kp, kd (I, n); reset_error; timing_*
-    /passes/it<i>/         q, qdot, q_d, e, tau, H of pass i, (N, n) each (fewer rows if aborted)
+                           (counts int64, -1 where missing; times float64)
+    /passes/it<i>/         q, qdot, q_d, e, tau, H of pass i, (N, n) each (fewer rows if aborted);
+                           i zero-padded to the last pass's width (it03 ... it12)
     /profiles/it<i>/       feedforward (N, n) learned from pass i, kp and kd of the next pass
 
 Every per-joint dataset has the attributes ``columns`` (the joint names) and, for the signals,
@@ -28,7 +30,7 @@ import h5py
 import numpy as np
 
 from railc_hil.data.descriptor import RunDescriptor
-from railc_hil.data.export import EXPORT_FORMAT, PER_AXIS, Progress, StoredRun, _matrix, _timing_keys
+from railc_hil.data.export import EXPORT_FORMAT, PER_AXIS, Progress, StoredRun, _matrix, _timing_keys, timing_column
 
 
 def _units(d: RunDescriptor) -> dict[str, tuple[str, ...]]:
@@ -63,17 +65,18 @@ def write_hdf5(f: BinaryIO, run: StoredRun, progress: Progress | None = None) ->
         table.create_dataset("reset_error", data=_matrix((s.reset_error for s in summaries), n, np.float64, np.nan))
         table["reset_error"].attrs["columns"] = names
         for key in _timing_keys(summaries):
-            table.create_dataset(f"timing_{key}", data=[float((s.timing or {}).get(key, np.nan)) for s in summaries])
+            table.create_dataset(f"timing_{key}", data=timing_column(summaries, key))
         passes, profiles = h5.create_group("passes"), h5.create_group("profiles")
+        pass_name = run.pass_name
         for k, s in enumerate(summaries):
-            group = passes.create_group(f"it{s.iteration}")
+            group = passes.create_group(pass_name(s.iteration))
             for name, array in run.signals(s.iteration).items():
                 group.create_dataset(name, data=array, compression="gzip", shuffle=True)
                 group[name].attrs["columns"] = names
                 if name in units:
                     group[name].attrs["units"] = list(units[name])
             if (profile := run.profiles.get(s.iteration)) is not None:
-                learned = profiles.create_group(f"it{s.iteration}")
+                learned = profiles.create_group(pass_name(s.iteration))
                 learned.create_dataset("feedforward", data=profile.feedforward, compression="gzip", shuffle=True)
                 learned["feedforward"].attrs.update({"columns": names, "units": list(units["H"])})
                 learned.create_dataset("kp", data=np.asarray(profile.kp, dtype=np.float64))

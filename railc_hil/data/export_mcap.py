@@ -8,7 +8,7 @@ as the run's descriptor names them), the value in the field that matches what it
     /railc/tau   effort    command applied (N·m / N)   /railc/H     effort    feed-forward H of the pass
 
 (``tau`` and ``H`` are in the command's units: a velocity in velocity mode, still in ``effort``.)
-``/railc/log`` has a ``foxglove.Log`` at each pass start (its status, reason and max |e|), which
+``/railc/log`` has a ``foxglove.Log`` at each pass's end (its status, reason and max |e|, known then), which
 Foxglove's Log panel lists. The passes are laid end to end from the run's creation time, each
 ``n_samples * Ts`` long (the store keeps no wall time of a pass; the resets between them are not
 shown). Pass boundaries are MCAP metadata records ``railc-hil.pass`` (iteration, status, reason,
@@ -83,8 +83,9 @@ def write_mcap(f: BinaryIO, run: StoredRun, progress: Progress | None = None) ->
                     message=f"pass {summary.iteration} {summary.status}"
                             + (f": {summary.reason}" if summary.reason else "")
                             + f"; max |e| {summary.max_abs_error}")
-        entry.timestamp.FromNanoseconds(start)
-        writer.add_message(channel_id=log_channel, log_time=start, publish_time=start, sequence=k,
+        ended = start + n * step  # what the record says is known when the pass ends (an abort: at its last sample)
+        entry.timestamp.FromNanoseconds(ended)
+        writer.add_message(channel_id=log_channel, log_time=ended, publish_time=ended, sequence=k,
                            data=entry.SerializeToString())
         for name, array in signals.items():
             if name not in FIELDS:
