@@ -56,7 +56,9 @@ def test_units_onset_log_scales_and_h(stored, drawn, tmp_path) -> None:
         for ax, joint, unit in zip(axes, ("q1", "q2", "d3"),
                                    units if name != "feedforward.png" else ["[N·m]", "[N·m]", "[N]"]):
             assert joint in ax.get_ylabel() and ax.get_ylabel().endswith(unit), (name, ax.get_ylabel())
-            assert ax.get_xlabel() in ("iteration", "t [s]")
+            assert ax.get_xlabel() in ("pass", "t [s]")
+    for fig, _ in drawn.values():  # the law, Ts and gains in every title
+        assert ", Ts 1 ms, Kp 30/30/30, Kd 30/30/30" in fig._suptitle.get_text(), fig._suptitle.get_text()
     trend = drawn["max-error.png"][1][0]
     assert trend.get_yscale() == "log"
     assert [line.get_xdata()[0] for line in trend.get_lines() if "disturbance" in line.get_label()] == [5]

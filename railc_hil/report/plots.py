@@ -1,7 +1,7 @@
 """PNG figures of a run, one subplot per joint, each named and in its units as the run's
 descriptor has them (railc_hil/data/descriptor.py).
 
-- ``error_trend``: max |e_j| per iteration on a log axis (the paper's Figs. 5 and 7), the
+- ``error_trend``: max |e_j| per pass on a log axis (the paper's Figs. 5 and 7), the
   disturbance onset marked, aborted passes as crosses;
 - ``error_overlay``: the same for several runs on one figure (``compare``);
 - ``tracking``: q_j(t) of chosen passes against q_d(t) (Figs. 3, 4, 6);
@@ -59,9 +59,13 @@ def _save(fig, axes, path: Path) -> Path:
     return path
 
 
+ABORTED = "#D55E00"  # Okabe-Ito vermillion: apart from viridis's blues and greens for every colour vision
+
+
 def _colours(n: int) -> list:
-    """Ordered passes get ordered colours: early dark, late light."""
-    return [plt.cm.viridis(x) for x in np.linspace(0.0, 0.85, max(n, 1))]
+    """Ordered passes get ordered colours: early dark, late lighter, viridis (perceptually even,
+    readable with every colour vision) stopped before its pale yellows, which vanish on white."""
+    return [plt.cm.viridis(x) for x in np.linspace(0.0, 0.7, max(n, 1))]
 
 
 def _trend(ax, summaries: Sequence[IterationSummary], j: int, label: str | None, **style) -> None:
@@ -69,14 +73,14 @@ def _trend(ax, summaries: Sequence[IterationSummary], j: int, label: str | None,
     ax.semilogy([s.iteration for s in done], [s.max_abs_error[j] for s in done], "o-", ms=3, label=label, **style)
     aborted = [s for s in summaries if s.status != PassStatus.COMPLETED and s.max_abs_error[j] is not None]
     if aborted:
-        ax.semilogy([s.iteration for s in aborted], [s.max_abs_error[j] for s in aborted], "x", color="red", ms=7,
+        ax.semilogy([s.iteration for s in aborted], [s.max_abs_error[j] for s in aborted], "x", color=ABORTED, ms=7,
                     label="aborted" if label is None else f"{label}: aborted")
 
 
 def _iteration_axes(ax, run: RunDescriptor, j: int, onset: int | None) -> None:
     if onset is not None:
         ax.axvline(onset, color="grey", ls=":", lw=1.2, label=f"disturbance from pass {onset}")
-    ax.set_xlabel("iteration")
+    ax.set_xlabel("pass")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel(f"max |e_{run.joint_names[j]}| [{run.position_units[j]}]")
     ax.grid(True, which="both", alpha=0.3)
@@ -84,7 +88,7 @@ def _iteration_axes(ax, run: RunDescriptor, j: int, onset: int | None) -> None:
 
 def error_trend(summaries: Sequence[IterationSummary], path: Path, title: str, run: RunDescriptor,
                 onset: int | None = None) -> Path:
-    """Max |e_j| per iteration; ``onset``: the pass the plant's disturbance switches on at."""
+    """Max |e_j| per pass; ``onset``: the pass the plant's disturbance switches on at."""
     fig, axes = _figure(run, title)
     for j, ax in enumerate(axes):
         _trend(ax, summaries, j, None)
@@ -94,7 +98,7 @@ def error_trend(summaries: Sequence[IterationSummary], path: Path, title: str, r
 
 def error_overlay(results: Mapping[str, Sequence[IterationSummary]], path: Path, title: str, run: RunDescriptor,
                   onset: int | None = None) -> Path:
-    """Several runs' max |e_j| per iteration, one line each, on one figure (``compare``)."""
+    """Several runs' max |e_j| per pass, one line each, on one figure (``compare``)."""
     fig, axes = _figure(run, title)
     for j, ax in enumerate(axes):
         for label, summaries in results.items():

@@ -91,11 +91,11 @@ def plot_run(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
         signals = {i: store.signals(run_id, i) for i in figures.passes}
         learned = {i: store.profile(run_id, i).feedforward for i in figures.learned}
     figures.folder.mkdir(parents=True, exist_ok=True)
-    title = f"run {run_id}, {info.law}"
+    title = run_title(f"run {run_id}, {info.law}", info.sample_time, summaries)
     paths = iter(figures.paths)
     run = info.descriptor
     if figures.trend:
-        plots.error_trend(summaries, next(paths), f"{title}: max |e| per iteration", run, spec.onset)
+        plots.error_trend(summaries, next(paths), f"{title}: max |e| per pass", run, spec.onset)
     if signals:
         t = np.arange(info.n_samples) * info.sample_time
         q_d = next(iter(signals.values()))["q_d"]
@@ -121,8 +121,19 @@ def plot_comparison(store: Store, run_ids: Sequence[int], plots_dir: Path, spec:
 
     folder = store_folder(plots_dir, store.path) / f"compare-{'-'.join(map(str, run_ids))}"
     folder.mkdir(parents=True, exist_ok=True)
-    return plots.error_overlay(results, folder / "max-error.png", "max |e| per iteration: " + "; ".join(results),
+    return plots.error_overlay(results, folder / "max-error.png", "max |e| per pass: " + "; ".join(results),
                                infos[0].descriptor, spec.onset)
+
+
+def run_title(head: str, sample_time: float, summaries: Sequence[IterationSummary]) -> str:
+    """The figure's title: the run and its law, then Ts and the first pass's gains (a schedule
+    moves them: "from")."""
+    gains = next(((s.kp, s.kd) for s in summaries if s.kp and s.kd), None)
+    if gains is None:
+        return f"{head}, Ts {sample_time * 1e3:g} ms"
+    moves = any(s.kp != gains[0] or s.kd != gains[1] for s in summaries if s.kp and s.kd)
+    kp, kd = ("/".join(f"{g:g}" for g in v) for v in gains)
+    return f"{head}, Ts {sample_time * 1e3:g} ms, Kp {kp}, Kd {kd}" + (" (from pass 0 on, scheduled)" if moves else "")
 
 
 def _completed(summaries: Sequence[IterationSummary], iteration: int) -> bool:
