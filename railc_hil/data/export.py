@@ -101,7 +101,7 @@ def export_run(store: Store, run_id: int, fmt: Format, out: Path, progress: Prog
     if fmt not in FORMATS:
         raise ExportError(f"export format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     out = Path(out)
-    if not (out.is_dir() or out.parent.is_dir()):  # nothing made: a mistyped -o is not a new tree of folders
+    if not (out.is_dir() or out.parent.exists()):  # nothing made: a mistyped -o is not a new tree of folders
         raise ExportError(f"{out}: its folder {out.parent} does not exist (export makes none but a csv folder)")
     try:
         return _export(store, run_id, fmt, out, progress)
