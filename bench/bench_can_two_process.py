@@ -1,4 +1,4 @@
-"""A two-process CAN lockstep pass: `railc-hil sim-plant --can` and `railc-hil run` as two
+"""A two-process CAN lockstep pass: `railc-hil sim-plant can` and `railc-hil run` as two
 processes that share nothing but the wire, each build side by side in one run.
 
     .venv/bin/python bench/bench_can_two_process.py [--iterations 4] [--repeat 3]
@@ -120,7 +120,7 @@ def one_run(case: Case, config: Path, prefix: list[str]) -> list[tuple[float, fl
     """The emulator and the controller for one run; the wall time of each pass after the first,
     and the CPU time both processes took for it (what other work on the machine does not change)."""
     cli = [*prefix, str(case.python), "-m", "railc_hil.app.cli"]
-    emulator = subprocess.Popen([*cli, "sim-plant", "--can", f"udp_multicast:{GROUP}", "--config", str(config)],
+    emulator = subprocess.Popen([*cli, "sim-plant", "can", "--wire", f"udp_multicast:{GROUP}", "--config", str(config)],
                                 cwd=case.root, env=case.env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                 text=True)
     try:
