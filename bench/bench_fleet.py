@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from railc_hil.data.store import Store  # noqa: E402
 from railc_hil.telemetry.publisher import iteration_payload  # noqa: E402
-from tests.browser import Browser, chromium_path  # noqa: E402
+from tests.browser import Browser, PageError, chromium_path  # noqa: E402
 from tests.fleet_rig import free_port, router_config  # noqa: E402
 
 RAILC = [sys.executable, "-m", "railc_hil.app.cli"]
@@ -297,7 +297,7 @@ def watch(folder: Path, endpoint: str, phase: tuple[int, Path, int, float, int],
                 browser.open(f"http://127.0.0.1:{web_port}/")
                 browser.wait_for("document.getElementById('link').textContent === 'live'", 2)
                 break
-            except (AssertionError, RuntimeError):
+            except (AssertionError, PageError):  # not listening yet, or no snapshot within 2 s
                 time.sleep(0.2)
         time.sleep(2.0)  # every watcher subscribed
         homes = fleet_phase(folder / "b", endpoint, *phase)

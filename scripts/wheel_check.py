@@ -3,6 +3,7 @@ installed wheel (not the checkout) must have everything it reads at run time."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -20,6 +21,7 @@ from drivers.modbus.rtu import ModbusOptions
 from railc_hil import compiled
 from railc_hil.app.assemble import emulator_info, make_law, make_reference, make_session
 from railc_hil.app.config import parse_config
+from railc_hil.web.server import STATIC, static_file
 from sim_backend.canopen.drives import create_emulator
 from sim_backend.dmc2610.host import build_library
 from sim_backend.modbus.slave import SlaveOptions
@@ -120,6 +122,11 @@ def main() -> int:
           and refused.stderr.count("\n") == 1 and "learning.alpha: expected a number" in refused.stderr,
           refused.stderr)
 
+    web = Path(railc_hil.__file__).parent / "web" / "static"
+    shipped = {line.split()[1]: line.split()[0] for line in static_file("uPlot.sha256").decode().splitlines()[1:]}
+    check(f"the web view's pages and uPlot inside the venv ({web}), as scripts/vendor-web recorded them",
+          web.is_relative_to(venv) and all((web / name).is_file() for name in [*STATIC, *shipped])
+          and all(hashlib.sha256(static_file(name)).hexdigest() == digest for name, digest in shipped.items()))
     check(f"default EDS inside the venv ({EDS})", EDS.is_file() and EDS.is_relative_to(venv))
     for options in (ModbusOptions(ports=["x"] * 3), SlaveOptions()):
         regmap = load_register_map(options.map)

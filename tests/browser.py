@@ -1,28 +1,22 @@
-"""Headless Debian Chromium driven over the Chrome DevTools protocol (a WebSocket, with the
-`websockets` package): open a page, evaluate JavaScript in it, take a PNG screenshot. For the
-web view's tests and bench/bench_fleet.py. ``chromium_path`` installs Debian's ``chromium``
-when it is missing (apt-get, as root) and says why when that is not possible."""
+"""Headless Debian Chromium driven by Playwright for Python: the web view's tests and
+bench/bench_fleet.py open pages in it, read what they show and take screenshots. Playwright
+downloads no browser here: it launches Debian's ``chromium`` (``executable_path``), which
+``chromium_path`` installs when it is missing (apt-get, as root) and says why when that is not
+possible."""
 
 from __future__ import annotations
 
-import base64
-import itertools
-import json
 import os
 import shutil
 import subprocess
-import tempfile
 import time
-from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from websockets.sync.client import connect
+from playwright.sync_api import Error as PageError
+from playwright.sync_api import Page, sync_playwright
 
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-extensions",
-         "--disable-default-apps", "--hide-scrollbars", "--mute-audio", "--remote-debugging-address=127.0.0.1",
-         "--remote-debugging-port=0"]
+__all__ = ["Browser", "PageError", "chromium_path"]
 
 
 def chromium_path() -> tuple[str | None, str]:
@@ -48,65 +42,31 @@ def chromium_path() -> tuple[str | None, str]:
 
 
 class Browser:
-    """One headless Chromium with a fresh profile and one page (a CDP session to it)."""
+    """One headless Chromium (Debian's, ``binary``) with one page of ``width`` x ``height`` px in
+    time zone ``timezone`` (the pages print local times); ``errors`` collects the page's uncaught
+    JavaScript errors, which a test asserts empty."""
 
-    def __init__(self, binary: str, width: int = 1400, height: int = 900) -> None:
-        self.profile = tempfile.mkdtemp(prefix="railc-chromium-")
-        self.process = subprocess.Popen([binary, *FLAGS, f"--user-data-dir={self.profile}", "about:blank"],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        self.ids = itertools.count(1)
-        self.stack = ExitStack()
+    def __init__(self, binary: str, width: int = 1400, height: int = 900, timezone: str = "UTC") -> None:
+        self.playwright = sync_playwright().start()
         try:
-            self.socket = self.stack.enter_context(connect(self._browser_url(), max_size=None, open_timeout=30))
-            target = self.call("Target.createTarget", url="about:blank")["targetId"]
-            self.session = self.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
-            self.call("Page.enable", session=True)
-            self.call("Emulation.setDeviceMetricsOverride", session=True, width=width, height=height,
-                      deviceScaleFactor=1, mobile=False)
+            self.browser = self.playwright.chromium.launch(executable_path=binary, args=["--no-sandbox"])
+            self.page: Page = self.browser.new_page(viewport={"width": width, "height": height}, timezone_id=timezone)
         except BaseException:
-            self.close()
+            self.playwright.stop()
             raise
-
-    def _browser_url(self, timeout: float = 30.0) -> str:
-        """Chromium writes its DevTools port and path to DevToolsActivePort in the profile."""
-        active = Path(self.profile) / "DevToolsActivePort"
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.process.poll() is not None:
-                raise RuntimeError(f"chromium exited with status {self.process.returncode}")
-            lines = active.read_text().split("\n") if active.exists() else []
-            if len(lines) >= 2 and lines[0].isdigit():
-                return f"ws://127.0.0.1:{lines[0]}{lines[1]}"
-            time.sleep(0.05)
-        raise RuntimeError("chromium did not open its DevTools port")
-
-    def call(self, method: str, session: bool = False, **params: Any) -> dict:
-        """One CDP command; its result (events in between are skipped)."""
-        message_id = next(self.ids)
-        message: dict[str, Any] = {"id": message_id, "method": method, "params": params}
-        if session:
-            message["sessionId"] = self.session
-        self.socket.send(json.dumps(message))
-        while True:
-            reply = json.loads(self.socket.recv(timeout=60))
-            if reply.get("id") == message_id:
-                if "error" in reply:
-                    raise RuntimeError(f"{method}: {reply['error']}")
-                return reply["result"]
+        self.errors: list[str] = []
+        self.page.on("pageerror", lambda error: self.errors.append(str(error)))
 
     def open(self, url: str) -> None:
-        self.call("Page.navigate", session=True, url=url)
-        self.wait_for("document.readyState === 'complete'")
+        self.page.goto(url, wait_until="load")
 
     def eval(self, expression: str) -> Any:
-        result = self.call("Runtime.evaluate", session=True, expression=expression, returnByValue=True,
-                           awaitPromise=True)
-        if "exceptionDetails" in result:
-            raise RuntimeError(f"{expression}: {result['exceptionDetails']}")
-        return result["result"].get("value")
+        return self.page.evaluate(expression)
 
     def wait_for(self, expression: str, timeout: float = 20.0) -> Any:
-        """Poll ``expression`` until it is truthy; its value (AssertionError on timeout)."""
+        """Poll ``expression`` until it is truthy; its value (AssertionError on timeout). Polled
+        from here: Playwright's own wait_for_function evaluates a string in the page, which the
+        pages' Content-Security-Policy (no 'unsafe-eval') refuses, as it should."""
         deadline = time.monotonic() + timeout
         while True:
             value = self.eval(expression)
@@ -117,17 +77,11 @@ class Browser:
             time.sleep(0.05)
 
     def screenshot(self, path: Path) -> Path:
-        data = self.call("Page.captureScreenshot", session=True, format="png")["data"]
-        path.write_bytes(base64.b64decode(data))
+        self.page.screenshot(path=str(path))
         return path
 
     def close(self) -> None:
-        self.stack.close()
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        shutil.rmtree(self.profile, ignore_errors=True)
+        try:
+            self.browser.close()
+        finally:
+            self.playwright.stop()

@@ -10,12 +10,15 @@ Messages (``type``):
   snapshot  {"arms": [arm, ...]}                    first, on connecting
   arm       {"arm": head}                           state, pass, alive or alerts changed
   pass      {"key", "run", "pass": {...}}           a pass summary (live or from history)
-  samples   {"key", "run", "iteration", "t", "e"}   live samples of the running pass
-where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "alerts",
-"joints", "alert_count", "error_count"}, "joints" the current run's joints as its descriptor has
-them ([{"name", "kind", "units"}], null until its run message came), and an arm in a snapshot adds
-"passes" (the current run's) and "trace" (the running pass's e(t) so far). All strings were made
-printable by MonitorState.
+  samples   {"key", "run", "iteration", "t", "q", "e", "u"}   live samples of the running pass
+where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "time",
+"alerts", "joints", "command_mode", "alert_count", "error_count"}, "time" the robot's wall clock
+(s since the epoch) at its newest status, "joints" the current run's joints as its descriptor has
+them ([{"name", "kind", "units"}], null until its run message came) and "command_mode" its
+"torque" or "velocity", and an arm in a snapshot adds "passes" (the current run's) and "trace"
+(the running pass's t, q, e and u so far: LIVE_FIELDS). A pass is {"iteration", "status",
+"reason", "max", "rms", "peak_u", "saturated"} (per joint: max |e|, RMS e, peak |u| after limits,
+samples at the limit). All strings were made printable by MonitorState.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Any
 
 from railc_hil.telemetry.monitor import ArmView, Feed
 
+LIVE_FIELDS = ("q", "e", "u")  # what the pages draw of each live sample: position, error, command after limits
 TRACE_POINTS = 4000  # live samples kept per arm for the running pass (80 s at 50 Hz)
 PAGE_QUEUE = 20_000  # messages queued per page before it is cut off
 
@@ -40,16 +44,37 @@ def _finite(values: Any) -> Any:
 
 def pass_json(summary: dict) -> dict:
     return {"iteration": summary.get("iteration"), "status": summary.get("status"), "reason": summary.get("reason"),
-            "max": _finite(summary.get("max_abs_error")), "rms": _finite(summary.get("rms_error"))}
+            "max": _finite(summary.get("max_abs_error")), "rms": _finite(summary.get("rms_error")),
+            "peak_u": _finite(summary.get("peak_torque")), "saturated": _finite(summary.get("saturated_samples"))}
+
+
+def run_json(view: ArmView) -> dict:
+    """The current run's joints (names, kinds, units) and command mode, for the pages' axis
+    labels; nulls until the run's descriptor came."""
+    descriptor = view.descriptor.to_json() if view.descriptor is not None else {}
+    return {"joints": descriptor.get("joints"), "command_mode": descriptor.get("command_mode")}
+
+
+def samples_json(records: Any) -> dict:
+    """Live records as the pages get them: "t" (s) and, per LIVE_FIELDS, a row per record."""
+    out = {"t": [float(x) for x in records["t"]]}
+    for name in LIVE_FIELDS:
+        out[name] = [_finite(row) for row in records[name].tolist()]
+    return out
+
+
+def extend_trace(trace: dict, samples: dict) -> None:
+    """The running pass's trace with ``samples`` (samples_json) appended, its newest TRACE_POINTS kept."""
+    for name in ("t", *LIVE_FIELDS):
+        trace[name] = (trace[name] + samples[name])[-TRACE_POINTS:]
 
 
 def head_json(view: ArmView) -> dict:
     s = view.status or {}
-    joints = view.descriptor.to_json()["joints"] if view.descriptor is not None else None
     return {"key": view.name, "robot": view.robot, "arm": view.arm, "alive": view.alive, "state": s.get("state"),
-            "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"),
+            "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"), "time": s.get("time"),
             "alerts": view.alerts[-5:], "alert_count": len(view.alerts), "error_count": view.errors,
-            "joints": joints}
+            **run_json(view)}
 
 
 class Page:
@@ -73,7 +98,7 @@ class Hub:
         self.feed = feed
         self.lock = threading.Lock()
         self.pages: set[Page] = set()
-        self.traces: dict[str, dict] = {}  # key -> {"run", "iteration", "t": [...], "e": [[...], ...]}
+        self.traces: dict[str, dict] = {}  # key -> {"run", "iteration", "t": [...], "q"|"e"|"u": [[...], ...]}
         self.stop = threading.Event()
 
     # -- pages -------------------------------------------------------------------------------
@@ -133,12 +158,11 @@ class Hub:
                 return
             trace = self.traces.get(view.name)
             if trace is None or (trace["run"], trace["iteration"]) != (run_id, iteration):
-                trace = self.traces[view.name] = {"run": run_id, "iteration": iteration, "t": [], "e": []}
-            t = [float(x) for x in records["t"]]
-            e = [_finite(row) for row in records["e"].tolist()]
-            trace["t"] = (trace["t"] + t)[-TRACE_POINTS:]
-            trace["e"] = (trace["e"] + e)[-TRACE_POINTS:]
-            yield {"type": "samples", "key": view.name, "run": run_id, "iteration": iteration, "t": t, "e": e}
+                trace = self.traces[view.name] = {"run": run_id, "iteration": iteration,
+                                                  **{name: [] for name in ("t", *LIVE_FIELDS)}}
+            samples = samples_json(records)
+            extend_trace(trace, samples)
+            yield {"type": "samples", "key": view.name, "run": run_id, "iteration": iteration, **samples}
             return
         yield {"type": "arm", "arm": head_json(view)}
         if kind == "iteration" and new and data.get("run_id") == view.run_id:

@@ -7,7 +7,8 @@ http.server from a Zenoh subscriber (a ``Feed``), pushed to the pages as server-
     /events                the SSE stream (railc_hil/web/hub.py has its messages)
     /api/runs?robot=R&arm=A            the arm's runs (history/run/*)
     /api/run?robot=R&arm=A&run=N       that run's pass summaries (run/N/iteration/*)
-    /static/...            the page's own files, shipped in the package (no CDN)
+    /static/...            the page's own files and its chart library (uPlot, vendored by
+                           scripts/vendor-web), shipped in the package (no CDN)
 
 Read-only like the monitor: GET only, nothing reaches a robot. Peer strings reach the page as
 JSON and are shown as text (never as HTML); the Content-Security-Policy allows this origin only.
@@ -35,7 +36,8 @@ from railc_hil.web.hub import Hub, pass_json
 log = logging.getLogger(__name__)
 CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")  # one key chunk, no wildcards (config.KeyChunk)
 STATIC = {"index.html": "text/html", "arm.html": "text/html", "app.js": "text/javascript",
-          "arm.js": "text/javascript", "chart.js": "text/javascript", "style.css": "text/css"}
+          "arm.js": "text/javascript", "charts.js": "text/javascript", "style.css": "text/css",
+          "uPlot.iife.min.js": "text/javascript", "uPlot.min.css": "text/css"}  # uPlot: scripts/vendor-web
 HEADERS = {"Content-Security-Policy": "default-src 'self'; img-src 'self' data:", "X-Content-Type-Options": "nosniff",
            "Cache-Control": "no-cache"}
 QUERY_TIMEOUT = 5.0
@@ -182,6 +184,9 @@ class Handler(BaseHTTPRequestHandler):
         self._send(HTTPStatus.OK, json.dumps(value, allow_nan=False).encode(), "application/json")
 
     def _events(self) -> None:
+        if self.server.hub is None:  # listening, still waiting for the router: the page says "connecting…"
+            self._send(HTTPStatus.SERVICE_UNAVAILABLE, b"waiting for the Zenoh router\n", "text/plain")
+            return
         self.send_response(HTTPStatus.OK)
         self.send_header("Content-Type", "text/event-stream; charset=utf-8")
         for name, value in HEADERS.items():
@@ -204,19 +209,23 @@ class Handler(BaseHTTPRequestHandler):
 
 def cmd_web(args: argparse.Namespace) -> int:
     server = WebView(args.listen)  # listening before the wait for the router: a bad --listen says so at once
+    # Serving while the router is awaited: the page loads and says "connecting…" (its /events
+    # answers 503 until the session is attached), rather than a browser left waiting on the socket.
+    serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.25}, name="railc-web-http",
+                               daemon=True)
+    serving.start()
+    host, port = server.server_address[:2]
+    print(f"web: http://{f'[{host}]' if ':' in host else host}:{port}/ (Ctrl-C quits)", flush=True)
+    session = None
     try:
         session = open_waiting(args.connect, args.zenoh_config, None)
-    except KeyboardInterrupt:
-        server.server_close()
-        return 0
-    try:
         server.attach(session)
-        host, port = server.server_address[:2]
-        print(f"web: http://{f'[{host}]' if ':' in host else host}:{port}/ (Ctrl-C quits)", flush=True)
-        server.serve_forever(poll_interval=0.25)
+        serving.join()
     except KeyboardInterrupt:
         pass
     finally:
+        server.shutdown()
         server.server_close()
-        session.close()
+        if session is not None:
+            session.close()
     return 0

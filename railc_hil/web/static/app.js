@@ -3,6 +3,7 @@
 "use strict";
 
 const arms = new Map(); // key -> {head, passes: Map(iteration -> pass), trace, card, dirty}
+let connected = false;  // a snapshot came: until then the page says "connecting…", never "0 arms"
 // What reached the page and when (ms since the epoch): tests and bench/bench_fleet.py read it.
 window.railcSeen = [];   // {key, run, iteration, received}
 window.railcDrawn = [];  // {key, run, iteration, drawn}: when its card was redrawn with it
@@ -24,6 +25,8 @@ function setHead(a, head) {
 
 function apply(message) {
   if (message.type === "snapshot") {
+    connected = true;
+    setLink("live");
     arms.clear();
     document.getElementById("arms").replaceChildren();
     for (const s of message.arms) {
@@ -45,10 +48,9 @@ function apply(message) {
   } else if (message.type === "samples") {
     const a = arm(message.key);
     if (!a.trace || a.trace.run !== message.run || a.trace.iteration !== message.iteration) {
-      a.trace = {run: message.run, iteration: message.iteration, t: [], e: []};
+      a.trace = {run: message.run, iteration: message.iteration, t: [], q: [], e: [], u: []};
     }
-    a.trace.t.push(...message.t);
-    a.trace.e.push(...message.e);
+    for (const field of ["t", "q", "e", "u"]) a.trace[field].push(...message[field]);
     a.dirty = true;
   }
   schedule();
@@ -68,8 +70,9 @@ function order(a, b) {
 function makeCard(key) {
   const card = document.createElement("section");
   card.className = "card";
-  card.innerHTML = '<header><a class="name"></a><span class="state"></span><span class="where"></span></header>'
-    + '<ul class="alerts"></ul><div class="charts"><canvas class="passes"></canvas><canvas class="trace"></canvas></div>';
+  card.innerHTML = '<header><a class="name"></a><span class="state"></span><span class="where"></span>'
+    + '<span class="seen"></span></header><ul class="alerts"></ul><div class="charts"><div class="chart passes"></div>'
+    + '<div class="chart e"></div><div class="chart q"></div><div class="chart u"></div></div>';
   card.dataset.key = key;
   return card;
 }
@@ -88,7 +91,10 @@ function draw() {
     for (const s of a.undrawn) window.railcDrawn.push({...s, drawn: now});
     a.undrawn = [];
   });
-  document.getElementById("count").textContent = `${sorted.length} arms, `
+  const placeholder = document.getElementById("placeholder");
+  placeholder.hidden = connected && sorted.length > 0;
+  placeholder.textContent = connected ? "no arms yet: waiting for a robot's telemetry" : "connecting…";
+  document.getElementById("count").textContent = !sorted.length ? "" : `${sorted.length} arm${sorted.length === 1 ? "" : "s"}, `
     + `${sorted.filter((a) => a.head.alert_count > 0).length} with alerts, `
     + `${sorted.filter((a) => a.head.alive === false).length} gone`;
 }
@@ -99,9 +105,10 @@ function renderCard(a) {
   name.textContent = h.key;
   name.href = `/arm.html?robot=${encodeURIComponent(h.robot)}&arm=${encodeURIComponent(h.arm)}`;
   const state = card.querySelector(".state");
-  state.textContent = h.alive === false ? `GONE (${h.state || "?"})` : (h.state || "?");
+  state.textContent = stateText(h);
   state.className = "state " + (h.alive === false ? "gone" : h.state || "");
   card.querySelector(".where").textContent = `run ${h.run ?? "-"}  pass ${h.iteration ?? "-"}`;
+  card.querySelector(".seen").textContent = seenText(h, a.trace);
   card.classList.toggle("alerting", h.error_count > 0);
   card.classList.toggle("warned", h.alert_count > 0 && !(h.error_count > 0));
   card.querySelector(".alerts").replaceChildren(...h.alerts.map((text) => {
@@ -110,35 +117,30 @@ function renderCard(a) {
     if (text.startsWith("WARNING")) li.className = "warning";
     return li;
   }));
-  drawPasses(card.querySelector(".passes"), [...a.passes.values()].sort((p, q) => p.iteration - q.iteration), h.joints);
-  drawTrace(card.querySelector(".trace"), a.trace, h.joints);
+  const passes = [...a.passes.values()].sort((p, q) => p.iteration - q.iteration);
+  drawPasses(card.querySelector(".passes"), passes, h.joints, "max |e| per pass", CARD_CHART);
+  drawLive({q: card.querySelector(".q"), e: card.querySelector(".e"), u: card.querySelector(".u")}, h, a.trace, CARD_CHART);
 }
 
-function drawPasses(canvas, passes, joints) {
-  const x = passes.map((p) => p.iteration);
-  const n = Math.max(0, ...passes.map((p) => (p.max ? p.max.length : 0)));
-  railcChart(canvas, {
-    log: true, points: true, integerX: true, xLabel: "pass", yLabel: `max |e_j| (${positionUnits(joints)})`,
-    series: jointSeries(joints, n, x, (j) => passes.map((p) => (p.max ? p.max[j] : null))),
-  });
-}
+const CARD_CHART = 150;  // px, a card chart's plot and axes
 
-function drawTrace(canvas, trace, joints) {
-  const t = trace ? trace.t : [];
-  const n = trace && trace.e.length ? trace.e[0].length : 0;
-  railcChart(canvas, {
-    xLabel: "t (s)", yLabel: trace ? `e(t), pass ${trace.iteration} (live)` : "e(t) (live)",
-    empty: "no live samples yet",
-    series: jointSeries(joints, n, t, (j) => (trace ? trace.e.map((e) => e[j]) : [])),
-  });
-}
-
-function connect() {
+// The badge: "live" once a snapshot came, "reconnecting…" while the stream is down.
+function setLink(what) {
   const status = document.getElementById("link");
+  status.textContent = what;
+  status.className = what === "live" ? "live" : "down";
+}
+
+// The stream: EventSource reconnects by itself after a dropped connection, but not after an
+// HTTP error (a server still waiting for its router answers 503): then it is opened again here.
+function connect() {
   const source = new EventSource("/events");
-  source.onopen = () => { status.textContent = "live"; status.className = "live"; };
-  source.onerror = () => { status.textContent = "reconnecting"; status.className = "down"; };
+  source.onerror = () => {
+    if (connected) setLink("reconnecting…");
+    if (source.readyState === EventSource.CLOSED) setTimeout(connect, 1000);
+  };
   source.onmessage = (event) => apply(JSON.parse(event.data));
+  schedule();
 }
 
 window.addEventListener("resize", () => { for (const a of arms.values()) a.dirty = true; schedule(); });

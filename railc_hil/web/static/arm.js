@@ -1,5 +1,5 @@
 // One arm's page: its runs from history (/api/runs, /api/run: the robot's store, its history
-// server or a router's storage answer), and its live state and e(t) from /events.
+// server or a router's storage answer), and its live state, q(t), e(t) and u(t) from /events.
 "use strict";
 
 const params = new URLSearchParams(location.search);
@@ -15,10 +15,14 @@ async function getJSON(url) {
   return reply.json();
 }
 
-function headerRow(names) {
+// The table's columns per joint, each with its unit: ``joints`` from the run's descriptor, or j1..jn.
+function headerRow(joints, n) {
+  const series = jointSeries(joints, n, "position"), commands = jointSeries(joints, n, "command");
   const tr = document.createElement("tr");
-  for (const label of ["pass", "status", ...names.map((n) => `max |e| ${n}`), ...names.map((n) => `rms e ${n}`),
-                       "reason"]) {
+  for (const label of ["pass", "status", ...series.map((s) => `max |e| ${s.name} (${s.unit})`),
+                       ...series.map((s) => `rms e ${s.name} (${s.unit})`),
+                       ...commands.map((s) => `peak |u| ${s.name} (${s.unit})`),
+                       ...series.map((s) => `saturated ${s.name}`), "reason"]) {
     const th = document.createElement("th"); th.textContent = label; tr.append(th);
   }
   return tr;
@@ -30,12 +34,18 @@ async function loadRuns() {
   select.replaceChildren(...runs.map((r) => {
     const option = document.createElement("option");
     option.value = r.id;
-    option.textContent = `${r.id} (${r.created_at}, ${r.law}, ${r.iterations} passes, ${r.status})`;
+    option.textContent = `${r.id} (${runTime(r.created_at)}, ${r.law}, ${r.iterations} passes, ${r.status})`;
     return option;
   }));
   const current = head && head.run !== null ? head.run : runs.length ? runs[runs.length - 1].id : null;
   if (current !== null) { select.value = current; await loadRun(Number(current)); }
   else text("runinfo", "no stored run answers for this arm");
+}
+
+// A run's start (ISO 8601 from the store, microseconds and offset) as local time to the second.
+function runTime(iso) {
+  const date = new Date(String(iso).replace(/(\.\d{3})\d+/, "$1"));
+  return Number.isNaN(date.getTime()) ? String(iso) : formatTime(date);
 }
 
 async function loadRun(run) {
@@ -50,41 +60,37 @@ async function loadRun(run) {
 
 function draw() {
   const sorted = [...passes.values()].sort((p, q) => p.iteration - q.iteration);
-  const x = sorted.map((p) => p.iteration);
   const joints = shownJoints;
   const n = Math.max(0, ...sorted.map((p) => p.max.length));
-  railcChart(document.getElementById("passes"), {
-    log: true, points: true, integerX: true, xLabel: "pass",
-    yLabel: `max |e_j| per pass (${positionUnits(joints)}), run ${shownRun ?? "-"}`,
-    series: jointSeries(joints, n, x, (j) => sorted.map((p) => p.max[j])),
-  });
-  const live = head && head.run === shownRun ? head.joints : null;
-  railcChart(document.getElementById("trace"), {
-    xLabel: "t (s)", yLabel: trace ? `e(t), pass ${trace.iteration} (live)` : "e(t) (live)", empty: "no live samples",
-    series: jointSeries(live, trace && trace.e.length ? trace.e[0].length : 0, trace ? trace.t : [],
-                        (j) => (trace ? trace.e.map((e) => e[j]) : [])),
-  });
-  const names = joints ? joints.map((j) => j.name) : Array.from({length: n}, (_, j) => `j${j + 1}`);
-  document.querySelector("#table thead").replaceChildren(headerRow(names));
+  if (shownRun !== null) {
+    drawPasses(document.getElementById("passes"), sorted, joints, `max |e| per pass, run ${shownRun}`, WIDE_CHART);
+  }
+  drawLive({q: document.getElementById("q"), e: document.getElementById("e"), u: document.getElementById("u")},
+           head || {joints: shownJoints}, trace, LIVE_CHART);
+  document.querySelector("#table thead").replaceChildren(headerRow(joints, n));
   const cell = (v) => { const td = document.createElement("td"); td.textContent = v; return td; };
   const num = (v) => (v === null || v === undefined ? "-" : v.toExponential(2));
+  const cells = (values, format) => Array.from({length: n}, (_, j) => cell(values && j < values.length ? format(values[j]) : "-"));
   document.querySelector("#table tbody").replaceChildren(...sorted.map((p) => {
     const tr = document.createElement("tr");
     if (p.status !== "completed") tr.className = "aborted";
-    tr.append(cell(p.iteration), cell(p.status), ...p.max.map((v) => cell(num(v))),
-              ...p.rms.map((v) => cell(num(v))), cell(p.reason || ""));
+    tr.append(cell(p.iteration), cell(p.status), ...cells(p.max, num), ...cells(p.rms, num), ...cells(p.peak_u, num),
+              ...cells(p.saturated, (v) => (v === null ? "-" : String(v))), cell(p.reason || ""));
     return tr;
   }));
-  text("runinfo", `${sorted.length} passes`);
+  if (shownRun !== null) text("runinfo", `${sorted.length} passes`);
 }
+
+const WIDE_CHART = 240, LIVE_CHART = 200;  // px, the charts' plot and axes
 
 function showHead(h) {
   head = h;
   text("name", key);
   const state = document.getElementById("state");
-  state.textContent = h.alive === false ? `GONE (${h.state || "?"})` : (h.state || "?");
+  state.textContent = stateText(h);
   state.className = "state " + (h.alive === false ? "gone" : h.state || "");
   text("where", `run ${h.run ?? "-"}  pass ${h.iteration ?? "-"}`);
+  text("seen", seenText(h, trace));
   document.getElementById("alerts").replaceChildren(...h.alerts.map((t) => {
     const li = document.createElement("li"); li.textContent = t;
     if (t.startsWith("WARNING")) li.className = "warning";
@@ -94,6 +100,7 @@ function showHead(h) {
 
 function apply(m) {
   if (m.type === "snapshot") {
+    link.textContent = "live"; link.className = "live";
     const mine = m.arms.find((a) => a.key === key);
     if (mine) { showHead(mine); trace = mine.trace; }
     if (shownRun === null) loadRuns();
@@ -104,16 +111,24 @@ function apply(m) {
   } else if (m.type === "pass" && m.key === key && m.run === shownRun) {
     passes.set(m.pass.iteration, m.pass);
   } else if (m.type === "samples" && m.key === key) {
-    if (!trace || trace.run !== m.run || trace.iteration !== m.iteration) trace = {run: m.run, iteration: m.iteration, t: [], e: []};
-    trace.t.push(...m.t); trace.e.push(...m.e);
+    if (!trace || trace.run !== m.run || trace.iteration !== m.iteration) {
+      trace = {run: m.run, iteration: m.iteration, t: [], q: [], e: [], u: []};
+    }
+    for (const field of ["t", "q", "e", "u"]) trace[field].push(...m[field]);
   } else return;
   requestAnimationFrame(draw);
 }
 
 text("name", key);
 document.getElementById("runs").addEventListener("change", (e) => loadRun(Number(e.target.value)));
-const source = new EventSource("/events");
 const link = document.getElementById("link");
-source.onopen = () => { link.textContent = "live"; link.className = "live"; };
-source.onerror = () => { link.textContent = "reconnecting"; link.className = "down"; };
-source.onmessage = (event) => apply(JSON.parse(event.data));
+// As on the fleet page: opened again after an HTTP error (a server still waiting for its router).
+function connect() {
+  const source = new EventSource("/events");
+  source.onerror = () => {
+    if (link.className === "live") { link.textContent = "reconnecting…"; link.className = "down"; }
+    if (source.readyState === EventSource.CLOSED) setTimeout(connect, 1000);
+  };
+  source.onmessage = (event) => apply(JSON.parse(event.data));
+}
+connect();
