@@ -252,6 +252,10 @@ def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_pa
             browser.wait_for(f"{card('r1/arm')}.querySelector('.state').textContent === 'running'", 10)
             time.sleep(0.6)
             browser.screenshot(folder / "fleet.png")
+            # the running pass of a live arm, and only that, is "(live)" (read with the state, in one go)
+            browser.wait_for(f"{card('r1/arm')}.querySelector('.state').textContent === 'running' && "
+                             f"{card('r1/arm')}.querySelector('.e .u-title').textContent.endsWith('(live)')", 10)
+            assert not browser.eval(f"{card('r2/arm')}.innerText").count("(live)")
             order = browser.eval("[...document.querySelectorAll('.card')].map(c => c.dataset.key)")
             assert order == ["r2/arm", "r1/arm"]  # the error alert first
             r2_text = browser.eval(f"{card('r2/arm')}.innerText")

@@ -121,6 +121,7 @@ function apply(m) {
 
 text("name", key);
 document.getElementById("runs").addEventListener("change", (e) => loadRun(Number(e.target.value)));
+window.addEventListener("resize", () => requestAnimationFrame(draw));  // the charts follow the page's width
 const link = document.getElementById("link");
 // As on the fleet page: opened again after an HTTP error (a server still waiting for its router).
 function connect() {
