@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import signal
 import struct
@@ -64,7 +65,10 @@ def robot_files(folder: Path, name: str, endpoint: str, base: Path, passes: int,
     (home / "z.json5").write_text(json.dumps({"mode": "client", "scouting": {"multicast": {"enabled": False}},
                                               "connect": {"endpoints": [endpoint]}}))
     text = base.read_text()
-    text = text.replace("duration = 6.283185307179586", f"duration = {duration}")
+    # what it extends is found beside ``base``, not beside the copy
+    text = re.sub(r'^extends = "([^"/][^"]*)"', lambda m: f'extends = "{base.parent / m.group(1)}"', text, flags=re.M)
+    text = re.sub(r"^duration = .*\n", "", text, flags=re.M)  # the base's own, if it has one
+    text = re.sub(r"^\[timing\]\n", f"[timing]\nduration = {duration}\n", text, count=1, flags=re.M)
     text += f'\n[store]\npath = "{home / "store.sqlite"}"\n\n[output]\nplots = false\n'
     text += (f'\n[clock]\nkind = "realtime"\nspin = 0.0\nmax_consecutive_overruns = 1000000\npriority = {priority}\n'
              f'[service]\npasses = {passes}\nperiod = 0.0\n'
@@ -101,7 +105,8 @@ class Recorder:
     def _on(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")
         robot, leaf = parts[2], "/".join(parts[4:])
-        kind = "run/*/" + parts[6] if leaf.startswith("run/") else leaf
+        # run/<r>/iteration/<i> and the like by their kind; run/<r> (the run's descriptor) as run/*
+        kind = ("/".join(["run/*", *parts[6:7]])) if leaf.startswith("run/") else leaf
         payload = sample.payload.to_bytes()
         with self.lock:
             self.bytes[kind] += len(payload) + (len(sample.attachment.to_bytes()) if sample.attachment else 0)

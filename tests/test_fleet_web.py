@@ -225,6 +225,10 @@ def test_the_page_says_connecting_then_no_arms_yet_then_draws_the_arm_and_when_i
                 browser.open(url + "/arm.html?robot=r1&arm=arm")
                 browser.wait_for("document.getElementById('seen').textContent !== ''")
                 assert shown_time(browser.eval("document.getElementById('seen').textContent")) == shown_time(seen)
+                # nothing answers for its store now (no history server, no storage): the passes seen live
+                browser.wait_for("document.querySelectorAll('#table tbody tr').length === 3")
+                assert browser.eval("document.getElementById('runinfo').textContent") == "no stored run answers for" \
+                    " this arm (its robot, a history server or a storage would); 3 passes seen live"
                 browser.screenshot(folder / "arm-gone.png")
             assert browser.errors == []
         finally:

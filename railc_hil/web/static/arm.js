@@ -5,7 +5,8 @@
 const params = new URLSearchParams(location.search);
 const robot = params.get("robot"), armName = params.get("arm"), key = `${robot}/${armName}`;
 let head = null, shownRun = null, shownJoints = null, passes = new Map(), trace = null;
-let runs = [];
+let runs = null;  // the stored runs, once /api/runs answered
+let seenPasses = [];  // the current run's passes as the live view has them (the snapshot's)
 
 function text(id, value) { document.getElementById(id).textContent = value; }
 
@@ -37,9 +38,17 @@ async function loadRuns() {
     option.textContent = `${r.id} (${runTime(r.created_at)}, ${r.law}, ${r.iterations} passes, ${r.status})`;
     return option;
   }));
-  const current = head && head.run !== null ? head.run : runs.length ? runs[runs.length - 1].id : null;
-  if (current !== null) { select.value = current; await loadRun(Number(current)); }
-  else text("runinfo", "no stored run answers for this arm");
+  select.hidden = !runs.length;
+  if (!runs.length) {  // its robot gone, no history server or storage: what the live view saw of its run
+    shownRun = head ? head.run : null;
+    shownJoints = head ? head.joints : null;
+    passes = new Map(seenPasses.map((p) => [p.iteration, p]));
+    draw();
+    return;
+  }
+  const current = head && head.run !== null ? head.run : runs[runs.length - 1].id;
+  select.value = current;
+  await loadRun(Number(current));
 }
 
 // A run's start (ISO 8601 from the store, microseconds and offset) as local time to the second.
@@ -78,7 +87,9 @@ function draw() {
               ...cells(p.saturated, (v) => (v === null ? "-" : String(v))), cell(p.reason || ""));
     return tr;
   }));
-  if (shownRun !== null) text("runinfo", `${sorted.length} passes`);
+  text("runinfo", runs === null ? "loading the stored runs…" : runs.length ? `${sorted.length} passes`
+    : `no stored run answers for this arm (its robot, a history server or a storage would); ${sorted.length} passes`
+      + " seen live");
 }
 
 const WIDE_CHART = 240, LIVE_CHART = 200;  // px, the charts' plot and axes
@@ -102,7 +113,7 @@ function apply(m) {
   if (m.type === "snapshot") {
     link.textContent = "live"; link.className = "live";
     const mine = m.arms.find((a) => a.key === key);
-    if (mine) { showHead(mine); trace = mine.trace; }
+    if (mine) { showHead(mine); trace = mine.trace; seenPasses = mine.passes; }
     if (shownRun === null) loadRuns();
   } else if (m.type === "arm" && m.arm.key === key) {
     const newRun = head && m.arm.run !== head.run;

@@ -102,6 +102,7 @@ function options(spec, units, width, span) {
                  ...(spec.integerX ? {incrs: [1, 2, 5, 10, 20, 50, 100, 200, 500, 1000]} : {})}];
   units.forEach((unit, k) => axes.push({
     ...axis, scale: unit, side: k === 0 ? 3 : 1, grid: {show: k === 0}, label: `${spec.quantity} (${unit})`,
+    space: 20,  // px between ticks at least: three or more on a card's short chart (uPlot's 30 left one at times)
     values: (u, splits) => (spec.log ? splits.map((v) => v.toExponential(0).replace("e+", "e")) : tickLabels(splits)),
     ...(spec.log ? {splits: decadeSplits} : {}),
   }));
