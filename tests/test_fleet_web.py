@@ -158,6 +158,10 @@ def test_the_page_says_connecting_then_no_arms_yet_then_draws_the_arm_and_when_i
             assert browser.eval("document.getElementById('count').textContent") == ""
             assert browser.eval("document.getElementById('link').className") == "down"
             browser.screenshot(folder / "fleet-connecting.png")
+            for path in ("/events", "/api/runs?robot=r1&arm=arm"):  # until the session is there: 503, then again
+                with pytest.raises(urllib.error.HTTPError) as error:
+                    urllib.request.urlopen(url + path, timeout=10)
+                assert error.value.code == 503, path
             with router(port):
                 browser.wait_for("document.getElementById('link').textContent === 'live'", 30)
                 assert browser.eval("document.getElementById('placeholder').hidden") is False
@@ -186,8 +190,9 @@ def test_the_page_says_connecting_then_no_arms_yet_then_draws_the_arm_and_when_i
                     for field, quantity, units, title in (("e", "e", ("rad", "m"), "error e(t), pass 2"),
                                                           ("q", "q", ("rad", "m"), "position q(t), pass 2"),
                                                           ("u", "u", ("N·m", "N"), "torque u(t), pass 2")):
-                        live = browser.eval(chart(f"{card('r1/arm')}.querySelector('.{field}')"))
-                        assert live["title"] == title  # the pass ended: not "(live)"
+                        box = f"{card('r1/arm')}.querySelector('.{field}')"  # live charts: 4 redrawings a second
+                        browser.wait_for(f"{box}.querySelector('.u-title').textContent === {json.dumps(title)}", 5)
+                        live = browser.eval(chart(box))  # the pass ended: not "(live)"
                         assert [a["label"] for a in live["axes"]] == ["t (s)", *(f"{quantity} ({u})" for u in units)]
                         assert live["legend"] == [f"q1 ({units[0]})", f"q2 ({units[0]})", f"d3 ({units[1]})"]
                         assert min(live["points"]) > 5, live
@@ -195,7 +200,7 @@ def test_the_page_says_connecting_then_no_arms_yet_then_draws_the_arm_and_when_i
                             forms = {"e" in t for t in axis["ticks"]}
                             assert axis["ticks"] and len(forms) == 1, axis
                         for rgb in (BLUE, VERMILLION, GREEN):
-                            assert coloured_pixels(browser, f"{card('r1/arm')}.querySelector('.{field}')", rgb) > 20
+                            assert coloured_pixels(browser, box, rgb) > 20
                     # the arm's page: the run picker's time is the store's, local and to the second
                     with urllib.request.urlopen(url + "/api/runs?robot=r1&arm=arm", timeout=10) as reply:
                         (run,) = json.load(reply)

@@ -150,7 +150,10 @@ class Handler(BaseHTTPRequestHandler):
         url = urlsplit(self.path)
         params = parse_qs(url.query)
         try:
-            if url.path == "/events":
+            if self.server.hub is None and url.path in ("/events", "/api/runs", "/api/run"):
+                # listening, still waiting for the router: the pages say "connecting…" and try again
+                self._send(HTTPStatus.SERVICE_UNAVAILABLE, b"waiting for the Zenoh router\n", "text/plain")
+            elif url.path == "/events":
                 self._events()
             elif url.path == "/api/runs":
                 self._json(runs(self.server.session, *_arm(params)))
@@ -184,9 +187,6 @@ class Handler(BaseHTTPRequestHandler):
         self._send(HTTPStatus.OK, json.dumps(value, allow_nan=False).encode(), "application/json")
 
     def _events(self) -> None:
-        if self.server.hub is None:  # listening, still waiting for the router: the page says "connecting…"
-            self._send(HTTPStatus.SERVICE_UNAVAILABLE, b"waiting for the Zenoh router\n", "text/plain")
-            return
         self.send_response(HTTPStatus.OK)
         self.send_header("Content-Type", "text/event-stream; charset=utf-8")
         for name, value in HEADERS.items():

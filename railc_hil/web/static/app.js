@@ -2,7 +2,12 @@
 // described in railc_hil/web/hub.py). Text from robots is set as textContent, never as HTML.
 "use strict";
 
-const arms = new Map(); // key -> {head, passes: Map(iteration -> pass), trace, card, dirty}
+// key -> {head, passes: Map(iteration -> pass), trace, card, dirty (its head and passes changed),
+// live (its live samples or its state did), liveDrawn (performance.now() of its live charts' last drawing)}
+const arms = new Map();
+// The live charts of a card are redrawn at most this often (ms): samples come at 50 Hz per arm, and
+// twenty arms' charts redrawn on every frame kept the browser behind by seconds (bench/bench_fleet.py).
+const LIVE_PERIOD = 250;
 let connected = false;  // a snapshot came: until then the page says "connecting…", never "0 arms"
 // What reached the page and when (ms since the epoch): tests and bench/bench_fleet.py read it.
 window.railcSeen = [];   // {key, run, iteration, received}
@@ -11,7 +16,8 @@ window.railcDrawn = [];  // {key, run, iteration, drawn}: when its card was redr
 function arm(key) {
   let a = arms.get(key);
   if (!a) {
-    a = {head: null, passes: new Map(), trace: null, card: null, dirty: true, undrawn: []};
+    a = {head: null, passes: new Map(), trace: null, card: null, dirty: true, live: true, liveDrawn: -Infinity,
+         undrawn: []};
     arms.set(key, a);
   }
   return a;
@@ -20,7 +26,7 @@ function arm(key) {
 function setHead(a, head) {
   if (a.head && a.head.run !== head.run) { a.passes.clear(); a.trace = null; }
   a.head = head;
-  a.dirty = true;
+  a.dirty = a.live = true;
 }
 
 function apply(message) {
@@ -51,7 +57,7 @@ function apply(message) {
       a.trace = {run: message.run, iteration: message.iteration, t: [], q: [], e: [], u: []};
     }
     for (const field of ["t", "q", "e", "u"]) a.trace[field].push(...message[field]);
-    a.dirty = true;
+    a.live = true;
   }
   schedule();
 }
@@ -77,20 +83,34 @@ function makeCard(key) {
   return card;
 }
 
+let later = null;  // the timer of a drawing that LIVE_PERIOD put off
 function draw() {
   scheduled = false;
   const list = document.getElementById("arms");
   const sorted = [...arms.values()].filter((a) => a.head).sort(order);
+  const now = performance.now();
+  let putOff = false;
   sorted.forEach((a, k) => {
     if (!a.card) a.card = makeCard(a.head.key);
     if (list.children[k] !== a.card) list.insertBefore(a.card, list.children[k] || null);
-    if (!a.dirty) return;
-    a.dirty = false;
-    renderCard(a);
-    const now = Date.now();
-    for (const s of a.undrawn) window.railcDrawn.push({...s, drawn: now});
-    a.undrawn = [];
+    if (a.dirty) {
+      a.dirty = false;
+      renderCard(a);
+      const drawn = Date.now();
+      for (const s of a.undrawn) window.railcDrawn.push({...s, drawn});
+      a.undrawn = [];
+    }
+    if (a.live && now - a.liveDrawn < LIVE_PERIOD) putOff = true;
+    else if (a.live) {
+      a.live = false;
+      a.liveDrawn = now;
+      const card = a.card;
+      drawLive({q: card.querySelector(".q"), e: card.querySelector(".e"), u: card.querySelector(".u")}, a.head, a.trace,
+               CARD_CHART);
+      card.querySelector(".seen").textContent = seenText(a.head, a.trace);
+    }
   });
+  if (putOff && later === null) later = setTimeout(() => { later = null; schedule(); }, LIVE_PERIOD);
   const placeholder = document.getElementById("placeholder");
   placeholder.hidden = connected && sorted.length > 0;
   placeholder.textContent = connected ? "no arms yet: waiting for a robot's telemetry" : "connecting…";
@@ -108,7 +128,7 @@ function renderCard(a) {
   state.textContent = stateText(h);
   state.className = "state " + (h.alive === false ? "gone" : h.state || "");
   card.querySelector(".where").textContent = `run ${h.run ?? "-"}  pass ${h.iteration ?? "-"}`;
-  card.querySelector(".seen").textContent = seenText(h, a.trace);
+  card.querySelector(".seen").textContent = seenText(h, a.trace);  // again with the live charts, as samples come
   card.classList.toggle("alerting", h.error_count > 0);
   card.classList.toggle("warned", h.alert_count > 0 && !(h.error_count > 0));
   card.querySelector(".alerts").replaceChildren(...h.alerts.map((text) => {
@@ -119,7 +139,6 @@ function renderCard(a) {
   }));
   const passes = [...a.passes.values()].sort((p, q) => p.iteration - q.iteration);
   drawPasses(card.querySelector(".passes"), passes, h.joints, "max |e| per pass", CARD_CHART);
-  drawLive({q: card.querySelector(".q"), e: card.querySelector(".e"), u: card.querySelector(".u")}, h, a.trace, CARD_CHART);
 }
 
 const CARD_CHART = 150;  // px, a card chart's plot and axes
@@ -143,5 +162,5 @@ function connect() {
   schedule();
 }
 
-window.addEventListener("resize", () => { for (const a of arms.values()) a.dirty = true; schedule(); });
+window.addEventListener("resize", () => { for (const a of arms.values()) a.dirty = a.live = true; schedule(); });
 connect();

@@ -127,8 +127,9 @@ function apply(m) {
     }
     for (const field of ["t", "q", "e", "u"]) trace[field].push(...m[field]);
   } else return;
-  requestAnimationFrame(draw);
+  if (!drawing) { drawing = true; requestAnimationFrame(() => { drawing = false; draw(); }); }  // one per frame
 }
+let drawing = false;
 
 text("name", key);
 document.getElementById("runs").addEventListener("change", (e) => loadRun(Number(e.target.value)));
