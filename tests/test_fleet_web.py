@@ -308,6 +308,7 @@ def test_the_fleet_page_lists_every_arm_live_and_updates_when_a_pass_ends(tmp_pa
                 assert browser.eval(f"{card('evil/arm')}.querySelector('.state').textContent") == \
                     "<img src=x onerror=alert(1)>"
                 assert browser.eval("document.querySelectorAll('img').length") == 0
+            assert browser.errors == []
         finally:
             browser.close()
             for t in robots:
@@ -360,6 +361,34 @@ def test_a_four_joint_arm_is_drawn_and_tabled_by_its_joints_names(tmp_path, chro
             legend = browser.eval(chart("document.getElementById('passes')"))["legend"]
             assert legend == named
             browser.screenshot(folder / "arm-scara.png")
+            assert browser.errors == []
         finally:
             browser.close()
             robot.close()
+
+
+def test_a_log_chart_over_many_decades_labels_the_decades_that_fit(tmp_path, chromium) -> None:
+    """Errors from 1e-7 to 1 (a converged arm, then a disturbance) on a card-sized chart: uPlot
+    leaves out decades it has no room for (as null ticks), which must not break the drawing. Drawn
+    by the served page's own charts.js, under its Content-Security-Policy."""
+    with router() as endpoint, watcher(endpoint) as session, served(session) as url:
+        browser = Browser(chromium)
+        try:
+            browser.open(url + "/")
+            browser.wait_for("document.getElementById('link').textContent === 'live'")
+            browser.eval("""(() => {
+              const box = document.createElement('div');
+              box.className = 'chart';
+              box.style.width = '300px';
+              document.body.append(box);
+              const passes = [0, 1, 2, 3, 4, 5, 6, 7].map(k => ({iteration: k, max: [10 ** -k, 1e-3, 0.5 * 10 ** -k]}));
+              drawPasses(box, passes, null, 'max |e| per pass', 150);
+            })()""")
+            axes = browser.wait_for("document.querySelector('body > .chart').railcChart.axes[1]._values"
+                                    " && document.querySelector('body > .chart').railcChart.axes.map(a => a._values)")
+            time.sleep(0.3)
+            assert browser.errors == []
+            decades = [t for t in axes[1] if t]
+            assert 3 <= len(decades) < len(axes[1]) and all(re.fullmatch(r"1e-?\d+", t) for t in decades), axes
+        finally:
+            browser.close()

@@ -11,17 +11,19 @@ const AXIS_FONT = "12px sans-serif";
 const measure = document.createElement("canvas").getContext("2d");
 
 // The labels of one axis's ticks in one format: fixed-point, or the exponent form where the
-// largest tick is below 0.01 or from 10^4 up, with the fewest digits that label every tick exactly.
+// largest tick is below 0.01 or from 10^4 up, with the fewest digits that label every tick exactly
+// (a tick uPlot filtered out is null: no label).
 function tickLabels(splits) {
   const finite = splits.filter(Number.isFinite);
   const big = Math.max(0, ...finite.map(Math.abs));
   const exponent = big > 0 && (big < 1e-2 || big >= 1e4);
   const step = finite.length > 1 ? Math.abs(finite[1] - finite[0]) : big || 1;
   for (let digits = 0; digits < 8; digits++) {
-    const labels = splits.map((v) => (v === 0 ? "0" : exponent ? v.toExponential(digits).replace("e+", "e") : v.toFixed(digits)));
-    if (splits.every((v, k) => Math.abs(Number(labels[k]) - v) <= step * 1e-6)) return labels;
+    const labels = splits.map((v) => (v === null ? "" : v === 0 ? "0"
+      : exponent ? v.toExponential(digits).replace("e+", "e") : v.toFixed(digits)));
+    if (splits.every((v, k) => v === null || Math.abs(Number(labels[k]) - v) <= step * 1e-6)) return labels;
   }
-  return splits.map((v) => v.toExponential(3));
+  return splits.map((v) => (v === null ? "" : v.toExponential(3)));
 }
 
 // Whole decades around every value of ``ys`` (one decade at least): the range of each log scale of
@@ -103,7 +105,8 @@ function options(spec, units, width, span) {
   units.forEach((unit, k) => axes.push({
     ...axis, scale: unit, side: k === 0 ? 3 : 1, grid: {show: k === 0}, label: `${spec.quantity} (${unit})`,
     space: 20,  // px between ticks at least: three or more on a card's short chart (uPlot's 30 left one at times)
-    values: (u, splits) => (spec.log ? splits.map((v) => v.toExponential(0).replace("e+", "e")) : tickLabels(splits)),
+    values: (u, splits) => (spec.log ? splits.map((v) => (v === null ? "" : v.toExponential(0).replace("e+", "e")))
+      : tickLabels(splits)),
     ...(spec.log ? {splits: decadeSplits} : {}),
   }));
   const series = [{label: spec.xLabel}, ...spec.series.map((s) => ({
