@@ -309,6 +309,10 @@ def watch(folder: Path, endpoint: str, phase: tuple[int, Path, int, float, int],
         time.sleep(2.0)
         drawn = browser.eval("window.railcDrawn")
         seen = browser.eval("window.railcSeen")
+        charted = browser.eval("[...document.querySelectorAll('.card')].map(c => [c.dataset.key, "
+                               "Number(c.querySelector('.where').textContent.match(/run (\\d+)/)[1]), "
+                               "c.querySelector('.passes').railcChart.data[0]])")
+        page_errors = list(browser.errors)
         browser.screenshot(Path(tempfile.gettempdir()) / "bench-fleet-web.png")
         screen = subprocess.run([tmux, "-S", socket, "capture-pane", "-p", "-t", "fleet"], capture_output=True,
                                 text=True).stdout if tmux else ""
@@ -331,6 +335,7 @@ def watch(folder: Path, endpoint: str, phase: tuple[int, Path, int, float, int],
     got = {
         "recorder (iteration key, byte-exact)": {k for k, s in recorder.iterations.items() if expected.get(k) == s},
         "web page": {(d["key"].split("/")[0], d["run"], d["iteration"]) for d in seen},
+        "web page, on its cards' pass charts": {(key.split("/")[0], run, i) for key, run, xs in charted for i in xs},
         "foxglove client (pass topics)": fox.passes,
         "monitor --fleet on a pipe": {k for k in expected
                                       if f"{k[0]}/arm run {k[1]}: {k[2]:4d}  " in monitor_log.read_text()},
@@ -339,6 +344,7 @@ def watch(folder: Path, endpoint: str, phase: tuple[int, Path, int, float, int],
         print(f"   {name:38s} {len(keys & expected.keys())} of {len(expected)}, missing "
               f"{sorted(expected.keys() - keys)[:5]}")
     print(f"   (the foxglove client saw {len(fox.advertised)} pass topics advertised)")
+    print(f"   web page errors: {page_errors[:3] or 'none'}")
     if tmux:
         lines = [line for line in screen.split("\n") if line.startswith("r") and "/arm" in line]
         print(f"   monitor --fleet in tmux: {len(lines)} arm lines on screen, "
