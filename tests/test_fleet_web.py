@@ -122,9 +122,12 @@ def coloured_pixels(browser: Browser, box: str, rgb: tuple[int, int, int]) -> in
 
 
 def settle(browser: Browser, key: str, passes: int, shot: Path) -> None:
-    """Until the card of ``key`` has drawn ``passes`` passes and says stopped; then a screenshot."""
+    """Until the card of ``key`` has drawn ``passes`` passes and their last one's live samples and
+    says stopped; then a screenshot."""
     browser.wait_for(f"window.railcDrawn.filter(d => d.key === '{key}').length === {passes}", 20)
     browser.wait_for(f"{card(key)}?.querySelector('.state').textContent === 'stopped'", 10)
+    # its live charts are redrawn at most 4 times a second: until they show the last pass's samples
+    browser.wait_for(f"{card(key)}.querySelector('.e .u-title').textContent === 'error e(t), pass {passes - 1}'", 5)
     browser.screenshot(shot)
 
 
