@@ -39,7 +39,8 @@ def test_run_json_store_and_plots(tmp_path, short_config_text) -> None:
     folder = store_folder(tmp_path / "var/plots", tmp_path / "var/railc-hil.sqlite") / f"run-{run.id}"
     (line,) = [x for x in done.stderr.splitlines() if x.startswith("plots (drawn in the background by process ")]
     named = [Path(p) for p in line.split(": ", 1)[1].split(", ")]
-    assert named == [folder / n for n in ("max-error.png", "tracking.png", "error.png", "feedforward.png")]
+    figures = ("max-error.png", "tracking.png", "error.png", "command.png", "feedforward.png")
+    assert named == [folder / n for n in figures]
     deadline = time.monotonic() + 60
     while (folder / "plots.log").exists() and time.monotonic() < deadline:  # the drawing process removes it
         time.sleep(0.1)
@@ -56,7 +57,7 @@ def test_run_wait_for_plots_has_them_on_return(tmp_path, short_config_text) -> N
     assert done.returncode == 0, done.stderr
     (line,) = [x for x in done.stdout.splitlines() if x.startswith("plots: ")]
     paths = [Path(p) for p in line.removeprefix("plots: ").split(", ")]
-    assert len(paths) == 4 and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
+    assert len(paths) == 5 and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
     assert not (paths[0].parent / "plots.log").exists()
 
 

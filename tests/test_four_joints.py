@@ -56,7 +56,8 @@ def test_plot_draws_a_panel_per_joint(scara) -> None:
     done = railc("plot", "--config", str(config), "1", cwd=folder)
     assert done.returncode == 0, done.stderr
     paths = done.stdout.split()
-    assert {p.rsplit("/", 1)[1] for p in paths} == {"max-error.png", "tracking.png", "error.png", "feedforward.png"}
+    assert {p.rsplit("/", 1)[1] for p in paths} == {"max-error.png", "tracking.png", "error.png", "command.png",
+                                                    "feedforward.png"}
     import matplotlib.pyplot as plt
 
     assert all(plt.imread(p).shape[1] > 1500 for p in paths)  # four panels: wider than a row of three

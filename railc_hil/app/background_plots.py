@@ -1,5 +1,5 @@
 """A run's plots drawn by a process of its own, so `railc-hil run` returns once its passes are
-stored: matplotlib's import and four figures cost several times the 16 passes of the main job.
+stored: matplotlib's import and five figures cost several times the 16 passes of the main job.
 
 The figures are drawn from the store alone (railc_hil.report.run_plots), as `railc-hil plot`
 draws them, each written under a temporary name and renamed into place: a reader finds the old
@@ -64,8 +64,7 @@ def done(job: dict) -> int:
 
 def main(argv: list[str]) -> int:
     job = begin(argv)
-    given = job["spec"]
-    spec = PlotSpec(given["onset"])
+    spec = PlotSpec.from_json(job["spec"])
     try:
         with Store(Path(job["store"]), read_only=True) as store:
             plot_run(store, job["run"], Path(job["plots_dir"]), spec)

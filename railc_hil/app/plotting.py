@@ -1,6 +1,6 @@
 """The config's side of a run's plots (railc_hil.report.run_plots), for `run`, `compare` and
-`plot`: the disturbance onset (the joints, their units and the command mode are the run
-descriptor's, in the store)."""
+`plot`: the disturbance onset and the command limit (the joints, their units and the command
+mode are the run descriptor's, in the store)."""
 
 from __future__ import annotations
 
@@ -21,10 +21,12 @@ def plot_spec(config: Config, emulated: bool) -> PlotSpec:
     the config's plant (a file without [plant] has the default one, whose disturbance is on), and
     only where an emulator was told each pass's index (``emulated``: the in-process sim, or one
     behind the wire with its control channel). An emulator without that channel never switches
-    its disturbance on; real drives have none."""
+    its disturbance on; real drives have none. The command limit is the config's
+    ``limits.command``, what the loop clamped the run's commands to (the run's own stored config
+    for `plot`)."""
     d = make_disturbance(config.plant.disturbance) if emulated else None
     onset = min(term.start_iteration for term in d.terms) if d is not None else None
-    return PlotSpec(onset)
+    return PlotSpec(onset, tuple(config.limits.command))
 
 
 def ensure_plots_dir(folder: Path) -> None:

@@ -18,14 +18,24 @@ import numpy as np
 from railc_hil.data.metrics import IterationSummary
 from railc_hil.data.states import PassStatus
 from railc_hil.data.store import Store, StoreError
+from railc_hil.report import table1
 
 
 @dataclass(frozen=True)
 class PlotSpec:
     """What the figures need beyond the store (whose run descriptor names the joints, their
-    units and the command mode): the pass the plant's disturbance starts at (None: none)."""
+    units and the command mode): the pass the plant's disturbance starts at (None: none) and the
+    actuator limit per joint the run's commands were clamped to, in the command's units (its
+    config's ``limits.command``; None: not known, no limit drawn)."""
 
     onset: int | None = None
+    command_limit: tuple[float, ...] | None = None
+
+    @classmethod
+    def from_json(cls, data: dict) -> PlotSpec:
+        """The spec from ``dataclasses.asdict``'s JSON (the background drawing process's job)."""
+        limit = data.get("command_limit")
+        return cls(data.get("onset"), None if limit is None else tuple(float(x) for x in limit))
 
 
 def store_folder(plots_dir: Path, store_path: Path) -> Path:
@@ -51,21 +61,23 @@ class RunFigures:
     process that draws them (app/background_plots.py) has read a signal."""
 
     folder: Path
-    passes: tuple[int, ...]  # q, |e| and H of these
+    passes: tuple[int, ...]  # q, |e|, the command and H of these
     learned: tuple[int, ...]  # those of them that completed (an aborted pass learned nothing)
     trend: bool  # some pass completed
 
     @property
     def paths(self) -> list[Path]:
-        names = (["max-error.png"] if self.trend else []) + (["tracking.png", "error.png"] if self.passes else [])
+        names = ((["max-error.png"] if self.trend else [])
+                 + (["tracking.png", "error.png", "command.png"] if self.passes else []))
         return [self.folder / name for name in names + (["feedforward.png"] if self.learned else [])]
 
 
 def plan_figures(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
                  passes: Sequence[int] | None = None) -> RunFigures:
-    """Run ``run_id``'s figures: max |e| per iteration, and for ``passes`` (default:
-    ``default_passes``) q against q_d, |e(t)| and the H learned from them. A pass asked for whose
-    signals the store no longer keeps is a StoreError naming the kept ones."""
+    """Run ``run_id``'s figures: max |e| per pass, and for ``passes`` (default:
+    ``default_passes``) q against q_d, |e(t)|, the command against its limit and the H learned
+    from them. A pass asked for whose signals the store no longer keeps is a StoreError naming
+    the kept ones."""
     with store.snapshot():
         summaries = store.summaries(run_id)
         kept = store.signal_iterations(run_id)
@@ -105,6 +117,8 @@ def plot_run(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
                        f"{title}: q against q_d", run)
         plots.error_in_time(t, {label[i]: s["e"] for i, s in signals.items()}, next(paths),
                             f"{title}: tracking error |e(t)|", run)
+        plots.command(t, {label[i]: s["tau"] for i, s in signals.items()}, spec.command_limit, next(paths),
+                      f"{title}: {run.command_mode or 'command'} u(t) against its limit", run)
         if learned:
             plots.feedforward(t, {f"after pass {i}": h for i, h in learned.items()}, next(paths),
                               f"{title}: learned feed-forward H(t)", run)
@@ -112,17 +126,22 @@ def plot_run(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
 
 
 def plot_comparison(store: Store, run_ids: Sequence[int], plots_dir: Path, spec: PlotSpec) -> Path:
-    """One overlay of the runs' max |e| per iteration (``compare``), labelled by run and law; the
+    """One overlay of the runs' max |e| per pass (``compare``), labelled by run and law, with the
+    paper's Table I beside each law it printed (on its own arm only: report/table1.py); the
     joints as the first run's descriptor names them (the runs of one compare share a config)."""
     with store.snapshot():
         infos = [store.run_info(r) for r in run_ids]
         results = {f"run {i.id}, {i.law}": store.summaries(i.id) for i in infos}
     from railc_hil.report import plots
 
+    printed = {label: (f"{info.law}, the paper's Table I", rows) for info, (label, summaries) in
+               zip(infos, results.items()) if (rows := table1.printed(info.law, info.descriptor, len(summaries)))}
     folder = store_folder(plots_dir, store.path) / f"compare-{'-'.join(map(str, run_ids))}"
     folder.mkdir(parents=True, exist_ok=True)
-    return plots.error_overlay(results, folder / "max-error.png", "max |e| per pass: " + "; ".join(results),
-                               infos[0].descriptor, spec.onset)
+    head = " vs ".join(f"run {i.id} ({i.law})" for i in infos)
+    title = run_title(head, infos[0].sample_time, next(iter(results.values())))
+    return plots.error_overlay(results, folder / "max-error.png", f"{title}: max |e| per pass", infos[0].descriptor,
+                               spec.onset, printed)
 
 
 def run_title(head: str, sample_time: float, summaries: Sequence[IterationSummary]) -> str:

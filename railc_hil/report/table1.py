@@ -27,6 +27,14 @@ PAPER = {
 }
 
 
+def printed(law: str, run: RunDescriptor, passes: int) -> dict[int, tuple[float, ...]]:
+    """The paper's max |e_j| for ``law`` by Table I iteration, those of the ``passes`` a run
+    has; empty for a law the paper did not print or beside another arm than its own (``run``'s
+    model), which has nothing to compare with."""
+    paper = PAPER.get(law) if run.model.name == PAPERS_ARM else None
+    return {i: paper[i] for i in ITERATIONS if i < passes} if paper else {}
+
+
 def format_table(results: dict[str, list[IterationSummary]], run: RunDescriptor) -> str:
     """Rows: law, joint (by name, in its unit), source (paper / ours); columns: the Table I
     iterations. The paper's rows only beside its own arm (``run``'s model): another arm has
@@ -38,9 +46,9 @@ def format_table(results: dict[str, list[IterationSummary]], run: RunDescriptor)
     head = f"{'law':<{w}} {'max|e_j|':<{jw}} {'source':<6} " + " ".join(f"{'it ' + str(i):>10}" for i in its)
     lines = [head, "-" * len(head)]
     for law, summaries in results.items():
-        paper = PAPER.get(law) if run.model.name == PAPERS_ARM else None
+        paper = printed(law, run, len(summaries))
         for j, joint in enumerate(joints):
-            if paper is not None:
+            if paper:
                 cells = " ".join(f"{paper[i][j]:>10.2e}" for i in its)
                 lines.append(f"{law:<{w}} {joint:<{jw}} {'paper':<6} {cells}")
             cells = " ".join(f"{summaries[i].max_abs_error[j]:>10.2e}" for i in its)
