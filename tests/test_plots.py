@@ -256,6 +256,7 @@ def test_no_figure_clips_a_label_an_aborted_runs_included(tmp_path, short_config
     assert set(drawn) == {"max-error.png", "tracking.png", "error.png", "command.png", "feedforward.png"}
     for name, (fig, _axes) in drawn.items():
         assert outside(fig) == [], name
+    assert [line.get_label() for line in drawn["command.png"][1][0].get_lines()][:2] == ["pass 0", "pass 1 (aborted)"]
     drawn.clear()
     cfg = tmp_path / "c.toml"
     cfg.write_text(short_config_text)

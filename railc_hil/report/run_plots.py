@@ -112,7 +112,7 @@ def plot_run(store: Store, run_id: int, plots_dir: Path, spec: PlotSpec,
         t = np.arange(info.n_samples) * info.sample_time
         q_d = next(iter(signals.values()))["q_d"]
         label = {i: f"pass {i}" + (" (disturbed)" if spec.onset is not None and i >= spec.onset else "")
-                 for i in figures.passes}
+                 + ("" if i in figures.learned else " (aborted)") for i in figures.passes}
         plots.tracking(t, q_d, {label[i]: s["q"] for i, s in signals.items()}, next(paths),
                        f"{title}: q against q_d", run)
         plots.error_in_time(t, {label[i]: s["e"] for i, s in signals.items()}, next(paths),
