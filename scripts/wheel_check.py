@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -50,6 +52,24 @@ def check_compiled_build(venv: Path) -> None:
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           env={**os.environ, compiled.INTERPRETED_ENV: "1"})
     check("RAILC_HIL_INTERPRETED=1 runs the sources", done.returncode == 0 and ".so" not in done.stdout, done.stderr)
+
+
+def check_router(cli: list[str], venv: Path) -> None:
+    """`railc-hil router` with its built-in config (the package's router.json5, its storages),
+    moved to a free port, listens and ends with 0 on SIGTERM."""
+    builtin = Path(railc_hil.__file__).parent / "app" / "router.json5"
+    check(f"the built-in router config inside the venv ({builtin})", builtin.is_file() and builtin.is_relative_to(venv))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    router = subprocess.Popen([*cli, "router", "--listen", endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    line = router.stdout.readline()
+    router.send_signal(signal.SIGTERM)
+    code = router.wait(30)
+    check("railc-hil router: listens with the built-in config's storages, SIGTERM ends it with 0",
+          line.startswith(f"router: listening on {endpoint}; storages railc-alerts,") and code == 0,
+          line + router.stderr.read())
 
 
 def main() -> int:
@@ -120,6 +140,8 @@ def main() -> int:
           and refused.stderr.count("\n") == 1 and "learning.alpha: expected a number" in refused.stderr,
           refused.stderr)
 
+    check_router(cli, venv)
+
     check(f"default EDS inside the venv ({EDS})", EDS.is_file() and EDS.is_relative_to(venv))
     for options in (ModbusOptions(ports=["x"] * 3), SlaveOptions()):
         regmap = load_register_map(options.map)
@@ -128,9 +150,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as build:
         check("emulated DMC2610 built from the installed C source", build_library(Path(build)).is_file())
 
-    socket = Path(tempfile.mkdtemp()) / "emulator.sock"
+    control = Path(tempfile.mkdtemp()) / "emulator.sock"
     config = parse_config(SHORT + '[backend]\nname = "can"\n[backend.options]\ninterface = "virtual"\n'
-                          f'channel = "wheel-check"\n[emulator]\ncontrol = "{socket}"\n')
+                          f'channel = "wheel-check"\n[emulator]\ncontrol = "{control}"\n')
     bus = can.Bus(interface="virtual", channel="wheel-check")
     emulator = create_emulator(emulator_info(config), bus).start()
     try:

@@ -92,7 +92,10 @@ def test_history_server_answers_the_per_pass_selectors_from_a_stopped_robots_sto
             history = replies(session, f"{PREFIX}/history/run/{r}/iteration/2")
             assert history[f"{PREFIX}/history/run/{r}/iteration/2"][0] == by_key[f"{PREFIX}/run/{r}/iteration/2"][0]
             assert f"{PREFIX}/history/latest/profile" in replies(session, f"{PREFIX}/history/latest/profile")
-            assert replies(session, f"{PREFIX}/status") == {}  # no status, no alive token: not taken for running
+            (status,) = replies(session, f"{PREFIX}/status").values()  # its store's last state (tests/test_router.py)
+            assert {k: json.loads(status[0])[k] for k in ("state", "run_id", "iteration")} == {
+                "state": "stopped", "run_id": r, "iteration": 3}
+            assert [t for t in session.liveliness().get(f"{PREFIX}/alive", timeout=2) if t.ok] == []  # not running
         finally:
             stop.set()
             server.join(10)
@@ -154,7 +157,8 @@ def test_history_server_command_serves_until_sigterm_and_exits_0(fleet_run, tmp_
     server = subprocess.Popen([sys.executable, "-m", "railc_hil.app.cli", "history-server", "--config", str(toml)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert server.stdout.readline().startswith("history-server: serving railc/@v1/r1/arm/{history,run}/** from")
+        assert server.stdout.readline().startswith(
+            "history-server: serving railc/@v1/r1/arm/{status,history/**,run/**} from")
         assert wait_for(lambda: len(replies(session, f"{PREFIX}/run/{run.run_id}/iteration/*")) == 3)
         server.send_signal(signal.SIGTERM)
         assert server.wait(timeout=15) == 0, server.stderr.read()

@@ -14,9 +14,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from railc_hil.app.router import router_config
 from railc_hil.data.store import Store
 from railc_hil.telemetry import publisher as tm
 from railc_hil.telemetry.monitor import monitor
+from railc_hil.telemetry.storage import storage_key_exprs
 from tests.conftest import CONFIGS
 from tests.fleet_rig import free_port, robot_config, router, watcher
 from tests.test_telemetry_zenoh import Received, experiment, run_passes, wait_for, zenoh_file
@@ -89,8 +91,10 @@ def shipped_router(folder: Path, port: int) -> zenoh.Config:
     users.write_text("railc-robot:robot-password\nrailc-watcher:watcher-password\n")
     config = zenoh.Config.from_file(str(ROUTER_FILE))
     assert config.get_json("mode") == '"router"' and config.get_json("scouting/multicast/enabled") == "false"
-    assert json.loads(config.get_json("plugins"))["storage_manager"]["storages"]["railc"] == {
-        "key_expr": "railc/@v1/**", "volume": "memory"}
+    # the storages `railc-hil router` runs itself from its built-in config (tests/test_router.py)
+    assert storage_key_exprs(config) == storage_key_exprs(router_config(None, None)) == {
+        "railc-status": "railc/@v1/*/*/status", "railc-runs": "railc/@v1/*/*/run/*",
+        "railc-passes": "railc/@v1/*/*/run/*/iteration/*", "railc-alerts": "railc/@v1/*/*/run/*/alert/*"}
     config.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
     for key, name in (("root_ca_certificate", "ca"), ("listen_private_key", "router-key"),
                       ("listen_certificate", "router")):

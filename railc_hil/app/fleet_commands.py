@@ -10,11 +10,51 @@ from pathlib import Path
 from railc_hil.telemetry.commands import zenoh_config_option, zenoh_options
 from railc_hil.web.listen import parse_listen
 
+ROUTER_MAX_KEYS, ROUTER_MAX_PAYLOAD = 100_000, 65_536  # railc_hil.telemetry.storage.MAX_KEYS, MAX_PAYLOAD
+
 
 def cmd_history_server(args: argparse.Namespace) -> int:
     from railc_hil.app.history_server import cmd_history_server as run
 
     return run(args)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from railc_hil.app.router import cmd_router as run
+
+    return run(args)
+
+
+def _positive(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return value
+
+
+def add_router(sub: argparse._SubParsersAction) -> None:
+    """``router``; its storage's bounds are spelled out here so that --help imports no Zenoh
+    (railc_hil/telemetry/storage.py has the same defaults; tests/test_router.py keeps them equal)."""
+    about = ("run a Zenoh router (eclipse-zenoh in router mode) that keeps every robot's latest state, so watchers "
+             "that start late see robots that have stopped; for trying a fleet and for tests where zenohd is not "
+             "installed (production: zenohd, docs/fleet.md)")
+    p = sub.add_parser("router", help=about, description=about)
+    p.add_argument("--config", type=Path, metavar="FILE",
+                   help="the router's Zenoh JSON5 config, its storages in zenohd's plugins/storage_manager format "
+                        "(memory volumes); default: the built-in one, tcp/127.0.0.1:7447, no multicast scouting "
+                        "(configs/zenoh-router.json5)")
+    p.add_argument("--listen", metavar="ENDPOINT", help="replace the config's listen endpoints with this one, "
+                   "e.g. tcp/127.0.0.1:7448")
+    p.add_argument("--max-keys", type=_positive, default=ROUTER_MAX_KEYS, metavar="N",
+                   help="keys the storage keeps at most; the least recently written is dropped for a new one "
+                        "(default: %(default)s)")
+    p.add_argument("--max-payload", type=_positive, default=ROUTER_MAX_PAYLOAD, metavar="BYTES",
+                   help="largest sample kept, payload and attachment (default: %(default)s)")
+    p.set_defaults(func=cmd_router)
 
 
 def cmd_web(args: argparse.Namespace) -> int:
@@ -30,7 +70,8 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    """``history-server``, ``web`` and ``foxglove``."""
+    """``router``, ``history-server``, ``web`` and ``foxglove``."""
+    add_router(sub)
     about = ("serve a robot's stored history read-only over Zenoh while its daemon is stopped, so the monitor and "
              "the web view still see it")
     p = sub.add_parser("history-server", help=about, description=about)
