@@ -221,6 +221,25 @@ def test_the_storage_is_bounded_in_keys_and_payload(caplog) -> None:
     assert len(logged) == 2 and "3 keys kept at most" in logged[0] and "101 bytes" in logged[1], logged
 
 
+def test_a_query_across_storages_gets_each_key_once_from_its_own() -> None:
+    with router() as endpoint, watcher(endpoint) as router_side, watcher(endpoint) as robot:
+        exprs = ["railc/@v1/*/*/status", "railc/@v1/*/*/run/*", "railc/@v1/*/*/run/*/iteration/*"]
+        kept = storage.LatestStorage(router_side, exprs)
+        try:
+            probe = robot.declare_publisher("railc/@v1/r1/arm/status")
+            assert wait_for(lambda: probe.matching_status.matching, 5)
+            sent = {"railc/@v1/r1/arm/status": b"s", "railc/@v1/r1/arm/run/1": b"r",
+                    "railc/@v1/r1/arm/run/1/iteration/0": b"i", "railc/@v1/r1/arm/samples": b"not kept"}
+            for key, payload in sent.items():
+                robot.put(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=b"a")
+            assert wait_for(lambda: len(kept) == 3, 5)
+            got = [(str(r.ok.key_expr), r.ok.payload.to_bytes(), r.ok.attachment.to_bytes(), str(r.ok.encoding))
+                   for r in robot.get("railc/@v1/**", timeout=5, consolidation=zenoh.ConsolidationMode.NONE)]
+            assert sorted(got) == sorted((k, p, b"a", "application/json") for k, p in sent.items() if p != b"not kept")
+        finally:
+            kept.close()
+
+
 def test_the_help_shows_the_storages_own_bounds() -> None:
     assert (fleet_commands.ROUTER_MAX_KEYS, fleet_commands.ROUTER_MAX_PAYLOAD) == (storage.MAX_KEYS,
                                                                                    storage.MAX_PAYLOAD)
@@ -245,7 +264,8 @@ def test_a_bad_config_is_one_line_and_exit_2(tmp_path) -> None:
     assert line == f"error: router: {tmp_path / 'peer.json5'}: mode is \"peer\", expected \"router\""
     disk = {**NO_STORAGE, "plugins": {"storage_manager": {"storages": {"s": {"key_expr": "a/**", "volume": "fs"}}}}}
     (line,) = refused("--config", str(zenoh_json(tmp_path / "fs.json5", disk)))
-    assert line.startswith("error: plugins/storage_manager/storages/s: volume 'fs': railc-hil router keeps memory")
+    assert line.startswith(f"error: router: {tmp_path / 'fs.json5'}: plugins/storage_manager/storages/s: volume 'fs':"
+                           " railc-hil router keeps memory storages only"), line
     (line,) = refused("--max-keys", "0")
     assert line.startswith("railc-hil router: argument --max-keys: must be a whole number >= 1, got '0'"), line
 

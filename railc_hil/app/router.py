@@ -52,13 +52,21 @@ def router_config(path: Path | None, listen: str | None) -> zenoh.Config:
     return config
 
 
+def storages(config: zenoh.Config, path: Path | None) -> dict[str, str]:
+    """The config's storages (storage_key_exprs), a problem with them named by the config's file."""
+    try:
+        return storage_key_exprs(config)
+    except TelemetryError as exc:
+        raise TelemetryError(f"router: {path or 'the built-in router config'}: {exc}") from exc
+
+
 def listening(config: zenoh.Config) -> str:
     return ", ".join(json.loads(config.get_json("listen/endpoints") or "[]")) or "no endpoint"
 
 
 def cmd_router(args: argparse.Namespace) -> int:
     config = router_config(args.config, args.listen)
-    key_exprs = storage_key_exprs(config)
+    key_exprs = storages(config, args.config)
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
