@@ -260,6 +260,13 @@ def test_a_port_in_use_is_one_line_and_exit_2() -> None:
 def test_a_bad_config_is_one_line_and_exit_2(tmp_path) -> None:
     (line,) = refused("--config", str(tmp_path / "none.json5"))
     assert line.startswith(f"error: router: {tmp_path / 'none.json5'}: "), line
+    (tmp_path / "broken.json5").write_text('{mode: "router", listen: \n')
+    (line,) = refused("--config", str(tmp_path / "broken.json5"))
+    assert line == f"error: router: {tmp_path / 'broken.json5'}: line 2, column 1: expected array, boolean, null, " \
+                   "number, object, or string"
+    (line,) = refused("--listen", "nonsense")
+    assert line == "error: router: --listen nonsense: Endpoints must be of the form " \
+                   "<protocol>/<address>[?<metadata>][#<config>]: nonsense"
     (line,) = refused("--config", str(zenoh_json(tmp_path / "peer.json5", {**NO_STORAGE, "mode": "peer"})))
     assert line == f"error: router: {tmp_path / 'peer.json5'}: mode is \"peer\", expected \"router\""
     disk = {**NO_STORAGE, "plugins": {"storage_manager": {"storages": {"s": {"key_expr": "a/**", "volume": "fs"}}}}}

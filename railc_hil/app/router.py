@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import signal
 import threading
 from importlib.resources import as_file, files
@@ -29,6 +30,17 @@ log = logging.getLogger(__name__)
 DEFAULT_CONFIG = "router.json5"  # in railc_hil/app, package data
 
 
+def one_line(exc: zenoh.ZError) -> str:
+    """A config error of Zenoh's in one line: its JSON5 parser's multi-line report as "line L,
+    column C: what it expected", a wrapped message as the message itself."""
+    text = zenoh_message(exc)
+    where, expected = re.search(r"--> (\d+):(\d+)", text), re.search(r"^\s*= (.+)$", text, re.M)
+    if where and expected:
+        return f"line {where[1]}, column {where[2]}: {expected[1].strip()}"
+    wrapped = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
+    return wrapped[1] if wrapped else " ".join(text.split())
+
+
 def router_config(path: Path | None, listen: str | None) -> zenoh.Config:
     """The router's Zenoh config: ``path``, or the built-in one, with ``listen`` (if given)
     replacing its listen endpoints; TelemetryError if it cannot be read or is not a router's."""
@@ -42,8 +54,7 @@ def router_config(path: Path | None, listen: str | None) -> zenoh.Config:
         if listen is not None:
             config.insert_json5("listen/endpoints", json.dumps([listen]))
     except zenoh.ZError as exc:
-        raise TelemetryError(f"router: {where if listen is None else f'--listen {listen}'}: "
-                             f"{zenoh_message(exc)}") from exc
+        raise TelemetryError(f"router: {where if listen is None else f'--listen {listen}'}: {one_line(exc)}") from exc
     if config.get_json("mode") != '"router"':
         raise TelemetryError(f"router: {where}: mode is {config.get_json('mode')}, expected \"router\"")
     if config.get_json("scouting/multicast/enabled") != "false":
