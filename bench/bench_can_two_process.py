@@ -31,7 +31,6 @@ import json
 import os
 import selectors
 import shutil
-import signal
 import statistics
 import subprocess
 import sys
@@ -44,6 +43,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from tests.test_can_two_process import stop  # noqa: E402  (SIGTERM, then SIGKILL after 15 s)
+
 GROUP = "239.74.163.2"  # python-can's IPv4 default group; joined only inside the bench's namespace
 EXIT_USAGE = 2
 
@@ -99,15 +101,6 @@ def read_line(proc: subprocess.Popen, timeout: float) -> str:
     with selectors.DefaultSelector() as sel:
         sel.register(proc.stdout, selectors.EVENT_READ)
         return proc.stdout.readline() if sel.select(timeout) else ""
-
-
-def stop(proc: subprocess.Popen) -> None:
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(5)
 
 
 def cpu_seconds(pid: int) -> float:

@@ -105,6 +105,16 @@ def wait_for_line(proc: subprocess.Popen, timeout: float) -> str:
         return proc.stdout.readline()
 
 
+def stop(proc: subprocess.Popen) -> None:
+    """SIGTERM, the way systemd stops an emulator; SIGKILL only if it has not gone in 15 s."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
 def two_processes(tmp_path: Path, interface: str, channel: str, prefix: list[str]) -> list[dict]:
     """sim-plant in one process, `run --json` in another; the emulator is stopped by SIGTERM."""
     cfg = str(config_file(tmp_path, interface, channel))
@@ -119,12 +129,7 @@ def two_processes(tmp_path: Path, interface: str, channel: str, prefix: list[str
                                 text=True, timeout=120)
         assert driver.returncode == 0, driver.stderr
     finally:
-        emulator.send_signal(signal.SIGTERM)
-        try:
-            emulator.wait(15)
-        except subprocess.TimeoutExpired:
-            emulator.kill()
-            emulator.wait(5)
+        stop(emulator)
         emulator.stdout.close()
         emulator.stderr.close()
     assert emulator.returncode == 0

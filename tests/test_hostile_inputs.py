@@ -16,7 +16,9 @@ import sys
 import time
 import tracemalloc
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pytest
@@ -35,6 +37,7 @@ from railc_hil.runtime.session import EXIT_ABORTED
 
 ROOT = Path(__file__).resolve().parents[1]
 STORE = "var/railc-hil.sqlite"
+T = TypeVar("T")
 N, TS = 500, 0.001  # the short experiment: 0.5 s at 1 ms
 
 
@@ -56,6 +59,17 @@ def run_cli(tmp_path, monkeypatch, capsys):
         return code, capsys.readouterr().err.strip().splitlines()
 
     return call
+
+
+def traced(call: Callable[[], T]) -> tuple[T, int]:
+    """What ``call`` returns and the peak of Python's allocations while it ran: a refusal must
+    come before anything big is allocated."""
+    tracemalloc.start()
+    try:
+        result = call()
+        return result, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:
@@ -157,12 +171,7 @@ def test_a_store_on_a_read_only_file_system(tmp_path, cfg_text, existing) -> Non
 
 def test_a_sample_time_that_would_need_terabytes_is_refused_before_allocating(tmp_path, run_cli, cfg_text) -> None:
     cfg = write(tmp_path, "c.toml", cfg_text.replace("sample_time = 0.001 ", "sample_time = 1e-12 "))
-    tracemalloc.start()
-    try:
-        result = run_cli("run", "--config", str(cfg))
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    result, peak = traced(lambda: run_cli("run", "--config", str(cfg)))
     code, lines = result
     assert code == ExitCode.USAGE and "timing.sample_time" in lines[0] and "memory budget" in lines[0], lines
     assert peak < 50 * 2**20, peak  # the config alone was looked at
@@ -176,12 +185,7 @@ def test_a_noilc_pass_is_refused_where_its_solution_would_not_fit(tmp_path, run_
     long = cfg_text.replace("duration = 0.5", "duration = 300.0")
     assert 'law = "railc"' in long
     noilc = write(tmp_path, "n.toml", long.replace('law = "railc"', 'law = "noilc"'))
-    tracemalloc.start()
-    try:
-        code, lines = run_cli("run", "--config", str(noilc))
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    (code, lines), peak = traced(lambda: run_cli("run", "--config", str(noilc)))
     assert code == ExitCode.USAGE and "timing.sample_time" in lines[0] and "noilc's solution" in lines[0], lines
     assert "245820 samples" in lines[0] and peak < 50 * 2**20
     assert not (tmp_path / "var").exists()
@@ -194,12 +198,7 @@ def test_a_reset_so_slow_its_move_would_not_fit_in_memory(tmp_path, run_cli, cfg
     """How long a move is depends on where the arm is, so it is refused when that is known:
     the pass aborts (exit 3) before the move is built, and nothing moved."""
     cfg = write(tmp_path, "c.toml", cfg_text + '\n[reset]\nmode = "move"\nmax_velocity = [0.5, 1e-9, 0.5]\n')
-    tracemalloc.start()
-    try:
-        code, lines = run_cli("run", "--config", str(cfg))
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    (code, lines), peak = traced(lambda: run_cli("run", "--config", str(cfg)))
     assert code == ExitCode.ABORTED, lines
     assert peak < 100 * 2**20, peak
     with Store(tmp_path / STORE) as store:
@@ -431,12 +430,7 @@ def npz_declaring(path: Path, ff_shape: tuple[int, ...], ff: np.ndarray) -> Path
 def test_a_small_file_declaring_a_huge_profile_is_refused_from_its_header(tmp_path, run_cli, cfg_text) -> None:
     path = npz_declaring(tmp_path / "liar.npz", (10**9, 3), np.zeros((N, 3)))
     cfg = write(tmp_path, "c.toml", cfg_text)
-    tracemalloc.start()
-    try:
-        result = run_cli("run", "--config", str(cfg), "--profile", str(path))
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    result, peak = traced(lambda: run_cli("run", "--config", str(cfg), "--profile", str(path)))
     refused(result, "shape does not match: expected 500 samples", "(1000000000, 3)")
     assert peak < 50 * 2**20, peak
 
