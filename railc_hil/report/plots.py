@@ -110,7 +110,7 @@ def error_trend(summaries: Sequence[IterationSummary], path: Path, title: str, r
     """Max |e_j| per pass; ``onset``: the pass the plant's disturbance switches on at."""
     fig, axes = _figure(run, title)
     for j, ax in enumerate(axes):
-        _trend(ax, summaries, j, None)
+        _trend(ax, summaries, j, None, color=RUN_COLOURS[0])
         _iteration_axes(ax, run, j, onset, [summaries])
     return _save(fig, axes, path)
 
