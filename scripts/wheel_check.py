@@ -102,7 +102,7 @@ def main() -> int:
     rows = [json.loads(line) for line in done.stdout.splitlines()]
     check("railc-hil run with no --config: the default, its store and plots in $STATE_DIRECTORY",
           done.returncode == 0 and [r["status"] for r in rows] == ["completed"]
-          and (state / "railc-hil.sqlite").is_file() and len(list(state.glob("plots/railc-hil-*/run-1/*.png"))) == 4
+          and (state / "railc-hil.sqlite").is_file() and len(list(state.glob("plots/railc-hil-*/run-1/*.png"))) == 5
           and list(here.iterdir()) == [], done.stderr)
 
     made = subprocess.run([*cli, "config", "init", "robot.toml"], capture_output=True, text=True)
@@ -133,7 +133,7 @@ def main() -> int:
     listed = subprocess.run([*cli, "runs", "--config", str(robot)], capture_output=True, text=True, cwd="/")
     check("a config in another folder keeps its store and plots beside it, found from any folder",
           done.returncode == 0 and (robot.parent / "robot.sqlite").is_file()
-          and len(list(robot.parent.glob("plots/robot-*/run-1/*.png"))) == 4
+          and len(list(robot.parent.glob("plots/robot-*/run-1/*.png"))) == 5
           and listed.returncode == 0 and listed.stdout.splitlines()[1].split()[0] == "1"
           and all(len(line) <= 80 for line in listed.stdout.splitlines()), done.stderr + listed.stderr)
     robot.write_text('[learning]\nalpha = "0.8"\n')

@@ -395,3 +395,33 @@ def test_a_log_chart_over_many_decades_labels_the_decades_that_fit(tmp_path, chr
             assert 3 <= len(decades) < len(axes[1]) and all(re.fullmatch(r"1e-?\d+", t) for t in decades), axes
         finally:
             browser.close()
+
+
+def test_a_page_opened_after_the_robots_stopped_shows_their_last_state_from_the_router(tmp_path, chromium) -> None:
+    """`railc-hil router`'s storages keep the robots' last state: a page opened once both have
+    stopped shows each with its passes, the aborted one first, and when each was last seen."""
+    from tests.test_router import router_process, run_and_stop
+
+    with router_process() as (endpoint, _, _):
+        before = time.time()
+        run_and_stop(tmp_path, endpoint)
+        after = time.time()
+        with watcher(endpoint) as session, served(session) as url:
+            browser = Browser(chromium, timezone=ZONE)
+            try:
+                browser.open(url + "/")
+                browser.wait_for("document.querySelectorAll('.card').length === 2 && "
+                                 f"{card('r1/arm')}.querySelector('.passes').railcChart.data[0].length === 3", 20)
+                assert browser.eval("[...document.querySelectorAll('.card')].map(c => c.dataset.key)") == \
+                    ["r2/arm", "r1/arm"]
+                for key, state in (("r1/arm", "stopped"), ("r2/arm", "aborted")):
+                    assert browser.eval(f"{card(key)}.querySelector('.state').textContent") == state
+                    seen = browser.eval(f"{card(key)}.querySelector('.seen').textContent")
+                    assert seen.startswith("last seen ") and before - 1 <= shown_time(seen) <= after + 1, seen
+                    live = browser.eval(chart(f"{card(key)}.querySelector('.e')"))  # none came: no scale made up
+                    assert live["empty"] == "no live samples" and live["points"] == [0, 0, 0], live
+                    assert all(t == "" for axis in live["axes"] for t in axis["ticks"]), live
+                browser.screenshot(shots(tmp_path) / "fleet-late.png")
+                assert browser.errors == []
+            finally:
+                browser.close()

@@ -100,13 +100,14 @@ function options(spec, units, width, span) {
   const scales = {x: {time: false, range: xRange}};
   for (const unit of units) scales[unit] = spec.log ? {distr: 3, log: 10, range: () => span.now} : {range: linearRange};
   const axis = {font: AXIS_FONT, labelFont: AXIS_FONT, labelSize: 16, labelGap: 0, gap: 4, ticks: {size: 5}, size: axisSize};
-  const axes = [{...axis, label: spec.xLabel, space: 60, values: (u, splits) => tickLabels(splits),
+  const none = (u, splits) => (u.data[0].length ? null : splits.map(() => ""));  // no data: no made-up scale
+  const axes = [{...axis, label: spec.xLabel, space: 60, values: (u, splits) => none(u, splits) || tickLabels(splits),
                  ...(spec.integerX ? {incrs: [1, 2, 5, 10, 20, 50, 100, 200, 500, 1000]} : {})}];
   units.forEach((unit, k) => axes.push({
     ...axis, scale: unit, side: k === 0 ? 3 : 1, grid: {show: k === 0}, label: `${spec.quantity} (${unit})`,
     space: 20,  // px between ticks at least: three or more on a card's short chart (uPlot's 30 left one at times)
-    values: (u, splits) => (spec.log ? splits.map((v) => (v === null ? "" : v.toExponential(0).replace("e+", "e")))
-      : tickLabels(splits)),
+    values: (u, splits) => none(u, splits)
+      || (spec.log ? splits.map((v) => (v === null ? "" : v.toExponential(0).replace("e+", "e"))) : tickLabels(splits)),
     ...(spec.log ? {splits: decadeSplits} : {}),
   }));
   const series = [{label: spec.xLabel}, ...spec.series.map((s) => ({
@@ -153,14 +154,17 @@ function lastSeen(head, trace) {
   return head.time + (current && trace.t.length ? trace.t[trace.t.length - 1] : 0);
 }
 
-// The state badge and, for an arm whose telemetry is gone, when it was last seen.
+// The state badge: an arm whose telemetry is gone says so.
 function stateText(head) {
   return head.alive === false ? `GONE (${head.state || "?"})` : head.state || "?";
 }
 
+// Shown unless the arm is known to be alive: gone, or seen only in a router's storage (a watcher
+// that started after the robot stopped gets its last status but no alive token).
 function seenText(head, trace) {
+  if (head.alive === true) return "";
   const seen = lastSeen(head, trace);
-  return head.alive === false ? (seen === null ? "last seen: unknown" : `last seen ${formatTime(new Date(seen * 1000))}`) : "";
+  return seen === null ? (head.alive === false ? "last seen: unknown" : "") : `last seen ${formatTime(new Date(seen * 1000))}`;
 }
 
 // The three charts of a pass's live samples (q, e and the command u after limits), from ``trace``
@@ -177,7 +181,7 @@ function drawLive(boxes, head, trace, height) {
     railcChart(boxes[field], {
       title: `${title}${when ? ", " + when : ""}`, quantity, xLabel: "t (s)", height, series,
       x: trace ? trace.t : [], ys: series.map((_, j) => (trace ? trace[field].map((row) => row[j]) : [])),
-      empty: "no live samples yet",
+      empty: "no live samples",
     });
   }
 }
