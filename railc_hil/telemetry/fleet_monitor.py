@@ -21,7 +21,7 @@ import shutil
 import time
 from typing import TextIO
 
-from railc_hil.telemetry.monitor import ArmView, MonitorState, sparkline
+from railc_hil.telemetry.monitor import ArmView, MonitorState, dropped_text, skew_text, sparkline
 
 TREND_PASSES = 10
 NAME_WIDTH = 24
@@ -49,12 +49,16 @@ def _trend(view: ArmView) -> str:
 
 
 def _alerts(view: ArmView) -> str:
-    return f"{len(view.alerts)}  {view.last_alert}" if view.alerts else ""
+    skew = f"WARNING {skew_text(view.clock_skew)}" if view.clock_skew is not None else ""
+    alerts = f"{view.alert_count}  {view.last_alert}" if view.alert_count else ""
+    return f"{skew}  {alerts}" if skew and alerts else skew or alerts
 
 
 def order(view: ArmView) -> tuple:
-    """Error alerts first, then warnings, then arms whose telemetry is gone, then by name."""
-    return (not view.errors, not view.alerts, view.alive is not False, view.robot, view.arm)
+    """Error alerts first, then warnings (a clock skew among them), then arms whose telemetry is
+    gone, then by name."""
+    return (not view.errors, not (view.alert_count or view.clock_skew is not None), view.alive is not False,
+            view.robot, view.arm)
 
 
 def fleet_lines(state: MonitorState) -> list[str]:
@@ -81,9 +85,9 @@ def render_fleet(state: MonitorState, out: TextIO | None = None) -> str:
     except (OSError, AttributeError, ValueError):  # not a terminal (a pipe, a StringIO): uncut
         columns = 10_000
     views = state.views.values()
-    alerts = sum(1 for v in views if v.alerts)
+    alerts = sum(1 for v in views if v.alert_count)
     gone = sum(1 for v in views if v.alive is False)
     title = (f"railc-hil fleet   {time.strftime('%Y-%m-%d %H:%M:%S')}   {len(state.views)} arms, {alerts} with "
-             f"alerts, {gone} gone   (Ctrl-C quits)")
+             f"alerts, {gone} gone, {dropped_text(state)}   (Ctrl-C quits)")
     body = fleet_lines(state) if state.views else ["no telemetry seen yet"]
     return "\n".join(line[:columns] for line in [title, *body]) + "\n"

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import heapq
 import math
-import queue
 import sys
 import time
 import unicodedata
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,12 +32,15 @@ import zenoh
 from railc_hil.data.descriptor import RunDescriptor
 from railc_hil.data.profile_file import write_profile
 from railc_hil.data.store import StoredProfile
+from railc_hil.telemetry.inbox import Inbox
+from railc_hil.telemetry.ordering import SKEW_WARNING, ArmOrder, Event, Origin, clock_skew, origin_of
 from railc_hil.telemetry.publisher import (
     ROOT,
     TelemetryError,
     Unreachable,
     arm_prefix,
     decode_json,
+    decode_order,
     decode_profile,
     decode_run,
     decode_samples,
@@ -47,7 +51,13 @@ from railc_hil.telemetry.publisher import (
 SPARKS = "▁▂▃▄▅▆▇█"
 TABLE_ROWS = 16  # newest iterations shown per arm
 REDRAW = 0.25  # s between screen redraws at most
-Event = tuple[str, str, str, Any]  # (kind, robot, arm, decoded payload)
+# What a watcher keeps, whatever peers send (docs/fleet.md, *Bounds*): memory stays bounded under a flood.
+MAX_ARMS = 500  # arms kept; beyond, the least recently heard of goes, gone ones first
+PASS_WINDOW = 100  # newest passes kept of an arm's current run (older runs are not kept at all)
+ALERT_LINES = 32  # newest alert lines kept per arm (alert_count counts them all)
+ALERT_KEYS = 256  # newest alerts per arm remembered to show each once (live and from history)
+MAX_JSON = 64 * 1024  # bytes of a JSON message (a summary is about 0.6 kB, a run message 2 kB)
+MAX_SAMPLES = 512 * 1024  # bytes of a samples batch (256 records of 3 axes: 28 kB)
 
 
 def printable(text: str) -> str:
@@ -112,11 +122,14 @@ class ArmView:
     run_id: int | None = None
     summaries: dict[int, dict] = field(default_factory=dict)
     alerts: list[str] = field(default_factory=list)
-    alerted: set[tuple] = field(default_factory=set)  # (store, run, pass, kind, message) of the alerts shown
+    alerted: dict[tuple, None] = field(default_factory=dict)  # (store, run, pass, kind, message) shown, newest last
     live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
     last_alert: str | None = None  # the newest alert without the arm's name
     descriptor: RunDescriptor | None = None  # the current run's (its run/<r> message), once known
     errors: int = 0  # alerts of severity error among them (the rest are warnings)
+    alert_count: int = 0  # every alert shown, of which ``alerts`` keeps the newest ALERT_LINES
+    order: ArmOrder = field(default_factory=ArmOrder)  # which status is the newest (ordering.py)
+    clock_skew: float | None = None  # s the robot's clock is off from this machine's, when beyond SKEW_WARNING
 
     @property
     def name(self) -> str:
@@ -155,12 +168,29 @@ class ArmView:
         key = (alert.get("store"), alert["run"], alert["pass"], alert["kind"], alert["message"])
         if key in self.alerted:
             return []
-        self.alerted.add(key)
+        self.alerted[key] = None
+        if len(self.alerted) > ALERT_KEYS:
+            del self.alerted[next(iter(self.alerted))]
         self.last_alert = f"{alert['kind']}, run {alert['run']} pass {alert['pass']}: {alert['message']}"
         self.errors += alert["severity"] == "error"
+        self.alert_count += 1
         line = f"{'ALERT' if alert['severity'] == 'error' else 'WARNING'} {self.name} {self.last_alert}"
         self.alerts.append(line)
+        del self.alerts[:-ALERT_LINES]
         return [line]
+
+    def add_summary(self, iteration: int, summary: dict) -> bool:
+        """Keep a pass of the current run (False: seen already, or older than the PASS_WINDOW kept)."""
+        if iteration in self.summaries or (len(self.summaries) >= PASS_WINDOW and iteration < min(self.summaries)):
+            return False
+        self.summaries[iteration] = {k: summary.get(k) for k in SUMMARY_FIELDS}
+        if len(self.summaries) > PASS_WINDOW:
+            del self.summaries[min(self.summaries)]
+        return True
+
+
+# what a pass's summary keeps in a view (what the views show); the event itself carries all of it
+SUMMARY_FIELDS = ("iteration", "status", "reason", "max_abs_error", "rms_error", "peak_torque", "saturated_samples")
 
 
 MAX_LABEL, RMS_LABEL = "max|e_{}|", "rms e_{}"
@@ -275,32 +305,61 @@ def printable_descriptor(descriptor: RunDescriptor) -> RunDescriptor:
     return dataclasses.replace(descriptor, joints=joints, law=law, backend=printable(descriptor.backend[:MAX_TEXT]))
 
 
-class MonitorState:
-    """Applies decoded telemetry events; returns the lines worth printing for each."""
+GONE_LOOKS = 64  # least recently heard of arms looked at for a gone one to drop first
 
-    def __init__(self) -> None:
+
+class MonitorState:
+    """Applies decoded telemetry events; returns the lines worth printing for each. Holds at
+    most MAX_ARMS arms; ``dropped`` is what the feed's inbox dropped (set by the Feed),
+    ``forgotten`` the arms dropped for room."""
+
+    def __init__(self, max_arms: int = MAX_ARMS) -> None:
         self.views: dict[tuple[str, str], ArmView] = {}
+        self.max_arms = max_arms
+        self._heard: OrderedDict[tuple[str, str], None] = OrderedDict()  # least recently heard of first
+        self.dropped = 0
+        self.forgotten = 0
 
     def view(self, robot: str, arm: str) -> ArmView:
-        return self.views.setdefault((robot, arm), ArmView(robot, arm))
+        key = (robot, arm)
+        view = self.views.get(key)
+        if view is None:
+            if len(self.views) >= self.max_arms:
+                self._forget_one()
+            view = self.views[key] = ArmView(robot, arm)
+        self._heard[key] = None
+        self._heard.move_to_end(key)
+        return view
+
+    def _forget_one(self) -> None:
+        """Drop the least recently heard of gone arm among the GONE_LOOKS oldest, else the oldest."""
+        oldest = list(zip(range(GONE_LOOKS), self._heard))
+        key = next((k for _, k in oldest if self.views[k].alive is False), oldest[0][1])
+        del self.views[key], self._heard[key]
+        self.forgotten += 1
 
     def apply(self, event: Event) -> list[str]:
         kind, robot, arm, data = event
         robot, arm = printable(robot), printable(arm)
         if kind == "error":
             return [f"warning: {printable(str(data))}"]
+        view = self.view(robot, arm)
         try:
-            return self._apply(self.view(robot, arm), kind, sanitised(kind, data))
+            data = sanitised(kind, data)
         except (KeyError, TypeError, ValueError) as exc:  # valid JSON, but not what docs/telemetry.md says
             return [f"warning: malformed {kind} message from {robot}/{arm}: {printable(str(exc))}"]
+        origin = origin_of(event)
+        if kind != "alive" and view.order.stale(origin):
+            return []  # of a session this arm's robot replaced
+        return self._apply(view, kind, data, origin)
 
-    def _apply(self, view: ArmView, kind: str, data: Any) -> list[str]:
+    def _apply(self, view: ArmView, kind: str, data: Any, origin: Origin | None) -> list[str]:
         if kind == "alive":
             changed = view.alive is not data
             view.alive = data
             return [f"{view.name}: {'alive' if data else 'GONE (telemetry session ended)'}"] if changed else []
         if kind == "status":
-            return self._status(view, data)
+            return self._status(view, data, origin)
         if kind == "iteration":
             return self._iteration(view, data)
         if kind == "run":
@@ -313,14 +372,14 @@ class MonitorState:
         return []
 
     @staticmethod
-    def _status(view: ArmView, status: dict) -> list[str]:
+    def _status(view: ArmView, status: dict, origin: Origin | None) -> list[str]:
         before = view.status
-        if before and (status.get("time") or 0) < (before.get("time") or 0):
-            return []  # a history reply that live data overtook
+        lines = _skew_lines(view, clock_skew(origin, status)) if origin is not None and origin.live else []
+        if not view.order.admit_status(origin, status, before):
+            return lines  # a duplicate, overtaken, a history reply live data overtook, a replaced session's
         if not view.follow(status.get("run_id"), status.get("store"), switch=True):
-            return []  # an older run's
+            return lines  # an older run's
         view.status = status
-        lines = []
         if before is None or (before.get("state"), before.get("iteration")) != (status["state"], status["iteration"]):
             reason = f": {status['reason']}" if status.get("reason") else ""
             lines.append(f"{view.name}: {status['state']} run {status.get('run_id')} pass {status['iteration']}"
@@ -339,23 +398,44 @@ class MonitorState:
     def _iteration(view: ArmView, message: dict) -> list[str]:
         summary = message["summary"]
         i = int(summary["iteration"])
-        if not view.follow(message["run_id"], message.get("store")) or i in view.summaries:
+        if not view.follow(message["run_id"], message.get("store")) or not view.add_summary(i, summary):
             return []
-        view.summaries[i] = summary
         names = view.joint_names(len(summary.get("max_abs_error") or []))
         return [f"{view.name} run {view.run_id}: {row(i, summary, names)}"]
 
 
+def _skew_lines(view: ArmView, offset: float | None) -> list[str]:
+    """Note a live status's clock skew on ``view``; a line when it appears, changes by more than
+    the warning threshold or goes."""
+    before, view.clock_skew = view.clock_skew, offset
+    if offset is None:
+        return [] if before is None else [f"{view.name}: its clock agrees with this machine's again"]
+    if before is not None and abs(offset - before) <= SKEW_WARNING:
+        return []
+    return [f"warning: {view.name}: {skew_text(offset)} (statuses are ordered by its sequence numbers, not its clock)"]
+
+
+def skew_text(offset: float) -> str:
+    """'clock 3600 s ahead' / 'behind' of this machine's."""
+    return f"clock {abs(offset):.0f} s {'ahead' if offset > 0 else 'behind'}"
+
+
+def dropped_text(state: MonitorState) -> str:
+    """The watcher's own losses, for the title lines."""
+    return f"{state.dropped} messages dropped" + (f", {state.forgotten} arms forgotten" if state.forgotten else "")
+
+
 def render(state: MonitorState) -> str:
     """The whole screen: one block per arm."""
-    blocks = [f"railc-hil monitor   {time.strftime('%Y-%m-%d %H:%M:%S')}   (Ctrl-C quits)"]
+    blocks = [f"railc-hil monitor   {time.strftime('%Y-%m-%d %H:%M:%S')}   {dropped_text(state)}   (Ctrl-C quits)"]
     if not state.views:
         blocks.append("no telemetry seen yet")
     for view in state.views.values():
         s = view.status or {}
         alive = {True: "alive", False: "GONE", None: "?"}[view.alive]
         head = f"{view.name}  [{alive}]  {s.get('state', '?')}  run {view.run_id}  pass {s.get('iteration', '?')}"
-        lines = [head + (f"  drops {s['dropped']}" if s.get("dropped") else "")]
+        lines = [head + (f"  drops {s['dropped']}" if s.get("dropped") else "")
+                 + (f"  WARNING {skew_text(view.clock_skew)}" if view.clock_skew is not None else "")]
         shown = sorted(view.summaries)[-TABLE_ROWS:]
         widest = max((len(view.summaries[i].get("max_abs_error") or []) for i in shown), default=0)
         names = view.joint_names(len(view.live[2]) if view.live is not None else widest)
@@ -379,77 +459,111 @@ def render(state: MonitorState) -> str:
 # -- Zenoh side -------------------------------------------------------------------------------
 
 
-def _decode(kind: str, sample: zenoh.Sample) -> Any:
-    payload = sample.payload.to_bytes()
+def _decode(kind: str, payload: bytes, key: object) -> Any:
+    if len(payload) > (MAX_SAMPLES if kind == "samples" else MAX_JSON):
+        raise TelemetryError(f"{kind} message on {key} of {len(payload)} bytes is larger than any the robots send")
     if kind == "samples":
         return decode_samples(payload)
     if kind == "run":
         return decode_run(payload)
-    return decode_json(payload, f"{kind} message on {sample.key_expr}")
+    return decode_json(payload, f"{kind} message on {key}")
 
 
-def _events_from(kind: str, put: Callable[[Event], None]) -> Callable[[zenoh.Sample], None]:
-    """A Zenoh callback that decodes and hands over; it runs in a Zenoh thread."""
+def _order(attachment: zenoh.ZBytes | None) -> tuple[str | None, int | None]:
+    found = decode_order(attachment.to_bytes()) if attachment is not None else None
+    return found if found is not None else (None, None)
+
+
+def _events_from(kind: str, put: Callable[[Event, int], None]) -> Callable[[zenoh.Sample], None]:
+    """A Zenoh callback that decodes and hands over (with the payload's size, the inbox's
+    weight); it runs in a Zenoh thread and does the same small work for every message."""
 
     def callback(sample: zenoh.Sample) -> None:
         try:
             robot, arm, _ = split_key(str(sample.key_expr))
             if kind == "alive":
-                put(("alive", robot, arm, sample.kind == zenoh.SampleKind.PUT))
-            else:
-                put((kind, robot, arm, _decode(kind, sample)))
+                put(Event("alive", robot, arm, sample.kind == zenoh.SampleKind.PUT, Origin(True)), 0)
+                return
+            payload = sample.payload.to_bytes()
+            origin = Origin(True, *_order(sample.attachment), time.time())
+            put(Event(kind, robot, arm, _decode(kind, payload, sample.key_expr), origin), len(payload))
         except Exception as exc:  # noqa: BLE001 - whatever a peer sends, this thread reports it and goes on
-            put(("error", "", "", str(exc) if isinstance(exc, TelemetryError) else f"undecodable {kind} message: "
-                 f"{type(exc).__name__}: {exc}"))
+            put(Event("error", "", "", str(exc) if isinstance(exc, TelemetryError) else f"undecodable {kind} message: "
+                      f"{type(exc).__name__}: {exc}"), 0)
 
     return callback
 
 
+def _replied(kind: str, robot: str, arm: str, reply: zenoh.Reply, what: str) -> Event:
+    """A reply to a query as an event of ``kind`` (not live: ordering.py), or an error event."""
+    try:
+        if reply.ok is None:
+            return Event("error", robot, arm, reply.err.payload.to_string())
+        payload = reply.ok.payload.to_bytes()
+        return Event(kind, robot, arm, _decode(kind, payload, reply.ok.key_expr), Origin(False, *_order(
+            reply.ok.attachment)))
+    except (TelemetryError, UnicodeDecodeError) as exc:
+        return Event("error", robot, arm, f"{what}: {exc}")
+
+
 def run_events(session: zenoh.Session, robot: str, arm: str, run_id: int, timeout: float) -> list[Event]:
     """Run ``run_id``'s ``run`` message (its descriptor) from whoever answers ``run/<r>``."""
-    events: list[Event] = []
-    for reply in session.get(f"{arm_prefix(robot, arm)}/run/{run_id}", timeout=timeout):
-        try:
-            if reply.ok is not None:
-                events.append(("run", robot, arm, decode_run(reply.ok.payload.to_bytes())))
-            else:
-                events.append(("error", robot, arm, reply.err.payload.to_string()))
-        except (TelemetryError, UnicodeDecodeError) as exc:
-            events.append(("error", robot, arm, f"run reply: {exc}"))
-    return events
+    return [_replied("run", robot, arm, reply, "run reply")
+            for reply in session.get(f"{arm_prefix(robot, arm)}/run/{run_id}", timeout=timeout)]
+
+
+def _newest_passes(replies: list[Event]) -> list[Event]:
+    """The PASS_WINDOW newest passes among a run's replies (a storage may hold thousands), kept
+    with a heap as they come: memory bounded by the window, not by what the peers hold."""
+    kept: list[tuple[int, int, Event]] = []
+    for n, event in enumerate(replies):
+        data = event[3]
+        summary = data.get("summary") if isinstance(data, dict) else None
+        i = summary.get("iteration") if isinstance(summary, dict) else None
+        item = (i if isinstance(i, int) and not isinstance(i, bool) else -1, n, event)
+        if len(kept) < PASS_WINDOW:
+            heapq.heappush(kept, item)
+        else:
+            heapq.heappushpop(kept, item)
+    return [event for _, _, event in sorted(kept)]
 
 
 def history(session: zenoh.Session, base: str, timeout: float) -> list[Event]:
     """The current status of each arm under ``base`` (wildcards allowed) and its current run's
-    descriptor, summaries and alerts so far, from whoever answers: the arm's own queryables, its
-    history server, or a router's storage (which may also hold the last status of a robot that is
-    off). Replies of the same pass from several of them are dropped by MonitorState as duplicates."""
+    descriptor, newest PASS_WINDOW summaries and ALERT_LINES alerts, from whoever answers: the
+    arm's own queryables, its history server, or a router's storage (which may also hold the last
+    status of a robot that is off). Replies of the same pass from several of them are dropped by
+    MonitorState as duplicates; replies are never taken for live data (ordering.py)."""
     events: list[Event] = []
     for reply in session.get(f"{base}/status", timeout=timeout):
         if reply.ok is None:
             continue
         try:
             robot, arm, _ = split_key(str(reply.ok.key_expr))
-            status = sanitised("status", decode_json(reply.ok.payload.to_bytes(), "status reply"))
-        except (TelemetryError, MalformedPayload) as exc:
-            events.append(("error", "", "", f"status reply: {exc}"))
+        except TelemetryError as exc:
+            events.append(Event("error", "", "", f"status reply: {exc}"))
             continue
-        events.append(("status", robot, arm, status))
+        event = _replied("status", robot, arm, reply, "status reply")
+        if len(events) < MAX_ARMS:
+            events.append(event)
     for _, robot, arm, status in list(events):
-        if not isinstance(status, dict) or status.get("run_id") is None:
+        if not isinstance(status, dict) or not isinstance(status.get("run_id"), int):
             continue
         events += run_events(session, robot, arm, status["run_id"], timeout)
-        for kind in ("iteration", "alert"):
-            key = f"{arm_prefix(robot, arm)}/run/{status['run_id']}/{kind}/*"
-            for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
-                try:
-                    if reply.ok is not None:
-                        events.append((kind, robot, arm, decode_json(reply.ok.payload.to_bytes(), "history reply")))
-                    else:
-                        events.append(("error", robot, arm, reply.err.payload.to_string()))
-                except (TelemetryError, UnicodeDecodeError) as exc:
-                    events.append(("error", robot, arm, f"history reply: {exc}"))
+        prefix = f"{arm_prefix(robot, arm)}/run/{status['run_id']}"
+        passes: list[Event] = []
+        alerts: deque[Event] = deque(maxlen=ALERT_LINES)
+        for kind, kept in (("iteration", passes), ("alert", alerts)):
+            for reply in session.get(f"{prefix}/{kind}/*", timeout=timeout,
+                                     consolidation=zenoh.ConsolidationMode.NONE):
+                kept.append(_replied(kind, robot, arm, reply, "history reply"))
+                if len(passes) > 4 * PASS_WINDOW:
+                    passes[:] = _newest_passes(passes)
+        events += _newest_passes(passes) + list(alerts)
     return events
+
+
+ASKS_PER_CATCH_UP = 4  # queries one catch_up makes at most (each may wait up to the timeout)
 
 
 class Feed:
@@ -458,17 +572,20 @@ class Feed:
     but stored somewhere) and again whenever an arm's ``alive`` token appears (a robot that
     starts or restarts later), so nothing between history and live data is lost. A run is named
     by its ``run/<r>`` message, live when it starts; an arm whose current run came without one
-    (a monitor that joined later) asks for it. Zenoh's threads only enqueue; ``next`` (or
+    (a monitor that joined later) asks for it. Zenoh's threads only enqueue, into a bounded
+    drop-oldest ``inbox`` (its losses in ``state.dropped``); history replies wait in a
+    ``backlog`` of their own, bounded by what ``history`` keeps, and go first. ``next`` (or
     ``take``, ``apply``, ``catch_up``) applies in the caller's thread. ``close`` undeclares."""
 
     def __init__(self, session: zenoh.Session, robot: str = "*", arm: str = "*", timeout: float = 3.0,
-                 samples: bool = True) -> None:
+                 samples: bool = True, inbox: Inbox[Event] | None = None) -> None:
         self.session, self.base, self.timeout = session, arm_prefix(robot, arm), timeout
         self.state = MonitorState()
-        self.inbox: queue.Queue[Event] = queue.Queue()
-        self._came_up: list[tuple[str, str]] = []
-        self._undescribed: list[tuple[str, str, int]] = []  # runs to ask the descriptor of
-        self._asked: set[tuple[str, str, int]] = set()
+        self.inbox: Inbox[Event] = inbox if inbox is not None else Inbox()
+        self.backlog: deque[Event] = deque()
+        self._came_up: deque[tuple[str, str]] = deque(maxlen=ASKS_PER_CATCH_UP * 16)
+        self._undescribed: deque[tuple[str, str, int]] = deque(maxlen=ASKS_PER_CATCH_UP * 16)
+        self._asked: OrderedDict[tuple[str, str, int], None] = OrderedDict()  # runs asked for, newest last
         kinds = ("status", "iteration", "alert", "run/*", "samples") if samples else ("status", "iteration", "alert",
                                                                                       "run/*")
         self._subscribers = [session.declare_subscriber(f"{self.base}/{kind}",
@@ -476,8 +593,7 @@ class Feed:
                              for kind in kinds]
         self._subscribers.append(session.liveliness().declare_subscriber(
             f"{self.base}/alive", _events_from("alive", self.inbox.put), history=True))
-        for past in history(session, self.base, timeout):
-            self.inbox.put(past)
+        self.backlog.extend(history(session, self.base, timeout))
 
     def next(self, wait: float | None) -> tuple[Event | None, list[str]]:
         """The next event (None if none came within ``wait`` s), applied, and its lines."""
@@ -489,40 +605,62 @@ class Feed:
         return event, lines
 
     def take(self, wait: float | None) -> Event | None:
-        try:
-            return self.inbox.get(timeout=wait)
-        except queue.Empty:
-            return None
+        """The next event: history replies first, then the inbox's oldest."""
+        if self.backlog:
+            return self.backlog.popleft()
+        event = self.inbox.get(wait)
+        self.state.dropped = self.inbox.dropped
+        return event
 
     def apply(self, event: Event) -> list[str]:
         """Apply ``event`` to ``state``; an arm that came up is caught up by the next catch_up
         (subscribed already, so nothing between its history and live data is lost)."""
         kind, robot_name, arm_name, data = event
-        if kind == "alive" and data and self.state.view(robot_name, arm_name).alive is not True:
+        if kind == "alive" and data and self.state.views.get((printable(robot_name), printable(arm_name)),
+                                                             ArmView("", "")).alive is not True:
             self._came_up.append((robot_name, arm_name))
         lines = self.state.apply(event)
         view = self.state.views.get((printable(robot_name), printable(arm_name)))
         if view is not None and view.run_id is not None and view.descriptor is None:
             wanted = (robot_name, arm_name, view.run_id)
             if wanted not in self._asked:
-                self._asked.add(wanted)
+                self._asked[wanted] = None
+                if len(self._asked) > MAX_ARMS * 4:
+                    self._asked.popitem(last=False)
                 self._undescribed.append(wanted)
         return lines
 
     def catch_up(self) -> None:
-        """Ask the history of the arms that came up, and the descriptor of runs seen without one
-        (it blocks up to ``timeout``: call it outside any lock a reader of ``state`` takes)."""
-        while self._came_up:
-            robot_name, arm_name = self._came_up.pop()
-            for past in history(self.session, arm_prefix(robot_name, arm_name), self.timeout):
-                self.inbox.put(past)
-        while self._undescribed:
-            for past in run_events(self.session, *self._undescribed.pop(), self.timeout):
-                self.inbox.put(past)
+        """Ask the history of arms that came up, and the descriptor of runs seen without one, at
+        most ASKS_PER_CATCH_UP of them a call (each blocks up to ``timeout``: call it outside any
+        lock a reader of ``state`` takes); under a flood of new names the oldest asks are dropped."""
+        for _ in range(ASKS_PER_CATCH_UP):
+            if self._came_up:
+                self.backlog.extend(history(self.session, arm_prefix(*self._came_up.popleft()), self.timeout))
+            elif self._undescribed:
+                self.backlog.extend(run_events(self.session, *self._undescribed.popleft(), self.timeout))
+            else:
+                return
 
     def close(self) -> None:
         for sub in self._subscribers:
             sub.undeclare()
+
+
+class Losses:
+    """On a pipe, a line when the watcher's own losses grew, at most once per REPORT_EVERY s."""
+
+    REPORT_EVERY = 1.0
+
+    def __init__(self) -> None:
+        self.said, self.when = (0, 0), 0.0
+
+    def lines(self, state: MonitorState) -> list[str]:
+        now, counts = time.monotonic(), (state.dropped, state.forgotten)
+        if counts == self.said or now - self.when < self.REPORT_EVERY:
+            return []
+        self.said, self.when = counts, now
+        return [f"warning: {dropped_text(state)} so far (more came than this monitor could apply)"]
 
 
 def monitor(session: zenoh.Session, robot: str, arm: str, out: TextIO, duration: float | None = None,
@@ -542,16 +680,16 @@ def monitor(session: zenoh.Session, robot: str, arm: str, out: TextIO, duration:
     if not screen:
         print(f"following {feed.base}", file=out, flush=True)
     end = None if duration is None else time.monotonic() + duration
-    drawn = 0.0
+    drawn, losses = 0.0, Losses()
     try:
         while end is None or time.monotonic() < end:
             wait = REDRAW if end is None else max(0.0, min(REDRAW, end - time.monotonic()))
             _, lines = feed.next(wait)
-            if screen and time.monotonic() - drawn >= REDRAW:
+            if screen and time.monotonic() - drawn >= REDRAW:  # at most 4 redraws a second, however much comes
                 out.write("\033[H\033[2J" + draw(feed.state))
                 out.flush()
                 drawn = time.monotonic()
-            elif not screen and lines:
+            elif not screen and (lines := lines + losses.lines(feed.state)):
                 print("\n".join(lines), file=out, flush=True)
     except KeyboardInterrupt:
         pass

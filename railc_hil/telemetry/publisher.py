@@ -20,6 +20,7 @@ import sqlite3
 import struct
 import threading
 import time
+import uuid
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -132,6 +133,32 @@ def status_payload(state: str, run_id: int | None, iteration: int, reason: str |
                    wall_time: float, store: str | None = None) -> bytes:
     return encode_json({"state": state, "run_id": run_id, "store": store, "iteration": iteration, "reason": reason,
                         "dropped": dropped, "time": wall_time})
+
+
+def order_attachment(session: str, seq: int) -> bytes:
+    """The attachment of every live message but the profile (whose attachment is its metadata,
+    byte-identical to the history's): the publishing session's id and the message's number in it
+    (0, 1, 2, ... across the kinds that carry it, in the order they were put). Watchers order by
+    these, never by the robot's clock (docs/fleet.md, *Ordering*); payloads stay byte-identical
+    to the history's."""
+    return encode_json({"session": session, "seq": seq})
+
+
+def decode_order(attachment: bytes | None) -> tuple[str, int] | None:
+    """(session, seq) of a message's attachment (order_attachment's); None when it carries none
+    (a publisher from before them, a history server's reply, a storage that keeps no attachments)."""
+    if not attachment or len(attachment) > 64 * 1024:
+        return None
+    try:
+        data = json.loads(attachment)
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(data, dict):
+        return None
+    session, seq = data.get("session"), data.get("seq")
+    if not isinstance(session, str) or not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < 2**63:
+        return None
+    return session[:64], seq
 
 
 def alert_payload(alert: Alert, store: str | None) -> bytes:
@@ -412,7 +439,10 @@ class Telemetry:
         self._closed = False
         self._last_status: tuple | None = None
         self.store: str | None = None  # the UUID of the store of the run being published (session_hooks)
-        self._status_bytes = status_payload("idle", None, 0, None, 0, time.time())
+        # the last status sent and its attachment, replaced as one (the status queryable reads it)
+        self._status_reply: tuple[bytes, bytes | None] = (status_payload("idle", None, 0, None, 0, time.time()), None)
+        self.session_id = uuid.uuid4().hex  # this session's messages are numbered from 0 (order_attachment)
+        self._seq = 0  # the next message's number; written by the publisher thread only
         self._failures: set[str] = set()
         self._alerts: deque[tuple[str, bytes]] = deque(maxlen=ALERTS_KEPT)  # (per-alert key, payload) sent
         self._alert_counts: dict[int, int] = {}  # per run: alerts queued so far, the next one's number
@@ -517,38 +547,48 @@ class Telemetry:
         if batch:
             self._send("samples", self._publish_samples, batch)
 
+    def _order(self) -> tuple[str, int]:
+        """(session, seq) for the next message put (publisher thread only)."""
+        seq, self._seq = self._seq, self._seq + 1
+        return self.session_id, seq
+
     def _publish_event(self, item: tuple) -> None:
         kind = item[0]
-        if kind == "status":
-            _, state, run_id, iteration, reason, wall_time = item
-            self._status_bytes = status_payload(state, run_id, iteration, reason, self.dropped, wall_time, self.store)
-            self._publishers["status"].put(self._status_bytes)
-        elif kind == "run":
-            run = item[1]
-            self.session.put(f"{self.prefix}/run/{run.id}", run_payload(run, self.store), encoding=JSON,
-                             congestion_control=zenoh.CongestionControl.BLOCK)
-        elif kind == "iteration":
-            run_id, summary = item[1:]
-            payload = iteration_payload(run_id, summary, self.store)
-            self._publishers["iteration"].put(payload)
-            self.session.put(pass_key(self.prefix, "iteration", run_id, summary.iteration), payload, encoding=JSON,
-                             congestion_control=zenoh.CongestionControl.BLOCK)
-        elif kind == "alert":
-            key, payload = item[1:]
-            self._publishers["alert"].put(payload)
-            self.session.put(key, payload, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK)
-            self._alerts.append((key, payload))
-        else:
+        if kind == "profile":
             profile, descriptor = item[1:]
             payload, attachment = profile_message(profile, descriptor, self.store)
             self._publishers["profile"].put(payload, attachment=attachment)
             self.session.put(pass_key(self.prefix, "profile", profile.run_id, profile.iteration), payload,
                              encoding=PROFILE_ENCODING, attachment=attachment,
                              congestion_control=zenoh.CongestionControl.BLOCK)
+            return
+        order = order_attachment(*self._order())
+        if kind == "status":
+            _, state, run_id, iteration, reason, wall_time = item
+            payload = status_payload(state, run_id, iteration, reason, self.dropped, wall_time, self.store)
+            self._status_reply = (payload, order)
+            self._publishers["status"].put(payload, attachment=order)
+        elif kind == "run":
+            run = item[1]
+            self.session.put(f"{self.prefix}/run/{run.id}", run_payload(run, self.store), encoding=JSON,
+                             attachment=order, congestion_control=zenoh.CongestionControl.BLOCK)
+        elif kind == "iteration":
+            run_id, summary = item[1:]
+            payload = iteration_payload(run_id, summary, self.store)
+            self._publishers["iteration"].put(payload, attachment=order)
+            self.session.put(pass_key(self.prefix, "iteration", run_id, summary.iteration), payload, encoding=JSON,
+                             attachment=order, congestion_control=zenoh.CongestionControl.BLOCK)
+        else:
+            key, payload = item[1:]
+            self._publishers["alert"].put(payload, attachment=order)
+            self.session.put(key, payload, encoding=JSON, attachment=order,
+                             congestion_control=zenoh.CongestionControl.BLOCK)
+            self._alerts.append((key, payload))
 
     def _publish_samples(self, batch: list[tuple]) -> None:
         run_id, iteration = batch[0][:2]
-        self._publishers["samples"].put(samples_payload(run_id, iteration, [row[2:] for row in batch]))
+        self._publishers["samples"].put(samples_payload(run_id, iteration, [row[2:] for row in batch]),
+                                        attachment=order_attachment(*self._order()))
 
     def _send(self, kind: str, publish: Callable[[Any], None], what: Any) -> None:
         """Publish; a failure is logged once per kind and never ends the thread."""
@@ -561,7 +601,8 @@ class Telemetry:
                             kind, zenoh_message(exc))
 
     def _reply_status(self, query: zenoh.Query) -> None:
-        query.reply(f"{self.prefix}/status", self._status_bytes, encoding=JSON)
+        payload, order = self._status_reply
+        query.reply(f"{self.prefix}/status", payload, encoding=JSON, attachment=order)
 
     def _reply_alerts(self, query: zenoh.Query) -> None:
         """The newest ALERTS_KEPT alerts sent by this session whose keys the query selects."""

@@ -39,6 +39,7 @@ STATIC = {"index.html": "text/html", "arm.html": "text/html", "app.js": "text/ja
 HEADERS = {"Content-Security-Policy": "default-src 'self'; img-src 'self' data:", "X-Content-Type-Options": "nosniff",
            "Cache-Control": "no-cache"}
 QUERY_TIMEOUT = 5.0
+SEND_TIMEOUT = 10.0  # s an event stream's write may block (the page not reading) before the page is let go
 
 
 class BadRequest(ValueError):
@@ -191,13 +192,16 @@ class Handler(BaseHTTPRequestHandler):
         self.close_connection = True
         hub = self.server.hub
         page = hub.connect()
+        self.connection.settimeout(SEND_TIMEOUT)  # a page that stops reading is let go, never waited for
         try:
             self.wfile.write(b"retry: 1000\n\n")
-            for batch in hub.stream(page):
+            for chunk in hub.stream(page):
                 if self.server.hub.stop.is_set():
                     return
-                self.wfile.write("".join(f"data: {m}\n\n" for m in batch).encode() if batch else b": alive\n\n")
+                self.wfile.write(chunk.encode() if chunk else b": alive\n\n")
                 self.wfile.flush()
+        except TimeoutError:
+            log.debug("%s: an event stream not read for %g s, closed", self.address_string(), SEND_TIMEOUT)
         finally:
             hub.disconnect(page)
 
