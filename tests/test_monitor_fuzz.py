@@ -131,7 +131,8 @@ def test_sample_headers_that_lie_about_their_size(run_id, iteration, n, count, b
         body = records.tobytes()
     payload = struct.pack(tm.SAMPLES_HEADER.format, *_header_fields(run_id, iteration, n, count)) + body
     events = []
-    _events_from("samples", lambda event, weight: events.append(event))(Sample("railc/@v1/deicer/arm/samples", Payload(payload)))
+    callback = _events_from("samples", lambda event, weight: events.append(event))
+    callback(Sample("railc/@v1/deicer/arm/samples", Payload(payload)))
     (event,) = events
     state = MonitorState()
     screen = shown(state, state.apply(event))

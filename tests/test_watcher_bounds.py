@@ -277,3 +277,16 @@ def test_traces_are_thinned_and_kept_for_the_most_recent_arms_only() -> None:
         web.extend_trace(trace, {"t": [k * 0.02], "e": [[0.0, 0.0, 0.0]]})
         assert len(trace["t"]) <= web.TRACE_POINTS and len(trace["e"]) == len(trace["t"])
     assert trace["t"][0] == 0.0 and trace["t"][-1] >= (10 * web.TRACE_POINTS - 2) * 0.02  # the whole pass, thinned
+
+
+def test_a_kept_pass_reads_as_the_summary_it_came_from_bounded() -> None:
+    from railc_hil.telemetry.pass_row import MAX_JOINTS, MAX_REASON, PassRow
+
+    given = {"iteration": 4, "status": "aborted", "reason": "drive fault (q2: DRIVE)", "max_abs_error": [0.5, None, 2],
+             "rms_error": [0.1] * 3, "peak_torque": [], "saturated_samples": [0, 7, 1], "law": "railc"}
+    kept = PassRow(given)
+    assert dict(kept) == {k: given[k] for k in mon.SUMMARY_FIELDS}
+    assert kept.get("law") is None and isinstance(kept["saturated_samples"][1], int)
+    forged = PassRow({"iteration": 1, "reason": "x" * 1000, "rms_error": [1.0] * 64, "max_abs_error": "many"})
+    assert len(forged["reason"]) == MAX_REASON and len(forged["rms_error"]) == MAX_JOINTS
+    assert forged["max_abs_error"] == [] and forged["status"] is None

@@ -16,12 +16,10 @@ joint counts share the screen). Every string in it was made printable when its e
 
 from __future__ import annotations
 
-import os
-import shutil
 import time
 from typing import TextIO
 
-from railc_hil.telemetry.monitor import ArmView, MonitorState, dropped_text, skew_text, sparkline
+from railc_hil.telemetry.monitor import ArmView, MonitorState, dropped_text, skew_text, sparkline, terminal_size
 
 TREND_PASSES = 10
 NAME_WIDTH = 24
@@ -79,15 +77,16 @@ def fleet_lines(state: MonitorState) -> list[str]:
 
 
 def render_fleet(state: MonitorState, out: TextIO | None = None) -> str:
-    """The whole screen: a title with the counts, then fleet_lines cut to the terminal width."""
-    try:  # the width of the terminal written to (COLUMNS in the environment may be another's)
-        columns = os.get_terminal_size(out.fileno()).columns if out is not None else shutil.get_terminal_size().columns
-    except (OSError, AttributeError, ValueError):  # not a terminal (a pipe, a StringIO): uncut
-        columns = 10_000
+    """The whole screen: a title with the counts, then fleet_lines cut to the terminal's width
+    and height (the arms beyond counted on the last line); uncut when ``out`` is no terminal."""
+    size = terminal_size(out)
+    columns, rows = (size.columns, size.lines) if size is not None else (10_000, None)
     views = state.views.values()
     alerts = sum(1 for v in views if v.alert_count)
     gone = sum(1 for v in views if v.alive is False)
     title = (f"railc-hil fleet   {time.strftime('%Y-%m-%d %H:%M:%S')}   {len(state.views)} arms, {alerts} with "
              f"alerts, {gone} gone, {dropped_text(state)}   (Ctrl-C quits)")
     body = fleet_lines(state) if state.views else ["no telemetry seen yet"]
+    if rows is not None and len(body) > rows - 1:
+        body = body[:max(1, rows - 2)] + [f"+{len(body) - max(1, rows - 2)} more arms"]
     return "\n".join(line[:columns] for line in [title, *body]) + "\n"

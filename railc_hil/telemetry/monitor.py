@@ -18,6 +18,8 @@ import argparse
 import dataclasses
 import heapq
 import math
+import os
+import shutil
 import sys
 import time
 import unicodedata
@@ -34,6 +36,8 @@ from railc_hil.data.profile_file import write_profile
 from railc_hil.data.store import StoredProfile
 from railc_hil.telemetry.inbox import Inbox
 from railc_hil.telemetry.ordering import SKEW_WARNING, ArmOrder, Event, Origin, clock_skew, origin_of
+from railc_hil.telemetry.pass_row import SUMMARY_FIELDS as SUMMARY_FIELDS  # re-exported: what a view keeps
+from railc_hil.telemetry.pass_row import PassRow
 from railc_hil.telemetry.publisher import (
     ROOT,
     TelemetryError,
@@ -52,7 +56,7 @@ SPARKS = "▁▂▃▄▅▆▇█"
 TABLE_ROWS = 16  # newest iterations shown per arm
 REDRAW = 0.25  # s between screen redraws at most
 # What a watcher keeps, whatever peers send (docs/fleet.md, *Bounds*): memory stays bounded under a flood.
-MAX_ARMS = 500  # arms kept; beyond, the least recently heard of goes, gone ones first
+MAX_ARMS = 300  # arms kept; beyond, the least recently heard of goes, gone ones first
 PASS_WINDOW = 100  # newest passes kept of an arm's current run (older runs are not kept at all)
 ALERT_LINES = 32  # newest alert lines kept per arm (alert_count counts them all)
 ALERT_KEYS = 256  # newest alerts per arm remembered to show each once (live and from history)
@@ -120,7 +124,7 @@ class ArmView:
     status: dict | None = None
     store: str | None = None  # the UUID of the store whose runs are shown (None: a robot that sends none)
     run_id: int | None = None
-    summaries: dict[int, dict] = field(default_factory=dict)
+    summaries: dict[int, PassRow] = field(default_factory=dict)  # the current run's newest PASS_WINDOW
     alerts: list[str] = field(default_factory=list)
     alerted: dict[tuple, None] = field(default_factory=dict)  # (store, run, pass, kind, message) shown, newest last
     live: tuple[int, float, list[float]] | None = None  # (iteration, t, e) of the newest sample
@@ -183,14 +187,11 @@ class ArmView:
         """Keep a pass of the current run (False: seen already, or older than the PASS_WINDOW kept)."""
         if iteration in self.summaries or (len(self.summaries) >= PASS_WINDOW and iteration < min(self.summaries)):
             return False
-        self.summaries[iteration] = {k: summary.get(k) for k in SUMMARY_FIELDS}
+        self.summaries[iteration] = PassRow(summary)
         if len(self.summaries) > PASS_WINDOW:
             del self.summaries[min(self.summaries)]
         return True
 
-
-# what a pass's summary keeps in a view (what the views show); the event itself carries all of it
-SUMMARY_FIELDS = ("iteration", "status", "reason", "max_abs_error", "rms_error", "peak_torque", "saturated_samples")
 
 
 MAX_LABEL, RMS_LABEL = "max|e_{}|", "rms e_{}"
@@ -425,12 +426,17 @@ def dropped_text(state: MonitorState) -> str:
     return f"{state.dropped} messages dropped" + (f", {state.forgotten} arms forgotten" if state.forgotten else "")
 
 
-def render(state: MonitorState) -> str:
-    """The whole screen: one block per arm."""
+def render(state: MonitorState, rows: int | None = None) -> str:
+    """The whole screen: one block per arm, as many as fill ``rows`` lines (None: all), so a
+    redraw costs what a screen shows, not what the state holds."""
     blocks = [f"railc-hil monitor   {time.strftime('%Y-%m-%d %H:%M:%S')}   {dropped_text(state)}   (Ctrl-C quits)"]
     if not state.views:
         blocks.append("no telemetry seen yet")
-    for view in state.views.values():
+    used = 1
+    for n, view in enumerate(state.views.values()):
+        if rows is not None and used >= rows:
+            blocks.append(f"+{len(state.views) - n} more arms (monitor --fleet shows one line each)")
+            break
         s = view.status or {}
         alive = {True: "alive", False: "GONE", None: "?"}[view.alive]
         head = f"{view.name}  [{alive}]  {s.get('state', '?')}  run {view.run_id}  pass {s.get('iteration', '?')}"
@@ -453,7 +459,17 @@ def render(state: MonitorState) -> str:
             lines.append(f"  trend of max_j max|e_j| (log): {sparkline(peaks)}  {peaks[0]:.2e} -> {peaks[-1]:.2e}")
         lines += ["  " + a for a in view.alerts[-5:]]
         blocks.append("\n".join(lines))
+        used += len(lines) + 1
     return "\n\n".join(blocks) + "\n"
+
+
+def terminal_size(out: TextIO | None) -> os.terminal_size | None:
+    """The size of the terminal ``out`` writes to (COLUMNS in the environment may be another's);
+    None when it is none (a pipe, a StringIO)."""
+    try:
+        return os.get_terminal_size(out.fileno()) if out is not None else shutil.get_terminal_size()
+    except (OSError, AttributeError, ValueError):
+        return None
 
 
 # -- Zenoh side -------------------------------------------------------------------------------
@@ -669,11 +685,15 @@ def monitor(session: zenoh.Session, robot: str, arm: str, out: TextIO, duration:
     (None: until Ctrl-C); ``screen`` redraws (default: when ``out`` is a terminal), one block per
     arm or, with ``fleet``, one line per arm with alerts first."""
     screen = out.isatty() if screen is None else screen
-    draw: Callable[[MonitorState], str] = render
+
+    def draw(state: MonitorState) -> str:
+        size = terminal_size(out)
+        return render(state, size.lines if size is not None else None)
+
     if fleet:
         from railc_hil.telemetry.fleet_monitor import render_fleet  # imported here: it imports this module
 
-        def draw(state: MonitorState) -> str:
+        def draw(state: MonitorState) -> str:  # noqa: F811 - the fleet's screen instead
             return render_fleet(state, out)
 
     feed = Feed(session, robot, arm, timeout)
