@@ -133,7 +133,8 @@ def test_sample_headers_that_lie_about_their_size(run_id, iteration, n, count, b
     events = []
     callback = _events_from("samples", lambda event, weight: events.append(event))
     callback(Sample("railc/@v1/deicer/arm/samples", Payload(payload)))
-    (event,) = events
+    (received,) = events
+    event = received.event()  # decoded as the Feed takes it from its inbox
     state = MonitorState()
     screen = shown(state, state.apply(event))
     assert not CONTROL.search(screen)

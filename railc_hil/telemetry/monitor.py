@@ -66,7 +66,11 @@ MAX_SAMPLES = 512 * 1024  # bytes of a samples batch (256 records of 3 axes: 28 
 
 def printable(text: str) -> str:
     """``text`` with every control, format (bidi overrides, zero-width), surrogate or unassigned
-    character replaced by U+FFFD: what a peer sends can never drive a terminal."""
+    character replaced by U+FFFD: what a peer sends can never drive a terminal. (Printable ASCII,
+    nearly every string a robot sends, is returned as it is without a look at each character:
+    in ASCII only the controls are of category C, and those are what isprintable refuses.)"""
+    if text.isascii() and text.isprintable():
+        return text
     return "".join("\ufffd" if unicodedata.category(c)[0] == "C" else c for c in text)
 
 
@@ -485,27 +489,53 @@ def _decode(kind: str, payload: bytes, key: object) -> Any:
     return decode_json(payload, f"{kind} message on {key}")
 
 
-def _order(attachment: zenoh.ZBytes | None) -> tuple[str | None, int | None]:
-    found = decode_order(attachment.to_bytes()) if attachment is not None else None
+def _order(attachment: bytes | None) -> tuple[str | None, int | None]:
+    found = decode_order(attachment) if attachment is not None else None
     return found if found is not None else (None, None)
 
 
-def _events_from(kind: str, put: Callable[[Event, int], None]) -> Callable[[zenoh.Sample], None]:
-    """A Zenoh callback that decodes and hands over (with the payload's size, the inbox's
-    weight); it runs in a Zenoh thread and does the same small work for every message."""
+def _failed(kind: str, exc: Exception) -> Event:
+    return Event("error", "", "", str(exc) if isinstance(exc, TelemetryError) else f"undecodable {kind} message: "
+                 f"{type(exc).__name__}: {exc}")
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """A live message as Zenoh handed it over, decoded only when taken from the inbox (``event``):
+    what a flood makes the inbox drop costs no decoding."""
+
+    kind: str
+    key: str
+    payload: bytes
+    attachment: bytes | None
+    received: float  # this machine's clock when it came (Unix s)
+
+    def event(self) -> Event:
+        """The decoded event, or an error event saying what was wrong with it."""
+        try:
+            robot, arm, _ = split_key(self.key)
+            origin = Origin(True, *_order(self.attachment), self.received)
+            return Event(self.kind, robot, arm, _decode(self.kind, self.payload, self.key), origin)
+        except Exception as exc:  # noqa: BLE001 - whatever a peer sends, it is reported and the watcher goes on
+            return _failed(self.kind, exc)
+
+
+def _events_from(kind: str, put: Callable[[Event | Received, int], None]) -> Callable[[zenoh.Sample], None]:
+    """A Zenoh callback that hands the message over undecoded (with its payload's size, the
+    inbox's weight); it runs in a Zenoh thread and does the same small work for every message."""
 
     def callback(sample: zenoh.Sample) -> None:
         try:
-            robot, arm, _ = split_key(str(sample.key_expr))
+            key = str(sample.key_expr)
             if kind == "alive":
+                robot, arm, _ = split_key(key)
                 put(Event("alive", robot, arm, sample.kind == zenoh.SampleKind.PUT, Origin(True)), 0)
                 return
             payload = sample.payload.to_bytes()
-            origin = Origin(True, *_order(sample.attachment), time.time())
-            put(Event(kind, robot, arm, _decode(kind, payload, sample.key_expr), origin), len(payload))
+            attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+            put(Received(kind, key, payload, attachment, time.time()), len(payload))
         except Exception as exc:  # noqa: BLE001 - whatever a peer sends, this thread reports it and goes on
-            put(Event("error", "", "", str(exc) if isinstance(exc, TelemetryError) else f"undecodable {kind} message: "
-                      f"{type(exc).__name__}: {exc}"), 0)
+            put(_failed(kind, exc), 0)
 
     return callback
 
@@ -516,8 +546,8 @@ def _replied(kind: str, robot: str, arm: str, reply: zenoh.Reply, what: str) -> 
         if reply.ok is None:
             return Event("error", robot, arm, reply.err.payload.to_string())
         payload = reply.ok.payload.to_bytes()
-        return Event(kind, robot, arm, _decode(kind, payload, reply.ok.key_expr), Origin(False, *_order(
-            reply.ok.attachment)))
+        attachment = reply.ok.attachment.to_bytes() if reply.ok.attachment is not None else None
+        return Event(kind, robot, arm, _decode(kind, payload, reply.ok.key_expr), Origin(False, *_order(attachment)))
     except (TelemetryError, UnicodeDecodeError) as exc:
         return Event("error", robot, arm, f"{what}: {exc}")
 
@@ -594,10 +624,10 @@ class Feed:
     ``take``, ``apply``, ``catch_up``) applies in the caller's thread. ``close`` undeclares."""
 
     def __init__(self, session: zenoh.Session, robot: str = "*", arm: str = "*", timeout: float = 3.0,
-                 samples: bool = True, inbox: Inbox[Event] | None = None) -> None:
+                 samples: bool = True, inbox: Inbox[Event | Received] | None = None) -> None:
         self.session, self.base, self.timeout = session, arm_prefix(robot, arm), timeout
         self.state = MonitorState()
-        self.inbox: Inbox[Event] = inbox if inbox is not None else Inbox()
+        self.inbox: Inbox[Event | Received] = inbox if inbox is not None else Inbox()
         self.backlog: deque[Event] = deque()
         self._came_up: deque[tuple[str, str]] = deque(maxlen=ASKS_PER_CATCH_UP * 16)
         self._undescribed: deque[tuple[str, str, int]] = deque(maxlen=ASKS_PER_CATCH_UP * 16)
@@ -624,9 +654,9 @@ class Feed:
         """The next event: history replies first, then the inbox's oldest."""
         if self.backlog:
             return self.backlog.popleft()
-        event = self.inbox.get(wait)
+        item = self.inbox.get(wait)
         self.state.dropped = self.inbox.dropped
-        return event
+        return item.event() if isinstance(item, Received) else item
 
     def apply(self, event: Event) -> list[str]:
         """Apply ``event`` to ``state``; an arm that came up is caught up by the next catch_up
