@@ -290,3 +290,19 @@ def test_a_kept_pass_reads_as_the_summary_it_came_from_bounded() -> None:
     forged = PassRow({"iteration": 1, "reason": "x" * 1000, "rms_error": [1.0] * 64, "max_abs_error": "many"})
     assert len(forged["reason"]) == MAX_REASON and len(forged["rms_error"]) == MAX_JOINTS
     assert forged["max_abs_error"] == [] and forged["status"] is None
+
+
+def test_on_a_pipe_losses_are_said_once_a_second_and_a_screen_draws_what_fits(monkeypatch) -> None:
+    state, losses = MonitorState(), mon.Losses()
+    assert losses.lines(state) == []  # nothing lost: nothing said
+    state.dropped = 12
+    assert losses.lines(state) == ["warning: 12 messages dropped so far (more came than this monitor could apply)"]
+    state.dropped = 40
+    assert losses.lines(state) == []  # within the second
+    monkeypatch.setattr(mon.Losses, "REPORT_EVERY", 0.0)
+    assert losses.lines(state)[0].startswith("warning: 40 messages dropped")
+    for robot in range(50):
+        state.apply(live("status", status("running", 0, NOW), "s", 0, f"r{robot:02d}"))
+    screen = render(state, rows=24).rstrip("\n").split("\n")
+    assert len(screen) <= 24 and screen[-1].endswith("more arms (monitor --fleet shows one line each)")
+    assert len(render(state).split("\n")) > 50 * 3  # uncut without a terminal

@@ -44,19 +44,22 @@ class Forger:
     seq: int = 0
     publishers: dict = field(default_factory=dict)
 
-    def put(self, leaf: str, payload: bytes) -> None:
+    def publisher(self, leaf: str) -> zenoh.Publisher:
+        """BLOCK, as a robot's: nothing is lost before it reaches the watcher, however loaded the machine."""
         if leaf not in self.publishers:
-            self.publishers[leaf] = self.session.declare_publisher(f"{FORGED}/{leaf}")
-        self.publishers[leaf].put(payload, attachment=tm.order_attachment(self.name, self.seq))
+            self.publishers[leaf] = self.session.declare_publisher(
+                f"{FORGED}/{leaf}", congestion_control=zenoh.CongestionControl.BLOCK)
+        return self.publishers[leaf]
+
+    def put(self, leaf: str, payload: bytes) -> None:
+        self.publisher(leaf).put(payload, attachment=tm.order_attachment(self.name, self.seq))
         self.seq += 1
 
     def status(self, state: str, iteration: int, stamp: float, reason: str | None = None) -> None:
         self.put("status", tm.status_payload(state, 1, iteration, reason, 0, stamp, "store"))
 
     def watched(self, leaf: str = "status") -> bool:
-        if leaf not in self.publishers:
-            self.publishers[leaf] = self.session.declare_publisher(f"{FORGED}/{leaf}")
-        return self.publishers[leaf].matching_status.matching
+        return self.publisher(leaf).matching_status.matching
 
 
 @contextmanager
@@ -116,9 +119,10 @@ def test_every_message_of_a_robot_carries_its_session_and_increasing_seq(tmp_pat
     finally:
         subscriber.close()
         telemetry.close()
-    kinds = {k.split("/")[0] if not k.startswith("run/") else "run/" + k.split("/")[-2] for k, _ in got}
-    assert {"status", "iteration", "samples", "profile", "run/iteration"} <= kinds | {"run/iteration"}
-    ordered = [(k, o) for k, o in got if not k.startswith("profile") and "/profile/" not in k]
+    # the leaves: status, iteration, samples, profile; run/<r>, run/<r>/iteration/<i>, run/<r>/profile/<i>
+    leaves = {k if not k.startswith("run/") else "/".join(["run", *k.split("/")[2:3]]) for k, _ in got}
+    assert {"status", "iteration", "samples", "profile", "run", "run/iteration", "run/profile"} <= leaves, leaves
+    ordered = [(k, o) for k, o in got if "profile" not in k]  # a profile's attachment is its metadata
     assert all(o is not None and o[0] == telemetry.session_id for _, o in ordered), ordered
     for kind in ("status", "iteration", "samples"):
         seqs = [o[1] for k, o in ordered if k == kind]

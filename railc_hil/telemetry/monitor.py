@@ -438,9 +438,6 @@ def render(state: MonitorState, rows: int | None = None) -> str:
         blocks.append("no telemetry seen yet")
     used = 1
     for n, view in enumerate(state.views.values()):
-        if rows is not None and used >= rows:
-            blocks.append(f"+{len(state.views) - n} more arms (monitor --fleet shows one line each)")
-            break
         s = view.status or {}
         alive = {True: "alive", False: "GONE", None: "?"}[view.alive]
         head = f"{view.name}  [{alive}]  {s.get('state', '?')}  run {view.run_id}  pass {s.get('iteration', '?')}"
@@ -462,6 +459,9 @@ def render(state: MonitorState, rows: int | None = None) -> str:
         if peaks:
             lines.append(f"  trend of max_j max|e_j| (log): {sparkline(peaks)}  {peaks[0]:.2e} -> {peaks[-1]:.2e}")
         lines += ["  " + a for a in view.alerts[-5:]]
+        if rows is not None and n > 0 and used + len(lines) + 1 + 2 > rows:  # this block, then "+N more"
+            blocks.append(f"+{len(state.views) - n} more arms (monitor --fleet shows one line each)")
+            break
         blocks.append("\n".join(lines))
         used += len(lines) + 1
     return "\n\n".join(blocks) + "\n"
