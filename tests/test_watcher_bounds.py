@@ -251,7 +251,7 @@ def test_a_flood_becomes_few_chunks_with_unchanged_heads_left_out_and_a_bounded_
     kinds = [m["type"] for m in messages]
     assert kinds.count("arm") == 1 and kinds.count("pass") == 5 * web.BATCH_EVENTS  # heads only when changed
     assert {"type": "watcher", "dropped": 7, "forgotten": 0} in messages
-    snapshot = json.loads(hub.snapshot())
+    snapshot = hub.snapshot()
     assert snapshot["dropped"] == 7 and snapshot["pass_window"] == mon.PASS_WINDOW
     (arm,) = snapshot["arms"]
     assert [p["iteration"] for p in arm["passes"]] == list(range(5 * web.BATCH_EVENTS - mon.PASS_WINDOW,
@@ -306,3 +306,17 @@ def test_on_a_pipe_losses_are_said_once_a_second_and_a_screen_draws_what_fits(mo
     screen = render(state, rows=24).rstrip("\n").split("\n")
     assert len(screen) <= 24 and screen[-1].endswith("more arms (monitor --fleet shows one line each)")
     assert len(render(state).split("\n")) > 50 * 3  # uncut without a terminal
+
+
+def test_a_snapshot_past_its_budget_gives_the_rest_of_the_arms_short(monkeypatch) -> None:
+    from railc_hil.web import hub as web
+
+    monkeypatch.setattr(web, "SNAPSHOT_BYTES", 1000)
+    events = [live("iteration", passed(i), "s", i, robot) for robot in ("a", "b", "c") for i in range(50)]
+    hub = web.Hub(Fed(events))
+    while (event := hub.feed.take(0)) is not None:
+        hub._batch(event)
+    arms = hub.snapshot()["arms"]
+    assert [len(a["passes"]) for a in arms] == [50, web.SHORT_PASSES, web.SHORT_PASSES]  # the first one passes 1000 B
+    assert [p["iteration"] for p in arms[2]["passes"]] == list(range(40, 50))  # the newest
+    assert len(json.dumps(hub.snapshot())) < 1000 + 50 * 200 + 2 * web.SHORT_PASSES * 200

@@ -113,9 +113,10 @@ class Hub:
 
     # -- pages -------------------------------------------------------------------------------
 
-    def snapshot(self) -> str:
-        """The snapshot message's JSON text, arms in the fleet's order (alerts first), bounded by
-        SNAPSHOT_BYTES (then arms with SHORT_PASSES passes and no trace) and the state's bounds."""
+    def snapshot(self) -> dict:
+        """The snapshot message, arms in the fleet's order (alerts first), bounded by
+        SNAPSHOT_BYTES of JSON (then arms with SHORT_PASSES passes and no trace) and the state's
+        bounds."""
         state, size, arms = self.feed.state, 0, []
         for view in sorted(state.views.values(), key=order):
             arm = head_json(view)
@@ -123,16 +124,16 @@ class Hub:
             full = size < SNAPSHOT_BYTES
             arm["passes"] = [pass_json(view.summaries[i]) for i in (passes if full else passes[-SHORT_PASSES:])]
             arm["trace"] = self.traces.get(view.name) if full else None
-            text = json.dumps(arm, allow_nan=False)
-            size += len(text)
-            arms.append(text)
-        return (f'{{"type": "snapshot", "dropped": {state.dropped}, "forgotten": {state.forgotten}, '
-                f'"pass_window": {PASS_WINDOW}, "arms": [{", ".join(arms)}]}}')
+            if full:
+                size += len(json.dumps(arm, allow_nan=False))
+            arms.append(arm)
+        return {"type": "snapshot", "dropped": state.dropped, "forgotten": state.forgotten, "pass_window": PASS_WINDOW,
+                "arms": arms}
 
     def connect(self) -> Page:
         page = Page()
         with self.lock:
-            page.send(f"data: {self.snapshot()}\n\n")
+            page.send(sse([self.snapshot()]))
             self.pages.add(page)
         return page
 
