@@ -197,7 +197,6 @@ class ArmView:
         return True
 
 
-
 MAX_LABEL, RMS_LABEL = "max|e_{}|", "rms e_{}"
 
 
