@@ -9,12 +9,13 @@ connected to it as clients: ``railc-hil monitor`` and ``monitor --fleet`` on pse
 (so they redraw as on a person's screen) and ``railc-hil web``, with ``--clients`` SSE
 connections that never read a byte and one page that reads (a child process of its own).
 
-- **flood**: ``--rate`` forged pass summaries a second for ``--seconds``: 60 % to one arm
-  (``flood/arm``, a new run every 5,000 passes), 40 % to 2,000 arms in turn (``f0000/arm`` ...,
-  more than a watcher keeps). Measured per watcher: RSS before and its peak growth, CPU seconds,
-  the dropped count each shows (monitor and fleet title lines, the web's ``dropped``), the
-  snapshot a page connecting after the flood gets, how many of the never-reading clients the
-  web view let go, and whether each still answers after (its screen's clock moves, GET / answers).
+- **flood**: ``--rate`` forged pass summaries (``--kind samples``: live-sample batches) a second
+  for ``--seconds``: 60 % to one arm (``flood/arm``, a new run every 5,000 messages), 40 % to
+  2,000 arms in turn (``f0000/arm`` ..., more than a watcher keeps). Measured per watcher: RSS
+  before and its peak growth, CPU seconds, the dropped count each shows (monitor and fleet
+  title lines, the web's ``dropped``), the snapshot a page connecting after the flood gets, how
+  many of the never-reading clients the web view let go, and whether each still answers after
+  (its screen's clock moves, GET / answers).
 - **clock**: ``clock/arm`` with its own session and sequence numbers: statuses with the robot's
   clock stepped back an hour, then one dated an hour ahead followed by the real "aborted". The
   state must keep moving and the aborted must show, in ``monitor --robot clock``, the fleet
@@ -284,19 +285,31 @@ class Forger:
                          attachment=tm.order_attachment(session, self.seq))
         self.seq += 1
 
-    def flood_for(self, seconds: float, rate: int) -> int:
-        """``rate`` summaries a second for ``seconds``, in ticks of 10 ms; how many were put."""
+    def flood_for(self, seconds: float, rate: int, kind: str) -> int:
+        """``rate`` messages of ``kind`` a second for ``seconds``, in ticks of 10 ms; how many
+        were put. Summaries: a new pass each; samples: batches of 5 records of 3 axes, a new pass
+        every 250 batches (5 s at 50 Hz)."""
         sent, one, many = 0, 0, [0] * 2000
+        body = tm.samples_payload(1, 0, [(k, k * 0.02, (0.1,) * 3, (0.0,) * 3, (0.01,) * 3, (1.0,) * 3)
+                                         for k in range(5)])[tm.SAMPLES_HEADER.size:]
+        flood = self.flood if kind == "summaries" else self.session.declare_publisher("railc/@v1/flood/arm/samples")
+
+        def message(run: int, i: int) -> bytes:
+            if kind == "summaries":
+                return (SUMMARY % (run, i, 0.1 / (1 + i % 100))).encode()
+            return tm.SAMPLES_HEADER.pack(run, i // 250, 3, 5) + body
+
         start = time.monotonic()
         while (now := time.monotonic() - start) < seconds:
             due = int(now * rate) - sent
             for _ in range(max(0, due)):
                 if sent % 10 < 6:
-                    self.flood.put((SUMMARY % (1 + one // 5000, one, 0.1 / (1 + one % 100))).encode())
+                    flood.put(message(1 + one // 5000, one))
                     one += 1
                 else:
                     k = (sent // 10) % 2000
-                    self.session.put(f"railc/@v1/f{k:04d}/arm/iteration", (SUMMARY % (1, many[k], 0.1)).encode())
+                    leaf = "iteration" if kind == "summaries" else "samples"
+                    self.session.put(f"railc/@v1/f{k:04d}/arm/{leaf}", message(1, many[k]))
                     many[k] += 1
                 sent += 1
             time.sleep(0.01)
@@ -311,6 +324,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0, help="flood duration (default 60)")
     parser.add_argument("--rate", type=int, default=10_000, help="forged summaries per second (default 10000)")
     parser.add_argument("--clients", type=int, default=200, help="SSE clients that never read (default 200)")
+    parser.add_argument("--kind", choices=("summaries", "samples"), default="summaries",
+                        help="what the flood forges: pass summaries (default) or live samples")
     parser.add_argument("--short", action="store_true", help="10 s at 2,000/s with 20 clients, to try it")
     args = parser.parse_args()
     if args.short:
@@ -327,7 +342,8 @@ def main() -> None:
         Watcher("clock", [*RAILC, "monitor", "--robot", "clock", "--connect", endpoint], folder, terminal=True),
     ]
     monitor, fleet, web, clock = watchers
-    report: dict[str, object] = {"flood": f"{args.rate}/s for {args.seconds:g} s", "clients": args.clients}
+    report: dict[str, object] = {"flood": f"{args.rate} {args.kind}/s for {args.seconds:g} s",
+                                 "clients": args.clients}
     hangs: list[str] = []
     try:
         # every watcher up and subscribed: a status they all show
@@ -353,7 +369,7 @@ def main() -> None:
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
         start = time.monotonic()
-        sent = forger.flood_for(args.seconds, args.rate)
+        sent = forger.flood_for(args.seconds, args.rate, args.kind)
         flood_time = time.monotonic() - start
         report["sent"] = f"{sent} in {flood_time:.1f} s ({sent / flood_time:.0f}/s)"
         cpu_flood = {w.name: w.cpu() - before[w.name][1] for w in watchers}
