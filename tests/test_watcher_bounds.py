@@ -247,7 +247,7 @@ def test_a_flood_becomes_few_chunks_with_unchanged_heads_left_out_and_a_bounded_
     while (event := hub.feed.take(0)) is not None:
         chunks.append(web.sse(hub._batch(event)))
     assert len(chunks) <= 5 + 1  # one chunk per BATCH_EVENTS at most, not one per message
-    messages = [json.loads(line[6:]) for chunk in chunks for line in chunk.split("\n\n") if line]
+    messages = [json.loads(line[6:]) for chunk in chunks for line in chunk.split(b"\n\n") if line]
     kinds = [m["type"] for m in messages]
     assert kinds.count("arm") == 1 and kinds.count("pass") == 5 * web.BATCH_EVENTS  # heads only when changed
     assert {"type": "watcher", "dropped": 7, "forgotten": 0} in messages
@@ -265,7 +265,7 @@ def test_a_page_that_falls_behind_is_cut_off_and_never_waited_for() -> None:
     hub = web.Hub(Fed([]))
     page = hub.connect()
     for n in range(web.PAGE_QUEUE + 5):
-        hub._broadcast(f"data: {n}\n\n")
+        hub._broadcast(f"data: {n}\n\n".encode())
     assert page.cut.is_set() and page not in hub.pages and page.queue.qsize() == web.PAGE_QUEUE
 
 

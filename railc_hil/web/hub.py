@@ -80,19 +80,20 @@ def extend_trace(trace: dict, samples: dict) -> None:
             trace[name] = trace[name][::2]
 
 
-def sse(messages: list[dict]) -> str:
-    """Messages as one chunk of server-sent events."""
-    return "".join(f"data: {json.dumps(m, allow_nan=False)}\n\n" for m in messages)
+def sse(messages: list[dict]) -> bytes:
+    """Messages as one chunk of server-sent events, encoded once: every page's queue and every
+    write blocked on a page that does not read hold the same bytes, never a copy each."""
+    return "".join(f"data: {json.dumps(m, allow_nan=False)}\n\n" for m in messages).encode()
 
 
 class Page:
     """One connected page: the chunks for it; ``cut`` once it fell too far behind."""
 
     def __init__(self) -> None:
-        self.queue: queue.Queue[str] = queue.Queue(PAGE_QUEUE)
+        self.queue: queue.Queue[bytes] = queue.Queue(PAGE_QUEUE)
         self.cut = threading.Event()
 
-    def send(self, chunk: str) -> None:
+    def send(self, chunk: bytes) -> None:
         try:
             self.queue.put_nowait(chunk)
         except queue.Full:
@@ -141,7 +142,7 @@ class Hub:
         with self.lock:
             self.pages.discard(page)
 
-    def _broadcast(self, chunk: str) -> None:
+    def _broadcast(self, chunk: bytes) -> None:
         for page in list(self.pages):
             page.send(chunk)
             if page.cut.is_set():  # its stream ends, the browser reconnects to a fresh snapshot
@@ -212,11 +213,11 @@ class Hub:
                 yield {"type": "pass", "key": view.name, "run": view.run_id, "pass": pass_json(view.summaries[i])}
 
     @staticmethod
-    def stream(page: Page, heartbeat: float = 15.0) -> Iterator[str]:
+    def stream(page: Page, heartbeat: float = 15.0) -> Iterator[bytes]:
         """A page's chunks as they come (an empty one each ``heartbeat`` s); ends when the page
         was cut off."""
         while not page.cut.is_set():
             try:
                 yield page.queue.get(timeout=heartbeat)
             except queue.Empty:
-                yield ""
+                yield b""

@@ -198,7 +198,7 @@ class Handler(BaseHTTPRequestHandler):
             for chunk in hub.stream(page):
                 if self.server.hub.stop.is_set():
                     return
-                self.wfile.write(chunk.encode() if chunk else b": alive\n\n")
+                self.wfile.write(chunk or b": alive\n\n")
                 self.wfile.flush()
         except TimeoutError:
             log.debug("%s: an event stream not read for %g s, closed", self.address_string(), SEND_TIMEOUT)
