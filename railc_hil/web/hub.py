@@ -69,6 +69,11 @@ def head_json(view: ArmView) -> dict:
             "joints": joints, "clock_skew": view.clock_skew}
 
 
+def samples_json(records: Any) -> dict:
+    """Live records as the pages get them: "t" (s) and "e", a row per record."""
+    return {"t": [float(x) for x in records["t"]], "e": [_finite(row) for row in records["e"].tolist()]}
+
+
 def extend_trace(trace: dict, samples: dict) -> None:
     """The running pass's trace with ``samples`` (lists per field, "t" among them) appended; past
     TRACE_POINTS every other point is dropped, so the whole pass stays, ever coarser, in bounded
@@ -190,13 +195,14 @@ class Hub:
             run_id, iteration, records = data
             if not len(records) or run_id != view.run_id:
                 return
+            samples = samples_json(records)
             trace = self.traces.get(view.name)
             if trace is None or (trace["run"], trace["iteration"]) != (run_id, iteration):
-                trace = self.traces[view.name] = {"run": run_id, "iteration": iteration, "t": [], "e": []}
-                while len(self.traces) > TRACES:
+                trace = self.traces[view.name] = {"run": run_id, "iteration": iteration,
+                                                  **{name: [] for name in samples}}
+                while len(self.traces) > TRACES:  # the arms sampled longest ago lose theirs
                     self.traces.popitem(last=False)
             self.traces.move_to_end(view.name)
-            samples = {"t": [float(x) for x in records["t"]], "e": [_finite(row) for row in records["e"].tolist()]}
             extend_trace(trace, samples)
             yield {"type": "samples", "key": view.name, "run": run_id, "iteration": iteration, **samples}
             return
