@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import signal
 import struct
@@ -39,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from railc_hil.data.store import Store  # noqa: E402
 from railc_hil.telemetry.publisher import iteration_payload  # noqa: E402
-from tests.browser import Browser, chromium_path  # noqa: E402
+from tests.browser import Browser, PageError, chromium_path  # noqa: E402
 from tests.fleet_rig import free_port, router_config  # noqa: E402
 
 RAILC = [sys.executable, "-m", "railc_hil.app.cli"]
@@ -64,7 +65,10 @@ def robot_files(folder: Path, name: str, endpoint: str, base: Path, passes: int,
     (home / "z.json5").write_text(json.dumps({"mode": "client", "scouting": {"multicast": {"enabled": False}},
                                               "connect": {"endpoints": [endpoint]}}))
     text = base.read_text()
-    text = text.replace("duration = 6.283185307179586", f"duration = {duration}")
+    # what it extends is found beside ``base``, not beside the copy
+    text = re.sub(r'^extends = "([^"/][^"]*)"', lambda m: f'extends = "{base.parent / m.group(1)}"', text, flags=re.M)
+    text = re.sub(r"^duration = .*\n", "", text, flags=re.M)  # the base's own, if it has one
+    text = re.sub(r"^\[timing\]\n", f"[timing]\nduration = {duration}\n", text, count=1, flags=re.M)
     text += f'\n[store]\npath = "{home / "store.sqlite"}"\n\n[output]\nplots = false\n'
     text += (f'\n[clock]\nkind = "realtime"\nspin = 0.0\nmax_consecutive_overruns = 1000000\npriority = {priority}\n'
              f'[service]\npasses = {passes}\nperiod = 0.0\n'
@@ -101,7 +105,8 @@ class Recorder:
     def _on(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")
         robot, leaf = parts[2], "/".join(parts[4:])
-        kind = "run/*/" + parts[6] if leaf.startswith("run/") else leaf
+        # run/<r>/iteration/<i> and the like by their kind; run/<r> (the run's descriptor) as run/*
+        kind = ("/".join(["run/*", *parts[6:7]])) if leaf.startswith("run/") else leaf
         payload = sample.payload.to_bytes()
         with self.lock:
             self.bytes[kind] += len(payload) + (len(sample.attachment.to_bytes()) if sample.attachment else 0)
@@ -297,13 +302,17 @@ def watch(folder: Path, endpoint: str, phase: tuple[int, Path, int, float, int],
                 browser.open(f"http://127.0.0.1:{web_port}/")
                 browser.wait_for("document.getElementById('link').textContent === 'live'", 2)
                 break
-            except (AssertionError, RuntimeError):
+            except (AssertionError, PageError):  # not listening yet, or no snapshot within 2 s
                 time.sleep(0.2)
         time.sleep(2.0)  # every watcher subscribed
         homes = fleet_phase(folder / "b", endpoint, *phase)
         time.sleep(2.0)
         drawn = browser.eval("window.railcDrawn")
         seen = browser.eval("window.railcSeen")
+        charted = browser.eval("[...document.querySelectorAll('.card')].map(c => [c.dataset.key, "
+                               "Number(c.querySelector('.where').textContent.match(/run (\\d+)/)[1]), "
+                               "c.querySelector('.passes').railcChart.data[0]])")
+        page_errors = list(browser.errors)
         browser.screenshot(Path(tempfile.gettempdir()) / "bench-fleet-web.png")
         screen = subprocess.run([tmux, "-S", socket, "capture-pane", "-p", "-t", "fleet"], capture_output=True,
                                 text=True).stdout if tmux else ""
@@ -326,6 +335,7 @@ def watch(folder: Path, endpoint: str, phase: tuple[int, Path, int, float, int],
     got = {
         "recorder (iteration key, byte-exact)": {k for k, s in recorder.iterations.items() if expected.get(k) == s},
         "web page": {(d["key"].split("/")[0], d["run"], d["iteration"]) for d in seen},
+        "web page, on its cards' pass charts": {(key.split("/")[0], run, i) for key, run, xs in charted for i in xs},
         "foxglove client (pass topics)": fox.passes,
         "monitor --fleet on a pipe": {k for k in expected
                                       if f"{k[0]}/arm run {k[1]}: {k[2]:4d}  " in monitor_log.read_text()},
@@ -334,6 +344,7 @@ def watch(folder: Path, endpoint: str, phase: tuple[int, Path, int, float, int],
         print(f"   {name:38s} {len(keys & expected.keys())} of {len(expected)}, missing "
               f"{sorted(expected.keys() - keys)[:5]}")
     print(f"   (the foxglove client saw {len(fox.advertised)} pass topics advertised)")
+    print(f"   web page errors: {page_errors[:3] or 'none'}")
     if tmux:
         lines = [line for line in screen.split("\n") if line.startswith("r") and "/arm" in line]
         print(f"   monitor --fleet in tmux: {len(lines)} arm lines on screen, "

@@ -3,6 +3,7 @@ installed wheel (not the checkout) must have everything it reads at run time."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -22,6 +23,7 @@ from drivers.modbus.rtu import ModbusOptions
 from railc_hil import compiled
 from railc_hil.app.assemble import emulator_info, make_law, make_reference, make_session
 from railc_hil.app.config import parse_config
+from railc_hil.web.server import STATIC, static_file
 from sim_backend.canopen.drives import create_emulator
 from sim_backend.dmc2610.host import build_library
 from sim_backend.modbus.slave import SlaveOptions
@@ -100,7 +102,7 @@ def main() -> int:
     rows = [json.loads(line) for line in done.stdout.splitlines()]
     check("railc-hil run with no --config: the default, its store and plots in $STATE_DIRECTORY",
           done.returncode == 0 and [r["status"] for r in rows] == ["completed"]
-          and (state / "railc-hil.sqlite").is_file() and len(list(state.glob("plots/railc-hil-*/run-1/*.png"))) == 4
+          and (state / "railc-hil.sqlite").is_file() and len(list(state.glob("plots/railc-hil-*/run-1/*.png"))) == 5
           and list(here.iterdir()) == [], done.stderr)
 
     made = subprocess.run([*cli, "config", "init", "robot.toml"], capture_output=True, text=True)
@@ -131,7 +133,7 @@ def main() -> int:
     listed = subprocess.run([*cli, "runs", "--config", str(robot)], capture_output=True, text=True, cwd="/")
     check("a config in another folder keeps its store and plots beside it, found from any folder",
           done.returncode == 0 and (robot.parent / "robot.sqlite").is_file()
-          and len(list(robot.parent.glob("plots/robot-*/run-1/*.png"))) == 4
+          and len(list(robot.parent.glob("plots/robot-*/run-1/*.png"))) == 5
           and listed.returncode == 0 and listed.stdout.splitlines()[1].split()[0] == "1"
           and all(len(line) <= 80 for line in listed.stdout.splitlines()), done.stderr + listed.stderr)
     robot.write_text('[learning]\nalpha = "0.8"\n')
@@ -140,6 +142,11 @@ def main() -> int:
           and refused.stderr.count("\n") == 1 and "learning.alpha: expected a number" in refused.stderr,
           refused.stderr)
 
+    web = Path(railc_hil.__file__).parent / "web" / "static"
+    shipped = {line.split()[1]: line.split()[0] for line in static_file("uPlot.sha256").decode().splitlines()[1:]}
+    check(f"the web view's pages and uPlot inside the venv ({web}), as scripts/vendor-web recorded them",
+          web.is_relative_to(venv) and all((web / name).is_file() for name in [*STATIC, *shipped])
+          and all(hashlib.sha256(static_file(name)).hexdigest() == digest for name, digest in shipped.items()))
     check_router(cli, venv)
 
     check(f"default EDS inside the venv ({EDS})", EDS.is_file() and EDS.is_relative_to(venv))

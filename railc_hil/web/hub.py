@@ -13,18 +13,21 @@ Messages (``type``):
   snapshot  {"arms": [arm, ...], "dropped", "forgotten", "pass_window"}   first, on connecting
   arm       {"arm": head}                           state, pass, alive or alerts changed
   pass      {"key", "run", "pass": {...}}           a pass summary (live or from history)
-  samples   {"key", "run", "iteration", "t", "e"}   live samples of the running pass
+  samples   {"key", "run", "iteration", "t", "q", "e", "u"}   live samples of the running pass
   watcher   {"dropped", "forgotten"}                the watcher's own losses grew
-where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "alerts",
-"joints", "alert_count", "error_count", "clock_skew"}, "joints" the current run's joints as its
-descriptor has them ([{"name", "kind", "units"}], null until its run message came), "clock_skew"
-the robot's clock minus this machine's in s when beyond ordering.SKEW_WARNING (else null), and
-an arm in a snapshot adds "passes" (the current run's newest, at most "pass_window") and "trace"
-(the running pass's e(t) so far, at most TRACE_POINTS, thinned evenly when longer; null beyond
-the TRACES arms sampled most recently). "dropped" counts the messages the watcher's inbox
-dropped (more came than it could apply), "forgotten" the arms it dropped for room (MAX_ARMS).
-The snapshot is bounded: past SNAPSHOT_BYTES, arms come with their newest SHORT_PASSES passes
-and no trace. All strings were made printable by MonitorState.
+where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "time",
+"alerts", "joints", "command_mode", "alert_count", "error_count", "clock_skew"}, "time" the
+robot's wall clock (s since the epoch) at its newest status, "joints" the current run's joints as
+its descriptor has them ([{"name", "kind", "units"}], null until its run message came),
+"command_mode" its "torque" or "velocity", "clock_skew" the robot's clock minus this machine's in
+s when beyond ordering.SKEW_WARNING (else null), and an arm in a snapshot adds "passes" (the
+current run's newest, at most "pass_window") and "trace" (the running pass's t, q, e and u so far:
+LIVE_FIELDS, at most TRACE_POINTS, thinned evenly when longer; null beyond the TRACES arms sampled
+most recently). A pass is {"iteration", "status", "reason", "max", "rms", "peak_u", "saturated"}
+(per joint: max |e|, RMS e, peak |u| after limits, samples at the limit). "dropped" counts the
+messages the watcher's inbox dropped (more came than it could apply), "forgotten" the arms it
+dropped for room (MAX_ARMS). The snapshot is bounded: past SNAPSHOT_BYTES, arms come with their
+newest SHORT_PASSES passes and no trace. All strings were made printable by MonitorState.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ from typing import Any
 from railc_hil.telemetry.fleet_monitor import order
 from railc_hil.telemetry.monitor import PASS_WINDOW, ArmView, Feed, printable
 
+LIVE_FIELDS = ("q", "e", "u")  # what the pages draw of each live sample: position, error, command after limits
 TRACE_POINTS = 1000  # live samples kept per arm for the running pass (thinned evenly beyond)
 TRACES = 32  # arms whose running pass's trace is kept: those sampled most recently
 PAGE_QUEUE = 64  # chunks (batches) queued per page before it is cut off (a few seconds of a flood)
@@ -57,32 +61,42 @@ def _finite(values: Any) -> Any:
 
 def pass_json(summary: dict) -> dict:
     return {"iteration": summary.get("iteration"), "status": summary.get("status"), "reason": summary.get("reason"),
-            "max": _finite(summary.get("max_abs_error")), "rms": _finite(summary.get("rms_error"))}
+            "max": _finite(summary.get("max_abs_error")), "rms": _finite(summary.get("rms_error")),
+            "peak_u": _finite(summary.get("peak_torque")), "saturated": _finite(summary.get("saturated_samples"))}
 
 
-def head_json(view: ArmView) -> dict:
-    s = view.status or {}
-    joints = view.descriptor.to_json()["joints"] if view.descriptor is not None else None
-    return {"key": view.name, "robot": view.robot, "arm": view.arm, "alive": view.alive, "state": s.get("state"),
-            "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"),
-            "alerts": view.alerts[-5:], "alert_count": view.alert_count, "error_count": view.errors,
-            "joints": joints, "clock_skew": view.clock_skew}
+def run_json(view: ArmView) -> dict:
+    """The current run's joints (names, kinds, units) and command mode, for the pages' axis
+    labels; nulls until the run's descriptor came."""
+    descriptor = view.descriptor.to_json() if view.descriptor is not None else {}
+    return {"joints": descriptor.get("joints"), "command_mode": descriptor.get("command_mode")}
 
 
 def samples_json(records: Any) -> dict:
-    """Live records as the pages get them: "t" (s) and "e", a row per record."""
-    return {"t": [float(x) for x in records["t"]], "e": [_finite(row) for row in records["e"].tolist()]}
+    """Live records as the pages get them: "t" (s) and, per LIVE_FIELDS, a row per record."""
+    out = {"t": [float(x) for x in records["t"]]}
+    for name in LIVE_FIELDS:
+        out[name] = [_finite(row) for row in records[name].tolist()]
+    return out
 
 
 def extend_trace(trace: dict, samples: dict) -> None:
-    """The running pass's trace with ``samples`` (lists per field, "t" among them) appended; past
-    TRACE_POINTS every other point is dropped, so the whole pass stays, ever coarser, in bounded
-    memory at a cost per sample that does not grow with the trace."""
+    """The running pass's trace with ``samples`` (samples_json) appended; past TRACE_POINTS every
+    other point is dropped, so the whole pass stays, ever coarser, in bounded memory at a cost
+    per sample that does not grow with the trace."""
     for name, values in samples.items():
         trace[name].extend(values)
     if len(trace["t"]) > TRACE_POINTS:
         for name in samples:
             trace[name] = trace[name][::2]
+
+
+def head_json(view: ArmView) -> dict:
+    s = view.status or {}
+    return {"key": view.name, "robot": view.robot, "arm": view.arm, "alive": view.alive, "state": s.get("state"),
+            "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"), "time": s.get("time"),
+            "alerts": view.alerts[-5:], "alert_count": view.alert_count, "error_count": view.errors,
+            "clock_skew": view.clock_skew, **run_json(view)}
 
 
 def sse(messages: list[dict]) -> bytes:
@@ -112,7 +126,7 @@ class Hub:
         self.feed = feed
         self.lock = threading.Lock()
         self.pages: set[Page] = set()
-        self.traces: OrderedDict[str, dict] = OrderedDict()  # key -> {"run", "iteration", "t": [...], "e": [[...]]}
+        self.traces: OrderedDict[str, dict] = OrderedDict()  # key -> {"run", "iteration", "t", "q", "e", "u"}
         self.heads: dict[str, dict] = {}  # key -> the head last sent
         self.losses = (0, 0)  # (dropped, forgotten) last sent
         self.stop = threading.Event()
@@ -199,7 +213,7 @@ class Hub:
             trace = self.traces.get(view.name)
             if trace is None or (trace["run"], trace["iteration"]) != (run_id, iteration):
                 trace = self.traces[view.name] = {"run": run_id, "iteration": iteration,
-                                                  **{name: [] for name in samples}}
+                                                  **{name: [] for name in ("t", *LIVE_FIELDS)}}
                 while len(self.traces) > TRACES:  # the arms sampled longest ago lose theirs
                     self.traces.popitem(last=False)
             self.traces.move_to_end(view.name)
