@@ -18,17 +18,16 @@ Messages (``type``):
 where head is {"key", "robot", "arm", "alive", "state", "run", "iteration", "reason", "time",
 "alerts", "joints", "command_mode", "alert_count", "error_count", "clock_skew"}, "time" the
 robot's wall clock (s since the epoch) at its newest status, "joints" the current run's joints as
-its descriptor has them ([{"name", "kind", "units"}], null until its run message came) and
-"command_mode" its "torque" or "velocity", "clock_skew"
-the robot's clock minus this machine's in s when beyond ordering.SKEW_WARNING (else null), and
-an arm in a snapshot adds "passes" (the current run's newest, at most "pass_window") and "trace"
-(the running pass's t, q, e and u so far: LIVE_FIELDS, at most TRACE_POINTS, thinned evenly when longer; null beyond
-the TRACES arms sampled most recently). "dropped" counts the messages the watcher's inbox
-dropped (more came than it could apply), "forgotten" the arms it dropped for room (MAX_ARMS).
-The snapshot is bounded: past SNAPSHOT_BYTES, arms come with their newest SHORT_PASSES passes
-and no trace. A pass is {"iteration", "status", "reason", "max", "rms", "peak_u", "saturated"}
-(per joint: max |e|, RMS e, peak |u| after limits, samples at the limit). All strings were made
-printable by MonitorState.
+its descriptor has them ([{"name", "kind", "units"}], null until its run message came),
+"command_mode" its "torque" or "velocity", "clock_skew" the robot's clock minus this machine's in
+s when beyond ordering.SKEW_WARNING (else null), and an arm in a snapshot adds "passes" (the
+current run's newest, at most "pass_window") and "trace" (the running pass's t, q, e and u so far:
+LIVE_FIELDS, at most TRACE_POINTS, thinned evenly when longer; null beyond the TRACES arms sampled
+most recently). A pass is {"iteration", "status", "reason", "max", "rms", "peak_u", "saturated"}
+(per joint: max |e|, RMS e, peak |u| after limits, samples at the limit). "dropped" counts the
+messages the watcher's inbox dropped (more came than it could apply), "forgotten" the arms it
+dropped for room (MAX_ARMS). The snapshot is bounded: past SNAPSHOT_BYTES, arms come with their
+newest SHORT_PASSES passes and no trace. All strings were made printable by MonitorState.
 """
 
 from __future__ import annotations
@@ -81,23 +80,23 @@ def samples_json(records: Any) -> dict:
     return out
 
 
-def head_json(view: ArmView) -> dict:
-    s = view.status or {}
-    return {"key": view.name, "robot": view.robot, "arm": view.arm, "alive": view.alive, "state": s.get("state"),
-            "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"), "time": s.get("time"),
-            "alerts": view.alerts[-5:], "alert_count": view.alert_count, "error_count": view.errors,
-            **run_json(view), "clock_skew": view.clock_skew}
-
-
 def extend_trace(trace: dict, samples: dict) -> None:
-    """The running pass's trace with ``samples`` (lists per field, "t" among them) appended; past
-    TRACE_POINTS every other point is dropped, so the whole pass stays, ever coarser, in bounded
-    memory at a cost per sample that does not grow with the trace."""
+    """The running pass's trace with ``samples`` (samples_json) appended; past TRACE_POINTS every
+    other point is dropped, so the whole pass stays, ever coarser, in bounded memory at a cost
+    per sample that does not grow with the trace."""
     for name, values in samples.items():
         trace[name].extend(values)
     if len(trace["t"]) > TRACE_POINTS:
         for name in samples:
             trace[name] = trace[name][::2]
+
+
+def head_json(view: ArmView) -> dict:
+    s = view.status or {}
+    return {"key": view.name, "robot": view.robot, "arm": view.arm, "alive": view.alive, "state": s.get("state"),
+            "run": view.run_id, "iteration": s.get("iteration"), "reason": s.get("reason"), "time": s.get("time"),
+            "alerts": view.alerts[-5:], "alert_count": view.alert_count, "error_count": view.errors,
+            "clock_skew": view.clock_skew, **run_json(view)}
 
 
 def sse(messages: list[dict]) -> bytes:
@@ -214,7 +213,7 @@ class Hub:
             trace = self.traces.get(view.name)
             if trace is None or (trace["run"], trace["iteration"]) != (run_id, iteration):
                 trace = self.traces[view.name] = {"run": run_id, "iteration": iteration,
-                                                  **{name: [] for name in samples}}
+                                                  **{name: [] for name in ("t", *LIVE_FIELDS)}}
                 while len(self.traces) > TRACES:  # the arms sampled longest ago lose theirs
                     self.traces.popitem(last=False)
             self.traces.move_to_end(view.name)
