@@ -54,16 +54,23 @@ def shots(tmp_path: Path) -> Path:
 
 
 @contextmanager
-def served(session) -> Iterator[str]:
-    """The web view on a free loopback port, asking ``session``; its URL, served until the block ends."""
+def web_view(session) -> Iterator[WebView]:
+    """The web view on a free loopback port, asking ``session``, served until the block ends."""
     server = WebView(("127.0.0.1", 0), session)
     serving = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True)
     serving.start()
     try:
-        yield f"http://127.0.0.1:{server.server_address[1]}"
+        yield server
     finally:
         server.shutdown()
         server.server_close()
+
+
+@contextmanager
+def served(session) -> Iterator[str]:
+    """The web view's URL (``web_view``)."""
+    with web_view(session) as server:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
 
 
 @contextmanager
@@ -425,3 +432,43 @@ def test_a_page_opened_after_the_robots_stopped_shows_their_last_state_from_the_
                 assert browser.errors == []
             finally:
                 browser.close()
+
+
+
+def test_the_page_says_what_the_watcher_dropped_and_when_a_robots_clock_is_off(tmp_path, chromium) -> None:
+    """A flood the web view could not keep up with is said on the page (the count its inbox
+    dropped), and a status stamped an hour ahead is a warning on the arm's card, gone with the
+    next status on time. The hub is held (its lock) while the forger floods, so its inbox
+    overflows however fast this machine is."""
+    from tests.test_watcher_zenoh import forger, summary
+
+    with forger() as robot:
+        session = tm.open_subscriber(robot.endpoint, None)
+        try:
+            with web_view(session) as server:
+                browser = Browser(chromium)
+                try:
+                    browser.open(f"http://127.0.0.1:{server.server_address[1]}/")
+                    browser.wait_for("document.getElementById('placeholder').textContent.startsWith('no arms')", 20)
+                    assert browser.eval("document.getElementById('losses').hidden") is True
+                    assert wait_for(lambda: robot.watched() and robot.watched("iteration"), 20)
+                    robot.status("running", 0, time.time() + 3600)  # the robot's clock an hour ahead
+                    skew = f"{card('clock/arm')}?.querySelector('.skew').textContent"
+                    browser.wait_for(f"/^WARNING clock 3[56]\\d\\d s ahead$/.test({skew})", 20)
+                    hub = server.hub
+                    with hub.lock:  # the hub applies nothing meanwhile: the inbox fills and drops its oldest
+                        for i in range(6000):
+                            robot.put("iteration", tm.iteration_payload(1, summary(i), "store"))
+                        assert wait_for(lambda: hub.feed.inbox.dropped > 0, 20), "the inbox never overflowed"
+                    robot.status("running", 1, time.time())  # on time again
+                    browser.wait_for("/^this watcher fell behind: \\d+ messages dropped$/"
+                                     ".test(document.getElementById('losses').textContent)", 20)
+                    browser.wait_for(f"{skew} === ''", 20)
+                    shown = browser.eval("document.getElementById('losses').textContent")
+                    assert int(shown.split(": ")[1].split()[0]) == hub.feed.state.dropped > 0, shown
+                    browser.screenshot(shots(tmp_path) / "fleet-losses.png")
+                    assert browser.errors == []
+                finally:
+                    browser.close()
+        finally:
+            session.close()

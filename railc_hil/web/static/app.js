@@ -30,6 +30,7 @@ function setHead(a, head) {
 }
 
 function apply(message) {
+  if (message.type === "snapshot" || message.type === "watcher") setLosses(message);
   if (message.type === "snapshot") {
     connected = true;
     setLink("live");
@@ -77,7 +78,7 @@ function makeCard(key) {
   const card = document.createElement("section");
   card.className = "card";
   card.innerHTML = '<header><a class="name"></a><span class="state"></span><span class="where"></span>'
-    + '<span class="seen"></span></header><ul class="alerts"></ul><div class="charts"><div class="chart passes"></div>'
+    + '<span class="seen"></span><span class="skew"></span></header><ul class="alerts"></ul><div class="charts"><div class="chart passes"></div>'
     + '<div class="chart e"></div><div class="chart q"></div><div class="chart u"></div></div>';
   card.dataset.key = key;
   return card;
@@ -129,6 +130,7 @@ function renderCard(a) {
   state.className = "state " + (h.alive === false ? "gone" : h.state || "");
   card.querySelector(".where").textContent = `run ${h.run ?? "-"}  pass ${h.iteration ?? "-"}`;
   card.querySelector(".seen").textContent = seenText(h, a.trace);  // again with the live charts, as samples come
+  card.querySelector(".skew").textContent = skewText(h.clock_skew);
   card.classList.toggle("alerting", h.error_count > 0);
   card.classList.toggle("warned", h.alert_count > 0 && !(h.error_count > 0));
   card.querySelector(".alerts").replaceChildren(...h.alerts.map((text) => {
@@ -142,6 +144,23 @@ function renderCard(a) {
 }
 
 const CARD_CHART = 150;  // px, a card chart's plot and axes
+
+// What this watcher lost (hub.py: its inbox dropped the oldest messages of a flood; arms forgotten
+// for room): said, never hidden, so a quiet page is not taken for a quiet fleet.
+function setLosses(message) {
+  const losses = document.getElementById("losses");
+  const parts = [];
+  if (message.dropped > 0) parts.push(`${message.dropped} message${message.dropped === 1 ? "" : "s"} dropped`);
+  if (message.forgotten > 0) parts.push(`${message.forgotten} arm${message.forgotten === 1 ? "" : "s"} forgotten for room`);
+  losses.hidden = parts.length === 0;
+  losses.textContent = parts.length ? `this watcher fell behind: ${parts.join(", ")}` : "";
+}
+
+// A robot's clock off this machine's (hub.py's clock_skew, s): a warning; the order comes from its sequence.
+function skewText(skew) {
+  if (skew === null || skew === undefined) return "";
+  return `WARNING clock ${Math.round(Math.abs(skew))} s ${skew > 0 ? "ahead" : "behind"}`;
+}
 
 // The badge: "live" once a snapshot came, "reconnecting…" while the stream is down.
 function setLink(what) {
