@@ -274,7 +274,7 @@ def test_a_bad_config_is_one_line_and_exit_2(tmp_path) -> None:
     assert line.startswith(f"error: router: {tmp_path / 'fs.json5'}: plugins/storage_manager/storages/s: volume 'fs':"
                            " railc-hil router keeps memory storages only"), line
     (line,) = refused("--max-keys", "0")
-    assert line.startswith("railc-hil router: argument --max-keys: must be a whole number >= 1, got '0'"), line
+    assert line.startswith("railc-hil router: argument --max-keys: '0' is not a whole number >= 1"), line
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])

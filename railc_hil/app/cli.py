@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn, TextIO
 
+from railc_hil.app.arg_types import positive_float, positive_int
 from railc_hil.app.exit_codes import ExitCode
 
 if TYPE_CHECKING:
@@ -400,27 +401,6 @@ def cmd_config_init(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = 0.0
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number > 0")
-    return value
-
-
-def _positive(text: str) -> int:
-    """A count or a run id: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
-    return value
-
-
 class Parser(argparse.ArgumentParser):
     """argparse's errors as one line (status 2), like every other bad input."""
 
@@ -473,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def passes(p: argparse.ArgumentParser) -> None:
         with_config(p)
-        p.add_argument("--iterations", type=_positive, metavar="N",
+        p.add_argument("--iterations", type=positive_int, metavar="N",
                        help="passes to run (default: the config's run.iterations)")
         p.add_argument("--json", action="store_true",
                        help="one JSON object per pass on stdout, each with its run_id; the table goes to stderr")
@@ -488,7 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="learning law (default: the config's learning.law): one of the installed laws, "
                           "entry points railc_hil.laws (an unknown name is refused with their list; docs/learning.md)")
     start = run.add_mutually_exclusive_group()
-    start.add_argument("--resume", type=_positive, metavar="RUN",
+    start.add_argument("--resume", type=positive_int, metavar="RUN",
                        help="continue from RUN's last completed pass (default: start from zero)")
     start.add_argument("--profile", type=Path, metavar="FILE", help="start from a profile file (.npz)")
     run.add_argument("--wait-for-plots", action="store_true",
@@ -521,7 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     runs.add_argument("--json", action="store_true", help="one JSON object per run (with its run_id)")
 
     export = with_config(command("export", "export a stored run (with its config) for other tools", cmd_export))
-    export.add_argument("run", type=_positive, metavar="RUN", help=RUN_HELP)
+    export.add_argument("run", type=positive_int, metavar="RUN", help=RUN_HELP)
     export.add_argument("--format", choices=("npz", "csv", "mcap", "hdf5"), default="npz",
                         help="npz (NumPy), csv (a folder), mcap (Foxglove, PlotJuggler), hdf5 (MATLAB) "
                              "(default: %(default)s)")
@@ -531,17 +511,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = with_config(command("plot", "redraw a stored run's plots from the store (into output.plots_dir)",
                                cmd_plot))
-    plot.add_argument("run", type=_positive, metavar="RUN", help=RUN_HELP)
+    plot.add_argument("run", type=positive_int, metavar="RUN", help=RUN_HELP)
     plot.add_argument("--passes", type=int, nargs="+", metavar="I",
                       help="passes for q(t), |e(t)| and H(t) (default: the first and the last kept, and the first "
                            "disturbed one)")
 
     ident = with_config(command("identify", "fit the arm's masses and friction to a stored run's passes (least "
                                 "squares, with standard errors and a [model] snippet to paste)", cmd_identify))
-    ident.add_argument("run", type=_positive, metavar="RUN", help="a stored run (`railc-hil runs` lists them)")
+    ident.add_argument("run", type=positive_int, metavar="RUN", help="a stored run (`railc-hil runs` lists them)")
     ident.add_argument("--passes", type=int, nargs="+", metavar="I",
                        help="the passes to fit (default: every completed pass whose signals are kept)")
-    ident.add_argument("--window", type=_positive_float, default=IDENTIFY_WINDOW, metavar="S",
+    ident.add_argument("--window", type=positive_float, default=IDENTIFY_WINDOW, metavar="S",
                        help="length of each equation's window in s (default: %(default)s; longer averages more "
                             "encoder noise, shorter leaves more windows without a reversal)")
     ident.add_argument("--json", action="store_true",
@@ -567,14 +547,15 @@ def build_parser() -> argparse.ArgumentParser:
                                 cmd_sweep))
     sweep.add_argument("--set", action="append", required=True, metavar="KEY=VALUES",
                        help="a swept key: v1,v2,... (a grid axis, or choices with --samples) or LOW..HIGH (--samples)")
-    sweep.add_argument("--iterations", type=_positive, metavar="N", help="passes per scenario (default: the config's)")
-    sweep.add_argument("--samples", type=_positive, metavar="M", help="M random scenarios instead of the grid")
+    sweep.add_argument("--iterations", type=positive_int, metavar="N",
+                       help="passes per scenario (default: the config's)")
+    sweep.add_argument("--samples", type=positive_int, metavar="M", help="M random scenarios instead of the grid")
     sweep.add_argument("--seed", type=int, default=0, metavar="S",
                        help="seed of the --samples draws (default: %(default)s)")
     sweep.add_argument("--wait-for-plots", action="store_true",
                        help="draw the heat map before returning, not in a background process")
     where = sweep.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_positive, metavar="K", help="local processes (default: the core count)")
+    where.add_argument("--workers", type=positive_int, metavar="K", help="local processes (default: the core count)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed cluster")
 
     store_commands.add_commands(sub, with_config)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from railc_hil.app.arg_types import positive_int
 from railc_hil.telemetry.commands import zenoh_config_option, zenoh_options
 from railc_hil.web.listen import parse_listen
 
@@ -25,17 +26,6 @@ def cmd_router(args: argparse.Namespace) -> int:
     return run(args)
 
 
-def _positive(text: str) -> int:
-    """An argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
-    return value
-
-
 def add_router(sub: argparse._SubParsersAction) -> None:
     """``router``; its storage's bounds are spelled out here so that --help imports no Zenoh
     (railc_hil/telemetry/storage.py has the same defaults; tests/test_router.py keeps them equal)."""
@@ -49,10 +39,10 @@ def add_router(sub: argparse._SubParsersAction) -> None:
                         "(configs/zenoh-router.json5)")
     p.add_argument("--listen", metavar="ENDPOINT", help="replace the config's listen endpoints with this one, "
                    "e.g. tcp/127.0.0.1:7448")
-    p.add_argument("--max-keys", type=_positive, default=ROUTER_MAX_KEYS, metavar="N",
+    p.add_argument("--max-keys", type=positive_int, default=ROUTER_MAX_KEYS, metavar="N",
                    help="keys the storage keeps at most; the least recently written is dropped for a new one "
                         "(default: %(default)s)")
-    p.add_argument("--max-payload", type=_positive, default=ROUTER_MAX_PAYLOAD, metavar="BYTES",
+    p.add_argument("--max-payload", type=positive_int, default=ROUTER_MAX_PAYLOAD, metavar="BYTES",
                    help="largest sample kept, payload and attachment (default: %(default)s)")
     p.set_defaults(func=cmd_router)
 
