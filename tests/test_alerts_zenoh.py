@@ -31,6 +31,7 @@ from railc_hil.telemetry.fleet_monitor import fleet_lines
 from railc_hil.telemetry.monitor import Feed
 from tests.conftest import CONFIGS
 from tests.fleet_rig import router, watcher, zenoh_file
+from tests.test_telemetry_zenoh import wait_for
 
 ALERTS = "railc/@v1/*/*/alert"
 
@@ -79,6 +80,15 @@ def watched_fleet() -> Iterator[tuple[str, Watching]]:
         finally:
             subscriber.undeclare()
             watching.feed.close()
+
+
+def stored_passes(path: Path) -> int:
+    """Passes committed to the store at ``path`` so far (0 while it does not exist yet)."""
+    try:
+        with Store(path, read_only=True) as store:
+            return sum(len(store.summaries(run.id)) for run in store.runs())
+    except Exception:  # not created yet, or created between the look and the open
+        return 0
 
 
 def railc(folder: Path, *args: str, env: dict | None = None, stderr=subprocess.PIPE) -> subprocess.Popen:
@@ -153,9 +163,10 @@ def test_a_daemon_stopped_by_sigterm_or_its_count_raises_no_alert_and_shows_stop
         daemon = railc(tmp_path, "daemon", "--config", str(config))
         try:
             view = watching.feed.state.view("deicer", "arm")
-            if passes == 0:  # SIGTERM as pass 1 starts: it lands in the pass (about 0.3 s on the stepped clock)
-                assert watching.until(lambda: (view.status or {}).get("state") == "running"
-                                      and view.status["iteration"] >= 1, 60), daemon.poll()
+            if passes == 0:  # SIGTERM once pass 0 is stored: it lands in pass 1 or just before it starts
+                # Known from the store, not the watcher: a loaded machine delayed the watcher's view by 26
+                # passes once, long enough for sim.toml's RAILC to meet its limit (a real alert) first.
+                assert wait_for(lambda: stored_passes(tmp_path / "store.sqlite") >= 1, 60), daemon.poll()
                 os.kill(daemon.pid, signal.SIGTERM)
             err = finished(daemon, 60)
         finally:
@@ -168,7 +179,9 @@ def test_a_daemon_stopped_by_sigterm_or_its_count_raises_no_alert_and_shows_stop
             (run,) = store.runs()
             last = store.summaries(run.id)[-1]
         if passes == 0:
-            assert (run.status, last.status, last.reason) == ("interrupted", "aborted", "stopped by SIGTERM")
+            # in a pass it ends that pass; between two (after a commit) the run ends before the next
+            assert run.status == "interrupted", run.status
+            assert (last.status, last.reason) in {("aborted", "stopped by SIGTERM"), ("completed", None)}, last
         else:
             assert run.status == "completed" and last.status == "completed"
         assert watching.alerts == [] and view.alerts == []
